@@ -1,0 +1,12 @@
+//! Control core of the secure-consensus testbed: the paper's controller as pure library code
+//! (no processes, no IPC). See `../shared/DESIGN.md` for how each equation maps to a module.
+
+// Links the system OpenBLAS that clarabel's SDP cones use.
+use openblas_src as _;
+
+pub mod fuzzy;
+pub mod lmi;
+pub mod plant;
+
+/// A robot's state `a_l = [position, velocity]`.
+pub type State = nalgebra::Vector2<f64>;
