@@ -10,3 +10,10 @@ pub mod plant;
 
 /// A robot's state `a_l = [position, velocity]`.
 pub type State = nalgebra::Vector2<f64>;
+pub mod estimator;
+pub mod graph;
+pub mod ids;
+pub mod metrics;
+pub mod mpc;
+
+pub use ids::{RobotId, Step};

@@ -1,0 +1,204 @@
+//! Communication graph (section 2.1, eq. 93) and the consensus error (eq. 10).
+//!
+//! `phi[l][m] = 1` means robot `l` hears robot `m` (edge `m -> l`). The consensus error of robot
+//! `l` is computed locally from its own state and its in-neighbours' delayed samples:
+//! `d_l(u) = a_l(u) - (1/w) sum_m phi[l][m] a_m(u - T)`, with `w` the number of robots (the
+//! paper's normaliser). With the paper's graph `I - phi/w` is invertible, so `d -> 0` means every
+//! robot goes to the origin; [`disagreement`] shows agreement directly.
+
+use nalgebra::DMatrix;
+use thiserror::Error;
+
+use crate::{RobotId, State};
+
+/// Invalid adjacency matrices.
+#[derive(Debug, Error, PartialEq)]
+pub enum GraphError {
+    /// No robots.
+    #[error("the graph has no robots")]
+    Empty,
+    /// Row `row` has the wrong length.
+    #[error("adjacency is not square: row {row} has {len} entries, expected {expected}")]
+    NotSquare { row: usize, len: usize, expected: usize },
+    /// An entry other than 0 or 1.
+    #[error("adjacency[{row}][{col}] = {value}: entries must be 0 or 1")]
+    NotBinary { row: usize, col: usize, value: i64 },
+    /// A self-loop.
+    #[error("adjacency[{0}][{0}] = 1: a robot cannot be its own neighbour")]
+    SelfLoop(usize),
+    /// A ring or complete graph needs at least this many robots.
+    #[error("{kind} topology needs at least {min} robots, got {got}")]
+    TooSmall { kind: &'static str, min: usize, got: usize },
+}
+
+/// A directed communication graph over `w` robots.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Graph {
+    adjacency: Vec<Vec<bool>>,
+}
+
+impl Graph {
+    /// From a 0/1 adjacency matrix, validated: square, binary, no self-loops.
+    pub fn from_adjacency(rows: &[Vec<i64>]) -> Result<Self, GraphError> {
+        let w = rows.len();
+        if w == 0 {
+            return Err(GraphError::Empty);
+        }
+        let mut adjacency = vec![vec![false; w]; w];
+        for (l, row) in rows.iter().enumerate() {
+            if row.len() != w {
+                return Err(GraphError::NotSquare { row: l, len: row.len(), expected: w });
+            }
+            for (m, &v) in row.iter().enumerate() {
+                match v {
+                    0 => {}
+                    1 if l == m => return Err(GraphError::SelfLoop(l)),
+                    1 => adjacency[l][m] = true,
+                    _ => return Err(GraphError::NotBinary { row: l, col: m, value: v }),
+                }
+            }
+        }
+        Ok(Self { adjacency })
+    }
+
+    /// The paper's graph, eq. (93): robot 1 hears 2, 3, 4; robot 2 hears 3, 4; robot 3 hears 4.
+    pub fn paper() -> Self {
+        Self::from_adjacency(&[vec![0, 1, 1, 1], vec![0, 0, 1, 1], vec![0, 0, 0, 1], vec![0, 0, 0, 0]])
+            .expect("the paper's graph is valid")
+    }
+
+    /// Bidirectional ring: robot `l` hears `l - 1` and `l + 1` (mod `w`).
+    pub fn ring(w: usize) -> Result<Self, GraphError> {
+        if w < 3 {
+            return Err(GraphError::TooSmall { kind: "ring", min: 3, got: w });
+        }
+        let mut adjacency = vec![vec![false; w]; w];
+        for (l, row) in adjacency.iter_mut().enumerate() {
+            row[(l + 1) % w] = true;
+            row[(l + w - 1) % w] = true;
+        }
+        Ok(Self { adjacency })
+    }
+
+    /// Complete graph: everyone hears everyone else.
+    pub fn complete(w: usize) -> Result<Self, GraphError> {
+        if w < 2 {
+            return Err(GraphError::TooSmall { kind: "complete", min: 2, got: w });
+        }
+        let adjacency = (0..w).map(|l| (0..w).map(|m| m != l).collect()).collect();
+        Ok(Self { adjacency })
+    }
+
+    /// Number of robots `w`.
+    pub fn robots(&self) -> usize {
+        self.adjacency.len()
+    }
+
+    /// `phi[l][m]`.
+    pub fn hears(&self, l: RobotId, m: RobotId) -> bool {
+        self.adjacency[l.index()][m.index()]
+    }
+
+    /// Robots that `l` hears, in index order.
+    pub fn in_neighbours(&self, l: RobotId) -> Vec<RobotId> {
+        (0..self.robots()).filter(|&m| self.adjacency[l.index()][m]).map(RobotId::from_index).collect()
+    }
+
+    /// Robots that hear `m`, in index order.
+    pub fn out_neighbours(&self, m: RobotId) -> Vec<RobotId> {
+        (0..self.robots()).filter(|&l| self.adjacency[l][m.index()]).map(RobotId::from_index).collect()
+    }
+
+    /// Every edge `(from, to)`: `to` hears `from`.
+    pub fn edges(&self) -> Vec<(RobotId, RobotId)> {
+        let w = self.robots();
+        (0..w)
+            .flat_map(|l| (0..w).filter(move |&m| self.adjacency[l][m]).map(move |m| (m, l)))
+            .map(|(m, l)| (RobotId::from_index(m), RobotId::from_index(l)))
+            .collect()
+    }
+
+    /// Adjacency as a 0/1 matrix.
+    pub fn adjacency_matrix(&self) -> DMatrix<f64> {
+        let w = self.robots();
+        DMatrix::from_fn(w, w, |l, m| if self.adjacency[l][m] { 1.0 } else { 0.0 })
+    }
+
+    /// Laplacian `L = D - phi` with `D` the in-degrees.
+    pub fn laplacian(&self) -> DMatrix<f64> {
+        let phi = self.adjacency_matrix();
+        let deg = DMatrix::from_diagonal(&nalgebra::DVector::from_fn(self.robots(), |l, _| phi.row(l).sum()));
+        deg - phi
+    }
+}
+
+/// Eq. (10): `d_l = own - (1/w) sum neighbours`, where `neighbours` are the in-neighbours'
+/// (delayed) states and `w` the normaliser.
+pub fn consensus_error<'a>(own: &State, neighbours: impl IntoIterator<Item = &'a State>, w: usize) -> State {
+    let sum = neighbours.into_iter().fold(State::zeros(), |acc, s| acc + s);
+    own - sum / w as f64
+}
+
+/// Plain disagreement per state component: `max_{l,m} |a_l,i - a_m,i|`.
+pub fn disagreement(states: &[State]) -> State {
+    let mut out = State::zeros();
+    for i in 0..2 {
+        let (lo, hi) = states.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), s| (lo.min(s[i]), hi.max(s[i])));
+        out[i] = if states.is_empty() { 0.0 } else { hi - lo };
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_laplacian_matches_the_paper() {
+        let expected = DMatrix::from_row_slice(
+            4,
+            4,
+            &[3.0, -1.0, -1.0, -1.0, 0.0, 2.0, -1.0, -1.0, 0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        assert_eq!(Graph::paper().laplacian(), expected);
+    }
+
+    #[test]
+    fn neighbours_and_edges() {
+        let g = Graph::paper();
+        let r = RobotId::from_index;
+        assert_eq!(g.in_neighbours(r(0)), vec![r(1), r(2), r(3)]);
+        assert_eq!(g.in_neighbours(r(2)), vec![r(3)]);
+        assert!(g.in_neighbours(r(3)).is_empty());
+        assert_eq!(g.out_neighbours(r(3)), vec![r(0), r(1), r(2)]);
+        assert_eq!(g.edges().len(), 6);
+        assert!(g.edges().contains(&(r(3), r(2))));
+        let ring = Graph::ring(4).unwrap();
+        assert_eq!(ring.in_neighbours(r(0)), vec![r(1), r(3)]);
+        assert_eq!(Graph::complete(4).unwrap().edges().len(), 12);
+    }
+
+    #[test]
+    fn invalid_adjacency_is_rejected() {
+        assert_eq!(Graph::from_adjacency(&[]), Err(GraphError::Empty));
+        assert_eq!(
+            Graph::from_adjacency(&[vec![0, 1], vec![0]]),
+            Err(GraphError::NotSquare { row: 1, len: 1, expected: 2 })
+        );
+        assert_eq!(Graph::from_adjacency(&[vec![1, 0], vec![0, 0]]), Err(GraphError::SelfLoop(0)));
+        assert_eq!(
+            Graph::from_adjacency(&[vec![0, 2], vec![0, 0]]),
+            Err(GraphError::NotBinary { row: 0, col: 1, value: 2 })
+        );
+        assert!(Graph::ring(2).is_err());
+    }
+
+    #[test]
+    fn consensus_error_by_hand() {
+        // Robot 1 of the paper: d = a1 - (a2 + a3 + a4) / 4.
+        let a = [State::new(1.0, 0.0), State::new(2.0, 4.0), State::new(-1.0, 0.0), State::new(3.0, -2.0)];
+        let d = consensus_error(&a[0], &a[1..], 4);
+        assert_eq!(d, State::new(1.0 - 4.0 / 4.0, 0.0 - 2.0 / 4.0));
+        assert_eq!(disagreement(&a), State::new(4.0, 6.0));
+    }
+}

@@ -1,0 +1,812 @@
+//! Robust LMI-based MPC of Theorem 5.1 (eqs. 57-60), per robot, and the offline feasibility
+//! check of Remark 5.3.
+//!
+//! Model (eq. 40, one robot): `d(u+1) = alpha d(u) + alpha_e d(u-e) + gamma v2(u)`, with
+//! `(alpha, alpha_e, gamma)` ranging over the vertices of a polytope. Every step the MPC solves
+//! `min lambda` over `A = A^T > 0`, `B = B^T > 0`, `C`, subject to (58), (59) at every vertex and
+//! (60) built from `d(u), ..., d(u-e)`, then applies `v2 = F d(u)`, `F = C A^-1`.
+//!
+//! Corrections to the printed theorem (DESIGN.md section 6), each derived here:
+//! - (59): from the Lyapunov-Krasovskii functional (61), `Delta rho <= -(d' Yd d + v' Yv v)` is
+//!   `diag(P - Q - Yd - F'YvF, Q) - [Acl Ae]' P [Acl Ae] >= 0` with `Acl = alpha + gamma F`. With
+//!   `P = lambda A^-1`, `Q = lambda B^-1`, a Schur complement and the congruence `diag(A, B, I)`:
+//!   `[[A - A B^-1 A - A Yd A / lambda - C'YvC / lambda, 0, (alpha A + gamma C)'],
+//!     [0, B, B alpha_e'], [., ., A]] >= 0`, and three more Schur complements give the 6x6 block
+//!   form of (59) with block (5,6) = `B alpha_e'`, not the printed `alpha_e'` (the paper's
+//!   congruence `diag(A, I, I)` leaves `B^-1` in block (2,2) yet writes `B`).
+//! - (58) is written `[[I, C / vmax], [C' / vmax, A]] >= 0` (equivalent; the printed form with
+//!   `vmax^2 I` failed often).
+//! - (60): `sum_k d_k' B^-1 d_k = tr(B^-1 S)` with `S = sum_k d_k d_k' = R R'`, so the `e`
+//!   history blocks become the at most `n` columns of `R`: the LMI's size no longer grows with `e`.
+//! - Scaling: with `sigma = max_j |d(u-j)|` the problem is solved for `d / sigma` and
+//!   `vmax / sigma` (the LMIs are homogeneous: `(A, B, C, lambda)` scale by `sigma^2`), and
+//!   `F = C A^-1` is unchanged. Unscaled, most solves failed once `d` was small.
+//! - Strict inequalities become `>= margin I`.
+//! - While `|d|` is large the problem is infeasible (roughly when `|F d| > vmax`), so a fallback
+//!   gain is computed once, offline: Theorem 5.1 without (60) and with the scale fixed by `A >= I`
+//!   (the invariant ellipsoid holds the unit ball of `d`, on which (58) bounds the input; beyond it
+//!   the input is saturated). Without the fixed scale the problem is homogeneous and `F` is
+//!   undetermined. If even that is infeasible, the LQR gain of the nominal vertex is the fallback.
+
+use nalgebra::{DMatrix, Matrix2, RowVector2, Vector2};
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+use thiserror::Error;
+
+use crate::lmi::{Affine, LmiError, LmiProblem, LmiStatus, SolverSettings, SymVar};
+use crate::State;
+
+/// Errors of the MPC module (solver outcomes are statuses, not errors).
+#[derive(Debug, Error, PartialEq)]
+pub enum MpcError {
+    /// The LMI problem could not be built.
+    #[error(transparent)]
+    Lmi(#[from] LmiError),
+    /// A weighting matrix that is not positive definite, or a bad bound.
+    #[error("invalid MPC parameter: {0}")]
+    Param(String),
+}
+
+/// One vertex of the uncertainty polytope: `d(u+1) = alpha d(u) + alpha_e d(u-e) + gamma v2(u)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ErrorModel {
+    /// `alpha_hat^j`: the closed loop after `v1`.
+    pub alpha: Matrix2<f64>,
+    /// `alpha_e`: the delayed (approximation-error) term, eqs. (8), (96).
+    pub alpha_e: Matrix2<f64>,
+    /// `gamma`: how `v2` enters.
+    pub gamma: Vector2<f64>,
+}
+
+impl ErrorModel {
+    /// The nominal model the plant really has after `v1` (DESIGN.md section 4).
+    ///
+    /// `v1` imposes the second row of eq. (4), `a2(u+1) = -eta1 a1 - eta2 a2 + v2` (with
+    /// `v = v1 + v2 / k_hat`, so `v2` enters with unit gain). The first row is the plant's
+    /// kinematics, not `alpha_l`'s `[0, 1]`: over one sample the velocity moves from `a2(u)` to
+    /// `a2(u+1)` and the trapezoidal rule gives `a1(u+1) = a1 + Ts (a2(u) + a2(u+1)) / 2`. Hence
+    /// `alpha = [[1 - Ts eta1 / 2, Ts (1 - eta2) / 2], [-eta1, -eta2]]`, `gamma = [Ts / 2, 1]`,
+    /// and `alpha_e = x_e I` (eq. 96).
+    pub fn nominal(ts_s: f64, eta: [f64; 2], x_e: f64) -> Self {
+        let h = 0.5 * ts_s;
+        Self {
+            alpha: Matrix2::new(1.0 - h * eta[0], h * (1.0 - eta[1]), -eta[0], -eta[1]),
+            alpha_e: Matrix2::identity() * x_e,
+            gamma: Vector2::new(h, 1.0),
+        }
+    }
+
+    /// The polytope's vertices: every combination of a `gamma` scale (input-gain mismatch, e.g.
+    /// `k_hat` off by 20%) and an `alpha_e` scale.
+    pub fn vertices(&self, gamma_scales: &[f64], alpha_e_scales: &[f64]) -> Vec<ErrorModel> {
+        let mut out = Vec::with_capacity(gamma_scales.len() * alpha_e_scales.len());
+        for &g in gamma_scales {
+            for &e in alpha_e_scales {
+                out.push(ErrorModel { alpha: self.alpha, alpha_e: self.alpha_e * e, gamma: self.gamma * g });
+            }
+        }
+        out
+    }
+}
+
+/// Weights, bound and numerics of Theorem 5.1.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TheoremParams {
+    /// State weight `Y_d` (positive definite).
+    pub y_d: Matrix2<f64>,
+    /// Input weight `Y_v > 0`.
+    pub y_v: f64,
+    /// Input bound `vmax` on `|v2|`, eq. (58).
+    pub v_max: f64,
+    /// Margin for the strict inequalities.
+    pub margin: f64,
+    /// Solver settings.
+    pub settings: SolverSettings,
+}
+
+/// How the invariant set enters the problem.
+#[derive(Debug, Clone, Copy)]
+pub enum Invariance<'a> {
+    /// LMI (60) with `d(u), d(u-1), ..., d(u-e)` (index 0 = now).
+    History(&'a [State]),
+    /// No (60); scale fixed by `A >= I` (the fallback design).
+    UnitBall,
+}
+
+/// A solution of Theorem 5.1, in the units of `d` (scaling undone).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TheoremSolution {
+    /// `A`.
+    pub a: Matrix2<f64>,
+    /// `B`.
+    pub b: Matrix2<f64>,
+    /// `C`.
+    pub c: RowVector2<f64>,
+    /// `lambda`: bound on the worst-case cost.
+    pub lambda: f64,
+    /// `F = C A^-1`.
+    pub gain: RowVector2<f64>,
+    /// Smallest eigenvalue over every LMI at the solution (solver's scaled units, margin excluded).
+    pub min_eigenvalue: f64,
+}
+
+/// Outcome of one solve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SolveOutcome {
+    /// Mapped solver status.
+    pub status: LmiStatus,
+    /// The solution, when the status is usable and every LMI checks out.
+    pub solution: Option<TheoremSolution>,
+    /// Interior-point iterations.
+    pub iterations: u32,
+}
+
+fn dm2(m: &Matrix2<f64>) -> DMatrix<f64> {
+    DMatrix::from_iterator(2, 2, m.iter().copied())
+}
+
+fn sqrt_psd(m: &Matrix2<f64>) -> Matrix2<f64> {
+    let e = m.symmetric_eigen();
+    let s = Matrix2::from_diagonal(&e.eigenvalues.map(|v| v.max(0.0).sqrt()));
+    e.eigenvectors * s * e.eigenvectors.transpose()
+}
+
+/// Tolerance on `lambda_min` for accepting a reduced-accuracy solution.
+const ACCEPT_TOL: f64 = 1e-7;
+
+/// Solves Theorem 5.1 once. With [`Invariance::History`] the problem is scaled by
+/// `sigma = max_j |d(u-j)|`; a zero history returns `Ok(None)` (nothing to do: `v2 = 0`).
+pub fn solve_theorem(
+    vertices: &[ErrorModel],
+    p: &TheoremParams,
+    invariance: Invariance<'_>,
+) -> Result<Option<SolveOutcome>, MpcError> {
+    if vertices.is_empty() {
+        return Err(MpcError::Param("the polytope has no vertices".into()));
+    }
+    let (scale, v_max) = match invariance {
+        Invariance::History(h) => {
+            let sigma = h.iter().map(|d| d.norm()).fold(0.0, f64::max);
+            if !sigma.is_finite() {
+                return Err(MpcError::Param("non-finite consensus error history".into()));
+            }
+            if sigma == 0.0 || h.is_empty() {
+                return Ok(None);
+            }
+            (sigma, p.v_max / sigma)
+        }
+        Invariance::UnitBall => (1.0, p.v_max),
+    };
+    let mut prob = LmiProblem::new();
+    let a = prob.symmetric(2);
+    let b = prob.symmetric(2);
+    let c = prob.matrix(1, 2);
+    let lambda = prob.scalar();
+    prob.minimize_scalar(lambda, 1.0);
+    let (ae, be, ce) = (a.expr(), b.expr(), c.expr());
+    let id = |n| Affine::constant(DMatrix::identity(n, n));
+
+    // (58): [[I, C / vmax], [C' / vmax, A]] >= margin.
+    prob.add_lmi(&[vec![Some(id(1)), Some(ce.scale(1.0 / v_max))], vec![None, Some(ae.clone())]], p.margin)?;
+
+    // (59) at every vertex, corrected block (5,6) = B alpha_e'.
+    let yd_half = dm2(&sqrt_psd(&p.y_d));
+    let yv_half = DMatrix::from_element(1, 1, p.y_v.sqrt());
+    let ct_yv = ce.transpose().rmul(&yv_half)?;
+    let a_yd = ae.rmul(&yd_half)?;
+    for v in vertices {
+        let closed = ae.lmul(&dm2(&v.alpha))?.add(&ce.lmul(&DMatrix::from_column_slice(2, 1, v.gamma.as_slice()))?)?;
+        let b_aet = be.rmul(&dm2(&v.alpha_e.transpose()))?;
+        let z = |r, c| Some(Affine::zeros(r, c));
+        prob.add_lmi(
+            &[
+                vec![Some(ae.clone()), Some(ct_yv.clone()), Some(a_yd.clone()), Some(ae.clone()), z(2, 2), Some(closed.transpose())],
+                vec![None, Some(lambda.times_identity(1)), z(1, 2), z(1, 2), z(1, 2), z(1, 2)],
+                vec![None, None, Some(lambda.times_identity(2)), z(2, 2), z(2, 2), z(2, 2)],
+                vec![None, None, None, Some(be.clone()), z(2, 2), z(2, 2)],
+                vec![None, None, None, None, Some(be.clone()), Some(b_aet)],
+                vec![None, None, None, None, None, Some(ae.clone())],
+            ],
+            p.margin,
+        )?;
+    }
+
+    match invariance {
+        Invariance::History(h) => {
+            let d0 = h[0] / scale;
+            let s = h[1..].iter().fold(Matrix2::zeros(), |acc, d| acc + (d / scale) * (d / scale).transpose());
+            add_invariance_lmi(&mut prob, a, b, &d0, &s, p.margin)?;
+        }
+        Invariance::UnitBall => {
+            prob.add_matrix_lmi(ae.add(&id(2).scale(-1.0))?, 0.0)?;
+            // B is otherwise free to grow; it only has to exist.
+        }
+    }
+
+    let sol = prob.solve(&p.settings)?;
+    let status = sol.status;
+    let solution = if sol.usable(ACCEPT_TOL) {
+        let am = sol.symmetric(a);
+        let am = Matrix2::new(am[(0, 0)], am[(0, 1)], am[(1, 0)], am[(1, 1)]);
+        let bm = sol.symmetric(b);
+        let bm = Matrix2::new(bm[(0, 0)], bm[(0, 1)], bm[(1, 0)], bm[(1, 1)]);
+        let cm = sol.matrix(c);
+        let cm = RowVector2::new(cm[(0, 0)], cm[(0, 1)]);
+        let min_eigenvalue = sol.min_eigenvalues.iter().copied().fold(f64::INFINITY, f64::min);
+        am.try_inverse().filter(|inv| inv.iter().all(|v| v.is_finite())).map(|inv| {
+            let s2 = scale * scale;
+            TheoremSolution {
+                a: am * s2,
+                b: bm * s2,
+                c: cm * s2,
+                lambda: sol.scalar(lambda) * s2,
+                gain: cm * inv,
+                min_eigenvalue,
+            }
+        })
+    } else {
+        None
+    };
+    Ok(Some(SolveOutcome { status, solution, iterations: sol.iterations }))
+}
+
+/// (60) in the delay-free form: `[[1, d0', r_1', ..], [d0, A, 0..], [r_i, 0, B]] >= margin`,
+/// with `S = R R'` from the eigen-decomposition (zero eigenvalues dropped).
+fn add_invariance_lmi(
+    prob: &mut LmiProblem,
+    a: SymVar,
+    b: SymVar,
+    d0: &State,
+    s: &Matrix2<f64>,
+    margin: f64,
+) -> Result<(), LmiError> {
+    let eig = s.symmetric_eigen();
+    let tol = 1e-14 * (1.0 + s.trace().abs());
+    let cols: Vec<Vector2<f64>> = (0..2)
+        .filter(|&i| eig.eigenvalues[i] > tol)
+        .map(|i| eig.eigenvectors.column(i) * eig.eigenvalues[i].sqrt())
+        .collect();
+    let k = 2 + cols.len();
+    let mut blocks: Vec<Vec<Option<Affine>>> = vec![vec![None; k]; k];
+    let row = |v: &Vector2<f64>| Affine::constant(DMatrix::from_row_slice(1, 2, v.as_slice()));
+    blocks[0][0] = Some(Affine::constant(DMatrix::from_element(1, 1, 1.0)));
+    blocks[0][1] = Some(row(d0));
+    blocks[1][1] = Some(a.expr());
+    for (i, r) in cols.iter().enumerate() {
+        blocks[0][2 + i] = Some(row(r));
+        blocks[2 + i][2 + i] = Some(b.expr());
+    }
+    prob.add_lmi(&blocks, margin).map(|_| ())
+}
+
+/// Discrete LQR gain `K` (`v = K d`) for `d(u+1) = A d + g v`, cost `sum d'Qd + r v^2`, by
+/// iterating the Riccati equation. `None` if it does not converge.
+pub fn dlqr(a: &Matrix2<f64>, g: &Vector2<f64>, q: &Matrix2<f64>, r: f64) -> Option<RowVector2<f64>> {
+    let mut p = *q;
+    for _ in 0..100_000 {
+        let s = r + (g.transpose() * p * g)[(0, 0)];
+        let k = (g.transpose() * p * a) / s;
+        let next = q + a.transpose() * p * a - a.transpose() * p * g * k;
+        let done = (next - p).amax() <= 1e-12 * (1.0 + p.amax());
+        p = next;
+        if !p.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        if done {
+            let s = r + (g.transpose() * p * g)[(0, 0)];
+            return Some(-(g.transpose() * p * a) / s);
+        }
+    }
+    None
+}
+
+/// When to re-solve the MPC problem.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "mode", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ResolvePolicy {
+    /// Solve every step (the paper's receding horizon).
+    EveryStep,
+    /// Keep the last gain while the Lyapunov-Krasovskii value `rho = d'A^-1 d + sum d_k'B^-1 d_k`
+    /// of the last solution stays in `[shrink, 1]` (the state is inside the last invariant set and
+    /// has not shrunk by the factor `shrink`) and the gain is younger than `max_age` steps.
+    /// After a failed solve, retry every `retry_every` steps.
+    Triggered {
+        /// Re-solve when `rho` falls below this (0 < shrink < 1).
+        shrink: f64,
+        /// Re-solve at least this often (steps).
+        max_age: u32,
+        /// Steps between attempts while no solution is usable.
+        retry_every: u32,
+    },
+}
+
+/// What the MPC did at one step, recorded per step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u8)]
+pub enum MpcStatus {
+    /// Solved this step; the new gain is applied.
+    Solved = 0,
+    /// Not re-solved (triggered policy); the last solved gain is applied.
+    Reused = 1,
+    /// Solve failed; the last good gain is kept.
+    KeptLast = 2,
+    /// No good gain yet (or ever); the fallback gain, saturated.
+    Fallback = 3,
+    /// `d = 0`: nothing to do.
+    Idle = 4,
+    /// Not an MPC controller (LQR, sliding mode).
+    NotMpc = 5,
+}
+
+/// Solver statistics of one robot's MPC.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct MpcStats {
+    /// Solves attempted.
+    pub solves: u64,
+    /// Solves that gave a usable solution.
+    pub solved: u64,
+    /// Solves that did not (infeasible, numerical error, no progress, iteration limit).
+    pub infeasible: u64,
+    /// Failed solves by clarabel status.
+    pub failed_by_status: Vec<(LmiStatus, u64)>,
+    /// Steps that applied the fallback gain.
+    pub fallback_steps: u64,
+    /// Steps that kept the last good gain after a failed solve.
+    pub kept_last_steps: u64,
+    /// Steps that reused the last gain without solving (triggered policy).
+    pub reused_steps: u64,
+    /// Steps where `|v2|` hit `vmax` and was saturated.
+    pub saturated_steps: u64,
+    /// Sum of interior-point iterations.
+    pub iterations: u64,
+    /// Wall time of every solve in microseconds (statistics only: never feeds the control).
+    pub solve_us: Vec<u32>,
+}
+
+impl MpcStats {
+    fn count_failure(&mut self, s: LmiStatus) {
+        match self.failed_by_status.iter_mut().find(|(k, _)| *k == s) {
+            Some((_, n)) => *n += 1,
+            None => self.failed_by_status.push((s, 1)),
+        }
+    }
+
+    /// Adds another robot's statistics.
+    pub fn merge(&mut self, o: &MpcStats) {
+        self.solves += o.solves;
+        self.solved += o.solved;
+        self.infeasible += o.infeasible;
+        for &(s, n) in &o.failed_by_status {
+            for _ in 0..n {
+                self.count_failure(s);
+            }
+        }
+        self.fallback_steps += o.fallback_steps;
+        self.kept_last_steps += o.kept_last_steps;
+        self.reused_steps += o.reused_steps;
+        self.saturated_steps += o.saturated_steps;
+        self.iterations += o.iterations;
+        self.solve_us.extend_from_slice(&o.solve_us);
+    }
+
+    /// Median solve time in microseconds.
+    pub fn median_us(&self) -> Option<f64> {
+        crate::metrics::median(&self.solve_us.iter().map(|&v| v as f64).collect::<Vec<_>>())
+    }
+}
+
+/// One step's output of the MPC.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MpcStep {
+    /// `v2`, saturated to `vmax`.
+    pub v2: f64,
+    /// What the MPC did.
+    pub status: MpcStatus,
+    /// True if `v2` was saturated.
+    pub saturated: bool,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct ActiveGain {
+    gain: RowVector2<f64>,
+    a_inv: Matrix2<f64>,
+    b_inv: Matrix2<f64>,
+    age: u32,
+}
+
+/// The per-robot robust MPC, solved online.
+#[derive(Debug, Clone)]
+pub struct RobustMpc {
+    vertices: Vec<ErrorModel>,
+    params: TheoremParams,
+    policy: ResolvePolicy,
+    fallback: RowVector2<f64>,
+    active: Option<ActiveGain>,
+    since_attempt: u32,
+    stats: MpcStats,
+}
+
+impl RobustMpc {
+    /// Builds the MPC and its fallback gain (solved here, once).
+    pub fn new(vertices: Vec<ErrorModel>, params: TheoremParams, policy: ResolvePolicy) -> Result<Self, MpcError> {
+        let fallback = fallback_gain(&vertices, &params)?;
+        Ok(Self { vertices, params, policy, fallback, active: None, since_attempt: u32::MAX, stats: MpcStats::default() })
+    }
+
+    /// The fallback gain.
+    pub fn fallback_gain(&self) -> RowVector2<f64> {
+        self.fallback
+    }
+
+    /// Statistics so far.
+    pub fn stats(&self) -> &MpcStats {
+        &self.stats
+    }
+
+    /// The gain applied at the last step (fallback if none solved yet).
+    pub fn gain(&self) -> RowVector2<f64> {
+        self.active.map_or(self.fallback, |a| a.gain)
+    }
+
+    fn lk_value(g: &ActiveGain, history: &[State]) -> f64 {
+        let d = history[0];
+        let head = (d.transpose() * g.a_inv * d)[(0, 0)];
+        head + history[1..].iter().map(|dk| (dk.transpose() * g.b_inv * dk)[(0, 0)]).sum::<f64>()
+    }
+
+    fn wants_solve(&self, history: &[State]) -> bool {
+        match self.policy {
+            ResolvePolicy::EveryStep => true,
+            ResolvePolicy::Triggered { shrink, max_age, retry_every } => match &self.active {
+                None => self.since_attempt >= retry_every,
+                Some(g) => {
+                    let rho = Self::lk_value(g, history);
+                    !(shrink..=1.0 + 1e-9).contains(&rho) || g.age >= max_age
+                }
+            },
+        }
+    }
+
+    /// One step: `history[0] = d(u)`, `history[k] = d(u-k)`, `k <= e`.
+    pub fn step(&mut self, history: &[State]) -> MpcStep {
+        let d = history[0];
+        if !history.iter().all(|h| h.iter().all(|v| v.is_finite())) {
+            // Unusable input: do nothing rather than act on garbage.
+            return MpcStep { v2: 0.0, status: MpcStatus::Idle, saturated: false };
+        }
+        if d == State::zeros() {
+            return MpcStep { v2: 0.0, status: MpcStatus::Idle, saturated: false };
+        }
+        let mut status = if self.active.is_some() { MpcStatus::Reused } else { MpcStatus::Fallback };
+        if self.wants_solve(history) {
+            self.since_attempt = 0;
+            let t0 = Instant::now();
+            let outcome = solve_theorem(&self.vertices, &self.params, Invariance::History(history));
+            let us = t0.elapsed().as_micros().min(u32::MAX as u128) as u32;
+            match outcome {
+                Ok(Some(o)) => {
+                    self.stats.solves += 1;
+                    self.stats.iterations += o.iterations as u64;
+                    self.stats.solve_us.push(us);
+                    match o.solution.and_then(|s| Some((s, s.a.try_inverse()?, s.b.try_inverse()?))) {
+                        Some((s, a_inv, b_inv)) => {
+                            self.stats.solved += 1;
+                            self.active = Some(ActiveGain { gain: s.gain, a_inv, b_inv, age: 0 });
+                            status = MpcStatus::Solved;
+                        }
+                        None => {
+                            self.stats.infeasible += 1;
+                            self.stats.count_failure(o.status);
+                            status = if self.active.is_some() { MpcStatus::KeptLast } else { MpcStatus::Fallback };
+                        }
+                    }
+                }
+                Ok(None) => {}
+                Err(_) => {
+                    self.stats.solves += 1;
+                    self.stats.infeasible += 1;
+                    self.stats.count_failure(LmiStatus::NumericalError);
+                    status = if self.active.is_some() { MpcStatus::KeptLast } else { MpcStatus::Fallback };
+                }
+            }
+        } else {
+            self.since_attempt = self.since_attempt.saturating_add(1);
+        }
+        if let Some(g) = self.active.as_mut() {
+            g.age = g.age.saturating_add(1);
+        }
+        match status {
+            MpcStatus::Fallback => self.stats.fallback_steps += 1,
+            MpcStatus::KeptLast => self.stats.kept_last_steps += 1,
+            MpcStatus::Reused => self.stats.reused_steps += 1,
+            _ => {}
+        }
+        let raw = (self.gain() * d)[(0, 0)];
+        let v2 = raw.clamp(-self.params.v_max, self.params.v_max);
+        let saturated = v2 != raw;
+        if saturated {
+            self.stats.saturated_steps += 1;
+        }
+        MpcStep { v2, status, saturated }
+    }
+}
+
+/// The fallback gain: Theorem 5.1 without (60), `A >= I`; else LQR on the first vertex.
+pub fn fallback_gain(vertices: &[ErrorModel], params: &TheoremParams) -> Result<RowVector2<f64>, MpcError> {
+    let unit = solve_theorem(vertices, params, Invariance::UnitBall)?;
+    if let Some(s) = unit.and_then(|o| o.solution) {
+        return Ok(s.gain);
+    }
+    let v = &vertices[0];
+    dlqr(&v.alpha, &v.gamma, &params.y_d, params.y_v)
+        .ok_or_else(|| MpcError::Param("neither the unit-ball LMI nor the LQR gain exists".into()))
+}
+
+/// Offline check of Theorem 5.1 for one robot (Remark 5.3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Feasibility {
+    /// Feasible at the robot's initial consensus error with the scenario's delay.
+    pub feasible: bool,
+    /// Clarabel's status of that solve.
+    pub status: Option<LmiStatus>,
+    /// `lambda` (in the units of `d`), when feasible.
+    pub lambda: Option<f64>,
+    /// `F = C A^-1`, when feasible.
+    pub gain: Option<[f64; 2]>,
+    /// The fallback gain (Theorem 5.1 without (60), `A >= I`).
+    pub fallback_gain: [f64; 2],
+    /// Spectral radius of the nominal closed loop `alpha + gamma F` (delay term excluded).
+    pub closed_loop_radius: Option<f64>,
+    /// Largest `e <= e_max` for which the problem is feasible with a constant history (LMI (59)
+    /// is delay-independent, so `e` enters through (60) only), or `None` if infeasible at `e = 0`.
+    pub max_delay: Option<usize>,
+    /// The search bound `e_max`.
+    pub e_max: usize,
+}
+
+/// Runs the check for initial consensus error `d0` (history held constant before the start).
+pub fn check_feasibility(
+    vertices: &[ErrorModel],
+    params: &TheoremParams,
+    d0: State,
+    e: usize,
+    e_max: usize,
+) -> Result<Feasibility, MpcError> {
+    let solve_at = |e: usize| -> Result<Option<SolveOutcome>, MpcError> {
+        let hist = vec![d0; e + 1];
+        solve_theorem(vertices, params, Invariance::History(&hist))
+    };
+    let feasible_at = |e: usize| -> Result<bool, MpcError> {
+        Ok(match solve_at(e)? {
+            None => true, // d0 = 0: trivially inside any invariant set
+            Some(o) => o.solution.is_some(),
+        })
+    };
+    let fallback = fallback_gain(vertices, params)?;
+    let outcome = solve_at(e)?;
+    let solution = outcome.and_then(|o| o.solution);
+    let feasible = outcome.is_none() || solution.is_some();
+    let max_delay = if !feasible_at(0)? {
+        None
+    } else if feasible_at(e_max)? {
+        Some(e_max)
+    } else {
+        // Feasibility is monotone in e: a solution for e also solves e - 1 (fewer PSD terms).
+        let (mut lo, mut hi) = (0, e_max);
+        while hi - lo > 1 {
+            let mid = (lo + hi) / 2;
+            if feasible_at(mid)? {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        Some(lo)
+    };
+    let radius = |g: RowVector2<f64>| {
+        let v = &vertices[0];
+        let m = v.alpha + v.gamma * g;
+        m.complex_eigenvalues().iter().map(|z| z.norm()).fold(0.0, f64::max)
+    };
+    Ok(Feasibility {
+        feasible,
+        status: outcome.map(|o| o.status),
+        lambda: solution.map(|s| s.lambda),
+        gain: solution.map(|s| [s.gain[0], s.gain[1]]),
+        fallback_gain: [fallback[0], fallback[1]],
+        closed_loop_radius: solution.map(|s| radius(s.gain)),
+        max_delay,
+        e_max,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params(v_max: f64) -> TheoremParams {
+        TheoremParams {
+            y_d: Matrix2::identity() * 0.01,
+            y_v: 0.01,
+            v_max,
+            margin: 1e-6,
+            settings: SolverSettings::tuned(),
+        }
+    }
+
+    fn paper_vertices(x_e: f64) -> Vec<ErrorModel> {
+        ErrorModel::nominal(0.05, [0.1, 0.1], x_e).vertices(&[0.8, 1.2], &[1.0])
+    }
+
+    /// Rebuilds every LMI of Theorem 5.1 from a solution with plain nalgebra and returns the
+    /// smallest eigenvalue, independently of the LMI helper.
+    /// Matrices are compared in the solver's scaled units (`/ sigma^2`, the LMIs being
+    /// homogeneous), where the margin is 1e-6.
+    fn check_lmis(vs: &[ErrorModel], p: &TheoremParams, s: &TheoremSolution, hist: &[State]) -> f64 {
+        let (a, b, c, lam) = (s.a, s.b, s.c, s.lambda);
+        let sigma2 = hist.iter().map(|d| d.norm_squared()).fold(0.0, f64::max);
+        let mut worst = f64::INFINITY;
+        let mut eig = |m: DMatrix<f64>| worst = worst.min(m.symmetric_eigenvalues().min() / sigma2);
+        // (58) in units of d: A - C'C / vmax^2 >= 0 (Schur form).
+        eig(dm2(&(a - c.transpose() * c / (p.v_max * p.v_max))));
+        let yd = sqrt_psd(&p.y_d);
+        let yv = p.y_v.sqrt();
+        for v in vs {
+            let mut m = DMatrix::zeros(11, 11);
+            let put = |m: &mut DMatrix<f64>, r: usize, c: usize, blk: DMatrix<f64>| {
+                m.view_mut((r, c), blk.shape()).copy_from(&blk);
+                if r != c {
+                    m.view_mut((c, r), (blk.ncols(), blk.nrows())).copy_from(&blk.transpose());
+                }
+            };
+            let cl = v.alpha * a + v.gamma * c;
+            put(&mut m, 0, 0, dm2(&a));
+            put(&mut m, 0, 2, DMatrix::from_column_slice(2, 1, (c.transpose() * yv).as_slice()));
+            put(&mut m, 0, 3, dm2(&(a * yd)));
+            put(&mut m, 0, 5, dm2(&a));
+            put(&mut m, 0, 9, dm2(&cl.transpose()));
+            put(&mut m, 2, 2, DMatrix::from_element(1, 1, lam));
+            put(&mut m, 3, 3, DMatrix::identity(2, 2) * lam);
+            put(&mut m, 5, 5, dm2(&b));
+            put(&mut m, 7, 7, dm2(&b));
+            put(&mut m, 7, 9, dm2(&(b * v.alpha_e.transpose())));
+            put(&mut m, 9, 9, dm2(&a));
+            eig(m);
+        }
+        // (60) as the scalar inequality it encodes: 1 - d'A^-1 d - sum d_k'B^-1 d_k >= 0.
+        let ai = a.try_inverse().unwrap();
+        let bi = b.try_inverse().unwrap();
+        let rho = (hist[0].transpose() * ai * hist[0])[(0, 0)]
+            + hist[1..].iter().map(|d| (d.transpose() * bi * d)[(0, 0)]).sum::<f64>();
+        worst.min(1.0 - rho)
+    }
+
+    #[test]
+    fn solutions_satisfy_every_lmi() {
+        for (x_e, hist) in [
+            (0.2, vec![State::new(0.05, -0.02), State::new(0.06, -0.01)]),
+            (0.6, vec![State::new(0.01, 0.03), State::new(0.012, 0.02), State::new(0.013, 0.01)]),
+            (0.4, vec![State::new(-0.002, 0.001); 6]),
+        ] {
+            let vs = paper_vertices(x_e);
+            let p = params(1.0);
+            let o = solve_theorem(&vs, &p, Invariance::History(&hist)).unwrap().unwrap();
+            let s = o.solution.unwrap_or_else(|| panic!("x_e {x_e}: {:?}", o.status));
+            assert!(s.min_eigenvalue >= -1e-7, "helper eigenvalue {}", s.min_eigenvalue);
+            // Independent reconstruction with plain nalgebra.
+            let worst = check_lmis(&vs, &p, &s, &hist);
+            assert!(worst >= -1e-7, "x_e {x_e}: min eigenvalue {worst}");
+            // F = C A^-1.
+            assert!((s.gain - s.c * s.a.try_inverse().unwrap()).amax() < 1e-9 * (1.0 + s.gain.amax()));
+        }
+    }
+
+    #[test]
+    fn scaling_leaves_the_gain_unchanged() {
+        // Theorem 5.1 is homogeneous: (d, vmax) and (k d, k vmax) give the same F.
+        let vs = paper_vertices(0.4);
+        let hist = vec![State::new(0.3, -0.1), State::new(0.25, 0.0)];
+        let big: Vec<State> = hist.iter().map(|d| d * 1000.0).collect();
+        let g1 = solve_theorem(&vs, &params(20.0), Invariance::History(&hist)).unwrap().unwrap().solution.unwrap();
+        let g2 = solve_theorem(&vs, &params(20000.0), Invariance::History(&big)).unwrap().unwrap().solution.unwrap();
+        assert!((g1.gain - g2.gain).amax() < 1e-4 * (1.0 + g1.gain.amax()), "{} vs {}", g1.gain, g2.gain);
+    }
+
+    #[test]
+    fn closed_loop_error_model_decays_within_the_input_bound() {
+        // Simulate the nominal delayed model at a vertex, with the MPC solving every step.
+        for x_e in [0.2, 0.6] {
+            let vs = paper_vertices(x_e);
+            let v_max = 1.0;
+            let mut mpc = RobustMpc::new(vs.clone(), params(v_max), ResolvePolicy::EveryStep).unwrap();
+            let e = 2;
+            let mut hist: Vec<State> = vec![State::new(0.04, -0.02); e + 1];
+            let model = vs[0];
+            let start = hist[0].norm();
+            for _ in 0..400 {
+                let out = mpc.step(&hist);
+                assert!(out.v2.abs() <= v_max + 1e-12);
+                let next = model.alpha * hist[0] + model.alpha_e * hist[e] + model.gamma * out.v2;
+                hist.rotate_right(1);
+                hist[0] = next;
+            }
+            assert!(hist[0].norm() < 1e-3 * start, "x_e {x_e}: |d| = {} from {start}", hist[0].norm());
+            let st = mpc.stats();
+            assert!(st.solved > 0);
+        }
+    }
+
+    #[test]
+    fn infeasible_problem_maps_to_status_and_uses_fallback() {
+        // A tiny input bound with a large error: (58) and (60) cannot hold together.
+        let vs = paper_vertices(0.6);
+        let p = params(1e-3);
+        let hist = vec![State::new(5.0, 5.0); 3];
+        let o = solve_theorem(&vs, &p, Invariance::History(&hist)).unwrap().unwrap();
+        assert!(o.solution.is_none());
+        assert_ne!(o.status, LmiStatus::Solved);
+        let mut mpc = RobustMpc::new(vs, p, ResolvePolicy::EveryStep).unwrap();
+        let out = mpc.step(&hist);
+        assert_eq!(out.status, MpcStatus::Fallback);
+        assert!(out.saturated && out.v2.abs() <= 1e-3);
+        assert_eq!(mpc.stats().infeasible, 1);
+        assert_eq!(mpc.stats().fallback_steps, 1);
+        // The fallback gain is the unit-ball design: it is what was applied.
+        let raw = (mpc.fallback_gain() * hist[0])[(0, 0)];
+        assert_eq!(out.v2, raw.clamp(-1e-3, 1e-3));
+    }
+
+    #[test]
+    fn kept_last_after_a_failure() {
+        let vs = paper_vertices(0.2);
+        let mut mpc = RobustMpc::new(vs, params(1.0), ResolvePolicy::EveryStep).unwrap();
+        let ok = vec![State::new(0.01, 0.0); 2];
+        assert_eq!(mpc.step(&ok).status, MpcStatus::Solved);
+        let g = mpc.gain();
+        let bad = vec![State::new(1e4, 1e4); 2];
+        let out = mpc.step(&bad);
+        assert_eq!(out.status, MpcStatus::KeptLast);
+        assert_eq!(mpc.gain(), g);
+    }
+
+    #[test]
+    fn non_finite_history_is_ignored() {
+        let mut mpc = RobustMpc::new(paper_vertices(0.2), params(1.0), ResolvePolicy::EveryStep).unwrap();
+        let out = mpc.step(&[State::new(f64::NAN, 0.0)]);
+        assert_eq!((out.v2, out.status), (0.0, MpcStatus::Idle));
+        assert_eq!(mpc.stats().solves, 0);
+    }
+
+    #[test]
+    fn dlqr_stabilises_and_matches_scalar_riccati() {
+        // Scalar check embedded in 2-D (decoupled): x+ = 2x + v, q = 1, r = 1:
+        // p = 1 + 4p - 4p^2/(1+p) -> p^2 - 4p - 1 = 0 -> p = 2 + sqrt 5; k = -2p/(1+p).
+        let a = Matrix2::new(2.0, 0.0, 0.0, 0.5);
+        let g = Vector2::new(1.0, 0.0);
+        let k = dlqr(&a, &g, &Matrix2::new(1.0, 0.0, 0.0, 0.0), 1.0).unwrap();
+        let p = 2.0 + 5f64.sqrt();
+        assert!((k[0] + 2.0 * p / (1.0 + p)).abs() < 1e-9, "{k}");
+        let m = ErrorModel::nominal(0.05, [0.1, 0.1], 0.0);
+        let k = dlqr(&m.alpha, &m.gamma, &(Matrix2::identity() * 0.01), 0.01).unwrap();
+        let cl = m.alpha + m.gamma * k;
+        assert!(cl.complex_eigenvalues().iter().all(|z| z.norm() < 1.0));
+    }
+
+    #[test]
+    fn feasibility_check_reports_delay_margin() {
+        let vs = paper_vertices(0.25);
+        let f = check_feasibility(&vs, &params(20.0), State::new(0.2, 0.0), 1, 64).unwrap();
+        assert!(f.feasible);
+        assert!(f.lambda.unwrap() > 0.0);
+        assert!(f.closed_loop_radius.unwrap() < 1.0);
+        let md = f.max_delay.unwrap();
+        assert!(md >= 1);
+        // Monotone: infeasible one past the reported margin (unless it hit the bound).
+        if md < f.e_max {
+            let hist = vec![State::new(0.2, 0.0); md + 2];
+            let o = solve_theorem(&vs, &params(20.0), Invariance::History(&hist)).unwrap().unwrap();
+            assert!(o.solution.is_none());
+        }
+    }
+}
