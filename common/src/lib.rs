@@ -17,3 +17,4 @@ pub mod metrics;
 pub mod mpc;
 
 pub use ids::{RobotId, Step};
+pub mod scenario;

@@ -1,0 +1,788 @@
+//! Scenarios: one TOML file holds every parameter of a run.
+//!
+//! [`Scenario::default`] is the paper's example (Table 1, eqs. 93, 94, 96, `Y_d`, `Y_v`) plus the
+//! values the paper does not give, each chosen and documented on its field. The bundled
+//! `scenarios/paper.toml` spells out the same values and a test keeps the two equal.
+//!
+//! Unknown fields are errors (serde `deny_unknown_fields`); invalid values are errors that name
+//! the field and, when it came from a file, the line. `--set key=value` overrides any field.
+
+use nalgebra::Matrix2;
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::Path;
+use thiserror::Error;
+
+use crate::estimator::{FuzzyModel, LearningParams, NominalModel};
+use crate::fuzzy::{FuzzyKind, FuzzyShape, Level};
+use crate::graph::{Graph, GraphError};
+use crate::lmi::SolverSettings;
+use crate::mpc::{ErrorModel, ResolvePolicy, TheoremParams};
+use crate::plant::DuffingParams;
+use crate::{RobotId, State};
+
+/// The paper's scenario file, bundled.
+pub const PAPER_TOML: &str = include_str!("../../scenarios/paper.toml");
+
+/// Errors loading a scenario.
+#[derive(Debug, Error)]
+pub enum ScenarioError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// File.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// TOML syntax, unknown field or wrong type (the message names line and field).
+    #[error("{origin}: {message}")]
+    Parse {
+        /// File name or `--set`.
+        origin: String,
+        /// toml's message.
+        message: String,
+    },
+    /// A value that parses but is not valid.
+    #[error("{}: {field}: {reason}", location(.origin, *.line))]
+    Invalid {
+        /// File name or `--set`.
+        origin: String,
+        /// 1-based line of the field in the file, when known.
+        line: Option<usize>,
+        /// Dotted field path, e.g. `fuzzy.levels[1]`.
+        field: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A malformed `--set` argument.
+    #[error("--set {arg}: {reason}")]
+    Override {
+        /// The argument.
+        arg: String,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+fn location(origin: &str, line: Option<usize>) -> String {
+    match line {
+        Some(l) => format!("{origin}:{l}"),
+        None => origin.to_string(),
+    }
+}
+
+/// Sampling, horizon and initial conditions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    /// Sample period `Ts` in seconds. Not given by the paper; 0.05 s leaves Theorem 5.1 more room
+    /// than 0.01 s (DESIGN.md section 9).
+    pub ts_s: f64,
+    /// Run length in seconds (the paper's figures span 20 s).
+    pub duration_s: f64,
+    /// Initial state `[position, velocity]` of each robot; their number is the number of robots.
+    /// Not given by the paper; chosen spread over [-1, 1] so that every robot must move.
+    pub initial_states: Vec<[f64; 2]>,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            ts_s: 0.05,
+            duration_s: 20.0,
+            initial_states: vec![[1.0, 0.0], [-0.8, 0.5], [0.6, -0.4], [-1.0, 0.3]],
+        }
+    }
+}
+
+/// Graph topologies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Topology {
+    /// The adjacency matrix given in `graph.adjacency`.
+    Custom,
+    /// Bidirectional ring.
+    Ring,
+    /// Complete graph.
+    Complete,
+}
+
+/// The communication graph.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GraphSection {
+    /// Which topology.
+    pub topology: Topology,
+    /// `phi[l][m] = 1` if robot `l` hears robot `m` (eq. 93 by default). Used when `custom`.
+    pub adjacency: Vec<Vec<i64>>,
+}
+
+impl Default for GraphSection {
+    fn default() -> Self {
+        Self {
+            topology: Topology::Custom,
+            adjacency: vec![vec![0, 1, 1, 1], vec![0, 0, 1, 1], vec![0, 0, 0, 1], vec![0, 0, 0, 0]],
+        }
+    }
+}
+
+/// The delay `T` (samples): neighbour samples are used `T` steps late and the plant's delayed
+/// terms lag by `tau = T Ts` (eqs. 1, 94).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DelaySection {
+    /// `T >= 1` (the paper's Table 2 uses 1, 5, 10).
+    pub samples: usize,
+}
+
+impl Default for DelaySection {
+    fn default() -> Self {
+        Self { samples: 1 }
+    }
+}
+
+/// The fuzzy systems `h_hat`, `k_hat` and their learning law.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FuzzySection {
+    /// `t3` (the paper's), `t2` (first level only) or `t1` (crisp).
+    pub kind: FuzzyKind,
+    /// Set centres, Table 1: -1, 0, 1.
+    pub centres: Vec<f64>,
+    /// Left width. Table 1 gives 0.5, which fires no rule at inputs exactly between centres and
+    /// predicted 10-30% worse in the feasibility study; 1.0 is used (every clamped input fires).
+    pub width_left: f64,
+    /// Right width (see `width_left`).
+    pub width_right: f64,
+    /// Levels `[r_lower, r_upper]`, Table 1: (0.2, 0.7), (0.3, 0.8), (0.4, 0.9).
+    pub levels: Vec<[f64; 2]>,
+    /// Inputs are `a / input_scale` before clamping to the universe (states reach about +-8).
+    pub input_scale: [f64; 2],
+    /// Normalised learning rate `mu` (0 < mu < 2).
+    pub rate: f64,
+    /// Step weight `rho` of `k` (1/v^2 units; with `|v| ~ 100`, k takes about half of a correction).
+    pub k_weight: f64,
+    /// Initial `k_hat` as a multiple of `Ts` (the true discrete gain is about `Ts`): an overestimate.
+    pub k_init_ts: f64,
+    /// Lower projection bound of `k_hat`, multiple of `Ts`.
+    pub k_min_ts: f64,
+    /// Upper projection bound of `k_hat`, multiple of `Ts`.
+    pub k_max_ts: f64,
+    /// Bound on the `h` consequents.
+    pub h_bound: f64,
+    /// Initial width of the `h` interval consequents.
+    pub spread: f64,
+}
+
+impl Default for FuzzySection {
+    fn default() -> Self {
+        Self {
+            kind: FuzzyKind::T3,
+            centres: vec![-1.0, 0.0, 1.0],
+            width_left: 1.0,
+            width_right: 1.0,
+            levels: vec![[0.2, 0.7], [0.3, 0.8], [0.4, 0.9]],
+            input_scale: [8.0, 8.0],
+            rate: 0.5,
+            k_weight: 1e-4,
+            k_init_ts: 2.0,
+            k_min_ts: 0.1,
+            k_max_ts: 10.0,
+            h_bound: 100.0,
+            spread: 0.0,
+        }
+    }
+}
+
+/// Which controller runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ControllerKind {
+    /// The paper's: fuzzy `v1` + robust MPC `v2`.
+    Proposed,
+    /// Robust MPC on the nominal model, no fuzzy learning.
+    StandardMpc,
+    /// LQR (discrete Riccati) on the nominal model.
+    Lqr,
+    /// Sliding mode on the nominal model.
+    SlidingMode,
+}
+
+/// The control law.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlSection {
+    /// Which controller.
+    pub kind: ControllerKind,
+    /// `(eta_1, eta_2)`, the second row of `alpha_l` (eq. 96: 0.1, 0.1).
+    pub eta: [f64; 2],
+}
+
+impl Default for ControlSection {
+    fn default() -> Self {
+        Self { kind: ControllerKind::Proposed, eta: [0.1, 0.1] }
+    }
+}
+
+/// When the MPC re-solves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ResolveMode {
+    /// Every step (the paper's receding horizon).
+    EveryStep,
+    /// Only when the Lyapunov-Krasovskii value leaves `[shrink, 1]` or the gain ages out.
+    Triggered,
+}
+
+/// Theorem 5.1's data.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MpcSection {
+    /// Diagonal of `Y_d` (paper: 0.01, 0.01).
+    pub y_d: [f64; 2],
+    /// `Y_v` (paper: 0.01).
+    pub y_v: f64,
+    /// Input bound `vmax` on `|v2|` (velocity change per step, m/s). Not given by the paper.
+    /// Theorem 5.1's gains are near dead-beat (`F1` about -10 to -19), so with `vmax = 1` the
+    /// invariant set holds only `|d| < 0.05`; 20 holds `|d|` up to about 0.3-1.
+    pub v_max: f64,
+    /// `x_e` per robot: `alpha_e = x_e I` (eq. 96: 0.2, 0.25, 0.40, 0.60).
+    pub x_e: Vec<f64>,
+    /// Polytope: scales of `gamma` (input-gain mismatch). Not given by the paper: +-20%.
+    pub gamma_scales: Vec<f64>,
+    /// Polytope: scales of `alpha_e`.
+    pub alpha_e_scales: Vec<f64>,
+    /// Margin for the strict LMIs, in the scaled problem.
+    pub margin: f64,
+    /// History length `e` in LMI (60); defaults to `delay.samples`.
+    pub history: Option<usize>,
+    /// Re-solve policy.
+    pub resolve: ResolveMode,
+    /// Triggered policy: re-solve when the LK value falls below this.
+    pub shrink: f64,
+    /// Triggered policy: re-solve at least every this many steps.
+    pub max_age: u32,
+    /// Triggered policy: steps between attempts while infeasible.
+    pub retry_every: u32,
+}
+
+impl Default for MpcSection {
+    fn default() -> Self {
+        Self {
+            y_d: [0.01, 0.01],
+            y_v: 0.01,
+            v_max: 20.0,
+            x_e: vec![0.2, 0.25, 0.40, 0.60],
+            gamma_scales: vec![0.8, 1.2],
+            alpha_e_scales: vec![1.0],
+            margin: 1e-6,
+            history: None,
+            resolve: ResolveMode::EveryStep,
+            shrink: 0.5,
+            max_age: 20,
+            retry_every: 5,
+        }
+    }
+}
+
+/// Sliding-mode baseline: surface `s = slope d1 + d2`, reaching law
+/// `s(u+1) = (1 - q Ts) s - eps Ts sat(s / boundary)` on the nominal error model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SmcSection {
+    /// Surface slope (1/s).
+    pub slope: f64,
+    /// Reaching rate `q` (1/s), `q Ts < 1`.
+    pub reaching_rate: f64,
+    /// Switching gain `eps`.
+    pub switching_gain: f64,
+    /// Boundary layer width.
+    pub boundary: f64,
+}
+
+impl Default for SmcSection {
+    fn default() -> Self {
+        Self { slope: 2.0, reaching_rate: 5.0, switching_gain: 0.5, boundary: 0.05 }
+    }
+}
+
+/// A whole scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Scenario {
+    /// Free-form name.
+    pub name: String,
+    /// Sampling and initial conditions.
+    pub run: RunSection,
+    /// Plant parameters (eq. 94).
+    pub plant: DuffingParams,
+    /// Communication graph.
+    pub graph: GraphSection,
+    /// Delay.
+    pub delay: DelaySection,
+    /// Fuzzy systems.
+    pub fuzzy: FuzzySection,
+    /// Controller.
+    pub control: ControlSection,
+    /// Robust MPC.
+    pub mpc: MpcSection,
+    /// Sliding-mode baseline.
+    pub smc: SmcSection,
+    /// The nominal model the baselines use.
+    pub nominal: NominalModel,
+}
+
+/// A dotted field path with optional index, e.g. `fuzzy.levels[1]`.
+#[derive(Debug, Clone)]
+struct Field {
+    keys: Vec<&'static str>,
+    index: Option<usize>,
+}
+
+impl fmt::Display for Field {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.keys.join("."))?;
+        if let Some(i) = self.index {
+            write!(f, "[{i}]")?;
+        }
+        Ok(())
+    }
+}
+
+fn field(path: &'static str) -> Field {
+    Field { keys: path.split('.').collect(), index: None }
+}
+
+fn item(path: &'static str, i: usize) -> Field {
+    Field { index: Some(i), ..field(path) }
+}
+
+type Check = Result<(), (Field, String)>;
+
+fn ensure(ok: bool, f: Field, reason: impl Into<String>) -> Check {
+    if ok {
+        Ok(())
+    } else {
+        Err((f, reason.into()))
+    }
+}
+
+fn positive(v: f64, f: Field) -> Check {
+    ensure(v.is_finite() && v > 0.0, f, format!("must be a finite number > 0, got {v}"))
+}
+
+fn finite(v: f64, f: Field) -> Check {
+    ensure(v.is_finite(), f, format!("must be finite, got {v}"))
+}
+
+impl Scenario {
+    /// The bundled paper scenario (same as [`Scenario::default`]).
+    pub fn paper() -> Self {
+        Self::from_toml_str(PAPER_TOML, "scenarios/paper.toml").expect("the bundled scenario is valid")
+    }
+
+    /// Parses and validates a scenario; `origin` names the source in errors.
+    pub fn from_toml_str(src: &str, origin: &str) -> Result<Self, ScenarioError> {
+        Self::load_source(src, origin, &[])
+    }
+
+    /// Reads, overrides (`key=value`, TOML syntax for the value; bare words are strings) and
+    /// validates a scenario file.
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ScenarioError> {
+        let src = std::fs::read_to_string(path)
+            .map_err(|source| ScenarioError::Io { path: path.display().to_string(), source })?;
+        Self::load_source(&src, &path.display().to_string(), overrides)
+    }
+
+    /// The bundled paper scenario with overrides.
+    pub fn paper_with(overrides: &[String]) -> Result<Self, ScenarioError> {
+        Self::load_source(PAPER_TOML, "scenarios/paper.toml", overrides)
+    }
+
+    fn load_source(src: &str, origin: &str, overrides: &[String]) -> Result<Self, ScenarioError> {
+        let parse_err = |origin: &str, e: &dyn fmt::Display| ScenarioError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string().trim_end().to_string(),
+        };
+        let scenario: Scenario = if overrides.is_empty() {
+            toml::from_str(src).map_err(|e| parse_err(origin, &e))?
+        } else {
+            let mut table: toml::Table = toml::from_str(src).map_err(|e| parse_err(origin, &e))?;
+            for arg in overrides {
+                apply_override(&mut table, arg)?;
+            }
+            table.try_into().map_err(|e: toml::de::Error| parse_err(&format!("{origin} with --set"), &e))?
+        };
+        scenario.validate().map_err(|(f, reason)| {
+            let overridden = overrides.iter().any(|o| {
+                let key = o.split('=').next().unwrap_or("").trim();
+                f.keys.join(".").starts_with(key) || key.starts_with(&f.keys.join("."))
+            });
+            if overridden {
+                ScenarioError::Invalid { origin: "--set".into(), line: None, field: f.to_string(), reason }
+            } else {
+                ScenarioError::Invalid { origin: origin.into(), line: line_of(src, &f), field: f.to_string(), reason }
+            }
+        })?;
+        Ok(scenario)
+    }
+
+    /// The scenario as TOML (for the run directory's copy).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("a scenario always serialises")
+    }
+
+    /// Number of robots `w`.
+    pub fn robots(&self) -> usize {
+        self.run.initial_states.len()
+    }
+
+    /// Number of steps of the run.
+    pub fn steps(&self) -> u64 {
+        (self.run.duration_s / self.run.ts_s).round() as u64
+    }
+
+    /// Initial state of a robot.
+    pub fn initial_state(&self, l: RobotId) -> State {
+        let s = self.run.initial_states[l.index()];
+        State::new(s[0], s[1])
+    }
+
+    /// The communication graph (validated by [`Scenario::validate`]).
+    pub fn graph(&self) -> Result<Graph, GraphError> {
+        let w = self.robots();
+        match self.graph.topology {
+            Topology::Custom => Graph::from_adjacency(&self.graph.adjacency),
+            Topology::Ring => Graph::ring(w),
+            Topology::Complete => Graph::complete(w),
+        }
+    }
+
+    /// History length `e` of LMI (60).
+    pub fn mpc_history(&self) -> usize {
+        self.mpc.history.unwrap_or(self.delay.samples)
+    }
+
+    /// The fuzzy shape implied by `fuzzy.kind`.
+    pub fn fuzzy_shape(&self) -> FuzzyShape {
+        let f = &self.fuzzy;
+        let levels: Vec<Level> = f.levels.iter().map(|l| Level { r_lower: l[0], r_upper: l[1] }).collect();
+        FuzzyShape::for_kind(f.kind, 2, f.centres.clone(), f.width_left, f.width_right, &levels)
+    }
+
+    /// A fresh fuzzy velocity model for a robot.
+    pub fn fuzzy_model(&self) -> FuzzyModel {
+        let f = &self.fuzzy;
+        let ts = self.run.ts_s;
+        let params = LearningParams {
+            rate: f.rate,
+            k_weight: f.k_weight,
+            k_min: f.k_min_ts * ts,
+            k_max: f.k_max_ts * ts,
+            h_bound: f.h_bound,
+            eps: 1e-9,
+        };
+        FuzzyModel::new(self.fuzzy_shape(), f.input_scale, f.k_init_ts * ts, f.spread, params)
+    }
+
+    /// Theorem 5.1's weights and bound.
+    pub fn theorem_params(&self) -> TheoremParams {
+        let m = &self.mpc;
+        TheoremParams {
+            y_d: Matrix2::new(m.y_d[0], 0.0, 0.0, m.y_d[1]),
+            y_v: m.y_v,
+            v_max: m.v_max,
+            margin: m.margin,
+            settings: SolverSettings::tuned(),
+        }
+    }
+
+    /// The nominal error model of a robot (alpha, alpha_e = x_e I, gamma).
+    pub fn error_model(&self, l: RobotId) -> ErrorModel {
+        ErrorModel::nominal(self.run.ts_s, self.control.eta, self.mpc.x_e[l.index()])
+    }
+
+    /// The polytope's vertices for a robot.
+    pub fn vertices(&self, l: RobotId) -> Vec<ErrorModel> {
+        self.error_model(l).vertices(&self.mpc.gamma_scales, &self.mpc.alpha_e_scales)
+    }
+
+    /// The MPC's re-solve policy.
+    pub fn resolve_policy(&self) -> ResolvePolicy {
+        match self.mpc.resolve {
+            ResolveMode::EveryStep => ResolvePolicy::EveryStep,
+            ResolveMode::Triggered => ResolvePolicy::Triggered {
+                shrink: self.mpc.shrink,
+                max_age: self.mpc.max_age,
+                retry_every: self.mpc.retry_every,
+            },
+        }
+    }
+
+    /// Checks every value; the error names the field.
+    fn validate(&self) -> Check {
+        let r = &self.run;
+        positive(r.ts_s, field("run.ts_s"))?;
+        positive(r.duration_s, field("run.duration_s"))?;
+        ensure(self.steps() >= 1, field("run.duration_s"), "must last at least one sample")?;
+        ensure(self.steps() <= 10_000_000, field("run.duration_s"), "more than 1e7 steps")?;
+        ensure(!r.initial_states.is_empty(), field("run.initial_states"), "at least one robot is needed")?;
+        ensure(r.initial_states.len() <= 1000, field("run.initial_states"), "at most 1000 robots")?;
+        for (i, s) in r.initial_states.iter().enumerate() {
+            ensure(s.iter().all(|v| v.is_finite()), item("run.initial_states", i), "must be finite")?;
+        }
+        let w = self.robots();
+
+        let p = &self.plant;
+        for (v, name) in [
+            (p.cubic, "plant.cubic"),
+            (p.stiffness, "plant.stiffness"),
+            (p.damping, "plant.damping"),
+            (p.delayed_position, "plant.delayed_position"),
+            (p.delayed_position_sq, "plant.delayed_position_sq"),
+            (p.delayed_velocity, "plant.delayed_velocity"),
+            (p.forcing_amplitude, "plant.forcing_amplitude"),
+            (p.forcing_freq_rad_s, "plant.forcing_freq_rad_s"),
+        ] {
+            finite(v, field(name))?;
+        }
+        positive(p.k_true, field("plant.k_true"))?;
+
+        if self.graph.topology == Topology::Custom {
+            let adj = &self.graph.adjacency;
+            ensure(
+                adj.len() == w,
+                field("graph.adjacency"),
+                format!("has {} rows but there are {w} robots (run.initial_states)", adj.len()),
+            )?;
+        }
+        self.graph().map_err(|e| {
+            let f = match e {
+                GraphError::NotSquare { row, .. } | GraphError::NotBinary { row, .. } => item("graph.adjacency", row),
+                GraphError::SelfLoop(row) => item("graph.adjacency", row),
+                GraphError::TooSmall { .. } => field("graph.topology"),
+                GraphError::Empty => field("graph.adjacency"),
+            };
+            (f, e.to_string())
+        })?;
+
+        let d = self.delay.samples;
+        ensure((1..=10_000).contains(&d), field("delay.samples"), format!("must be in 1..=10000, got {d}"))?;
+
+        let f = &self.fuzzy;
+        ensure(f.centres.len() >= 2, field("fuzzy.centres"), "at least two sets are needed")?;
+        ensure(f.centres.len() <= 7, field("fuzzy.centres"), "at most 7 sets per input")?;
+        ensure(f.centres.iter().all(|c| c.is_finite()), field("fuzzy.centres"), "must be finite")?;
+        ensure(f.centres.windows(2).all(|w| w[0] < w[1]), field("fuzzy.centres"), "must be strictly increasing")?;
+        positive(f.width_left, field("fuzzy.width_left"))?;
+        positive(f.width_right, field("fuzzy.width_right"))?;
+        ensure(!f.levels.is_empty(), field("fuzzy.levels"), "at least one level is needed")?;
+        for (i, l) in f.levels.iter().enumerate() {
+            ensure(
+                l[0] > 0.0 && l[1] <= 1.0,
+                item("fuzzy.levels", i),
+                format!("exponents must satisfy 0 < r_lower and r_upper <= 1, got {l:?}"),
+            )?;
+            ensure(
+                l[0] < l[1],
+                item("fuzzy.levels", i),
+                format!("r_lower ({}) must be < r_upper ({})", l[0], l[1]),
+            )?;
+        }
+        for (i, s) in f.input_scale.iter().enumerate() {
+            positive(*s, item("fuzzy.input_scale", i))?;
+        }
+        ensure(f.rate > 0.0 && f.rate < 2.0, field("fuzzy.rate"), format!("must be in (0, 2), got {}", f.rate))?;
+        ensure(f.k_weight.is_finite() && f.k_weight >= 0.0, field("fuzzy.k_weight"), "must be finite and >= 0")?;
+        positive(f.k_min_ts, field("fuzzy.k_min_ts"))?;
+        ensure(
+            f.k_min_ts <= f.k_init_ts && f.k_init_ts <= f.k_max_ts && f.k_max_ts.is_finite(),
+            field("fuzzy.k_init_ts"),
+            format!("need k_min_ts <= k_init_ts <= k_max_ts, got {} {} {}", f.k_min_ts, f.k_init_ts, f.k_max_ts),
+        )?;
+        positive(f.h_bound, field("fuzzy.h_bound"))?;
+        ensure(f.spread.is_finite() && f.spread >= 0.0, field("fuzzy.spread"), "must be finite and >= 0")?;
+
+        for (i, e) in self.control.eta.iter().enumerate() {
+            finite(*e, item("control.eta", i))?;
+        }
+
+        let m = &self.mpc;
+        for (i, v) in m.y_d.iter().enumerate() {
+            positive(*v, item("mpc.y_d", i))?;
+        }
+        positive(m.y_v, field("mpc.y_v"))?;
+        positive(m.v_max, field("mpc.v_max"))?;
+        ensure(
+            m.x_e.len() == w,
+            field("mpc.x_e"),
+            format!("has {} entries but there are {w} robots (run.initial_states)", m.x_e.len()),
+        )?;
+        for (i, x) in m.x_e.iter().enumerate() {
+            ensure(x.is_finite() && *x >= 0.0, item("mpc.x_e", i), format!("must be finite and >= 0, got {x}"))?;
+        }
+        ensure(!m.gamma_scales.is_empty(), field("mpc.gamma_scales"), "at least one vertex is needed")?;
+        for (i, g) in m.gamma_scales.iter().enumerate() {
+            positive(*g, item("mpc.gamma_scales", i))?;
+        }
+        ensure(!m.alpha_e_scales.is_empty(), field("mpc.alpha_e_scales"), "at least one vertex is needed")?;
+        for (i, a) in m.alpha_e_scales.iter().enumerate() {
+            ensure(a.is_finite() && *a >= 0.0, item("mpc.alpha_e_scales", i), "must be finite and >= 0")?;
+        }
+        ensure(
+            m.gamma_scales.len() * m.alpha_e_scales.len() <= 64,
+            field("mpc.gamma_scales"),
+            "at most 64 polytope vertices",
+        )?;
+        ensure(m.margin.is_finite() && m.margin >= 0.0, field("mpc.margin"), "must be finite and >= 0")?;
+        if let Some(h) = m.history {
+            ensure(h <= 10_000, field("mpc.history"), "at most 10000")?;
+        }
+        ensure(m.shrink > 0.0 && m.shrink < 1.0, field("mpc.shrink"), format!("must be in (0, 1), got {}", m.shrink))?;
+        ensure(m.max_age >= 1, field("mpc.max_age"), "must be >= 1")?;
+        ensure(m.retry_every >= 1, field("mpc.retry_every"), "must be >= 1")?;
+
+        let s = &self.smc;
+        positive(s.slope, field("smc.slope"))?;
+        ensure(
+            s.reaching_rate >= 0.0 && s.reaching_rate * r.ts_s < 1.0,
+            field("smc.reaching_rate"),
+            format!("need 0 <= reaching_rate * ts_s < 1, got {}", s.reaching_rate * r.ts_s),
+        )?;
+        ensure(s.switching_gain.is_finite() && s.switching_gain >= 0.0, field("smc.switching_gain"), "must be >= 0")?;
+        positive(s.boundary, field("smc.boundary"))?;
+
+        let n = &self.nominal;
+        finite(n.stiffness, field("nominal.stiffness"))?;
+        finite(n.damping, field("nominal.damping"))?;
+        positive(n.input_gain, field("nominal.input_gain"))?;
+        Ok(())
+    }
+}
+
+/// Sets `key.path = value` in a TOML table; the value is parsed as TOML, or taken as a string.
+fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ScenarioError> {
+    let err = |reason: &str| ScenarioError::Override { arg: arg.to_string(), reason: reason.to_string() };
+    let (key, raw) = arg.split_once('=').ok_or_else(|| err("expected KEY=VALUE"))?;
+    let keys: Vec<&str> = key.trim().split('.').collect();
+    if keys.iter().any(|k| k.is_empty()) {
+        return Err(err("empty key segment"));
+    }
+    let raw = raw.trim();
+    let value = format!("v = {raw}")
+        .parse::<toml::Table>()
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+    let (last, parents) = keys.split_last().expect("split yields at least one key");
+    let mut t = table;
+    for k in parents {
+        let entry = t.entry(k.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        t = entry.as_table_mut().ok_or_else(|| err(&format!("`{k}` is not a table")))?;
+    }
+    t.insert(last.to_string(), value);
+    Ok(())
+}
+
+/// The 1-based line of a field in the source, via toml's spans.
+fn line_of(src: &str, f: &Field) -> Option<usize> {
+    use toml::de::{DeTable, DeValue};
+    let doc = DeTable::parse(src).ok()?;
+    let mut table = doc.get_ref();
+    let mut span = None;
+    for (i, k) in f.keys.iter().enumerate() {
+        let (key, value) = table.get_key_value(*k)?;
+        span = Some(key.span());
+        if i + 1 < f.keys.len() {
+            match value.get_ref() {
+                DeValue::Table(t) => table = t,
+                _ => return None,
+            }
+        } else if let (Some(idx), DeValue::Array(a)) = (f.index, value.get_ref()) {
+            span = a.get(idx).map(|v| v.span()).or(span);
+        }
+    }
+    let offset = span?.start;
+    Some(src[..offset.min(src.len())].matches('\n').count() + 1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bundled_paper_scenario_equals_the_defaults() {
+        assert_eq!(Scenario::paper(), Scenario { name: "paper".into(), ..Scenario::default() });
+        let s = Scenario::paper();
+        assert_eq!(s.robots(), 4);
+        assert_eq!(s.steps(), 400);
+        assert_eq!(s.graph().unwrap(), Graph::paper());
+    }
+
+    #[test]
+    fn round_trips_through_toml() {
+        let s = Scenario::paper();
+        assert_eq!(Scenario::from_toml_str(&s.to_toml(), "copy").unwrap(), s);
+    }
+
+    fn invalid(src: &str) -> (Option<usize>, String, String) {
+        match Scenario::from_toml_str(src, "bad.toml") {
+            Err(ScenarioError::Invalid { line, field, reason, .. }) => (line, field, reason),
+            other => panic!("expected an Invalid error, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn invalid_values_name_field_and_line() {
+        let (line, f, reason) = invalid("[fuzzy]\nkind = \"t3\"\nlevels = [[0.2, 0.7], [0.8, 0.3]]\n");
+        assert_eq!(f, "fuzzy.levels[1]");
+        assert_eq!(line, Some(3));
+        assert!(reason.contains("r_lower"), "{reason}");
+
+        let (line, f, _) = invalid("name = \"x\"\n\n[fuzzy]\nwidth_left = -1.0\n");
+        assert_eq!((line, f.as_str()), (Some(4), "fuzzy.width_left"));
+
+        let (line, f, reason) = invalid("[graph]\nadjacency = [[0, 1], [0, 0]]\n");
+        assert_eq!((line, f.as_str()), (Some(2), "graph.adjacency"));
+        assert!(reason.contains("4 robots"), "{reason}");
+
+        let (_, f, reason) = invalid("[graph]\nadjacency = [[0, 1, 1, 1], [0, 0, 1], [0, 0, 0, 1], [0, 0, 0, 0]]\n");
+        assert_eq!(f, "graph.adjacency[1]");
+        assert!(reason.contains("not square"), "{reason}");
+
+        let (_, f, _) = invalid("[mpc]\nx_e = [0.2, 0.25]\n");
+        assert_eq!(f, "mpc.x_e");
+        let (_, f, _) = invalid("[run]\nts_s = 0.0\n");
+        assert_eq!(f, "run.ts_s");
+        let (_, f, _) = invalid("[delay]\nsamples = 0\n");
+        assert_eq!(f, "delay.samples");
+        let (_, f, _) = invalid("[run]\ninitial_states = [[1.0, nan]]\n[graph]\nadjacency = [[0]]\n[mpc]\nx_e = [0.1]\n");
+        assert_eq!(f, "run.initial_states[0]");
+    }
+
+    #[test]
+    fn unknown_fields_and_wrong_types_name_the_field() {
+        let e = Scenario::from_toml_str("[fuzzy]\nwidht = 1.0\n", "bad.toml").unwrap_err().to_string();
+        assert!(e.contains("widht") && e.contains("bad.toml") && e.contains("line 2"), "{e}");
+        let e = Scenario::from_toml_str("[fuzzy]\nkind = \"t4\"\n", "bad.toml").unwrap_err().to_string();
+        assert!(e.contains("t4") && e.contains("line 2"), "{e}");
+        let e = Scenario::from_toml_str("[run]\nts_s = \"fast\"\n", "bad.toml").unwrap_err().to_string();
+        assert!(e.contains("ts_s") || e.contains("line 2"), "{e}");
+    }
+
+    #[test]
+    fn overrides_set_any_field() {
+        let s = Scenario::paper_with(&["fuzzy.kind=t1".into(), "delay.samples=5".into(), "mpc.x_e=[0,0,0,0]".into()])
+            .unwrap();
+        assert_eq!(s.fuzzy.kind, FuzzyKind::T1);
+        assert_eq!(s.delay.samples, 5);
+        assert_eq!(s.mpc.x_e, vec![0.0; 4]);
+        assert_eq!(s.mpc_history(), 5);
+        let e = Scenario::paper_with(&["delay.samples=0".into()]).unwrap_err().to_string();
+        assert!(e.starts_with("--set: delay.samples"), "{e}");
+        let e = Scenario::paper_with(&["fuzzy.nope=1".into()]).unwrap_err().to_string();
+        assert!(e.contains("nope"), "{e}");
+        assert!(matches!(Scenario::paper_with(&["novalue".into()]), Err(ScenarioError::Override { .. })));
+    }
+}
