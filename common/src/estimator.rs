@@ -61,11 +61,25 @@ pub struct LearnOutcome {
 
 impl FuzzyModel {
     /// A model whose `FLS_h` starts at zero (`h_hat = a2`) and `k_hat` at `k_init`.
-    pub fn new(shape: FuzzyShape, input_scale: [f64; 2], k_init: f64, spread: f64, params: LearningParams) -> Self {
-        assert_eq!(shape.inputs, 2, "the velocity model takes the 2-state as input");
+    pub fn new(
+        shape: FuzzyShape,
+        input_scale: [f64; 2],
+        k_init: f64,
+        spread: f64,
+        params: LearningParams,
+    ) -> Self {
+        assert_eq!(
+            shape.inputs, 2,
+            "the velocity model takes the 2-state as input"
+        );
         let h = FuzzySystem::constant(shape.clone(), 0.0, spread);
         let k = FuzzySystem::constant(shape, k_init.clamp(params.k_min, params.k_max), 0.0);
-        Self { h, k, input_scale, params }
+        Self {
+            h,
+            k,
+            input_scale,
+            params,
+        }
     }
 
     /// Normalised fuzzy input `z = a / scale` (clamping happens in the fuzzy system).
@@ -81,7 +95,11 @@ impl FuzzyModel {
     /// `h_hat(a) = a2 + FLS_h(a)` and `k_hat(a)`, with the firing used (for diagnostics).
     pub fn estimate(&self, a: &State) -> (f64, f64, bool) {
         let f = self.firing(a);
-        (a[1] + self.h.output_from(&f), self.k.output_from(&f), f.fallback)
+        (
+            a[1] + self.h.output_from(&f),
+            self.k.output_from(&f),
+            f.fallback,
+        )
     }
 
     /// One-step prediction `a2_hat(u+1) = h_hat(a) + k_hat(a) v`, eq. (2).
@@ -133,14 +151,21 @@ pub struct NominalModel {
 
 impl Default for NominalModel {
     fn default() -> Self {
-        Self { stiffness: 1.0, damping: 0.1, input_gain: 1.0 }
+        Self {
+            stiffness: 1.0,
+            damping: 0.1,
+            input_gain: 1.0,
+        }
     }
 }
 
 impl NominalModel {
     /// `(h_nom(a), k_nom)` for sample period `ts_s`.
     pub fn estimate(&self, a: &State, ts_s: f64) -> (f64, f64) {
-        (a[1] + ts_s * (-self.stiffness * a[0] - self.damping * a[1]), ts_s * self.input_gain)
+        (
+            a[1] + ts_s * (-self.stiffness * a[0] - self.damping * a[1]),
+            ts_s * self.input_gain,
+        )
     }
 }
 
@@ -151,24 +176,43 @@ mod tests {
 
     fn model(kind: FuzzyKind) -> FuzzyModel {
         let levels = [
-            Level { r_lower: 0.2, r_upper: 0.7 },
-            Level { r_lower: 0.3, r_upper: 0.8 },
-            Level { r_lower: 0.4, r_upper: 0.9 },
+            Level {
+                r_lower: 0.2,
+                r_upper: 0.7,
+            },
+            Level {
+                r_lower: 0.3,
+                r_upper: 0.8,
+            },
+            Level {
+                r_lower: 0.4,
+                r_upper: 0.9,
+            },
         ];
         let shape = FuzzyShape::for_kind(kind, 2, vec![-1.0, 0.0, 1.0], 1.0, 1.0, &levels);
         // k_weight ~ 1 / v_rms^2 gives k about half of each correction (here |v| ~ 3).
-        let params = LearningParams { rate: 0.5, k_weight: 0.1, k_min: 0.005, k_max: 0.5, h_bound: 50.0, eps: 1e-9 };
+        let params = LearningParams {
+            rate: 0.5,
+            k_weight: 0.1,
+            k_min: 0.005,
+            k_max: 0.5,
+            h_bound: 50.0,
+            eps: 1e-9,
+        };
         FuzzyModel::new(shape, [2.0, 2.0], 0.1, 0.0, params)
     }
 
     /// A smooth known map: a2+ = a2 + 0.05 (-a1 - 0.2 a1^3 - 0.1 a2) + 0.05 (1 + 0.1 a1^2) v.
     fn true_next(a: &State, v: f64) -> f64 {
-        a[1] + 0.05 * (-a[0] - 0.2 * a[0].powi(3) - 0.1 * a[1]) + 0.05 * (1.0 + 0.1 * a[0] * a[0]) * v
+        a[1] + 0.05 * (-a[0] - 0.2 * a[0].powi(3) - 0.1 * a[1])
+            + 0.05 * (1.0 + 0.1 * a[0] * a[0]) * v
     }
 
     /// Deterministic pseudo-random stream in [-1, 1) (a fixed LCG: the test needs no rand crate).
     fn lcg(seed: &mut u64) -> f64 {
-        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((*seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
     }
 
@@ -184,14 +228,26 @@ mod tests {
                 m.learn(&a, v, true_next(&a, v));
             }
             // Held-out points, no learning: RMS one-step prediction error before and after.
-            let test: Vec<(State, f64)> =
-                (0..500).map(|_| (State::new(2.0 * lcg(&mut seed), 2.0 * lcg(&mut seed)), 5.0 * lcg(&mut seed))).collect();
+            let test: Vec<(State, f64)> = (0..500)
+                .map(|_| {
+                    (
+                        State::new(2.0 * lcg(&mut seed), 2.0 * lcg(&mut seed)),
+                        5.0 * lcg(&mut seed),
+                    )
+                })
+                .collect();
             let rms = |m: &FuzzyModel| {
-                let se: f64 = test.iter().map(|(a, v)| (m.predict(a, *v) - true_next(a, *v)).powi(2)).sum();
+                let se: f64 = test
+                    .iter()
+                    .map(|(a, v)| (m.predict(a, *v) - true_next(a, *v)).powi(2))
+                    .sum();
                 (se / test.len() as f64).sqrt()
             };
             let (before, after) = (rms(&untrained), rms(&m));
-            assert!(after < 0.25 * before, "{kind:?}: before {before}, after {after}");
+            assert!(
+                after < 0.25 * before,
+                "{kind:?}: before {before}, after {after}"
+            );
         }
     }
 

@@ -82,9 +82,18 @@ impl FuzzyShape {
         let levels = match kind {
             FuzzyKind::T3 => t3_levels.to_vec(),
             FuzzyKind::T2 => t3_levels.iter().take(1).copied().collect(),
-            FuzzyKind::T1 => vec![Level { r_lower: 1.0, r_upper: 1.0 }],
+            FuzzyKind::T1 => vec![Level {
+                r_lower: 1.0,
+                r_upper: 1.0,
+            }],
         };
-        Self { inputs, centres, width_left, width_right, levels }
+        Self {
+            inputs,
+            centres,
+            width_left,
+            width_right,
+            levels,
+        }
     }
 
     /// Number of rules `p_s` (grid of all set combinations).
@@ -158,7 +167,10 @@ pub struct FuzzySystem {
 impl FuzzySystem {
     /// A system whose consequents are all `[value - spread/2, value + spread/2]`.
     pub fn constant(shape: FuzzyShape, value: f64, spread: f64) -> Self {
-        let c = Consequent { lower: value - 0.5 * spread, upper: value + 0.5 * spread };
+        let c = Consequent {
+            lower: value - 0.5 * spread,
+            upper: value + 0.5 * spread,
+        };
         let consequents = vec![c; shape.rules()];
         Self { shape, consequents }
     }
@@ -241,7 +253,11 @@ impl FuzzySystem {
             upper[f] = 0.5;
             lower[f] = 0.5;
         }
-        Firing { upper, lower, fallback: !fired }
+        Firing {
+            upper,
+            lower,
+            fallback: !fired,
+        }
     }
 
     /// Index of the rule whose centre is nearest `z` (per input, the nearest centre).
@@ -275,16 +291,22 @@ impl FuzzySystem {
 
     /// Smallest and largest consequent bound: the hull that contains every output.
     pub fn consequent_hull(&self) -> (f64, f64) {
-        self.consequents.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), c| {
-            (lo.min(c.lower).min(c.upper), hi.max(c.upper).max(c.lower))
-        })
+        self.consequents
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), c| {
+                (lo.min(c.lower).min(c.upper), hi.max(c.upper).max(c.lower))
+            })
     }
 
     /// Adds `step * weight` to every consequent bound (one gradient step along `firing`), then
     /// clamps every bound into `[min, max]` and restores `lower <= upper` (a violated pair is
     /// replaced by its mean). This projection is what keeps `k_hat` away from zero.
     pub fn apply_step(&mut self, firing: &Firing, step: f64, min: f64, max: f64) {
-        for (c, (wu, wl)) in self.consequents.iter_mut().zip(firing.upper.iter().zip(&firing.lower)) {
+        for (c, (wu, wl)) in self
+            .consequents
+            .iter_mut()
+            .zip(firing.upper.iter().zip(&firing.lower))
+        {
             c.upper = (c.upper + step * wu).clamp(min, max);
             c.lower = (c.lower + step * wl).clamp(min, max);
             if c.lower > c.upper {
@@ -308,14 +330,30 @@ mod tests {
 
     fn table1_levels() -> Vec<Level> {
         vec![
-            Level { r_lower: 0.2, r_upper: 0.7 },
-            Level { r_lower: 0.3, r_upper: 0.8 },
-            Level { r_lower: 0.4, r_upper: 0.9 },
+            Level {
+                r_lower: 0.2,
+                r_upper: 0.7,
+            },
+            Level {
+                r_lower: 0.3,
+                r_upper: 0.8,
+            },
+            Level {
+                r_lower: 0.4,
+                r_upper: 0.9,
+            },
         ]
     }
 
     fn shape(kind: FuzzyKind, width: f64) -> FuzzyShape {
-        FuzzyShape::for_kind(kind, 2, vec![-1.0, 0.0, 1.0], width, width, &table1_levels())
+        FuzzyShape::for_kind(
+            kind,
+            2,
+            vec![-1.0, 0.0, 1.0],
+            width,
+            width,
+            &table1_levels(),
+        )
     }
 
     fn close(a: f64, b: f64, tol: f64) -> bool {
@@ -369,8 +407,14 @@ mod tests {
     fn t3_output_hand_computed() {
         let mut fls = FuzzySystem::constant(shape(FuzzyKind::T3, 1.0), 0.0, 0.0);
         assert_eq!(fls.shape().rules(), 9);
-        fls.consequents_mut()[4] = Consequent { lower: 1.0, upper: 3.0 };
-        fls.consequents_mut()[7] = Consequent { lower: 5.0, upper: 9.0 };
+        fls.consequents_mut()[4] = Consequent {
+            lower: 1.0,
+            upper: 3.0,
+        };
+        fls.consequents_mut()[7] = Consequent {
+            lower: 5.0,
+            upper: 9.0,
+        };
         let firing = fls.firing(&[0.5, 0.0]);
         assert!(!firing.fallback);
         let fired: Vec<usize> = (0..9).filter(|&f| firing.upper[f] > 0.0).collect();
@@ -385,7 +429,10 @@ mod tests {
         let mut fls = FuzzySystem::constant(shape(FuzzyKind::T3, 0.5), 0.0, 0.0);
         // Nearest centre to 0.5: tie between 0 and 1; min_by keeps the first (0). Input 2 = 0 -> set 1.
         // Rule (1, 1) = index 4.
-        fls.consequents_mut()[4] = Consequent { lower: 2.0, upper: 4.0 };
+        fls.consequents_mut()[4] = Consequent {
+            lower: 2.0,
+            upper: 4.0,
+        };
         let firing = fls.firing(&[0.5, 0.0]);
         assert!(firing.fallback);
         assert_eq!(fls.output_from(&firing), 3.0);
@@ -396,9 +443,19 @@ mod tests {
         // Type-1, width 1, z = (0.25, 0): rules 4 (centre 0,0) and 7 (centre 1,0) fire with
         // 0.75 and 0.25; output = 0.75*c4 + 0.25*c7.
         let mut fls = FuzzySystem::constant(shape(FuzzyKind::T1, 1.0), 0.0, 0.0);
-        fls.consequents_mut()[4] = Consequent { lower: 2.0, upper: 2.0 };
-        fls.consequents_mut()[7] = Consequent { lower: 6.0, upper: 6.0 };
-        assert!(close(fls.eval(&[0.25, 0.0]), 0.75 * 2.0 + 0.25 * 6.0, 1e-12));
+        fls.consequents_mut()[4] = Consequent {
+            lower: 2.0,
+            upper: 2.0,
+        };
+        fls.consequents_mut()[7] = Consequent {
+            lower: 6.0,
+            upper: 6.0,
+        };
+        assert!(close(
+            fls.eval(&[0.25, 0.0]),
+            0.75 * 2.0 + 0.25 * 6.0,
+            1e-12
+        ));
     }
 
     fn random_system(kind: FuzzyKind, seed: &[f64]) -> FuzzySystem {

@@ -19,7 +19,11 @@ pub enum GraphError {
     Empty,
     /// Row `row` has the wrong length.
     #[error("adjacency is not square: row {row} has {len} entries, expected {expected}")]
-    NotSquare { row: usize, len: usize, expected: usize },
+    NotSquare {
+        row: usize,
+        len: usize,
+        expected: usize,
+    },
     /// An entry other than 0 or 1.
     #[error("adjacency[{row}][{col}] = {value}: entries must be 0 or 1")]
     NotBinary { row: usize, col: usize, value: i64 },
@@ -28,7 +32,11 @@ pub enum GraphError {
     SelfLoop(usize),
     /// A ring or complete graph needs at least this many robots.
     #[error("{kind} topology needs at least {min} robots, got {got}")]
-    TooSmall { kind: &'static str, min: usize, got: usize },
+    TooSmall {
+        kind: &'static str,
+        min: usize,
+        got: usize,
+    },
 }
 
 /// A directed communication graph over `w` robots.
@@ -47,14 +55,24 @@ impl Graph {
         let mut adjacency = vec![vec![false; w]; w];
         for (l, row) in rows.iter().enumerate() {
             if row.len() != w {
-                return Err(GraphError::NotSquare { row: l, len: row.len(), expected: w });
+                return Err(GraphError::NotSquare {
+                    row: l,
+                    len: row.len(),
+                    expected: w,
+                });
             }
             for (m, &v) in row.iter().enumerate() {
                 match v {
                     0 => {}
                     1 if l == m => return Err(GraphError::SelfLoop(l)),
                     1 => adjacency[l][m] = true,
-                    _ => return Err(GraphError::NotBinary { row: l, col: m, value: v }),
+                    _ => {
+                        return Err(GraphError::NotBinary {
+                            row: l,
+                            col: m,
+                            value: v,
+                        })
+                    }
                 }
             }
         }
@@ -63,14 +81,23 @@ impl Graph {
 
     /// The paper's graph, eq. (93): robot 1 hears 2, 3, 4; robot 2 hears 3, 4; robot 3 hears 4.
     pub fn paper() -> Self {
-        Self::from_adjacency(&[vec![0, 1, 1, 1], vec![0, 0, 1, 1], vec![0, 0, 0, 1], vec![0, 0, 0, 0]])
-            .expect("the paper's graph is valid")
+        Self::from_adjacency(&[
+            vec![0, 1, 1, 1],
+            vec![0, 0, 1, 1],
+            vec![0, 0, 0, 1],
+            vec![0, 0, 0, 0],
+        ])
+        .expect("the paper's graph is valid")
     }
 
     /// Bidirectional ring: robot `l` hears `l - 1` and `l + 1` (mod `w`).
     pub fn ring(w: usize) -> Result<Self, GraphError> {
         if w < 3 {
-            return Err(GraphError::TooSmall { kind: "ring", min: 3, got: w });
+            return Err(GraphError::TooSmall {
+                kind: "ring",
+                min: 3,
+                got: w,
+            });
         }
         let mut adjacency = vec![vec![false; w]; w];
         for (l, row) in adjacency.iter_mut().enumerate() {
@@ -83,7 +110,11 @@ impl Graph {
     /// Complete graph: everyone hears everyone else.
     pub fn complete(w: usize) -> Result<Self, GraphError> {
         if w < 2 {
-            return Err(GraphError::TooSmall { kind: "complete", min: 2, got: w });
+            return Err(GraphError::TooSmall {
+                kind: "complete",
+                min: 2,
+                got: w,
+            });
         }
         let adjacency = (0..w).map(|l| (0..w).map(|m| m != l).collect()).collect();
         Ok(Self { adjacency })
@@ -101,19 +132,29 @@ impl Graph {
 
     /// Robots that `l` hears, in index order.
     pub fn in_neighbours(&self, l: RobotId) -> Vec<RobotId> {
-        (0..self.robots()).filter(|&m| self.adjacency[l.index()][m]).map(RobotId::from_index).collect()
+        (0..self.robots())
+            .filter(|&m| self.adjacency[l.index()][m])
+            .map(RobotId::from_index)
+            .collect()
     }
 
     /// Robots that hear `m`, in index order.
     pub fn out_neighbours(&self, m: RobotId) -> Vec<RobotId> {
-        (0..self.robots()).filter(|&l| self.adjacency[l][m.index()]).map(RobotId::from_index).collect()
+        (0..self.robots())
+            .filter(|&l| self.adjacency[l][m.index()])
+            .map(RobotId::from_index)
+            .collect()
     }
 
     /// Every edge `(from, to)`: `to` hears `from`.
     pub fn edges(&self) -> Vec<(RobotId, RobotId)> {
         let w = self.robots();
         (0..w)
-            .flat_map(|l| (0..w).filter(move |&m| self.adjacency[l][m]).map(move |m| (m, l)))
+            .flat_map(|l| {
+                (0..w)
+                    .filter(move |&m| self.adjacency[l][m])
+                    .map(move |m| (m, l))
+            })
             .map(|(m, l)| (RobotId::from_index(m), RobotId::from_index(l)))
             .collect()
     }
@@ -127,15 +168,23 @@ impl Graph {
     /// Laplacian `L = D - phi` with `D` the in-degrees.
     pub fn laplacian(&self) -> DMatrix<f64> {
         let phi = self.adjacency_matrix();
-        let deg = DMatrix::from_diagonal(&nalgebra::DVector::from_fn(self.robots(), |l, _| phi.row(l).sum()));
+        let deg = DMatrix::from_diagonal(&nalgebra::DVector::from_fn(self.robots(), |l, _| {
+            phi.row(l).sum()
+        }));
         deg - phi
     }
 }
 
 /// Eq. (10): `d_l = own - (1/w) sum neighbours`, where `neighbours` are the in-neighbours'
 /// (delayed) states and `w` the normaliser.
-pub fn consensus_error<'a>(own: &State, neighbours: impl IntoIterator<Item = &'a State>, w: usize) -> State {
-    let sum = neighbours.into_iter().fold(State::zeros(), |acc, s| acc + s);
+pub fn consensus_error<'a>(
+    own: &State,
+    neighbours: impl IntoIterator<Item = &'a State>,
+    w: usize,
+) -> State {
+    let sum = neighbours
+        .into_iter()
+        .fold(State::zeros(), |acc, s| acc + s);
     own - sum / w as f64
 }
 
@@ -143,7 +192,11 @@ pub fn consensus_error<'a>(own: &State, neighbours: impl IntoIterator<Item = &'a
 pub fn disagreement(states: &[State]) -> State {
     let mut out = State::zeros();
     for i in 0..2 {
-        let (lo, hi) = states.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), s| (lo.min(s[i]), hi.max(s[i])));
+        let (lo, hi) = states
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), s| {
+                (lo.min(s[i]), hi.max(s[i]))
+            });
         out[i] = if states.is_empty() { 0.0 } else { hi - lo };
     }
     out
@@ -158,7 +211,10 @@ mod tests {
         let expected = DMatrix::from_row_slice(
             4,
             4,
-            &[3.0, -1.0, -1.0, -1.0, 0.0, 2.0, -1.0, -1.0, 0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.0],
+            &[
+                3.0, -1.0, -1.0, -1.0, 0.0, 2.0, -1.0, -1.0, 0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0,
+                0.0,
+            ],
         );
         assert_eq!(Graph::paper().laplacian(), expected);
     }
@@ -183,12 +239,23 @@ mod tests {
         assert_eq!(Graph::from_adjacency(&[]), Err(GraphError::Empty));
         assert_eq!(
             Graph::from_adjacency(&[vec![0, 1], vec![0]]),
-            Err(GraphError::NotSquare { row: 1, len: 1, expected: 2 })
+            Err(GraphError::NotSquare {
+                row: 1,
+                len: 1,
+                expected: 2
+            })
         );
-        assert_eq!(Graph::from_adjacency(&[vec![1, 0], vec![0, 0]]), Err(GraphError::SelfLoop(0)));
+        assert_eq!(
+            Graph::from_adjacency(&[vec![1, 0], vec![0, 0]]),
+            Err(GraphError::SelfLoop(0))
+        );
         assert_eq!(
             Graph::from_adjacency(&[vec![0, 2], vec![0, 0]]),
-            Err(GraphError::NotBinary { row: 0, col: 1, value: 2 })
+            Err(GraphError::NotBinary {
+                row: 0,
+                col: 1,
+                value: 2
+            })
         );
         assert!(Graph::ring(2).is_err());
     }
@@ -196,7 +263,12 @@ mod tests {
     #[test]
     fn consensus_error_by_hand() {
         // Robot 1 of the paper: d = a1 - (a2 + a3 + a4) / 4.
-        let a = [State::new(1.0, 0.0), State::new(2.0, 4.0), State::new(-1.0, 0.0), State::new(3.0, -2.0)];
+        let a = [
+            State::new(1.0, 0.0),
+            State::new(2.0, 4.0),
+            State::new(-1.0, 0.0),
+            State::new(3.0, -2.0),
+        ];
         let d = consensus_error(&a[0], &a[1..], 4);
         assert_eq!(d, State::new(1.0 - 4.0 / 4.0, 0.0 - 2.0 / 4.0));
         assert_eq!(disagreement(&a), State::new(4.0, 6.0));

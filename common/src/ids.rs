@@ -32,7 +32,9 @@ impl fmt::Display for RobotId {
 }
 
 /// A sample instant `u` (time `u * Ts`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize, Deserialize,
+)]
 pub struct Step(pub u64);
 
 impl Step {

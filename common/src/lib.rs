@@ -17,4 +17,7 @@ pub mod metrics;
 pub mod mpc;
 
 pub use ids::{RobotId, Step};
+pub mod control;
+pub mod robot;
+pub mod runner;
 pub mod scenario;

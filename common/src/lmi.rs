@@ -77,7 +77,12 @@ pub struct Affine {
 impl Affine {
     /// A constant expression.
     pub fn constant(m: DMatrix<f64>) -> Self {
-        Self { rows: m.nrows(), cols: m.ncols(), constant: m, terms: Vec::new() }
+        Self {
+            rows: m.nrows(),
+            cols: m.ncols(),
+            constant: m,
+            terms: Vec::new(),
+        }
     }
 
     /// The zero expression of a size.
@@ -93,18 +98,34 @@ impl Affine {
     /// `M * self` for a constant `M`.
     pub fn lmul(&self, m: &DMatrix<f64>) -> Result<Self, LmiError> {
         if m.ncols() != self.rows {
-            return Err(LmiError::Size(format!("{}x{} * {}x{}", m.nrows(), m.ncols(), self.rows, self.cols)));
+            return Err(LmiError::Size(format!(
+                "{}x{} * {}x{}",
+                m.nrows(),
+                m.ncols(),
+                self.rows,
+                self.cols
+            )));
         }
         let mut terms = Vec::with_capacity(self.terms.len() * m.nrows());
         for t in &self.terms {
             for i in 0..m.nrows() {
                 let c = m[(i, t.row)] * t.coef;
                 if c != 0.0 {
-                    terms.push(Term { var: t.var, row: i, col: t.col, coef: c });
+                    terms.push(Term {
+                        var: t.var,
+                        row: i,
+                        col: t.col,
+                        coef: c,
+                    });
                 }
             }
         }
-        Ok(Self { rows: m.nrows(), cols: self.cols, constant: m * &self.constant, terms })
+        Ok(Self {
+            rows: m.nrows(),
+            cols: self.cols,
+            constant: m * &self.constant,
+            terms,
+        })
     }
 
     /// `self * M` for a constant `M`.
@@ -118,18 +139,35 @@ impl Affine {
             rows: self.cols,
             cols: self.rows,
             constant: self.constant.transpose(),
-            terms: self.terms.iter().map(|t| Term { row: t.col, col: t.row, ..*t }).collect(),
+            terms: self
+                .terms
+                .iter()
+                .map(|t| Term {
+                    row: t.col,
+                    col: t.row,
+                    ..*t
+                })
+                .collect(),
         }
     }
 
     /// `self + other`.
     pub fn add(&self, other: &Self) -> Result<Self, LmiError> {
         if self.shape() != other.shape() {
-            return Err(LmiError::Size(format!("{:?} + {:?}", self.shape(), other.shape())));
+            return Err(LmiError::Size(format!(
+                "{:?} + {:?}",
+                self.shape(),
+                other.shape()
+            )));
         }
         let mut terms = self.terms.clone();
         terms.extend_from_slice(&other.terms);
-        Ok(Self { rows: self.rows, cols: self.cols, constant: &self.constant + &other.constant, terms })
+        Ok(Self {
+            rows: self.rows,
+            cols: self.cols,
+            constant: &self.constant + &other.constant,
+            terms,
+        })
     }
 
     /// `s * self` for a constant scalar.
@@ -138,7 +176,14 @@ impl Affine {
             rows: self.rows,
             cols: self.cols,
             constant: &self.constant * s,
-            terms: self.terms.iter().map(|t| Term { coef: t.coef * s, ..*t }).collect(),
+            terms: self
+                .terms
+                .iter()
+                .map(|t| Term {
+                    coef: t.coef * s,
+                    ..*t
+                })
+                .collect(),
         }
     }
 
@@ -155,8 +200,20 @@ impl Affine {
 impl ScalarVar {
     /// `x I_n`.
     pub fn times_identity(self, n: usize) -> Affine {
-        let terms = (0..n).map(|i| Term { var: self.0, row: i, col: i, coef: 1.0 }).collect();
-        Affine { rows: n, cols: n, constant: DMatrix::zeros(n, n), terms }
+        let terms = (0..n)
+            .map(|i| Term {
+                var: self.0,
+                row: i,
+                col: i,
+                coef: 1.0,
+            })
+            .collect();
+        Affine {
+            rows: n,
+            cols: n,
+            constant: DMatrix::zeros(n, n),
+            terms,
+        }
     }
 }
 
@@ -168,14 +225,29 @@ impl SymVar {
         let mut k = self.first;
         for j in 0..n {
             for i in 0..=j {
-                terms.push(Term { var: k, row: i, col: j, coef: 1.0 });
+                terms.push(Term {
+                    var: k,
+                    row: i,
+                    col: j,
+                    coef: 1.0,
+                });
                 if i != j {
-                    terms.push(Term { var: k, row: j, col: i, coef: 1.0 });
+                    terms.push(Term {
+                        var: k,
+                        row: j,
+                        col: i,
+                        coef: 1.0,
+                    });
                 }
                 k += 1;
             }
         }
-        Affine { rows: n, cols: n, constant: DMatrix::zeros(n, n), terms }
+        Affine {
+            rows: n,
+            cols: n,
+            constant: DMatrix::zeros(n, n),
+            terms,
+        }
     }
 
     /// Side length `n`.
@@ -190,10 +262,20 @@ impl MatVar {
         let mut terms = Vec::with_capacity(self.rows * self.cols);
         for j in 0..self.cols {
             for i in 0..self.rows {
-                terms.push(Term { var: self.first + j * self.rows + i, row: i, col: j, coef: 1.0 });
+                terms.push(Term {
+                    var: self.first + j * self.rows + i,
+                    row: i,
+                    col: j,
+                    coef: 1.0,
+                });
             }
         }
-        Affine { rows: self.rows, cols: self.cols, constant: DMatrix::zeros(self.rows, self.cols), terms }
+        Affine {
+            rows: self.rows,
+            cols: self.cols,
+            constant: DMatrix::zeros(self.rows, self.cols),
+            terms,
+        }
     }
 }
 
@@ -208,7 +290,11 @@ pub fn svec(m: &DMatrix<f64>) -> Vec<f64> {
     let mut v = Vec::with_capacity(svec_len(n));
     for j in 0..n {
         for i in 0..=j {
-            v.push(if i == j { m[(i, j)] } else { m[(i, j)] * std::f64::consts::SQRT_2 });
+            v.push(if i == j {
+                m[(i, j)]
+            } else {
+                m[(i, j)] * std::f64::consts::SQRT_2
+            });
         }
     }
     v
@@ -255,9 +341,9 @@ impl From<SolverStatus> for LmiStatus {
             | SolverStatus::AlmostDualInfeasible => Self::Infeasible,
             SolverStatus::MaxIterations | SolverStatus::MaxTime => Self::MaxIterations,
             SolverStatus::InsufficientProgress => Self::InsufficientProgress,
-            SolverStatus::Unsolved | SolverStatus::NumericalError | SolverStatus::CallbackTerminated => {
-                Self::NumericalError
-            }
+            SolverStatus::Unsolved
+            | SolverStatus::NumericalError
+            | SolverStatus::CallbackTerminated => Self::NumericalError,
         }
     }
 }
@@ -325,12 +411,22 @@ impl SolverSettings {
     /// The tuned preset: chordal decomposition on without merging, no equilibration, tolerances
     /// 1e-7, qdldl with iterative refinement.
     pub fn tuned() -> Self {
-        Self { tolerance: 1e-7, max_iter: 100, equilibrate: false, merge_cliques: false }
+        Self {
+            tolerance: 1e-7,
+            max_iter: 100,
+            equilibrate: false,
+            merge_cliques: false,
+        }
     }
 
     /// clarabel's own defaults (for comparison in the benchmark).
     pub fn clarabel_default() -> Self {
-        Self { tolerance: 1e-8, max_iter: 200, equilibrate: true, merge_cliques: true }
+        Self {
+            tolerance: 1e-8,
+            max_iter: 200,
+            equilibrate: true,
+            merge_cliques: true,
+        }
     }
 
     fn to_clarabel(self) -> DefaultSettings<f64> {
@@ -342,7 +438,14 @@ impl SolverSettings {
             .tol_feas(self.tolerance)
             .equilibrate_enable(self.equilibrate)
             .chordal_decomposition_enable(true)
-            .chordal_decomposition_merge_method(if self.merge_cliques { "clique_graph" } else { "none" }.into())
+            .chordal_decomposition_merge_method(
+                if self.merge_cliques {
+                    "clique_graph"
+                } else {
+                    "none"
+                }
+                .into(),
+            )
             .direct_solve_method("qdldl".into())
             .iterative_refinement_enable(true)
             .max_threads(1)
@@ -398,12 +501,19 @@ impl LmiProblem {
 
     /// Adds a symmetric `n x n` matrix variable.
     pub fn symmetric(&mut self, n: usize) -> SymVar {
-        SymVar { first: self.alloc(svec_len(n)), n }
+        SymVar {
+            first: self.alloc(svec_len(n)),
+            n,
+        }
     }
 
     /// Adds a full `rows x cols` matrix variable.
     pub fn matrix(&mut self, rows: usize, cols: usize) -> MatVar {
-        MatVar { first: self.alloc(rows * cols), rows, cols }
+        MatVar {
+            first: self.alloc(rows * cols),
+            rows,
+            cols,
+        }
     }
 
     /// Number of scalar unknowns.
@@ -432,20 +542,35 @@ impl LmiProblem {
     /// triangle: `blocks[i][j]` for `j >= i` (entries below the diagonal are ignored; `None` is a
     /// zero block). Diagonal blocks must be present and square; the assembled matrix must be
     /// symmetric.
-    pub fn add_lmi(&mut self, blocks: &[Vec<Option<Affine>>], margin: f64) -> Result<usize, LmiError> {
+    pub fn add_lmi(
+        &mut self,
+        blocks: &[Vec<Option<Affine>>],
+        margin: f64,
+    ) -> Result<usize, LmiError> {
         let k = blocks.len();
         let mut sizes = Vec::with_capacity(k);
         for (i, row) in blocks.iter().enumerate() {
             if row.len() != k {
-                return Err(LmiError::Size(format!("block row {i} has {} blocks, expected {k}", row.len())));
+                return Err(LmiError::Size(format!(
+                    "block row {i} has {} blocks, expected {k}",
+                    row.len()
+                )));
             }
-            let d = row[i].as_ref().ok_or_else(|| LmiError::Size(format!("diagonal block {i} missing")))?;
+            let d = row[i]
+                .as_ref()
+                .ok_or_else(|| LmiError::Size(format!("diagonal block {i} missing")))?;
             if d.rows != d.cols {
-                return Err(LmiError::Size(format!("diagonal block {i} is {}x{}", d.rows, d.cols)));
+                return Err(LmiError::Size(format!(
+                    "diagonal block {i} is {}x{}",
+                    d.rows, d.cols
+                )));
             }
             sizes.push(d.rows);
         }
-        let offsets: Vec<usize> = sizes.iter().scan(0, |acc, s| Some(std::mem::replace(acc, *acc + s))).collect();
+        let offsets: Vec<usize> = sizes
+            .iter()
+            .scan(0, |acc, s| Some(std::mem::replace(acc, *acc + s)))
+            .collect();
         let n: usize = sizes.iter().sum();
         let mut m = Affine::zeros(n, n);
         for i in 0..k {
@@ -459,8 +584,14 @@ impl LmiProblem {
                     )));
                 }
                 let place = |m: &mut Affine, e: &Affine, r0: usize, c0: usize| {
-                    m.constant.view_mut((r0, c0), e.shape()).copy_from(&e.constant);
-                    m.terms.extend(e.terms.iter().map(|t| Term { row: t.row + r0, col: t.col + c0, ..*t }));
+                    m.constant
+                        .view_mut((r0, c0), e.shape())
+                        .copy_from(&e.constant);
+                    m.terms.extend(e.terms.iter().map(|t| Term {
+                        row: t.row + r0,
+                        col: t.col + c0,
+                        ..*t
+                    }));
                 };
                 place(&mut m, b, offsets[i], offsets[j]);
                 if i != j {
@@ -475,13 +606,20 @@ impl LmiProblem {
     pub fn add_matrix_lmi(&mut self, m: Affine, margin: f64) -> Result<usize, LmiError> {
         let idx = self.lmis.len();
         if m.rows != m.cols {
-            return Err(LmiError::Size(format!("LMI {idx} is {}x{}", m.rows, m.cols)));
+            return Err(LmiError::Size(format!(
+                "LMI {idx} is {}x{}",
+                m.rows, m.cols
+            )));
         }
-        if !m.constant.iter().all(|v| v.is_finite()) || !m.terms.iter().all(|t| t.coef.is_finite()) {
+        if !m.constant.iter().all(|v| v.is_finite()) || !m.terms.iter().all(|t| t.coef.is_finite())
+        {
             return Err(LmiError::NonFinite(format!("LMI {idx}")));
         }
         if let Some(t) = m.terms.iter().find(|t| t.var >= self.n_vars) {
-            return Err(LmiError::Size(format!("LMI {idx} uses variable {} of {}", t.var, self.n_vars)));
+            return Err(LmiError::Size(format!(
+                "LMI {idx} uses variable {} of {}",
+                t.var, self.n_vars
+            )));
         }
         // Symmetry: the constant and, per variable, the coefficient matrix.
         let sym_tol = 1e-12;
@@ -536,7 +674,11 @@ impl LmiProblem {
             for t in &l.m.terms {
                 // Only the upper triangle enters svec; the lower mirror is implied by symmetry.
                 if t.row <= t.col {
-                    let s = if t.row == t.col { 1.0 } else { std::f64::consts::SQRT_2 };
+                    let s = if t.row == t.col {
+                        1.0
+                    } else {
+                        std::f64::consts::SQRT_2
+                    };
                     triplets.push((row0 + svec_index(t.row, t.col), t.var, -t.coef * s));
                 }
             }
@@ -545,8 +687,9 @@ impl LmiProblem {
         }
         let a = csc_from_triplets(rows, self.n_vars, triplets);
         let p = CscMatrix::<f64>::zeros((self.n_vars, self.n_vars));
-        let mut solver = DefaultSolver::new(&p, &self.objective, &a, &b, &cones, settings.to_clarabel())
-            .map_err(|e| LmiError::Setup(format!("{e:?}")))?;
+        let mut solver =
+            DefaultSolver::new(&p, &self.objective, &a, &b, &cones, settings.to_clarabel())
+                .map_err(|e| LmiError::Setup(format!("{e:?}")))?;
         solver.solve();
         let sol = &solver.solution;
         let x = sol.x.clone();
@@ -632,8 +775,14 @@ mod tests {
         let t = p.scalar();
         p.minimize_scalar(t, 1.0);
         let one = Affine::constant(dm(1, 1, &[1.0]));
-        p.add_lmi(&[vec![Some(t.times_identity(1)), Some(one)], vec![None, Some(t.times_identity(1))]], 0.0)
-            .unwrap();
+        p.add_lmi(
+            &[
+                vec![Some(t.times_identity(1)), Some(one)],
+                vec![None, Some(t.times_identity(1))],
+            ],
+            0.0,
+        )
+        .unwrap();
         let s = p.solve(&SolverSettings::tuned()).unwrap();
         assert_eq!(s.status, LmiStatus::Solved);
         assert!((s.scalar(t) - 1.0).abs() < 1e-6, "{}", s.scalar(t));
@@ -650,7 +799,8 @@ mod tests {
         let x = p.symmetric(2);
         p.minimize_trace(x, 1.0);
         let m = dm(2, 2, &[1.0, 2.0, 2.0, 1.0]);
-        p.add_matrix_lmi(x.expr().add(&Affine::constant(-m.clone())).unwrap(), 0.0).unwrap();
+        p.add_matrix_lmi(x.expr().add(&Affine::constant(-m.clone())).unwrap(), 0.0)
+            .unwrap();
         p.add_matrix_lmi(x.expr(), 0.0).unwrap();
         let s = p.solve(&SolverSettings::tuned()).unwrap();
         assert_eq!(s.status, LmiStatus::Solved);
@@ -700,8 +850,14 @@ mod tests {
     fn asymmetric_block_is_rejected() {
         let mut p = LmiProblem::new();
         let c = p.matrix(2, 2);
-        assert_eq!(p.add_matrix_lmi(c.expr(), 0.0), Err(LmiError::NotSymmetric(0)));
+        assert_eq!(
+            p.add_matrix_lmi(c.expr(), 0.0),
+            Err(LmiError::NotSymmetric(0))
+        );
         let bad = Affine::constant(dm(2, 2, &[1.0, f64::NAN, f64::NAN, 1.0]));
-        assert!(matches!(p.add_matrix_lmi(bad, 0.0), Err(LmiError::NonFinite(_))));
+        assert!(matches!(
+            p.add_matrix_lmi(bad, 0.0),
+            Err(LmiError::NonFinite(_))
+        ));
     }
 }

@@ -8,12 +8,18 @@ pub fn median(xs: &[f64]) -> Option<f64> {
     let mut v = xs.to_vec();
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    Some(if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) })
+    Some(if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    })
 }
 
 /// Root mean square; `None` if empty.
 pub fn rms(xs: impl IntoIterator<Item = f64>) -> Option<f64> {
-    let (sum, n) = xs.into_iter().fold((0.0, 0usize), |(s, n), x| (s + x * x, n + 1));
+    let (sum, n) = xs
+        .into_iter()
+        .fold((0.0, 0usize), |(s, n), x| (s + x * x, n + 1));
     (n > 0).then(|| (sum / n as f64).sqrt())
 }
 

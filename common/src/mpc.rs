@@ -82,7 +82,11 @@ impl ErrorModel {
         let mut out = Vec::with_capacity(gamma_scales.len() * alpha_e_scales.len());
         for &g in gamma_scales {
             for &e in alpha_e_scales {
-                out.push(ErrorModel { alpha: self.alpha, alpha_e: self.alpha_e * e, gamma: self.gamma * g });
+                out.push(ErrorModel {
+                    alpha: self.alpha,
+                    alpha_e: self.alpha_e * e,
+                    gamma: self.gamma * g,
+                });
             }
         }
         out
@@ -187,7 +191,13 @@ pub fn solve_theorem(
     let id = |n| Affine::constant(DMatrix::identity(n, n));
 
     // (58): [[I, C / vmax], [C' / vmax, A]] >= margin.
-    prob.add_lmi(&[vec![Some(id(1)), Some(ce.scale(1.0 / v_max))], vec![None, Some(ae.clone())]], p.margin)?;
+    prob.add_lmi(
+        &[
+            vec![Some(id(1)), Some(ce.scale(1.0 / v_max))],
+            vec![None, Some(ae.clone())],
+        ],
+        p.margin,
+    )?;
 
     // (59) at every vertex, corrected block (5,6) = B alpha_e'.
     let yd_half = dm2(&sqrt_psd(&p.y_d));
@@ -195,14 +205,37 @@ pub fn solve_theorem(
     let ct_yv = ce.transpose().rmul(&yv_half)?;
     let a_yd = ae.rmul(&yd_half)?;
     for v in vertices {
-        let closed = ae.lmul(&dm2(&v.alpha))?.add(&ce.lmul(&DMatrix::from_column_slice(2, 1, v.gamma.as_slice()))?)?;
+        let closed = ae
+            .lmul(&dm2(&v.alpha))?
+            .add(&ce.lmul(&DMatrix::from_column_slice(2, 1, v.gamma.as_slice()))?)?;
         let b_aet = be.rmul(&dm2(&v.alpha_e.transpose()))?;
         let z = |r, c| Some(Affine::zeros(r, c));
         prob.add_lmi(
             &[
-                vec![Some(ae.clone()), Some(ct_yv.clone()), Some(a_yd.clone()), Some(ae.clone()), z(2, 2), Some(closed.transpose())],
-                vec![None, Some(lambda.times_identity(1)), z(1, 2), z(1, 2), z(1, 2), z(1, 2)],
-                vec![None, None, Some(lambda.times_identity(2)), z(2, 2), z(2, 2), z(2, 2)],
+                vec![
+                    Some(ae.clone()),
+                    Some(ct_yv.clone()),
+                    Some(a_yd.clone()),
+                    Some(ae.clone()),
+                    z(2, 2),
+                    Some(closed.transpose()),
+                ],
+                vec![
+                    None,
+                    Some(lambda.times_identity(1)),
+                    z(1, 2),
+                    z(1, 2),
+                    z(1, 2),
+                    z(1, 2),
+                ],
+                vec![
+                    None,
+                    None,
+                    Some(lambda.times_identity(2)),
+                    z(2, 2),
+                    z(2, 2),
+                    z(2, 2),
+                ],
                 vec![None, None, None, Some(be.clone()), z(2, 2), z(2, 2)],
                 vec![None, None, None, None, Some(be.clone()), Some(b_aet)],
                 vec![None, None, None, None, None, Some(ae.clone())],
@@ -214,7 +247,9 @@ pub fn solve_theorem(
     match invariance {
         Invariance::History(h) => {
             let d0 = h[0] / scale;
-            let s = h[1..].iter().fold(Matrix2::zeros(), |acc, d| acc + (d / scale) * (d / scale).transpose());
+            let s = h[1..].iter().fold(Matrix2::zeros(), |acc, d| {
+                acc + (d / scale) * (d / scale).transpose()
+            });
             add_invariance_lmi(&mut prob, a, b, &d0, &s, p.margin)?;
         }
         Invariance::UnitBall => {
@@ -232,22 +267,32 @@ pub fn solve_theorem(
         let bm = Matrix2::new(bm[(0, 0)], bm[(0, 1)], bm[(1, 0)], bm[(1, 1)]);
         let cm = sol.matrix(c);
         let cm = RowVector2::new(cm[(0, 0)], cm[(0, 1)]);
-        let min_eigenvalue = sol.min_eigenvalues.iter().copied().fold(f64::INFINITY, f64::min);
-        am.try_inverse().filter(|inv| inv.iter().all(|v| v.is_finite())).map(|inv| {
-            let s2 = scale * scale;
-            TheoremSolution {
-                a: am * s2,
-                b: bm * s2,
-                c: cm * s2,
-                lambda: sol.scalar(lambda) * s2,
-                gain: cm * inv,
-                min_eigenvalue,
-            }
-        })
+        let min_eigenvalue = sol
+            .min_eigenvalues
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
+        am.try_inverse()
+            .filter(|inv| inv.iter().all(|v| v.is_finite()))
+            .map(|inv| {
+                let s2 = scale * scale;
+                TheoremSolution {
+                    a: am * s2,
+                    b: bm * s2,
+                    c: cm * s2,
+                    lambda: sol.scalar(lambda) * s2,
+                    gain: cm * inv,
+                    min_eigenvalue,
+                }
+            })
     } else {
         None
     };
-    Ok(Some(SolveOutcome { status, solution, iterations: sol.iterations }))
+    Ok(Some(SolveOutcome {
+        status,
+        solution,
+        iterations: sol.iterations,
+    }))
 }
 
 /// (60) in the delay-free form: `[[1, d0', r_1', ..], [d0, A, 0..], [r_i, 0, B]] >= margin`,
@@ -281,7 +326,12 @@ fn add_invariance_lmi(
 
 /// Discrete LQR gain `K` (`v = K d`) for `d(u+1) = A d + g v`, cost `sum d'Qd + r v^2`, by
 /// iterating the Riccati equation. `None` if it does not converge.
-pub fn dlqr(a: &Matrix2<f64>, g: &Vector2<f64>, q: &Matrix2<f64>, r: f64) -> Option<RowVector2<f64>> {
+pub fn dlqr(
+    a: &Matrix2<f64>,
+    g: &Vector2<f64>,
+    q: &Matrix2<f64>,
+    r: f64,
+) -> Option<RowVector2<f64>> {
     let mut p = *q;
     for _ in 0..100_000 {
         let s = r + (g.transpose() * p * g)[(0, 0)];
@@ -429,9 +479,21 @@ pub struct RobustMpc {
 
 impl RobustMpc {
     /// Builds the MPC and its fallback gain (solved here, once).
-    pub fn new(vertices: Vec<ErrorModel>, params: TheoremParams, policy: ResolvePolicy) -> Result<Self, MpcError> {
+    pub fn new(
+        vertices: Vec<ErrorModel>,
+        params: TheoremParams,
+        policy: ResolvePolicy,
+    ) -> Result<Self, MpcError> {
         let fallback = fallback_gain(&vertices, &params)?;
-        Ok(Self { vertices, params, policy, fallback, active: None, since_attempt: u32::MAX, stats: MpcStats::default() })
+        Ok(Self {
+            vertices,
+            params,
+            policy,
+            fallback,
+            active: None,
+            since_attempt: u32::MAX,
+            stats: MpcStats::default(),
+        })
     }
 
     /// The fallback gain.
@@ -452,13 +514,20 @@ impl RobustMpc {
     fn lk_value(g: &ActiveGain, history: &[State]) -> f64 {
         let d = history[0];
         let head = (d.transpose() * g.a_inv * d)[(0, 0)];
-        head + history[1..].iter().map(|dk| (dk.transpose() * g.b_inv * dk)[(0, 0)]).sum::<f64>()
+        head + history[1..]
+            .iter()
+            .map(|dk| (dk.transpose() * g.b_inv * dk)[(0, 0)])
+            .sum::<f64>()
     }
 
     fn wants_solve(&self, history: &[State]) -> bool {
         match self.policy {
             ResolvePolicy::EveryStep => true,
-            ResolvePolicy::Triggered { shrink, max_age, retry_every } => match &self.active {
+            ResolvePolicy::Triggered {
+                shrink,
+                max_age,
+                retry_every,
+            } => match &self.active {
                 None => self.since_attempt >= retry_every,
                 Some(g) => {
                     let rho = Self::lk_value(g, history);
@@ -473,12 +542,24 @@ impl RobustMpc {
         let d = history[0];
         if !history.iter().all(|h| h.iter().all(|v| v.is_finite())) {
             // Unusable input: do nothing rather than act on garbage.
-            return MpcStep { v2: 0.0, status: MpcStatus::Idle, saturated: false };
+            return MpcStep {
+                v2: 0.0,
+                status: MpcStatus::Idle,
+                saturated: false,
+            };
         }
         if d == State::zeros() {
-            return MpcStep { v2: 0.0, status: MpcStatus::Idle, saturated: false };
+            return MpcStep {
+                v2: 0.0,
+                status: MpcStatus::Idle,
+                saturated: false,
+            };
         }
-        let mut status = if self.active.is_some() { MpcStatus::Reused } else { MpcStatus::Fallback };
+        let mut status = if self.active.is_some() {
+            MpcStatus::Reused
+        } else {
+            MpcStatus::Fallback
+        };
         if self.wants_solve(history) {
             self.since_attempt = 0;
             let t0 = Instant::now();
@@ -489,16 +570,28 @@ impl RobustMpc {
                     self.stats.solves += 1;
                     self.stats.iterations += o.iterations as u64;
                     self.stats.solve_us.push(us);
-                    match o.solution.and_then(|s| Some((s, s.a.try_inverse()?, s.b.try_inverse()?))) {
+                    match o
+                        .solution
+                        .and_then(|s| Some((s, s.a.try_inverse()?, s.b.try_inverse()?)))
+                    {
                         Some((s, a_inv, b_inv)) => {
                             self.stats.solved += 1;
-                            self.active = Some(ActiveGain { gain: s.gain, a_inv, b_inv, age: 0 });
+                            self.active = Some(ActiveGain {
+                                gain: s.gain,
+                                a_inv,
+                                b_inv,
+                                age: 0,
+                            });
                             status = MpcStatus::Solved;
                         }
                         None => {
                             self.stats.infeasible += 1;
                             self.stats.count_failure(o.status);
-                            status = if self.active.is_some() { MpcStatus::KeptLast } else { MpcStatus::Fallback };
+                            status = if self.active.is_some() {
+                                MpcStatus::KeptLast
+                            } else {
+                                MpcStatus::Fallback
+                            };
                         }
                     }
                 }
@@ -507,7 +600,11 @@ impl RobustMpc {
                     self.stats.solves += 1;
                     self.stats.infeasible += 1;
                     self.stats.count_failure(LmiStatus::NumericalError);
-                    status = if self.active.is_some() { MpcStatus::KeptLast } else { MpcStatus::Fallback };
+                    status = if self.active.is_some() {
+                        MpcStatus::KeptLast
+                    } else {
+                        MpcStatus::Fallback
+                    };
                 }
             }
         } else {
@@ -528,12 +625,19 @@ impl RobustMpc {
         if saturated {
             self.stats.saturated_steps += 1;
         }
-        MpcStep { v2, status, saturated }
+        MpcStep {
+            v2,
+            status,
+            saturated,
+        }
     }
 }
 
 /// The fallback gain: Theorem 5.1 without (60), `A >= I`; else LQR on the first vertex.
-pub fn fallback_gain(vertices: &[ErrorModel], params: &TheoremParams) -> Result<RowVector2<f64>, MpcError> {
+pub fn fallback_gain(
+    vertices: &[ErrorModel],
+    params: &TheoremParams,
+) -> Result<RowVector2<f64>, MpcError> {
     let unit = solve_theorem(vertices, params, Invariance::UnitBall)?;
     if let Some(s) = unit.and_then(|o| o.solution) {
         return Ok(s.gain);
@@ -607,7 +711,10 @@ pub fn check_feasibility(
     let radius = |g: RowVector2<f64>| {
         let v = &vertices[0];
         let m = v.alpha + v.gamma * g;
-        m.complex_eigenvalues().iter().map(|z| z.norm()).fold(0.0, f64::max)
+        m.complex_eigenvalues()
+            .iter()
+            .map(|z| z.norm())
+            .fold(0.0, f64::max)
     };
     Ok(Feasibility {
         feasible,
@@ -643,7 +750,12 @@ mod tests {
     /// smallest eigenvalue, independently of the LMI helper.
     /// Matrices are compared in the solver's scaled units (`/ sigma^2`, the LMIs being
     /// homogeneous), where the margin is 1e-6.
-    fn check_lmis(vs: &[ErrorModel], p: &TheoremParams, s: &TheoremSolution, hist: &[State]) -> f64 {
+    fn check_lmis(
+        vs: &[ErrorModel],
+        p: &TheoremParams,
+        s: &TheoremSolution,
+        hist: &[State],
+    ) -> f64 {
         let (a, b, c, lam) = (s.a, s.b, s.c, s.lambda);
         let sigma2 = hist.iter().map(|d| d.norm_squared()).fold(0.0, f64::max);
         let mut worst = f64::INFINITY;
@@ -657,12 +769,18 @@ mod tests {
             let put = |m: &mut DMatrix<f64>, r: usize, c: usize, blk: DMatrix<f64>| {
                 m.view_mut((r, c), blk.shape()).copy_from(&blk);
                 if r != c {
-                    m.view_mut((c, r), (blk.ncols(), blk.nrows())).copy_from(&blk.transpose());
+                    m.view_mut((c, r), (blk.ncols(), blk.nrows()))
+                        .copy_from(&blk.transpose());
                 }
             };
             let cl = v.alpha * a + v.gamma * c;
             put(&mut m, 0, 0, dm2(&a));
-            put(&mut m, 0, 2, DMatrix::from_column_slice(2, 1, (c.transpose() * yv).as_slice()));
+            put(
+                &mut m,
+                0,
+                2,
+                DMatrix::from_column_slice(2, 1, (c.transpose() * yv).as_slice()),
+            );
             put(&mut m, 0, 3, dm2(&(a * yd)));
             put(&mut m, 0, 5, dm2(&a));
             put(&mut m, 0, 9, dm2(&cl.transpose()));
@@ -678,7 +796,10 @@ mod tests {
         let ai = a.try_inverse().unwrap();
         let bi = b.try_inverse().unwrap();
         let rho = (hist[0].transpose() * ai * hist[0])[(0, 0)]
-            + hist[1..].iter().map(|d| (d.transpose() * bi * d)[(0, 0)]).sum::<f64>();
+            + hist[1..]
+                .iter()
+                .map(|d| (d.transpose() * bi * d)[(0, 0)])
+                .sum::<f64>();
         worst.min(1.0 - rho)
     }
 
@@ -686,19 +807,36 @@ mod tests {
     fn solutions_satisfy_every_lmi() {
         for (x_e, hist) in [
             (0.2, vec![State::new(0.05, -0.02), State::new(0.06, -0.01)]),
-            (0.6, vec![State::new(0.01, 0.03), State::new(0.012, 0.02), State::new(0.013, 0.01)]),
+            (
+                0.6,
+                vec![
+                    State::new(0.01, 0.03),
+                    State::new(0.012, 0.02),
+                    State::new(0.013, 0.01),
+                ],
+            ),
             (0.4, vec![State::new(-0.002, 0.001); 6]),
         ] {
             let vs = paper_vertices(x_e);
             let p = params(1.0);
-            let o = solve_theorem(&vs, &p, Invariance::History(&hist)).unwrap().unwrap();
-            let s = o.solution.unwrap_or_else(|| panic!("x_e {x_e}: {:?}", o.status));
-            assert!(s.min_eigenvalue >= -1e-7, "helper eigenvalue {}", s.min_eigenvalue);
+            let o = solve_theorem(&vs, &p, Invariance::History(&hist))
+                .unwrap()
+                .unwrap();
+            let s = o
+                .solution
+                .unwrap_or_else(|| panic!("x_e {x_e}: {:?}", o.status));
+            assert!(
+                s.min_eigenvalue >= -1e-7,
+                "helper eigenvalue {}",
+                s.min_eigenvalue
+            );
             // Independent reconstruction with plain nalgebra.
             let worst = check_lmis(&vs, &p, &s, &hist);
             assert!(worst >= -1e-7, "x_e {x_e}: min eigenvalue {worst}");
             // F = C A^-1.
-            assert!((s.gain - s.c * s.a.try_inverse().unwrap()).amax() < 1e-9 * (1.0 + s.gain.amax()));
+            assert!(
+                (s.gain - s.c * s.a.try_inverse().unwrap()).amax() < 1e-9 * (1.0 + s.gain.amax())
+            );
         }
     }
 
@@ -708,9 +846,22 @@ mod tests {
         let vs = paper_vertices(0.4);
         let hist = vec![State::new(0.3, -0.1), State::new(0.25, 0.0)];
         let big: Vec<State> = hist.iter().map(|d| d * 1000.0).collect();
-        let g1 = solve_theorem(&vs, &params(20.0), Invariance::History(&hist)).unwrap().unwrap().solution.unwrap();
-        let g2 = solve_theorem(&vs, &params(20000.0), Invariance::History(&big)).unwrap().unwrap().solution.unwrap();
-        assert!((g1.gain - g2.gain).amax() < 1e-4 * (1.0 + g1.gain.amax()), "{} vs {}", g1.gain, g2.gain);
+        let g1 = solve_theorem(&vs, &params(20.0), Invariance::History(&hist))
+            .unwrap()
+            .unwrap()
+            .solution
+            .unwrap();
+        let g2 = solve_theorem(&vs, &params(20000.0), Invariance::History(&big))
+            .unwrap()
+            .unwrap()
+            .solution
+            .unwrap();
+        assert!(
+            (g1.gain - g2.gain).amax() < 1e-4 * (1.0 + g1.gain.amax()),
+            "{} vs {}",
+            g1.gain,
+            g2.gain
+        );
     }
 
     #[test]
@@ -719,7 +870,8 @@ mod tests {
         for x_e in [0.2, 0.6] {
             let vs = paper_vertices(x_e);
             let v_max = 1.0;
-            let mut mpc = RobustMpc::new(vs.clone(), params(v_max), ResolvePolicy::EveryStep).unwrap();
+            let mut mpc =
+                RobustMpc::new(vs.clone(), params(v_max), ResolvePolicy::EveryStep).unwrap();
             let e = 2;
             let mut hist: Vec<State> = vec![State::new(0.04, -0.02); e + 1];
             let model = vs[0];
@@ -731,7 +883,11 @@ mod tests {
                 hist.rotate_right(1);
                 hist[0] = next;
             }
-            assert!(hist[0].norm() < 1e-3 * start, "x_e {x_e}: |d| = {} from {start}", hist[0].norm());
+            assert!(
+                hist[0].norm() < 1e-3 * start,
+                "x_e {x_e}: |d| = {} from {start}",
+                hist[0].norm()
+            );
             let st = mpc.stats();
             assert!(st.solved > 0);
         }
@@ -743,7 +899,9 @@ mod tests {
         let vs = paper_vertices(0.6);
         let p = params(1e-3);
         let hist = vec![State::new(5.0, 5.0); 3];
-        let o = solve_theorem(&vs, &p, Invariance::History(&hist)).unwrap().unwrap();
+        let o = solve_theorem(&vs, &p, Invariance::History(&hist))
+            .unwrap()
+            .unwrap();
         assert!(o.solution.is_none());
         assert_ne!(o.status, LmiStatus::Solved);
         let mut mpc = RobustMpc::new(vs, p, ResolvePolicy::EveryStep).unwrap();
@@ -772,7 +930,8 @@ mod tests {
 
     #[test]
     fn non_finite_history_is_ignored() {
-        let mut mpc = RobustMpc::new(paper_vertices(0.2), params(1.0), ResolvePolicy::EveryStep).unwrap();
+        let mut mpc =
+            RobustMpc::new(paper_vertices(0.2), params(1.0), ResolvePolicy::EveryStep).unwrap();
         let out = mpc.step(&[State::new(f64::NAN, 0.0)]);
         assert_eq!((out.v2, out.status), (0.0, MpcStatus::Idle));
         assert_eq!(mpc.stats().solves, 0);
@@ -805,7 +964,9 @@ mod tests {
         // Monotone: infeasible one past the reported margin (unless it hit the bound).
         if md < f.e_max {
             let hist = vec![State::new(0.2, 0.0); md + 2];
-            let o = solve_theorem(&vs, &params(20.0), Invariance::History(&hist)).unwrap().unwrap();
+            let o = solve_theorem(&vs, &params(20.0), Invariance::History(&hist))
+                .unwrap()
+                .unwrap();
             assert!(o.solution.is_none());
         }
     }

@@ -93,7 +93,14 @@ impl DuffingPlant {
     /// A plant at `initial` at step 0 with sample period `ts_s` and delay `tau = delay_samples * ts_s`.
     pub fn new(params: DuffingParams, ts_s: f64, delay_samples: usize, initial: State) -> Self {
         let history = std::iter::repeat_n(initial, delay_samples + 1).collect();
-        Self { params, ts_s, delay_samples, step: 0, state: initial, history }
+        Self {
+            params,
+            ts_s,
+            delay_samples,
+            step: 0,
+            state: initial,
+            history,
+        }
     }
 
     /// The current true state `a_l(u)`.
@@ -166,8 +173,10 @@ mod tests {
     #[test]
     fn rk4_has_fourth_order_convergence() {
         // Halving h should divide the global error by 2^4 = 16.
-        let orders: Vec<f64> =
-            [10, 20, 40].iter().map(|&n| (oscillator_error(n) / oscillator_error(2 * n)).log2()).collect();
+        let orders: Vec<f64> = [10, 20, 40]
+            .iter()
+            .map(|&n| (oscillator_error(n) / oscillator_error(2 * n)).log2())
+            .collect();
         for p in orders {
             assert!((p - 4.0).abs() < 0.1, "observed order {p}");
         }

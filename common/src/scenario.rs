@@ -122,7 +122,12 @@ impl Default for GraphSection {
     fn default() -> Self {
         Self {
             topology: Topology::Custom,
-            adjacency: vec![vec![0, 1, 1, 1], vec![0, 0, 1, 1], vec![0, 0, 0, 1], vec![0, 0, 0, 0]],
+            adjacency: vec![
+                vec![0, 1, 1, 1],
+                vec![0, 0, 1, 1],
+                vec![0, 0, 0, 1],
+                vec![0, 0, 0, 0],
+            ],
         }
     }
 }
@@ -159,9 +164,13 @@ pub struct FuzzySection {
     pub levels: Vec<[f64; 2]>,
     /// Inputs are `a / input_scale` before clamping to the universe (states reach about +-8).
     pub input_scale: [f64; 2],
-    /// Normalised learning rate `mu` (0 < mu < 2).
+    /// Normalised learning rate `mu` (0 < mu < 2). 1.0 removes the whole prior error at the
+    /// learned point; it tracks the forcing with about one step of lag (0.5 lagged two steps
+    /// and doubled the velocity prediction error).
     pub rate: f64,
-    /// Step weight `rho` of `k` (1/v^2 units; with `|v| ~ 100`, k takes about half of a correction).
+    /// Step weight `rho` of `k` (1/v^2 units): `k` takes `rho v^2 / (1 + rho v^2)` of each
+    /// correction, about 4% at the typical `|v| ~ 60`. With 0 (no `k` learning) or 1e-4 the
+    /// velocity error spiked more in the paper scenario.
     pub k_weight: f64,
     /// Initial `k_hat` as a multiple of `Ts` (the true discrete gain is about `Ts`): an overestimate.
     pub k_init_ts: f64,
@@ -184,8 +193,8 @@ impl Default for FuzzySection {
             width_right: 1.0,
             levels: vec![[0.2, 0.7], [0.3, 0.8], [0.4, 0.9]],
             input_scale: [8.0, 8.0],
-            rate: 0.5,
-            k_weight: 1e-4,
+            rate: 1.0,
+            k_weight: 1e-5,
             k_init_ts: 2.0,
             k_min_ts: 0.1,
             k_max_ts: 10.0,
@@ -221,7 +230,10 @@ pub struct ControlSection {
 
 impl Default for ControlSection {
     fn default() -> Self {
-        Self { kind: ControllerKind::Proposed, eta: [0.1, 0.1] }
+        Self {
+            kind: ControllerKind::Proposed,
+            eta: [0.1, 0.1],
+        }
     }
 }
 
@@ -303,7 +315,12 @@ pub struct SmcSection {
 
 impl Default for SmcSection {
     fn default() -> Self {
-        Self { slope: 2.0, reaching_rate: 5.0, switching_gain: 0.5, boundary: 0.05 }
+        Self {
+            slope: 2.0,
+            reaching_rate: 5.0,
+            switching_gain: 0.5,
+            boundary: 0.05,
+        }
     }
 }
 
@@ -351,11 +368,17 @@ impl fmt::Display for Field {
 }
 
 fn field(path: &'static str) -> Field {
-    Field { keys: path.split('.').collect(), index: None }
+    Field {
+        keys: path.split('.').collect(),
+        index: None,
+    }
 }
 
 fn item(path: &'static str, i: usize) -> Field {
-    Field { index: Some(i), ..field(path) }
+    Field {
+        index: Some(i),
+        ..field(path)
+    }
 }
 
 type Check = Result<(), (Field, String)>;
@@ -369,7 +392,11 @@ fn ensure(ok: bool, f: Field, reason: impl Into<String>) -> Check {
 }
 
 fn positive(v: f64, f: Field) -> Check {
-    ensure(v.is_finite() && v > 0.0, f, format!("must be a finite number > 0, got {v}"))
+    ensure(
+        v.is_finite() && v > 0.0,
+        f,
+        format!("must be a finite number > 0, got {v}"),
+    )
 }
 
 fn finite(v: f64, f: Field) -> Check {
@@ -379,7 +406,8 @@ fn finite(v: f64, f: Field) -> Check {
 impl Scenario {
     /// The bundled paper scenario (same as [`Scenario::default`]).
     pub fn paper() -> Self {
-        Self::from_toml_str(PAPER_TOML, "scenarios/paper.toml").expect("the bundled scenario is valid")
+        Self::from_toml_str(PAPER_TOML, "scenarios/paper.toml")
+            .expect("the bundled scenario is valid")
     }
 
     /// Parses and validates a scenario; `origin` names the source in errors.
@@ -390,8 +418,10 @@ impl Scenario {
     /// Reads, overrides (`key=value`, TOML syntax for the value; bare words are strings) and
     /// validates a scenario file.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ScenarioError> {
-        let src = std::fs::read_to_string(path)
-            .map_err(|source| ScenarioError::Io { path: path.display().to_string(), source })?;
+        let src = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
         Self::load_source(&src, &path.display().to_string(), overrides)
     }
 
@@ -412,7 +442,9 @@ impl Scenario {
             for arg in overrides {
                 apply_override(&mut table, arg)?;
             }
-            table.try_into().map_err(|e: toml::de::Error| parse_err(&format!("{origin} with --set"), &e))?
+            table
+                .try_into()
+                .map_err(|e: toml::de::Error| parse_err(&format!("{origin} with --set"), &e))?
         };
         scenario.validate().map_err(|(f, reason)| {
             let overridden = overrides.iter().any(|o| {
@@ -420,9 +452,19 @@ impl Scenario {
                 f.keys.join(".").starts_with(key) || key.starts_with(&f.keys.join("."))
             });
             if overridden {
-                ScenarioError::Invalid { origin: "--set".into(), line: None, field: f.to_string(), reason }
+                ScenarioError::Invalid {
+                    origin: "--set".into(),
+                    line: None,
+                    field: f.to_string(),
+                    reason,
+                }
             } else {
-                ScenarioError::Invalid { origin: origin.into(), line: line_of(src, &f), field: f.to_string(), reason }
+                ScenarioError::Invalid {
+                    origin: origin.into(),
+                    line: line_of(src, &f),
+                    field: f.to_string(),
+                    reason,
+                }
             }
         })?;
         Ok(scenario)
@@ -467,8 +509,22 @@ impl Scenario {
     /// The fuzzy shape implied by `fuzzy.kind`.
     pub fn fuzzy_shape(&self) -> FuzzyShape {
         let f = &self.fuzzy;
-        let levels: Vec<Level> = f.levels.iter().map(|l| Level { r_lower: l[0], r_upper: l[1] }).collect();
-        FuzzyShape::for_kind(f.kind, 2, f.centres.clone(), f.width_left, f.width_right, &levels)
+        let levels: Vec<Level> = f
+            .levels
+            .iter()
+            .map(|l| Level {
+                r_lower: l[0],
+                r_upper: l[1],
+            })
+            .collect();
+        FuzzyShape::for_kind(
+            f.kind,
+            2,
+            f.centres.clone(),
+            f.width_left,
+            f.width_right,
+            &levels,
+        )
     }
 
     /// A fresh fuzzy velocity model for a robot.
@@ -483,7 +539,13 @@ impl Scenario {
             h_bound: f.h_bound,
             eps: 1e-9,
         };
-        FuzzyModel::new(self.fuzzy_shape(), f.input_scale, f.k_init_ts * ts, f.spread, params)
+        FuzzyModel::new(
+            self.fuzzy_shape(),
+            f.input_scale,
+            f.k_init_ts * ts,
+            f.spread,
+            params,
+        )
     }
 
     /// Theorem 5.1's weights and bound.
@@ -505,7 +567,8 @@ impl Scenario {
 
     /// The polytope's vertices for a robot.
     pub fn vertices(&self, l: RobotId) -> Vec<ErrorModel> {
-        self.error_model(l).vertices(&self.mpc.gamma_scales, &self.mpc.alpha_e_scales)
+        self.error_model(l)
+            .vertices(&self.mpc.gamma_scales, &self.mpc.alpha_e_scales)
     }
 
     /// The MPC's re-solve policy.
@@ -525,12 +588,32 @@ impl Scenario {
         let r = &self.run;
         positive(r.ts_s, field("run.ts_s"))?;
         positive(r.duration_s, field("run.duration_s"))?;
-        ensure(self.steps() >= 1, field("run.duration_s"), "must last at least one sample")?;
-        ensure(self.steps() <= 10_000_000, field("run.duration_s"), "more than 1e7 steps")?;
-        ensure(!r.initial_states.is_empty(), field("run.initial_states"), "at least one robot is needed")?;
-        ensure(r.initial_states.len() <= 1000, field("run.initial_states"), "at most 1000 robots")?;
+        ensure(
+            self.steps() >= 1,
+            field("run.duration_s"),
+            "must last at least one sample",
+        )?;
+        ensure(
+            self.steps() <= 10_000_000,
+            field("run.duration_s"),
+            "more than 1e7 steps",
+        )?;
+        ensure(
+            !r.initial_states.is_empty(),
+            field("run.initial_states"),
+            "at least one robot is needed",
+        )?;
+        ensure(
+            r.initial_states.len() <= 1000,
+            field("run.initial_states"),
+            "at most 1000 robots",
+        )?;
         for (i, s) in r.initial_states.iter().enumerate() {
-            ensure(s.iter().all(|v| v.is_finite()), item("run.initial_states", i), "must be finite")?;
+            ensure(
+                s.iter().all(|v| v.is_finite()),
+                item("run.initial_states", i),
+                "must be finite",
+            )?;
         }
         let w = self.robots();
 
@@ -554,12 +637,17 @@ impl Scenario {
             ensure(
                 adj.len() == w,
                 field("graph.adjacency"),
-                format!("has {} rows but there are {w} robots (run.initial_states)", adj.len()),
+                format!(
+                    "has {} rows but there are {w} robots (run.initial_states)",
+                    adj.len()
+                ),
             )?;
         }
         self.graph().map_err(|e| {
             let f = match e {
-                GraphError::NotSquare { row, .. } | GraphError::NotBinary { row, .. } => item("graph.adjacency", row),
+                GraphError::NotSquare { row, .. } | GraphError::NotBinary { row, .. } => {
+                    item("graph.adjacency", row)
+                }
                 GraphError::SelfLoop(row) => item("graph.adjacency", row),
                 GraphError::TooSmall { .. } => field("graph.topology"),
                 GraphError::Empty => field("graph.adjacency"),
@@ -568,16 +656,40 @@ impl Scenario {
         })?;
 
         let d = self.delay.samples;
-        ensure((1..=10_000).contains(&d), field("delay.samples"), format!("must be in 1..=10000, got {d}"))?;
+        ensure(
+            (1..=10_000).contains(&d),
+            field("delay.samples"),
+            format!("must be in 1..=10000, got {d}"),
+        )?;
 
         let f = &self.fuzzy;
-        ensure(f.centres.len() >= 2, field("fuzzy.centres"), "at least two sets are needed")?;
-        ensure(f.centres.len() <= 7, field("fuzzy.centres"), "at most 7 sets per input")?;
-        ensure(f.centres.iter().all(|c| c.is_finite()), field("fuzzy.centres"), "must be finite")?;
-        ensure(f.centres.windows(2).all(|w| w[0] < w[1]), field("fuzzy.centres"), "must be strictly increasing")?;
+        ensure(
+            f.centres.len() >= 2,
+            field("fuzzy.centres"),
+            "at least two sets are needed",
+        )?;
+        ensure(
+            f.centres.len() <= 7,
+            field("fuzzy.centres"),
+            "at most 7 sets per input",
+        )?;
+        ensure(
+            f.centres.iter().all(|c| c.is_finite()),
+            field("fuzzy.centres"),
+            "must be finite",
+        )?;
+        ensure(
+            f.centres.windows(2).all(|w| w[0] < w[1]),
+            field("fuzzy.centres"),
+            "must be strictly increasing",
+        )?;
         positive(f.width_left, field("fuzzy.width_left"))?;
         positive(f.width_right, field("fuzzy.width_right"))?;
-        ensure(!f.levels.is_empty(), field("fuzzy.levels"), "at least one level is needed")?;
+        ensure(
+            !f.levels.is_empty(),
+            field("fuzzy.levels"),
+            "at least one level is needed",
+        )?;
         for (i, l) in f.levels.iter().enumerate() {
             ensure(
                 l[0] > 0.0 && l[1] <= 1.0,
@@ -593,16 +705,31 @@ impl Scenario {
         for (i, s) in f.input_scale.iter().enumerate() {
             positive(*s, item("fuzzy.input_scale", i))?;
         }
-        ensure(f.rate > 0.0 && f.rate < 2.0, field("fuzzy.rate"), format!("must be in (0, 2), got {}", f.rate))?;
-        ensure(f.k_weight.is_finite() && f.k_weight >= 0.0, field("fuzzy.k_weight"), "must be finite and >= 0")?;
+        ensure(
+            f.rate > 0.0 && f.rate < 2.0,
+            field("fuzzy.rate"),
+            format!("must be in (0, 2), got {}", f.rate),
+        )?;
+        ensure(
+            f.k_weight.is_finite() && f.k_weight >= 0.0,
+            field("fuzzy.k_weight"),
+            "must be finite and >= 0",
+        )?;
         positive(f.k_min_ts, field("fuzzy.k_min_ts"))?;
         ensure(
             f.k_min_ts <= f.k_init_ts && f.k_init_ts <= f.k_max_ts && f.k_max_ts.is_finite(),
             field("fuzzy.k_init_ts"),
-            format!("need k_min_ts <= k_init_ts <= k_max_ts, got {} {} {}", f.k_min_ts, f.k_init_ts, f.k_max_ts),
+            format!(
+                "need k_min_ts <= k_init_ts <= k_max_ts, got {} {} {}",
+                f.k_min_ts, f.k_init_ts, f.k_max_ts
+            ),
         )?;
         positive(f.h_bound, field("fuzzy.h_bound"))?;
-        ensure(f.spread.is_finite() && f.spread >= 0.0, field("fuzzy.spread"), "must be finite and >= 0")?;
+        ensure(
+            f.spread.is_finite() && f.spread >= 0.0,
+            field("fuzzy.spread"),
+            "must be finite and >= 0",
+        )?;
 
         for (i, e) in self.control.eta.iter().enumerate() {
             finite(*e, item("control.eta", i))?;
@@ -617,29 +744,56 @@ impl Scenario {
         ensure(
             m.x_e.len() == w,
             field("mpc.x_e"),
-            format!("has {} entries but there are {w} robots (run.initial_states)", m.x_e.len()),
+            format!(
+                "has {} entries but there are {w} robots (run.initial_states)",
+                m.x_e.len()
+            ),
         )?;
         for (i, x) in m.x_e.iter().enumerate() {
-            ensure(x.is_finite() && *x >= 0.0, item("mpc.x_e", i), format!("must be finite and >= 0, got {x}"))?;
+            ensure(
+                x.is_finite() && *x >= 0.0,
+                item("mpc.x_e", i),
+                format!("must be finite and >= 0, got {x}"),
+            )?;
         }
-        ensure(!m.gamma_scales.is_empty(), field("mpc.gamma_scales"), "at least one vertex is needed")?;
+        ensure(
+            !m.gamma_scales.is_empty(),
+            field("mpc.gamma_scales"),
+            "at least one vertex is needed",
+        )?;
         for (i, g) in m.gamma_scales.iter().enumerate() {
             positive(*g, item("mpc.gamma_scales", i))?;
         }
-        ensure(!m.alpha_e_scales.is_empty(), field("mpc.alpha_e_scales"), "at least one vertex is needed")?;
+        ensure(
+            !m.alpha_e_scales.is_empty(),
+            field("mpc.alpha_e_scales"),
+            "at least one vertex is needed",
+        )?;
         for (i, a) in m.alpha_e_scales.iter().enumerate() {
-            ensure(a.is_finite() && *a >= 0.0, item("mpc.alpha_e_scales", i), "must be finite and >= 0")?;
+            ensure(
+                a.is_finite() && *a >= 0.0,
+                item("mpc.alpha_e_scales", i),
+                "must be finite and >= 0",
+            )?;
         }
         ensure(
             m.gamma_scales.len() * m.alpha_e_scales.len() <= 64,
             field("mpc.gamma_scales"),
             "at most 64 polytope vertices",
         )?;
-        ensure(m.margin.is_finite() && m.margin >= 0.0, field("mpc.margin"), "must be finite and >= 0")?;
+        ensure(
+            m.margin.is_finite() && m.margin >= 0.0,
+            field("mpc.margin"),
+            "must be finite and >= 0",
+        )?;
         if let Some(h) = m.history {
             ensure(h <= 10_000, field("mpc.history"), "at most 10000")?;
         }
-        ensure(m.shrink > 0.0 && m.shrink < 1.0, field("mpc.shrink"), format!("must be in (0, 1), got {}", m.shrink))?;
+        ensure(
+            m.shrink > 0.0 && m.shrink < 1.0,
+            field("mpc.shrink"),
+            format!("must be in (0, 1), got {}", m.shrink),
+        )?;
         ensure(m.max_age >= 1, field("mpc.max_age"), "must be >= 1")?;
         ensure(m.retry_every >= 1, field("mpc.retry_every"), "must be >= 1")?;
 
@@ -648,9 +802,16 @@ impl Scenario {
         ensure(
             s.reaching_rate >= 0.0 && s.reaching_rate * r.ts_s < 1.0,
             field("smc.reaching_rate"),
-            format!("need 0 <= reaching_rate * ts_s < 1, got {}", s.reaching_rate * r.ts_s),
+            format!(
+                "need 0 <= reaching_rate * ts_s < 1, got {}",
+                s.reaching_rate * r.ts_s
+            ),
         )?;
-        ensure(s.switching_gain.is_finite() && s.switching_gain >= 0.0, field("smc.switching_gain"), "must be >= 0")?;
+        ensure(
+            s.switching_gain.is_finite() && s.switching_gain >= 0.0,
+            field("smc.switching_gain"),
+            "must be >= 0",
+        )?;
         positive(s.boundary, field("smc.boundary"))?;
 
         let n = &self.nominal;
@@ -663,8 +824,13 @@ impl Scenario {
 
 /// Sets `key.path = value` in a TOML table; the value is parsed as TOML, or taken as a string.
 fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ScenarioError> {
-    let err = |reason: &str| ScenarioError::Override { arg: arg.to_string(), reason: reason.to_string() };
-    let (key, raw) = arg.split_once('=').ok_or_else(|| err("expected KEY=VALUE"))?;
+    let err = |reason: &str| ScenarioError::Override {
+        arg: arg.to_string(),
+        reason: reason.to_string(),
+    };
+    let (key, raw) = arg
+        .split_once('=')
+        .ok_or_else(|| err("expected KEY=VALUE"))?;
     let keys: Vec<&str> = key.trim().split('.').collect();
     if keys.iter().any(|k| k.is_empty()) {
         return Err(err("empty key segment"));
@@ -678,8 +844,12 @@ fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ScenarioErro
     let (last, parents) = keys.split_last().expect("split yields at least one key");
     let mut t = table;
     for k in parents {
-        let entry = t.entry(k.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
-        t = entry.as_table_mut().ok_or_else(|| err(&format!("`{k}` is not a table")))?;
+        let entry = t
+            .entry(k.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        t = entry
+            .as_table_mut()
+            .ok_or_else(|| err(&format!("`{k}` is not a table")))?;
     }
     t.insert(last.to_string(), value);
     Ok(())
@@ -713,7 +883,13 @@ mod tests {
 
     #[test]
     fn bundled_paper_scenario_equals_the_defaults() {
-        assert_eq!(Scenario::paper(), Scenario { name: "paper".into(), ..Scenario::default() });
+        assert_eq!(
+            Scenario::paper(),
+            Scenario {
+                name: "paper".into(),
+                ..Scenario::default()
+            }
+        );
         let s = Scenario::paper();
         assert_eq!(s.robots(), 4);
         assert_eq!(s.steps(), 400);
@@ -728,14 +904,20 @@ mod tests {
 
     fn invalid(src: &str) -> (Option<usize>, String, String) {
         match Scenario::from_toml_str(src, "bad.toml") {
-            Err(ScenarioError::Invalid { line, field, reason, .. }) => (line, field, reason),
+            Err(ScenarioError::Invalid {
+                line,
+                field,
+                reason,
+                ..
+            }) => (line, field, reason),
             other => panic!("expected an Invalid error, got {other:?}"),
         }
     }
 
     #[test]
     fn invalid_values_name_field_and_line() {
-        let (line, f, reason) = invalid("[fuzzy]\nkind = \"t3\"\nlevels = [[0.2, 0.7], [0.8, 0.3]]\n");
+        let (line, f, reason) =
+            invalid("[fuzzy]\nkind = \"t3\"\nlevels = [[0.2, 0.7], [0.8, 0.3]]\n");
         assert_eq!(f, "fuzzy.levels[1]");
         assert_eq!(line, Some(3));
         assert!(reason.contains("r_lower"), "{reason}");
@@ -747,7 +929,8 @@ mod tests {
         assert_eq!((line, f.as_str()), (Some(2), "graph.adjacency"));
         assert!(reason.contains("4 robots"), "{reason}");
 
-        let (_, f, reason) = invalid("[graph]\nadjacency = [[0, 1, 1, 1], [0, 0, 1], [0, 0, 0, 1], [0, 0, 0, 0]]\n");
+        let (_, f, reason) =
+            invalid("[graph]\nadjacency = [[0, 1, 1, 1], [0, 0, 1], [0, 0, 0, 1], [0, 0, 0, 0]]\n");
         assert_eq!(f, "graph.adjacency[1]");
         assert!(reason.contains("not square"), "{reason}");
 
@@ -763,26 +946,46 @@ mod tests {
 
     #[test]
     fn unknown_fields_and_wrong_types_name_the_field() {
-        let e = Scenario::from_toml_str("[fuzzy]\nwidht = 1.0\n", "bad.toml").unwrap_err().to_string();
-        assert!(e.contains("widht") && e.contains("bad.toml") && e.contains("line 2"), "{e}");
-        let e = Scenario::from_toml_str("[fuzzy]\nkind = \"t4\"\n", "bad.toml").unwrap_err().to_string();
+        let e = Scenario::from_toml_str("[fuzzy]\nwidht = 1.0\n", "bad.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("widht") && e.contains("bad.toml") && e.contains("line 2"),
+            "{e}"
+        );
+        let e = Scenario::from_toml_str("[fuzzy]\nkind = \"t4\"\n", "bad.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("t4") && e.contains("line 2"), "{e}");
-        let e = Scenario::from_toml_str("[run]\nts_s = \"fast\"\n", "bad.toml").unwrap_err().to_string();
+        let e = Scenario::from_toml_str("[run]\nts_s = \"fast\"\n", "bad.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("ts_s") || e.contains("line 2"), "{e}");
     }
 
     #[test]
     fn overrides_set_any_field() {
-        let s = Scenario::paper_with(&["fuzzy.kind=t1".into(), "delay.samples=5".into(), "mpc.x_e=[0,0,0,0]".into()])
-            .unwrap();
+        let s = Scenario::paper_with(&[
+            "fuzzy.kind=t1".into(),
+            "delay.samples=5".into(),
+            "mpc.x_e=[0,0,0,0]".into(),
+        ])
+        .unwrap();
         assert_eq!(s.fuzzy.kind, FuzzyKind::T1);
         assert_eq!(s.delay.samples, 5);
         assert_eq!(s.mpc.x_e, vec![0.0; 4]);
         assert_eq!(s.mpc_history(), 5);
-        let e = Scenario::paper_with(&["delay.samples=0".into()]).unwrap_err().to_string();
+        let e = Scenario::paper_with(&["delay.samples=0".into()])
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("--set: delay.samples"), "{e}");
-        let e = Scenario::paper_with(&["fuzzy.nope=1".into()]).unwrap_err().to_string();
+        let e = Scenario::paper_with(&["fuzzy.nope=1".into()])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("nope"), "{e}");
-        assert!(matches!(Scenario::paper_with(&["novalue".into()]), Err(ScenarioError::Override { .. })));
+        assert!(matches!(
+            Scenario::paper_with(&["novalue".into()]),
+            Err(ScenarioError::Override { .. })
+        ));
     }
 }

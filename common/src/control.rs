@@ -1,0 +1,299 @@
+//! Controllers behind one interface, [`Controller::step`], used by the same per-robot loop.
+//!
+//! Every controller is `v = v1 + v2 / k_hat` (eqs. 3-5 and 92):
+//! - the feed-forward `v1 = k_hat^-1 (-h_hat + (alpha_l a)_2)` cancels the modelled dynamics and
+//!   imposes the second row of `alpha_l` (eq. 4; `eta = 0.1, 0.1` in eq. 96);
+//! - the feedback `v2` acts on the local consensus error `d` and is designed to enter the velocity
+//!   with unit gain, eq. (5). The plant's discrete input gain is `k ~ Ts`, so `v2` is divided by
+//!   `k_hat` (DESIGN.md section 9: otherwise the designed gain is 20-100 times too weak).
+//!
+//! | kind | model for `v1` | feedback `v2` |
+//! |---|---|---|
+//! | proposed | fuzzy `h_hat`, `k_hat`, learned online | robust MPC, Theorem 5.1 |
+//! | standard MPC | nominal (linear part of eq. 94) | robust MPC, Theorem 5.1 |
+//! | LQR | nominal | discrete LQR on the nominal error model |
+//! | sliding mode | nominal | discrete reaching law on `s = slope d1 + d2` |
+//!
+//! The fuzzy type (T1/T2/T3) is the scenario's `fuzzy.kind`.
+
+use nalgebra::RowVector2;
+
+use crate::estimator::{FuzzyModel, NominalModel};
+use crate::mpc::{dlqr, ErrorModel, MpcError, MpcStatus, RobustMpc};
+use crate::scenario::{ControllerKind, Scenario};
+use crate::{RobotId, State};
+
+/// The model behind `v1`.
+#[derive(Debug, Clone)]
+pub enum Feedforward {
+    /// The paper's fuzzy systems, learned online.
+    Fuzzy(Box<FuzzyModel>),
+    /// The linear part of eq. (94), fixed.
+    Nominal(NominalModel),
+}
+
+/// The law behind `v2`.
+#[derive(Debug, Clone)]
+pub enum Feedback {
+    /// Robust MPC of Theorem 5.1.
+    Mpc(Box<RobustMpc>),
+    /// Fixed LQR gain, saturated at `v_max`.
+    Lqr {
+        /// `v2 = gain d`.
+        gain: RowVector2<f64>,
+        /// Saturation.
+        v_max: f64,
+    },
+    /// Discrete sliding mode, saturated at `v_max`.
+    SlidingMode(SlidingMode),
+}
+
+/// Discrete sliding-mode law on the nominal error model `d(u+1) = alpha d + gamma v2`:
+/// `s = c d` with `c = [slope, 1]`; `v2` makes `s(u+1) = (1 - q Ts) s - eps Ts sat(s / phi)`.
+#[derive(Debug, Clone, Copy)]
+pub struct SlidingMode {
+    /// Surface `c`.
+    pub surface: RowVector2<f64>,
+    /// Nominal error model.
+    pub model: ErrorModel,
+    /// Reaching rate `q`.
+    pub reaching_rate: f64,
+    /// Switching gain `eps`.
+    pub switching_gain: f64,
+    /// Boundary layer `phi`.
+    pub boundary: f64,
+    /// Sample period.
+    pub ts_s: f64,
+    /// Saturation of `v2`.
+    pub v_max: f64,
+}
+
+impl SlidingMode {
+    /// `v2` for the current consensus error.
+    pub fn law(&self, d: &State) -> f64 {
+        let s = (self.surface * d)[(0, 0)];
+        let target = (1.0 - self.reaching_rate * self.ts_s) * s
+            - self.switching_gain * self.ts_s * (s / self.boundary).clamp(-1.0, 1.0);
+        let drift = (self.surface * self.model.alpha * d)[(0, 0)];
+        let authority = (self.surface * self.model.gamma)[(0, 0)];
+        ((target - drift) / authority).clamp(-self.v_max, self.v_max)
+    }
+}
+
+/// What the controller computed at one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Control {
+    /// Feed-forward part `v1`.
+    pub v1: f64,
+    /// Feedback part `v2` (before division by `k_hat`).
+    pub v2: f64,
+    /// Applied command `v = v1 + v2 / k_hat`.
+    pub v: f64,
+    /// `h_hat(a(u))`.
+    pub h_hat: f64,
+    /// `k_hat(a(u))`.
+    pub k_hat: f64,
+    /// Prior one-step prediction error of the velocity, `xi` (eq. 29); NaN on the first step.
+    pub xi: f64,
+    /// What the MPC did.
+    pub mpc: MpcStatus,
+    /// `v2` was saturated.
+    pub saturated: bool,
+    /// The fuzzy systems fired no rule (nearest-rule fallback).
+    pub fuzzy_fallback: bool,
+    /// The learning update was skipped (non-finite data).
+    pub learning_skipped: bool,
+}
+
+/// One robot's controller: feed-forward + feedback, with the memory learning needs.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    kind: ControllerKind,
+    ts_s: f64,
+    eta: [f64; 2],
+    feedforward: Feedforward,
+    feedback: Feedback,
+    previous: Option<(State, f64)>,
+}
+
+impl Controller {
+    /// The scenario's controller for robot `l`.
+    pub fn for_robot(s: &Scenario, l: RobotId) -> Result<Self, MpcError> {
+        let kind = s.control.kind;
+        let ts = s.run.ts_s;
+        let p = s.theorem_params();
+        let feedforward = match kind {
+            ControllerKind::Proposed => Feedforward::Fuzzy(Box::new(s.fuzzy_model())),
+            _ => Feedforward::Nominal(s.nominal),
+        };
+        let nominal = s.error_model(l);
+        let feedback = match kind {
+            ControllerKind::Proposed | ControllerKind::StandardMpc => Feedback::Mpc(Box::new(
+                RobustMpc::new(s.vertices(l), p, s.resolve_policy())?,
+            )),
+            ControllerKind::Lqr => Feedback::Lqr {
+                gain: dlqr(&nominal.alpha, &nominal.gamma, &p.y_d, p.y_v).ok_or_else(|| {
+                    MpcError::Param("the LQR Riccati iteration did not converge".into())
+                })?,
+                v_max: p.v_max,
+            },
+            ControllerKind::SlidingMode => Feedback::SlidingMode(SlidingMode {
+                surface: RowVector2::new(s.smc.slope, 1.0),
+                model: nominal,
+                reaching_rate: s.smc.reaching_rate,
+                switching_gain: s.smc.switching_gain,
+                boundary: s.smc.boundary,
+                ts_s: ts,
+                v_max: p.v_max,
+            }),
+        };
+        Ok(Self {
+            kind,
+            ts_s: ts,
+            eta: s.control.eta,
+            feedforward,
+            feedback,
+            previous: None,
+        })
+    }
+
+    /// Which controller this is.
+    pub fn kind(&self) -> ControllerKind {
+        self.kind
+    }
+
+    /// The feedback law (for statistics).
+    pub fn feedback(&self) -> &Feedback {
+        &self.feedback
+    }
+
+    /// The feed-forward model.
+    pub fn feedforward(&self) -> &Feedforward {
+        &self.feedforward
+    }
+
+    /// One step. `state` is the measured `a_l(u)` (finite: the caller screens it);
+    /// `d_history[0] = d_l(u)`, `d_history[k] = d_l(u-k)`.
+    pub fn step(&mut self, state: &State, d_history: &[State]) -> Control {
+        // 1. Learn from the last step: the velocity measured now against the prediction made then.
+        let (mut xi, mut learning_skipped) = (f64::NAN, false);
+        if let Some((prev, v_prev)) = self.previous {
+            match &mut self.feedforward {
+                Feedforward::Fuzzy(m) => {
+                    let out = m.learn(&prev, v_prev, state[1]);
+                    (xi, learning_skipped) = (out.xi, out.skipped);
+                }
+                Feedforward::Nominal(n) => {
+                    let (h, k) = n.estimate(&prev, self.ts_s);
+                    xi = state[1] - (h + k * v_prev);
+                }
+            }
+        }
+        // 2. Feed-forward v1, eq. (3).
+        let (h_hat, k_hat, fuzzy_fallback) = match &self.feedforward {
+            Feedforward::Fuzzy(m) => m.estimate(state),
+            Feedforward::Nominal(n) => {
+                let (h, k) = n.estimate(state, self.ts_s);
+                (h, k, false)
+            }
+        };
+        let target = -self.eta[0] * state[0] - self.eta[1] * state[1];
+        let v1 = (target - h_hat) / k_hat;
+        // 3. Feedback v2 on the consensus error.
+        let d = d_history[0];
+        let (v2, mpc, saturated) = match &mut self.feedback {
+            Feedback::Mpc(m) => {
+                let o = m.step(d_history);
+                (o.v2, o.status, o.saturated)
+            }
+            Feedback::Lqr { gain, v_max } => {
+                let raw = (*gain * d)[(0, 0)];
+                let v2 = raw.clamp(-*v_max, *v_max);
+                (v2, MpcStatus::NotMpc, v2 != raw)
+            }
+            Feedback::SlidingMode(smc) => {
+                let v2 = smc.law(&d);
+                (v2, MpcStatus::NotMpc, v2.abs() >= smc.v_max)
+            }
+        };
+        let v = v1 + v2 / k_hat;
+        self.previous = Some((*state, v));
+        Control {
+            v1,
+            v2,
+            v,
+            h_hat,
+            k_hat,
+            xi,
+            mpc,
+            saturated,
+            fuzzy_fallback,
+            learning_skipped,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nominal_feedforward_imposes_eta_on_the_nominal_plant() {
+        // With the nominal model exact and d = 0, v1 must make a2(u+1) = -eta1 a1 - eta2 a2.
+        let s = Scenario {
+            control: crate::scenario::ControlSection {
+                kind: ControllerKind::Lqr,
+                eta: [0.1, 0.1],
+            },
+            ..Scenario::paper()
+        };
+        let mut c = Controller::for_robot(&s, RobotId(0)).unwrap();
+        let a = State::new(0.5, -0.2);
+        let out = c.step(&a, &[State::zeros()]);
+        let (h, k) = s.nominal.estimate(&a, s.run.ts_s);
+        let next = h + k * out.v;
+        assert!((next - (-0.1 * 0.5 + 0.1 * 0.2)).abs() < 1e-12);
+        assert_eq!(out.v2, 0.0);
+    }
+
+    #[test]
+    fn sliding_mode_reaches_the_surface_on_the_nominal_model() {
+        let s = Scenario::paper();
+        let smc = SlidingMode {
+            surface: RowVector2::new(2.0, 1.0),
+            model: s.error_model(RobotId(0)),
+            reaching_rate: 5.0,
+            switching_gain: 0.5,
+            boundary: 0.05,
+            ts_s: 0.05,
+            v_max: 1e9,
+        };
+        let d = State::new(0.3, -0.1);
+        let v2 = smc.law(&d);
+        let next = smc.model.alpha * d + smc.model.gamma * v2;
+        let s0 = (smc.surface * d)[(0, 0)];
+        let s1 = (smc.surface * next)[(0, 0)];
+        // s0 = 0.5 > boundary: s1 = (1 - 0.25) 0.5 - 0.5 * 0.05 = 0.35.
+        assert!((s1 - (0.75 * s0 - 0.025)).abs() < 1e-12, "{s1}");
+    }
+
+    #[test]
+    fn every_kind_builds_and_gives_finite_commands() {
+        for kind in [
+            ControllerKind::Proposed,
+            ControllerKind::StandardMpc,
+            ControllerKind::Lqr,
+            ControllerKind::SlidingMode,
+        ] {
+            let mut s = Scenario::paper();
+            s.control.kind = kind;
+            let mut c = Controller::for_robot(&s, RobotId(3)).unwrap();
+            let out = c.step(&State::new(-1.0, 0.3), &[State::new(-1.0, 0.3); 2]);
+            assert!(
+                out.v.is_finite() && out.v1.is_finite() && out.v2.is_finite(),
+                "{kind:?}: {out:?}"
+            );
+            assert!(out.k_hat > 0.0);
+        }
+    }
+}

@@ -1,0 +1,342 @@
+//! One robot, split the way a real robot is: the plant side (true dynamics, sensor, actuator) and
+//! the controller side, which only ever sees the measurement and what neighbours sent.
+//!
+//! This is the per-robot code that both the in-process runner and the agent process run.
+//!
+//! Delays and missing data, on the controller side:
+//! - a neighbour's sample of step `s` is used at step `s + T` (eq. 10 with `a_m(u - T)`);
+//! - before the start (`u < T`) the neighbour term is zero: no sample can have arrived yet, and
+//!   zero is the consensus target. This needs no communication and is the same in every runtime;
+//! - a sample that did not arrive is replaced by the neighbour's latest older sample (hold) and
+//!   the step is flagged [`flags::MISSING_SAMPLE`];
+//! - a non-finite measurement is replaced by the last good one and flagged.
+
+use std::collections::VecDeque;
+
+use crate::control::{Control, Controller};
+use crate::graph::{consensus_error, Graph};
+use crate::mpc::MpcError;
+use crate::plant::DuffingPlant;
+use crate::scenario::Scenario;
+use crate::{RobotId, State, Step};
+
+/// Bit flags recorded per step and robot.
+pub mod flags {
+    /// A neighbour's sample for `u - T` was missing; an older one was held.
+    pub const MISSING_SAMPLE: u32 = 1;
+    /// The measurement was not finite; the last good one was used.
+    pub const MEASUREMENT_REJECTED: u32 = 1 << 1;
+    /// `v2` was saturated at `vmax`.
+    pub const SATURATED: u32 = 1 << 2;
+    /// The fuzzy systems fired no rule.
+    pub const FUZZY_FALLBACK: u32 = 1 << 3;
+    /// The learning update was skipped.
+    pub const LEARNING_SKIPPED: u32 = 1 << 4;
+}
+
+/// A state sample from a neighbour, as the controller side receives it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NeighbourSample {
+    /// Sender.
+    pub from: RobotId,
+    /// Step at which the sender measured it.
+    pub step: Step,
+    /// The sender's measured state.
+    pub state: State,
+}
+
+/// Why a neighbour sample was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rejection {
+    /// The sender is not an in-neighbour.
+    NotANeighbour,
+    /// NaN or infinite values.
+    NonFinite,
+    /// A sample for this step from this sender is already held.
+    Duplicate,
+    /// Older than every sample still needed.
+    Stale,
+}
+
+/// Counters of the controller side.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct NodeCounters {
+    /// Samples accepted.
+    pub samples_accepted: u64,
+    /// Samples refused, by reason: not a neighbour, non-finite, duplicate, stale.
+    pub samples_rejected: [u64; 4],
+    /// Neighbour terms that used a held sample.
+    pub samples_missing: u64,
+    /// Measurements rejected as non-finite.
+    pub measurements_rejected: u64,
+}
+
+/// Everything the controller side produced at one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NodeOutput {
+    /// The measurement used.
+    pub measured: State,
+    /// Local consensus error `d_l(u)`, eq. (10).
+    pub d: State,
+    /// The controller's output.
+    pub control: Control,
+    /// [`flags`] bits.
+    pub flags: u32,
+}
+
+#[derive(Debug, Clone)]
+struct Inbox {
+    from: RobotId,
+    /// Samples by increasing step.
+    samples: VecDeque<(Step, State)>,
+}
+
+/// The controller side of one robot.
+#[derive(Debug, Clone)]
+pub struct RobotNode {
+    id: RobotId,
+    normaliser: usize,
+    delay: u64,
+    history_len: usize,
+    inboxes: Vec<Inbox>,
+    d_history: VecDeque<State>,
+    controller: Controller,
+    last_good: State,
+    counters: NodeCounters,
+}
+
+impl RobotNode {
+    /// The controller side of robot `l` in a scenario.
+    pub fn new(s: &Scenario, graph: &Graph, l: RobotId) -> Result<Self, MpcError> {
+        let inboxes = graph
+            .in_neighbours(l)
+            .into_iter()
+            .map(|from| Inbox {
+                from,
+                samples: VecDeque::new(),
+            })
+            .collect();
+        Ok(Self {
+            id: l,
+            normaliser: s.robots(),
+            delay: s.delay.samples as u64,
+            history_len: s.mpc_history(),
+            inboxes,
+            d_history: VecDeque::with_capacity(s.mpc_history() + 1),
+            controller: Controller::for_robot(s, l)?,
+            last_good: s.initial_state(l),
+            counters: NodeCounters::default(),
+        })
+    }
+
+    /// This robot.
+    pub fn id(&self) -> RobotId {
+        self.id
+    }
+
+    /// Counters so far.
+    pub fn counters(&self) -> NodeCounters {
+        self.counters
+    }
+
+    /// The controller (for statistics).
+    pub fn controller(&self) -> &Controller {
+        &self.controller
+    }
+
+    /// Offers a neighbour sample.
+    pub fn receive(&mut self, sample: NeighbourSample) -> Result<(), Rejection> {
+        let result = self.accept(sample);
+        match result {
+            Ok(()) => self.counters.samples_accepted += 1,
+            Err(r) => self.counters.samples_rejected[r as usize] += 1,
+        }
+        result
+    }
+
+    fn accept(&mut self, sample: NeighbourSample) -> Result<(), Rejection> {
+        let delay = self.delay;
+        let inbox = self
+            .inboxes
+            .iter_mut()
+            .find(|i| i.from == sample.from)
+            .ok_or(Rejection::NotANeighbour)?;
+        if !sample.state.iter().all(|v| v.is_finite()) {
+            return Err(Rejection::NonFinite);
+        }
+        let q = &mut inbox.samples;
+        if q.iter().any(|(s, _)| *s == sample.step) {
+            return Err(Rejection::Duplicate);
+        }
+        if let Some((newest, _)) = q.back() {
+            if sample.step.0 + delay + 1 < newest.0 {
+                return Err(Rejection::Stale);
+            }
+        }
+        let pos = q
+            .iter()
+            .position(|(s, _)| *s > sample.step)
+            .unwrap_or(q.len());
+        q.insert(pos, (sample.step, sample.state));
+        // Keep what the next steps can need: the newest T + 2 samples.
+        while q.len() > delay as usize + 2 {
+            q.pop_front();
+        }
+        Ok(())
+    }
+
+    /// The neighbour term `a_m(u - T)`, with the rules of the module docs. Returns the state and
+    /// whether it was held.
+    fn neighbour_state(inbox: &Inbox, wanted: Option<Step>) -> (State, bool) {
+        let Some(wanted) = wanted else {
+            return (State::zeros(), false);
+        };
+        match inbox.samples.iter().rev().find(|(s, _)| *s <= wanted) {
+            Some((s, state)) => (*state, *s != wanted),
+            None => (State::zeros(), true),
+        }
+    }
+
+    /// One step at `u` with the measured state.
+    pub fn step(&mut self, u: Step, measured: State) -> NodeOutput {
+        let mut flags = 0;
+        let measured = if measured.iter().all(|v| v.is_finite()) {
+            self.last_good = measured;
+            measured
+        } else {
+            self.counters.measurements_rejected += 1;
+            flags |= flags::MEASUREMENT_REJECTED;
+            self.last_good
+        };
+        let wanted = u.back(self.delay);
+        let mut neighbours = Vec::with_capacity(self.inboxes.len());
+        for inbox in &self.inboxes {
+            let (state, held) = Self::neighbour_state(inbox, wanted);
+            if held {
+                self.counters.samples_missing += 1;
+                flags |= flags::MISSING_SAMPLE;
+            }
+            neighbours.push(state);
+        }
+        let d = consensus_error(&measured, &neighbours, self.normaliser);
+        self.d_history.push_front(d);
+        self.d_history.truncate(self.history_len + 1);
+        let history = self.d_history.make_contiguous();
+        let control = self.controller.step(&measured, history);
+        if control.saturated {
+            flags |= flags::SATURATED;
+        }
+        if control.fuzzy_fallback {
+            flags |= flags::FUZZY_FALLBACK;
+        }
+        if control.learning_skipped {
+            flags |= flags::LEARNING_SKIPPED;
+        }
+        NodeOutput {
+            measured,
+            d,
+            control,
+            flags,
+        }
+    }
+}
+
+/// The plant side of one robot: true dynamics, sensor and actuator.
+#[derive(Debug, Clone)]
+pub struct PlantSide {
+    plant: DuffingPlant,
+}
+
+impl PlantSide {
+    /// Robot `l`'s plant at its initial state.
+    pub fn new(s: &Scenario, l: RobotId) -> Self {
+        Self {
+            plant: DuffingPlant::new(s.plant, s.run.ts_s, s.delay.samples, s.initial_state(l)),
+        }
+    }
+
+    /// The true state.
+    pub fn true_state(&self) -> State {
+        self.plant.state()
+    }
+
+    /// What the sensor reports.
+    pub fn measure(&self) -> State {
+        self.plant.state()
+    }
+
+    /// Applies the command through the actuator for one sample.
+    pub fn actuate(&mut self, v: f64) -> State {
+        self.plant.advance(v)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn node(delay: usize) -> RobotNode {
+        let mut s = Scenario::paper();
+        s.delay.samples = delay;
+        RobotNode::new(&s, &s.graph().unwrap(), RobotId(2)).unwrap() // robot 3 hears robot 4 only
+    }
+
+    fn sample(from: u16, step: u64, x: f64) -> NeighbourSample {
+        NeighbourSample {
+            from: RobotId(from),
+            step: Step(step),
+            state: State::new(x, 0.0),
+        }
+    }
+
+    #[test]
+    fn consensus_error_uses_the_delayed_sample() {
+        let mut n = node(2);
+        // Before any sample can be due (u < T), the neighbour term is zero.
+        let out = n.step(Step(0), State::new(1.0, 0.0));
+        assert_eq!(out.d, State::new(1.0, 0.0));
+        assert_eq!(out.flags & flags::MISSING_SAMPLE, 0);
+        for k in 0..3 {
+            n.receive(sample(3, k, 0.4 * (k + 1) as f64)).unwrap();
+        }
+        // At u = 2 the sample of step 0 (0.4) is due: d = 1 - 0.4 / 4 = 0.9.
+        let out = n.step(Step(2), State::new(1.0, 0.0));
+        assert!((out.d[0] - 0.9).abs() < 1e-12);
+        // At u = 4 the sample of step 2 (1.2) is due.
+        let out = n.step(Step(4), State::new(1.0, 0.0));
+        assert!((out.d[0] - (1.0 - 1.2 / 4.0)).abs() < 1e-12);
+        assert_eq!(out.flags & flags::MISSING_SAMPLE, 0);
+    }
+
+    #[test]
+    fn missing_sample_holds_the_last_and_is_flagged() {
+        let mut n = node(1);
+        n.receive(sample(3, 0, 2.0)).unwrap();
+        // At u = 2 the sample of step 1 is due but never came: hold step 0's.
+        let out = n.step(Step(2), State::new(1.0, 0.0));
+        assert!((out.d[0] - 0.5).abs() < 1e-12);
+        assert_ne!(out.flags & flags::MISSING_SAMPLE, 0);
+        assert_eq!(n.counters().samples_missing, 1);
+    }
+
+    #[test]
+    fn bad_samples_are_rejected_and_counted() {
+        let mut n = node(1);
+        assert_eq!(n.receive(sample(0, 0, 1.0)), Err(Rejection::NotANeighbour));
+        assert_eq!(n.receive(sample(3, 0, f64::NAN)), Err(Rejection::NonFinite));
+        n.receive(sample(3, 5, 1.0)).unwrap();
+        assert_eq!(n.receive(sample(3, 5, 1.0)), Err(Rejection::Duplicate));
+        assert_eq!(n.receive(sample(3, 1, 1.0)), Err(Rejection::Stale));
+        assert_eq!(n.counters().samples_rejected, [1, 1, 1, 1]);
+    }
+
+    #[test]
+    fn non_finite_measurement_uses_the_last_good_one() {
+        let mut n = node(1);
+        let good = n.step(Step(0), State::new(0.3, 0.1));
+        let out = n.step(Step(1), State::new(f64::NAN, 0.0));
+        assert_eq!(out.measured, good.measured);
+        assert_ne!(out.flags & flags::MEASUREMENT_REJECTED, 0);
+        assert!(out.control.v.is_finite());
+    }
+}

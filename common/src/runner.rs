@@ -1,0 +1,303 @@
+//! The in-process runner: a whole scenario in one thread, with the same per-robot code the agent
+//! processes run ([`RobotNode`], [`PlantSide`]). It is the oracle for the distributed runtime and
+//! the fast path for sweeps, and it is deterministic to the bit: no clocks, threads or random
+//! numbers feed the trajectory (solve times go to statistics only).
+//!
+//! One step `u`, for every robot `l`:
+//! 1. the sensor measures `y_l(u)` and `l` sends `(l, u, y_l(u))` to every robot that hears it;
+//! 2. the controller side takes `y_l(u)` and the neighbour samples due (`u - T`) and computes `v_l(u)`;
+//! 3. the plant side applies `v_l(u)` over one sample.
+//!
+//! Since `T >= 1`, step 2 uses only samples sent at earlier steps, so the order of robots within
+//! a step does not matter: the distributed runtime can run them in parallel and match bit for bit.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::control::Feedback;
+use crate::graph::{disagreement, GraphError};
+use crate::metrics::rms;
+use crate::mpc::{MpcError, MpcStats, MpcStatus};
+use crate::robot::{NeighbourSample, NodeOutput, PlantSide, RobotNode};
+use crate::scenario::Scenario;
+use crate::{RobotId, State, Step};
+
+/// Errors setting a run up.
+#[derive(Debug, Error)]
+pub enum RunError {
+    /// The scenario's graph is invalid.
+    #[error(transparent)]
+    Graph(#[from] GraphError),
+    /// A controller could not be built.
+    #[error("{robot}: {source}")]
+    Controller {
+        /// Which robot.
+        robot: RobotId,
+        /// Cause.
+        source: MpcError,
+    },
+}
+
+/// One row of the trajectory: one robot at one step.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StepRecord {
+    /// Step `u`.
+    pub step: u64,
+    /// Robot.
+    pub robot: RobotId,
+    /// Time `u Ts` in seconds.
+    pub t_s: f64,
+    /// True state `a_l(u)`.
+    pub state: [f64; 2],
+    /// Measured state used by the controller.
+    pub measured: [f64; 2],
+    /// `v1`.
+    pub v1: f64,
+    /// `v2`.
+    pub v2: f64,
+    /// Applied command `v`.
+    pub v: f64,
+    /// Consensus error `d_l(u)`.
+    pub d: [f64; 2],
+    /// `h_hat(a(u))`.
+    pub h_hat: f64,
+    /// `k_hat(a(u))`.
+    pub k_hat: f64,
+    /// Velocity prediction error `xi` (NaN at step 0).
+    pub xi: f64,
+    /// MPC status.
+    pub mpc: MpcStatus,
+    /// [`crate::robot::flags`] bits.
+    pub flags: u32,
+}
+
+impl StepRecord {
+    /// Builds a row from the controller side's output and the true state.
+    pub fn new(step: Step, robot: RobotId, ts_s: f64, truth: State, out: &NodeOutput) -> Self {
+        let c = &out.control;
+        Self {
+            step: step.0,
+            robot,
+            t_s: step.0 as f64 * ts_s,
+            state: [truth[0], truth[1]],
+            measured: [out.measured[0], out.measured[1]],
+            v1: c.v1,
+            v2: c.v2,
+            v: c.v,
+            d: [out.d[0], out.d[1]],
+            h_hat: c.h_hat,
+            k_hat: c.k_hat,
+            xi: c.xi,
+            mpc: c.mpc,
+            flags: out.flags,
+        }
+    }
+}
+
+/// Solver statistics over all robots.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SdpSummary {
+    /// Solves attempted.
+    pub solves: u64,
+    /// Solves without a usable solution.
+    pub infeasible: u64,
+    /// Steps that applied the fallback gain.
+    pub fallback: u64,
+    /// Steps that kept the last good gain after a failure.
+    pub kept_last: u64,
+    /// Steps that reused the last gain (triggered policy).
+    pub reused: u64,
+    /// Steps with `v2` saturated.
+    pub saturated: u64,
+    /// Median solve time (microseconds).
+    pub median_us: Option<f64>,
+    /// Mean interior-point iterations per solve.
+    pub mean_iterations: Option<f64>,
+    /// Failed solves by status.
+    pub failed_by_status: Vec<(crate::lmi::LmiStatus, u64)>,
+}
+
+impl SdpSummary {
+    /// From merged MPC statistics.
+    pub fn from_stats(st: &MpcStats) -> Self {
+        Self {
+            solves: st.solves,
+            infeasible: st.infeasible,
+            fallback: st.fallback_steps,
+            kept_last: st.kept_last_steps,
+            reused: st.reused_steps,
+            saturated: st.saturated_steps,
+            median_us: st.median_us(),
+            mean_iterations: (st.solves > 0).then(|| st.iterations as f64 / st.solves as f64),
+            failed_by_status: st.failed_by_status.clone(),
+        }
+    }
+}
+
+/// Metrics of a run (the paper's Table 2 layout: per robot, per state).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    /// Steps recorded.
+    pub steps: u64,
+    /// Robots.
+    pub robots: usize,
+    /// RMS of each robot's true state over the run (distance to the consensus point, the origin).
+    pub rmse_state: Vec<[f64; 2]>,
+    /// RMS of each robot's consensus error `d_l` over the run.
+    pub rmse_consensus: Vec<[f64; 2]>,
+    /// Largest `|d_l,i|` over the last `tail_s` seconds.
+    pub tail_max_consensus: Vec<[f64; 2]>,
+    /// Length of that tail window in seconds.
+    pub tail_s: f64,
+    /// Plain disagreement `max |a_l - a_m|` per state at the last step.
+    pub final_disagreement: [f64; 2],
+    /// Largest plain disagreement over the tail window.
+    pub tail_disagreement: [f64; 2],
+    /// RMS of `v` per robot (control effort).
+    pub rms_input: Vec<f64>,
+    /// Solver statistics.
+    pub sdp: SdpSummary,
+    /// Rows with any non-finite value.
+    pub non_finite_rows: u64,
+}
+
+impl Metrics {
+    /// Computes the metrics of a trajectory; `records` holds `steps x robots` rows, step-major.
+    pub fn compute(
+        records: &[StepRecord],
+        robots: usize,
+        ts_s: f64,
+        tail_s: f64,
+        sdp: SdpSummary,
+    ) -> Self {
+        let steps = records.len().checked_div(robots).unwrap_or(0) as u64;
+        let of = |l: usize| records.iter().filter(move |r| r.robot.index() == l);
+        let pair = |f: &dyn Fn(usize, usize) -> f64| {
+            (0..robots).map(|l| [f(l, 0), f(l, 1)]).collect::<Vec<_>>()
+        };
+        let tail_from = steps.saturating_sub((tail_s / ts_s).round() as u64);
+        let rmse_state = pair(&|l, i| rms(of(l).map(|r| r.state[i])).unwrap_or(f64::NAN));
+        let rmse_consensus = pair(&|l, i| rms(of(l).map(|r| r.d[i])).unwrap_or(f64::NAN));
+        let tail_max_consensus = pair(&|l, i| {
+            of(l)
+                .filter(|r| r.step >= tail_from)
+                .map(|r| r.d[i].abs())
+                .fold(0.0, f64::max)
+        });
+        let states_at = |u: u64| -> Vec<State> {
+            records
+                .iter()
+                .filter(|r| r.step == u)
+                .map(|r| State::new(r.state[0], r.state[1]))
+                .collect()
+        };
+        let last = steps.saturating_sub(1);
+        let fd = disagreement(&states_at(last));
+        let mut td = [0.0f64; 2];
+        for u in tail_from..steps {
+            let d = disagreement(&states_at(u));
+            td = [td[0].max(d[0]), td[1].max(d[1])];
+        }
+        let finite_row = |r: &StepRecord| {
+            r.state
+                .iter()
+                .chain(&r.measured)
+                .chain(&r.d)
+                .chain([&r.v1, &r.v2, &r.v])
+                .all(|v| v.is_finite())
+        };
+        Self {
+            steps,
+            robots,
+            rmse_state,
+            rmse_consensus,
+            tail_max_consensus,
+            tail_s,
+            final_disagreement: [fd[0], fd[1]],
+            tail_disagreement: td,
+            rms_input: (0..robots)
+                .map(|l| rms(of(l).map(|r| r.v)).unwrap_or(f64::NAN))
+                .collect(),
+            sdp,
+            non_finite_rows: records.iter().filter(|r| !finite_row(r)).count() as u64,
+        }
+    }
+}
+
+/// A finished in-process run.
+#[derive(Debug, Clone)]
+pub struct RunOutput {
+    /// Trajectory rows, step-major (`steps x robots`).
+    pub records: Vec<StepRecord>,
+    /// Metrics.
+    pub metrics: Metrics,
+    /// Per-robot MPC statistics (empty entries for non-MPC controllers).
+    pub mpc_stats: Vec<MpcStats>,
+}
+
+/// Length of the tail window for convergence metrics (the "last 5 s").
+pub const TAIL_S: f64 = 5.0;
+
+/// MPC statistics of a node (default for non-MPC controllers).
+pub fn node_mpc_stats(node: &RobotNode) -> MpcStats {
+    match node.controller().feedback() {
+        Feedback::Mpc(m) => m.stats().clone(),
+        _ => MpcStats::default(),
+    }
+}
+
+/// Runs a whole scenario in this thread. `progress` is called after each step with `(u, steps)`.
+pub fn run_in_process(
+    s: &Scenario,
+    mut progress: impl FnMut(u64, u64),
+) -> Result<RunOutput, RunError> {
+    let graph = s.graph()?;
+    let w = s.robots();
+    let ids: Vec<RobotId> = (0..w).map(RobotId::from_index).collect();
+    let mut nodes = ids
+        .iter()
+        .map(|&l| {
+            RobotNode::new(s, &graph, l).map_err(|source| RunError::Controller { robot: l, source })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut plants: Vec<PlantSide> = ids.iter().map(|&l| PlantSide::new(s, l)).collect();
+    let out_neighbours: Vec<Vec<RobotId>> = ids.iter().map(|&l| graph.out_neighbours(l)).collect();
+    let steps = s.steps();
+    let mut records = Vec::with_capacity(steps as usize * w);
+    for u in 0..steps {
+        let u = Step(u);
+        let measured: Vec<State> = plants.iter().map(PlantSide::measure).collect();
+        for (l, targets) in out_neighbours.iter().enumerate() {
+            for &to in targets {
+                // Refusals are counted by the receiver; nothing else to do here.
+                let _ = nodes[to.index()].receive(NeighbourSample {
+                    from: ids[l],
+                    step: u,
+                    state: measured[l],
+                });
+            }
+        }
+        for l in 0..w {
+            let truth = plants[l].true_state();
+            let out = nodes[l].step(u, measured[l]);
+            records.push(StepRecord::new(u, ids[l], s.run.ts_s, truth, &out));
+            plants[l].actuate(out.control.v);
+        }
+        progress(u.0 + 1, steps);
+    }
+    let mpc_stats: Vec<MpcStats> = nodes.iter().map(node_mpc_stats).collect();
+    let mut all = MpcStats::default();
+    mpc_stats.iter().for_each(|m| all.merge(m));
+    let metrics = Metrics::compute(
+        &records,
+        w,
+        s.run.ts_s,
+        TAIL_S,
+        SdpSummary::from_stats(&all),
+    );
+    Ok(RunOutput {
+        records,
+        metrics,
+        mpc_stats,
+    })
+}
