@@ -405,6 +405,8 @@ pub struct SolverSettings {
     pub equilibrate: bool,
     /// Chordal decomposition clique merging: `false` = "none" (tuned), `true` = clarabel's default.
     pub merge_cliques: bool,
+    /// Chordal decomposition of the PSD cones (clarabel's default: on).
+    pub chordal: bool,
 }
 
 impl SolverSettings {
@@ -416,6 +418,7 @@ impl SolverSettings {
             max_iter: 100,
             equilibrate: false,
             merge_cliques: false,
+            chordal: true,
         }
     }
 
@@ -426,6 +429,7 @@ impl SolverSettings {
             max_iter: 200,
             equilibrate: true,
             merge_cliques: true,
+            chordal: true,
         }
     }
 
@@ -437,7 +441,7 @@ impl SolverSettings {
             .tol_gap_rel(self.tolerance)
             .tol_feas(self.tolerance)
             .equilibrate_enable(self.equilibrate)
-            .chordal_decomposition_enable(true)
+            .chordal_decomposition_enable(self.chordal)
             .chordal_decomposition_merge_method(
                 if self.merge_cliques {
                     "clique_graph"

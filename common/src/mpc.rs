@@ -132,6 +132,9 @@ pub struct TheoremSolution {
     pub gain: RowVector2<f64>,
     /// Smallest eigenvalue over every LMI at the solution (solver's scaled units, margin excluded).
     pub min_eigenvalue: f64,
+    /// `sqrt(F A F') / vmax`: the largest `|v2| / vmax` over the invariant ellipsoid
+    /// `d' A^-1 d <= 1`. About 1 when the input bound (58) is active at the optimum.
+    pub input_use: f64,
 }
 
 /// Outcome of one solve.
@@ -283,6 +286,10 @@ pub fn solve_theorem(
                     lambda: sol.scalar(lambda) * s2,
                     gain: cm * inv,
                     min_eigenvalue,
+                    input_use: ((cm * inv * am * (cm * inv).transpose())[(0, 0)])
+                        .max(0.0)
+                        .sqrt()
+                        / v_max,
                 }
             })
     } else {
@@ -356,9 +363,16 @@ pub fn dlqr(
 pub enum ResolvePolicy {
     /// Solve every step (the paper's receding horizon).
     EveryStep,
-    /// Keep the last gain while the Lyapunov-Krasovskii value `rho = d'A^-1 d + sum d_k'B^-1 d_k`
-    /// of the last solution stays in `[shrink, 1]` (the state is inside the last invariant set and
-    /// has not shrunk by the factor `shrink`) and the gain is younger than `max_age` steps.
+    /// Keep the last gain while it is certified and cannot be improved; re-solve when
+    /// - the Lyapunov-Krasovskii value `rho = d'A^-1 d + sum d_k'B^-1 d_k` of the last solution
+    ///   exceeds 1: the state left the last invariant set, where the gain's guarantees hold;
+    /// - or `rho < shrink` and the input bound (58) was active at the last solve
+    ///   ([`TheoremSolution::input_use`] >= [`INPUT_ACTIVE`]): the state has moved deep inside,
+    ///   so a less constrained gain exists. If (58) was inactive, shrinking cannot help: the old
+    ///   optimum stays optimal when `vmax / sigma` grows (a convex problem's optimum with an
+    ///   inactive constraint solves every relaxation of it);
+    /// - or the gain is `max_age` steps old.
+    ///
     /// After a failed solve, retry every `retry_every` steps.
     Triggered {
         /// Re-solve when `rho` falls below this (0 < shrink < 1).
@@ -369,6 +383,9 @@ pub enum ResolvePolicy {
         retry_every: u32,
     },
 }
+
+/// `input_use` at or above which the input bound (58) counts as active.
+pub const INPUT_ACTIVE: f64 = 0.99;
 
 /// What the MPC did at one step, recorded per step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -462,6 +479,7 @@ struct ActiveGain {
     gain: RowVector2<f64>,
     a_inv: Matrix2<f64>,
     b_inv: Matrix2<f64>,
+    input_active: bool,
     age: u32,
 }
 
@@ -531,7 +549,7 @@ impl RobustMpc {
                 None => self.since_attempt >= retry_every,
                 Some(g) => {
                     let rho = Self::lk_value(g, history);
-                    !(shrink..=1.0 + 1e-9).contains(&rho) || g.age >= max_age
+                    rho > 1.0 + 1e-9 || (g.input_active && rho < shrink) || g.age >= max_age
                 }
             },
         }
@@ -580,6 +598,7 @@ impl RobustMpc {
                                 gain: s.gain,
                                 a_inv,
                                 b_inv,
+                                input_active: s.input_use >= INPUT_ACTIVE,
                                 age: 0,
                             });
                             status = MpcStatus::Solved;
@@ -891,6 +910,33 @@ mod tests {
             let st = mpc.stats();
             assert!(st.solved > 0);
         }
+    }
+
+    #[test]
+    fn triggered_policy_solves_only_when_the_state_leaves_the_certified_set() {
+        let vs = paper_vertices(0.4);
+        let policy = ResolvePolicy::Triggered {
+            shrink: 0.5,
+            max_age: 10_000,
+            retry_every: 5,
+        };
+        let mut mpc = RobustMpc::new(vs.clone(), params(20.0), policy).unwrap();
+        let model = vs[1];
+        let mut hist: Vec<State> = vec![State::new(0.2, -0.1); 2];
+        for _ in 0..200 {
+            let out = mpc.step(&hist);
+            let next = model.alpha * hist[0] + model.alpha_e * hist[1] + model.gamma * out.v2;
+            hist.rotate_right(1);
+            hist[0] = next;
+        }
+        // On the model itself the LK value only decreases, the bound (58) is inactive at these
+        // radii, so the first solution is never left and never improvable: one solve.
+        assert_eq!(mpc.stats().solves, 1);
+        assert!(hist[0].norm() < 1e-6, "|d| = {}", hist[0].norm());
+        // A jump out of the invariant set (rho > 1) forces a re-solve.
+        let out = mpc.step(&[State::new(0.5, 0.3), State::new(0.5, 0.3)]);
+        assert_eq!(out.status, MpcStatus::Solved);
+        assert_eq!(mpc.stats().solves, 2);
     }
 
     #[test]
