@@ -12,6 +12,7 @@
 //! a step does not matter: the distributed runtime can run them in parallel and match bit for bit.
 
 use serde::{Deserialize, Serialize};
+use std::ops::ControlFlow;
 use thiserror::Error;
 
 use crate::control::Feedback;
@@ -229,6 +230,8 @@ impl Metrics {
 pub struct RunOutput {
     /// Trajectory rows, step-major (`steps x robots`).
     pub records: Vec<StepRecord>,
+    /// True if the step callback stopped the run early.
+    pub interrupted: bool,
     /// Metrics.
     pub metrics: Metrics,
     /// Per-robot MPC statistics (empty entries for non-MPC controllers).
@@ -246,10 +249,22 @@ pub fn node_mpc_stats(node: &RobotNode) -> MpcStats {
     }
 }
 
-/// Runs a whole scenario in this thread. `progress` is called after each step with `(u, steps)`.
+/// What the step callback sees after each step.
+#[derive(Debug, Clone, Copy)]
+pub struct StepProgress<'a> {
+    /// Steps done so far.
+    pub done: u64,
+    /// Steps in the run.
+    pub steps: u64,
+    /// This step's rows, one per robot.
+    pub rows: &'a [StepRecord],
+}
+
+/// Runs a whole scenario in this thread. `on_step` is called after each step; returning
+/// `ControlFlow::Break(())` stops the run there (the output is then marked interrupted).
 pub fn run_in_process(
     s: &Scenario,
-    mut progress: impl FnMut(u64, u64),
+    mut on_step: impl FnMut(StepProgress<'_>) -> ControlFlow<()>,
 ) -> Result<RunOutput, RunError> {
     let graph = s.graph()?;
     let w = s.robots();
@@ -264,6 +279,7 @@ pub fn run_in_process(
     let out_neighbours: Vec<Vec<RobotId>> = ids.iter().map(|&l| graph.out_neighbours(l)).collect();
     let steps = s.steps();
     let mut records = Vec::with_capacity(steps as usize * w);
+    let mut interrupted = false;
     for u in 0..steps {
         let u = Step(u);
         let measured: Vec<State> = plants.iter().map(PlantSide::measure).collect();
@@ -283,7 +299,17 @@ pub fn run_in_process(
             records.push(StepRecord::new(u, ids[l], s.run.ts_s, truth, &out));
             plants[l].actuate(out.control.v);
         }
-        progress(u.0 + 1, steps);
+        let rows = &records[records.len() - w..];
+        if on_step(StepProgress {
+            done: u.0 + 1,
+            steps,
+            rows,
+        })
+        .is_break()
+        {
+            interrupted = u.0 + 1 < steps;
+            break;
+        }
     }
     let mpc_stats: Vec<MpcStats> = nodes.iter().map(node_mpc_stats).collect();
     let mut all = MpcStats::default();
@@ -297,6 +323,7 @@ pub fn run_in_process(
     );
     Ok(RunOutput {
         records,
+        interrupted,
         metrics,
         mpc_stats,
     })

@@ -1,1 +1,6 @@
-fn main() {}
+//! Placeholder until the distributed runtime lands: the coordinator process is not built yet.
+
+fn main() -> std::process::ExitCode {
+    eprintln!("coordinator: not built yet; the control core runs in-process with `launch run --in-process`");
+    std::process::ExitCode::from(2)
+}

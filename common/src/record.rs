@@ -1,0 +1,245 @@
+//! Run records: `trajectory.csv` (streamed, flushed every step, so a crash loses at most the
+//! step in progress), `summary.json` (written atomically: temporary file, then rename) and a
+//! copy of the scenario. The in-process runner and the coordinator write the same files.
+//!
+//! `trajectory.csv` columns, one row per step and robot:
+//!
+//! | column | meaning |
+//! |---|---|
+//! | `step` | sample index `u` |
+//! | `t_s` | time `u Ts` (s) |
+//! | `robot` | robot number, 1-based |
+//! | `x1`, `x2` | true state: position, velocity |
+//! | `y1`, `y2` | measured state used by the controller |
+//! | `v1`, `v2`, `v` | feed-forward, feedback (before `/ k_hat`), applied command |
+//! | `d1`, `d2` | consensus error, eq. (10) |
+//! | `h_hat`, `k_hat` | fuzzy (or nominal) model at `y(u)` |
+//! | `xi` | velocity prediction error of the last step (eq. 29) |
+//! | `mpc` | MPC status: solved, reused, kept_last, fallback, idle, not_mpc |
+//! | `flags` | bits: 1 missing sample, 2 measurement rejected, 4 saturated, 8 fuzzy fallback, 16 learning skipped |
+
+use serde::{Deserialize, Serialize};
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use crate::mpc::MpcStatus;
+use crate::runner::{Metrics, StepRecord};
+
+/// Header of `trajectory.csv`.
+pub const CSV_HEADER: &str = "step,t_s,robot,x1,x2,y1,y2,v1,v2,v,d1,d2,h_hat,k_hat,xi,mpc,flags";
+
+/// Name of an MPC status in the CSV.
+pub fn status_name(s: MpcStatus) -> &'static str {
+    match s {
+        MpcStatus::Solved => "solved",
+        MpcStatus::Reused => "reused",
+        MpcStatus::KeptLast => "kept_last",
+        MpcStatus::Fallback => "fallback",
+        MpcStatus::Idle => "idle",
+        MpcStatus::NotMpc => "not_mpc",
+    }
+}
+
+/// One CSV row (floats in Rust's shortest round-trip form, so the file is bit-exact).
+pub fn csv_row(r: &StepRecord) -> String {
+    format!(
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        r.step,
+        r.t_s,
+        r.robot.number(),
+        r.state[0],
+        r.state[1],
+        r.measured[0],
+        r.measured[1],
+        r.v1,
+        r.v2,
+        r.v,
+        r.d[0],
+        r.d[1],
+        r.h_hat,
+        r.k_hat,
+        r.xi,
+        status_name(r.mpc),
+        r.flags
+    )
+}
+
+/// Streams `trajectory.csv`.
+#[derive(Debug)]
+pub struct TrajectoryWriter {
+    out: BufWriter<File>,
+}
+
+impl TrajectoryWriter {
+    /// Creates the file and writes the header.
+    pub fn create(path: &Path) -> std::io::Result<Self> {
+        let mut out = BufWriter::new(File::create(path)?);
+        writeln!(out, "{CSV_HEADER}")?;
+        Ok(Self { out })
+    }
+
+    /// Appends the rows of one step and flushes them to the OS.
+    pub fn write_step(&mut self, rows: &[StepRecord]) -> std::io::Result<()> {
+        for r in rows {
+            writeln!(self.out, "{}", csv_row(r))?;
+        }
+        self.out.flush()
+    }
+}
+
+/// How a run went.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunInfo {
+    /// `in_process`, `lockstep` or `realtime`.
+    pub mode: String,
+    /// Stopped by Ctrl-C or SIGTERM.
+    pub interrupted: bool,
+    /// Robots that died or missed their deadline (1-based numbers).
+    pub failed_robots: Vec<usize>,
+    /// Steps completed.
+    pub steps_completed: u64,
+}
+
+/// RMSE tables, per robot and state (the paper's Table 2 layout).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RmseTables {
+    /// RMS of each true state (distance to the consensus point).
+    pub state: Vec<[f64; 2]>,
+    /// RMS of each consensus error.
+    pub consensus: Vec<[f64; 2]>,
+}
+
+/// End-of-run figures.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FinalFigures {
+    /// `max |a_l - a_m|` per state at the last step.
+    pub disagreement: [f64; 2],
+    /// Largest disagreement over the tail window.
+    pub tail_disagreement: [f64; 2],
+    /// Largest `|d_l,i|` per robot over the tail window.
+    pub tail_max_consensus: Vec<[f64; 2]>,
+    /// Tail window (s).
+    pub tail_s: f64,
+}
+
+/// `summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// Steps recorded.
+    pub steps: u64,
+    /// Robots.
+    pub robots: usize,
+    /// RMSE tables.
+    pub rmse: RmseTables,
+    /// End-of-run figures.
+    #[serde(rename = "final")]
+    pub final_: FinalFigures,
+    /// RMS command per robot.
+    pub rms_input: Vec<f64>,
+    /// Solver statistics.
+    pub sdp: crate::runner::SdpSummary,
+    /// How the run went.
+    pub run: RunInfo,
+    /// Wall time (s).
+    pub wall_s: f64,
+    /// Rows with a NaN or infinity.
+    pub non_finite_rows: u64,
+}
+
+impl Summary {
+    /// From metrics and run information.
+    pub fn new(scenario: &str, m: &Metrics, run: RunInfo, wall_s: f64) -> Self {
+        Self {
+            scenario: scenario.to_string(),
+            steps: m.steps,
+            robots: m.robots,
+            rmse: RmseTables {
+                state: m.rmse_state.clone(),
+                consensus: m.rmse_consensus.clone(),
+            },
+            final_: FinalFigures {
+                disagreement: m.final_disagreement,
+                tail_disagreement: m.tail_disagreement,
+                tail_max_consensus: m.tail_max_consensus.clone(),
+                tail_s: m.tail_s,
+            },
+            rms_input: m.rms_input.clone(),
+            sdp: m.sdp.clone(),
+            run,
+            wall_s,
+            non_finite_rows: m.non_finite_rows,
+        }
+    }
+
+    /// A plain-text table of the summary, for the terminal.
+    pub fn table(&self) -> String {
+        let mut s = String::new();
+        s += &format!(
+            "{} steps, {} robots, mode {}{}\n",
+            self.steps,
+            self.robots,
+            self.run.mode,
+            if self.run.interrupted {
+                ", INTERRUPTED"
+            } else {
+                ""
+            }
+        );
+        s += "robot | RMSE d1   RMSE d2  | RMSE x1   RMSE x2  | tail max|d1| |d2|\n";
+        for l in 0..self.robots {
+            let (c, a, t) = (
+                self.rmse.consensus[l],
+                self.rmse.state[l],
+                self.final_.tail_max_consensus[l],
+            );
+            s += &format!(
+                "{:>5} | {:>8.4}  {:>8.4} | {:>8.4}  {:>8.4} | {:>8.4} {:>8.4}\n",
+                l + 1,
+                c[0],
+                c[1],
+                a[0],
+                a[1],
+                t[0],
+                t[1]
+            );
+        }
+        let d = self.final_.disagreement;
+        s += &format!(
+            "final disagreement: position {:.4}, velocity {:.4}\n",
+            d[0], d[1]
+        );
+        let sdp = &self.sdp;
+        s += &format!(
+            "SDP: {} solves, {} infeasible, {} fallback steps, median {} us\n",
+            sdp.solves,
+            sdp.infeasible,
+            sdp.fallback,
+            sdp.median_us.map_or("-".into(), |m| format!("{m:.0}"))
+        );
+        if !self.run.failed_robots.is_empty() {
+            s += &format!("failed robots: {:?}\n", self.run.failed_robots);
+        }
+        s += &format!("wall time {:.2} s\n", self.wall_s);
+        s
+    }
+}
+
+/// Writes `contents` to `path` atomically (temporary file in the same directory, then rename).
+pub fn write_atomic(path: &Path, contents: &[u8]) -> std::io::Result<()> {
+    let tmp: PathBuf = path.with_extension("tmp");
+    {
+        let mut f = File::create(&tmp)?;
+        f.write_all(contents)?;
+        f.sync_all()?;
+    }
+    std::fs::rename(tmp, path)
+}
+
+/// Writes `summary.json` atomically.
+pub fn write_summary(dir: &Path, s: &Summary) -> std::io::Result<()> {
+    let json = serde_json::to_vec_pretty(s).map_err(std::io::Error::other)?;
+    write_atomic(&dir.join("summary.json"), &json)
+}
