@@ -19,7 +19,7 @@
 use nalgebra::RowVector2;
 
 use crate::estimator::{FuzzyModel, NominalModel};
-use crate::mpc::{dlqr, ErrorModel, MpcError, MpcStatus, RobustMpc};
+use crate::mpc::{dlqr, ErrorModel, MpcError, MpcStatus, RobustMpc, SolveRecord};
 use crate::scenario::{ControllerKind, Scenario};
 use crate::{RobotId, State};
 
@@ -103,6 +103,8 @@ pub struct Control {
     pub fuzzy_fallback: bool,
     /// The learning update was skipped (non-finite data).
     pub learning_skipped: bool,
+    /// The MPC solve attempted this step, if any.
+    pub solve: Option<SolveRecord>,
 }
 
 /// One robot's controller: feed-forward + feedback, with the memory learning needs.
@@ -201,19 +203,19 @@ impl Controller {
         let v1 = (target - h_hat) / k_hat;
         // 3. Feedback v2 on the consensus error.
         let d = d_history[0];
-        let (v2, mpc, saturated) = match &mut self.feedback {
+        let (v2, mpc, saturated, solve) = match &mut self.feedback {
             Feedback::Mpc(m) => {
                 let o = m.step(d_history);
-                (o.v2, o.status, o.saturated)
+                (o.v2, o.status, o.saturated, o.solve)
             }
             Feedback::Lqr { gain, v_max } => {
                 let raw = (*gain * d)[(0, 0)];
                 let v2 = raw.clamp(-*v_max, *v_max);
-                (v2, MpcStatus::NotMpc, v2 != raw)
+                (v2, MpcStatus::NotMpc, v2 != raw, None)
             }
             Feedback::SlidingMode(smc) => {
                 let v2 = smc.law(&d);
-                (v2, MpcStatus::NotMpc, v2.abs() >= smc.v_max)
+                (v2, MpcStatus::NotMpc, v2.abs() >= smc.v_max, None)
             }
         };
         let v = v1 + v2 / k_hat;
@@ -229,6 +231,7 @@ impl Controller {
             saturated,
             fuzzy_fallback,
             learning_skipped,
+            solve,
         }
     }
 }

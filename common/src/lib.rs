@@ -18,6 +18,7 @@ pub mod mpc;
 
 pub use ids::{RobotId, Step};
 pub mod control;
+pub mod protocol;
 pub mod record;
 pub mod robot;
 pub mod runner;

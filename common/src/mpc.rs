@@ -463,9 +463,22 @@ impl MpcStats {
     }
 }
 
+/// A solve attempted at one step (recorded per step; the time is statistics only).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct SolveRecord {
+    /// The solve gave a usable solution.
+    pub ok: bool,
+    /// Wall time (us).
+    pub us: u32,
+    /// Interior-point iterations.
+    pub iterations: u32,
+}
+
 /// One step's output of the MPC.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MpcStep {
+    /// The solve attempted this step, if any.
+    pub solve: Option<SolveRecord>,
     /// `v2`, saturated to `vmax`.
     pub v2: f64,
     /// What the MPC did.
@@ -557,78 +570,63 @@ impl RobustMpc {
 
     /// One step: `history[0] = d(u)`, `history[k] = d(u-k)`, `k <= e`.
     pub fn step(&mut self, history: &[State]) -> MpcStep {
-        let d = history[0];
-        if !history.iter().all(|h| h.iter().all(|v| v.is_finite())) {
-            // Unusable input: do nothing rather than act on garbage.
-            return MpcStep {
-                v2: 0.0,
-                status: MpcStatus::Idle,
-                saturated: false,
-            };
-        }
-        if d == State::zeros() {
-            return MpcStep {
-                v2: 0.0,
-                status: MpcStatus::Idle,
-                saturated: false,
-            };
-        }
-        let mut status = if self.active.is_some() {
-            MpcStatus::Reused
-        } else {
-            MpcStatus::Fallback
+        let idle = MpcStep {
+            solve: None,
+            v2: 0.0,
+            status: MpcStatus::Idle,
+            saturated: false,
         };
+        let d = history[0];
+        // Unusable input (NaN, infinity) or nothing to do: act on neither.
+        if !history.iter().all(|h| h.iter().all(|v| v.is_finite())) || d == State::zeros() {
+            return idle;
+        }
+        let mut solve = None;
         if self.wants_solve(history) {
             self.since_attempt = 0;
             let t0 = Instant::now();
             let outcome = solve_theorem(&self.vertices, &self.params, Invariance::History(history));
             let us = t0.elapsed().as_micros().min(u32::MAX as u128) as u32;
-            match outcome {
-                Ok(Some(o)) => {
-                    self.stats.solves += 1;
-                    self.stats.iterations += o.iterations as u64;
-                    self.stats.solve_us.push(us);
-                    match o
-                        .solution
-                        .and_then(|s| Some((s, s.a.try_inverse()?, s.b.try_inverse()?)))
-                    {
-                        Some((s, a_inv, b_inv)) => {
-                            self.stats.solved += 1;
-                            self.active = Some(ActiveGain {
-                                gain: s.gain,
-                                a_inv,
-                                b_inv,
-                                input_active: s.input_use >= INPUT_ACTIVE,
-                                age: 0,
-                            });
-                            status = MpcStatus::Solved;
-                        }
-                        None => {
-                            self.stats.infeasible += 1;
-                            self.stats.count_failure(o.status);
-                            status = if self.active.is_some() {
-                                MpcStatus::KeptLast
-                            } else {
-                                MpcStatus::Fallback
-                            };
-                        }
-                    }
+            let (solution, status, iterations) = match outcome {
+                Ok(Some(o)) => (o.solution, o.status, o.iterations),
+                Ok(None) => (None, LmiStatus::Solved, 0),
+                Err(_) => (None, LmiStatus::NumericalError, 0),
+            };
+            let accepted = solution.and_then(|s| Some((s, s.a.try_inverse()?, s.b.try_inverse()?)));
+            self.stats.solves += 1;
+            self.stats.iterations += iterations as u64;
+            self.stats.solve_us.push(us);
+            match accepted {
+                Some((s, a_inv, b_inv)) => {
+                    self.stats.solved += 1;
+                    let input_active = s.input_use >= INPUT_ACTIVE;
+                    self.active = Some(ActiveGain {
+                        gain: s.gain,
+                        a_inv,
+                        b_inv,
+                        input_active,
+                        age: 0,
+                    });
                 }
-                Ok(None) => {}
-                Err(_) => {
-                    self.stats.solves += 1;
+                None => {
                     self.stats.infeasible += 1;
-                    self.stats.count_failure(LmiStatus::NumericalError);
-                    status = if self.active.is_some() {
-                        MpcStatus::KeptLast
-                    } else {
-                        MpcStatus::Fallback
-                    };
+                    self.stats.count_failure(status);
                 }
             }
+            solve = Some(SolveRecord {
+                ok: accepted.is_some(),
+                us,
+                iterations,
+            });
         } else {
             self.since_attempt = self.since_attempt.saturating_add(1);
         }
+        let status = match (solve, self.active.is_some()) {
+            (Some(SolveRecord { ok: true, .. }), _) => MpcStatus::Solved,
+            (Some(_), true) => MpcStatus::KeptLast,
+            (None, true) => MpcStatus::Reused,
+            (_, false) => MpcStatus::Fallback,
+        };
         if let Some(g) = self.active.as_mut() {
             g.age = g.age.saturating_add(1);
         }
@@ -645,6 +643,7 @@ impl RobustMpc {
             self.stats.saturated_steps += 1;
         }
         MpcStep {
+            solve,
             v2,
             status,
             saturated,

@@ -17,7 +17,8 @@ use thiserror::Error;
 
 use crate::control::Feedback;
 use crate::graph::{disagreement, GraphError};
-use crate::metrics::rms;
+use crate::metrics::{median, rms};
+pub use crate::mpc::SolveRecord;
 use crate::mpc::{MpcError, MpcStats, MpcStatus};
 use crate::robot::{NeighbourSample, NodeOutput, PlantSide, RobotNode};
 use crate::scenario::Scenario;
@@ -70,6 +71,8 @@ pub struct StepRecord {
     pub mpc: MpcStatus,
     /// [`crate::robot::flags`] bits.
     pub flags: u32,
+    /// The MPC solve attempted at this step (its time is statistics, not trajectory).
+    pub solve: Option<SolveRecord>,
 }
 
 impl StepRecord {
@@ -91,6 +94,7 @@ impl StepRecord {
             xi: c.xi,
             mpc: c.mpc,
             flags: out.flags,
+            solve: c.solve,
         }
     }
 }
@@ -114,23 +118,28 @@ pub struct SdpSummary {
     pub median_us: Option<f64>,
     /// Mean interior-point iterations per solve.
     pub mean_iterations: Option<f64>,
-    /// Failed solves by status.
-    pub failed_by_status: Vec<(crate::lmi::LmiStatus, u64)>,
 }
 
 impl SdpSummary {
-    /// From merged MPC statistics.
-    pub fn from_stats(st: &MpcStats) -> Self {
+    /// From the per-step records (the same computation in-process and distributed).
+    pub fn from_records(records: &[StepRecord]) -> Self {
+        let solves: Vec<&SolveRecord> = records.iter().filter_map(|r| r.solve.as_ref()).collect();
+        let count = |s: MpcStatus| records.iter().filter(|r| r.mpc == s).count() as u64;
+        let us: Vec<f64> = solves.iter().map(|s| s.us as f64).collect();
+        let n = solves.len() as u64;
         Self {
-            solves: st.solves,
-            infeasible: st.infeasible,
-            fallback: st.fallback_steps,
-            kept_last: st.kept_last_steps,
-            reused: st.reused_steps,
-            saturated: st.saturated_steps,
-            median_us: st.median_us(),
-            mean_iterations: (st.solves > 0).then(|| st.iterations as f64 / st.solves as f64),
-            failed_by_status: st.failed_by_status.clone(),
+            solves: n,
+            infeasible: solves.iter().filter(|s| !s.ok).count() as u64,
+            fallback: count(MpcStatus::Fallback),
+            kept_last: count(MpcStatus::KeptLast),
+            reused: count(MpcStatus::Reused),
+            saturated: records
+                .iter()
+                .filter(|r| r.flags & crate::robot::flags::SATURATED != 0)
+                .count() as u64,
+            median_us: median(&us),
+            mean_iterations: (n > 0)
+                .then(|| solves.iter().map(|s| s.iterations as f64).sum::<f64>() / n as f64),
         }
     }
 }
@@ -164,13 +173,7 @@ pub struct Metrics {
 
 impl Metrics {
     /// Computes the metrics of a trajectory; `records` holds `steps x robots` rows, step-major.
-    pub fn compute(
-        records: &[StepRecord],
-        robots: usize,
-        ts_s: f64,
-        tail_s: f64,
-        sdp: SdpSummary,
-    ) -> Self {
+    pub fn compute(records: &[StepRecord], robots: usize, ts_s: f64, tail_s: f64) -> Self {
         let steps = records.len().checked_div(robots).unwrap_or(0) as u64;
         let of = |l: usize| records.iter().filter(move |r| r.robot.index() == l);
         let pair = |f: &dyn Fn(usize, usize) -> f64| {
@@ -219,7 +222,7 @@ impl Metrics {
             rms_input: (0..robots)
                 .map(|l| rms(of(l).map(|r| r.v)).unwrap_or(f64::NAN))
                 .collect(),
-            sdp,
+            sdp: SdpSummary::from_records(records),
             non_finite_rows: records.iter().filter(|r| !finite_row(r)).count() as u64,
         }
     }
@@ -312,15 +315,7 @@ pub fn run_in_process(
         }
     }
     let mpc_stats: Vec<MpcStats> = nodes.iter().map(node_mpc_stats).collect();
-    let mut all = MpcStats::default();
-    mpc_stats.iter().for_each(|m| all.merge(m));
-    let metrics = Metrics::compute(
-        &records,
-        w,
-        s.run.ts_s,
-        TAIL_S,
-        SdpSummary::from_stats(&all),
-    );
+    let metrics = Metrics::compute(&records, w, s.run.ts_s, TAIL_S);
     Ok(RunOutput {
         records,
         interrupted,

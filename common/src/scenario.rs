@@ -470,6 +470,16 @@ impl Scenario {
         Ok(scenario)
     }
 
+    /// A 64-bit FNV-1a hash of the scenario's canonical TOML: processes started with different
+    /// scenarios refuse to run together (a consistency check, not a security measure).
+    pub fn hash(&self) -> u64 {
+        self.to_toml()
+            .bytes()
+            .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+                (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+            })
+    }
+
     /// The scenario as TOML (for the run directory's copy).
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("a scenario always serialises")

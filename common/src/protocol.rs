@@ -1,0 +1,512 @@
+//! The wire: every message type, service name and channel of the distributed runtime, in one
+//! place. Only this module (and the binaries) know about iceoryx2.
+//!
+//! Services live under a per-run prefix (iceoryx2's `global.prefix`), so concurrent runs and tests
+//! never collide. Channels, all opened through the functions below so every process asks for the
+//! same limits:
+//!
+//! | service | pattern | from -> to | payload |
+//! |---|---|---|---|
+//! | `header` | pub/sub, history 1 | coordinator -> all | [`Header`]: protocol version, scenario hash |
+//! | `hello` + `hello.ev` | pub/sub + event | participant -> coordinator | [`Hello`] |
+//! | `tick` + `tick.ev` | pub/sub + event | coordinator -> all | [`Tick`] |
+//! | `edge.M.L` | pub/sub | robot M -> robot L (L hears M) | [`WireSample`] |
+//! | `telemetry` + `telemetry.ev` | pub/sub + event | agent -> coordinator | [`Telemetry`] (the step's ack) |
+//!
+//! Fixed-size payloads are `#[repr(C)]` zero-copy types. Events coalesce, so receivers always
+//! drain every subscriber after a wake-up, and poll again after a timeout before concluding
+//! anything (a lost wake-up was seen in iceoryx2 0.10 lockstep runs).
+
+use iceoryx2::config::Config;
+use iceoryx2::node::{Node, NodeBuilder, NodeState, NodeView};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use thiserror::Error;
+
+use crate::mpc::MpcStatus;
+use crate::runner::{SolveRecord, StepRecord};
+use crate::{RobotId, Step};
+
+/// Version of this protocol; processes of different versions refuse to run together.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// The iceoryx2 service type used everywhere (inter-process).
+pub type Ipc = ipc::Service;
+
+/// Errors of the IPC layer.
+#[derive(Debug, Error)]
+pub enum ProtocolError {
+    /// A prefix or name that iceoryx2 does not accept.
+    #[error("invalid name `{0}`")]
+    Name(String),
+    /// An iceoryx2 call failed.
+    #[error("{what}: {detail}")]
+    Ipc {
+        /// What was being done.
+        what: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+}
+
+fn ipc_err(what: impl Into<String>) -> impl FnOnce(&dyn std::fmt::Debug) -> ProtocolError {
+    let what = what.into();
+    move |e| ProtocolError::Ipc {
+        what,
+        detail: format!("{e:?}"),
+    }
+}
+
+/// The run's header, published once by the coordinator with history 1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("SecureConsensusHeader")]
+#[repr(C)]
+pub struct Header {
+    /// [`PROTOCOL_VERSION`] of the coordinator.
+    pub protocol: u32,
+    /// Robots in the run.
+    pub robots: u32,
+    /// Steps in the run.
+    pub steps: u64,
+    /// [`crate::scenario::Scenario::hash`] of the coordinator's scenario.
+    pub scenario_hash: u64,
+    /// 1 in real-time mode, 0 in lockstep.
+    pub realtime: u8,
+}
+
+/// Who a participant is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum Role {
+    /// A robot.
+    Agent = 0,
+    /// The attacker.
+    Attacker = 1,
+}
+
+/// A participant announcing itself.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("SecureConsensusHello")]
+#[repr(C)]
+pub struct Hello {
+    /// Its [`PROTOCOL_VERSION`].
+    pub protocol: u32,
+    /// [`Role`] as `u8`.
+    pub role: u8,
+    /// Robot index (agents).
+    pub robot: u16,
+    /// Its scenario's hash.
+    pub scenario_hash: u64,
+    /// Its process id.
+    pub pid: u32,
+}
+
+/// What a tick asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum TickCommand {
+    /// Run step `step`.
+    Step = 0,
+    /// The run is over (or stopped): exit.
+    Stop = 1,
+}
+
+/// The coordinator's clock.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("SecureConsensusTick")]
+#[repr(C)]
+pub struct Tick {
+    /// Step to run.
+    pub step: u64,
+    /// [`TickCommand`] as `u8`.
+    pub command: u8,
+}
+
+/// A state sample on a graph edge.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("SecureConsensusSample")]
+#[repr(C)]
+pub struct WireSample {
+    /// Sender robot index.
+    pub from: u16,
+    /// Receiver robot index.
+    pub to: u16,
+    /// Sequence number per edge.
+    pub seq: u64,
+    /// Step at which the state was measured.
+    pub step: u64,
+    /// The measured state.
+    pub state: [f64; 2],
+    /// Authentication tag (zero when authentication is off).
+    pub tag: [u8; 32],
+}
+
+/// One robot's record of one step: the step's acknowledgement to the coordinator.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("SecureConsensusTelemetry")]
+#[repr(C)]
+pub struct Telemetry {
+    /// Step.
+    pub step: u64,
+    /// Robot index.
+    pub robot: u16,
+    /// [`MpcStatus`] as `u8`.
+    pub mpc: u8,
+    /// 1 if the MPC attempted a solve this step.
+    pub solve_attempted: u8,
+    /// 1 if that solve was usable.
+    pub solve_ok: u8,
+    /// Record flags.
+    pub flags: u32,
+    /// Solve wall time (us).
+    pub solve_us: u32,
+    /// Solve iterations.
+    pub solve_iterations: u32,
+    /// True state.
+    pub state: [f64; 2],
+    /// Measured state.
+    pub measured: [f64; 2],
+    /// `[v1, v2, v]`.
+    pub input: [f64; 3],
+    /// Consensus error.
+    pub d: [f64; 2],
+    /// `[h_hat, k_hat, xi]`.
+    pub model: [f64; 3],
+}
+
+fn status_from_u8(v: u8) -> MpcStatus {
+    match v {
+        0 => MpcStatus::Solved,
+        1 => MpcStatus::Reused,
+        2 => MpcStatus::KeptLast,
+        3 => MpcStatus::Fallback,
+        4 => MpcStatus::Idle,
+        _ => MpcStatus::NotMpc,
+    }
+}
+
+impl Telemetry {
+    /// From a step record.
+    pub fn from_record(r: &StepRecord) -> Self {
+        let solve = r.solve.unwrap_or_default();
+        Self {
+            step: r.step,
+            robot: r.robot.0,
+            mpc: r.mpc as u8,
+            solve_attempted: r.solve.is_some() as u8,
+            solve_ok: solve.ok as u8,
+            flags: r.flags,
+            solve_us: solve.us,
+            solve_iterations: solve.iterations,
+            state: r.state,
+            measured: r.measured,
+            input: [r.v1, r.v2, r.v],
+            d: r.d,
+            model: [r.h_hat, r.k_hat, r.xi],
+        }
+    }
+
+    /// Back to a step record (`t_s` from the step and `Ts`).
+    pub fn to_record(&self, ts_s: f64) -> StepRecord {
+        StepRecord {
+            step: self.step,
+            robot: RobotId(self.robot),
+            t_s: self.step as f64 * ts_s,
+            state: self.state,
+            measured: self.measured,
+            v1: self.input[0],
+            v2: self.input[1],
+            v: self.input[2],
+            d: self.d,
+            h_hat: self.model[0],
+            k_hat: self.model[1],
+            xi: self.model[2],
+            mpc: status_from_u8(self.mpc),
+            flags: self.flags,
+            solve: (self.solve_attempted != 0).then_some(SolveRecord {
+                ok: self.solve_ok != 0,
+                us: self.solve_us,
+                iterations: self.solve_iterations,
+            }),
+        }
+    }
+}
+
+/// Node names: `coordinator`, `agent-<number>`, `attacker`, `launcher`.
+pub fn agent_node_name(l: RobotId) -> String {
+    format!("agent-{}", l.number())
+}
+
+/// Silences iceoryx2's own logging (it warns about the missing config file otherwise).
+pub fn quiet_logging() {
+    set_log_level(LogLevel::Error);
+}
+
+/// iceoryx2 configuration for a run prefix.
+pub fn config_for(prefix: &str) -> Result<Config, ProtocolError> {
+    let mut config = Config::default();
+    config.global.prefix =
+        FileName::new(prefix.as_bytes()).map_err(|_| ProtocolError::Name(prefix.to_string()))?;
+    Ok(config)
+}
+
+/// A node in the run, with iceoryx2's signal handling off (each process handles SIGINT/SIGTERM
+/// itself). Creating a node also cleans up dead nodes' leftovers.
+pub fn create_node(prefix: &str, name: &str) -> Result<Node<Ipc>, ProtocolError> {
+    quiet_logging();
+    let config = config_for(prefix)?;
+    let node_name = NodeName::new(name).map_err(|_| ProtocolError::Name(name.to_string()))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(&config)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Ipc>()
+        .map_err(|e| ipc_err(format!("creating node {name}"))(&e))
+}
+
+/// State of the named nodes of a run: `(name, alive)` for every node the listing shows.
+pub fn list_nodes(prefix: &str) -> Result<Vec<(String, bool)>, ProtocolError> {
+    let config = config_for(prefix)?;
+    let mut out = Vec::new();
+    Node::<Ipc>::list(&config, |state| {
+        match &state {
+            NodeState::Alive(v) => {
+                if let Some(d) = v.details() {
+                    out.push((d.name().to_string(), true));
+                }
+            }
+            NodeState::Dead(v) => {
+                if let Some(d) = v.details() {
+                    out.push((d.name().to_string(), false));
+                }
+            }
+            _ => {}
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ipc_err("listing nodes")(&e))?;
+    Ok(out)
+}
+
+/// Removes the resources of dead nodes of a run (after a crash); returns how many were cleaned.
+pub fn cleanup_dead_nodes(prefix: &str) -> Result<usize, ProtocolError> {
+    let config = config_for(prefix)?;
+    let mut dead = Vec::new();
+    Node::<Ipc>::list(&config, |state| {
+        if let NodeState::Dead(v) = state {
+            dead.push(v);
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ipc_err("listing nodes")(&e))?;
+    let n = dead.len();
+    for v in dead {
+        // Best effort: another process may be cleaning the same node.
+        let _ = v.try_remove_stale_resources();
+    }
+    Ok(n)
+}
+
+fn service_name(s: &str) -> Result<ServiceName, ProtocolError> {
+    ServiceName::new(s).map_err(|_| ProtocolError::Name(s.to_string()))
+}
+
+/// Limits shared by every channel, from the run's size.
+#[derive(Debug, Clone, Copy)]
+pub struct Limits {
+    /// Robots in the run.
+    pub robots: usize,
+    /// Delay in samples (sizes the edge buffers).
+    pub delay: usize,
+}
+
+impl Limits {
+    fn nodes(&self) -> usize {
+        // Agents, coordinator, attacker, and slack for a one-shot attacker command.
+        self.robots + 8
+    }
+}
+
+/// A pub/sub channel's ports.
+type PubSub<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>;
+/// An event channel's ports.
+type Event = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
+
+/// The header channel.
+pub fn header_channel(node: &Node<Ipc>, l: &Limits) -> Result<PubSub<Header>, ProtocolError> {
+    node.service_builder(&service_name("header")?)
+        .publish_subscribe::<Header>()
+        .history_size(1)
+        .subscriber_max_buffer_size(1)
+        .max_publishers(1)
+        .max_subscribers(l.nodes())
+        .max_nodes(l.nodes())
+        .open_or_create()
+        .map_err(|e| ipc_err("opening header")(&e))
+}
+
+/// The hello channel.
+pub fn hello_channel(node: &Node<Ipc>, l: &Limits) -> Result<PubSub<Hello>, ProtocolError> {
+    node.service_builder(&service_name("hello")?)
+        .publish_subscribe::<Hello>()
+        .history_size(0)
+        .subscriber_max_buffer_size(l.nodes() * 2)
+        .enable_safe_overflow(true)
+        .max_publishers(l.nodes())
+        .max_subscribers(2)
+        .max_nodes(l.nodes())
+        .open_or_create()
+        .map_err(|e| ipc_err("opening hello")(&e))
+}
+
+/// The tick channel.
+pub fn tick_channel(node: &Node<Ipc>, l: &Limits) -> Result<PubSub<Tick>, ProtocolError> {
+    node.service_builder(&service_name("tick")?)
+        .publish_subscribe::<Tick>()
+        .history_size(0)
+        // Real-time mode may run ahead of a slow agent: it catches up in order.
+        .subscriber_max_buffer_size(256)
+        .enable_safe_overflow(true)
+        .max_publishers(1)
+        .max_subscribers(l.nodes())
+        .max_nodes(l.nodes())
+        .open_or_create()
+        .map_err(|e| ipc_err("opening tick")(&e))
+}
+
+/// The channel of edge `from -> to`.
+pub fn edge_channel(
+    node: &Node<Ipc>,
+    l: &Limits,
+    from: RobotId,
+    to: RobotId,
+) -> Result<PubSub<WireSample>, ProtocolError> {
+    node.service_builder(&service_name(&format!(
+        "edge.{}.{}",
+        from.number(),
+        to.number()
+    ))?)
+    .publish_subscribe::<WireSample>()
+    .history_size(0)
+    .subscriber_max_buffer_size(l.delay + 8)
+    .enable_safe_overflow(true)
+    // The robot itself, and an attacker forging samples under its identity.
+    .max_publishers(4)
+    .max_subscribers(2)
+    .max_nodes(l.nodes())
+    .open_or_create()
+    .map_err(|e| ipc_err(format!("opening edge {from} -> {to}"))(&e))
+}
+
+/// The telemetry channel.
+pub fn telemetry_channel(node: &Node<Ipc>, l: &Limits) -> Result<PubSub<Telemetry>, ProtocolError> {
+    node.service_builder(&service_name("telemetry")?)
+        .publish_subscribe::<Telemetry>()
+        .history_size(0)
+        // Each agent may be a few steps ahead in real-time mode.
+        .subscriber_max_buffer_size(l.robots * 64)
+        .enable_safe_overflow(false)
+        .max_publishers(l.nodes())
+        .max_subscribers(2)
+        .max_nodes(l.nodes())
+        .open_or_create()
+        .map_err(|e| ipc_err("opening telemetry")(&e))
+}
+
+/// An event channel (`hello.ev`, `tick.ev`, `telemetry.ev`).
+pub fn event_channel(node: &Node<Ipc>, l: &Limits, name: &str) -> Result<Event, ProtocolError> {
+    node.service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(l.nodes())
+        .max_listeners(l.nodes())
+        .max_nodes(l.nodes())
+        .open_or_create()
+        .map_err(|e| ipc_err(format!("opening {name}"))(&e))
+}
+
+/// A publisher.
+pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    f: &PubSub<T>,
+    what: &str,
+) -> Result<Publisher<Ipc, T, ()>, ProtocolError> {
+    f.publisher_builder()
+        .create()
+        .map_err(|e| ipc_err(format!("publisher on {what}"))(&e))
+}
+
+/// A subscriber (with the header's history for `history = 1`).
+pub fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    f: &PubSub<T>,
+    what: &str,
+    history: usize,
+) -> Result<Subscriber<Ipc, T, ()>, ProtocolError> {
+    let b = f.subscriber_builder();
+    let b = if history > 0 {
+        b.history_request(history)
+    } else {
+        b
+    };
+    b.create()
+        .map_err(|e| ipc_err(format!("subscriber on {what}"))(&e))
+}
+
+/// A notifier.
+pub fn notifier(f: &Event, what: &str) -> Result<Notifier<Ipc>, ProtocolError> {
+    f.notifier_builder()
+        .create()
+        .map_err(|e| ipc_err(format!("notifier on {what}"))(&e))
+}
+
+/// A listener.
+pub fn listener(f: &Event, what: &str) -> Result<Listener<Ipc>, ProtocolError> {
+    f.listener_builder()
+        .create()
+        .map_err(|e| ipc_err(format!("listener on {what}"))(&e))
+}
+
+/// Sends one value and wakes the listeners.
+pub fn send<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    p: &Publisher<Ipc, T, ()>,
+    n: Option<&Notifier<Ipc>>,
+    value: T,
+) -> Result<(), ProtocolError> {
+    p.send_copy(value).map_err(|e| ipc_err("send")(&e))?;
+    if let Some(n) = n {
+        n.notify().map_err(|e| ipc_err("notify")(&e))?;
+    }
+    Ok(())
+}
+
+/// Drains every sample waiting on a subscriber.
+pub fn drain<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    s: &Subscriber<Ipc, T, ()>,
+) -> Result<Vec<T>, ProtocolError> {
+    let mut out = Vec::new();
+    while let Some(sample) = s.receive().map_err(|e| ipc_err("receive")(&e))? {
+        out.push(*sample.payload());
+    }
+    Ok(out)
+}
+
+/// Waits up to `timeout` for a wake-up on `l` (events are consumed; the caller then drains).
+pub fn wait(l: &Listener<Ipc>, timeout: std::time::Duration) -> Result<(), ProtocolError> {
+    l.timed_wait(|_| {}, timeout)
+        .map(|_| ())
+        .map_err(|e| ipc_err("wait")(&e))
+}
+
+/// A unique run prefix: `sc_<pid>_<nanoseconds>_`.
+pub fn unique_prefix() -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos());
+    format!("sc_{}_{}_", std::process::id(), nanos)
+}
+
+/// `Step` from a tick.
+pub fn tick_step(t: &Tick) -> Step {
+    Step(t.step)
+}
