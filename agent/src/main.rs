@@ -1,8 +1,14 @@
-//! Placeholder until the distributed runtime lands: the agent process is not built yet.
+//! `agent`: one robot. See `agent --help`.
 
-fn main() -> std::process::ExitCode {
-    eprintln!(
-        "agent: not built yet; the control core runs in-process with `launch run --in-process`"
-    );
-    std::process::ExitCode::from(2)
+use clap::Parser;
+use std::process::ExitCode;
+
+fn main() -> ExitCode {
+    match agent::run(agent::Args::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("agent: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }

@@ -310,6 +310,37 @@ pub fn cleanup_dead_nodes(prefix: &str) -> Result<usize, ProtocolError> {
     Ok(n)
 }
 
+/// Removes what a finished run leaves in shared memory (`/dev/shm/<prefix>*`), once no node of
+/// the run is alive. Returns the number of files removed.
+pub fn remove_leftovers(prefix: &str) -> Result<usize, ProtocolError> {
+    if list_nodes(prefix)?.iter().any(|(_, alive)| *alive) {
+        return Ok(0);
+    }
+    let mut n = 0;
+    if let Ok(dir) = std::fs::read_dir("/dev/shm") {
+        for e in dir.flatten() {
+            if e.file_name().to_string_lossy().starts_with(prefix)
+                && std::fs::remove_file(e.path()).is_ok()
+            {
+                n += 1;
+            }
+        }
+    }
+    Ok(n)
+}
+
+/// Files a run left in shared memory (`/dev/shm/<prefix>*`).
+pub fn leftovers(prefix: &str) -> Vec<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(prefix))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
 fn service_name(s: &str) -> Result<ServiceName, ProtocolError> {
     ServiceName::new(s).map_err(|_| ProtocolError::Name(s.to_string()))
 }
@@ -329,6 +360,15 @@ impl Limits {
         self.robots + 8
     }
 }
+
+/// A publisher of `T`.
+pub type PublisherOf<T> = Publisher<Ipc, T, ()>;
+/// A subscriber of `T`.
+pub type SubscriberOf<T> = Subscriber<Ipc, T, ()>;
+/// A listener port.
+pub type ListenerPort = Listener<Ipc>;
+/// A notifier port.
+pub type NotifierPort = Notifier<Ipc>;
 
 /// A pub/sub channel's ports.
 type PubSub<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>;

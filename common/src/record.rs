@@ -99,6 +99,8 @@ pub struct RunInfo {
     pub failed_robots: Vec<usize>,
     /// Steps completed.
     pub steps_completed: u64,
+    /// Real-time mode: acknowledgements that arrived after the next tick (deadline misses).
+    pub late_acks: u64,
 }
 
 /// RMSE tables, per robot and state (the paper's Table 2 layout).

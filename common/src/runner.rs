@@ -17,7 +17,7 @@ use thiserror::Error;
 
 use crate::control::Feedback;
 use crate::graph::{disagreement, GraphError};
-use crate::metrics::{median, rms};
+use crate::metrics::median;
 pub use crate::mpc::SolveRecord;
 use crate::mpc::{MpcError, MpcStats, MpcStatus};
 use crate::robot::{NeighbourSample, NodeOutput, PlantSide, RobotNode};
@@ -174,56 +174,81 @@ pub struct Metrics {
 impl Metrics {
     /// Computes the metrics of a trajectory; `records` holds `steps x robots` rows, step-major.
     pub fn compute(records: &[StepRecord], robots: usize, ts_s: f64, tail_s: f64) -> Self {
-        let steps = records.len().checked_div(robots).unwrap_or(0) as u64;
-        let of = |l: usize| records.iter().filter(move |r| r.robot.index() == l);
-        let pair = |f: &dyn Fn(usize, usize) -> f64| {
-            (0..robots).map(|l| [f(l, 0), f(l, 1)]).collect::<Vec<_>>()
-        };
+        // One pass, grouped by step (rows are step-major; a failed robot may be missing).
+        let steps = records.iter().map(|r| r.step + 1).max().unwrap_or(0);
         let tail_from = steps.saturating_sub((tail_s / ts_s).round() as u64);
-        let rmse_state = pair(&|l, i| rms(of(l).map(|r| r.state[i])).unwrap_or(f64::NAN));
-        let rmse_consensus = pair(&|l, i| rms(of(l).map(|r| r.d[i])).unwrap_or(f64::NAN));
-        let tail_max_consensus = pair(&|l, i| {
-            of(l)
-                .filter(|r| r.step >= tail_from)
-                .map(|r| r.d[i].abs())
-                .fold(0.0, f64::max)
-        });
-        let states_at = |u: u64| -> Vec<State> {
-            records
+        let mut sq_state = vec![[0.0f64; 2]; robots];
+        let mut sq_d = vec![[0.0f64; 2]; robots];
+        let mut sq_v = vec![0.0f64; robots];
+        let mut count = vec![0usize; robots];
+        let mut tail_d = vec![[0.0f64; 2]; robots];
+        let mut tail_dis = [0.0f64; 2];
+        let mut final_dis = [0.0f64; 2];
+        let mut non_finite_rows = 0;
+        for rows in records.chunk_by(|a, b| a.step == b.step) {
+            let states: Vec<State> = rows
                 .iter()
-                .filter(|r| r.step == u)
                 .map(|r| State::new(r.state[0], r.state[1]))
-                .collect()
-        };
-        let last = steps.saturating_sub(1);
-        let fd = disagreement(&states_at(last));
-        let mut td = [0.0f64; 2];
-        for u in tail_from..steps {
-            let d = disagreement(&states_at(u));
-            td = [td[0].max(d[0]), td[1].max(d[1])];
+                .collect();
+            let dis = disagreement(&states);
+            if rows[0].step >= tail_from {
+                tail_dis = [tail_dis[0].max(dis[0]), tail_dis[1].max(dis[1])];
+            }
+            if rows[0].step + 1 == steps {
+                final_dis = [dis[0], dis[1]];
+            }
+            for r in rows {
+                let finite = r
+                    .state
+                    .iter()
+                    .chain(&r.measured)
+                    .chain(&r.d)
+                    .chain([&r.v1, &r.v2, &r.v])
+                    .all(|v| v.is_finite());
+                non_finite_rows += !finite as u64;
+                let l = r.robot.index();
+                if l >= robots {
+                    continue;
+                }
+                count[l] += 1;
+                sq_v[l] += r.v * r.v;
+                for i in 0..2 {
+                    sq_state[l][i] += r.state[i] * r.state[i];
+                    sq_d[l][i] += r.d[i] * r.d[i];
+                    if r.step >= tail_from {
+                        tail_d[l][i] = tail_d[l][i].max(r.d[i].abs());
+                    }
+                }
+            }
         }
-        let finite_row = |r: &StepRecord| {
-            r.state
-                .iter()
-                .chain(&r.measured)
-                .chain(&r.d)
-                .chain([&r.v1, &r.v2, &r.v])
-                .all(|v| v.is_finite())
+        let root = |sum: f64, n: usize| {
+            if n == 0 {
+                f64::NAN
+            } else {
+                (sum / n as f64).sqrt()
+            }
         };
         Self {
             steps,
             robots,
-            rmse_state,
-            rmse_consensus,
-            tail_max_consensus,
-            tail_s,
-            final_disagreement: [fd[0], fd[1]],
-            tail_disagreement: td,
-            rms_input: (0..robots)
-                .map(|l| rms(of(l).map(|r| r.v)).unwrap_or(f64::NAN))
+            rmse_state: (0..robots)
+                .map(|l| {
+                    [
+                        root(sq_state[l][0], count[l]),
+                        root(sq_state[l][1], count[l]),
+                    ]
+                })
                 .collect(),
+            rmse_consensus: (0..robots)
+                .map(|l| [root(sq_d[l][0], count[l]), root(sq_d[l][1], count[l])])
+                .collect(),
+            tail_max_consensus: tail_d,
+            tail_s,
+            final_disagreement: final_dis,
+            tail_disagreement: tail_dis,
+            rms_input: (0..robots).map(|l| root(sq_v[l], count[l])).collect(),
             sdp: SdpSummary::from_records(records),
-            non_finite_rows: records.iter().filter(|r| !finite_row(r)).count() as u64,
+            non_finite_rows,
         }
     }
 }

@@ -28,12 +28,12 @@ pub const PAPER_TOML: &str = include_str!("../../scenarios/paper.toml");
 #[derive(Debug, Error)]
 pub enum ScenarioError {
     /// The file could not be read.
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Io {
         /// File.
         path: String,
         /// Cause.
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// TOML syntax, unknown field or wrong type (the message names line and field).
     #[error("{origin}: {message}")]
@@ -324,6 +324,39 @@ impl Default for SmcSection {
     }
 }
 
+/// What the coordinator does when a participant dies or misses its deadline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FailurePolicy {
+    /// Stop the run cleanly (records kept up to the last complete step).
+    Stop,
+    /// Carry on without it (its neighbours hold its last sample).
+    Continue,
+}
+
+/// The distributed runtime's deadlines and failure policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RuntimeSection {
+    /// Lockstep: how long the coordinator waits for a step's acknowledgements. A dead process
+    /// is noticed sooner, through iceoryx2's node list; this bounds a hung one.
+    pub step_deadline_s: f64,
+    /// How long the coordinator waits for every participant to join.
+    pub join_timeout_s: f64,
+    /// What to do when a participant fails.
+    pub on_failure: FailurePolicy,
+}
+
+impl Default for RuntimeSection {
+    fn default() -> Self {
+        Self {
+            step_deadline_s: 10.0,
+            join_timeout_s: 30.0,
+            on_failure: FailurePolicy::Stop,
+        }
+    }
+}
+
 /// A whole scenario.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
@@ -348,6 +381,8 @@ pub struct Scenario {
     pub smc: SmcSection,
     /// The nominal model the baselines use.
     pub nominal: NominalModel,
+    /// Distributed runtime.
+    pub runtime: RuntimeSection,
 }
 
 /// A dotted field path with optional index, e.g. `fuzzy.levels[1]`.
@@ -418,9 +453,9 @@ impl Scenario {
     /// Reads, overrides (`key=value`, TOML syntax for the value; bare words are strings) and
     /// validates a scenario file.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ScenarioError> {
-        let src = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+        let src = std::fs::read_to_string(path).map_err(|cause| ScenarioError::Io {
             path: path.display().to_string(),
-            source,
+            cause,
         })?;
         Self::load_source(&src, &path.display().to_string(), overrides)
     }
@@ -823,6 +858,10 @@ impl Scenario {
             "must be >= 0",
         )?;
         positive(s.boundary, field("smc.boundary"))?;
+
+        let rt = &self.runtime;
+        positive(rt.step_deadline_s, field("runtime.step_deadline_s"))?;
+        positive(rt.join_timeout_s, field("runtime.join_timeout_s"))?;
 
         let n = &self.nominal;
         finite(n.stiffness, field("nominal.stiffness"))?;

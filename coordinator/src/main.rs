@@ -1,6 +1,14 @@
-//! Placeholder until the distributed runtime lands: the coordinator process is not built yet.
+//! `coordinator`: drives a run. See `coordinator --help`.
 
-fn main() -> std::process::ExitCode {
-    eprintln!("coordinator: not built yet; the control core runs in-process with `launch run --in-process`");
-    std::process::ExitCode::from(2)
+use clap::Parser;
+use std::process::ExitCode;
+
+fn main() -> ExitCode {
+    match coordinator::run(coordinator::Args::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("coordinator: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }

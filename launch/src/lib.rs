@@ -1,18 +1,22 @@
 //! The launcher: the user's entry point to runs and checks.
 
-use anyhow::{bail, Context, Result};
+pub mod supervise;
+
+use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
+use std::io::IsTerminal;
 use std::ops::ControlFlow;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use common::mpc::check_feasibility;
+use common::protocol;
 use common::record::{write_atomic, write_summary, RunInfo, Summary, TrajectoryWriter};
 use common::runner::run_in_process;
-use common::scenario::Scenario;
+use common::scenario::{FailurePolicy, Scenario};
 use common::RobotId;
 
 /// Secure consensus of delayed multi-robot networks: runs and checks.
@@ -29,6 +33,18 @@ enum Command {
     Run(RunArgs),
     /// Offline feasibility check of Theorem 5.1 for every robot (Remark 5.3).
     CheckLmi(CheckArgs),
+    /// Measure lockstep rounds per second: coordinator and agents with no control work.
+    BenchRounds(BenchArgs),
+}
+
+#[derive(Debug, Args)]
+struct BenchArgs {
+    /// Rounds to run.
+    #[arg(long, default_value_t = 20_000)]
+    rounds: u64,
+    /// Robots (agents).
+    #[arg(long, default_value_t = 4)]
+    robots: usize,
 }
 
 /// Where the scenario comes from.
@@ -58,8 +74,14 @@ struct RunArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     /// Run the whole scenario in this process (the deterministic oracle).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "realtime")]
     in_process: bool,
+    /// Tick every Ts of wall clock instead of lockstep.
+    #[arg(long)]
+    realtime: bool,
+    /// iceoryx2 prefix for the run's services (default: unique per run).
+    #[arg(long, hide = true)]
+    prefix: Option<String>,
 }
 
 #[derive(Debug, Args)]
@@ -79,6 +101,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Run(a) => run_scenario(a),
         Command::CheckLmi(a) => check_lmi(a),
+        Command::BenchRounds(a) => bench_rounds(a),
     }
 }
 
@@ -119,15 +142,16 @@ fn progress_bar(steps: u64) -> indicatif::ProgressBar {
 
 fn run_scenario(a: RunArgs) -> Result<ExitCode> {
     let s = a.scenario.load()?;
-    if !a.in_process {
-        bail!("the multi-process runtime is not built yet; run with --in-process");
-    }
     let dir = run_dir(a.out, &s.name)?;
     write_atomic(&dir.join("scenario.toml"), s.to_toml().as_bytes())?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop))
             .context("installing the signal handler")?;
+    }
+    if !a.in_process {
+        let prefix = a.prefix.unwrap_or_else(protocol::unique_prefix);
+        return run_distributed(&s, &dir, &prefix, a.realtime, &stop);
     }
     let mut csv = TrajectoryWriter::create(&dir.join("trajectory.csv"))?;
     let bar = progress_bar(s.steps());
@@ -154,6 +178,7 @@ fn run_scenario(a: RunArgs) -> Result<ExitCode> {
         interrupted: out.interrupted,
         failed_robots: vec![],
         steps_completed: out.metrics.steps,
+        late_acks: 0,
     };
     let summary = Summary::new(&s.name, &out.metrics, info, t0.elapsed().as_secs_f64());
     write_summary(&dir, &summary)?;
@@ -163,6 +188,142 @@ fn run_scenario(a: RunArgs) -> Result<ExitCode> {
         ExitCode::from(130)
     } else {
         ExitCode::SUCCESS
+    })
+}
+
+/// Spawns the coordinator and one agent per robot, supervises them, cleans up, reports.
+fn run_distributed(
+    s: &Scenario,
+    dir: &Path,
+    prefix: &str,
+    realtime: bool,
+    stop: &AtomicBool,
+) -> Result<ExitCode> {
+    let bin = supervise::bin_dir()?;
+    let scenario = dir.join("scenario.toml").display().to_string();
+    let mut coord_args = vec![
+        "--prefix".to_string(),
+        prefix.to_string(),
+        "--scenario".into(),
+        scenario.clone(),
+        "--out".into(),
+        dir.display().to_string(),
+    ];
+    if realtime {
+        coord_args.push("--realtime".into());
+    }
+    if std::io::stderr().is_terminal() {
+        coord_args.push("--progress".into());
+    }
+    let mut procs = vec![supervise::spawn(
+        "coordinator",
+        &bin.join("coordinator"),
+        &coord_args,
+    )?];
+    for l in 1..=s.robots() {
+        let args = vec![
+            "--id".to_string(),
+            l.to_string(),
+            "--prefix".into(),
+            prefix.to_string(),
+            "--scenario".into(),
+            scenario.clone(),
+        ];
+        match supervise::spawn(&format!("agent-{l}"), &bin.join("agent"), &args) {
+            Ok(p) => procs.push(p),
+            Err(e) => {
+                stop.store(true, Ordering::Relaxed);
+                supervise::supervise(&mut procs, stop, Duration::from_secs(2), None);
+                return Err(e);
+            }
+        }
+    }
+    supervise::write_pids(&dir.join("processes.txt"), &procs)?;
+    let failure_grace = match s.runtime.on_failure {
+        FailurePolicy::Stop => Some(Duration::from_secs_f64(s.runtime.step_deadline_s + 5.0)),
+        FailurePolicy::Continue => None,
+    };
+    let outcome = supervise::supervise(&mut procs, stop, Duration::from_secs(5), failure_grace);
+    // Every child has exited: release the run's iceoryx2 resources.
+    let _ = protocol::cleanup_dead_nodes(prefix);
+    let _ = protocol::remove_leftovers(prefix);
+    match std::fs::read(dir.join("summary.json")) {
+        Ok(bytes) => {
+            let summary: Summary =
+                serde_json::from_slice(&bytes).context("reading summary.json")?;
+            print!("{}", summary.table());
+        }
+        Err(_) => eprintln!("launch: the coordinator wrote no summary"),
+    }
+    println!("records: {}", dir.display());
+    for name in &outcome.failed {
+        eprintln!("launch: {name} failed");
+    }
+    let coordinator_ok = outcome.coordinator.is_some_and(|s| s.success());
+    Ok(if outcome.interrupted {
+        ExitCode::from(130)
+    } else if coordinator_ok && outcome.failed.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
+
+fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
+    let mut s = Scenario::paper();
+    s.run.initial_states = vec![[0.0, 0.0]; a.robots];
+    s.graph.topology = common::scenario::Topology::Complete;
+    s.mpc.x_e = vec![0.2; a.robots];
+    let dir = std::env::temp_dir().join(format!("sc-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let scenario = dir.join("scenario.toml");
+    write_atomic(&scenario, s.to_toml().as_bytes())?;
+    let prefix = protocol::unique_prefix();
+    let bin = supervise::bin_dir()?;
+    let common_args = |v: &mut Vec<String>| {
+        v.extend([
+            "--prefix".into(),
+            prefix.clone(),
+            "--scenario".into(),
+            scenario.display().to_string(),
+        ]);
+    };
+    let mut c = vec![
+        "--out".to_string(),
+        dir.display().to_string(),
+        "--no-record".into(),
+        "--steps".into(),
+        a.rounds.to_string(),
+    ];
+    common_args(&mut c);
+    let mut procs = vec![supervise::spawn(
+        "coordinator",
+        &bin.join("coordinator"),
+        &c,
+    )?];
+    for l in 1..=a.robots {
+        let mut v = vec!["--id".to_string(), l.to_string(), "--echo".into()];
+        common_args(&mut v);
+        procs.push(supervise::spawn(
+            &format!("agent-{l}"),
+            &bin.join("agent"),
+            &v,
+        )?);
+    }
+    let stop = AtomicBool::new(false);
+    let outcome = supervise::supervise(
+        &mut procs,
+        &stop,
+        Duration::from_secs(5),
+        Some(Duration::from_secs(5)),
+    );
+    let _ = protocol::cleanup_dead_nodes(&prefix);
+    let _ = protocol::remove_leftovers(&prefix);
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(if outcome.coordinator.is_some_and(|s| s.success()) {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
     })
 }
 

@@ -1,0 +1,499 @@
+//! The coordinator owns simulated time and the records.
+//!
+//! Lockstep (default, deterministic on any number of cores): publish tick `u`, wait until every
+//! live participant has acknowledged `u` (its telemetry), record step `u`, tick `u + 1`. Real time
+//! (`--realtime`): tick every `Ts` of wall clock; whatever arrives late stays late and is counted.
+//!
+//! A participant that dies is noticed through iceoryx2's node list (a SIGKILLed process shows as
+//! dead at once); one that hangs, by the step deadline. Either way it is recorded, and the run
+//! stops cleanly or carries on without it, as the scenario says (`runtime.on_failure`).
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use common::protocol::{
+    self, Header, Hello, Limits, Role, Telemetry, Tick, TickCommand, PROTOCOL_VERSION,
+};
+use common::record::{write_summary, RunInfo, Summary, TrajectoryWriter};
+use common::runner::{Metrics, StepRecord, TAIL_S};
+use common::scenario::{FailurePolicy, Scenario};
+use common::RobotId;
+use iceoryx2::port::update_connections::UpdateConnections;
+
+/// Drives one run.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+pub struct Args {
+    /// The run's iceoryx2 prefix.
+    #[arg(long)]
+    pub prefix: String,
+    /// Scenario file (the run directory's copy).
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Run directory for the records.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Tick every Ts of wall clock instead of lockstep.
+    #[arg(long)]
+    pub realtime: bool,
+    /// Override the number of steps (benchmarks).
+    #[arg(long, hide = true)]
+    pub steps: Option<u64>,
+    /// Do not write records (benchmarks).
+    #[arg(long, hide = true)]
+    pub no_record: bool,
+    /// Show a progress bar on stderr.
+    #[arg(long)]
+    pub progress: bool,
+}
+
+/// Why a participant was dropped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Failure {
+    Died,
+    Deadline,
+}
+
+struct Ports {
+    header: protocol::PublisherOf<Header>,
+    hello: protocol::SubscriberOf<Hello>,
+    hello_ev: protocol::ListenerPort,
+    tick: protocol::PublisherOf<Tick>,
+    tick_ev: protocol::NotifierPort,
+    telemetry: protocol::SubscriberOf<Telemetry>,
+    telemetry_ev: protocol::ListenerPort,
+}
+
+struct Recorder {
+    csv: Option<TrajectoryWriter>,
+    records: Vec<StepRecord>,
+}
+
+impl Recorder {
+    fn step(&mut self, mut rows: Vec<StepRecord>) -> Result<()> {
+        rows.sort_by_key(|r| r.robot);
+        if let Some(csv) = self.csv.as_mut() {
+            csv.write_step(&rows).context("writing trajectory.csv")?;
+        }
+        self.records.extend(rows);
+        Ok(())
+    }
+}
+
+/// Runs the coordinator to the end of the run, a failure, or a signal.
+pub fn run(args: Args) -> Result<ExitCode> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing the signal handler")?;
+    }
+    let s = Scenario::load(&args.scenario, &[])?;
+    let steps = args.steps.unwrap_or_else(|| s.steps());
+    let robots = s.robots();
+    let node = protocol::create_node(&args.prefix, "coordinator")?;
+    let limits = Limits {
+        robots,
+        delay: s.delay.samples,
+    };
+    let ports = Ports {
+        header: protocol::publisher(&protocol::header_channel(&node, &limits)?, "header")?,
+        hello: protocol::subscriber(&protocol::hello_channel(&node, &limits)?, "hello", 0)?,
+        hello_ev: protocol::listener(
+            &protocol::event_channel(&node, &limits, "hello.ev")?,
+            "hello.ev",
+        )?,
+        tick: protocol::publisher(&protocol::tick_channel(&node, &limits)?, "tick")?,
+        tick_ev: protocol::notifier(
+            &protocol::event_channel(&node, &limits, "tick.ev")?,
+            "tick.ev",
+        )?,
+        telemetry: protocol::subscriber(
+            &protocol::telemetry_channel(&node, &limits)?,
+            "telemetry",
+            0,
+        )?,
+        telemetry_ev: protocol::listener(
+            &protocol::event_channel(&node, &limits, "telemetry.ev")?,
+            "telemetry.ev",
+        )?,
+    };
+    let header = Header {
+        protocol: PROTOCOL_VERSION,
+        robots: robots as u32,
+        steps,
+        scenario_hash: s.hash(),
+        realtime: args.realtime as u8,
+    };
+    protocol::send(&ports.header, None, header)?;
+
+    let t0 = Instant::now();
+    let mut failed: BTreeMap<RobotId, (u64, Failure)> = BTreeMap::new();
+    let live: BTreeSet<RobotId> = match join(&args, &s, &ports, &stop)? {
+        Some(live) => live,
+        None => {
+            let _ = protocol::send(
+                &ports.tick,
+                Some(&ports.tick_ev),
+                Tick {
+                    step: 0,
+                    command: TickCommand::Stop as u8,
+                },
+            );
+            return Ok(ExitCode::from(130));
+        }
+    };
+    let mut recorder = Recorder {
+        csv: if args.no_record {
+            None
+        } else {
+            Some(TrajectoryWriter::create(&args.out.join("trajectory.csv"))?)
+        },
+        records: Vec::with_capacity(steps as usize * robots),
+    };
+    let bar = args.progress.then(|| {
+        let b = indicatif::ProgressBar::new(steps);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} steps ({eta})",
+            )
+            .expect("static template"),
+        );
+        b
+    });
+    let progress = |u: u64| {
+        if let Some(b) = &bar {
+            b.set_position(u);
+        }
+    };
+    let (completed, interrupted, late) = if args.realtime {
+        realtime(
+            &args,
+            &s,
+            steps,
+            &ports,
+            live,
+            &mut failed,
+            &mut recorder,
+            &stop,
+            progress,
+        )?
+    } else {
+        lockstep(
+            &args,
+            &s,
+            steps,
+            &ports,
+            live,
+            &mut failed,
+            &mut recorder,
+            &stop,
+            progress,
+        )?
+    };
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    let _ = protocol::send(
+        &ports.tick,
+        Some(&ports.tick_ev),
+        Tick {
+            step: completed,
+            command: TickCommand::Stop as u8,
+        },
+    );
+
+    let wall_s = t0.elapsed().as_secs_f64();
+    for (l, (u, why)) in &failed {
+        eprintln!(
+            "coordinator: {l} {} at step {u}",
+            if *why == Failure::Died {
+                "died"
+            } else {
+                "missed its deadline"
+            }
+        );
+    }
+    if late > 0 {
+        eprintln!("coordinator: {late} acknowledgements arrived after the next tick");
+    }
+    if !args.no_record {
+        let metrics = Metrics::compute(&recorder.records, robots, s.run.ts_s, TAIL_S);
+        let info = RunInfo {
+            mode: if args.realtime {
+                "realtime"
+            } else {
+                "lockstep"
+            }
+            .into(),
+            interrupted,
+            failed_robots: failed.keys().map(|l| l.number()).collect(),
+            steps_completed: completed,
+            late_acks: late,
+        };
+        write_summary(&args.out, &Summary::new(&s.name, &metrics, info, wall_s))?;
+    } else {
+        println!(
+            "{completed} rounds in {wall_s:.3} s: {:.0} rounds/s",
+            completed as f64 / wall_s
+        );
+    }
+    Ok(if interrupted {
+        ExitCode::from(130)
+    } else if failed.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
+
+/// Waits for every robot's hello. `None` if interrupted.
+fn join(
+    args: &Args,
+    s: &Scenario,
+    ports: &Ports,
+    stop: &AtomicBool,
+) -> Result<Option<BTreeSet<RobotId>>> {
+    let mut joined = BTreeSet::new();
+    let t0 = Instant::now();
+    while joined.len() < s.robots() {
+        // A publisher hands its history to late subscribers only when it updates its
+        // connections: keep doing so, or agents that start after the header never see it.
+        ports
+            .header
+            .update_connections()
+            .map_err(|e| anyhow::anyhow!("updating header connections: {e:?}"))?;
+        protocol::wait(&ports.hello_ev, Duration::from_millis(20))?;
+        for h in protocol::drain(&ports.hello)? {
+            let ok = h.protocol == PROTOCOL_VERSION
+                && h.scenario_hash == s.hash()
+                && (h.robot as usize) < s.robots();
+            if h.role == Role::Agent as u8 && ok {
+                joined.insert(RobotId(h.robot));
+            } else {
+                eprintln!(
+                    "coordinator: refused a participant (pid {}): protocol or scenario mismatch",
+                    h.pid
+                );
+            }
+        }
+        if stop.load(Ordering::Relaxed) {
+            return Ok(None);
+        }
+        if t0.elapsed().as_secs_f64() > s.runtime.join_timeout_s {
+            let missing: Vec<usize> = (0..s.robots())
+                .filter(|&l| !joined.contains(&RobotId::from_index(l)))
+                .map(|l| l + 1)
+                .collect();
+            bail!(
+                "robots {missing:?} did not join within {} s (prefix {})",
+                s.runtime.join_timeout_s,
+                args.prefix
+            );
+        }
+    }
+    Ok(Some(joined))
+}
+
+/// Robots in `pending` whose node is dead or gone.
+fn dead_among(prefix: &str, pending: &BTreeSet<RobotId>) -> Result<Vec<RobotId>> {
+    let nodes = protocol::list_nodes(prefix)?;
+    Ok(pending
+        .iter()
+        .copied()
+        .filter(|l| {
+            let name = protocol::agent_node_name(*l);
+            !nodes.iter().any(|(n, alive)| *n == name && *alive)
+        })
+        .collect())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn lockstep(
+    args: &Args,
+    s: &Scenario,
+    steps: u64,
+    ports: &Ports,
+    mut live: BTreeSet<RobotId>,
+    failed: &mut BTreeMap<RobotId, (u64, Failure)>,
+    recorder: &mut Recorder,
+    stop: &AtomicBool,
+    progress: impl Fn(u64),
+) -> Result<(u64, bool, u64)> {
+    let deadline = Duration::from_secs_f64(s.runtime.step_deadline_s);
+    for u in 0..steps {
+        protocol::send(
+            &ports.tick,
+            Some(&ports.tick_ev),
+            Tick {
+                step: u,
+                command: TickCommand::Step as u8,
+            },
+        )?;
+        let mut pending = live.clone();
+        let mut rows = Vec::with_capacity(live.len());
+        let started = Instant::now();
+        let mut last_check = Instant::now();
+        while !pending.is_empty() {
+            protocol::wait(&ports.telemetry_ev, Duration::from_millis(20))?;
+            // Always drain, wake-up or not: events coalesce and can be lost.
+            for t in protocol::drain(&ports.telemetry)? {
+                let l = RobotId(t.robot);
+                if t.step == u && pending.remove(&l) {
+                    rows.push(t.to_record(s.run.ts_s));
+                }
+            }
+            if pending.is_empty() {
+                break;
+            }
+            if stop.load(Ordering::Relaxed) {
+                return Ok((u, true, 0));
+            }
+            let mut lost = Vec::new();
+            if last_check.elapsed() >= Duration::from_millis(20) {
+                last_check = Instant::now();
+                lost.extend(
+                    dead_among(&args.prefix, &pending)?
+                        .into_iter()
+                        .map(|l| (l, Failure::Died)),
+                );
+            }
+            if started.elapsed() > deadline {
+                lost.extend(pending.iter().map(|&l| (l, Failure::Deadline)));
+            }
+            if !lost.is_empty() {
+                for (l, why) in lost {
+                    pending.remove(&l);
+                    live.remove(&l);
+                    failed.entry(l).or_insert((u, why));
+                }
+                if s.runtime.on_failure == FailurePolicy::Stop || live.is_empty() {
+                    // Step u is incomplete: the record stops at u - 1.
+                    return Ok((u, false, 0));
+                }
+            }
+        }
+        recorder.step(rows)?;
+        progress(u + 1);
+    }
+    Ok((steps, false, 0))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn realtime(
+    args: &Args,
+    s: &Scenario,
+    steps: u64,
+    ports: &Ports,
+    mut live: BTreeSet<RobotId>,
+    failed: &mut BTreeMap<RobotId, (u64, Failure)>,
+    recorder: &mut Recorder,
+    stop: &AtomicBool,
+    progress: impl Fn(u64),
+) -> Result<(u64, bool, u64)> {
+    let ts = Duration::from_secs_f64(s.run.ts_s);
+    let t0 = Instant::now();
+    let mut pending: BTreeMap<u64, Vec<StepRecord>> = BTreeMap::new();
+    let mut written = 0u64;
+    let mut late = 0u64;
+    let mut ticked = 0u64;
+    let mut last_check = Instant::now();
+    let mut flush = |pending: &mut BTreeMap<u64, Vec<StepRecord>>,
+                     upto: u64,
+                     live: usize,
+                     force: bool|
+     -> Result<u64> {
+        // Write, in order, the steps that are complete, or all steps before `upto` when forced.
+        let mut n = 0;
+        while let Some((&k, rows)) = pending.first_key_value() {
+            if !(rows.len() >= live || (force && k < upto)) {
+                break;
+            }
+            let rows = pending.pop_first().expect("non-empty").1;
+            recorder.step(rows)?;
+            n += 1;
+        }
+        Ok(n)
+    };
+    let mut interrupted = false;
+    while ticked < steps {
+        let due = t0 + ts * ticked as u32;
+        let now = Instant::now();
+        if now >= due {
+            protocol::send(
+                &ports.tick,
+                Some(&ports.tick_ev),
+                Tick {
+                    step: ticked,
+                    command: TickCommand::Step as u8,
+                },
+            )?;
+            ticked += 1;
+        } else {
+            protocol::wait(
+                &ports.telemetry_ev,
+                (due - now).min(Duration::from_millis(5)),
+            )?;
+        }
+        for t in protocol::drain(&ports.telemetry)? {
+            if t.step + 1 < ticked {
+                late += 1; // the next tick went out before this acknowledgement
+            }
+            if t.step >= written && live.contains(&RobotId(t.robot)) {
+                pending
+                    .entry(t.step)
+                    .or_default()
+                    .push(t.to_record(s.run.ts_s));
+            }
+        }
+        // Steps far behind the clock are written with whatever arrived.
+        written += flush(&mut pending, ticked.saturating_sub(100), live.len(), true)?;
+        progress(written);
+        if stop.load(Ordering::Relaxed) {
+            interrupted = true;
+            break;
+        }
+        if last_check.elapsed() >= Duration::from_millis(200) {
+            last_check = Instant::now();
+            let dead = dead_among(&args.prefix, &live)?;
+            for l in dead {
+                live.remove(&l);
+                failed.entry(l).or_insert((ticked, Failure::Died));
+            }
+            if !failed.is_empty()
+                && (s.runtime.on_failure == FailurePolicy::Stop || live.is_empty())
+            {
+                break;
+            }
+        }
+    }
+    // Grace period for the last acknowledgements.
+    let end = Instant::now() + Duration::from_secs(1) + ts * 2;
+    while !interrupted
+        && failed.is_empty()
+        && Instant::now() < end
+        && written + (pending.len() as u64) <= ticked
+    {
+        protocol::wait(&ports.telemetry_ev, Duration::from_millis(10))?;
+        for t in protocol::drain(&ports.telemetry)? {
+            late += (t.step + 1 < ticked) as u64;
+            if t.step >= written && live.contains(&RobotId(t.robot)) {
+                pending
+                    .entry(t.step)
+                    .or_default()
+                    .push(t.to_record(s.run.ts_s));
+            }
+        }
+        written += flush(&mut pending, 0, live.len(), false)?;
+        if written >= ticked {
+            break;
+        }
+    }
+    written += flush(&mut pending, u64::MAX, live.len(), true)?;
+    Ok((written, interrupted, late))
+}

@@ -1,0 +1,178 @@
+//! Spawning and supervising the run's processes.
+//!
+//! Children get their own process group (a terminal's Ctrl-C reaches only the launcher, which
+//! stops them in order: coordinator first, so it records the interruption) and
+//! `PR_SET_PDEATHSIG = SIGTERM`, so none outlives a launcher that is killed outright.
+
+use anyhow::{Context, Result};
+use std::io::Write;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// A spawned child and its name.
+#[derive(Debug)]
+pub struct Proc {
+    /// `coordinator`, `agent-<n>`, ...
+    pub name: String,
+    child: Child,
+    status: Option<ExitStatus>,
+}
+
+impl Proc {
+    /// Process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Exit status once it has exited.
+    pub fn status(&self) -> Option<ExitStatus> {
+        self.status
+    }
+
+    fn poll(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            self.status = self.child.try_wait().ok().flatten();
+        }
+        self.status
+    }
+
+    fn signal(&self, sig: i32) {
+        if self.status.is_none() {
+            // SAFETY: kill(2) on our own child's pid; the pid cannot have been reused while the
+            // child is unreaped (we hold its Child and have not waited on it).
+            unsafe {
+                libc::kill(self.child.id() as libc::pid_t, sig);
+            }
+        }
+    }
+}
+
+/// Directory of the running executable (the sibling binaries live there).
+pub fn bin_dir() -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating the launcher")?;
+    Ok(exe
+        .parent()
+        .context("launcher has no directory")?
+        .to_path_buf())
+}
+
+/// Spawns `bin_dir/program args`.
+pub fn spawn(name: &str, program: &Path, args: &[String]) -> Result<Proc> {
+    let mut cmd = Command::new(program);
+    cmd.args(args);
+    // SAFETY: only async-signal-safe calls between fork and exec (setpgid, prctl).
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::setpgid(0, 0);
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            Ok(())
+        });
+    }
+    let child = cmd
+        .spawn()
+        .with_context(|| format!("starting {}", program.display()))?;
+    Ok(Proc {
+        name: name.to_string(),
+        child,
+        status: None,
+    })
+}
+
+/// Writes `name pid` lines for the run's processes.
+pub fn write_pids(path: &Path, procs: &[Proc]) -> Result<()> {
+    let mut f = std::fs::File::create(path)?;
+    for p in procs {
+        writeln!(f, "{} {}", p.name, p.pid())?;
+    }
+    Ok(())
+}
+
+/// How the supervised run ended.
+#[derive(Debug)]
+pub struct Outcome {
+    /// Ctrl-C or SIGTERM reached the launcher.
+    pub interrupted: bool,
+    /// The coordinator's exit status.
+    pub coordinator: Option<ExitStatus>,
+    /// Agents that exited with a failure (or were killed), by name.
+    pub failed: Vec<String>,
+}
+
+/// Supervises `procs[0]` (the coordinator) and the rest until all have exited.
+///
+/// - The coordinator ends the run; the others then get `grace` to exit on its stop tick.
+/// - If another child fails, the coordinator is given `failure_grace` to notice and record it
+///   (it normally does within milliseconds), then stopped.
+/// - On `stop` (a signal to the launcher): SIGINT to the coordinator, SIGTERM to the others.
+/// - Whatever is still alive at the end is killed.
+pub fn supervise(
+    procs: &mut [Proc],
+    stop: &AtomicBool,
+    grace: Duration,
+    failure_grace: Option<Duration>,
+) -> Outcome {
+    let mut interrupted = false;
+    let mut failed_at: Option<Instant> = None;
+    let mut stopping_since: Option<Instant> = None;
+    loop {
+        for p in procs.iter_mut() {
+            p.poll();
+        }
+        let all_done = procs.iter().all(|p| p.status.is_some());
+        if all_done {
+            break;
+        }
+        if stop.load(Ordering::Relaxed) && !interrupted {
+            interrupted = true;
+            stopping_since = Some(Instant::now());
+            procs[0].signal(libc::SIGINT);
+            for p in &procs[1..] {
+                p.signal(libc::SIGTERM);
+            }
+        }
+        let coordinator_done = procs[0].status.is_some();
+        if failed_at.is_none()
+            && procs[1..]
+                .iter()
+                .any(|p| p.status.is_some_and(|s| !s.success()))
+        {
+            failed_at = Some(Instant::now());
+        }
+        if !coordinator_done {
+            if let (Some(t), Some(g)) = (failed_at, failure_grace) {
+                if t.elapsed() > g && stopping_since.is_none() {
+                    procs[0].signal(libc::SIGTERM);
+                    stopping_since = Some(Instant::now());
+                }
+            }
+        } else if stopping_since.is_none() {
+            stopping_since = Some(Instant::now());
+        }
+        if let Some(t) = stopping_since {
+            if t.elapsed() > grace {
+                for p in procs.iter() {
+                    p.signal(libc::SIGTERM);
+                }
+            }
+            if t.elapsed() > grace * 2 {
+                for p in procs.iter() {
+                    p.signal(libc::SIGKILL);
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let failed = procs[1..]
+        .iter()
+        .filter(|p| p.status.is_some_and(|s| !s.success()))
+        .map(|p| p.name.clone())
+        .collect();
+    Outcome {
+        interrupted,
+        coordinator: procs[0].status,
+        failed,
+    }
+}
