@@ -19,7 +19,7 @@
 
 use iceoryx2::config::Config;
 use iceoryx2::node::{Node, NodeBuilder, NodeState, NodeView};
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -532,10 +532,12 @@ pub fn drain<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
 }
 
 /// Waits up to `timeout` for a wake-up on `l` (events are consumed; the caller then drains).
+/// A signal arriving during the wait is a wake-up too: the caller checks its stop flag next.
 pub fn wait(l: &Listener<Ipc>, timeout: std::time::Duration) -> Result<(), ProtocolError> {
-    l.timed_wait(|_| {}, timeout)
-        .map(|_| ())
-        .map_err(|e| ipc_err("wait")(&e))
+    match l.timed_wait(|_| {}, timeout) {
+        Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
+        Err(e) => Err(ipc_err("wait")(&e)),
+    }
 }
 
 /// A unique run prefix: `sc_<pid>_<nanoseconds>_`.

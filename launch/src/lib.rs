@@ -256,8 +256,10 @@ fn run_distributed(
         Err(_) => eprintln!("launch: the coordinator wrote no summary"),
     }
     println!("records: {}", dir.display());
-    for name in &outcome.failed {
-        eprintln!("launch: {name} failed");
+    if !outcome.interrupted {
+        for name in &outcome.failed {
+            eprintln!("launch: {name} failed");
+        }
     }
     let coordinator_ok = outcome.coordinator.is_some_and(|s| s.success());
     Ok(if outcome.interrupted {

@@ -1,0 +1,345 @@
+//! Process-level tests: the real binaries over real iceoryx2 services.
+//!
+//! Every test runs under its own iceoryx2 prefix and run directory, and a guard kills what is
+//! left and releases the prefix's resources on every path, pass or fail. Nothing waits on a fixed
+//! time: tests wait for conditions (rows written, processes exited), with a failsafe bound only to
+//! turn a hang into a failure.
+
+use std::io::Read;
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::Once;
+use std::time::{Duration, Instant};
+
+use common::protocol;
+use common::record::csv_row;
+use common::runner::run_in_process;
+use common::scenario::Scenario;
+
+/// Failsafe for any single wait: far beyond what a run needs on 2 busy cores.
+const FAILSAFE: Duration = Duration::from_secs(600);
+
+fn bin(name: &str) -> PathBuf {
+    static BUILD: Once = Once::new();
+    BUILD.call_once(|| {
+        // The binaries of other packages are not built for this test target: build them once.
+        let status = Command::new(env!("CARGO"))
+            .args(["build", "-p", "agent", "-p", "coordinator", "-p", "launch"])
+            .status()
+            .expect("running cargo build");
+        assert!(status.success(), "building the binaries failed");
+    });
+    let exe = std::env::current_exe().expect("test executable");
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target dir")
+        .join(name)
+}
+
+/// A run's prefix and directory; cleans both up and kills stragglers on drop.
+struct Guard {
+    prefix: String,
+    dir: PathBuf,
+    children: Vec<Child>,
+}
+
+impl Guard {
+    fn new(tag: &str) -> Self {
+        let prefix = format!("{}{tag}_", protocol::unique_prefix());
+        let dir = std::env::temp_dir().join(format!("sc-test-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Self {
+            prefix,
+            dir,
+            children: Vec::new(),
+        }
+    }
+
+    fn out(&self, name: &str) -> PathBuf {
+        self.dir.join(name)
+    }
+
+    /// Spawns `launch run` with the given extra arguments; output into `out(run)`.
+    fn launch(&mut self, run: &str, extra: &[&str]) -> usize {
+        let mut cmd = Command::new(bin("launch"));
+        cmd.args([
+            "run",
+            "--prefix",
+            &format!("{}{run}_", self.prefix),
+            "--out",
+        ])
+        .arg(self.out(run))
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+        self.children.push(cmd.spawn().expect("spawning launch"));
+        self.children.len() - 1
+    }
+
+    fn wait(&mut self, i: usize) -> (ExitStatus, String) {
+        let child = &mut self.children[i];
+        let t0 = Instant::now();
+        loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                let mut err = String::new();
+                child.stderr.take().map(|mut e| e.read_to_string(&mut err));
+                return (status, err);
+            }
+            assert!(t0.elapsed() < FAILSAFE, "process did not exit");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        for c in &mut self.children {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        // Children of the launcher die with it (PR_SET_PDEATHSIG); kill any listed pid anyway.
+        for run in std::fs::read_dir(&self.dir).into_iter().flatten().flatten() {
+            if let Ok(text) = std::fs::read_to_string(run.path().join("processes.txt")) {
+                for pid in text
+                    .lines()
+                    .filter_map(|l| l.split_whitespace().nth(1)?.parse::<u32>().ok())
+                {
+                    if pid_alive(pid as i32) {
+                        signal(pid, 9);
+                    }
+                }
+            }
+        }
+        let runs: Vec<String> = std::fs::read_dir(&self.dir)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| format!("{}{}_", self.prefix, e.file_name().to_string_lossy()))
+            .collect();
+        for p in runs.iter().chain(std::iter::once(&self.prefix)) {
+            let _ = protocol::cleanup_dead_nodes(p);
+            let _ = protocol::remove_leftovers(p);
+        }
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn signal(pid: u32, sig: i32) {
+    extern "C" {
+        fn kill(pid: i32, sig: i32) -> i32;
+    }
+    // SAFETY: kill(2) on a process this test started.
+    unsafe {
+        kill(pid as i32, sig);
+    }
+}
+
+fn pid_alive(pid: i32) -> bool {
+    Path::new(&format!("/proc/{pid}")).exists()
+        && !std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| s.contains(") Z "))
+}
+
+/// Waits until `trajectory.csv` in `dir` has at least `rows` data rows.
+fn wait_rows(dir: &Path, rows: usize) {
+    let t0 = Instant::now();
+    loop {
+        let n = std::fs::read_to_string(dir.join("trajectory.csv"))
+            .map_or(0, |s| s.lines().count().saturating_sub(1));
+        if n >= rows {
+            return;
+        }
+        assert!(t0.elapsed() < FAILSAFE, "the run made no progress");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(dir.join("summary.json")).expect("summary.json")).unwrap()
+}
+
+fn pids(dir: &Path) -> Vec<(String, i32)> {
+    std::fs::read_to_string(dir.join("processes.txt"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut it = l.split_whitespace();
+            (
+                it.next().unwrap().to_string(),
+                it.next().unwrap().parse().unwrap(),
+            )
+        })
+        .collect()
+}
+
+/// The in-process oracle's trajectory.csv text for a scenario.
+fn oracle_csv(overrides: &[String]) -> String {
+    let s = Scenario::paper_with(overrides).unwrap();
+    let out = run_in_process(&s, |_| ControlFlow::Continue(())).unwrap();
+    let mut text = String::from(common::record::CSV_HEADER);
+    text.push('\n');
+    for r in &out.records {
+        text.push_str(&csv_row(r));
+        text.push('\n');
+    }
+    text
+}
+
+/// Robust deadlines for busy CI machines: failures are detected through the node list, not the deadline.
+const SLOW_OK: &str = "runtime.step_deadline_s=300";
+
+#[test]
+fn lockstep_over_processes_is_bit_identical_to_in_process() {
+    let mut g = Guard::new("equiv");
+    let i = g.launch("run", &["--set", SLOW_OK]);
+    let (status, err) = g.wait(i);
+    assert!(status.success(), "launch failed: {err}");
+    let got = std::fs::read_to_string(g.out("run").join("trajectory.csv")).unwrap();
+    let want = oracle_csv(&[SLOW_OK.to_string()]);
+    assert_eq!(got.lines().count(), 1 + 400 * 4);
+    // Every state of every robot at every step, bit for bit (floats are written round-trip exact).
+    assert!(
+        got == want,
+        "lockstep trajectory differs from the in-process runner"
+    );
+    let s = summary(&g.out("run"));
+    assert_eq!(s["run"]["mode"], "lockstep");
+    assert_eq!(s["run"]["interrupted"], false);
+    assert_eq!(s["steps"], 400);
+    assert!(
+        protocol::leftovers(&format!("{}run_", g.prefix)).is_empty(),
+        "shared memory left behind"
+    );
+}
+
+#[test]
+fn a_killed_agent_is_detected_recorded_and_the_next_run_starts_cleanly() {
+    let mut g = Guard::new("kill");
+    let i = g.launch(
+        "run",
+        &[
+            "--set",
+            "run.duration_s=500",
+            "--set",
+            "mpc.resolve=triggered",
+            "--set",
+            SLOW_OK,
+        ],
+    );
+    let dir = g.out("run");
+    wait_rows(&dir, 4 * 30);
+    let agent2 = pids(&dir)
+        .into_iter()
+        .find(|(n, _)| n == "agent-2")
+        .unwrap()
+        .1;
+    signal(agent2 as u32, 9);
+    let (status, err) = g.wait(i);
+    assert!(!status.success(), "launch should fail when an agent dies");
+    assert!(err.contains("agent-2"), "{err}");
+    let s = summary(&dir);
+    assert_eq!(s["run"]["failed_robots"], serde_json::json!([2]));
+    let done = s["run"]["steps_completed"].as_u64().unwrap();
+    assert!(done >= 30 && done < 10_000, "steps completed {done}");
+    // The record is complete up to the failure: exactly 4 rows for each completed step.
+    let csv = std::fs::read_to_string(dir.join("trajectory.csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().skip(1).collect();
+    assert_eq!(rows.len() as u64, 4 * done);
+    for (k, r) in rows.iter().enumerate() {
+        assert!(r.starts_with(&format!("{},", k / 4)), "row {k}: {r}");
+    }
+    for (name, pid) in pids(&dir) {
+        assert!(!pid_alive(pid), "{name} survived");
+    }
+    // A new run right after starts cleanly.
+    let j = g.launch("again", &["--set", "run.duration_s=1", "--set", SLOW_OK]);
+    let (status, err) = g.wait(j);
+    assert!(status.success(), "second run failed: {err}");
+    assert_eq!(summary(&g.out("again"))["steps"], 20);
+}
+
+#[test]
+fn sigint_stops_every_child_and_marks_the_run_interrupted() {
+    let mut g = Guard::new("sigint");
+    let i = g.launch(
+        "run",
+        &[
+            "--set",
+            "run.duration_s=500",
+            "--set",
+            "mpc.resolve=triggered",
+            "--set",
+            SLOW_OK,
+        ],
+    );
+    let dir = g.out("run");
+    wait_rows(&dir, 4 * 20);
+    signal(g.children[i].id(), 2);
+    let (status, err) = g.wait(i);
+    assert_eq!(status.code(), Some(130), "{err}");
+    let s = summary(&dir);
+    assert_eq!(s["run"]["interrupted"], true);
+    assert_eq!(s["run"]["failed_robots"], serde_json::json!([]));
+    for (name, pid) in pids(&dir) {
+        assert!(!pid_alive(pid), "{name} survived the launcher");
+    }
+    assert!(protocol::leftovers(&format!("{}run_", g.prefix)).is_empty());
+}
+
+#[test]
+fn two_runs_at_once_do_not_interfere() {
+    let mut g = Guard::new("pair");
+    let set = ["--set", "run.duration_s=2", "--set", SLOW_OK];
+    let a = g.launch("a", &set);
+    let b = g.launch("b", &[&set[..], &["--set", "delay.samples=3"]].concat());
+    let (sa, ea) = g.wait(a);
+    let (sb, eb) = g.wait(b);
+    assert!(sa.success(), "{ea}");
+    assert!(sb.success(), "{eb}");
+    let base = vec!["run.duration_s=2".to_string(), SLOW_OK.to_string()];
+    let with_delay = [base.clone(), vec!["delay.samples=3".to_string()]].concat();
+    assert!(
+        std::fs::read_to_string(g.out("a").join("trajectory.csv")).unwrap() == oracle_csv(&base)
+    );
+    assert!(
+        std::fs::read_to_string(g.out("b").join("trajectory.csv")).unwrap()
+            == oracle_csv(&with_delay)
+    );
+}
+
+#[test]
+fn a_process_with_another_scenario_is_refused() {
+    let g = Guard::new("hash");
+    let dir = g.out("run");
+    std::fs::create_dir_all(&dir).unwrap();
+    let a = dir.join("a.toml");
+    let b = dir.join("b.toml");
+    std::fs::write(&a, Scenario::paper().to_toml()).unwrap();
+    std::fs::write(
+        &b,
+        Scenario::paper_with(&["delay.samples=5".into()])
+            .unwrap()
+            .to_toml(),
+    )
+    .unwrap();
+    let prefix = format!("{}run_", g.prefix);
+    let mut coordinator = Command::new(bin("coordinator"))
+        .args(["--prefix", &prefix, "--scenario"])
+        .arg(&a)
+        .arg("--out")
+        .arg(&dir)
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let out = Command::new(bin("agent"))
+        .args(["--id", "1", "--prefix", &prefix, "--scenario"])
+        .arg(&b)
+        .output()
+        .unwrap();
+    let _ = coordinator.kill();
+    let _ = coordinator.wait();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "{err}");
+    assert!(err.contains("scenario hash mismatch"), "{err}");
+}
