@@ -3,7 +3,7 @@
 # clarabel's SDP cones link the system OpenBLAS (see ../shared/DESIGN.md section 9).
 set -euo pipefail
 
-packages=(pkg-config libopenblas-dev libgfortran-12-dev)
+packages=(pkg-config libopenblas-dev libgfortran-12-dev fonts-dejavu-core)
 missing=()
 for p in "${packages[@]}"; do
   if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed"; then

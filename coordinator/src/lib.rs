@@ -494,6 +494,7 @@ fn realtime(
             break;
         }
     }
-    written += flush(&mut pending, u64::MAX, live.len(), true)?;
-    Ok((written, interrupted, late))
+    flush(&mut pending, u64::MAX, live.len(), true)?;
+    // Steps completed = ticks issued; what was recorded for them is in the records.
+    Ok((ticked, interrupted, late))
 }

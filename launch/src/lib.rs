@@ -1,5 +1,6 @@
 //! The launcher: the user's entry point to runs and checks.
 
+pub mod plots;
 pub mod supervise;
 
 use anyhow::{Context, Result};
@@ -35,6 +36,11 @@ enum Command {
     CheckLmi(CheckArgs),
     /// Measure lockstep rounds per second: coordinator and agents with no control work.
     BenchRounds(BenchArgs),
+    /// Draw (again) the plots of a run directory.
+    Plot {
+        /// Run directory holding trajectory.csv.
+        dir: PathBuf,
+    },
 }
 
 #[derive(Debug, Args)]
@@ -102,6 +108,11 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Run(a) => run_scenario(a),
         Command::CheckLmi(a) => check_lmi(a),
         Command::BenchRounds(a) => bench_rounds(a),
+        Command::Plot { dir } => {
+            let files = plots::plot_run(&dir)?;
+            println!("wrote {} in {}", files.join(", "), dir.display());
+            Ok(ExitCode::SUCCESS)
+        }
     }
 }
 
@@ -183,6 +194,7 @@ fn run_scenario(a: RunArgs) -> Result<ExitCode> {
     let summary = Summary::new(&s.name, &out.metrics, info, t0.elapsed().as_secs_f64());
     write_summary(&dir, &summary)?;
     print!("{}", summary.table());
+    draw_plots(&dir);
     println!("records: {}", dir.display());
     Ok(if out.interrupted {
         ExitCode::from(130)
@@ -255,6 +267,7 @@ fn run_distributed(
         }
         Err(_) => eprintln!("launch: the coordinator wrote no summary"),
     }
+    draw_plots(dir);
     println!("records: {}", dir.display());
     if !outcome.interrupted {
         for name in &outcome.failed {
@@ -269,6 +282,13 @@ fn run_distributed(
     } else {
         ExitCode::FAILURE
     })
+}
+
+/// Draws the plots; a failure (no font, no rows) is reported, not fatal: the records are what counts.
+fn draw_plots(dir: &Path) {
+    if let Err(e) = plots::plot_run(dir) {
+        eprintln!("launch: no plots: {e:#}");
+    }
 }
 
 fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {

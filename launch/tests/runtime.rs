@@ -211,6 +211,43 @@ fn lockstep_over_processes_is_bit_identical_to_in_process() {
         protocol::leftovers(&format!("{}run_", g.prefix)).is_empty(),
         "shared memory left behind"
     );
+    // The plots (Figures 4-9) were drawn from the records: real PNG files.
+    if Path::new(launch::plots::FONT_PATH).exists() {
+        for f in [
+            "states.png",
+            "consensus.png",
+            "inputs.png",
+            "approximation.png",
+        ] {
+            let bytes =
+                std::fs::read(g.out("run").join(f)).unwrap_or_else(|_| panic!("{f} missing"));
+            assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{f} is not a PNG");
+        }
+    }
+}
+
+#[test]
+fn realtime_mode_ticks_on_the_wall_clock_and_records() {
+    let mut g = Guard::new("rt");
+    let i = g.launch(
+        "run",
+        &["--realtime", "--set", "run.duration_s=2", "--set", SLOW_OK],
+    );
+    let (status, err) = g.wait(i);
+    assert!(status.success(), "{err}");
+    let s = summary(&g.out("run"));
+    assert_eq!(s["run"]["mode"], "realtime");
+    assert_eq!(s["run"]["interrupted"], false);
+    // Every tick went out; what arrived was recorded in step order (late or not).
+    assert_eq!(s["run"]["steps_completed"], 40);
+    let csv = std::fs::read_to_string(g.out("run").join("trajectory.csv")).unwrap();
+    let steps: Vec<u64> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert!(!steps.is_empty() && steps.len() <= 160);
+    assert!(steps.windows(2).all(|w| w[0] <= w[1]) && steps.iter().all(|&u| u < 40));
 }
 
 #[test]
@@ -241,7 +278,7 @@ fn a_killed_agent_is_detected_recorded_and_the_next_run_starts_cleanly() {
     let s = summary(&dir);
     assert_eq!(s["run"]["failed_robots"], serde_json::json!([2]));
     let done = s["run"]["steps_completed"].as_u64().unwrap();
-    assert!(done >= 30 && done < 10_000, "steps completed {done}");
+    assert!((30..10_000).contains(&done), "steps completed {done}");
     // The record is complete up to the failure: exactly 4 rows for each completed step.
     let csv = std::fs::read_to_string(dir.join("trajectory.csv")).unwrap();
     let rows: Vec<&str> = csv.lines().skip(1).collect();

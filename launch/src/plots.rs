@@ -1,0 +1,254 @@
+//! PNG plots of a run, drawn from its `trajectory.csv` (so in-process and distributed runs, and
+//! old run directories, are plotted the same way):
+//!
+//! - `states.png`: position and velocity of every robot (the paper's Figures 4-5);
+//! - `consensus.png`: consensus error `d1`, `d2` (Figure 7);
+//! - `inputs.png`: `v1`, `v2` and the applied `v` (Figures 8-9);
+//! - `approximation.png`: the learned model's one-step velocity prediction error `xi` (Figure 6).
+//!
+//! Text needs a TrueType font: DejaVu Sans from Debian's `fonts-dejavu-core` (installed by
+//! `scripts/setup.sh`). Without it the plots are skipped with a warning, never the run.
+
+use anyhow::{bail, Context, Result};
+use plotters::prelude::*;
+use std::path::Path;
+
+/// Where the font is read from.
+pub const FONT_PATH: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
+
+/// One robot's time series.
+#[derive(Debug, Default, Clone)]
+struct Series {
+    t: Vec<f64>,
+    cols: Vec<Vec<f64>>,
+}
+
+/// The columns plotted, by CSV name.
+const COLUMNS: [&str; 9] = ["x1", "x2", "d1", "d2", "v1", "v2", "v", "xi", "t_s"];
+
+fn read(dir: &Path) -> Result<Vec<Series>> {
+    let text =
+        std::fs::read_to_string(dir.join("trajectory.csv")).context("reading trajectory.csv")?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines
+        .next()
+        .context("empty trajectory.csv")?
+        .split(',')
+        .collect();
+    let idx = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .with_context(|| format!("no column {name}"))
+    };
+    let robot_col = idx("robot")?;
+    let cols: Vec<usize> = COLUMNS.iter().map(|c| idx(c)).collect::<Result<_>>()?;
+    let mut robots: Vec<Series> = Vec::new();
+    for (n, line) in lines.enumerate() {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() != header.len() {
+            bail!(
+                "trajectory.csv line {}: {} fields, expected {}",
+                n + 2,
+                f.len(),
+                header.len()
+            );
+        }
+        let r: usize = f[robot_col]
+            .parse()
+            .with_context(|| format!("trajectory.csv line {}: robot", n + 2))?;
+        if r == 0 || r > 1000 {
+            bail!("trajectory.csv line {}: robot {r}", n + 2);
+        }
+        if robots.len() < r {
+            robots.resize(
+                r,
+                Series {
+                    t: vec![],
+                    cols: vec![vec![]; COLUMNS.len()],
+                },
+            );
+        }
+        let s = &mut robots[r - 1];
+        for (k, &c) in cols.iter().enumerate() {
+            s.cols[k].push(f[c].parse().unwrap_or(f64::NAN));
+        }
+        s.t.push(f[cols[8]].parse().unwrap_or(f64::NAN));
+    }
+    Ok(robots)
+}
+
+fn load_font() -> Result<()> {
+    use std::sync::OnceLock;
+    static FONT: OnceLock<Result<(), String>> = OnceLock::new();
+    FONT.get_or_init(|| {
+        let bytes = std::fs::read(FONT_PATH).map_err(|e| format!("{FONT_PATH}: {e}"))?;
+        let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+        plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
+            .map_err(|_| "invalid font".to_string())
+    })
+    .clone()
+    .map_err(anyhow::Error::msg)
+}
+
+const COLOURS: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+];
+
+/// A panel: one column per robot, with title and y label.
+struct Panel<'a> {
+    col: usize,
+    title: &'a str,
+    y_label: &'a str,
+}
+
+fn range(robots: &[Series], col: usize) -> (f64, f64) {
+    let (lo, hi) = robots
+        .iter()
+        .flat_map(|s| s.cols[col].iter().copied())
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+    if !lo.is_finite() {
+        return (-1.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.05).max(1e-9);
+    (lo - pad, hi + pad)
+}
+
+fn figure(path: &Path, title: &str, robots: &[Series], panels: &[Panel<'_>]) -> Result<()> {
+    let t_max = robots
+        .iter()
+        .filter_map(|s| s.t.last().copied())
+        .fold(0.0, f64::max)
+        .max(1e-9);
+    let root = BitMapBackend::new(path, (1100, 340 * panels.len() as u32 + 40)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled(title, ("sans-serif", 26))?;
+    for (area, p) in root.split_evenly((panels.len(), 1)).iter().zip(panels) {
+        let (lo, hi) = range(robots, p.col);
+        let mut chart = ChartBuilder::on(area)
+            .caption(p.title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..t_max, lo..hi)?;
+        chart
+            .configure_mesh()
+            .x_desc("time (s)")
+            .y_desc(p.y_label)
+            .label_style(("sans-serif", 15))
+            .draw()?;
+        for (l, s) in robots.iter().enumerate() {
+            let c = COLOURS[l % COLOURS.len()];
+            let pts =
+                s.t.iter()
+                    .zip(&s.cols[p.col])
+                    .filter(|(_, v)| v.is_finite())
+                    .map(|(t, v)| (*t, *v));
+            chart
+                .draw_series(LineSeries::new(pts, c.stroke_width(2)))?
+                .label(format!("robot {}", l + 1))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+/// Draws the run's plots into its directory; returns the files written.
+pub fn plot_run(dir: &Path) -> Result<Vec<String>> {
+    load_font()?;
+    let robots = read(dir)?;
+    if robots.is_empty() {
+        bail!("trajectory.csv has no rows");
+    }
+    let figures: [(&str, &str, Vec<Panel<'_>>); 4] = [
+        (
+            "states.png",
+            "Robot states",
+            vec![
+                Panel {
+                    col: 0,
+                    title: "position a_l1",
+                    y_label: "position (m)",
+                },
+                Panel {
+                    col: 1,
+                    title: "velocity a_l2",
+                    y_label: "velocity (m/s)",
+                },
+            ],
+        ),
+        (
+            "consensus.png",
+            "Consensus error, eq. (10)",
+            vec![
+                Panel {
+                    col: 2,
+                    title: "d_l1 (position)",
+                    y_label: "error (m)",
+                },
+                Panel {
+                    col: 3,
+                    title: "d_l2 (velocity)",
+                    y_label: "error (m/s)",
+                },
+            ],
+        ),
+        (
+            "inputs.png",
+            "Control inputs, v = v1 + v2 / k_hat",
+            vec![
+                Panel {
+                    col: 4,
+                    title: "v1: fuzzy feed-forward, eq. (3)",
+                    y_label: "v1",
+                },
+                Panel {
+                    col: 5,
+                    title: "v2: robust MPC, Theorem 5.1",
+                    y_label: "v2 (m/s per step)",
+                },
+                Panel {
+                    col: 6,
+                    title: "v: applied command",
+                    y_label: "v",
+                },
+            ],
+        ),
+        (
+            "approximation.png",
+            "Approximation error of the learned model",
+            vec![Panel {
+                col: 7,
+                title: "xi = a2(u) - a2_hat(u), eq. (29)",
+                y_label: "error (m/s)",
+            }],
+        ),
+    ];
+    let mut written = Vec::new();
+    for (file, title, panels) in &figures {
+        figure(&dir.join(file), title, &robots, panels)
+            .with_context(|| format!("drawing {file}"))?;
+        written.push(file.to_string());
+    }
+    Ok(written)
+}
