@@ -134,6 +134,14 @@ pub fn run(args: Args) -> Result<ExitCode> {
             )?,
         ));
     }
+    let attack_sub =
+        protocol::subscriber(&protocol::attack_channel(&node, &limits, me)?, "attack", 0)?;
+    let report_pub = protocol::report_channel(&node, &limits)?
+        .publisher_builder()
+        .initial_max_slice_len(protocol::MAX_REPORT_BYTES)
+        .create()
+        .map_err(|e| anyhow::anyhow!("report publisher: {e:?}"))?;
+    let mut injections = [0u64; 2];
     let hello_pub = protocol::publisher(&protocol::hello_channel(&node, &limits)?, "hello")?;
     let hello_ev = protocol::notifier(
         &protocol::event_channel(&node, &limits, "hello.ev")?,
@@ -174,6 +182,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
         last_tick = Instant::now();
         for t in ticks {
             if t.command == TickCommand::Stop as u8 {
+                let report = common::runner::node_report(&robot, injections);
+                protocol::send_report(&report_pub, &report)?;
                 return Ok(ExitCode::SUCCESS);
             }
             // Catch up in order (real-time mode can run ahead); the plant advances one sample per step.
@@ -182,6 +192,11 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 let telemetry = if args.echo {
                     echo_telemetry(u, me)
                 } else {
+                    // The plant side's injection port: applied before the sensor reads.
+                    for cmd in protocol::drain(&attack_sub)? {
+                        let ok = cmd.robot == me.0 && plant.inject(cmd.injection());
+                        injections[!ok as usize] += 1;
+                    }
                     for (from, sub) in &incoming {
                         for w in protocol::drain(sub)? {
                             // The channel is the sender's identity; a payload claiming otherwise is refused.

@@ -12,6 +12,8 @@
 //! | `tick` + `tick.ev` | pub/sub + event | coordinator -> all | [`Tick`] |
 //! | `edge.M.L` | pub/sub | robot M -> robot L (L hears M) | [`WireSample`] |
 //! | `telemetry` + `telemetry.ev` | pub/sub + event | agent -> coordinator | [`Telemetry`] (the step's ack) |
+//! | `attack.L` | pub/sub | attacker -> robot L's plant side | [`AttackCommand`] |
+//! | `report` | pub/sub of bytes | agent -> coordinator, at the end | [`AgentReport`], postcard |
 //!
 //! Fixed-size payloads are `#[repr(C)]` zero-copy types. Events coalesce, so receivers always
 //! drain every subscriber after a wake-up, and poll again after a timeout before concluding
@@ -143,6 +145,37 @@ pub struct WireSample {
     /// Authentication tag (zero when authentication is off).
     pub tag: [u8; 32],
 }
+
+/// A command to a robot's attack-injection port (plant side; the controller never reads it).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("SecureConsensusAttack")]
+#[repr(C)]
+pub struct AttackCommand {
+    /// Target robot index.
+    pub robot: u16,
+    /// Sensor bias added to the measurement, eq. (14).
+    pub sensor_bias: [f64; 2],
+    /// Sensor scale (1 = none).
+    pub sensor_scale: f64,
+    /// Actuator bias added to the command, eq. (15).
+    pub actuator_bias: f64,
+}
+
+impl AttackCommand {
+    /// The injection it sets.
+    pub fn injection(&self) -> crate::robot::Injection {
+        crate::robot::Injection {
+            sensor_bias: crate::State::new(self.sensor_bias[0], self.sensor_bias[1]),
+            sensor_scale: self.sensor_scale,
+            actuator_bias: self.actuator_bias,
+        }
+    }
+}
+
+pub use crate::record::AgentReport;
+
+/// Largest encoded [`AgentReport`] accepted.
+pub const MAX_REPORT_BYTES: usize = 4096;
 
 /// One robot's record of one step: the step's acknowledgement to the coordinator.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -454,6 +487,77 @@ pub fn telemetry_channel(node: &Node<Ipc>, l: &Limits) -> Result<PubSub<Telemetr
         .max_nodes(l.nodes())
         .open_or_create()
         .map_err(|e| ipc_err("opening telemetry")(&e))
+}
+
+/// The attack-injection channel of robot `l`.
+pub fn attack_channel(
+    node: &Node<Ipc>,
+    l: &Limits,
+    robot: RobotId,
+) -> Result<PubSub<AttackCommand>, ProtocolError> {
+    node.service_builder(&service_name(&format!("attack.{}", robot.number()))?)
+        .publish_subscribe::<AttackCommand>()
+        .history_size(0)
+        .subscriber_max_buffer_size(16)
+        .enable_safe_overflow(true)
+        .max_publishers(4)
+        .max_subscribers(2)
+        .max_nodes(l.nodes())
+        .open_or_create()
+        .map_err(|e| ipc_err(format!("opening attack.{}", robot.number()))(&e))
+}
+
+/// The end-of-run report channel (bytes).
+pub fn report_channel(
+    node: &Node<Ipc>,
+    l: &Limits,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u8], ()>,
+    ProtocolError,
+> {
+    node.service_builder(&service_name("report")?)
+        .publish_subscribe::<[u8]>()
+        .history_size(0)
+        .subscriber_max_buffer_size(l.robots * 2)
+        .max_publishers(l.nodes())
+        .max_subscribers(2)
+        .max_nodes(l.nodes())
+        .open_or_create()
+        .map_err(|e| ipc_err("opening report")(&e))
+}
+
+/// Sends a report as postcard bytes.
+pub fn send_report(
+    p: &Publisher<Ipc, [u8], ()>,
+    report: &AgentReport,
+) -> Result<(), ProtocolError> {
+    let bytes = report.encode();
+    let sample = p
+        .loan_slice_uninit(bytes.len())
+        .map_err(|e| ipc_err("loan report")(&e))?;
+    let sample = sample.write_from_slice(&bytes);
+    sample
+        .send()
+        .map(|_| ())
+        .map_err(|e| ipc_err("send report")(&e))
+}
+
+/// Receives every waiting report; malformed ones are counted in the second value.
+pub fn drain_reports(
+    s: &Subscriber<Ipc, [u8], ()>,
+) -> Result<(Vec<AgentReport>, usize), ProtocolError> {
+    let (mut ok, mut bad) = (Vec::new(), 0);
+    while let Some(sample) = s.receive().map_err(|e| ipc_err("receive report")(&e))? {
+        let bytes = sample.payload();
+        match (bytes.len() <= MAX_REPORT_BYTES)
+            .then(|| AgentReport::decode(bytes))
+            .flatten()
+        {
+            Some(r) => ok.push(r),
+            None => bad += 1,
+        }
+    }
+    Ok((ok, bad))
 }
 
 /// An event channel (`hello.ev`, `tick.ev`, `telemetry.ev`).

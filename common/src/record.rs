@@ -88,6 +88,32 @@ impl TrajectoryWriter {
     }
 }
 
+/// What an agent reports when the run ends: its counters (sent as postcard bytes on the
+/// `report` channel; built directly in-process).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AgentReport {
+    /// Robot index.
+    pub robot: u16,
+    /// Controller-side counters (samples accepted, rejected by reason, missing, measurements).
+    pub counters: crate::robot::NodeCounters,
+    /// Failed MPC solves by solver status.
+    pub failed_by_status: Vec<(crate::lmi::LmiStatus, u64)>,
+    /// Attack commands applied and refused.
+    pub injections: [u64; 2],
+}
+
+impl AgentReport {
+    /// postcard encoding (positional: field order is the protocol).
+    pub fn encode(&self) -> Vec<u8> {
+        postcard::to_stdvec(self).expect("a report always encodes")
+    }
+
+    /// Decodes; `None` for malformed bytes.
+    pub fn decode(bytes: &[u8]) -> Option<Self> {
+        postcard::from_bytes(bytes).ok()
+    }
+}
+
 /// How a run went.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunInfo {
@@ -101,6 +127,8 @@ pub struct RunInfo {
     pub steps_completed: u64,
     /// Real-time mode: acknowledgements that arrived after the next tick (deadline misses).
     pub late_acks: u64,
+    /// False for the periodic checkpoints written while the run is going.
+    pub finished: bool,
 }
 
 /// RMSE tables, per robot and state (the paper's Table 2 layout).
@@ -149,6 +177,8 @@ pub struct Summary {
     pub wall_s: f64,
     /// Rows with a NaN or infinity.
     pub non_finite_rows: u64,
+    /// Every agent's end-of-run report (missing for agents that died).
+    pub agents: Vec<AgentReport>,
 }
 
 impl Summary {
@@ -173,6 +203,7 @@ impl Summary {
             run,
             wall_s,
             non_finite_rows: m.non_finite_rows,
+            agents: Vec::new(),
         }
     }
 

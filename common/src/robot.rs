@@ -59,7 +59,7 @@ pub enum Rejection {
 }
 
 /// Counters of the controller side.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct NodeCounters {
     /// Samples accepted.
     pub samples_accepted: u64,
@@ -241,17 +241,42 @@ impl RobotNode {
     }
 }
 
-/// The plant side of one robot: true dynamics, sensor and actuator.
+/// What is injected into a robot's sensor and actuator (eqs. 14-15): the attack-injection port
+/// of the plant side. The controller side never sees it, only its effect on the measurement.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Injection {
+    /// Added to the measurement: false data `delta_s`, eq. (14).
+    pub sensor_bias: State,
+    /// Multiplies the measurement before the bias (1 = none).
+    pub sensor_scale: f64,
+    /// Added to the applied command: `delta_a`, eq. (15).
+    pub actuator_bias: f64,
+}
+
+impl Default for Injection {
+    fn default() -> Self {
+        Self {
+            sensor_bias: State::zeros(),
+            sensor_scale: 1.0,
+            actuator_bias: 0.0,
+        }
+    }
+}
+
+/// The plant side of one robot: true dynamics, sensor and actuator, with the injection port.
 #[derive(Debug, Clone)]
 pub struct PlantSide {
     plant: DuffingPlant,
+    injection: Injection,
 }
 
 impl PlantSide {
-    /// Robot `l`'s plant at its initial state.
+    /// Robot `l`'s plant at its initial state, nothing injected.
     pub fn new(s: &Scenario, l: RobotId) -> Self {
+        let plant = DuffingPlant::new(s.plant, s.run.ts_s, s.delay.samples, s.initial_state(l));
         Self {
-            plant: DuffingPlant::new(s.plant, s.run.ts_s, s.delay.samples, s.initial_state(l)),
+            plant,
+            injection: Injection::default(),
         }
     }
 
@@ -260,14 +285,33 @@ impl PlantSide {
         self.plant.state()
     }
 
-    /// What the sensor reports.
-    pub fn measure(&self) -> State {
-        self.plant.state()
+    /// Sets what is injected from now on. Non-finite values are refused: a port that accepted
+    /// NaN would let a malformed command corrupt the true plant.
+    pub fn inject(&mut self, i: Injection) -> bool {
+        let ok = i
+            .sensor_bias
+            .iter()
+            .chain([&i.sensor_scale, &i.actuator_bias])
+            .all(|v| v.is_finite());
+        if ok {
+            self.injection = i;
+        }
+        ok
     }
 
-    /// Applies the command through the actuator for one sample.
+    /// What is injected now.
+    pub fn injection(&self) -> Injection {
+        self.injection
+    }
+
+    /// What the sensor reports: `scale * a + bias`.
+    pub fn measure(&self) -> State {
+        self.plant.state() * self.injection.sensor_scale + self.injection.sensor_bias
+    }
+
+    /// Applies the command through the actuator for one sample: `v + delta_a`.
     pub fn actuate(&mut self, v: f64) -> State {
-        self.plant.advance(v)
+        self.plant.advance(v + self.injection.actuator_bias)
     }
 }
 
@@ -328,6 +372,31 @@ mod tests {
         assert_eq!(n.receive(sample(3, 5, 1.0)), Err(Rejection::Duplicate));
         assert_eq!(n.receive(sample(3, 1, 1.0)), Err(Rejection::Stale));
         assert_eq!(n.counters().samples_rejected, [1, 1, 1, 1]);
+    }
+
+    #[test]
+    fn injection_port_corrupts_sensor_and_actuator_only() {
+        let s = Scenario::paper();
+        let mut a = PlantSide::new(&s, RobotId(0));
+        let mut b = a.clone();
+        assert!(a.inject(Injection {
+            sensor_bias: State::new(2.0, 0.0),
+            ..Injection::default()
+        }));
+        // Sensor false data: the report moves by the bias, the truth does not.
+        assert_eq!(a.measure(), b.measure() + State::new(2.0, 0.0));
+        assert_eq!(a.true_state(), b.true_state());
+        assert!(a.inject(Injection {
+            actuator_bias: 5.0,
+            ..Injection::default()
+        }));
+        // Actuator perturbation: applying v with bias 5 is applying v + 5.
+        assert_eq!(a.actuate(1.0), b.actuate(6.0));
+        assert!(!a.inject(Injection {
+            actuator_bias: f64::NAN,
+            ..Injection::default()
+        }));
+        assert_eq!(a.injection().actuator_bias, 5.0);
     }
 
     #[test]

@@ -264,10 +264,22 @@ pub struct RunOutput {
     pub metrics: Metrics,
     /// Per-robot MPC statistics (empty entries for non-MPC controllers).
     pub mpc_stats: Vec<MpcStats>,
+    /// Per-robot end-of-run reports.
+    pub reports: Vec<crate::record::AgentReport>,
 }
 
 /// Length of the tail window for convergence metrics (the "last 5 s").
 pub const TAIL_S: f64 = 5.0;
+
+/// The end-of-run report of a node (the agent sends the same over IPC).
+pub fn node_report(node: &RobotNode, injections: [u64; 2]) -> crate::record::AgentReport {
+    crate::record::AgentReport {
+        robot: node.id().0,
+        counters: node.counters(),
+        failed_by_status: node_mpc_stats(node).failed_by_status,
+        injections,
+    }
+}
 
 /// MPC statistics of a node (default for non-MPC controllers).
 pub fn node_mpc_stats(node: &RobotNode) -> MpcStats {
@@ -340,11 +352,13 @@ pub fn run_in_process(
         }
     }
     let mpc_stats: Vec<MpcStats> = nodes.iter().map(node_mpc_stats).collect();
+    let reports = nodes.iter().map(|n| node_report(n, [0, 0])).collect();
     let metrics = Metrics::compute(&records, w, s.run.ts_s, TAIL_S);
     Ok(RunOutput {
         records,
         interrupted,
         metrics,
         mpc_stats,
+        reports,
     })
 }

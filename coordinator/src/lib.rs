@@ -68,14 +68,53 @@ struct Ports {
     tick_ev: protocol::NotifierPort,
     telemetry: protocol::SubscriberOf<Telemetry>,
     telemetry_ev: protocol::ListenerPort,
+    report: iceoryx2::port::subscriber::Subscriber<protocol::Ipc, [u8], ()>,
 }
 
 struct Recorder {
     csv: Option<TrajectoryWriter>,
     records: Vec<StepRecord>,
+    /// Where checkpoints go (None: no records).
+    out: Option<PathBuf>,
+    name: String,
+    mode: &'static str,
+    robots: usize,
+    ts_s: f64,
+    t0: Instant,
+    last_checkpoint: Instant,
 }
 
+/// How often a partial summary is written while the run goes.
+const CHECKPOINT: Duration = Duration::from_secs(2);
+
 impl Recorder {
+    /// Writes a partial `summary.json` if the last one is older than [`CHECKPOINT`].
+    fn checkpoint(
+        &mut self,
+        completed: u64,
+        failed: &BTreeMap<RobotId, (u64, Failure)>,
+    ) -> Result<()> {
+        let Some(out) = &self.out else { return Ok(()) };
+        if self.last_checkpoint.elapsed() < CHECKPOINT {
+            return Ok(());
+        }
+        self.last_checkpoint = Instant::now();
+        let metrics = Metrics::compute(&self.records, self.robots, self.ts_s, TAIL_S);
+        let info = RunInfo {
+            mode: self.mode.into(),
+            interrupted: false,
+            failed_robots: failed.keys().map(|l| l.number()).collect(),
+            steps_completed: completed,
+            late_acks: 0,
+            finished: false,
+        };
+        write_summary(
+            out,
+            &Summary::new(&self.name, &metrics, info, self.t0.elapsed().as_secs_f64()),
+        )?;
+        Ok(())
+    }
+
     fn step(&mut self, mut rows: Vec<StepRecord>) -> Result<()> {
         rows.sort_by_key(|r| r.robot);
         if let Some(csv) = self.csv.as_mut() {
@@ -122,6 +161,10 @@ pub fn run(args: Args) -> Result<ExitCode> {
             &protocol::event_channel(&node, &limits, "telemetry.ev")?,
             "telemetry.ev",
         )?,
+        report: protocol::report_channel(&node, &limits)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("report subscriber: {e:?}"))?,
     };
     let header = Header {
         protocol: PROTOCOL_VERSION,
@@ -155,6 +198,17 @@ pub fn run(args: Args) -> Result<ExitCode> {
             Some(TrajectoryWriter::create(&args.out.join("trajectory.csv"))?)
         },
         records: Vec::with_capacity(steps as usize * robots),
+        out: (!args.no_record).then(|| args.out.clone()),
+        name: s.name.clone(),
+        mode: if args.realtime {
+            "realtime"
+        } else {
+            "lockstep"
+        },
+        robots,
+        ts_s: s.run.ts_s,
+        t0,
+        last_checkpoint: Instant::now(),
     };
     let bar = args.progress.then(|| {
         let b = indicatif::ProgressBar::new(steps);
@@ -209,6 +263,24 @@ pub fn run(args: Args) -> Result<ExitCode> {
     );
 
     let wall_s = t0.elapsed().as_secs_f64();
+    // End-of-run reports from the agents still alive (a dead one sends none).
+    let mut reports: Vec<common::record::AgentReport> = Vec::new();
+    let expected = if interrupted {
+        0
+    } else {
+        robots - failed.len()
+    };
+    let until = Instant::now() + Duration::from_secs(3);
+    while reports.len() < expected && Instant::now() < until {
+        let (mut got, bad) = protocol::drain_reports(&ports.report)?;
+        if bad > 0 {
+            eprintln!("coordinator: {bad} malformed agent reports refused");
+        }
+        reports.append(&mut got);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    reports.sort_by_key(|r| r.robot);
+    reports.dedup_by_key(|r| r.robot);
     for (l, (u, why)) in &failed {
         eprintln!(
             "coordinator: {l} {} at step {u}",
@@ -235,8 +307,11 @@ pub fn run(args: Args) -> Result<ExitCode> {
             failed_robots: failed.keys().map(|l| l.number()).collect(),
             steps_completed: completed,
             late_acks: late,
+            finished: true,
         };
-        write_summary(&args.out, &Summary::new(&s.name, &metrics, info, wall_s))?;
+        let mut summary = Summary::new(&s.name, &metrics, info, wall_s);
+        summary.agents = reports;
+        write_summary(&args.out, &summary)?;
     } else {
         println!(
             "{completed} rounds in {wall_s:.3} s: {:.0} rounds/s",
@@ -379,9 +454,31 @@ fn lockstep(
             }
         }
         recorder.step(rows)?;
+        recorder.checkpoint(u + 1, failed)?;
         progress(u + 1);
     }
     Ok((steps, false, 0))
+}
+
+/// Writes, in order, the pending steps that are complete, or every step before `upto` when
+/// `force` is set. Returns the number of steps written.
+fn flush(
+    recorder: &mut Recorder,
+    pending: &mut BTreeMap<u64, Vec<StepRecord>>,
+    upto: u64,
+    live: usize,
+    force: bool,
+) -> Result<u64> {
+    let mut n = 0;
+    while let Some((&k, rows)) = pending.first_key_value() {
+        if !(rows.len() >= live || (force && k < upto)) {
+            break;
+        }
+        let rows = pending.pop_first().expect("non-empty").1;
+        recorder.step(rows)?;
+        n += 1;
+    }
+    Ok(n)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -403,23 +500,6 @@ fn realtime(
     let mut late = 0u64;
     let mut ticked = 0u64;
     let mut last_check = Instant::now();
-    let mut flush = |pending: &mut BTreeMap<u64, Vec<StepRecord>>,
-                     upto: u64,
-                     live: usize,
-                     force: bool|
-     -> Result<u64> {
-        // Write, in order, the steps that are complete, or all steps before `upto` when forced.
-        let mut n = 0;
-        while let Some((&k, rows)) = pending.first_key_value() {
-            if !(rows.len() >= live || (force && k < upto)) {
-                break;
-            }
-            let rows = pending.pop_first().expect("non-empty").1;
-            recorder.step(rows)?;
-            n += 1;
-        }
-        Ok(n)
-    };
     let mut interrupted = false;
     while ticked < steps {
         let due = t0 + ts * ticked as u32;
@@ -452,7 +532,14 @@ fn realtime(
             }
         }
         // Steps far behind the clock are written with whatever arrived.
-        written += flush(&mut pending, ticked.saturating_sub(100), live.len(), true)?;
+        written += flush(
+            recorder,
+            &mut pending,
+            ticked.saturating_sub(100),
+            live.len(),
+            true,
+        )?;
+        recorder.checkpoint(ticked, failed)?;
         progress(written);
         if stop.load(Ordering::Relaxed) {
             interrupted = true;
@@ -489,12 +576,12 @@ fn realtime(
                     .push(t.to_record(s.run.ts_s));
             }
         }
-        written += flush(&mut pending, 0, live.len(), false)?;
+        written += flush(recorder, &mut pending, 0, live.len(), false)?;
         if written >= ticked {
             break;
         }
     }
-    flush(&mut pending, u64::MAX, live.len(), true)?;
+    flush(recorder, &mut pending, u64::MAX, live.len(), true)?;
     // Steps completed = ticks issued; what was recorded for them is in the records.
     Ok((ticked, interrupted, late))
 }

@@ -190,8 +190,10 @@ fn run_scenario(a: RunArgs) -> Result<ExitCode> {
         failed_robots: vec![],
         steps_completed: out.metrics.steps,
         late_acks: 0,
+        finished: true,
     };
-    let summary = Summary::new(&s.name, &out.metrics, info, t0.elapsed().as_secs_f64());
+    let mut summary = Summary::new(&s.name, &out.metrics, info, t0.elapsed().as_secs_f64());
+    summary.agents = out.reports.clone();
     write_summary(&dir, &summary)?;
     print!("{}", summary.table());
     draw_plots(&dir);

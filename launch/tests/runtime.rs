@@ -206,7 +206,20 @@ fn lockstep_over_processes_is_bit_identical_to_in_process() {
     let s = summary(&g.out("run"));
     assert_eq!(s["run"]["mode"], "lockstep");
     assert_eq!(s["run"]["interrupted"], false);
+    assert_eq!(s["run"]["finished"], true);
     assert_eq!(s["steps"], 400);
+    // Every agent sent its end-of-run report (postcard over the report channel).
+    let agents = s["agents"].as_array().unwrap();
+    assert_eq!(agents.len(), 4);
+    for (l, a) in agents.iter().enumerate() {
+        assert_eq!(a["robot"], l as u64);
+        assert_eq!(
+            a["counters"]["samples_rejected"],
+            serde_json::json!([0, 0, 0, 0])
+        );
+        assert_eq!(a["counters"]["samples_missing"], 0);
+        assert_eq!(a["counters"]["measurements_rejected"], 0);
+    }
     assert!(
         protocol::leftovers(&format!("{}run_", g.prefix)).is_empty(),
         "shared memory left behind"
@@ -379,4 +392,107 @@ fn a_process_with_another_scenario_is_refused() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(3), "{err}");
     assert!(err.contains("scenario hash mismatch"), "{err}");
+}
+
+#[test]
+fn the_injection_port_reaches_the_plant_side_of_a_live_agent() {
+    let mut g = Guard::new("inject");
+    let i = g.launch("run", &["--set", "run.duration_s=6", "--set", SLOW_OK]);
+    let dir = g.out("run");
+    wait_rows(&dir, 4 * 10);
+    // This test process acts as an attacker: a sensor bias of +2 on robot 2.
+    let prefix = format!("{}run_", g.prefix);
+    let node = protocol::create_node(&prefix, "test-injector").unwrap();
+    let limits = protocol::Limits {
+        robots: 4,
+        delay: 1,
+    };
+    let target = common::RobotId(1);
+    let publisher = protocol::publisher(
+        &protocol::attack_channel(&node, &limits, target).unwrap(),
+        "attack",
+    )
+    .unwrap();
+    let cmd = protocol::AttackCommand {
+        robot: 1,
+        sensor_bias: [2.0, 0.0],
+        sensor_scale: 1.0,
+        actuator_bias: 0.0,
+    };
+    protocol::send(&publisher, None, cmd).unwrap();
+    let (status, err) = g.wait(i);
+    assert!(status.success(), "{err}");
+    drop(publisher);
+    drop(node);
+    let csv = std::fs::read_to_string(dir.join("trajectory.csv")).unwrap();
+    let rows: Vec<Vec<f64>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .map(|f| f.parse().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect();
+    // Columns: step, t_s, robot, x1, x2, y1, y2, ...
+    let biased = |r: &Vec<f64>| (r[5] - r[3] - 2.0).abs() < 1e-9;
+    let robot2: Vec<&Vec<f64>> = rows.iter().filter(|r| r[2] == 2.0).collect();
+    let first = robot2
+        .iter()
+        .position(|r| biased(r))
+        .expect("the bias never reached robot 2's sensor");
+    assert!(first >= 10, "landed at step {first}, before it was sent");
+    assert!(
+        robot2[first..].iter().all(|r| biased(r)),
+        "the bias did not persist"
+    );
+    assert!(
+        rows.iter().filter(|r| r[2] != 2.0).all(|r| r[5] == r[3]),
+        "another robot's sensor changed"
+    );
+    assert_eq!(
+        summary(&dir)["agents"][1]["injections"],
+        serde_json::json!([1, 0])
+    );
+}
+
+#[test]
+fn with_on_failure_continue_the_run_goes_on_without_the_dead_agent() {
+    let mut g = Guard::new("cont");
+    let i = g.launch(
+        "run",
+        &[
+            "--set",
+            "run.duration_s=8",
+            "--set",
+            "runtime.on_failure=continue",
+            "--set",
+            "mpc.resolve=triggered",
+            "--set",
+            SLOW_OK,
+        ],
+    );
+    let dir = g.out("run");
+    wait_rows(&dir, 4 * 20);
+    let agent2 = pids(&dir)
+        .into_iter()
+        .find(|(n, _)| n == "agent-2")
+        .unwrap()
+        .1;
+    signal(agent2 as u32, 9);
+    let (status, err) = g.wait(i);
+    assert!(
+        !status.success(),
+        "a failed child makes the launcher fail: {err}"
+    );
+    let s = summary(&dir);
+    assert_eq!(s["run"]["failed_robots"], serde_json::json!([2]));
+    assert_eq!(
+        s["run"]["steps_completed"], 160,
+        "the run went on to the end"
+    );
+    let csv = std::fs::read_to_string(dir.join("trajectory.csv")).unwrap();
+    let last: Vec<&str> = csv.lines().filter(|l| l.starts_with("159,")).collect();
+    assert_eq!(last.len(), 3, "the last step has the three live robots");
+    assert!(last.iter().all(|l| l.split(',').nth(2) != Some("2")));
 }
