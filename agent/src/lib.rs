@@ -182,9 +182,14 @@ pub fn run(args: Args) -> Result<ExitCode> {
         last_tick = Instant::now();
         for t in ticks {
             if t.command == TickCommand::Stop as u8 {
-                let report = common::runner::node_report(&robot, injections);
-                protocol::send_report(&report_pub, &report)?;
                 return Ok(ExitCode::SUCCESS);
+            }
+            if t.command == TickCommand::Report as u8 {
+                protocol::send_report(
+                    &report_pub,
+                    &common::runner::node_report(&robot, injections),
+                )?;
+                continue;
             }
             // Catch up in order (real-time mode can run ahead); the plant advances one sample per step.
             while next <= t.step {

@@ -114,6 +114,9 @@ pub enum TickCommand {
     Step = 0,
     /// The run is over (or stopped): exit.
     Stop = 1,
+    /// Send the end-of-run report and keep waiting for `Stop` (a publisher's samples can vanish
+    /// with its process, so the agent stays alive until the coordinator has read them).
+    Report = 2,
 }
 
 /// The coordinator's clock.

@@ -253,15 +253,16 @@ pub fn run(args: Args) -> Result<ExitCode> {
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    let _ = protocol::send(
-        &ports.tick,
-        Some(&ports.tick_ev),
-        Tick {
-            step: completed,
-            command: TickCommand::Stop as u8,
-        },
-    );
-
+    if !interrupted {
+        protocol::send(
+            &ports.tick,
+            Some(&ports.tick_ev),
+            Tick {
+                step: completed,
+                command: TickCommand::Report as u8,
+            },
+        )?;
+    }
     let wall_s = t0.elapsed().as_secs_f64();
     // End-of-run reports from the agents still alive (a dead one sends none).
     let mut reports: Vec<common::record::AgentReport> = Vec::new();
@@ -281,6 +282,14 @@ pub fn run(args: Args) -> Result<ExitCode> {
     }
     reports.sort_by_key(|r| r.robot);
     reports.dedup_by_key(|r| r.robot);
+    let _ = protocol::send(
+        &ports.tick,
+        Some(&ports.tick_ev),
+        Tick {
+            step: completed,
+            command: TickCommand::Stop as u8,
+        },
+    );
     for (l, (u, why)) in &failed {
         eprintln!(
             "coordinator: {l} {} at step {u}",
