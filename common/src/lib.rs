@@ -23,3 +23,4 @@ pub mod record;
 pub mod robot;
 pub mod runner;
 pub mod scenario;
+pub mod tomlspan;

@@ -906,24 +906,10 @@ fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ScenarioErro
 
 /// The 1-based line of a field in the source, via toml's spans.
 fn line_of(src: &str, f: &Field) -> Option<usize> {
-    use toml::de::{DeTable, DeValue};
-    let doc = DeTable::parse(src).ok()?;
-    let mut table = doc.get_ref();
-    let mut span = None;
-    for (i, k) in f.keys.iter().enumerate() {
-        let (key, value) = table.get_key_value(*k)?;
-        span = Some(key.span());
-        if i + 1 < f.keys.len() {
-            match value.get_ref() {
-                DeValue::Table(t) => table = t,
-                _ => return None,
-            }
-        } else if let (Some(idx), DeValue::Array(a)) = (f.index, value.get_ref()) {
-            span = a.get(idx).map(|v| v.span()).or(span);
-        }
-    }
-    let offset = span?.start;
-    Some(src[..offset.min(src.len())].matches('\n').count() + 1)
+    use crate::tomlspan::Seg;
+    let mut path: Vec<Seg<'_>> = f.keys.iter().map(|k| Seg::Key(k)).collect();
+    path.extend(f.index.map(Seg::Index));
+    crate::tomlspan::line_of(src, &path)
 }
 
 #[cfg(test)]
