@@ -17,6 +17,7 @@ pub mod metrics;
 pub mod mpc;
 
 pub use ids::{RobotId, Step};
+pub mod attack;
 pub mod control;
 pub mod protocol;
 pub mod record;

@@ -1,0 +1,715 @@
+//! Attack models of section 3 (eqs. 12-16) and attack scripts.
+//!
+//! The models are pure: given the step, the time and the true value, they return what the
+//! sensor reports (eq. 14; `None` when the sample is denied) or what the actuator applies
+//! (eq. 15). Random attacks draw from their own seeded generator (xoshiro256++), once per step
+//! inside their window, so a run is reproducible bit for bit in any runtime.
+//!
+//! A script is a TOML file of `[[event]]` tables:
+//!
+//! ```toml
+//! [[event]]
+//! kind = "sensor_bias"   # see AttackKind
+//! robot = 2              # 1-based, as in the paper
+//! from = "8s"            # a time with unit ("8s", "250ms") or a step number (160)
+//! to = "12s"             # optional: open-ended without it
+//! bias = [2.0, 0.0]
+//! ```
+//!
+//! Every kind names the fields it needs; a missing, extra or invalid field is an error that
+//! names the event, the field and the line.
+
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{RngExt, SeedableRng};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::tomlspan::{line_of, Seg};
+use crate::{RobotId, State};
+
+/// Errors loading a script.
+#[derive(Debug, Error)]
+pub enum AttackError {
+    /// The file could not be read.
+    #[error("{path}: {cause}")]
+    Io {
+        /// File.
+        path: String,
+        /// Cause.
+        cause: std::io::Error,
+    },
+    /// TOML syntax or types.
+    #[error("{origin}: {message}")]
+    Parse {
+        /// File name.
+        origin: String,
+        /// toml's message.
+        message: String,
+    },
+    /// A value that parses but is not valid.
+    #[error("{origin}{}: event[{event}].{field}: {reason}", .line.map(|l| format!(":{l}")).unwrap_or_default())]
+    Invalid {
+        /// File name.
+        origin: String,
+        /// Line, when known.
+        line: Option<usize>,
+        /// 0-based event index.
+        event: usize,
+        /// Field name.
+        field: String,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// When an attack is active: steps `from <= u < to`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Window {
+    /// First step.
+    pub from: u64,
+    /// First step after the window (`None`: to the end).
+    pub to: Option<u64>,
+}
+
+impl Window {
+    /// True if step `u` is inside.
+    pub fn contains(&self, u: u64) -> bool {
+        u >= self.from && self.to.is_none_or(|t| u < t)
+    }
+}
+
+/// What an attack does to the plant side of one robot.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum PlantAttack {
+    /// `y = a + bias` (false data injection, eq. 14).
+    SensorBias {
+        /// Added to `[position, velocity]`.
+        bias: [f64; 2],
+    },
+    /// `y = a + slope (t - t_from)`: a drift that starts at zero.
+    SensorRamp {
+        /// Per second.
+        slope: [f64; 2],
+    },
+    /// `y = factor a`.
+    SensorScale {
+        /// Factor.
+        factor: f64,
+    },
+    /// `y = a + N(0, std^2)` per component.
+    SensorNoise {
+        /// Standard deviations.
+        std: [f64; 2],
+        /// Seed.
+        seed: u64,
+    },
+    /// The measurement is denied with probability `probability` each step (1 = always).
+    SensorDos {
+        /// Drop probability in [0, 1].
+        probability: f64,
+        /// Seed.
+        seed: u64,
+    },
+    /// `v~ = v + bias` (eq. 15).
+    ActuatorBias {
+        /// Added to the command.
+        bias: f64,
+    },
+    /// `v~ = v + amplitude sin(freq (t - t_from))`.
+    ActuatorSine {
+        /// Amplitude.
+        amplitude: f64,
+        /// Angular frequency (rad/s).
+        freq_rad_s: f64,
+    },
+    /// `v~ = v + N(0, std^2)`.
+    ActuatorNoise {
+        /// Standard deviation.
+        std: f64,
+        /// Seed.
+        seed: u64,
+    },
+}
+
+/// A standard normal draw (Box-Muller on two uniforms in (0, 1]).
+fn gaussian(rng: &mut Xoshiro256PlusPlus) -> f64 {
+    let u1: f64 = 1.0 - rng.random::<f64>();
+    let u2: f64 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// One scheduled plant-side attack with its generator.
+#[derive(Debug, Clone)]
+struct Active {
+    window: Window,
+    attack: PlantAttack,
+    rng: Xoshiro256PlusPlus,
+}
+
+/// The attacks scheduled on one robot's plant side, applied step by step.
+#[derive(Debug, Clone, Default)]
+pub struct PlantAttacks {
+    events: Vec<Active>,
+}
+
+impl PlantAttacks {
+    /// Schedules an attack. Its generator is seeded from the attack's seed (0 if it has none).
+    pub fn schedule(&mut self, window: Window, attack: PlantAttack) {
+        let seed = match attack {
+            PlantAttack::SensorNoise { seed, .. }
+            | PlantAttack::SensorDos { seed, .. }
+            | PlantAttack::ActuatorNoise { seed, .. } => seed,
+            _ => 0,
+        };
+        self.events.push(Active {
+            window,
+            attack,
+            rng: Xoshiro256PlusPlus::seed_from_u64(seed),
+        });
+    }
+
+    /// Number of scheduled attacks.
+    pub fn len(&self) -> usize {
+        self.events.len()
+    }
+
+    /// True if none is scheduled.
+    pub fn is_empty(&self) -> bool {
+        self.events.is_empty()
+    }
+
+    /// What the sensor reports at step `u` (time `t_s`, sample period `ts_s`) for the true state
+    /// `a`, eq. (14): attacks apply in the order scheduled; `None` if the sample is denied.
+    pub fn sensor(&mut self, u: u64, ts_s: f64, a: State) -> Option<State> {
+        let mut y = a;
+        let mut denied = false;
+        for e in self.events.iter_mut().filter(|e| e.window.contains(u)) {
+            let since = (u - e.window.from) as f64 * ts_s;
+            match e.attack {
+                PlantAttack::SensorBias { bias } => y += State::new(bias[0], bias[1]),
+                PlantAttack::SensorRamp { slope } => y += State::new(slope[0], slope[1]) * since,
+                PlantAttack::SensorScale { factor } => y *= factor,
+                PlantAttack::SensorNoise { std, .. } => {
+                    y += State::new(std[0] * gaussian(&mut e.rng), std[1] * gaussian(&mut e.rng));
+                }
+                PlantAttack::SensorDos { probability, .. } => {
+                    // Always draw, so the stream does not depend on other attacks.
+                    let r: f64 = e.rng.random();
+                    denied |= r < probability;
+                }
+                _ => {}
+            }
+        }
+        (!denied).then_some(y)
+    }
+
+    /// What the actuator applies at step `u` for the command `v`, eq. (15).
+    pub fn actuator(&mut self, u: u64, ts_s: f64, v: f64) -> f64 {
+        let mut out = v;
+        for e in self.events.iter_mut().filter(|e| e.window.contains(u)) {
+            let since = (u - e.window.from) as f64 * ts_s;
+            match e.attack {
+                PlantAttack::ActuatorBias { bias } => out += bias,
+                PlantAttack::ActuatorSine {
+                    amplitude,
+                    freq_rad_s,
+                } => out += amplitude * (freq_rad_s * since).sin(),
+                PlantAttack::ActuatorNoise { std, .. } => out += std * gaussian(&mut e.rng),
+                _ => {}
+            }
+        }
+        out
+    }
+}
+
+/// A scheduled event of a script: which robot, when, what.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AttackEvent {
+    /// Target robot.
+    pub robot: RobotId,
+    /// When.
+    pub window: Window,
+    /// What.
+    pub attack: PlantAttack,
+}
+
+/// A parsed, validated attack script.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AttackScript {
+    /// Events in file order.
+    pub events: Vec<AttackEvent>,
+}
+
+/// A time in a script: a step number, or a string with a unit (`"8s"`, `"8.5 s"`, `"250ms"`).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(untagged)]
+enum TimeSpec {
+    Steps(u64),
+    Text(String),
+}
+
+impl TimeSpec {
+    fn to_step(&self, ts_s: f64) -> Result<u64, String> {
+        match self {
+            TimeSpec::Steps(u) => Ok(*u),
+            TimeSpec::Text(t) => {
+                let t = t.trim();
+                let (num, scale) = if let Some(n) = t.strip_suffix("ms") {
+                    (n, 1e-3)
+                } else if let Some(n) = t.strip_suffix('s') {
+                    (n, 1.0)
+                } else {
+                    return Err(format!(
+                        "`{t}`: a time needs a unit (s or ms), or give a step number"
+                    ));
+                };
+                let v: f64 = num
+                    .trim()
+                    .parse()
+                    .map_err(|_| format!("`{t}` is not a time"))?;
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(format!("`{t}`: times must be >= 0"));
+                }
+                Ok((v * scale / ts_s).round() as u64)
+            }
+        }
+    }
+}
+
+/// An event as written: every field optional, checked per kind.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawEvent {
+    kind: String,
+    robot: Option<i64>,
+    from: Option<TimeSpec>,
+    to: Option<TimeSpec>,
+    bias: Option<toml::Value>,
+    slope: Option<[f64; 2]>,
+    factor: Option<f64>,
+    std: Option<toml::Value>,
+    probability: Option<f64>,
+    amplitude: Option<f64>,
+    freq_rad_s: Option<f64>,
+    seed: Option<u64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScript {
+    #[serde(default)]
+    event: Vec<RawEvent>,
+}
+
+/// The kinds a script can name.
+pub const KINDS: [&str; 8] = [
+    "sensor_bias",
+    "sensor_ramp",
+    "sensor_scale",
+    "sensor_noise",
+    "sensor_dos",
+    "actuator_bias",
+    "actuator_sine",
+    "actuator_noise",
+];
+
+fn pair(v: &toml::Value) -> Option<[f64; 2]> {
+    let a = v.as_array()?;
+    let num = |x: &toml::Value| x.as_float().or_else(|| x.as_integer().map(|i| i as f64));
+    (a.len() == 2)
+        .then(|| Some([num(&a[0])?, num(&a[1])?]))
+        .flatten()
+}
+
+fn scalar(v: &toml::Value) -> Option<f64> {
+    v.as_float().or_else(|| v.as_integer().map(|i| i as f64))
+}
+
+impl AttackScript {
+    /// Reads and validates a script for a run with `robots` robots and sample period `ts_s`.
+    pub fn load(path: &std::path::Path, robots: usize, ts_s: f64) -> Result<Self, AttackError> {
+        let src = std::fs::read_to_string(path).map_err(|cause| AttackError::Io {
+            path: path.display().to_string(),
+            cause,
+        })?;
+        Self::parse(&src, &path.display().to_string(), robots, ts_s)
+    }
+
+    /// Parses and validates a script; `origin` names the source in errors.
+    pub fn parse(src: &str, origin: &str, robots: usize, ts_s: f64) -> Result<Self, AttackError> {
+        let raw: RawScript = toml::from_str(src).map_err(|e| AttackError::Parse {
+            origin: origin.into(),
+            message: e.to_string().trim_end().into(),
+        })?;
+        let mut events = Vec::with_capacity(raw.event.len());
+        for (i, e) in raw.event.iter().enumerate() {
+            let invalid = |field: &str, reason: String| AttackError::Invalid {
+                origin: origin.into(),
+                line: line_of(src, &[Seg::Key("event"), Seg::Index(i), Seg::Key(field)]),
+                event: i,
+                field: field.into(),
+                reason,
+            };
+            let robot = match e.robot {
+                Some(r) if r >= 1 && (r as usize) <= robots => RobotId::from_index(r as usize - 1),
+                Some(r) => {
+                    return Err(invalid(
+                        "robot",
+                        format!("robot {r} does not exist (1..={robots})"),
+                    ))
+                }
+                None => return Err(invalid("robot", "missing".into())),
+            };
+            let from = match &e.from {
+                Some(t) => t.to_step(ts_s).map_err(|r| invalid("from", r))?,
+                None => 0,
+            };
+            let to =
+                e.to.as_ref()
+                    .map(|t| t.to_step(ts_s))
+                    .transpose()
+                    .map_err(|r| invalid("to", r))?;
+            if to.is_some_and(|t| t <= from) {
+                return Err(invalid(
+                    "to",
+                    format!(
+                        "the window ends (step {}) before it starts (step {from})",
+                        to.unwrap_or(0)
+                    ),
+                ));
+            }
+            let need = |name: &str, v: Option<f64>| -> Result<f64, AttackError> {
+                let v = v.ok_or_else(|| invalid(name, format!("`{}` needs `{name}`", e.kind)))?;
+                if v.is_finite() {
+                    Ok(v)
+                } else {
+                    Err(invalid(name, format!("must be finite, got {v}")))
+                }
+            };
+            let need_pair =
+                |name: &str, v: &Option<toml::Value>| -> Result<[f64; 2], AttackError> {
+                    let v = v
+                        .as_ref()
+                        .ok_or_else(|| invalid(name, format!("`{}` needs `{name}`", e.kind)))?;
+                    let p = pair(v)
+                        .ok_or_else(|| invalid(name, "expected [position, velocity]".into()))?;
+                    if p.iter().all(|x| x.is_finite()) {
+                        Ok(p)
+                    } else {
+                        Err(invalid(name, "must be finite".into()))
+                    }
+                };
+            let need_scalar = |name: &str, v: &Option<toml::Value>| -> Result<f64, AttackError> {
+                let v = v
+                    .as_ref()
+                    .ok_or_else(|| invalid(name, format!("`{}` needs `{name}`", e.kind)))?;
+                need(
+                    name,
+                    Some(scalar(v).ok_or_else(|| invalid(name, "expected a number".into()))?),
+                )
+            };
+            let seed = e.seed.unwrap_or(0);
+            let attack = match e.kind.as_str() {
+                "sensor_bias" => PlantAttack::SensorBias {
+                    bias: need_pair("bias", &e.bias)?,
+                },
+                "sensor_ramp" => PlantAttack::SensorRamp {
+                    slope: e
+                        .slope
+                        .ok_or_else(|| invalid("slope", "`sensor_ramp` needs `slope`".into()))?,
+                },
+                "sensor_scale" => PlantAttack::SensorScale {
+                    factor: need("factor", e.factor)?,
+                },
+                "sensor_noise" => PlantAttack::SensorNoise {
+                    std: need_pair("std", &e.std)?,
+                    seed,
+                },
+                "sensor_dos" => {
+                    let p = need("probability", e.probability)?;
+                    if !(0.0..=1.0).contains(&p) {
+                        return Err(invalid(
+                            "probability",
+                            format!("must be in [0, 1], got {p}"),
+                        ));
+                    }
+                    PlantAttack::SensorDos {
+                        probability: p,
+                        seed,
+                    }
+                }
+                "actuator_bias" => PlantAttack::ActuatorBias {
+                    bias: need_scalar("bias", &e.bias)?,
+                },
+                "actuator_sine" => PlantAttack::ActuatorSine {
+                    amplitude: need("amplitude", e.amplitude)?,
+                    freq_rad_s: need("freq_rad_s", e.freq_rad_s)?,
+                },
+                "actuator_noise" => PlantAttack::ActuatorNoise {
+                    std: need_scalar("std", &e.std)?,
+                    seed,
+                },
+                other => {
+                    return Err(invalid(
+                        "kind",
+                        format!("unknown kind `{other}`; one of {}", KINDS.join(", ")),
+                    ))
+                }
+            };
+            // A field the kind does not use is almost certainly a mistake: say so.
+            let used: &[&str] = match attack {
+                PlantAttack::SensorBias { .. } | PlantAttack::ActuatorBias { .. } => &["bias"],
+                PlantAttack::SensorRamp { .. } => &["slope"],
+                PlantAttack::SensorScale { .. } => &["factor"],
+                PlantAttack::SensorNoise { .. } | PlantAttack::ActuatorNoise { .. } => {
+                    &["std", "seed"]
+                }
+                PlantAttack::SensorDos { .. } => &["probability", "seed"],
+                PlantAttack::ActuatorSine { .. } => &["amplitude", "freq_rad_s"],
+            };
+            let present = [
+                ("bias", e.bias.is_some()),
+                ("slope", e.slope.is_some()),
+                ("factor", e.factor.is_some()),
+                ("std", e.std.is_some()),
+                ("probability", e.probability.is_some()),
+                ("amplitude", e.amplitude.is_some()),
+                ("freq_rad_s", e.freq_rad_s.is_some()),
+                ("seed", e.seed.is_some()),
+            ];
+            if let Some((name, _)) = present.iter().find(|(n, p)| *p && !used.contains(n)) {
+                return Err(invalid(name, format!("`{}` does not use `{name}`", e.kind)));
+            }
+            events.push(AttackEvent {
+                robot,
+                window: Window { from, to },
+                attack,
+            });
+        }
+        Ok(Self { events })
+    }
+
+    /// The plant-side attacks of one robot.
+    pub fn plant_attacks(&self, robot: RobotId) -> PlantAttacks {
+        let mut p = PlantAttacks::default();
+        for e in self.events.iter().filter(|e| e.robot == robot) {
+            p.schedule(e.window, e.attack);
+        }
+        p
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TS: f64 = 0.05;
+
+    fn one(attack: PlantAttack, from: u64, to: Option<u64>) -> PlantAttacks {
+        let mut p = PlantAttacks::default();
+        p.schedule(Window { from, to }, attack);
+        p
+    }
+
+    #[test]
+    fn sensor_models_by_hand() {
+        let a = State::new(1.0, -2.0);
+        let mut bias = one(PlantAttack::SensorBias { bias: [2.0, 0.5] }, 10, Some(20));
+        assert_eq!(bias.sensor(9, TS, a), Some(a));
+        assert_eq!(bias.sensor(10, TS, a), Some(State::new(3.0, -1.5)));
+        assert_eq!(bias.sensor(20, TS, a), Some(a));
+        // Ramp: slope 1 per second, 4 steps (0.2 s) into the window -> +0.2.
+        let mut ramp = one(PlantAttack::SensorRamp { slope: [1.0, 0.0] }, 10, None);
+        let y = ramp.sensor(14, TS, a).unwrap();
+        assert!((y[0] - 1.2).abs() < 1e-12 && y[1] == -2.0);
+        let mut scale = one(PlantAttack::SensorScale { factor: -1.0 }, 0, None);
+        assert_eq!(scale.sensor(0, TS, a), Some(-a));
+        let mut dos = one(
+            PlantAttack::SensorDos {
+                probability: 1.0,
+                seed: 1,
+            },
+            5,
+            Some(6),
+        );
+        assert_eq!(dos.sensor(5, TS, a), None);
+        assert_eq!(dos.sensor(6, TS, a), Some(a));
+    }
+
+    #[test]
+    fn actuator_models_by_hand() {
+        let mut bias = one(PlantAttack::ActuatorBias { bias: 30.0 }, 0, None);
+        assert_eq!(bias.actuator(3, TS, 5.0), 35.0);
+        // Sine: amplitude 10, 2 rad/s, 5 steps = 0.25 s in: 10 sin(0.5) = 4.794255.
+        let mut sine = one(
+            PlantAttack::ActuatorSine {
+                amplitude: 10.0,
+                freq_rad_s: 2.0,
+            },
+            100,
+            None,
+        );
+        assert!((sine.actuator(105, TS, 0.0) - 10.0 * 0.5f64.sin()).abs() < 1e-12);
+        assert_eq!(sine.actuator(99, TS, 1.0), 1.0);
+    }
+
+    #[test]
+    fn random_attacks_are_seeded_and_have_the_right_statistics() {
+        let run = |seed| {
+            let mut n = one(
+                PlantAttack::SensorNoise {
+                    std: [0.5, 0.0],
+                    seed,
+                },
+                0,
+                None,
+            );
+            (0..20_000)
+                .map(|u| n.sensor(u, TS, State::zeros()).unwrap()[0])
+                .collect::<Vec<f64>>()
+        };
+        let a = run(7);
+        assert_eq!(a, run(7), "same seed, same stream");
+        assert_ne!(a, run(8));
+        let mean = a.iter().sum::<f64>() / a.len() as f64;
+        let sd = (a.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / a.len() as f64).sqrt();
+        // 20000 draws: the mean's standard error is 0.5 / sqrt(20000) = 0.0035.
+        assert!(mean.abs() < 0.02, "mean {mean}");
+        assert!((sd - 0.5).abs() < 0.02, "sd {sd}");
+        let mut dos = one(
+            PlantAttack::SensorDos {
+                probability: 0.3,
+                seed: 3,
+            },
+            0,
+            None,
+        );
+        let dropped = (0..20_000)
+            .filter(|&u| dos.sensor(u, TS, State::zeros()).is_none())
+            .count();
+        assert!(
+            (dropped as f64 / 20_000.0 - 0.3).abs() < 0.02,
+            "dropped {dropped}"
+        );
+    }
+
+    #[test]
+    fn script_parses_times_in_seconds_and_steps() {
+        let src = r#"
+[[event]]
+kind = "sensor_bias"
+robot = 2
+from = "8s"
+to = "12s"
+bias = [2.0, 0.0]
+
+[[event]]
+kind = "actuator_sine"
+robot = 4
+from = 100
+amplitude = 40.0
+freq_rad_s = 3.0
+
+[[event]]
+kind = "sensor_dos"
+robot = 1
+from = "250ms"
+to = "1 s"
+probability = 0.5
+seed = 9
+"#;
+        let s = AttackScript::parse(src, "a.toml", 4, TS).unwrap();
+        assert_eq!(s.events.len(), 3);
+        assert_eq!(s.events[0].robot, RobotId(1));
+        assert_eq!(
+            s.events[0].window,
+            Window {
+                from: 160,
+                to: Some(240)
+            }
+        );
+        assert_eq!(
+            s.events[1].window,
+            Window {
+                from: 100,
+                to: None
+            }
+        );
+        assert_eq!(
+            s.events[2].window,
+            Window {
+                from: 5,
+                to: Some(20)
+            }
+        );
+        assert_eq!(
+            s.events[2].attack,
+            PlantAttack::SensorDos {
+                probability: 0.5,
+                seed: 9
+            }
+        );
+        assert_eq!(s.plant_attacks(RobotId(3)).len(), 1);
+    }
+
+    fn invalid(src: &str) -> (Option<usize>, usize, String, String) {
+        match AttackScript::parse(src, "bad.toml", 4, TS) {
+            Err(AttackError::Invalid {
+                line,
+                event,
+                field,
+                reason,
+                ..
+            }) => (line, event, field, reason),
+            other => panic!("expected Invalid, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn malformed_scripts_name_event_field_and_line() {
+        let head = "[[event]]\nkind = \"sensor_bias\"\nrobot = 1\nbias = [1.0, 0.0]\n";
+        let (line, ev, f, r) = invalid(&format!(
+            "{head}\n[[event]]\nkind = \"sensor_bias\"\nrobot = 7\nbias = [1.0, 0.0]\n"
+        ));
+        assert_eq!((line, ev, f.as_str()), (Some(8), 1, "robot"));
+        assert!(r.contains("does not exist"), "{r}");
+        let (line, _, f, r) = invalid("[[event]]\nkind = \"sensor_blas\"\nrobot = 1\n");
+        assert_eq!((line, f.as_str()), (Some(2), "kind"));
+        assert!(r.contains("sensor_bias"), "{r}");
+        let (_, _, f, r) = invalid("[[event]]\nkind = \"sensor_bias\"\nrobot = 1\n");
+        assert_eq!(f, "bias");
+        assert!(r.contains("needs"), "{r}");
+        let (line, _, f, _) =
+            invalid("[[event]]\nkind = \"sensor_bias\"\nrobot = 1\nbias = [1.0]\n");
+        assert_eq!((line, f.as_str()), (Some(4), "bias"));
+        let (_, _, f, r) = invalid(
+            "[[event]]\nkind = \"sensor_bias\"\nrobot = 1\nbias = [1.0, 0.0]\nfactor = 2.0\n",
+        );
+        assert_eq!(f, "factor");
+        assert!(r.contains("does not use"), "{r}");
+        let (_, _, f, _) = invalid(
+            "[[event]]\nkind = \"sensor_bias\"\nrobot = 1\nbias = [1.0, 0.0]\nfrom = \"5\"\n",
+        );
+        assert_eq!(f, "from");
+        let (_, _, f, _) =
+            invalid("[[event]]\nkind = \"sensor_dos\"\nrobot = 1\nprobability = 1.5\n");
+        assert_eq!(f, "probability");
+        let (_, _, f, _) = invalid(
+            "[[event]]\nkind = \"sensor_bias\"\nrobot = 1\nbias = [1.0, 0.0]\nfrom = 10\nto = 5\n",
+        );
+        assert_eq!(f, "to");
+        let (_, _, f, _) = invalid("[[event]]\nkind = \"actuator_bias\"\nrobot = 1\nbias = nan\n");
+        assert_eq!(f, "bias");
+        // Unknown fields and bad syntax come from toml with the line.
+        let e = AttackScript::parse(
+            "[[event]]\nkind = \"sensor_bias\"\nbais = 1\n",
+            "bad.toml",
+            4,
+            TS,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("bais") && e.contains("line 3"), "{e}");
+    }
+}
