@@ -216,7 +216,9 @@ pub fn run(args: Args) -> Result<ExitCode> {
                         }
                     }
                     let measured = plant.measure();
-                    for (to, p, seq) in outgoing.iter_mut() {
+                    // A denied measurement is neither used nor sent.
+                    for (to, p, seq) in outgoing.iter_mut().filter(|_| measured.is_some()) {
+                        let measured = measured.expect("filtered");
                         *seq += 1;
                         let sample = WireSample {
                             from: me.0,

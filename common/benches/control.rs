@@ -140,7 +140,7 @@ fn main() {
     if on("step") {
         // Replay the paper run's measured states and consensus errors through fresh controllers:
         // the same inputs the controllers saw, step by step.
-        let out = run_in_process(&s, |_| ControlFlow::Continue(())).unwrap();
+        let out = run_in_process(&s, None, |_| ControlFlow::Continue(())).unwrap();
         for resolve in ["every_step", "triggered"] {
             let sc = Scenario::paper_with(&[format!("mpc.resolve={resolve}")]).unwrap();
             let mut times = Vec::new();
@@ -170,7 +170,7 @@ fn main() {
         for resolve in ["every_step", "triggered"] {
             let sc = Scenario::paper_with(&[format!("mpc.resolve={resolve}")]).unwrap();
             let t = time_batched(3, 1, || {
-                black_box(run_in_process(&sc, |_| ControlFlow::Continue(())).unwrap());
+                black_box(run_in_process(&sc, None, |_| ControlFlow::Continue(())).unwrap());
             });
             report(
                 &format!("paper scenario in-process (4 x 400 steps), {resolve}"),

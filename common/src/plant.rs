@@ -37,6 +37,10 @@ pub struct DuffingParams {
     pub forcing_freq_rad_s: f64,
     /// Input gain `k_true` on the velocity equation (not given by the paper; 1).
     pub k_true: f64,
+    /// Physical actuator limit `|v| <= v_limit` (not in the paper): twice the largest command of
+    /// the clean paper run (255), so it never acts there, but a plant fed bad or stale data by an
+    /// attack saturates instead of diverging to infinity.
+    pub v_limit: f64,
 }
 
 impl Default for DuffingParams {
@@ -51,6 +55,7 @@ impl Default for DuffingParams {
             forcing_amplitude: 62.5,
             forcing_freq_rad_s: 1.29,
             k_true: 1.0,
+            v_limit: 500.0,
         }
     }
 }
@@ -119,9 +124,15 @@ impl DuffingPlant {
     }
 
     /// Advances one sample with the input `v` held (zero-order hold) and returns `a_l(u+1)`.
-    /// A non-finite `v` is applied as zero: an actuator cannot apply NaN.
+    /// The actuator saturates at `v_limit`; a non-finite `v` is applied as zero (an actuator
+    /// cannot apply NaN).
     pub fn advance(&mut self, v: f64) -> State {
-        let v = if v.is_finite() { v } else { 0.0 };
+        let limit = self.params.v_limit;
+        let v = if v.is_finite() {
+            v.clamp(-limit, limit)
+        } else {
+            0.0
+        };
         let t0 = self.time_s();
         let h = self.ts_s;
         let next = if self.delay_samples == 0 {

@@ -13,6 +13,7 @@
 
 use std::collections::VecDeque;
 
+use crate::attack::PlantAttacks;
 use crate::control::{Control, Controller};
 use crate::graph::{consensus_error, Graph};
 use crate::mpc::MpcError;
@@ -32,6 +33,8 @@ pub mod flags {
     pub const FUZZY_FALLBACK: u32 = 1 << 3;
     /// The learning update was skipped.
     pub const LEARNING_SKIPPED: u32 = 1 << 4;
+    /// No measurement this step (sensor denial of service); the last good one was held.
+    pub const MEASUREMENT_MISSING: u32 = 1 << 5;
 }
 
 /// A state sample from a neighbour, as the controller side receives it.
@@ -69,6 +72,8 @@ pub struct NodeCounters {
     pub samples_missing: u64,
     /// Measurements rejected as non-finite.
     pub measurements_rejected: u64,
+    /// Steps without a measurement (denied).
+    pub measurements_missing: u64,
 }
 
 /// Everything the controller side produced at one step.
@@ -198,15 +203,23 @@ impl RobotNode {
     }
 
     /// One step at `u` with the measured state.
-    pub fn step(&mut self, u: Step, measured: State) -> NodeOutput {
+    pub fn step(&mut self, u: Step, measured: Option<State>) -> NodeOutput {
         let mut flags = 0;
-        let measured = if measured.iter().all(|v| v.is_finite()) {
-            self.last_good = measured;
-            measured
-        } else {
-            self.counters.measurements_rejected += 1;
-            flags |= flags::MEASUREMENT_REJECTED;
-            self.last_good
+        let measured = match measured {
+            Some(m) if m.iter().all(|v| v.is_finite()) => {
+                self.last_good = m;
+                m
+            }
+            Some(_) => {
+                self.counters.measurements_rejected += 1;
+                flags |= flags::MEASUREMENT_REJECTED;
+                self.last_good
+            }
+            None => {
+                self.counters.measurements_missing += 1;
+                flags |= flags::MEASUREMENT_MISSING;
+                self.last_good
+            }
         };
         let wanted = u.back(self.delay);
         let mut neighbours = Vec::with_capacity(self.inboxes.len());
@@ -263,11 +276,14 @@ impl Default for Injection {
     }
 }
 
-/// The plant side of one robot: true dynamics, sensor and actuator, with the injection port.
+/// The plant side of one robot: true dynamics, sensor and actuator, with the attack-injection
+/// port (live [`Injection`]s) and the attacks a script scheduled on it.
 #[derive(Debug, Clone)]
 pub struct PlantSide {
     plant: DuffingPlant,
+    ts_s: f64,
     injection: Injection,
+    attacks: PlantAttacks,
 }
 
 impl PlantSide {
@@ -276,8 +292,16 @@ impl PlantSide {
         let plant = DuffingPlant::new(s.plant, s.run.ts_s, s.delay.samples, s.initial_state(l));
         Self {
             plant,
+            ts_s: s.run.ts_s,
             injection: Injection::default(),
+            attacks: PlantAttacks::default(),
         }
+    }
+
+    /// With scheduled attacks (eqs. 14-15), applied by step.
+    pub fn with_attacks(mut self, attacks: PlantAttacks) -> Self {
+        self.attacks = attacks;
+        self
     }
 
     /// The true state.
@@ -304,14 +328,19 @@ impl PlantSide {
         self.injection
     }
 
-    /// What the sensor reports: `scale * a + bias`.
-    pub fn measure(&self) -> State {
-        self.plant.state() * self.injection.sensor_scale + self.injection.sensor_bias
+    /// What the sensor reports this step: the scheduled attacks, then `scale * y + bias`;
+    /// `None` if the sample is denied.
+    pub fn measure(&mut self) -> Option<State> {
+        let u = self.plant.step_index();
+        let y = self.attacks.sensor(u, self.ts_s, self.plant.state())?;
+        Some(y * self.injection.sensor_scale + self.injection.sensor_bias)
     }
 
-    /// Applies the command through the actuator for one sample: `v + delta_a`.
+    /// Applies the command through the actuator for one sample: scheduled attacks, then `+ delta_a`.
     pub fn actuate(&mut self, v: f64) -> State {
-        self.plant.advance(v + self.injection.actuator_bias)
+        let u = self.plant.step_index();
+        let applied = self.attacks.actuator(u, self.ts_s, v) + self.injection.actuator_bias;
+        self.plant.advance(applied)
     }
 }
 
@@ -337,17 +366,17 @@ mod tests {
     fn consensus_error_uses_the_delayed_sample() {
         let mut n = node(2);
         // Before any sample can be due (u < T), the neighbour term is zero.
-        let out = n.step(Step(0), State::new(1.0, 0.0));
+        let out = n.step(Step(0), Some(State::new(1.0, 0.0)));
         assert_eq!(out.d, State::new(1.0, 0.0));
         assert_eq!(out.flags & flags::MISSING_SAMPLE, 0);
         for k in 0..3 {
             n.receive(sample(3, k, 0.4 * (k + 1) as f64)).unwrap();
         }
         // At u = 2 the sample of step 0 (0.4) is due: d = 1 - 0.4 / 4 = 0.9.
-        let out = n.step(Step(2), State::new(1.0, 0.0));
+        let out = n.step(Step(2), Some(State::new(1.0, 0.0)));
         assert!((out.d[0] - 0.9).abs() < 1e-12);
         // At u = 4 the sample of step 2 (1.2) is due.
-        let out = n.step(Step(4), State::new(1.0, 0.0));
+        let out = n.step(Step(4), Some(State::new(1.0, 0.0)));
         assert!((out.d[0] - (1.0 - 1.2 / 4.0)).abs() < 1e-12);
         assert_eq!(out.flags & flags::MISSING_SAMPLE, 0);
     }
@@ -357,7 +386,7 @@ mod tests {
         let mut n = node(1);
         n.receive(sample(3, 0, 2.0)).unwrap();
         // At u = 2 the sample of step 1 is due but never came: hold step 0's.
-        let out = n.step(Step(2), State::new(1.0, 0.0));
+        let out = n.step(Step(2), Some(State::new(1.0, 0.0)));
         assert!((out.d[0] - 0.5).abs() < 1e-12);
         assert_ne!(out.flags & flags::MISSING_SAMPLE, 0);
         assert_eq!(n.counters().samples_missing, 1);
@@ -384,7 +413,10 @@ mod tests {
             ..Injection::default()
         }));
         // Sensor false data: the report moves by the bias, the truth does not.
-        assert_eq!(a.measure(), b.measure() + State::new(2.0, 0.0));
+        assert_eq!(
+            a.measure().unwrap(),
+            b.measure().unwrap() + State::new(2.0, 0.0)
+        );
         assert_eq!(a.true_state(), b.true_state());
         assert!(a.inject(Injection {
             actuator_bias: 5.0,
@@ -402,8 +434,8 @@ mod tests {
     #[test]
     fn non_finite_measurement_uses_the_last_good_one() {
         let mut n = node(1);
-        let good = n.step(Step(0), State::new(0.3, 0.1));
-        let out = n.step(Step(1), State::new(f64::NAN, 0.0));
+        let good = n.step(Step(0), Some(State::new(0.3, 0.1)));
+        let out = n.step(Step(1), Some(State::new(f64::NAN, 0.0)));
         assert_eq!(out.measured, good.measured);
         assert_ne!(out.flags & flags::MEASUREMENT_REJECTED, 0);
         assert!(out.control.v.is_finite());

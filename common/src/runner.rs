@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use std::ops::ControlFlow;
 use thiserror::Error;
 
+use crate::attack::AttackScript;
 use crate::control::Feedback;
 use crate::graph::{disagreement, GraphError};
 use crate::metrics::median;
@@ -300,10 +301,12 @@ pub struct StepProgress<'a> {
     pub rows: &'a [StepRecord],
 }
 
-/// Runs a whole scenario in this thread. `on_step` is called after each step; returning
+/// Runs a whole scenario in this thread, with an attack script's plant-side attacks if given.
+/// `on_step` is called after each step; returning
 /// `ControlFlow::Break(())` stops the run there (the output is then marked interrupted).
 pub fn run_in_process(
     s: &Scenario,
+    attacks: Option<&AttackScript>,
     mut on_step: impl FnMut(StepProgress<'_>) -> ControlFlow<()>,
 ) -> Result<RunOutput, RunError> {
     let graph = s.graph()?;
@@ -315,21 +318,32 @@ pub fn run_in_process(
             RobotNode::new(s, &graph, l).map_err(|source| RunError::Controller { robot: l, source })
         })
         .collect::<Result<Vec<_>, _>>()?;
-    let mut plants: Vec<PlantSide> = ids.iter().map(|&l| PlantSide::new(s, l)).collect();
+    let mut plants: Vec<PlantSide> = ids
+        .iter()
+        .map(|&l| {
+            let p = PlantSide::new(s, l);
+            match attacks {
+                Some(a) => p.with_attacks(a.plant_attacks(l)),
+                None => p,
+            }
+        })
+        .collect();
     let out_neighbours: Vec<Vec<RobotId>> = ids.iter().map(|&l| graph.out_neighbours(l)).collect();
     let steps = s.steps();
     let mut records = Vec::with_capacity(steps as usize * w);
     let mut interrupted = false;
     for u in 0..steps {
         let u = Step(u);
-        let measured: Vec<State> = plants.iter().map(PlantSide::measure).collect();
+        let measured: Vec<Option<State>> = plants.iter_mut().map(PlantSide::measure).collect();
         for (l, targets) in out_neighbours.iter().enumerate() {
+            // A denied measurement is neither used nor sent.
+            let Some(state) = measured[l] else { continue };
             for &to in targets {
                 // Refusals are counted by the receiver; nothing else to do here.
                 let _ = nodes[to.index()].receive(NeighbourSample {
                     from: ids[l],
                     step: u,
-                    state: measured[l],
+                    state,
                 });
             }
         }

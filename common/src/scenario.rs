@@ -676,6 +676,7 @@ impl Scenario {
             finite(v, field(name))?;
         }
         positive(p.k_true, field("plant.k_true"))?;
+        positive(p.v_limit, field("plant.v_limit"))?;
 
         if self.graph.topology == Topology::Custom {
             let adj = &self.graph.adjacency;

@@ -34,7 +34,7 @@ fn print_table(name: &str, out: &RunOutput) {
 fn paper_scenario_reaches_position_consensus() {
     let s = Scenario::paper();
     assert_eq!((s.robots(), s.delay.samples, s.steps()), (4, 1, 400));
-    let out = run_in_process(&s, |_| ControlFlow::Continue(())).unwrap();
+    let out = run_in_process(&s, None, |_| ControlFlow::Continue(())).unwrap();
     print_table("paper", &out);
     let m = &out.metrics;
     assert_eq!(out.records.len(), 4 * 400);
@@ -61,8 +61,8 @@ fn paper_scenario_reaches_position_consensus() {
 #[test]
 fn in_process_run_is_deterministic_to_the_bit() {
     let s = Scenario::paper_with(&["run.duration_s=4.0".into()]).unwrap();
-    let a = run_in_process(&s, |_| ControlFlow::Continue(())).unwrap();
-    let b = run_in_process(&s, |_| ControlFlow::Continue(())).unwrap();
+    let a = run_in_process(&s, None, |_| ControlFlow::Continue(())).unwrap();
+    let b = run_in_process(&s, None, |_| ControlFlow::Continue(())).unwrap();
     assert_eq!(a.records.len(), b.records.len());
     let bits = |o: &RunOutput| -> Vec<u64> {
         o.records
@@ -99,7 +99,7 @@ fn every_controller_and_fuzzy_kind_runs_without_nan() {
     for (name, mut set) in kinds {
         set.push("run.duration_s=3.0".into());
         let s = Scenario::paper_with(&set).unwrap();
-        let out = run_in_process(&s, |_| ControlFlow::Continue(())).unwrap();
+        let out = run_in_process(&s, None, |_| ControlFlow::Continue(())).unwrap();
         assert_eq!(out.metrics.non_finite_rows, 0, "{name}");
         if s.control.kind == ControllerKind::Proposed {
             assert!(out.metrics.sdp.solves > 0, "{name}");

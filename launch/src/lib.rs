@@ -13,6 +13,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use common::attack::AttackScript;
 use common::mpc::check_feasibility;
 use common::protocol;
 use common::record::{write_atomic, write_summary, RunInfo, Summary, TrajectoryWriter};
@@ -85,6 +86,9 @@ struct RunArgs {
     /// Tick every Ts of wall clock instead of lockstep.
     #[arg(long)]
     realtime: bool,
+    /// Attack script (TOML `[[event]]`s); for now with `--in-process` only.
+    #[arg(long, value_name = "SCRIPT")]
+    attack: Option<PathBuf>,
     /// iceoryx2 prefix for the run's services (default: unique per run).
     #[arg(long, hide = true)]
     prefix: Option<String>,
@@ -160,7 +164,19 @@ fn run_scenario(a: RunArgs) -> Result<ExitCode> {
         signal_hook::flag::register(sig, Arc::clone(&stop))
             .context("installing the signal handler")?;
     }
+    let script = match &a.attack {
+        Some(path) => {
+            let script = AttackScript::load(path, s.robots(), s.run.ts_s)?;
+            std::fs::copy(path, dir.join("attack.toml"))
+                .with_context(|| format!("copying {}", path.display()))?;
+            Some(script)
+        }
+        None => None,
+    };
     if !a.in_process {
+        if script.is_some() {
+            anyhow::bail!("scripted attacks over processes need the attacker process, not built yet: add --in-process");
+        }
         let prefix = a.prefix.unwrap_or_else(protocol::unique_prefix);
         return run_distributed(&s, &dir, &prefix, a.realtime, &stop);
     }
@@ -168,7 +184,7 @@ fn run_scenario(a: RunArgs) -> Result<ExitCode> {
     let bar = progress_bar(s.steps());
     let t0 = Instant::now();
     let mut io_error = None;
-    let out = run_in_process(&s, |p| {
+    let out = run_in_process(&s, script.as_ref(), |p| {
         if let Err(e) = csv.write_step(p.rows) {
             io_error = Some(e);
             return ControlFlow::Break(());

@@ -176,7 +176,7 @@ fn pids(dir: &Path) -> Vec<(String, i32)> {
 /// The in-process oracle's trajectory.csv text for a scenario.
 fn oracle_csv(overrides: &[String]) -> String {
     let s = Scenario::paper_with(overrides).unwrap();
-    let out = run_in_process(&s, |_| ControlFlow::Continue(())).unwrap();
+    let out = run_in_process(&s, None, |_| ControlFlow::Continue(())).unwrap();
     let mut text = String::from(common::record::CSV_HEADER);
     text.push('\n');
     for r in &out.records {
