@@ -206,6 +206,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
                         for w in protocol::drain(sub)? {
                             // The channel is the sender's identity; a payload claiming otherwise is refused.
                             if w.from != from.0 || w.to != me.0 {
+                                robot.refuse(common::robot::Rejection::Misrouted);
                                 continue;
                             }
                             let _ = robot.receive(NeighbourSample {

@@ -59,6 +59,8 @@ pub enum Rejection {
     Duplicate,
     /// Older than every sample still needed.
     Stale,
+    /// Its payload names another sender or receiver than the channel it came on.
+    Misrouted,
 }
 
 /// Counters of the controller side.
@@ -66,8 +68,8 @@ pub enum Rejection {
 pub struct NodeCounters {
     /// Samples accepted.
     pub samples_accepted: u64,
-    /// Samples refused, by reason: not a neighbour, non-finite, duplicate, stale.
-    pub samples_rejected: [u64; 4],
+    /// Samples refused, by reason: not a neighbour, non-finite, duplicate, stale, misrouted.
+    pub samples_rejected: [u64; 5],
     /// Neighbour terms that used a held sample.
     pub samples_missing: u64,
     /// Measurements rejected as non-finite.
@@ -147,6 +149,11 @@ impl RobotNode {
     /// The controller (for statistics).
     pub fn controller(&self) -> &Controller {
         &self.controller
+    }
+
+    /// Counts a sample refused before it could be offered (e.g. misrouted on the wire).
+    pub fn refuse(&mut self, r: Rejection) {
+        self.counters.samples_rejected[r as usize] += 1;
     }
 
     /// Offers a neighbour sample.
@@ -400,7 +407,9 @@ mod tests {
         n.receive(sample(3, 5, 1.0)).unwrap();
         assert_eq!(n.receive(sample(3, 5, 1.0)), Err(Rejection::Duplicate));
         assert_eq!(n.receive(sample(3, 1, 1.0)), Err(Rejection::Stale));
-        assert_eq!(n.counters().samples_rejected, [1, 1, 1, 1]);
+        assert_eq!(n.counters().samples_rejected, [1, 1, 1, 1, 0]);
+        n.refuse(Rejection::Misrouted);
+        assert_eq!(n.counters().samples_rejected[4], 1);
     }
 
     #[test]

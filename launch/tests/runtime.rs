@@ -215,7 +215,7 @@ fn lockstep_over_processes_is_bit_identical_to_in_process() {
         assert_eq!(a["robot"], l as u64);
         assert_eq!(
             a["counters"]["samples_rejected"],
-            serde_json::json!([0, 0, 0, 0])
+            serde_json::json!([0, 0, 0, 0, 0])
         );
         assert_eq!(a["counters"]["samples_missing"], 0);
         assert_eq!(a["counters"]["measurements_rejected"], 0);
