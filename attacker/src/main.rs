@@ -1,8 +1,14 @@
-//! Placeholder until the distributed runtime lands: the attacker process is not built yet.
+//! `attacker`: attacks a live run. See `attacker --help`.
 
-fn main() -> std::process::ExitCode {
-    eprintln!(
-        "attacker: not built yet; the control core runs in-process with `launch run --in-process`"
-    );
-    std::process::ExitCode::from(2)
+use clap::Parser;
+use std::process::ExitCode;
+
+fn main() -> ExitCode {
+    match attacker::run(attacker::Args::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("attacker: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }

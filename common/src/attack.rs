@@ -249,6 +249,15 @@ enum TimeSpec {
     Text(String),
 }
 
+/// Parses a time as scripts and the one-shot attacker write it: a step number (`160`) or a time
+/// with unit (`"8s"`, `"250ms"`), into a step for sample period `ts_s`.
+pub fn parse_time(text: &str, ts_s: f64) -> Result<u64, String> {
+    match text.trim().parse::<u64>() {
+        Ok(u) => Ok(u),
+        Err(_) => TimeSpec::Text(text.to_string()).to_step(ts_s),
+    }
+}
+
 impl TimeSpec {
     fn to_step(&self, ts_s: f64) -> Result<u64, String> {
         match self {
@@ -591,6 +600,18 @@ mod tests {
         assert!(
             (dropped as f64 / 20_000.0 - 0.3).abs() < 0.02,
             "dropped {dropped}"
+        );
+    }
+
+    #[test]
+    fn times_parse_as_steps_or_with_units() {
+        assert_eq!(parse_time("160", TS), Ok(160));
+        assert_eq!(parse_time("8s", TS), Ok(160));
+        assert_eq!(parse_time("250ms", TS), Ok(5));
+        assert!(
+            parse_time("8", TS).is_ok()
+                && parse_time("8 min", TS).is_err()
+                && parse_time("-1s", TS).is_err()
         );
     }
 

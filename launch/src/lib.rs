@@ -269,6 +269,8 @@ fn run_distributed(
         }
     }
     supervise::write_pids(&dir.join("processes.txt"), &procs)?;
+    // So that `attacker --run DIR` can join this run.
+    write_atomic(&dir.join("prefix"), prefix.as_bytes())?;
     let failure_grace = match s.runtime.on_failure {
         FailurePolicy::Stop => Some(Duration::from_secs_f64(s.runtime.step_deadline_s + 5.0)),
         FailurePolicy::Continue => None,

@@ -25,7 +25,17 @@ fn bin(name: &str) -> PathBuf {
     BUILD.call_once(|| {
         // The binaries of other packages are not built for this test target: build them once.
         let status = Command::new(env!("CARGO"))
-            .args(["build", "-p", "agent", "-p", "coordinator", "-p", "launch"])
+            .args([
+                "build",
+                "-p",
+                "agent",
+                "-p",
+                "coordinator",
+                "-p",
+                "launch",
+                "-p",
+                "attacker",
+            ])
             .status()
             .expect("running cargo build");
         assert!(status.success(), "building the binaries failed");
@@ -495,4 +505,56 @@ fn with_on_failure_continue_the_run_goes_on_without_the_dead_agent() {
     let last: Vec<&str> = csv.lines().filter(|l| l.starts_with("159,")).collect();
     assert_eq!(last.len(), 3, "the last step has the three live robots");
     assert!(last.iter().all(|l| l.split(',').nth(2) != Some("2")));
+}
+
+#[test]
+fn a_one_shot_attacker_command_takes_effect_on_a_live_run() {
+    let mut g = Guard::new("oneshot");
+    let i = g.launch("run", &["--set", "run.duration_s=8", "--set", SLOW_OK]);
+    let dir = g.out("run");
+    wait_rows(&dir, 4 * 10);
+    let out = Command::new(bin("attacker"))
+        .arg("--run")
+        .arg(&dir)
+        .args(["sensor", "--robot", "3", "--bias", "0,1.5"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (status, err) = g.wait(i);
+    assert!(status.success(), "{err}");
+    let csv = std::fs::read_to_string(dir.join("trajectory.csv")).unwrap();
+    let rows: Vec<Vec<f64>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .map(|f| f.parse().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect();
+    // Columns: step, t_s, robot, x1, x2, y1, y2: robot 3's velocity reads 1.5 high from some step on.
+    let robot3: Vec<&Vec<f64>> = rows.iter().filter(|r| r[2] == 3.0).collect();
+    let first = robot3
+        .iter()
+        .position(|r| (r[6] - r[4] - 1.5).abs() < 1e-9)
+        .expect("the command never took effect");
+    assert!(
+        first >= 10
+            && robot3[first..]
+                .iter()
+                .all(|r| (r[6] - r[4] - 1.5).abs() < 1e-9)
+    );
+    assert!(rows.iter().filter(|r| r[2] != 3.0).all(|r| r[6] == r[4]));
+    // Malformed commands are refused with a message, not a panic.
+    let bad = Command::new(bin("attacker"))
+        .arg("--run")
+        .arg(&dir)
+        .args(["actuator", "--robot", "0", "--bias", "1"])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("--robot 0"));
 }
