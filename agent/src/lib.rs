@@ -12,10 +12,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use common::auth::RunKey;
 use common::protocol::{
     self, Hello, Limits, Role, Telemetry, TickCommand, WireSample, PROTOCOL_VERSION,
 };
-use common::robot::{NeighbourSample, PlantSide, RobotNode};
+use common::robot::{NeighbourSample, PlantSide, RobotNode, Sender};
 use common::runner::StepRecord;
 use common::scenario::Scenario;
 use common::{RobotId, State, Step};
@@ -39,6 +40,9 @@ pub struct Args {
     /// How long to wait for the coordinator's header.
     #[arg(long, default_value_t = 30.0)]
     pub join_timeout_s: f64,
+    /// The run's secret key (32 bytes), for authenticated samples.
+    #[arg(long)]
+    pub key_file: Option<PathBuf>,
     /// Acknowledge ticks without any plant or control work (for the lockstep benchmark).
     #[arg(long, hide = true)]
     pub echo: bool,
@@ -120,7 +124,6 @@ pub fn run(args: Args) -> Result<ExitCode> {
         outgoing.push((
             to,
             protocol::publisher(&protocol::edge_channel(&node, &limits, me, to)?, "edge")?,
-            0u64,
         ));
     }
     let mut incoming = Vec::new();
@@ -156,7 +159,24 @@ pub fn run(args: Args) -> Result<ExitCode> {
     };
     protocol::send(&hello_pub, Some(&hello_ev), hello)?;
 
-    let mut robot = RobotNode::new(&s, &graph, me).with_context(|| format!("building {me}"))?;
+    let key = match &args.key_file {
+        Some(path) => {
+            let bytes = std::fs::read(path)
+                .with_context(|| format!("reading the run key {}", path.display()))?;
+            let bytes: [u8; 32] = bytes
+                .try_into()
+                .map_err(|_| anyhow::anyhow!("{}: a run key is 32 bytes", path.display()))?;
+            RunKey::from_bytes(bytes)
+        }
+        None if s.security.authenticate => {
+            bail!("security.authenticate is on: --key-file is needed")
+        }
+        None => RunKey::from_bytes([0; 32]),
+    };
+    let mut sender = Sender::new(&s, &graph, me, &key);
+    let mut robot = RobotNode::new(&s, &graph, me)
+        .with_context(|| format!("building {me}"))?
+        .with_key(&s, &key);
     let mut plant = PlantSide::new(&s, me);
     let mut next = 0u64;
     let mut last_tick = Instant::now();
@@ -213,23 +233,27 @@ pub fn run(args: Args) -> Result<ExitCode> {
                                 from: *from,
                                 step: Step(w.step),
                                 state: State::new(w.state[0], w.state[1]),
+                                seq: w.seq,
+                                tag: w.tag,
                             });
                         }
                     }
                     let measured = plant.measure();
                     // A denied measurement is neither used nor sent.
-                    for (to, p, seq) in outgoing.iter_mut().filter(|_| measured.is_some()) {
-                        let measured = measured.expect("filtered");
-                        *seq += 1;
-                        let sample = WireSample {
-                            from: me.0,
-                            to: to.0,
-                            seq: *seq,
-                            step: u.0,
-                            state: [measured[0], measured[1]],
-                            tag: [0; 32],
-                        };
-                        protocol::send(p, None, sample)?;
+                    if let Some(state) = measured {
+                        for ((to, sample), (_, p)) in
+                            sender.samples(u, state).into_iter().zip(&outgoing)
+                        {
+                            let wire = WireSample {
+                                from: me.0,
+                                to: to.0,
+                                seq: sample.seq,
+                                step: u.0,
+                                state: [state[0], state[1]],
+                                tag: sample.tag,
+                            };
+                            protocol::send(p, None, wire)?;
+                        }
                     }
                     let truth = plant.true_state();
                     let out = robot.step(u, measured);

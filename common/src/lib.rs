@@ -18,6 +18,7 @@ pub mod mpc;
 
 pub use ids::{RobotId, Step};
 pub mod attack;
+pub mod auth;
 pub mod control;
 pub mod protocol;
 pub mod record;

@@ -14,6 +14,7 @@
 use std::collections::VecDeque;
 
 use crate::attack::PlantAttacks;
+use crate::auth::{self, EdgeKey, RunKey};
 use crate::control::{Control, Controller};
 use crate::graph::{consensus_error, Graph};
 use crate::mpc::MpcError;
@@ -46,6 +47,10 @@ pub struct NeighbourSample {
     pub step: Step,
     /// The sender's measured state.
     pub state: State,
+    /// Sequence number on its edge (starts at 1).
+    pub seq: u64,
+    /// Authentication tag ([`crate::auth`]); zero when authentication is off.
+    pub tag: [u8; crate::auth::TAG_LEN],
 }
 
 /// Why a neighbour sample was refused.
@@ -61,6 +66,10 @@ pub enum Rejection {
     Stale,
     /// Its payload names another sender or receiver than the channel it came on.
     Misrouted,
+    /// Its authentication tag does not verify (forged or altered).
+    BadTag,
+    /// Its sequence number is not newer than one already accepted (a replay).
+    Replayed,
 }
 
 /// Counters of the controller side.
@@ -68,8 +77,9 @@ pub enum Rejection {
 pub struct NodeCounters {
     /// Samples accepted.
     pub samples_accepted: u64,
-    /// Samples refused, by reason: not a neighbour, non-finite, duplicate, stale, misrouted.
-    pub samples_rejected: [u64; 5],
+    /// Samples refused, by reason: not a neighbour, non-finite, duplicate, stale, misrouted,
+    /// bad tag, replayed.
+    pub samples_rejected: [u64; 7],
     /// Neighbour terms that used a held sample.
     pub samples_missing: u64,
     /// Measurements rejected as non-finite.
@@ -96,6 +106,10 @@ struct Inbox {
     from: RobotId,
     /// Samples by increasing step.
     samples: VecDeque<(Step, State)>,
+    /// The edge's key when samples are authenticated.
+    key: Option<EdgeKey>,
+    /// Highest sequence number accepted (replays are refused).
+    last_seq: u64,
 }
 
 /// The controller side of one robot.
@@ -121,6 +135,8 @@ impl RobotNode {
             .map(|from| Inbox {
                 from,
                 samples: VecDeque::new(),
+                key: None,
+                last_seq: 0,
             })
             .collect();
         Ok(Self {
@@ -151,6 +167,17 @@ impl RobotNode {
         &self.controller
     }
 
+    /// Authenticates incoming samples with the run's key (when the scenario says so).
+    pub fn with_key(mut self, s: &Scenario, key: &RunKey) -> Self {
+        if s.security.authenticate {
+            let to = self.id;
+            for i in &mut self.inboxes {
+                i.key = Some(key.edge_key(i.from, to));
+            }
+        }
+        self
+    }
+
     /// Counts a sample refused before it could be offered (e.g. misrouted on the wire).
     pub fn refuse(&mut self, r: Rejection) {
         self.counters.samples_rejected[r as usize] += 1;
@@ -173,9 +200,27 @@ impl RobotNode {
             .iter_mut()
             .find(|i| i.from == sample.from)
             .ok_or(Rejection::NotANeighbour)?;
+        if let Some(key) = &inbox.key {
+            let to = self.id;
+            if !auth::verify(
+                key,
+                sample.from,
+                to,
+                sample.seq,
+                sample.step,
+                &sample.state,
+                &sample.tag,
+            ) {
+                return Err(Rejection::BadTag);
+            }
+        }
+        if inbox.key.is_some() && sample.seq <= inbox.last_seq {
+            return Err(Rejection::Replayed);
+        }
         if !sample.state.iter().all(|v| v.is_finite()) {
             return Err(Rejection::NonFinite);
         }
+        inbox.last_seq = inbox.last_seq.max(sample.seq);
         let q = &mut inbox.samples;
         if q.iter().any(|(s, _)| *s == sample.step) {
             return Err(Rejection::Duplicate);
@@ -258,6 +303,49 @@ impl RobotNode {
             control,
             flags,
         }
+    }
+}
+
+/// Numbers and tags a robot's outgoing samples, one sequence per edge.
+#[derive(Debug, Clone)]
+pub struct Sender {
+    from: RobotId,
+    edges: Vec<(RobotId, Option<EdgeKey>, u64)>,
+}
+
+impl Sender {
+    /// Robot `l`'s outgoing edges; tagged with the run key when the scenario authenticates.
+    pub fn new(s: &Scenario, graph: &Graph, l: RobotId, key: &RunKey) -> Self {
+        let edges = graph
+            .out_neighbours(l)
+            .into_iter()
+            .map(|to| (to, s.security.authenticate.then(|| key.edge_key(l, to)), 0))
+            .collect();
+        Self { from: l, edges }
+    }
+
+    /// The samples of `state` at `step`, one per out-neighbour.
+    pub fn samples(&mut self, step: Step, state: State) -> Vec<(RobotId, NeighbourSample)> {
+        let from = self.from;
+        self.edges
+            .iter_mut()
+            .map(|(to, key, seq)| {
+                *seq += 1;
+                let tag = key.as_ref().map_or([0; auth::TAG_LEN], |k| {
+                    auth::tag(k, from, *to, *seq, step, &state)
+                });
+                (
+                    *to,
+                    NeighbourSample {
+                        from,
+                        step,
+                        state,
+                        seq: *seq,
+                        tag,
+                    },
+                )
+            })
+            .collect()
     }
 }
 
@@ -361,12 +449,65 @@ mod tests {
         RobotNode::new(&s, &s.graph().unwrap(), RobotId(2)).unwrap() // robot 3 hears robot 4 only
     }
 
+    /// An untagged sample (these nodes do not authenticate).
     fn sample(from: u16, step: u64, x: f64) -> NeighbourSample {
         NeighbourSample {
             from: RobotId(from),
             step: Step(step),
             state: State::new(x, 0.0),
+            seq: step + 1,
+            tag: [0; 32],
         }
+    }
+
+    #[test]
+    fn authenticated_samples_refuse_forgeries_and_replays() {
+        let s = Scenario::paper();
+        let g = s.graph().unwrap();
+        let key = RunKey::from_seed(42);
+        let mut n = RobotNode::new(&s, &g, RobotId(2))
+            .unwrap()
+            .with_key(&s, &key);
+        let mut sender = Sender::new(&s, &g, RobotId(3), &key); // robot 4 sends to 1, 2, 3
+        let to_3 = |v: Vec<(RobotId, NeighbourSample)>| {
+            v.into_iter().find(|(to, _)| *to == RobotId(2)).unwrap().1
+        };
+        let genuine = to_3(sender.samples(Step(0), State::new(0.4, 0.0)));
+        assert_eq!(n.receive(genuine), Ok(()));
+        // An outsider without the key: same fields, its own guess of a tag.
+        let forged = NeighbourSample {
+            step: Step(1),
+            seq: 2,
+            state: State::new(9.0, 0.0),
+            tag: [7; 32],
+            ..genuine
+        };
+        assert_eq!(n.receive(forged), Err(Rejection::BadTag));
+        // A genuine sample altered in flight.
+        let mut altered = to_3(sender.samples(Step(1), State::new(0.5, 0.0)));
+        altered.state[0] = 9.0;
+        assert_eq!(n.receive(altered), Err(Rejection::BadTag));
+        // A replay of a genuine sample.
+        assert_eq!(n.receive(genuine), Err(Rejection::Replayed));
+        let next = to_3(sender.samples(Step(2), State::new(0.6, 0.0)));
+        assert_eq!(n.receive(next), Ok(()));
+        let c = n.counters();
+        assert_eq!(
+            (
+                c.samples_accepted,
+                c.samples_rejected[5],
+                c.samples_rejected[6]
+            ),
+            (2, 2, 1)
+        );
+        // A sample tagged for another edge (robot 4 -> robot 1) does not verify on 4 -> 3.
+        let other = sender
+            .samples(Step(3), State::new(0.7, 0.0))
+            .into_iter()
+            .find(|(to, _)| *to == RobotId(0))
+            .unwrap()
+            .1;
+        assert_eq!(n.receive(other), Err(Rejection::BadTag));
     }
 
     #[test]
@@ -407,7 +548,7 @@ mod tests {
         n.receive(sample(3, 5, 1.0)).unwrap();
         assert_eq!(n.receive(sample(3, 5, 1.0)), Err(Rejection::Duplicate));
         assert_eq!(n.receive(sample(3, 1, 1.0)), Err(Rejection::Stale));
-        assert_eq!(n.counters().samples_rejected, [1, 1, 1, 1, 0]);
+        assert_eq!(n.counters().samples_rejected, [1, 1, 1, 1, 0, 0, 0]);
         n.refuse(Rejection::Misrouted);
         assert_eq!(n.counters().samples_rejected[4], 1);
     }

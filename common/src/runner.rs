@@ -16,12 +16,13 @@ use std::ops::ControlFlow;
 use thiserror::Error;
 
 use crate::attack::AttackScript;
+use crate::auth::RunKey;
 use crate::control::Feedback;
 use crate::graph::{disagreement, GraphError};
 use crate::metrics::median;
 pub use crate::mpc::SolveRecord;
 use crate::mpc::{MpcError, MpcStats, MpcStatus};
-use crate::robot::{NeighbourSample, NodeOutput, PlantSide, RobotNode};
+use crate::robot::{NodeOutput, PlantSide, RobotNode, Sender};
 use crate::scenario::Scenario;
 use crate::{RobotId, State, Step};
 
@@ -312,10 +313,14 @@ pub fn run_in_process(
     let graph = s.graph()?;
     let w = s.robots();
     let ids: Vec<RobotId> = (0..w).map(RobotId::from_index).collect();
+    // In-process there is no one to keep a secret from: a key fixed by the scenario.
+    let key = RunKey::from_seed(s.hash());
     let mut nodes = ids
         .iter()
         .map(|&l| {
-            RobotNode::new(s, &graph, l).map_err(|source| RunError::Controller { robot: l, source })
+            RobotNode::new(s, &graph, l)
+                .map(|n| n.with_key(s, &key))
+                .map_err(|source| RunError::Controller { robot: l, source })
         })
         .collect::<Result<Vec<_>, _>>()?;
     let mut plants: Vec<PlantSide> = ids
@@ -328,23 +333,22 @@ pub fn run_in_process(
             }
         })
         .collect();
-    let out_neighbours: Vec<Vec<RobotId>> = ids.iter().map(|&l| graph.out_neighbours(l)).collect();
+    let mut senders: Vec<Sender> = ids
+        .iter()
+        .map(|&l| Sender::new(s, &graph, l, &key))
+        .collect();
     let steps = s.steps();
     let mut records = Vec::with_capacity(steps as usize * w);
     let mut interrupted = false;
     for u in 0..steps {
         let u = Step(u);
         let measured: Vec<Option<State>> = plants.iter_mut().map(PlantSide::measure).collect();
-        for (l, targets) in out_neighbours.iter().enumerate() {
+        for (l, sender) in senders.iter_mut().enumerate() {
             // A denied measurement is neither used nor sent.
             let Some(state) = measured[l] else { continue };
-            for &to in targets {
+            for (to, sample) in sender.samples(u, state) {
                 // Refusals are counted by the receiver; nothing else to do here.
-                let _ = nodes[to.index()].receive(NeighbourSample {
-                    from: ids[l],
-                    step: u,
-                    state,
-                });
+                let _ = nodes[to.index()].receive(sample);
             }
         }
         for l in 0..w {

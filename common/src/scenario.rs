@@ -357,6 +357,20 @@ impl Default for RuntimeSection {
     }
 }
 
+/// Defences that can be switched on and off.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SecuritySection {
+    /// Authenticated samples: HMAC-SHA256 per edge, sequence checks ([`crate::auth`]).
+    pub authenticate: bool,
+}
+
+impl Default for SecuritySection {
+    fn default() -> Self {
+        Self { authenticate: true }
+    }
+}
+
 /// A whole scenario.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
@@ -383,6 +397,8 @@ pub struct Scenario {
     pub nominal: NominalModel,
     /// Distributed runtime.
     pub runtime: RuntimeSection,
+    /// Defences.
+    pub security: SecuritySection,
 }
 
 /// A dotted field path with optional index, e.g. `fuzzy.levels[1]`.

@@ -245,6 +245,20 @@ fn run_distributed(
     if std::io::stderr().is_terminal() {
         coord_args.push("--progress".into());
     }
+    // The run's secret: for the agents only (the attacker never gets it).
+    let key_file = dir.join("run.key");
+    {
+        use std::io::Write;
+        use std::os::unix::fs::OpenOptionsExt;
+        let key = common::auth::RunKey::random().context("generating the run key")?;
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .mode(0o600)
+            .open(&key_file)?;
+        f.write_all(key.bytes())?;
+    }
     let mut procs = vec![supervise::spawn(
         "coordinator",
         &bin.join("coordinator"),
@@ -258,6 +272,8 @@ fn run_distributed(
             prefix.to_string(),
             "--scenario".into(),
             scenario.clone(),
+            "--key-file".into(),
+            key_file.display().to_string(),
         ];
         match supervise::spawn(&format!("agent-{l}"), &bin.join("agent"), &args) {
             Ok(p) => procs.push(p),
@@ -316,6 +332,8 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
     s.run.initial_states = vec![[0.0, 0.0]; a.robots];
     s.graph.topology = common::scenario::Topology::Complete;
     s.mpc.x_e = vec![0.2; a.robots];
+    // Echo agents exchange no samples: nothing to authenticate.
+    s.security.authenticate = false;
     let dir = std::env::temp_dir().join(format!("sc-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let scenario = dir.join("scenario.toml");

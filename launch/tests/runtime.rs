@@ -225,7 +225,7 @@ fn lockstep_over_processes_is_bit_identical_to_in_process() {
         assert_eq!(a["robot"], l as u64);
         assert_eq!(
             a["counters"]["samples_rejected"],
-            serde_json::json!([0, 0, 0, 0, 0])
+            serde_json::json!([0, 0, 0, 0, 0, 0, 0])
         );
         assert_eq!(a["counters"]["samples_missing"], 0);
         assert_eq!(a["counters"]["measurements_rejected"], 0);
@@ -557,4 +557,75 @@ fn a_one_shot_attacker_command_takes_effect_on_a_live_run() {
         .output()
         .unwrap();
     assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("--robot 0"));
+}
+
+/// Forges robot 4's sample to robot 3 for a step ahead of the run, as an outsider without the key.
+fn forge_sample_4_to_3(prefix: &str, dir: &Path, step: u64) {
+    let node = protocol::create_node(prefix, "test-forger").unwrap();
+    let limits = protocol::Limits {
+        robots: 4,
+        delay: 1,
+    };
+    let edge =
+        protocol::edge_channel(&node, &limits, common::RobotId(3), common::RobotId(2)).unwrap();
+    let publisher = protocol::publisher(&edge, "edge").unwrap();
+    let forged = protocol::WireSample {
+        from: 3,
+        to: 2,
+        seq: 1_000_000,
+        step,
+        state: [5.0, 0.0],
+        tag: [0; 32],
+    };
+    protocol::send(&publisher, None, forged).unwrap();
+    // Stay until the run is past that step: the sample must not vanish with this publisher.
+    wait_rows(dir, 4 * (step as usize + 2));
+}
+
+fn current_step(dir: &Path) -> u64 {
+    let n = std::fs::read_to_string(dir.join("trajectory.csv"))
+        .map_or(0, |s| s.lines().count().saturating_sub(1));
+    (n / 4) as u64
+}
+
+#[test]
+fn forged_samples_are_refused_with_authentication_and_accepted_without() {
+    for authenticate in [true, false] {
+        let mut g = Guard::new(if authenticate { "auth_on" } else { "auth_off" });
+        let set = format!("security.authenticate={authenticate}");
+        let i = g.launch(
+            "run",
+            &[
+                "--set",
+                "run.duration_s=40",
+                "--set",
+                &set,
+                "--set",
+                SLOW_OK,
+            ],
+        );
+        let dir = g.out("run");
+        wait_rows(&dir, 4 * 20);
+        let target = current_step(&dir) + 150;
+        forge_sample_4_to_3(&format!("{}run_", g.prefix), &dir, target);
+        let (status, err) = g.wait(i);
+        assert!(status.success(), "{err}");
+        let got = std::fs::read_to_string(dir.join("trajectory.csv")).unwrap();
+        let oracle = oracle_csv(&["run.duration_s=40".into(), set.clone(), SLOW_OK.into()]);
+        let robot3 = &summary(&dir)["agents"][2]["counters"];
+        if authenticate {
+            assert_eq!(
+                robot3["samples_rejected"][5], 1,
+                "the forgery was not refused as a bad tag: {robot3}"
+            );
+            assert!(got == oracle, "a refused forgery changed the run");
+        } else {
+            // Accepted in place of the genuine sample (which then arrives as a duplicate).
+            assert_eq!(robot3["samples_rejected"][2], 1, "{robot3}");
+            assert!(
+                got != oracle,
+                "without authentication the forgery should have changed the run"
+            );
+        }
+    }
 }

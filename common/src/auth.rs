@@ -1,0 +1,166 @@
+//! Authenticated samples: a keyed MAC (HMAC-SHA256) on every state sample.
+//!
+//! A run has one secret run key; each graph edge `m -> l` has its own key derived from it,
+//! `k_ml = HMAC(run key, "edge" || m || l)`, known only to the two ends (the launcher hands the
+//! run key to the agents, not to the attacker). The tag covers sender, receiver, sequence
+//! number, step and state, so a forged sample (an outsider without the key) or a sample moved
+//! to another edge fails verification; the receiver's sequence check refuses replays.
+//! Verification is constant-time (`Mac::verify_slice`).
+
+use hmac::{Hmac, KeyInit, Mac};
+use sha2::Sha256;
+
+use crate::{RobotId, State, Step};
+
+type HmacSha256 = Hmac<Sha256>;
+
+/// Length of a tag.
+pub const TAG_LEN: usize = 32;
+
+/// The run's secret.
+#[derive(Clone, PartialEq, Eq)]
+pub struct RunKey([u8; 32]);
+
+impl std::fmt::Debug for RunKey {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("RunKey(..)")
+    }
+}
+
+impl RunKey {
+    /// From raw bytes.
+    pub fn from_bytes(b: [u8; 32]) -> Self {
+        Self(b)
+    }
+
+    /// The raw bytes (to hand to the agents).
+    pub fn bytes(&self) -> &[u8; 32] {
+        &self.0
+    }
+
+    /// A fresh random key from the operating system.
+    pub fn random() -> std::io::Result<Self> {
+        use std::io::Read;
+        let mut b = [0u8; 32];
+        std::fs::File::open("/dev/urandom")?.read_exact(&mut b)?;
+        Ok(Self(b))
+    }
+
+    /// A key fixed by a seed (the in-process runner: no secret to keep from anyone there).
+    pub fn from_seed(seed: u64) -> Self {
+        let mut mac = HmacSha256::new_from_slice(b"secure-consensus in-process run key")
+            .expect("any key length");
+        mac.update(&seed.to_le_bytes());
+        Self(mac.finalize().into_bytes().into())
+    }
+
+    /// The key of edge `from -> to`.
+    pub fn edge_key(&self, from: RobotId, to: RobotId) -> EdgeKey {
+        let mut mac = HmacSha256::new_from_slice(&self.0).expect("any key length");
+        mac.update(b"edge");
+        mac.update(&from.0.to_le_bytes());
+        mac.update(&to.0.to_le_bytes());
+        EdgeKey(mac.finalize().into_bytes().into())
+    }
+}
+
+/// The key of one edge.
+#[derive(Clone, PartialEq, Eq)]
+pub struct EdgeKey([u8; 32]);
+
+impl std::fmt::Debug for EdgeKey {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("EdgeKey(..)")
+    }
+}
+
+fn mac(
+    key: &EdgeKey,
+    from: RobotId,
+    to: RobotId,
+    seq: u64,
+    step: Step,
+    state: &State,
+) -> HmacSha256 {
+    let mut m = HmacSha256::new_from_slice(&key.0).expect("any key length");
+    m.update(&from.0.to_le_bytes());
+    m.update(&to.0.to_le_bytes());
+    m.update(&seq.to_le_bytes());
+    m.update(&step.0.to_le_bytes());
+    m.update(&state[0].to_bits().to_le_bytes());
+    m.update(&state[1].to_bits().to_le_bytes());
+    m
+}
+
+/// The tag of a sample.
+pub fn tag(
+    key: &EdgeKey,
+    from: RobotId,
+    to: RobotId,
+    seq: u64,
+    step: Step,
+    state: &State,
+) -> [u8; TAG_LEN] {
+    mac(key, from, to, seq, step, state)
+        .finalize()
+        .into_bytes()
+        .into()
+}
+
+/// True if `tag` is the sample's tag (constant-time comparison).
+pub fn verify(
+    key: &EdgeKey,
+    from: RobotId,
+    to: RobotId,
+    seq: u64,
+    step: Step,
+    state: &State,
+    tag: &[u8; TAG_LEN],
+) -> bool {
+    mac(key, from, to, seq, step, state)
+        .verify_slice(tag)
+        .is_ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tags_verify_and_any_change_breaks_them() {
+        let run = RunKey::from_seed(1);
+        let (m, l) = (RobotId(3), RobotId(2));
+        let k = run.edge_key(m, l);
+        let s = State::new(0.5, -1.25);
+        let t = tag(&k, m, l, 7, Step(40), &s);
+        assert!(verify(&k, m, l, 7, Step(40), &s, &t));
+        assert!(!verify(&k, m, l, 8, Step(40), &s, &t), "sequence");
+        assert!(!verify(&k, m, l, 7, Step(41), &s, &t), "step");
+        assert!(
+            !verify(&k, m, l, 7, Step(40), &State::new(0.5, -1.0), &t),
+            "state"
+        );
+        assert!(!verify(&k, RobotId(1), l, 7, Step(40), &s, &t), "sender");
+        // Another edge's key, or another run's, does not verify.
+        assert!(!verify(
+            &run.edge_key(m, RobotId(0)),
+            m,
+            l,
+            7,
+            Step(40),
+            &s,
+            &t
+        ));
+        assert!(!verify(
+            &RunKey::from_seed(2).edge_key(m, l),
+            m,
+            l,
+            7,
+            Step(40),
+            &s,
+            &t
+        ));
+        assert!(!verify(&k, m, l, 7, Step(40), &s, &[0; TAG_LEN]));
+        assert_ne!(run.edge_key(m, l), run.edge_key(l, m));
+    }
+}
