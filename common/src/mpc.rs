@@ -438,29 +438,6 @@ impl MpcStats {
             None => self.failed_by_status.push((s, 1)),
         }
     }
-
-    /// Adds another robot's statistics.
-    pub fn merge(&mut self, o: &MpcStats) {
-        self.solves += o.solves;
-        self.solved += o.solved;
-        self.infeasible += o.infeasible;
-        for &(s, n) in &o.failed_by_status {
-            for _ in 0..n {
-                self.count_failure(s);
-            }
-        }
-        self.fallback_steps += o.fallback_steps;
-        self.kept_last_steps += o.kept_last_steps;
-        self.reused_steps += o.reused_steps;
-        self.saturated_steps += o.saturated_steps;
-        self.iterations += o.iterations;
-        self.solve_us.extend_from_slice(&o.solve_us);
-    }
-
-    /// Median solve time in microseconds.
-    pub fn median_us(&self) -> Option<f64> {
-        crate::metrics::median(&self.solve_us.iter().map(|&v| v as f64).collect::<Vec<_>>())
-    }
 }
 
 /// A solve attempted at one step (recorded per step; the time is statistics only).

@@ -30,7 +30,7 @@ use thiserror::Error;
 
 use crate::mpc::MpcStatus;
 use crate::runner::{SolveRecord, StepRecord};
-use crate::{RobotId, Step};
+use crate::RobotId;
 
 /// Version of this protocol; processes of different versions refuse to run together.
 pub const PROTOCOL_VERSION: u32 = 1;
@@ -653,9 +653,4 @@ pub fn unique_prefix() -> String {
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos());
     format!("sc_{}_{}_", std::process::id(), nanos)
-}
-
-/// `Step` from a tick.
-pub fn tick_step(t: &Tick) -> Step {
-    Step(t.step)
 }
