@@ -225,30 +225,20 @@ pub fn run(args: Args) -> Result<ExitCode> {
             b.set_position(u);
         }
     };
+    let mut driver = Driver {
+        args: &args,
+        s: &s,
+        steps,
+        ports: &ports,
+        failed: &mut failed,
+        recorder: &mut recorder,
+        stop: &stop,
+        progress,
+    };
     let (completed, interrupted, late) = if args.realtime {
-        realtime(
-            &args,
-            &s,
-            steps,
-            &ports,
-            live,
-            &mut failed,
-            &mut recorder,
-            &stop,
-            progress,
-        )?
+        driver.realtime(live)?
     } else {
-        lockstep(
-            &args,
-            &s,
-            steps,
-            &ports,
-            live,
-            &mut failed,
-            &mut recorder,
-            &stop,
-            progress,
-        )?
+        driver.lockstep(live)?
     };
     if let Some(b) = &bar {
         b.finish_and_clear();
@@ -397,78 +387,6 @@ fn dead_among(prefix: &str, pending: &BTreeSet<RobotId>) -> Result<Vec<RobotId>>
         .collect())
 }
 
-#[allow(clippy::too_many_arguments)]
-fn lockstep(
-    args: &Args,
-    s: &Scenario,
-    steps: u64,
-    ports: &Ports,
-    mut live: BTreeSet<RobotId>,
-    failed: &mut BTreeMap<RobotId, (u64, Failure)>,
-    recorder: &mut Recorder,
-    stop: &AtomicBool,
-    progress: impl Fn(u64),
-) -> Result<(u64, bool, u64)> {
-    let deadline = Duration::from_secs_f64(s.runtime.step_deadline_s);
-    for u in 0..steps {
-        protocol::send(
-            &ports.tick,
-            Some(&ports.tick_ev),
-            Tick {
-                step: u,
-                command: TickCommand::Step as u8,
-            },
-        )?;
-        let mut pending = live.clone();
-        let mut rows = Vec::with_capacity(live.len());
-        let started = Instant::now();
-        let mut last_check = Instant::now();
-        while !pending.is_empty() {
-            protocol::wait(&ports.telemetry_ev, Duration::from_millis(20))?;
-            // Always drain, wake-up or not: events coalesce and can be lost.
-            for t in protocol::drain(&ports.telemetry)? {
-                let l = RobotId(t.robot);
-                if t.step == u && pending.remove(&l) {
-                    rows.push(t.to_record(s.run.ts_s));
-                }
-            }
-            if pending.is_empty() {
-                break;
-            }
-            if stop.load(Ordering::Relaxed) {
-                return Ok((u, true, 0));
-            }
-            let mut lost = Vec::new();
-            if last_check.elapsed() >= Duration::from_millis(20) {
-                last_check = Instant::now();
-                lost.extend(
-                    dead_among(&args.prefix, &pending)?
-                        .into_iter()
-                        .map(|l| (l, Failure::Died)),
-                );
-            }
-            if started.elapsed() > deadline {
-                lost.extend(pending.iter().map(|&l| (l, Failure::Deadline)));
-            }
-            if !lost.is_empty() {
-                for (l, why) in lost {
-                    pending.remove(&l);
-                    live.remove(&l);
-                    failed.entry(l).or_insert((u, why));
-                }
-                if s.runtime.on_failure == FailurePolicy::Stop || live.is_empty() {
-                    // Step u is incomplete: the record stops at u - 1.
-                    return Ok((u, false, 0));
-                }
-            }
-        }
-        recorder.step(rows)?;
-        recorder.checkpoint(u + 1, failed)?;
-        progress(u + 1);
-    }
-    Ok((steps, false, 0))
-}
-
 /// Writes, in order, the pending steps that are complete, or every step before `upto` when
 /// `force` is set. Returns the number of steps written.
 fn flush(
@@ -490,107 +408,195 @@ fn flush(
     Ok(n)
 }
 
-#[allow(clippy::too_many_arguments)]
-fn realtime(
-    args: &Args,
-    s: &Scenario,
+/// The state both run loops share.
+struct Driver<'a, P: Fn(u64)> {
+    args: &'a Args,
+    s: &'a Scenario,
     steps: u64,
-    ports: &Ports,
-    mut live: BTreeSet<RobotId>,
-    failed: &mut BTreeMap<RobotId, (u64, Failure)>,
-    recorder: &mut Recorder,
-    stop: &AtomicBool,
-    progress: impl Fn(u64),
-) -> Result<(u64, bool, u64)> {
-    let ts = Duration::from_secs_f64(s.run.ts_s);
-    let t0 = Instant::now();
-    let mut pending: BTreeMap<u64, Vec<StepRecord>> = BTreeMap::new();
-    let mut written = 0u64;
-    let mut late = 0u64;
-    let mut ticked = 0u64;
-    let mut last_check = Instant::now();
-    let mut interrupted = false;
-    while ticked < steps {
-        let due = t0 + ts * ticked as u32;
-        let now = Instant::now();
-        if now >= due {
+    ports: &'a Ports,
+    failed: &'a mut BTreeMap<RobotId, (u64, Failure)>,
+    recorder: &'a mut Recorder,
+    stop: &'a AtomicBool,
+    progress: P,
+}
+
+impl<P: Fn(u64)> Driver<'_, P> {
+    /// Lockstep: tick, wait for every live participant's acknowledgement, record, next tick.
+    fn lockstep(&mut self, mut live: BTreeSet<RobotId>) -> Result<(u64, bool, u64)> {
+        let Driver {
+            args,
+            s,
+            steps,
+            ports,
+            failed,
+            recorder,
+            stop,
+            progress,
+        } = self;
+        let steps = *steps;
+        let deadline = Duration::from_secs_f64(s.runtime.step_deadline_s);
+        for u in 0..steps {
             protocol::send(
                 &ports.tick,
                 Some(&ports.tick_ev),
                 Tick {
-                    step: ticked,
+                    step: u,
                     command: TickCommand::Step as u8,
                 },
             )?;
-            ticked += 1;
-        } else {
-            protocol::wait(
-                &ports.telemetry_ev,
-                (due - now).min(Duration::from_millis(5)),
-            )?;
-        }
-        for t in protocol::drain(&ports.telemetry)? {
-            if t.step + 1 < ticked {
-                late += 1; // the next tick went out before this acknowledgement
+            let mut pending = live.clone();
+            let mut rows = Vec::with_capacity(live.len());
+            let started = Instant::now();
+            let mut last_check = Instant::now();
+            while !pending.is_empty() {
+                protocol::wait(&ports.telemetry_ev, Duration::from_millis(20))?;
+                // Always drain, wake-up or not: events coalesce and can be lost.
+                for t in protocol::drain(&ports.telemetry)? {
+                    let l = RobotId(t.robot);
+                    if t.step == u && pending.remove(&l) {
+                        rows.push(t.to_record(s.run.ts_s));
+                    }
+                }
+                if pending.is_empty() {
+                    break;
+                }
+                if stop.load(Ordering::Relaxed) {
+                    return Ok((u, true, 0));
+                }
+                let mut lost = Vec::new();
+                if last_check.elapsed() >= Duration::from_millis(20) {
+                    last_check = Instant::now();
+                    lost.extend(
+                        dead_among(&args.prefix, &pending)?
+                            .into_iter()
+                            .map(|l| (l, Failure::Died)),
+                    );
+                }
+                if started.elapsed() > deadline {
+                    lost.extend(pending.iter().map(|&l| (l, Failure::Deadline)));
+                }
+                if !lost.is_empty() {
+                    for (l, why) in lost {
+                        pending.remove(&l);
+                        live.remove(&l);
+                        failed.entry(l).or_insert((u, why));
+                    }
+                    if s.runtime.on_failure == FailurePolicy::Stop || live.is_empty() {
+                        // Step u is incomplete: the record stops at u - 1.
+                        return Ok((u, false, 0));
+                    }
+                }
             }
-            if t.step >= written && live.contains(&RobotId(t.robot)) {
-                pending
-                    .entry(t.step)
-                    .or_default()
-                    .push(t.to_record(s.run.ts_s));
-            }
+            recorder.step(rows)?;
+            recorder.checkpoint(u + 1, failed)?;
+            progress(u + 1);
         }
-        // Steps far behind the clock are written with whatever arrived.
-        written += flush(
+        Ok((steps, false, 0))
+    }
+
+    /// Real time: tick every `Ts` of wall clock, record what arrives, count what is late.
+    fn realtime(&mut self, mut live: BTreeSet<RobotId>) -> Result<(u64, bool, u64)> {
+        let Driver {
+            args,
+            s,
+            steps,
+            ports,
+            failed,
             recorder,
-            &mut pending,
-            ticked.saturating_sub(100),
-            live.len(),
-            true,
-        )?;
-        recorder.checkpoint(ticked, failed)?;
-        progress(written);
-        if stop.load(Ordering::Relaxed) {
-            interrupted = true;
-            break;
-        }
-        if last_check.elapsed() >= Duration::from_millis(200) {
-            last_check = Instant::now();
-            let dead = dead_among(&args.prefix, &live)?;
-            for l in dead {
-                live.remove(&l);
-                failed.entry(l).or_insert((ticked, Failure::Died));
+            stop,
+            progress,
+        } = self;
+        let steps = *steps;
+        let ts = Duration::from_secs_f64(s.run.ts_s);
+        let t0 = Instant::now();
+        let mut pending: BTreeMap<u64, Vec<StepRecord>> = BTreeMap::new();
+        let mut written = 0u64;
+        let mut late = 0u64;
+        let mut ticked = 0u64;
+        let mut last_check = Instant::now();
+        let mut interrupted = false;
+        while ticked < steps {
+            let due = t0 + ts * ticked as u32;
+            let now = Instant::now();
+            if now >= due {
+                protocol::send(
+                    &ports.tick,
+                    Some(&ports.tick_ev),
+                    Tick {
+                        step: ticked,
+                        command: TickCommand::Step as u8,
+                    },
+                )?;
+                ticked += 1;
+            } else {
+                protocol::wait(
+                    &ports.telemetry_ev,
+                    (due - now).min(Duration::from_millis(5)),
+                )?;
             }
-            if !failed.is_empty()
-                && (s.runtime.on_failure == FailurePolicy::Stop || live.is_empty())
-            {
+            for t in protocol::drain(&ports.telemetry)? {
+                if t.step + 1 < ticked {
+                    late += 1; // the next tick went out before this acknowledgement
+                }
+                if t.step >= written && live.contains(&RobotId(t.robot)) {
+                    pending
+                        .entry(t.step)
+                        .or_default()
+                        .push(t.to_record(s.run.ts_s));
+                }
+            }
+            // Steps far behind the clock are written with whatever arrived.
+            written += flush(
+                recorder,
+                &mut pending,
+                ticked.saturating_sub(100),
+                live.len(),
+                true,
+            )?;
+            recorder.checkpoint(ticked, failed)?;
+            progress(written);
+            if stop.load(Ordering::Relaxed) {
+                interrupted = true;
+                break;
+            }
+            if last_check.elapsed() >= Duration::from_millis(200) {
+                last_check = Instant::now();
+                let dead = dead_among(&args.prefix, &live)?;
+                for l in dead {
+                    live.remove(&l);
+                    failed.entry(l).or_insert((ticked, Failure::Died));
+                }
+                if !failed.is_empty()
+                    && (s.runtime.on_failure == FailurePolicy::Stop || live.is_empty())
+                {
+                    break;
+                }
+            }
+        }
+        // Grace period for the last acknowledgements.
+        let end = Instant::now() + Duration::from_secs(1) + ts * 2;
+        while !interrupted
+            && failed.is_empty()
+            && Instant::now() < end
+            && written + (pending.len() as u64) <= ticked
+        {
+            protocol::wait(&ports.telemetry_ev, Duration::from_millis(10))?;
+            for t in protocol::drain(&ports.telemetry)? {
+                late += (t.step + 1 < ticked) as u64;
+                if t.step >= written && live.contains(&RobotId(t.robot)) {
+                    pending
+                        .entry(t.step)
+                        .or_default()
+                        .push(t.to_record(s.run.ts_s));
+                }
+            }
+            written += flush(recorder, &mut pending, 0, live.len(), false)?;
+            if written >= ticked {
                 break;
             }
         }
+        flush(recorder, &mut pending, u64::MAX, live.len(), true)?;
+        // Steps completed = ticks issued; what was recorded for them is in the records.
+        Ok((ticked, interrupted, late))
     }
-    // Grace period for the last acknowledgements.
-    let end = Instant::now() + Duration::from_secs(1) + ts * 2;
-    while !interrupted
-        && failed.is_empty()
-        && Instant::now() < end
-        && written + (pending.len() as u64) <= ticked
-    {
-        protocol::wait(&ports.telemetry_ev, Duration::from_millis(10))?;
-        for t in protocol::drain(&ports.telemetry)? {
-            late += (t.step + 1 < ticked) as u64;
-            if t.step >= written && live.contains(&RobotId(t.robot)) {
-                pending
-                    .entry(t.step)
-                    .or_default()
-                    .push(t.to_record(s.run.ts_s));
-            }
-        }
-        written += flush(recorder, &mut pending, 0, live.len(), false)?;
-        if written >= ticked {
-            break;
-        }
-    }
-    flush(recorder, &mut pending, u64::MAX, live.len(), true)?;
-    // Steps completed = ticks issued; what was recorded for them is in the records.
-    Ok((ticked, interrupted, late))
 }
