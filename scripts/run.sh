@@ -3,5 +3,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
-cargo build --release --quiet -p launch -p coordinator -p agent
+cargo build --release --quiet -p launch -p coordinator -p agent -p attacker
 exec target/release/launch run "$@"

@@ -12,14 +12,16 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use common::attack::Tamper;
 use common::auth::RunKey;
 use common::protocol::{
-    self, Hello, Limits, Role, Telemetry, TickCommand, WireSample, PROTOCOL_VERSION,
+    self, AttackCommand, Hello, Injected, Limits, Role, Telemetry, TickCommand, WireSample,
+    PROTOCOL_VERSION,
 };
-use common::robot::{NeighbourSample, PlantSide, RobotNode, Sender};
+use common::robot::{PlantSide, Rejection, RobotNode, Sender};
 use common::runner::StepRecord;
 use common::scenario::Scenario;
-use common::{RobotId, State, Step};
+use common::{RobotId, Step};
 
 /// Exit code when the coordinator's header does not match (protocol or scenario).
 pub const EXIT_REFUSED: u8 = 3;
@@ -178,6 +180,9 @@ pub fn run(args: Args) -> Result<ExitCode> {
         .with_context(|| format!("building {me}"))?
         .with_key(&s, &key);
     let mut plant = PlantSide::new(&s, me);
+    // Attack commands not yet due, and the tamper in force on each outgoing edge.
+    let mut commands: Vec<AttackCommand> = Vec::new();
+    let mut tamper: Vec<(RobotId, Tamper)> = Vec::new();
     let mut next = 0u64;
     let mut last_tick = Instant::now();
     loop {
@@ -215,44 +220,53 @@ pub fn run(args: Args) -> Result<ExitCode> {
             while next <= t.step {
                 let u = Step(next);
                 let telemetry = if args.echo {
-                    echo_telemetry(u, me)
+                    Telemetry::ack(u.0, me)
                 } else {
-                    // The plant side's injection port: applied before the sensor reads.
-                    for cmd in protocol::drain(&attack_sub)? {
-                        let ok = cmd.robot == me.0 && plant.inject(cmd.injection());
+                    // The attack-injection port: commands due by this step, in the order sent,
+                    // applied before the sensor reads.
+                    commands.extend(protocol::drain(&attack_sub)?);
+                    let (due, later): (Vec<_>, Vec<_>) =
+                        commands.drain(..).partition(|c| c.step <= u.0);
+                    commands = later;
+                    for cmd in due {
+                        let ok = cmd.robot == me.0
+                            && match cmd.decode() {
+                                Some(Injected::Plant(e)) => plant.inject(e),
+                                Some(Injected::Edge(to, t)) if graph.hears(to, me) => {
+                                    tamper.retain(|(r, _)| *r != to);
+                                    tamper.push((to, t));
+                                    true
+                                }
+                                _ => false,
+                            };
                         injections[!ok as usize] += 1;
                     }
                     for (from, sub) in &incoming {
                         for w in protocol::drain(sub)? {
                             // The channel is the sender's identity; a payload claiming otherwise is refused.
                             if w.from != from.0 || w.to != me.0 {
-                                robot.refuse(common::robot::Rejection::Misrouted);
+                                robot.refuse(Rejection::Misrouted);
                                 continue;
                             }
-                            let _ = robot.receive(NeighbourSample {
-                                from: *from,
-                                step: Step(w.step),
-                                state: State::new(w.state[0], w.state[1]),
-                                seq: w.seq,
-                                tag: w.tag,
-                            });
+                            robot.offer(w.to_sample());
                         }
                     }
                     let measured = plant.measure();
                     // A denied measurement is neither used nor sent.
                     if let Some(state) = measured {
-                        for ((to, sample), (_, p)) in
-                            sender.samples(u, state).into_iter().zip(&outgoing)
-                        {
-                            let wire = WireSample {
-                                from: me.0,
-                                to: to.0,
-                                seq: sample.seq,
-                                step: u.0,
-                                state: [state[0], state[1]],
-                                tag: sample.tag,
-                            };
-                            protocol::send(p, None, wire)?;
+                        let tamper_of = |to| {
+                            tamper
+                                .iter()
+                                .find(|(r, _)| *r == to)
+                                .map_or(Tamper::Keep, |x| x.1)
+                        };
+                        for (to, sample) in sender.samples(u, state, tamper_of) {
+                            let p = &outgoing
+                                .iter()
+                                .find(|(r, _)| *r == to)
+                                .expect("one publisher per out-edge")
+                                .1;
+                            protocol::send(p, None, WireSample::from_sample(to, &sample))?;
                         }
                     }
                     let truth = plant.true_state();
@@ -264,23 +278,5 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 next += 1;
             }
         }
-    }
-}
-
-fn echo_telemetry(u: Step, me: RobotId) -> Telemetry {
-    Telemetry {
-        step: u.0,
-        robot: me.0,
-        mpc: common::mpc::MpcStatus::NotMpc as u8,
-        solve_attempted: 0,
-        solve_ok: 0,
-        flags: 0,
-        solve_us: 0,
-        solve_iterations: 0,
-        state: [0.0; 2],
-        measured: [0.0; 2],
-        input: [0.0; 3],
-        d: [0.0; 2],
-        model: [0.0; 3],
     }
 }

@@ -8,10 +8,16 @@
 //! attacker --run runs/paper-1765600000 clear --robot 2
 //! ```
 //!
-//! It follows the coordinator's ticks to know the step, so `--from`/`--to` land on the first
-//! step the robot processes after the attacker sees that tick: exact in real time to within a
-//! tick, not step-exact in lockstep (scripted, registered attacks are the next step of this
-//! capability).
+//! A one-shot command follows the coordinator's ticks to know the step, so `--from`/`--to` land
+//! on the first step the robot processes after the attacker sees that tick: within a tick, not
+//! step-exact.
+//!
+//! With a script (`attacker --run DIR --script attacks/combined.toml`, or `launch run --attack`)
+//! it joins before the run starts as a registered participant: it sends every robot's attack
+//! effects one step ahead, forges an outsider's samples on the edges, and acknowledges each
+//! tick. In lockstep the coordinator waits for that acknowledgement, so every event lands on
+//! its exact step and the run is the same bit for bit as in-process with the same script. In
+//! real time it acts on the ticks as they come.
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
@@ -21,10 +27,19 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use common::attack::parse_time;
-use common::protocol::{self, AttackCommand, Limits, TickCommand};
+use common::attack::{
+    parse_time, AttackPlan, AttackScript, Forgery, PlantEffect, StepAttacks, Tamper,
+};
+use common::protocol::{
+    self, AttackCommand, Hello, Limits, Role, Telemetry, TickCommand, WireSample, ATTACKER,
+    PROTOCOL_VERSION,
+};
+use common::robot::{Origin, Outsider};
 use common::scenario::Scenario;
-use common::RobotId;
+use common::{RobotId, Step};
+
+/// Exit code when the coordinator's header does not match (protocol or scenario).
+pub const EXIT_REFUSED: u8 = 3;
 
 /// Attack a live run.
 #[derive(Debug, Parser)]
@@ -33,8 +48,15 @@ pub struct Args {
     /// The run directory (holds `prefix` and `scenario.toml`).
     #[arg(long)]
     pub run: PathBuf,
+    /// Run an attack script as a registered participant, from the start of the run.
+    #[arg(long)]
+    pub script: Option<PathBuf>,
+    /// How long to wait for the coordinator's header (scripted mode).
+    #[arg(long, default_value_t = 30.0)]
+    pub join_timeout_s: f64,
+    /// A one-shot command against the live run.
     #[command(subcommand)]
-    pub command: OneShot,
+    pub command: Option<OneShot>,
 }
 
 /// One-shot commands.
@@ -95,8 +117,17 @@ pub fn run(args: Args) -> Result<ExitCode> {
         )
     })?;
     let s = Scenario::load(&args.run.join("scenario.toml"), &[])?;
+    if let Some(path) = &args.script {
+        if args.command.is_some() {
+            bail!("--script and a one-shot command exclude each other");
+        }
+        return scripted(&args, &prefix, &s, path, &stop);
+    }
+    let Some(one_shot) = &args.command else {
+        bail!("give a one-shot command (sensor, actuator, clear) or --script FILE");
+    };
     let ts = s.run.ts_s;
-    let robot = match &args.command {
+    let robot = match one_shot {
         OneShot::Sensor { robot, .. }
         | OneShot::Actuator { robot, .. }
         | OneShot::Clear { robot } => *robot,
@@ -107,7 +138,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             s.robots()
         );
     }
-    let (cmd, from, to) = match &args.command {
+    let (cmd, from, to) = match one_shot {
         OneShot::Sensor {
             bias,
             scale,
@@ -120,11 +151,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         }
         OneShot::Clear { .. } => (command(robot, [0.0, 0.0], 1.0, 0.0), &None, &None),
     };
-    let values = cmd
-        .sensor_bias
-        .iter()
-        .chain([&cmd.sensor_scale, &cmd.actuator_bias]);
-    if !values.into_iter().all(|v| v.is_finite()) {
+    if cmd.decode().is_none() {
         bail!("attack values must be finite");
     }
     let step_of = |t: &Option<String>| {
@@ -215,16 +242,281 @@ fn parse_pair(s: &str) -> Result<[f64; 2], String> {
     Ok([num(a)?, num(b)?])
 }
 
+/// A plant command to robot number `robot` that applies at once.
 fn command(
     robot: usize,
     sensor_bias: [f64; 2],
     sensor_scale: f64,
     actuator_bias: f64,
 ) -> AttackCommand {
-    AttackCommand {
-        robot: (robot - 1) as u16,
-        sensor_bias,
+    let effect = PlantEffect {
         sensor_scale,
+        sensor_bias: common::State::new(sensor_bias[0], sensor_bias[1]),
+        sensor_denied: false,
         actuator_bias,
+    };
+    AttackCommand::plant(RobotId::from_index(robot - 1), 0, &effect)
+}
+
+/// What the scripted attacker last told each robot.
+struct Sent {
+    plant: Vec<PlantEffect>,
+    tamper: Vec<(RobotId, RobotId, Tamper)>,
+}
+
+impl Sent {
+    /// Sends the effects of `sa` that differ from what is in force, for step `step`.
+    fn send(
+        &mut self,
+        sa: &StepAttacks,
+        step: u64,
+        ports: &[protocol::PublisherOf<AttackCommand>],
+    ) -> Result<()> {
+        for (l, e) in sa.plant.iter().enumerate() {
+            if *e != self.plant[l] {
+                let to = RobotId::from_index(l);
+                protocol::send(&ports[l], None, AttackCommand::plant(to, step, e))?;
+                self.plant[l] = *e;
+            }
+        }
+        // Every edge tampered before or now: send the new tamper where it changed.
+        let mut edges: Vec<(RobotId, RobotId)> = self
+            .tamper
+            .iter()
+            .map(|(f, t, _)| (*f, *t))
+            .chain(sa.tamper.iter().map(|(f, t, _)| (*f, *t)))
+            .collect();
+        edges.sort();
+        edges.dedup();
+        for (from, to) in edges {
+            let now = sa.tamper(from, to);
+            let before = self
+                .tamper
+                .iter()
+                .find(|(f, t, _)| *f == from && *t == to)
+                .map_or(Tamper::Keep, |x| x.2);
+            // NaN never equals itself: a NaN tamper is resent each step, which is harmless.
+            if now != before {
+                let cmd = AttackCommand::edge(from, to, step, now);
+                protocol::send(&ports[from.index()], None, cmd)?;
+                self.tamper.retain(|(f, t, _)| !(*f == from && *t == to));
+                if now != Tamper::Keep {
+                    self.tamper.push((from, to, now));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Runs a script as a registered participant until the coordinator says stop.
+fn scripted(
+    args: &Args,
+    prefix: &str,
+    s: &Scenario,
+    path: &std::path::Path,
+    stop: &AtomicBool,
+) -> Result<ExitCode> {
+    let graph = s.graph()?;
+    let script = AttackScript::load(path, &graph, s.run.ts_s)?;
+    let mut plan = AttackPlan::new(&script, &graph, s.run.ts_s);
+    let node = protocol::create_node(prefix, &protocol::agent_node_name(ATTACKER))?;
+    let limits = Limits {
+        robots: s.robots(),
+        delay: s.delay.samples,
+    };
+    let header_sub = protocol::subscriber(&protocol::header_channel(&node, &limits)?, "header", 1)?;
+    let t0 = Instant::now();
+    let header = loop {
+        if let Some(h) = protocol::drain(&header_sub)?.pop() {
+            break h;
+        }
+        if stop.load(Ordering::Relaxed) {
+            return Ok(ExitCode::from(130));
+        }
+        if t0.elapsed().as_secs_f64() > args.join_timeout_s {
+            bail!(
+                "no coordinator header after {} s on prefix {prefix}",
+                args.join_timeout_s
+            );
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    if header.protocol != PROTOCOL_VERSION || header.scenario_hash != s.hash() {
+        eprintln!("attacker: refused: the coordinator runs another protocol or scenario");
+        return Ok(ExitCode::from(EXIT_REFUSED));
+    }
+    let steps = header.steps;
+    // Ports: every robot's injection port; the edges it forges on; the edges it overhears.
+    let mut attack_factories = Vec::new();
+    let mut ports = Vec::new();
+    for l in 0..s.robots() {
+        let f = protocol::attack_channel(&node, &limits, RobotId::from_index(l))?;
+        ports.push(protocol::publisher(&f, "attack")?);
+        attack_factories.push(f);
+    }
+    let mut forge_edges: Vec<(RobotId, RobotId, bool)> = Vec::new();
+    for e in &script.events {
+        use common::attack::{Attack, MessageAttack};
+        let replay = match e.attack {
+            Attack::Message(MessageAttack::Spoof { .. }) => false,
+            Attack::Message(MessageAttack::Replay { .. }) => true,
+            _ => continue,
+        };
+        let receivers = e
+            .receiver
+            .map_or_else(|| graph.out_neighbours(e.robot), |r| vec![r]);
+        for to in receivers {
+            match forge_edges
+                .iter_mut()
+                .find(|(f, t, _)| *f == e.robot && *t == to)
+            {
+                Some(x) => x.2 |= replay,
+                None => forge_edges.push((e.robot, to, replay)),
+            }
+        }
+    }
+    let mut edge_factories = Vec::new();
+    let mut edge_pubs = Vec::new();
+    let mut edge_subs = Vec::new();
+    for &(from, to, replay) in &forge_edges {
+        let f = protocol::edge_channel(&node, &limits, from, to)?;
+        edge_pubs.push((from, to, protocol::publisher(&f, "edge")?));
+        if replay {
+            edge_subs.push((to, protocol::subscriber(&f, "edge", 0)?));
+        }
+        edge_factories.push((f, 1 + replay as usize));
+    }
+    // Wait until every robot listens: what is sent before would be lost.
+    loop {
+        let ready = attack_factories
+            .iter()
+            .all(|f| protocol::subscriber_count(f) >= 1)
+            && edge_factories
+                .iter()
+                .all(|(f, n)| protocol::subscriber_count(f) >= *n);
+        if ready {
+            break;
+        }
+        if stop.load(Ordering::Relaxed) {
+            return Ok(ExitCode::from(130));
+        }
+        if t0.elapsed().as_secs_f64() > args.join_timeout_s {
+            bail!(
+                "the robots did not open their ports within {} s",
+                args.join_timeout_s
+            );
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let ticks = protocol::subscriber(&protocol::tick_channel(&node, &limits)?, "tick", 0)?;
+    let tick_ev = protocol::listener(
+        &protocol::event_channel(&node, &limits, "tick.ev")?,
+        "tick.ev",
+    )?;
+    let ack = protocol::publisher(&protocol::telemetry_channel(&node, &limits)?, "telemetry")?;
+    let ack_ev = protocol::notifier(
+        &protocol::event_channel(&node, &limits, "telemetry.ev")?,
+        "telemetry.ev",
+    )?;
+    // Step 0's effects go out before the hello, so they are in place when the run starts.
+    let mut sent = Sent {
+        plant: vec![PlantEffect::default(); s.robots()],
+        tamper: Vec::new(),
+    };
+    let first = plan.step(0);
+    sent.send(&first, 0, &ports)?;
+    let mut forgeries: Vec<(RobotId, RobotId, Forgery)> = first.forgeries;
+    let mut outsider = Outsider::default();
+    let hello_pub = protocol::publisher(&protocol::hello_channel(&node, &limits)?, "hello")?;
+    let hello_ev = protocol::notifier(
+        &protocol::event_channel(&node, &limits, "hello.ev")?,
+        "hello.ev",
+    )?;
+    let hello = Hello {
+        protocol: PROTOCOL_VERSION,
+        role: Role::Attacker as u8,
+        robot: ATTACKER.0,
+        scenario_hash: s.hash(),
+        pid: std::process::id(),
+    };
+    protocol::send(&hello_pub, Some(&hello_ev), hello)?;
+    eprintln!(
+        "attacker: {} events from {} registered",
+        script.events.len(),
+        path.display()
+    );
+    let mut next = 0u64;
+    let mut last_tick = Instant::now();
+    loop {
+        protocol::wait(&tick_ev, Duration::from_millis(100))?;
+        if stop.load(Ordering::Relaxed) {
+            return Ok(ExitCode::from(130));
+        }
+        let got = protocol::drain(&ticks)?;
+        if got.is_empty() {
+            if last_tick.elapsed() > Duration::from_secs(1) {
+                last_tick = Instant::now();
+                if !protocol::list_nodes(prefix)?
+                    .iter()
+                    .any(|(n, a)| n == "coordinator" && *a)
+                {
+                    bail!("the coordinator is gone (prefix {prefix})");
+                }
+            }
+            continue;
+        }
+        last_tick = Instant::now();
+        for t in got {
+            if t.command == TickCommand::Stop as u8 {
+                return Ok(ExitCode::SUCCESS);
+            }
+            if t.command != TickCommand::Step as u8 {
+                continue;
+            }
+            while next <= t.step {
+                let u = Step(next);
+                // What it overheard: every sample up to step u - 1 is surely there by now.
+                for (to, sub) in &edge_subs {
+                    for w in protocol::drain(sub)? {
+                        let x = w.to_sample();
+                        if x.origin != Origin::Outsider {
+                            outsider.overhear(*to, x);
+                        }
+                    }
+                }
+                for (from, to, f) in forgeries.drain(..) {
+                    if let Some(x) = outsider.forge(from, to, u, f) {
+                        let (_, _, p) = edge_pubs
+                            .iter()
+                            .find(|(a, b, _)| *a == from && *b == to)
+                            .expect("a publisher per forged edge");
+                        protocol::send(p, None, WireSample::from_sample(to, &x))?;
+                    }
+                }
+                if next + 1 < steps {
+                    let sa = plan.step(next + 1);
+                    sent.send(&sa, next + 1, &ports)?;
+                    forgeries = sa.forgeries;
+                }
+                protocol::send(&ack, Some(&ack_ev), Telemetry::ack(next, ATTACKER))?;
+                next += 1;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_command_line_is_well_formed() {
+        use clap::CommandFactory;
+        Args::command().debug_assert();
+        let a = Args::try_parse_from(["attacker", "--run", "d", "--script", "s.toml"]).unwrap();
+        assert!(a.script.is_some() && a.command.is_none());
+        let a = Args::try_parse_from(["attacker", "--run", "d", "clear", "--robot", "2"]).unwrap();
+        assert!(matches!(a.command, Some(OneShot::Clear { robot: 2 })));
     }
 }

@@ -24,6 +24,7 @@ use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::graph::Graph;
 use crate::tomlspan::{line_of, Seg};
 use crate::{RobotId, State};
 
@@ -132,6 +133,164 @@ pub enum PlantAttack {
     },
 }
 
+/// What an attack does to the messages of one robot (the Byzantine and network attacks of
+/// section 3). `robot` of the event is the sender; `receiver` narrows it to one edge.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum MessageAttack {
+    /// Link denial of service: each sample on the edge is lost with `probability`.
+    LinkDos {
+        /// Drop probability in [0, 1].
+        probability: f64,
+        /// Seed.
+        seed: u64,
+    },
+    /// Outsider: a sample forged under the sender's identity, claiming the next step, with the
+    /// outsider's own guess of sequence number and tag (it has no key).
+    Spoof {
+        /// The forged `[position, velocity]`.
+        state: [f64; 2],
+    },
+    /// Outsider: a genuine sample eavesdropped `lag` steps earlier, re-sent as the next step's
+    /// (stale data dressed as fresh; its tag was made for the old step).
+    Replay {
+        /// Age of the replayed sample in steps (>= 2: the outsider only has what was sent before).
+        lag: u32,
+    },
+    /// Insider: the compromised sender adds `offset` to what it sends (correctly tagged).
+    InsiderOffset {
+        /// Added to `[position, velocity]`.
+        offset: [f64; 2],
+    },
+    /// Insider: sends random states `N(0, std^2)` instead of its own.
+    InsiderRandom {
+        /// Standard deviations.
+        std: [f64; 2],
+        /// Seed.
+        seed: u64,
+    },
+    /// Insider: re-sends its own sample of `lag` steps ago as the current one.
+    InsiderReplay {
+        /// Age in steps (>= 1).
+        lag: u32,
+    },
+    /// Insider: sends NaN.
+    InsiderNan,
+    /// Insider: sends +infinity.
+    InsiderInf,
+    /// Insider: tells different receivers different things, `+offset` to the first, third, ...
+    /// out-neighbour and `-offset` to the second, fourth, ... (per-edge channels allow it).
+    InsiderEquivocate {
+        /// The lie's size.
+        offset: [f64; 2],
+    },
+}
+
+/// Any attack a script can name.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Attack {
+    /// On the plant side: sensor or actuator.
+    Plant(PlantAttack),
+    /// On the messages.
+    Message(MessageAttack),
+}
+
+/// What a robot's plant side suffers at one step: the sensor reports `scale a + bias`, or nothing
+/// when denied (eq. 14), and the actuator applies `v + actuator_bias` (eq. 15). Every attack on
+/// a robot composes into one such affine effect, so it can be computed without the true state
+/// (by the attacker process) and applied where the true state lives (the plant side).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantEffect {
+    /// Multiplies the true state.
+    pub sensor_scale: f64,
+    /// Added after the scale: false data `delta_s`.
+    pub sensor_bias: State,
+    /// No measurement at all this step.
+    pub sensor_denied: bool,
+    /// Added to the applied command: `delta_a`.
+    pub actuator_bias: f64,
+}
+
+impl Default for PlantEffect {
+    fn default() -> Self {
+        Self {
+            sensor_scale: 1.0,
+            sensor_bias: State::zeros(),
+            sensor_denied: false,
+            actuator_bias: 0.0,
+        }
+    }
+}
+
+impl PlantEffect {
+    /// What the sensor reports for the true state `a`.
+    pub fn sensor(&self, a: State) -> Option<State> {
+        (!self.sensor_denied).then(|| a * self.sensor_scale + self.sensor_bias)
+    }
+
+    /// What the actuator applies for the command `v`.
+    pub fn actuator(&self, v: f64) -> f64 {
+        v + self.actuator_bias
+    }
+
+    /// True if every number is finite (an effect with NaN would corrupt the true plant).
+    pub fn is_finite(&self) -> bool {
+        self.sensor_bias
+            .iter()
+            .chain([&self.sensor_scale, &self.actuator_bias])
+            .all(|v| v.is_finite())
+    }
+}
+
+/// What happens to one outgoing sample of a robot on one edge (the sender's side: a jammed link
+/// or a compromised sender).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Tamper {
+    /// Sent as measured.
+    #[default]
+    Keep,
+    /// Lost on the way.
+    Jam,
+    /// `state + offset` sent instead.
+    Add(State),
+    /// This value sent instead (random, NaN, infinity).
+    Set(State),
+    /// The sender's own sample of `lag` steps ago sent as the current one.
+    Replay(u32),
+}
+
+/// A sample an outsider puts on an edge at step `u`, claiming step `u + 1`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Forgery {
+    /// A made-up state with a guessed tag.
+    Spoof(State),
+    /// The genuine sample of step `u + 1 - lag`, re-sent.
+    Replay(u32),
+}
+
+/// Everything the attacks do at one step.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StepAttacks {
+    /// Per robot (index = robot).
+    pub plant: Vec<PlantEffect>,
+    /// `(sender, receiver, tamper)` for every edge with something other than [`Tamper::Keep`].
+    pub tamper: Vec<(RobotId, RobotId, Tamper)>,
+    /// `(impersonated sender, receiver, forgery)`.
+    pub forgeries: Vec<(RobotId, RobotId, Forgery)>,
+}
+
+impl StepAttacks {
+    /// The tamper on edge `from -> to`.
+    pub fn tamper(&self, from: RobotId, to: RobotId) -> Tamper {
+        self.tamper
+            .iter()
+            .rev()
+            .find(|(f, t, _)| *f == from && *t == to)
+            .map_or(Tamper::Keep, |x| x.2)
+    }
+}
+
 /// A standard normal draw (Box-Muller on two uniforms in (0, 1]).
 fn gaussian(rng: &mut Xoshiro256PlusPlus) -> f64 {
     let u1: f64 = 1.0 - rng.random::<f64>();
@@ -139,84 +298,167 @@ fn gaussian(rng: &mut Xoshiro256PlusPlus) -> f64 {
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
-/// One scheduled plant-side attack with its generator.
+/// One scheduled event with its generator and the edges it acts on.
 #[derive(Debug, Clone)]
 struct Active {
-    window: Window,
-    attack: PlantAttack,
+    event: AttackEvent,
+    /// Receivers in the sender's out-neighbour order (message attacks).
+    receivers: Vec<RobotId>,
     rng: Xoshiro256PlusPlus,
 }
 
-/// The attacks scheduled on one robot's plant side, applied step by step.
-#[derive(Debug, Clone, Default)]
-pub struct PlantAttacks {
+/// A script turned into per-step effects, the same in every runtime: the in-process runner
+/// applies them directly, the attacker process sends them to the agents one step ahead.
+/// Random attacks draw from their own seeded generator once per step inside their window
+/// (per edge for link DoS), so a run reproduces bit for bit.
+#[derive(Debug, Clone)]
+pub struct AttackPlan {
+    robots: usize,
+    ts_s: f64,
     events: Vec<Active>,
 }
 
-impl PlantAttacks {
-    /// Schedules an attack. Its generator is seeded from the attack's seed (0 if it has none).
-    pub fn schedule(&mut self, window: Window, attack: PlantAttack) {
-        let seed = match attack {
-            PlantAttack::SensorNoise { seed, .. }
-            | PlantAttack::SensorDos { seed, .. }
-            | PlantAttack::ActuatorNoise { seed, .. } => seed,
-            _ => 0,
-        };
-        self.events.push(Active {
-            window,
-            attack,
-            rng: Xoshiro256PlusPlus::seed_from_u64(seed),
-        });
+impl AttackPlan {
+    /// The plan of a script on a graph with sample period `ts_s`.
+    pub fn new(script: &AttackScript, graph: &Graph, ts_s: f64) -> Self {
+        let events = script
+            .events
+            .iter()
+            .map(|e| {
+                let seed = match e.attack {
+                    Attack::Plant(PlantAttack::SensorNoise { seed, .. })
+                    | Attack::Plant(PlantAttack::SensorDos { seed, .. })
+                    | Attack::Plant(PlantAttack::ActuatorNoise { seed, .. })
+                    | Attack::Message(MessageAttack::LinkDos { seed, .. })
+                    | Attack::Message(MessageAttack::InsiderRandom { seed, .. }) => seed,
+                    _ => 0,
+                };
+                let receivers = match e.receiver {
+                    Some(r) => vec![r],
+                    None => graph.out_neighbours(e.robot),
+                };
+                Active {
+                    event: *e,
+                    receivers,
+                    rng: Xoshiro256PlusPlus::seed_from_u64(seed),
+                }
+            })
+            .collect();
+        Self {
+            robots: graph.robots(),
+            ts_s,
+            events,
+        }
     }
 
-    /// Number of scheduled attacks.
+    /// Number of scheduled events.
     pub fn len(&self) -> usize {
         self.events.len()
     }
 
-    /// True if none is scheduled.
+    /// True if nothing is scheduled.
     pub fn is_empty(&self) -> bool {
         self.events.is_empty()
     }
 
-    /// What the sensor reports at step `u` (time `t_s`, sample period `ts_s`) for the true state
-    /// `a`, eq. (14): attacks apply in the order scheduled; `None` if the sample is denied.
-    pub fn sensor(&mut self, u: u64, ts_s: f64, a: State) -> Option<State> {
-        let mut y = a;
-        let mut denied = false;
-        for e in self.events.iter_mut().filter(|e| e.window.contains(u)) {
-            let since = (u - e.window.from) as f64 * ts_s;
-            match e.attack {
-                PlantAttack::SensorBias { bias } => y += State::new(bias[0], bias[1]),
-                PlantAttack::SensorRamp { slope } => y += State::new(slope[0], slope[1]) * since,
-                PlantAttack::SensorScale { factor } => y *= factor,
-                PlantAttack::SensorNoise { std, .. } => {
-                    y += State::new(std[0] * gaussian(&mut e.rng), std[1] * gaussian(&mut e.rng));
-                }
-                PlantAttack::SensorDos { probability, .. } => {
-                    // Always draw, so the stream does not depend on other attacks.
-                    let r: f64 = e.rng.random();
-                    denied |= r < probability;
-                }
-                _ => {}
+    /// The effects at step `u`. Call once per step, in order: random attacks advance their
+    /// generators. Plant attacks on one robot compose in script order; for message attacks on
+    /// the same edge the later event wins.
+    pub fn step(&mut self, u: u64) -> StepAttacks {
+        let mut out = StepAttacks {
+            plant: vec![PlantEffect::default(); self.robots],
+            ..StepAttacks::default()
+        };
+        for a in self.events.iter_mut() {
+            let e = &a.event;
+            if !e.window.contains(u) {
+                continue;
             }
-        }
-        (!denied).then_some(y)
-    }
-
-    /// What the actuator applies at step `u` for the command `v`, eq. (15).
-    pub fn actuator(&mut self, u: u64, ts_s: f64, v: f64) -> f64 {
-        let mut out = v;
-        for e in self.events.iter_mut().filter(|e| e.window.contains(u)) {
-            let since = (u - e.window.from) as f64 * ts_s;
+            let since = (u - e.window.from) as f64 * self.ts_s;
+            let l = e.robot.index();
             match e.attack {
-                PlantAttack::ActuatorBias { bias } => out += bias,
-                PlantAttack::ActuatorSine {
-                    amplitude,
-                    freq_rad_s,
-                } => out += amplitude * (freq_rad_s * since).sin(),
-                PlantAttack::ActuatorNoise { std, .. } => out += std * gaussian(&mut e.rng),
-                _ => {}
+                Attack::Plant(p) => {
+                    let fx = &mut out.plant[l];
+                    match p {
+                        PlantAttack::SensorBias { bias } => {
+                            fx.sensor_bias += State::new(bias[0], bias[1])
+                        }
+                        PlantAttack::SensorRamp { slope } => {
+                            fx.sensor_bias += State::new(slope[0], slope[1]) * since
+                        }
+                        PlantAttack::SensorScale { factor } => {
+                            fx.sensor_scale *= factor;
+                            fx.sensor_bias *= factor;
+                        }
+                        PlantAttack::SensorNoise { std, .. } => {
+                            fx.sensor_bias += State::new(
+                                std[0] * gaussian(&mut a.rng),
+                                std[1] * gaussian(&mut a.rng),
+                            );
+                        }
+                        PlantAttack::SensorDos { probability, .. } => {
+                            // Always draw, so the stream does not depend on other attacks.
+                            let r: f64 = a.rng.random();
+                            fx.sensor_denied |= r < probability;
+                        }
+                        PlantAttack::ActuatorBias { bias } => fx.actuator_bias += bias,
+                        PlantAttack::ActuatorSine {
+                            amplitude,
+                            freq_rad_s,
+                        } => fx.actuator_bias += amplitude * (freq_rad_s * since).sin(),
+                        PlantAttack::ActuatorNoise { std, .. } => {
+                            fx.actuator_bias += std * gaussian(&mut a.rng)
+                        }
+                    }
+                }
+                Attack::Message(m) => {
+                    let random = match m {
+                        MessageAttack::InsiderRandom { std, .. } => Some(State::new(
+                            std[0] * gaussian(&mut a.rng),
+                            std[1] * gaussian(&mut a.rng),
+                        )),
+                        _ => None,
+                    };
+                    for (k, &to) in a.receivers.iter().enumerate() {
+                        let from = e.robot;
+                        let tamper = match m {
+                            MessageAttack::LinkDos { probability, .. } => {
+                                let r: f64 = a.rng.random();
+                                (r < probability).then_some(Tamper::Jam)
+                            }
+                            MessageAttack::Spoof { state } => {
+                                out.forgeries.push((
+                                    from,
+                                    to,
+                                    Forgery::Spoof(State::new(state[0], state[1])),
+                                ));
+                                None
+                            }
+                            MessageAttack::Replay { lag } => {
+                                out.forgeries.push((from, to, Forgery::Replay(lag)));
+                                None
+                            }
+                            MessageAttack::InsiderOffset { offset } => {
+                                Some(Tamper::Add(State::new(offset[0], offset[1])))
+                            }
+                            MessageAttack::InsiderRandom { .. } => random.map(Tamper::Set),
+                            MessageAttack::InsiderReplay { lag } => Some(Tamper::Replay(lag)),
+                            MessageAttack::InsiderNan => {
+                                Some(Tamper::Set(State::new(f64::NAN, f64::NAN)))
+                            }
+                            MessageAttack::InsiderInf => {
+                                Some(Tamper::Set(State::new(f64::INFINITY, f64::INFINITY)))
+                            }
+                            MessageAttack::InsiderEquivocate { offset } => {
+                                let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+                                Some(Tamper::Add(State::new(offset[0], offset[1]) * sign))
+                            }
+                        };
+                        if let Some(t) = tamper {
+                            out.tamper.push((from, to, t));
+                        }
+                    }
+                }
             }
         }
         out
@@ -226,12 +468,43 @@ impl PlantAttacks {
 /// A scheduled event of a script: which robot, when, what.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AttackEvent {
-    /// Target robot.
+    /// Target robot (the sender, for message attacks).
     pub robot: RobotId,
+    /// For message attacks: only the edge to this robot (default: every out-edge).
+    pub receiver: Option<RobotId>,
     /// When.
     pub window: Window,
     /// What.
-    pub attack: PlantAttack,
+    pub attack: Attack,
+}
+
+impl AttackEvent {
+    /// The kind's name as scripts write it.
+    pub fn kind(&self) -> &'static str {
+        match self.attack {
+            Attack::Plant(p) => match p {
+                PlantAttack::SensorBias { .. } => "sensor_bias",
+                PlantAttack::SensorRamp { .. } => "sensor_ramp",
+                PlantAttack::SensorScale { .. } => "sensor_scale",
+                PlantAttack::SensorNoise { .. } => "sensor_noise",
+                PlantAttack::SensorDos { .. } => "sensor_dos",
+                PlantAttack::ActuatorBias { .. } => "actuator_bias",
+                PlantAttack::ActuatorSine { .. } => "actuator_sine",
+                PlantAttack::ActuatorNoise { .. } => "actuator_noise",
+            },
+            Attack::Message(m) => match m {
+                MessageAttack::LinkDos { .. } => "link_dos",
+                MessageAttack::Spoof { .. } => "spoof",
+                MessageAttack::Replay { .. } => "replay",
+                MessageAttack::InsiderOffset { .. } => "insider_offset",
+                MessageAttack::InsiderRandom { .. } => "insider_random",
+                MessageAttack::InsiderReplay { .. } => "insider_replay",
+                MessageAttack::InsiderNan => "insider_nan",
+                MessageAttack::InsiderInf => "insider_inf",
+                MessageAttack::InsiderEquivocate { .. } => "insider_equivocate",
+            },
+        }
+    }
 }
 
 /// A parsed, validated attack script.
@@ -302,6 +575,10 @@ struct RawEvent {
     amplitude: Option<f64>,
     freq_rad_s: Option<f64>,
     seed: Option<u64>,
+    receiver: Option<i64>,
+    state: Option<[f64; 2]>,
+    offset: Option<[f64; 2]>,
+    lag: Option<i64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -312,7 +589,7 @@ struct RawScript {
 }
 
 /// The kinds a script can name.
-pub const KINDS: [&str; 8] = [
+pub const KINDS: [&str; 17] = [
     "sensor_bias",
     "sensor_ramp",
     "sensor_scale",
@@ -321,7 +598,19 @@ pub const KINDS: [&str; 8] = [
     "actuator_bias",
     "actuator_sine",
     "actuator_noise",
+    "link_dos",
+    "spoof",
+    "replay",
+    "insider_offset",
+    "insider_random",
+    "insider_replay",
+    "insider_nan",
+    "insider_inf",
+    "insider_equivocate",
 ];
+
+/// Longest replay lag a script may ask for (steps).
+pub const MAX_LAG: u32 = 100;
 
 fn pair(v: &toml::Value) -> Option<[f64; 2]> {
     let a = v.as_array()?;
@@ -336,17 +625,18 @@ fn scalar(v: &toml::Value) -> Option<f64> {
 }
 
 impl AttackScript {
-    /// Reads and validates a script for a run with `robots` robots and sample period `ts_s`.
-    pub fn load(path: &std::path::Path, robots: usize, ts_s: f64) -> Result<Self, AttackError> {
+    /// Reads and validates a script for a run on `graph` with sample period `ts_s`.
+    pub fn load(path: &std::path::Path, graph: &Graph, ts_s: f64) -> Result<Self, AttackError> {
         let src = std::fs::read_to_string(path).map_err(|cause| AttackError::Io {
             path: path.display().to_string(),
             cause,
         })?;
-        Self::parse(&src, &path.display().to_string(), robots, ts_s)
+        Self::parse(&src, &path.display().to_string(), graph, ts_s)
     }
 
     /// Parses and validates a script; `origin` names the source in errors.
-    pub fn parse(src: &str, origin: &str, robots: usize, ts_s: f64) -> Result<Self, AttackError> {
+    pub fn parse(src: &str, origin: &str, graph: &Graph, ts_s: f64) -> Result<Self, AttackError> {
+        let robots = graph.robots();
         let raw: RawScript = toml::from_str(src).map_err(|e| AttackError::Parse {
             origin: origin.into(),
             message: e.to_string().trim_end().into(),
@@ -419,6 +709,16 @@ impl AttackScript {
                 )
             };
             let seed = e.seed.unwrap_or(0);
+            if KINDS[8..].contains(&e.kind.as_str()) {
+                events.push(Self::message_event(
+                    e,
+                    robot,
+                    Window { from, to },
+                    graph,
+                    &invalid,
+                )?);
+                continue;
+            }
             let attack = match e.kind.as_str() {
                 "sensor_bias" => PlantAttack::SensorBias {
                     bias: need_pair("bias", &e.bias)?,
@@ -467,31 +767,24 @@ impl AttackScript {
                 }
             };
             // A field the kind does not use is almost certainly a mistake: say so.
+            let attack = Attack::Plant(attack);
             let used: &[&str] = match attack {
-                PlantAttack::SensorBias { .. } | PlantAttack::ActuatorBias { .. } => &["bias"],
-                PlantAttack::SensorRamp { .. } => &["slope"],
-                PlantAttack::SensorScale { .. } => &["factor"],
-                PlantAttack::SensorNoise { .. } | PlantAttack::ActuatorNoise { .. } => {
-                    &["std", "seed"]
-                }
-                PlantAttack::SensorDos { .. } => &["probability", "seed"],
-                PlantAttack::ActuatorSine { .. } => &["amplitude", "freq_rad_s"],
+                Attack::Plant(p) => match p {
+                    PlantAttack::SensorBias { .. } | PlantAttack::ActuatorBias { .. } => &["bias"],
+                    PlantAttack::SensorRamp { .. } => &["slope"],
+                    PlantAttack::SensorScale { .. } => &["factor"],
+                    PlantAttack::SensorNoise { .. } | PlantAttack::ActuatorNoise { .. } => {
+                        &["std", "seed"]
+                    }
+                    PlantAttack::SensorDos { .. } => &["probability", "seed"],
+                    PlantAttack::ActuatorSine { .. } => &["amplitude", "freq_rad_s"],
+                },
+                Attack::Message(_) => unreachable!("message events return above"),
             };
-            let present = [
-                ("bias", e.bias.is_some()),
-                ("slope", e.slope.is_some()),
-                ("factor", e.factor.is_some()),
-                ("std", e.std.is_some()),
-                ("probability", e.probability.is_some()),
-                ("amplitude", e.amplitude.is_some()),
-                ("freq_rad_s", e.freq_rad_s.is_some()),
-                ("seed", e.seed.is_some()),
-            ];
-            if let Some((name, _)) = present.iter().find(|(n, p)| *p && !used.contains(n)) {
-                return Err(invalid(name, format!("`{}` does not use `{name}`", e.kind)));
-            }
+            unused_fields(e, used, &invalid)?;
             events.push(AttackEvent {
                 robot,
+                receiver: None,
                 window: Window { from, to },
                 attack,
             });
@@ -499,13 +792,153 @@ impl AttackScript {
         Ok(Self { events })
     }
 
-    /// The plant-side attacks of one robot.
-    pub fn plant_attacks(&self, robot: RobotId) -> PlantAttacks {
-        let mut p = PlantAttacks::default();
-        for e in self.events.iter().filter(|e| e.robot == robot) {
-            p.schedule(e.window, e.attack);
+    /// Validates a message attack (the kinds after `actuator_noise` in [`KINDS`]).
+    fn message_event(
+        e: &RawEvent,
+        robot: RobotId,
+        window: Window,
+        graph: &Graph,
+        invalid: &dyn Fn(&str, String) -> AttackError,
+    ) -> Result<AttackEvent, AttackError> {
+        let receiver = match e.receiver {
+            None => None,
+            Some(r) if r >= 1 && (r as usize) <= graph.robots() => {
+                let to = RobotId::from_index(r as usize - 1);
+                if !graph.hears(to, robot) {
+                    return Err(invalid(
+                        "receiver",
+                        format!(
+                            "robot {r} does not hear robot {} (no such edge in the graph)",
+                            robot.number()
+                        ),
+                    ));
+                }
+                Some(to)
+            }
+            Some(r) => return Err(invalid("receiver", format!("robot {r} does not exist"))),
+        };
+        if graph.out_neighbours(robot).is_empty() {
+            return Err(invalid(
+                "robot",
+                format!("robot {} sends to nobody in this graph", robot.number()),
+            ));
         }
-        p
+        let kind = e.kind.as_str();
+        let finite_pair = |name: &str, v: Option<[f64; 2]>| -> Result<[f64; 2], AttackError> {
+            let v = v.ok_or_else(|| invalid(name, format!("`{kind}` needs `{name}`")))?;
+            if v.iter().all(|x| x.is_finite()) {
+                Ok(v)
+            } else {
+                Err(invalid(name, "must be finite".into()))
+            }
+        };
+        let lag = |min: u32| -> Result<u32, AttackError> {
+            let v = e
+                .lag
+                .ok_or_else(|| invalid("lag", format!("`{kind}` needs `lag`")))?;
+            if v >= min as i64 && v <= MAX_LAG as i64 {
+                Ok(v as u32)
+            } else {
+                Err(invalid(
+                    "lag",
+                    format!("must be in {min}..={MAX_LAG} steps, got {v}"),
+                ))
+            }
+        };
+        let seed = e.seed.unwrap_or(0);
+        let (attack, used): (MessageAttack, &[&str]) = match kind {
+            "link_dos" => {
+                let p = e.probability.ok_or_else(|| {
+                    invalid("probability", "`link_dos` needs `probability`".into())
+                })?;
+                if !(0.0..=1.0).contains(&p) {
+                    return Err(invalid(
+                        "probability",
+                        format!("must be in [0, 1], got {p}"),
+                    ));
+                }
+                (
+                    MessageAttack::LinkDos {
+                        probability: p,
+                        seed,
+                    },
+                    &["probability", "seed"],
+                )
+            }
+            "spoof" => (
+                MessageAttack::Spoof {
+                    state: finite_pair("state", e.state)?,
+                },
+                &["state"],
+            ),
+            // The outsider can only replay what it has seen: samples of steps before this one.
+            "replay" => (MessageAttack::Replay { lag: lag(2)? }, &["lag"]),
+            "insider_offset" => (
+                MessageAttack::InsiderOffset {
+                    offset: finite_pair("offset", e.offset)?,
+                },
+                &["offset"],
+            ),
+            "insider_random" => {
+                let std = match &e.std {
+                    Some(v) => pair(v)
+                        .ok_or_else(|| invalid("std", "expected [position, velocity]".into()))?,
+                    None => return Err(invalid("std", "`insider_random` needs `std`".into())),
+                };
+                (
+                    MessageAttack::InsiderRandom {
+                        std: finite_pair("std", Some(std))?,
+                        seed,
+                    },
+                    &["std", "seed"],
+                )
+            }
+            "insider_replay" => (MessageAttack::InsiderReplay { lag: lag(1)? }, &["lag"]),
+            "insider_nan" => (MessageAttack::InsiderNan, &[]),
+            "insider_inf" => (MessageAttack::InsiderInf, &[]),
+            "insider_equivocate" => (
+                MessageAttack::InsiderEquivocate {
+                    offset: finite_pair("offset", e.offset)?,
+                },
+                &["offset"],
+            ),
+            _ => unreachable!("the caller passes message kinds only"),
+        };
+        let mut used = used.to_vec();
+        used.push("receiver");
+        unused_fields(e, &used, invalid)?;
+        Ok(AttackEvent {
+            robot,
+            receiver,
+            window,
+            attack: Attack::Message(attack),
+        })
+    }
+}
+
+/// A field the kind does not use is almost certainly a mistake: say so.
+fn unused_fields(
+    e: &RawEvent,
+    used: &[&str],
+    invalid: &dyn Fn(&str, String) -> AttackError,
+) -> Result<(), AttackError> {
+    let present = [
+        ("bias", e.bias.is_some()),
+        ("slope", e.slope.is_some()),
+        ("factor", e.factor.is_some()),
+        ("std", e.std.is_some()),
+        ("probability", e.probability.is_some()),
+        ("amplitude", e.amplitude.is_some()),
+        ("freq_rad_s", e.freq_rad_s.is_some()),
+        ("seed", e.seed.is_some()),
+        ("receiver", e.receiver.is_some()),
+        ("state", e.state.is_some()),
+        ("offset", e.offset.is_some()),
+        ("lag", e.lag.is_some()),
+    ];
+    match present.iter().find(|(n, p)| *p && !used.contains(n)) {
+        Some((name, _)) => Err(invalid(name, format!("`{}` does not use `{name}`", e.kind))),
+        None => Ok(()),
     }
 }
 
@@ -515,25 +948,53 @@ mod tests {
 
     const TS: f64 = 0.05;
 
-    fn one(attack: PlantAttack, from: u64, to: Option<u64>) -> PlantAttacks {
-        let mut p = PlantAttacks::default();
-        p.schedule(Window { from, to }, attack);
-        p
+    /// A plan with one plant attack on robot 1, read step by step.
+    struct One(AttackPlan);
+
+    impl One {
+        fn sensor(&mut self, u: u64, a: State) -> Option<State> {
+            self.0.step(u).plant[0].sensor(a)
+        }
+        fn actuator(&mut self, u: u64, v: f64) -> f64 {
+            self.0.step(u).plant[0].actuator(v)
+        }
+    }
+
+    fn script(
+        robot: u16,
+        receiver: Option<u16>,
+        from: u64,
+        to: Option<u64>,
+        attack: Attack,
+    ) -> AttackScript {
+        AttackScript {
+            events: vec![AttackEvent {
+                robot: RobotId(robot),
+                receiver: receiver.map(RobotId),
+                window: Window { from, to },
+                attack,
+            }],
+        }
+    }
+
+    fn one(attack: PlantAttack, from: u64, to: Option<u64>) -> One {
+        let s = script(0, None, from, to, Attack::Plant(attack));
+        One(AttackPlan::new(&s, &Graph::paper(), TS))
     }
 
     #[test]
     fn sensor_models_by_hand() {
         let a = State::new(1.0, -2.0);
         let mut bias = one(PlantAttack::SensorBias { bias: [2.0, 0.5] }, 10, Some(20));
-        assert_eq!(bias.sensor(9, TS, a), Some(a));
-        assert_eq!(bias.sensor(10, TS, a), Some(State::new(3.0, -1.5)));
-        assert_eq!(bias.sensor(20, TS, a), Some(a));
+        assert_eq!(bias.sensor(9, a), Some(a));
+        assert_eq!(bias.sensor(10, a), Some(State::new(3.0, -1.5)));
+        assert_eq!(bias.sensor(20, a), Some(a));
         // Ramp: slope 1 per second, 4 steps (0.2 s) into the window -> +0.2.
         let mut ramp = one(PlantAttack::SensorRamp { slope: [1.0, 0.0] }, 10, None);
-        let y = ramp.sensor(14, TS, a).unwrap();
+        let y = ramp.sensor(14, a).unwrap();
         assert!((y[0] - 1.2).abs() < 1e-12 && y[1] == -2.0);
         let mut scale = one(PlantAttack::SensorScale { factor: -1.0 }, 0, None);
-        assert_eq!(scale.sensor(0, TS, a), Some(-a));
+        assert_eq!(scale.sensor(0, a), Some(-a));
         let mut dos = one(
             PlantAttack::SensorDos {
                 probability: 1.0,
@@ -542,14 +1003,14 @@ mod tests {
             5,
             Some(6),
         );
-        assert_eq!(dos.sensor(5, TS, a), None);
-        assert_eq!(dos.sensor(6, TS, a), Some(a));
+        assert_eq!(dos.sensor(5, a), None);
+        assert_eq!(dos.sensor(6, a), Some(a));
     }
 
     #[test]
     fn actuator_models_by_hand() {
         let mut bias = one(PlantAttack::ActuatorBias { bias: 30.0 }, 0, None);
-        assert_eq!(bias.actuator(3, TS, 5.0), 35.0);
+        assert_eq!(bias.actuator(3, 5.0), 35.0);
         // Sine: amplitude 10, 2 rad/s, 5 steps = 0.25 s in: 10 sin(0.5) = 4.794255.
         let mut sine = one(
             PlantAttack::ActuatorSine {
@@ -559,8 +1020,8 @@ mod tests {
             100,
             None,
         );
-        assert!((sine.actuator(105, TS, 0.0) - 10.0 * 0.5f64.sin()).abs() < 1e-12);
-        assert_eq!(sine.actuator(99, TS, 1.0), 1.0);
+        assert!((sine.actuator(105, 0.0) - 10.0 * 0.5f64.sin()).abs() < 1e-12);
+        assert_eq!(sine.actuator(99, 1.0), 1.0);
     }
 
     #[test]
@@ -575,7 +1036,7 @@ mod tests {
                 None,
             );
             (0..20_000)
-                .map(|u| n.sensor(u, TS, State::zeros()).unwrap()[0])
+                .map(|u| n.sensor(u, State::zeros()).unwrap()[0])
                 .collect::<Vec<f64>>()
         };
         let a = run(7);
@@ -595,7 +1056,7 @@ mod tests {
             None,
         );
         let dropped = (0..20_000)
-            .filter(|&u| dos.sensor(u, TS, State::zeros()).is_none())
+            .filter(|&u| dos.sensor(u, State::zeros()).is_none())
             .count();
         assert!(
             (dropped as f64 / 20_000.0 - 0.3).abs() < 0.02,
@@ -640,7 +1101,7 @@ to = "1 s"
 probability = 0.5
 seed = 9
 "#;
-        let s = AttackScript::parse(src, "a.toml", 4, TS).unwrap();
+        let s = AttackScript::parse(src, "a.toml", &Graph::paper(), TS).unwrap();
         assert_eq!(s.events.len(), 3);
         assert_eq!(s.events[0].robot, RobotId(1));
         assert_eq!(
@@ -666,16 +1127,16 @@ seed = 9
         );
         assert_eq!(
             s.events[2].attack,
-            PlantAttack::SensorDos {
+            Attack::Plant(PlantAttack::SensorDos {
                 probability: 0.5,
                 seed: 9
-            }
+            })
         );
-        assert_eq!(s.plant_attacks(RobotId(3)).len(), 1);
+        assert_eq!(s.events.iter().filter(|e| e.robot == RobotId(3)).count(), 1);
     }
 
     fn invalid(src: &str) -> (Option<usize>, usize, String, String) {
-        match AttackScript::parse(src, "bad.toml", 4, TS) {
+        match AttackScript::parse(src, "bad.toml", &Graph::paper(), TS) {
             Err(AttackError::Invalid {
                 line,
                 event,
@@ -726,7 +1187,7 @@ seed = 9
         let e = AttackScript::parse(
             "[[event]]\nkind = \"sensor_bias\"\nbais = 1\n",
             "bad.toml",
-            4,
+            &Graph::paper(),
             TS,
         )
         .unwrap_err()

@@ -174,12 +174,33 @@ impl Controller {
         &self.feedforward
     }
 
+    /// The velocity the next measurement should show, `h_hat(a) + k_hat(a) v` at the last
+    /// step's state and command (eq. 2); `None` before the first step. A measurement replaced by
+    /// this prediction teaches the learning nothing: its prediction error is exactly zero.
+    pub fn predict_velocity(&self) -> Option<f64> {
+        let (prev, v) = self.previous?;
+        Some(match &self.feedforward {
+            Feedforward::Fuzzy(m) => m.predict(&prev, v),
+            Feedforward::Nominal(n) => {
+                let (h, k) = n.estimate(&prev, self.ts_s);
+                h + k * v
+            }
+        })
+    }
+
     /// One step. `state` is the measured `a_l(u)` (finite: the caller screens it);
     /// `d_history[0] = d_l(u)`, `d_history[k] = d_l(u-k)`.
     pub fn step(&mut self, state: &State, d_history: &[State]) -> Control {
+        self.step_with(state, d_history, true)
+    }
+
+    /// [`Controller::step`], learning from `state` only if `learn` (not from a prediction that
+    /// stands in for a measurement: the model would learn its own guess). Without learning
+    /// `xi` is NaN.
+    pub fn step_with(&mut self, state: &State, d_history: &[State], learn: bool) -> Control {
         // 1. Learn from the last step: the velocity measured now against the prediction made then.
         let (mut xi, mut learning_skipped) = (f64::NAN, false);
-        if let Some((prev, v_prev)) = self.previous {
+        if let Some((prev, v_prev)) = self.previous.filter(|_| learn) {
             match &mut self.feedforward {
                 Feedforward::Fuzzy(m) => {
                     let out = m.learn(&prev, v_prev, state[1]);

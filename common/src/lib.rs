@@ -17,9 +17,11 @@ pub mod metrics;
 pub mod mpc;
 
 pub use ids::{RobotId, Step};
+pub mod assess;
 pub mod attack;
 pub mod auth;
 pub mod control;
+pub mod defence;
 pub mod protocol;
 pub mod record;
 pub mod robot;

@@ -519,6 +519,12 @@ impl RobustMpc {
         self.active.map_or(self.fallback, |a| a.gain)
     }
 
+    /// The Lyapunov-Krasovskii value of `history` (`[d(u), d(u-1), ...]`) under the last
+    /// solution: at most 1 inside its invariant set, eq. (88). `None` before any solution.
+    pub fn certified_value(&self, history: &[State]) -> Option<f64> {
+        self.active.as_ref().map(|g| Self::lk_value(g, history))
+    }
+
     fn lk_value(g: &ActiveGain, history: &[State]) -> f64 {
         let d = history[0];
         let head = (d.transpose() * g.a_inv * d)[(0, 0)];

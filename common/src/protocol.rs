@@ -33,7 +33,10 @@ use crate::runner::{SolveRecord, StepRecord};
 use crate::RobotId;
 
 /// Version of this protocol; processes of different versions refuse to run together.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
+
+/// The participant id the attacker acknowledges ticks with (in the telemetry channel's `robot`).
+pub const ATTACKER: RobotId = RobotId(u16::MAX);
 
 /// The iceoryx2 service type used everywhere (inter-process).
 pub type Ipc = ipc::Service;
@@ -147,30 +150,149 @@ pub struct WireSample {
     pub state: [f64; 2],
     /// Authentication tag (zero when authentication is off).
     pub tag: [u8; 32],
+    /// [`crate::robot::Origin`] as `u8`: ground truth for the counters, never for decisions.
+    pub origin: u8,
 }
 
-/// A command to a robot's attack-injection port (plant side; the controller never reads it).
+impl WireSample {
+    /// From a sample on edge `from -> to`.
+    pub fn from_sample(to: RobotId, x: &crate::robot::NeighbourSample) -> Self {
+        Self {
+            from: x.from.0,
+            to: to.0,
+            seq: x.seq,
+            step: x.step.0,
+            state: [x.state[0], x.state[1]],
+            tag: x.tag,
+            origin: x.origin as u8,
+        }
+    }
+
+    /// Back to a sample (the caller checks that the channel matches `from` and `to`).
+    pub fn to_sample(&self) -> crate::robot::NeighbourSample {
+        crate::robot::NeighbourSample {
+            from: RobotId(self.from),
+            step: crate::Step(self.step),
+            state: crate::State::new(self.state[0], self.state[1]),
+            seq: self.seq,
+            tag: self.tag,
+            origin: crate::robot::Origin::from_u8(self.origin),
+        }
+    }
+}
+
+/// What an [`AttackCommand`] sets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum AttackTarget {
+    /// The plant side's sensor and actuator ([`crate::attack::PlantEffect`]).
+    Plant = 0,
+    /// The robot's outgoing samples on the edge to `receiver` ([`crate::attack::Tamper`]).
+    Edge = 1,
+}
+
+/// A command to a robot's attack-injection port: the plant side's effect, or the tamper on one
+/// outgoing edge (a compromised sender). It holds from step `step` until the next command for
+/// the same target; a scripted attacker sends each step's changes one step ahead.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("SecureConsensusAttack")]
 #[repr(C)]
 pub struct AttackCommand {
     /// Target robot index.
     pub robot: u16,
-    /// Sensor bias added to the measurement, eq. (14).
-    pub sensor_bias: [f64; 2],
-    /// Sensor scale (1 = none).
+    /// For edge commands: the receiver's index.
+    pub receiver: u16,
+    /// [`AttackTarget`] as `u8`.
+    pub target: u8,
+    /// Plant: 1 if the measurement is denied. Edge: 0 keep, 1 jam, 2 add, 3 set, 4 replay.
+    pub mode: u8,
+    /// Replay lag (edge, mode 4).
+    pub lag: u32,
+    /// First step it applies to (0: at once).
+    pub step: u64,
+    /// Plant: sensor bias, eq. (14). Edge: the value added or set.
+    pub value: [f64; 2],
+    /// Plant: sensor scale (1 = none).
     pub sensor_scale: f64,
-    /// Actuator bias added to the command, eq. (15).
+    /// Plant: actuator bias, eq. (15).
     pub actuator_bias: f64,
 }
 
+/// What an agent does with a command.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Injected {
+    /// Set the plant side's effect.
+    Plant(crate::attack::PlantEffect),
+    /// Set the tamper on the edge to this receiver.
+    Edge(RobotId, crate::attack::Tamper),
+}
+
 impl AttackCommand {
-    /// The injection it sets.
-    pub fn injection(&self) -> crate::robot::Injection {
-        crate::robot::Injection {
-            sensor_bias: crate::State::new(self.sensor_bias[0], self.sensor_bias[1]),
-            sensor_scale: self.sensor_scale,
-            actuator_bias: self.actuator_bias,
+    /// A plant command.
+    pub fn plant(robot: RobotId, step: u64, e: &crate::attack::PlantEffect) -> Self {
+        Self {
+            robot: robot.0,
+            receiver: 0,
+            target: AttackTarget::Plant as u8,
+            mode: e.sensor_denied as u8,
+            lag: 0,
+            step,
+            value: [e.sensor_bias[0], e.sensor_bias[1]],
+            sensor_scale: e.sensor_scale,
+            actuator_bias: e.actuator_bias,
+        }
+    }
+
+    /// An edge command.
+    pub fn edge(from: RobotId, to: RobotId, step: u64, t: crate::attack::Tamper) -> Self {
+        use crate::attack::Tamper;
+        let (mode, value, lag) = match t {
+            Tamper::Keep => (0, [0.0; 2], 0),
+            Tamper::Jam => (1, [0.0; 2], 0),
+            Tamper::Add(x) => (2, [x[0], x[1]], 0),
+            Tamper::Set(x) => (3, [x[0], x[1]], 0),
+            Tamper::Replay(lag) => (4, [0.0; 2], lag),
+        };
+        Self {
+            robot: from.0,
+            receiver: to.0,
+            target: AttackTarget::Edge as u8,
+            mode,
+            lag,
+            step,
+            value,
+            sensor_scale: 1.0,
+            actuator_bias: 0.0,
+        }
+    }
+
+    /// What it asks for; `None` if malformed (unknown target or mode, non-finite plant values).
+    /// Edge values may be NaN or infinite: sending those is what a Byzantine insider does.
+    pub fn decode(&self) -> Option<Injected> {
+        use crate::attack::{PlantEffect, Tamper};
+        let value = crate::State::new(self.value[0], self.value[1]);
+        match self.target {
+            0 if self.mode <= 1 => {
+                let e = PlantEffect {
+                    sensor_scale: self.sensor_scale,
+                    sensor_bias: value,
+                    sensor_denied: self.mode == 1,
+                    actuator_bias: self.actuator_bias,
+                };
+                e.is_finite().then_some(Injected::Plant(e))
+            }
+            1 => {
+                let t = match self.mode {
+                    0 => Tamper::Keep,
+                    1 => Tamper::Jam,
+                    2 => Tamper::Add(value),
+                    3 => Tamper::Set(value),
+                    4 if self.lag <= crate::attack::MAX_LAG => Tamper::Replay(self.lag),
+                    _ => return None,
+                };
+                Some(Injected::Edge(RobotId(self.receiver), t))
+            }
+            _ => None,
         }
     }
 }
@@ -245,6 +367,26 @@ impl Telemetry {
         }
     }
 
+    /// A bare acknowledgement of `step` by participant `robot` (no record: the attacker's, or
+    /// an agent's in the lockstep benchmark).
+    pub fn ack(step: u64, robot: RobotId) -> Self {
+        Self {
+            step,
+            robot: robot.0,
+            mpc: MpcStatus::NotMpc as u8,
+            solve_attempted: 0,
+            solve_ok: 0,
+            flags: 0,
+            solve_us: 0,
+            solve_iterations: 0,
+            state: [0.0; 2],
+            measured: [0.0; 2],
+            input: [0.0; 3],
+            d: [0.0; 2],
+            model: [0.0; 3],
+        }
+    }
+
     /// Back to a step record (`t_s` from the step and `Ts`).
     pub fn to_record(&self, ts_s: f64) -> StepRecord {
         StepRecord {
@@ -273,6 +415,9 @@ impl Telemetry {
 
 /// Node names: `coordinator`, `agent-<number>`, `attacker`, `launcher`.
 pub fn agent_node_name(l: RobotId) -> String {
+    if l == ATTACKER {
+        return "attacker".into();
+    }
     format!("agent-{}", l.number())
 }
 
@@ -501,7 +646,7 @@ pub fn attack_channel(
     node.service_builder(&service_name(&format!("attack.{}", robot.number()))?)
         .publish_subscribe::<AttackCommand>()
         .history_size(0)
-        .subscriber_max_buffer_size(16)
+        .subscriber_max_buffer_size(l.robots + 16)
         .enable_safe_overflow(true)
         .max_publishers(4)
         .max_subscribers(2)
@@ -582,6 +727,11 @@ pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
     f.publisher_builder()
         .create()
         .map_err(|e| ipc_err(format!("publisher on {what}"))(&e))
+}
+
+/// How many subscribers a channel has now (to wait until a receiver listens).
+pub fn subscriber_count<T: std::fmt::Debug + ZeroCopySend + 'static>(f: &PubSub<T>) -> usize {
+    f.dynamic_config().number_of_subscribers()
 }
 
 /// A subscriber (with the header's history for `history = 1`).

@@ -16,7 +16,7 @@
 //! | `h_hat`, `k_hat` | fuzzy (or nominal) model at `y(u)` |
 //! | `xi` | velocity prediction error of the last step (eq. 29) |
 //! | `mpc` | MPC status: solved, reused, kept_last, fallback, idle, not_mpc |
-//! | `flags` | bits: 1 missing sample, 2 measurement rejected, 4 saturated, 8 fuzzy fallback, 16 learning skipped |
+//! | `flags` | bits ([`crate::robot::flags`]): 1 missing sample, 2 measurement not finite, 4 saturated, 8 fuzzy fallback, 16 learning skipped, 32 measurement missing, 64/128 measurement implausible/inconsistent, 256 measurement predicted, 512 measurement re-synchronised, 1024/2048 sample implausible/inconsistent, 4096 sample predicted, 8192 sample trimmed (W-MSR), 16384 sample re-synchronised, 32768 sample failed authentication |
 
 use serde::{Deserialize, Serialize};
 use std::fs::File;
@@ -179,6 +179,9 @@ pub struct Summary {
     pub non_finite_rows: u64,
     /// Every agent's end-of-run report (missing for agents that died).
     pub agents: Vec<AgentReport>,
+    /// What the attacks did and what the defences caught (runs with an attack script).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub attacks: Option<crate::assess::AttackReport>,
 }
 
 impl Summary {
@@ -204,6 +207,7 @@ impl Summary {
             wall_s,
             non_finite_rows: m.non_finite_rows,
             agents: Vec::new(),
+            attacks: None,
         }
     }
 

@@ -10,12 +10,21 @@
 //! - a sample that did not arrive is replaced by the neighbour's latest older sample (hold) and
 //!   the step is flagged [`flags::MISSING_SAMPLE`];
 //! - a non-finite measurement is replaced by the last good one and flagged.
+//!
+//! With the defences of the scenario's `[security]` on, the measurement and each neighbour's
+//! due sample first pass a [`Guard`] (plausibility, consistency, prediction for missing or
+//! rejected data for a bounded time, re-synchronisation), and the neighbour values the W-MSR
+//! filter. Samples are taken into the inboxes at the start of the first step after the one
+//! they were measured at, in a fixed order (by sender, step, sequence number, tag): so which of
+//! two samples claiming the same step wins does not depend on arrival order, and the in-process
+//! and multi-process runtimes agree bit for bit even under forgery.
 
 use std::collections::VecDeque;
 
-use crate::attack::PlantAttacks;
+use crate::attack::{Forgery, PlantEffect, Tamper, MAX_LAG};
 use crate::auth::{self, EdgeKey, RunKey};
-use crate::control::{Control, Controller};
+use crate::control::{Control, Controller, Feedback};
+use crate::defence::{wmsr, Guard, GuardParams, Screened, Source};
 use crate::graph::{consensus_error, Graph};
 use crate::mpc::MpcError;
 use crate::plant::DuffingPlant;
@@ -36,6 +45,55 @@ pub mod flags {
     pub const LEARNING_SKIPPED: u32 = 1 << 4;
     /// No measurement this step (sensor denial of service); the last good one was held.
     pub const MEASUREMENT_MISSING: u32 = 1 << 5;
+    /// The measurement failed a plausibility test (alarm).
+    pub const MEASUREMENT_IMPLAUSIBLE: u32 = 1 << 6;
+    /// The measurement failed a consistency test (alarm).
+    pub const MEASUREMENT_INCONSISTENT: u32 = 1 << 7;
+    /// The controller used the one-step prediction instead of the measurement.
+    pub const MEASUREMENT_PREDICTED: u32 = 1 << 8;
+    /// The measurement guard re-synchronised (took a value that failed a test).
+    pub const MEASUREMENT_RESYNCED: u32 = 1 << 9;
+    /// A neighbour sample failed a plausibility test (alarm).
+    pub const SAMPLE_IMPLAUSIBLE: u32 = 1 << 10;
+    /// A neighbour sample failed a consistency test (alarm).
+    pub const SAMPLE_INCONSISTENT: u32 = 1 << 11;
+    /// A neighbour term used a prediction.
+    pub const SAMPLE_PREDICTED: u32 = 1 << 12;
+    /// The W-MSR filter removed a neighbour value.
+    pub const SAMPLE_TRIMMED: u32 = 1 << 13;
+    /// A sample guard re-synchronised.
+    pub const SAMPLE_RESYNCED: u32 = 1 << 14;
+    /// A sample failed authentication (bad tag or replayed sequence number).
+    pub const SAMPLE_FORGED: u32 = 1 << 15;
+    /// Any alarm of the measurement guard.
+    pub const MEASUREMENT_ALARM: u32 = MEASUREMENT_IMPLAUSIBLE | MEASUREMENT_INCONSISTENT;
+    /// Any alarm of a sample guard.
+    pub const SAMPLE_ALARM: u32 = SAMPLE_IMPLAUSIBLE | SAMPLE_INCONSISTENT;
+}
+
+/// Who made a sample: ground truth for the testbed's counters, set by whoever builds the sample
+/// and never read by any decision of the controller side.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
+pub enum Origin {
+    /// The sender, honest.
+    #[default]
+    Genuine = 0,
+    /// The sender, compromised (a Byzantine insider: correctly tagged, wrong content).
+    Insider = 1,
+    /// Someone else under the sender's identity (forged or replayed).
+    Outsider = 2,
+}
+
+impl Origin {
+    /// From its wire value (unknown values read as outsider).
+    pub fn from_u8(v: u8) -> Self {
+        match v {
+            0 => Origin::Genuine,
+            1 => Origin::Insider,
+            _ => Origin::Outsider,
+        }
+    }
 }
 
 /// A state sample from a neighbour, as the controller side receives it.
@@ -51,6 +109,21 @@ pub struct NeighbourSample {
     pub seq: u64,
     /// Authentication tag ([`crate::auth`]); zero when authentication is off.
     pub tag: [u8; crate::auth::TAG_LEN],
+    /// Ground truth for the counters only.
+    pub origin: Origin,
+}
+
+impl NeighbourSample {
+    /// The order in which samples are taken in (nothing in it is ground truth).
+    fn order_key(&self) -> (u16, u64, u64, [u8; crate::auth::TAG_LEN], [u64; 2]) {
+        (
+            self.from.0,
+            self.step.0,
+            self.seq,
+            self.tag,
+            [self.state[0].to_bits(), self.state[1].to_bits()],
+        )
+    }
 }
 
 /// Why a neighbour sample was refused.
@@ -86,6 +159,24 @@ pub struct NodeCounters {
     pub measurements_rejected: u64,
     /// Steps without a measurement (denied).
     pub measurements_missing: u64,
+    /// Measurement alarms: implausible, inconsistent.
+    pub measurement_alarms: [u64; 2],
+    /// Steps that used the prediction instead of the measurement.
+    pub measurements_predicted: u64,
+    /// Re-synchronisations of the measurement guard.
+    pub measurement_resyncs: u64,
+    /// Sample alarms: implausible, inconsistent.
+    pub sample_alarms: [u64; 2],
+    /// Neighbour terms that used a prediction.
+    pub samples_predicted: u64,
+    /// Re-synchronisations of sample guards.
+    pub sample_resyncs: u64,
+    /// Neighbour values removed by W-MSR.
+    pub samples_trimmed: u64,
+    /// Samples accepted that an outsider made (spoofed or replayed): the authentication's miss.
+    pub outsider_accepted: u64,
+    /// Samples accepted that a compromised sender corrupted.
+    pub insider_accepted: u64,
 }
 
 /// Everything the controller side produced at one step.
@@ -110,6 +201,8 @@ struct Inbox {
     key: Option<EdgeKey>,
     /// Highest sequence number accepted (replays are refused).
     last_seq: u64,
+    /// Screens the due samples.
+    guard: Guard,
 }
 
 /// The controller side of one robot.
@@ -122,7 +215,18 @@ pub struct RobotNode {
     inboxes: Vec<Inbox>,
     d_history: VecDeque<State>,
     controller: Controller,
-    last_good: State,
+    /// Screens the measurement.
+    guard: Guard,
+    params: GuardParams,
+    /// W-MSR's `F` when the filter is on.
+    trim: Option<usize>,
+    /// First step of the consistency tests.
+    armed_from: u64,
+    /// The model's last one-step velocity error on a real measurement (added to its prediction).
+    xi_last: f64,
+    invariant_factor: f64,
+    /// Samples offered, taken in at the next step.
+    pending: Vec<NeighbourSample>,
     counters: NodeCounters,
 }
 
@@ -137,6 +241,7 @@ impl RobotNode {
                 samples: VecDeque::new(),
                 key: None,
                 last_seq: 0,
+                guard: Guard::new(State::zeros()),
             })
             .collect();
         Ok(Self {
@@ -147,7 +252,13 @@ impl RobotNode {
             inboxes,
             d_history: VecDeque::with_capacity(s.mpc_history() + 1),
             controller: Controller::for_robot(s, l)?,
-            last_good: s.initial_state(l),
+            guard: Guard::new(s.initial_state(l)),
+            params: s.security.guard_params(s.run.ts_s),
+            trim: s.security.resilient.then_some(s.security.trim),
+            armed_from: (s.security.warmup_s / s.run.ts_s).round() as u64,
+            xi_last: 0.0,
+            invariant_factor: s.security.invariant_factor,
+            pending: Vec::new(),
             counters: NodeCounters::default(),
         })
     }
@@ -183,11 +294,44 @@ impl RobotNode {
         self.counters.samples_rejected[r as usize] += 1;
     }
 
-    /// Offers a neighbour sample.
+    /// Offers a neighbour sample as it arrives: it is taken in (and accepted or refused) at the
+    /// start of the first step after the one it claims.
+    pub fn offer(&mut self, sample: NeighbourSample) {
+        self.pending.push(sample);
+    }
+
+    /// Takes in the offered samples of steps before `u`, in the fixed order. A non-finite
+    /// sample is an alarm (always on: no NaN ever passes); returns the step's flags.
+    fn take_in(&mut self, u: Step) -> u32 {
+        let (mut due, later): (Vec<_>, Vec<_>) = self.pending.drain(..).partition(|x| x.step < u);
+        self.pending = later;
+        due.sort_by_key(NeighbourSample::order_key);
+        let mut f = 0;
+        for x in due {
+            match self.receive(x) {
+                Err(Rejection::NonFinite) => {
+                    self.counters.sample_alarms[0] += 1;
+                    f |= flags::SAMPLE_IMPLAUSIBLE;
+                }
+                Err(Rejection::BadTag | Rejection::Replayed) => f |= flags::SAMPLE_FORGED,
+                _ => {}
+            }
+        }
+        f
+    }
+
+    /// Accepts or refuses a neighbour sample now.
     pub fn receive(&mut self, sample: NeighbourSample) -> Result<(), Rejection> {
         let result = self.accept(sample);
         match result {
-            Ok(()) => self.counters.samples_accepted += 1,
+            Ok(()) => {
+                self.counters.samples_accepted += 1;
+                match sample.origin {
+                    Origin::Genuine => {}
+                    Origin::Insider => self.counters.insider_accepted += 1,
+                    Origin::Outsider => self.counters.outsider_accepted += 1,
+                }
+            }
             Err(r) => self.counters.samples_rejected[r as usize] += 1,
         }
         result
@@ -242,52 +386,92 @@ impl RobotNode {
         Ok(())
     }
 
-    /// The neighbour term `a_m(u - T)`, with the rules of the module docs. Returns the state and
-    /// whether it was held.
-    fn neighbour_state(inbox: &Inbox, wanted: Option<Step>) -> (State, bool) {
-        let Some(wanted) = wanted else {
-            return (State::zeros(), false);
-        };
-        match inbox.samples.iter().rev().find(|(s, _)| *s <= wanted) {
-            Some((s, state)) => (*state, *s != wanted),
-            None => (State::zeros(), true),
-        }
-    }
-
-    /// One step at `u` with the measured state.
+    /// One step at `u` with the measured state (`None`: denied).
     pub fn step(&mut self, u: Step, measured: Option<State>) -> NodeOutput {
-        let mut flags = 0;
-        let measured = match measured {
-            Some(m) if m.iter().all(|v| v.is_finite()) => {
-                self.last_good = m;
-                m
-            }
-            Some(_) => {
-                self.counters.measurements_rejected += 1;
-                flags |= flags::MEASUREMENT_REJECTED;
-                self.last_good
-            }
-            None => {
-                self.counters.measurements_missing += 1;
-                flags |= flags::MEASUREMENT_MISSING;
-                self.last_good
-            }
-        };
+        let mut flags = self.take_in(u);
+        let mut p = self.params;
+        p.consistency &= u.0 >= self.armed_from;
+        // Neighbour terms a_m(u - T): zero before the start, else the due sample through its guard.
         let wanted = u.back(self.delay);
         let mut neighbours = Vec::with_capacity(self.inboxes.len());
-        for inbox in &self.inboxes {
-            let (state, held) = Self::neighbour_state(inbox, wanted);
-            if held {
+        for inbox in &mut self.inboxes {
+            let Some(wanted) = wanted else {
+                neighbours.push(State::zeros());
+                continue;
+            };
+            let due = inbox
+                .samples
+                .iter()
+                .find(|(s, _)| *s == wanted)
+                .map(|x| x.1);
+            if due.is_none() {
                 self.counters.samples_missing += 1;
                 flags |= flags::MISSING_SAMPLE;
             }
-            neighbours.push(state);
+            let sc = inbox.guard.screen(&p, due, None, |_| false);
+            flags |= Self::count(&mut self.counters, &sc, false);
+            neighbours.push(sc.state);
         }
-        let d = consensus_error(&measured, &neighbours, self.normaliser);
+        // The measurement, with the invariant-set test of eq. (88) as the extra consistency test.
+        match measured {
+            None => {
+                self.counters.measurements_missing += 1;
+                flags |= flags::MEASUREMENT_MISSING;
+            }
+            Some(m) if !m.iter().all(|v| v.is_finite()) => {
+                self.counters.measurements_rejected += 1;
+                self.counters.measurement_alarms[0] += 1;
+                flags |= flags::MEASUREMENT_REJECTED | flags::MEASUREMENT_IMPLAUSIBLE;
+            }
+            Some(_) => {}
+        }
+        let v_hat = self.controller.predict_velocity().map(|v| v + self.xi_last);
+        let (normaliser, factor) = (self.normaliser, self.invariant_factor);
+        let (controller, d_history, history_len) =
+            (&self.controller, &self.d_history, self.history_len);
+        let invariant_broken = |y: &State| {
+            let Feedback::Mpc(mpc) = controller.feedback() else {
+                return false;
+            };
+            if factor <= 0.0 {
+                return false;
+            }
+            let mut h = Vec::with_capacity(history_len + 1);
+            h.push(consensus_error(y, &neighbours, normaliser));
+            h.extend(d_history.iter().take(history_len).copied());
+            mpc.certified_value(&h).is_some_and(|rho| rho > factor)
+        };
+        let sc = self.guard.screen(&p, measured, v_hat, invariant_broken);
+        flags |= Self::count(&mut self.counters, &sc, true);
+        let used = sc.state;
+        if let Some(f) = self.trim {
+            let trimmed = wmsr(&used, &mut neighbours, f);
+            let n = trimmed.iter().filter(|t| **t).count() as u64;
+            self.counters.samples_trimmed += n;
+            if n > 0 {
+                flags |= flags::SAMPLE_TRIMMED;
+            }
+        }
+        let d = consensus_error(&used, &neighbours, self.normaliser);
         self.d_history.push_front(d);
         self.d_history.truncate(self.history_len + 1);
         let history = self.d_history.make_contiguous();
-        let control = self.controller.step(&measured, history);
+        // Learning goes on through a prediction: its velocity assumes the model's last error
+        // persists (it is nearly constant from step to step: the learning lags the forcing by a
+        // steady amount), so learning from it keeps the model tracking as it would. A held value
+        // says nothing about now: no learning from it.
+        let real = matches!(
+            sc.source,
+            Source::Accepted | Source::Resynced | Source::Reconstructed
+        );
+        let learn = real || sc.source == Source::Predicted;
+        let control = self.controller.step_with(&used, history, learn);
+        // The model's error is learned only from measurements with no alarm at all: an attacked
+        // one would teach it the attack.
+        let clean = sc.source == Source::Accepted && !sc.inconsistent && !sc.implausible;
+        if clean && control.xi.is_finite() && control.xi.abs() <= p.velocity_tol {
+            self.xi_last = control.xi;
+        }
         if control.saturated {
             flags |= flags::SATURATED;
         }
@@ -298,19 +482,80 @@ impl RobotNode {
             flags |= flags::LEARNING_SKIPPED;
         }
         NodeOutput {
-            measured,
+            measured: used,
             d,
             control,
             flags,
         }
     }
+
+    /// Counts a guard's decision; returns its flags.
+    fn count(c: &mut NodeCounters, sc: &Screened, own: bool) -> u32 {
+        use flags::*;
+        let (alarms, predicted, resyncs) = if own {
+            (
+                &mut c.measurement_alarms,
+                &mut c.measurements_predicted,
+                &mut c.measurement_resyncs,
+            )
+        } else {
+            (
+                &mut c.sample_alarms,
+                &mut c.samples_predicted,
+                &mut c.sample_resyncs,
+            )
+        };
+        let [implausible, inconsistent, pred, resync] = if own {
+            [
+                MEASUREMENT_IMPLAUSIBLE,
+                MEASUREMENT_INCONSISTENT,
+                MEASUREMENT_PREDICTED,
+                MEASUREMENT_RESYNCED,
+            ]
+        } else {
+            [
+                SAMPLE_IMPLAUSIBLE,
+                SAMPLE_INCONSISTENT,
+                SAMPLE_PREDICTED,
+                SAMPLE_RESYNCED,
+            ]
+        };
+        let mut f = 0;
+        if sc.implausible {
+            alarms[0] += 1;
+            f |= implausible;
+        }
+        if sc.inconsistent {
+            alarms[1] += 1;
+            f |= inconsistent;
+        }
+        match sc.source {
+            Source::Predicted => {
+                *predicted += 1;
+                f |= pred;
+            }
+            Source::Resynced => {
+                *resyncs += 1;
+                f |= resync;
+            }
+            Source::Reconstructed => {
+                *predicted += 1;
+                f |= pred;
+            }
+            Source::Accepted | Source::Held => {}
+        }
+        f
+    }
 }
 
-/// Numbers and tags a robot's outgoing samples, one sequence per edge.
+/// Numbers and tags a robot's outgoing samples, one sequence per edge; a compromised sender
+/// (an insider) tampers with them before tagging, with its real key.
 #[derive(Debug, Clone)]
 pub struct Sender {
     from: RobotId,
     edges: Vec<(RobotId, Option<EdgeKey>, u64)>,
+    /// The robot's own recent measurements, for an insider's replay.
+    history: VecDeque<(Step, State)>,
 }
 
 impl Sender {
@@ -321,64 +566,131 @@ impl Sender {
             .into_iter()
             .map(|to| (to, s.security.authenticate.then(|| key.edge_key(l, to)), 0))
             .collect();
-        Self { from: l, edges }
+        Self {
+            from: l,
+            edges,
+            history: VecDeque::with_capacity(MAX_LAG as usize + 1),
+        }
     }
 
-    /// The samples of `state` at `step`, one per out-neighbour.
-    pub fn samples(&mut self, step: Step, state: State) -> Vec<(RobotId, NeighbourSample)> {
+    /// The samples of `state` at `step`, one per out-neighbour, as `tamper` says for each edge
+    /// (a jammed sample uses up its sequence number and is not returned).
+    pub fn samples(
+        &mut self,
+        step: Step,
+        state: State,
+        tamper: impl Fn(RobotId) -> Tamper,
+    ) -> Vec<(RobotId, NeighbourSample)> {
         let from = self.from;
+        self.history.push_front((step, state));
+        self.history.truncate(MAX_LAG as usize + 1);
+        let history = &self.history;
         self.edges
             .iter_mut()
-            .map(|(to, key, seq)| {
+            .filter_map(|(to, key, seq)| {
                 *seq += 1;
+                let (sent, origin) = match tamper(*to) {
+                    Tamper::Keep => (state, Origin::Genuine),
+                    Tamper::Jam => return None,
+                    Tamper::Add(x) => (state + x, Origin::Insider),
+                    Tamper::Set(x) => (x, Origin::Insider),
+                    Tamper::Replay(lag) => {
+                        let old = history
+                            .iter()
+                            .find(|(s, _)| s.0 + lag as u64 <= step.0)
+                            .or(history.back())
+                            .map_or(state, |x| x.1);
+                        (old, Origin::Insider)
+                    }
+                };
                 let tag = key.as_ref().map_or([0; auth::TAG_LEN], |k| {
-                    auth::tag(k, from, *to, *seq, step, &state)
+                    auth::tag(k, from, *to, *seq, step, &sent)
                 });
-                (
+                Some((
                     *to,
                     NeighbourSample {
                         from,
                         step,
-                        state,
+                        state: sent,
                         seq: *seq,
                         tag,
+                        origin,
                     },
-                )
+                ))
             })
             .collect()
     }
 }
 
-/// What is injected into a robot's sensor and actuator (eqs. 14-15): the attack-injection port
-/// of the plant side. The controller side never sees it, only its effect on the measurement.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Injection {
-    /// Added to the measurement: false data `delta_s`, eq. (14).
-    pub sensor_bias: State,
-    /// Multiplies the measurement before the bias (1 = none).
-    pub sensor_scale: f64,
-    /// Added to the applied command: `delta_a`, eq. (15).
-    pub actuator_bias: f64,
+/// The outsider of the attack models: it overhears the edges and forges samples on them
+/// ([`Forgery`]), with no key. The in-process runner and the attacker process both use it.
+#[derive(Debug, Clone, Default)]
+pub struct Outsider {
+    heard: Vec<(RobotId, RobotId, VecDeque<NeighbourSample>)>,
 }
 
-impl Default for Injection {
-    fn default() -> Self {
-        Self {
-            sensor_bias: State::zeros(),
-            sensor_scale: 1.0,
-            actuator_bias: 0.0,
+impl Outsider {
+    /// Remembers a sample seen on edge `from -> to` (the last [`MAX_LAG`] + 1 per edge).
+    pub fn overhear(&mut self, to: RobotId, x: NeighbourSample) {
+        let q = match self
+            .heard
+            .iter_mut()
+            .position(|(f, t, _)| *f == x.from && *t == to)
+        {
+            Some(i) => &mut self.heard[i].2,
+            None => {
+                self.heard.push((x.from, to, VecDeque::new()));
+                &mut self.heard.last_mut().expect("just pushed").2
+            }
+        };
+        q.push_front(x);
+        q.truncate(MAX_LAG as usize + 1);
+    }
+
+    /// The sample it puts on edge `from -> to` at step `u`, claiming step `u + 1`; `None` for a
+    /// replay of something it never heard.
+    pub fn forge(
+        &self,
+        from: RobotId,
+        to: RobotId,
+        u: Step,
+        f: Forgery,
+    ) -> Option<NeighbourSample> {
+        let claim = Step(u.0 + 1);
+        match f {
+            Forgery::Spoof(state) => Some(NeighbourSample {
+                from,
+                step: claim,
+                state,
+                seq: 0,
+                tag: [0; auth::TAG_LEN],
+                origin: Origin::Outsider,
+            }),
+            Forgery::Replay(lag) => {
+                let want = claim.0.checked_sub(lag as u64)?;
+                let (_, _, q) = self.heard.iter().find(|(f, t, _)| *f == from && *t == to)?;
+                // The newest sample it heard of a step no later than the one it wants.
+                let old = q
+                    .iter()
+                    .filter(|x| x.step.0 <= want)
+                    .max_by_key(|x| x.step)?;
+                Some(NeighbourSample {
+                    step: claim,
+                    origin: Origin::Outsider,
+                    ..*old
+                })
+            }
         }
     }
 }
 
 /// The plant side of one robot: true dynamics, sensor and actuator, with the attack-injection
-/// port (live [`Injection`]s) and the attacks a script scheduled on it.
+/// port: the [`PlantEffect`] in force, set by the attacker (a live command or a script's step).
+/// The controller side never sees it, only its effect on the measurement.
 #[derive(Debug, Clone)]
 pub struct PlantSide {
     plant: DuffingPlant,
-    ts_s: f64,
-    injection: Injection,
-    attacks: PlantAttacks,
+    injection: PlantEffect,
 }
 
 impl PlantSide {
@@ -387,16 +699,8 @@ impl PlantSide {
         let plant = DuffingPlant::new(s.plant, s.run.ts_s, s.delay.samples, s.initial_state(l));
         Self {
             plant,
-            ts_s: s.run.ts_s,
-            injection: Injection::default(),
-            attacks: PlantAttacks::default(),
+            injection: PlantEffect::default(),
         }
-    }
-
-    /// With scheduled attacks (eqs. 14-15), applied by step.
-    pub fn with_attacks(mut self, attacks: PlantAttacks) -> Self {
-        self.attacks = attacks;
-        self
     }
 
     /// The true state.
@@ -406,12 +710,8 @@ impl PlantSide {
 
     /// Sets what is injected from now on. Non-finite values are refused: a port that accepted
     /// NaN would let a malformed command corrupt the true plant.
-    pub fn inject(&mut self, i: Injection) -> bool {
-        let ok = i
-            .sensor_bias
-            .iter()
-            .chain([&i.sensor_scale, &i.actuator_bias])
-            .all(|v| v.is_finite());
+    pub fn inject(&mut self, i: PlantEffect) -> bool {
+        let ok = i.is_finite();
         if ok {
             self.injection = i;
         }
@@ -419,23 +719,18 @@ impl PlantSide {
     }
 
     /// What is injected now.
-    pub fn injection(&self) -> Injection {
+    pub fn injection(&self) -> PlantEffect {
         self.injection
     }
 
-    /// What the sensor reports this step: the scheduled attacks, then `scale * y + bias`;
-    /// `None` if the sample is denied.
+    /// What the sensor reports this step (eq. 14); `None` if the sample is denied.
     pub fn measure(&mut self) -> Option<State> {
-        let u = self.plant.step_index();
-        let y = self.attacks.sensor(u, self.ts_s, self.plant.state())?;
-        Some(y * self.injection.sensor_scale + self.injection.sensor_bias)
+        self.injection.sensor(self.plant.state())
     }
 
-    /// Applies the command through the actuator for one sample: scheduled attacks, then `+ delta_a`.
+    /// Applies the command through the actuator for one sample (eq. 15).
     pub fn actuate(&mut self, v: f64) -> State {
-        let u = self.plant.step_index();
-        let applied = self.attacks.actuator(u, self.ts_s, v) + self.injection.actuator_bias;
-        self.plant.advance(applied)
+        self.plant.advance(self.injection.actuator(v))
     }
 }
 
@@ -443,9 +738,13 @@ impl PlantSide {
 mod tests {
     use super::*;
 
+    /// Robot 3 with the delay rules alone (no screening of values).
     fn node(delay: usize) -> RobotNode {
         let mut s = Scenario::paper();
         s.delay.samples = delay;
+        s.security.plausibility = false;
+        s.security.consistency = false;
+        s.security.predict_max = 0;
         RobotNode::new(&s, &s.graph().unwrap(), RobotId(2)).unwrap() // robot 3 hears robot 4 only
     }
 
@@ -457,6 +756,7 @@ mod tests {
             state: State::new(x, 0.0),
             seq: step + 1,
             tag: [0; 32],
+            origin: Origin::Genuine,
         }
     }
 
@@ -472,7 +772,7 @@ mod tests {
         let to_3 = |v: Vec<(RobotId, NeighbourSample)>| {
             v.into_iter().find(|(to, _)| *to == RobotId(2)).unwrap().1
         };
-        let genuine = to_3(sender.samples(Step(0), State::new(0.4, 0.0)));
+        let genuine = to_3(sender.samples(Step(0), State::new(0.4, 0.0), |_| Tamper::Keep));
         assert_eq!(n.receive(genuine), Ok(()));
         // An outsider without the key: same fields, its own guess of a tag.
         let forged = NeighbourSample {
@@ -484,12 +784,12 @@ mod tests {
         };
         assert_eq!(n.receive(forged), Err(Rejection::BadTag));
         // A genuine sample altered in flight.
-        let mut altered = to_3(sender.samples(Step(1), State::new(0.5, 0.0)));
+        let mut altered = to_3(sender.samples(Step(1), State::new(0.5, 0.0), |_| Tamper::Keep));
         altered.state[0] = 9.0;
         assert_eq!(n.receive(altered), Err(Rejection::BadTag));
         // A replay of a genuine sample.
         assert_eq!(n.receive(genuine), Err(Rejection::Replayed));
-        let next = to_3(sender.samples(Step(2), State::new(0.6, 0.0)));
+        let next = to_3(sender.samples(Step(2), State::new(0.6, 0.0), |_| Tamper::Keep));
         assert_eq!(n.receive(next), Ok(()));
         let c = n.counters();
         assert_eq!(
@@ -502,7 +802,7 @@ mod tests {
         );
         // A sample tagged for another edge (robot 4 -> robot 1) does not verify on 4 -> 3.
         let other = sender
-            .samples(Step(3), State::new(0.7, 0.0))
+            .samples(Step(3), State::new(0.7, 0.0), |_| Tamper::Keep)
             .into_iter()
             .find(|(to, _)| *to == RobotId(0))
             .unwrap()
@@ -533,6 +833,8 @@ mod tests {
     fn missing_sample_holds_the_last_and_is_flagged() {
         let mut n = node(1);
         n.receive(sample(3, 0, 2.0)).unwrap();
+        n.step(Step(0), Some(State::new(1.0, 0.0)));
+        n.step(Step(1), Some(State::new(1.0, 0.0)));
         // At u = 2 the sample of step 1 is due but never came: hold step 0's.
         let out = n.step(Step(2), Some(State::new(1.0, 0.0)));
         assert!((out.d[0] - 0.5).abs() < 1e-12);
@@ -558,9 +860,9 @@ mod tests {
         let s = Scenario::paper();
         let mut a = PlantSide::new(&s, RobotId(0));
         let mut b = a.clone();
-        assert!(a.inject(Injection {
+        assert!(a.inject(PlantEffect {
             sensor_bias: State::new(2.0, 0.0),
-            ..Injection::default()
+            ..PlantEffect::default()
         }));
         // Sensor false data: the report moves by the bias, the truth does not.
         assert_eq!(
@@ -568,15 +870,15 @@ mod tests {
             b.measure().unwrap() + State::new(2.0, 0.0)
         );
         assert_eq!(a.true_state(), b.true_state());
-        assert!(a.inject(Injection {
+        assert!(a.inject(PlantEffect {
             actuator_bias: 5.0,
-            ..Injection::default()
+            ..PlantEffect::default()
         }));
         // Actuator perturbation: applying v with bias 5 is applying v + 5.
         assert_eq!(a.actuate(1.0), b.actuate(6.0));
-        assert!(!a.inject(Injection {
+        assert!(!a.inject(PlantEffect {
             actuator_bias: f64::NAN,
-            ..Injection::default()
+            ..PlantEffect::default()
         }));
         assert_eq!(a.injection().actuator_bias, 5.0);
     }

@@ -15,14 +15,14 @@ use serde::{Deserialize, Serialize};
 use std::ops::ControlFlow;
 use thiserror::Error;
 
-use crate::attack::AttackScript;
+use crate::attack::{AttackPlan, AttackScript, StepAttacks};
 use crate::auth::RunKey;
 use crate::control::Feedback;
 use crate::graph::{disagreement, GraphError};
 use crate::metrics::median;
 pub use crate::mpc::SolveRecord;
 use crate::mpc::{MpcError, MpcStats, MpcStatus};
-use crate::robot::{NodeOutput, PlantSide, RobotNode, Sender};
+use crate::robot::{NodeOutput, Outsider, PlantSide, RobotNode, Sender};
 use crate::scenario::Scenario;
 use crate::{RobotId, State, Step};
 
@@ -323,16 +323,9 @@ pub fn run_in_process(
                 .map_err(|source| RunError::Controller { robot: l, source })
         })
         .collect::<Result<Vec<_>, _>>()?;
-    let mut plants: Vec<PlantSide> = ids
-        .iter()
-        .map(|&l| {
-            let p = PlantSide::new(s, l);
-            match attacks {
-                Some(a) => p.with_attacks(a.plant_attacks(l)),
-                None => p,
-            }
-        })
-        .collect();
+    let mut plants: Vec<PlantSide> = ids.iter().map(|&l| PlantSide::new(s, l)).collect();
+    let mut plan = attacks.map(|a| AttackPlan::new(a, &graph, s.run.ts_s));
+    let mut outsider = Outsider::default();
     let mut senders: Vec<Sender> = ids
         .iter()
         .map(|&l| Sender::new(s, &graph, l, &key))
@@ -342,13 +335,26 @@ pub fn run_in_process(
     let mut interrupted = false;
     for u in 0..steps {
         let u = Step(u);
+        let step_attacks = plan
+            .as_mut()
+            .map_or_else(StepAttacks::default, |p| p.step(u.0));
+        for (plant, effect) in plants.iter_mut().zip(&step_attacks.plant) {
+            plant.inject(*effect);
+        }
         let measured: Vec<Option<State>> = plants.iter_mut().map(PlantSide::measure).collect();
         for (l, sender) in senders.iter_mut().enumerate() {
             // A denied measurement is neither used nor sent.
             let Some(state) = measured[l] else { continue };
-            for (to, sample) in sender.samples(u, state) {
-                // Refusals are counted by the receiver; nothing else to do here.
-                let _ = nodes[to.index()].receive(sample);
+            for (to, sample) in sender.samples(u, state, |to| step_attacks.tamper(ids[l], to)) {
+                if plan.is_some() {
+                    outsider.overhear(to, sample);
+                }
+                nodes[to.index()].offer(sample);
+            }
+        }
+        for &(from, to, f) in &step_attacks.forgeries {
+            if let Some(x) = outsider.forge(from, to, u, f) {
+                nodes[to.index()].offer(x);
             }
         }
         for l in 0..w {

@@ -363,11 +363,75 @@ impl Default for RuntimeSection {
 pub struct SecuritySection {
     /// Authenticated samples: HMAC-SHA256 per edge, sequence checks ([`crate::auth`]).
     pub authenticate: bool,
+    /// Plausibility tests on measurements and samples ([`crate::defence`]).
+    pub plausibility: bool,
+    /// Largest physically possible `|position|`, `|velocity|` (chosen: the clean paper run peaks
+    /// at 0.96 and 13; 100 is beyond what `plant.v_limit` lets the robot reach in 20 s).
+    pub state_bound: [f64; 2],
+    /// Largest physically possible change per sample (chosen: the clean run peaks at 0.64 and
+    /// 12.3; `Ts (v_limit + forcing)` is about 28 for the velocity).
+    pub rate_bound: [f64; 2],
+    /// Consistency tests against the one-step prediction ([`crate::defence`]).
+    pub consistency: bool,
+    /// Tolerance of the kinematic test `|y1 - x1 - Ts/2 (x2 + y2)|` (chosen: the clean run
+    /// peaks at 0.0008).
+    pub kinematic_tol: f64,
+    /// Tolerance on the velocity against its prediction: the fuzzy model's plus its last error
+    /// for the own measurement, the last sample's for a neighbour (chosen: after the warm-up the
+    /// clean run peaks at 0.76 and 1.06).
+    pub velocity_tol: f64,
+    /// The consistency tests start after this long (s): before, the learned model is still
+    /// converging (its one-step error reaches 12 m/s in the first second and 5 m/s during
+    /// robot 4's transient at 2-4 s of the clean run).
+    pub warmup_s: f64,
+    /// The measured consensus error may not leave the last MPC solution's invariant set,
+    /// eq. (88), by more than this factor on its Lyapunov-Krasovskii value (0: test off).
+    pub invariant_factor: f64,
+    /// Most consecutive steps a prediction replaces missing or rejected data (0: hold the last
+    /// value, as without defences).
+    pub predict_max: u32,
+    /// Most consecutive steps a position is reconstructed from a consistent velocity.
+    pub reconstruct_max: u32,
+    /// The W-MSR resilient neighbour filter; refused on graphs where it cannot work.
+    pub resilient: bool,
+    /// W-MSR's `F`: values trimmed on each side.
+    pub trim: usize,
 }
 
 impl Default for SecuritySection {
     fn default() -> Self {
-        Self { authenticate: true }
+        Self {
+            authenticate: true,
+            plausibility: true,
+            state_bound: [50.0, 100.0],
+            rate_bound: [5.0, 40.0],
+            consistency: true,
+            kinematic_tol: 0.01,
+            velocity_tol: 2.0,
+            warmup_s: 5.0,
+            invariant_factor: 0.0,
+            predict_max: 10,
+            reconstruct_max: 200,
+            resilient: false,
+            trim: 1,
+        }
+    }
+}
+
+impl SecuritySection {
+    /// The guard thresholds for sample period `ts_s`.
+    pub fn guard_params(&self, ts_s: f64) -> crate::defence::GuardParams {
+        crate::defence::GuardParams {
+            ts_s,
+            plausibility: self.plausibility,
+            state_bound: self.state_bound,
+            rate_bound: self.rate_bound,
+            consistency: self.consistency,
+            kinematic_tol: self.kinematic_tol,
+            velocity_tol: self.velocity_tol,
+            predict_max: self.predict_max,
+            reconstruct_max: self.reconstruct_max,
+        }
     }
 }
 
@@ -879,6 +943,42 @@ impl Scenario {
         let rt = &self.runtime;
         positive(rt.step_deadline_s, field("runtime.step_deadline_s"))?;
         positive(rt.join_timeout_s, field("runtime.join_timeout_s"))?;
+
+        let sec = &self.security;
+        for i in 0..2 {
+            positive(sec.state_bound[i], item("security.state_bound", i))?;
+            positive(sec.rate_bound[i], item("security.rate_bound", i))?;
+        }
+        positive(sec.kinematic_tol, field("security.kinematic_tol"))?;
+        positive(sec.velocity_tol, field("security.velocity_tol"))?;
+        ensure(
+            sec.invariant_factor.is_finite() && sec.invariant_factor >= 0.0,
+            field("security.invariant_factor"),
+            "must be finite and >= 0 (0 switches the test off)",
+        )?;
+        ensure(
+            sec.warmup_s.is_finite() && sec.warmup_s >= 0.0,
+            field("security.warmup_s"),
+            "must be finite and >= 0",
+        )?;
+        ensure(
+            sec.predict_max <= 10_000,
+            field("security.predict_max"),
+            "at most 10000 steps",
+        )?;
+        ensure(
+            sec.reconstruct_max <= 10_000,
+            field("security.reconstruct_max"),
+            "at most 10000 steps",
+        )?;
+        if sec.resilient {
+            ensure(sec.trim >= 1, field("security.trim"), "must be >= 1")?;
+            if let Ok(g) = self.graph() {
+                if let Err(why) = g.resilience_check(sec.trim) {
+                    return Err((field("security.resilient"), why));
+                }
+            }
+        }
 
         let n = &self.nominal;
         finite(n.stiffness, field("nominal.stiffness"))?;

@@ -18,7 +18,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use common::protocol::{
-    self, Header, Hello, Limits, Role, Telemetry, Tick, TickCommand, PROTOCOL_VERSION,
+    self, Header, Hello, Limits, Role, Telemetry, Tick, TickCommand, ATTACKER, PROTOCOL_VERSION,
 };
 use common::record::{write_summary, RunInfo, Summary, TrajectoryWriter};
 use common::runner::{Metrics, StepRecord, TAIL_S};
@@ -51,6 +51,10 @@ pub struct Args {
     /// Show a progress bar on stderr.
     #[arg(long)]
     pub progress: bool,
+    /// The attack script a registered attacker runs: wait for it to join, wait for its
+    /// acknowledgements in lockstep, and assess the attacks in `summary.json`.
+    #[arg(long)]
+    pub attack: Option<PathBuf>,
 }
 
 /// Why a participant was dropped.
@@ -103,7 +107,7 @@ impl Recorder {
         let info = RunInfo {
             mode: self.mode.into(),
             interrupted: false,
-            failed_robots: failed.keys().map(|l| l.number()).collect(),
+            failed_robots: failed_robots(failed),
             steps_completed: completed,
             late_acks: 0,
             finished: false,
@@ -133,6 +137,12 @@ pub fn run(args: Args) -> Result<ExitCode> {
             .context("installing the signal handler")?;
     }
     let s = Scenario::load(&args.scenario, &[])?;
+    let graph = s.graph()?;
+    let script = args
+        .attack
+        .as_ref()
+        .map(|p| common::attack::AttackScript::load(p, &graph, s.run.ts_s))
+        .transpose()?;
     let steps = args.steps.unwrap_or_else(|| s.steps());
     let robots = s.robots();
     let node = protocol::create_node(&args.prefix, "coordinator")?;
@@ -259,7 +269,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let expected = if interrupted {
         0
     } else {
-        robots - failed.len()
+        robots - failed_robots(&failed).len()
     };
     let until = Instant::now() + Duration::from_secs(3);
     while reports.len() < expected && Instant::now() < until {
@@ -281,8 +291,13 @@ pub fn run(args: Args) -> Result<ExitCode> {
         },
     );
     for (l, (u, why)) in &failed {
+        let who = if *l == ATTACKER {
+            "the attacker".to_string()
+        } else {
+            l.to_string()
+        };
         eprintln!(
-            "coordinator: {l} {} at step {u}",
+            "coordinator: {who} {} at step {u}",
             if *why == Failure::Died {
                 "died"
             } else {
@@ -303,12 +318,15 @@ pub fn run(args: Args) -> Result<ExitCode> {
             }
             .into(),
             interrupted,
-            failed_robots: failed.keys().map(|l| l.number()).collect(),
+            failed_robots: failed_robots(&failed),
             steps_completed: completed,
             late_acks: late,
             finished: true,
         };
         let mut summary = Summary::new(&s.name, &metrics, info, wall_s);
+        summary.attacks = script
+            .as_ref()
+            .map(|a| common::assess::assess(&recorder.records, &reports, a, &graph, s.run.ts_s));
         summary.agents = reports;
         write_summary(&args.out, &summary)?;
     } else {
@@ -326,7 +344,17 @@ pub fn run(args: Args) -> Result<ExitCode> {
     })
 }
 
-/// Waits for every robot's hello. `None` if interrupted.
+/// The failed robots' numbers (the attacker is not a robot).
+fn failed_robots(failed: &BTreeMap<RobotId, (u64, Failure)>) -> Vec<usize> {
+    failed
+        .keys()
+        .filter(|l| **l != ATTACKER)
+        .map(|l| l.number())
+        .collect()
+}
+
+/// Waits for every robot's hello, and the attacker's if a script is given. `None` if
+/// interrupted.
 fn join(
     args: &Args,
     s: &Scenario,
@@ -334,8 +362,9 @@ fn join(
     stop: &AtomicBool,
 ) -> Result<Option<BTreeSet<RobotId>>> {
     let mut joined = BTreeSet::new();
+    let expected = s.robots() + args.attack.is_some() as usize;
     let t0 = Instant::now();
-    while joined.len() < s.robots() {
+    while joined.len() < expected {
         // A publisher hands its history to late subscribers only when it updates its
         // connections: keep doing so, or agents that start after the header never see it.
         ports
@@ -347,7 +376,12 @@ fn join(
             let ok = h.protocol == PROTOCOL_VERSION
                 && h.scenario_hash == s.hash()
                 && (h.robot as usize) < s.robots();
-            if h.role == Role::Agent as u8 && ok {
+            let attacker = h.role == Role::Attacker as u8
+                && h.robot == ATTACKER.0
+                && h.protocol == PROTOCOL_VERSION
+                && h.scenario_hash == s.hash()
+                && args.attack.is_some();
+            if (h.role == Role::Agent as u8 && ok) || attacker {
                 joined.insert(RobotId(h.robot));
             } else {
                 eprintln!(
@@ -364,8 +398,13 @@ fn join(
                 .filter(|&l| !joined.contains(&RobotId::from_index(l)))
                 .map(|l| l + 1)
                 .collect();
+            let attacker = if args.attack.is_some() && !joined.contains(&ATTACKER) {
+                " and the attacker"
+            } else {
+                ""
+            };
             bail!(
-                "robots {missing:?} did not join within {} s (prefix {})",
+                "robots {missing:?}{attacker} did not join within {} s (prefix {})",
                 s.runtime.join_timeout_s,
                 args.prefix
             );
@@ -374,7 +413,12 @@ fn join(
     Ok(Some(joined))
 }
 
-/// Robots in `pending` whose node is dead or gone.
+/// The robots among the live participants.
+fn robots_in(live: &BTreeSet<RobotId>) -> usize {
+    live.iter().filter(|l| **l != ATTACKER).count()
+}
+
+/// Participants in `pending` whose node is dead or gone.
 fn dead_among(prefix: &str, pending: &BTreeSet<RobotId>) -> Result<Vec<RobotId>> {
     let nodes = protocol::list_nodes(prefix)?;
     Ok(pending
@@ -453,7 +497,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
                 // Always drain, wake-up or not: events coalesce and can be lost.
                 for t in protocol::drain(&ports.telemetry)? {
                     let l = RobotId(t.robot);
-                    if t.step == u && pending.remove(&l) {
+                    if t.step == u && pending.remove(&l) && l != ATTACKER {
                         rows.push(t.to_record(s.run.ts_s));
                     }
                 }
@@ -481,7 +525,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
                         live.remove(&l);
                         failed.entry(l).or_insert((u, why));
                     }
-                    if s.runtime.on_failure == FailurePolicy::Stop || live.is_empty() {
+                    if s.runtime.on_failure == FailurePolicy::Stop || robots_in(&live) == 0 {
                         // Step u is incomplete: the record stops at u - 1.
                         return Ok((u, false, 0));
                     }
@@ -538,7 +582,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
                 if t.step + 1 < ticked {
                     late += 1; // the next tick went out before this acknowledgement
                 }
-                if t.step >= written && live.contains(&RobotId(t.robot)) {
+                if t.step >= written && t.robot != ATTACKER.0 && live.contains(&RobotId(t.robot)) {
                     pending
                         .entry(t.step)
                         .or_default()
@@ -550,7 +594,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
                 recorder,
                 &mut pending,
                 ticked.saturating_sub(100),
-                live.len(),
+                robots_in(&live),
                 true,
             )?;
             recorder.checkpoint(ticked, failed)?;
@@ -567,7 +611,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
                     failed.entry(l).or_insert((ticked, Failure::Died));
                 }
                 if !failed.is_empty()
-                    && (s.runtime.on_failure == FailurePolicy::Stop || live.is_empty())
+                    && (s.runtime.on_failure == FailurePolicy::Stop || robots_in(&live) == 0)
                 {
                     break;
                 }
@@ -583,19 +627,19 @@ impl<P: Fn(u64)> Driver<'_, P> {
             protocol::wait(&ports.telemetry_ev, Duration::from_millis(10))?;
             for t in protocol::drain(&ports.telemetry)? {
                 late += (t.step + 1 < ticked) as u64;
-                if t.step >= written && live.contains(&RobotId(t.robot)) {
+                if t.step >= written && t.robot != ATTACKER.0 && live.contains(&RobotId(t.robot)) {
                     pending
                         .entry(t.step)
                         .or_default()
                         .push(t.to_record(s.run.ts_s));
                 }
             }
-            written += flush(recorder, &mut pending, 0, live.len(), false)?;
+            written += flush(recorder, &mut pending, 0, robots_in(&live), false)?;
             if written >= ticked {
                 break;
             }
         }
-        flush(recorder, &mut pending, u64::MAX, live.len(), true)?;
+        flush(recorder, &mut pending, u64::MAX, robots_in(&live), true)?;
         // Steps completed = ticks issued; what was recorded for them is in the records.
         Ok((ticked, interrupted, late))
     }

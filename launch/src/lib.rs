@@ -86,7 +86,8 @@ struct RunArgs {
     /// Tick every Ts of wall clock instead of lockstep.
     #[arg(long)]
     realtime: bool,
-    /// Attack script (TOML `[[event]]`s); for now with `--in-process` only.
+    /// Attack script (TOML `[[event]]`s): over processes the attacker process runs it as a
+    /// registered participant; in-process the runner applies it.
     #[arg(long, value_name = "SCRIPT")]
     attack: Option<PathBuf>,
     /// iceoryx2 prefix for the run's services (default: unique per run).
@@ -166,7 +167,7 @@ fn run_scenario(a: RunArgs) -> Result<ExitCode> {
     }
     let script = match &a.attack {
         Some(path) => {
-            let script = AttackScript::load(path, s.robots(), s.run.ts_s)?;
+            let script = AttackScript::load(path, &s.graph()?, s.run.ts_s)?;
             std::fs::copy(path, dir.join("attack.toml"))
                 .with_context(|| format!("copying {}", path.display()))?;
             Some(script)
@@ -174,11 +175,9 @@ fn run_scenario(a: RunArgs) -> Result<ExitCode> {
         None => None,
     };
     if !a.in_process {
-        if script.is_some() {
-            anyhow::bail!("scripted attacks over processes need the attacker process, not built yet: add --in-process");
-        }
         let prefix = a.prefix.unwrap_or_else(protocol::unique_prefix);
-        return run_distributed(&s, &dir, &prefix, a.realtime, &stop);
+        let attack = script.is_some().then(|| dir.join("attack.toml"));
+        return run_distributed(&s, &dir, &prefix, a.realtime, attack.as_deref(), &stop);
     }
     let mut csv = TrajectoryWriter::create(&dir.join("trajectory.csv"))?;
     let bar = progress_bar(s.steps());
@@ -209,6 +208,15 @@ fn run_scenario(a: RunArgs) -> Result<ExitCode> {
         finished: true,
     };
     let mut summary = Summary::new(&s.name, &out.metrics, info, t0.elapsed().as_secs_f64());
+    summary.attacks = script.as_ref().map(|a| {
+        common::assess::assess(
+            &out.records,
+            &out.reports,
+            a,
+            &s.graph().expect("validated"),
+            s.run.ts_s,
+        )
+    });
     summary.agents = out.reports.clone();
     write_summary(&dir, &summary)?;
     print!("{}", summary.table());
@@ -221,12 +229,14 @@ fn run_scenario(a: RunArgs) -> Result<ExitCode> {
     })
 }
 
-/// Spawns the coordinator and one agent per robot, supervises them, cleans up, reports.
+/// Spawns the coordinator, one agent per robot and, with a script, the attacker; supervises
+/// them, cleans up, reports.
 fn run_distributed(
     s: &Scenario,
     dir: &Path,
     prefix: &str,
     realtime: bool,
+    attack: Option<&Path>,
     stop: &AtomicBool,
 ) -> Result<ExitCode> {
     let bin = supervise::bin_dir()?;
@@ -242,6 +252,11 @@ fn run_distributed(
     if realtime {
         coord_args.push("--realtime".into());
     }
+    if let Some(script) = attack {
+        coord_args.extend(["--attack".into(), script.display().to_string()]);
+    }
+    // So that `attacker --run DIR` can join this run.
+    write_atomic(&dir.join("prefix"), prefix.as_bytes())?;
     if std::io::stderr().is_terminal() {
         coord_args.push("--progress".into());
     }
@@ -264,18 +279,31 @@ fn run_distributed(
         &bin.join("coordinator"),
         &coord_args,
     )?];
-    for l in 1..=s.robots() {
-        let args = vec![
-            "--id".to_string(),
-            l.to_string(),
-            "--prefix".into(),
-            prefix.to_string(),
-            "--scenario".into(),
-            scenario.clone(),
-            "--key-file".into(),
-            key_file.display().to_string(),
-        ];
-        match supervise::spawn(&format!("agent-{l}"), &bin.join("agent"), &args) {
+    let attacker_args = attack.map(|script| {
+        vec![
+            "--run".to_string(),
+            dir.display().to_string(),
+            "--script".into(),
+            script.display().to_string(),
+        ]
+    });
+    let children = (1..=s.robots())
+        .map(|l| {
+            let args = vec![
+                "--id".to_string(),
+                l.to_string(),
+                "--prefix".into(),
+                prefix.to_string(),
+                "--scenario".into(),
+                scenario.clone(),
+                "--key-file".into(),
+                key_file.display().to_string(),
+            ];
+            (format!("agent-{l}"), bin.join("agent"), args)
+        })
+        .chain(attacker_args.map(|a| ("attacker".to_string(), bin.join("attacker"), a)));
+    for (name, program, args) in children {
+        match supervise::spawn(&name, &program, &args) {
             Ok(p) => procs.push(p),
             Err(e) => {
                 stop.store(true, Ordering::Relaxed);
@@ -285,8 +313,6 @@ fn run_distributed(
         }
     }
     supervise::write_pids(&dir.join("processes.txt"), &procs)?;
-    // So that `attacker --run DIR` can join this run.
-    write_atomic(&dir.join("prefix"), prefix.as_bytes())?;
     let failure_grace = match s.runtime.on_failure {
         FailurePolicy::Stop => Some(Duration::from_secs_f64(s.runtime.step_deadline_s + 5.0)),
         FailurePolicy::Continue => None,

@@ -185,8 +185,15 @@ fn pids(dir: &Path) -> Vec<(String, i32)> {
 
 /// The in-process oracle's trajectory.csv text for a scenario.
 fn oracle_csv(overrides: &[String]) -> String {
+    oracle_csv_attacked(overrides, None)
+}
+
+/// The same, under an attack script.
+fn oracle_csv_attacked(overrides: &[String], script: Option<&Path>) -> String {
     let s = Scenario::paper_with(overrides).unwrap();
-    let out = run_in_process(&s, None, |_| ControlFlow::Continue(())).unwrap();
+    let script = script
+        .map(|p| common::attack::AttackScript::load(p, &s.graph().unwrap(), s.run.ts_s).unwrap());
+    let out = run_in_process(&s, script.as_ref(), |_| ControlFlow::Continue(())).unwrap();
     let mut text = String::from(common::record::CSV_HEADER);
     text.push('\n');
     for r in &out.records {
@@ -423,12 +430,11 @@ fn the_injection_port_reaches_the_plant_side_of_a_live_agent() {
         "attack",
     )
     .unwrap();
-    let cmd = protocol::AttackCommand {
-        robot: 1,
-        sensor_bias: [2.0, 0.0],
-        sensor_scale: 1.0,
-        actuator_bias: 0.0,
+    let bias = common::attack::PlantEffect {
+        sensor_bias: common::State::new(2.0, 0.0),
+        ..Default::default()
     };
+    let cmd = protocol::AttackCommand::plant(target, 0, &bias);
     protocol::send(&publisher, None, cmd).unwrap();
     let (status, err) = g.wait(i);
     assert!(status.success(), "{err}");
@@ -572,14 +578,24 @@ fn forge_sample_4_to_3(prefix: &str, dir: &Path, step: u64) {
     let forged = protocol::WireSample {
         from: 3,
         to: 2,
-        seq: 1_000_000,
+        // Sequence 0: taken in before the genuine sample of the same step (samples are taken
+        // in by sender, step, sequence number), so without authentication it wins.
+        seq: 0,
         step,
         state: [5.0, 0.0],
         tag: [0; 32],
+        origin: common::robot::Origin::Outsider as u8,
     };
     protocol::send(&publisher, None, forged).unwrap();
     // Stay until the run is past that step: the sample must not vanish with this publisher.
     wait_rows(dir, 4 * (step as usize + 2));
+}
+
+/// A trajectory.csv without its last column (the flags).
+fn without_flags(csv: &str) -> Vec<&str> {
+    csv.lines()
+        .map(|l| l.rsplit_once(',').map_or(l, |x| x.0))
+        .collect()
 }
 
 fn current_step(dir: &Path) -> u64 {
@@ -618,7 +634,17 @@ fn forged_samples_are_refused_with_authentication_and_accepted_without() {
                 robot3["samples_rejected"][5], 1,
                 "the forgery was not refused as a bad tag: {robot3}"
             );
-            assert!(got == oracle, "a refused forgery changed the run");
+            // Nothing changed but the alarm: one row flagged (bit 15: failed authentication).
+            assert!(
+                without_flags(&got) == without_flags(&oracle),
+                "a refused forgery changed the run"
+            );
+            let flagged = got
+                .lines()
+                .skip(1)
+                .filter(|l| l.rsplit(',').next().unwrap().parse::<u32>().unwrap() & (1 << 15) != 0)
+                .count();
+            assert_eq!(flagged, 1);
         } else {
             // Accepted in place of the genuine sample (which then arrives as a duplicate).
             assert_eq!(robot3["samples_rejected"][2], 1, "{robot3}");
@@ -627,5 +653,117 @@ fn forged_samples_are_refused_with_authentication_and_accepted_without() {
                 "without authentication the forgery should have changed the run"
             );
         }
+    }
+}
+
+/// Every attack that acts through the runtime (plant side, sender tampering, outsider forgery,
+/// eavesdropped replay, link jamming, a seeded random stream), early so the run is short.
+const MIXED_SCRIPT: &str = r#"
+[[event]]
+kind = "sensor_bias"
+robot = 2
+from = 10
+to = 30
+bias = [1.0, 0.0]
+
+[[event]]
+kind = "sensor_noise"
+robot = 3
+from = 12
+to = 25
+std = [0.05, 0.2]
+seed = 4
+
+[[event]]
+kind = "actuator_sine"
+robot = 1
+from = 15
+to = 40
+amplitude = 40.0
+freq_rad_s = 8.0
+
+[[event]]
+kind = "insider_offset"
+robot = 4
+receiver = 1
+from = 20
+to = 35
+offset = [0.5, 0.0]
+
+[[event]]
+kind = "spoof"
+robot = 4
+receiver = 3
+from = 10
+to = 30
+state = [3.0, 0.0]
+
+[[event]]
+kind = "replay"
+robot = 4
+receiver = 2
+from = 25
+to = 45
+lag = 15
+
+[[event]]
+kind = "link_dos"
+robot = 3
+receiver = 1
+from = 5
+to = 50
+probability = 0.5
+seed = 8
+"#;
+
+#[test]
+fn a_scripted_attack_over_processes_equals_the_in_process_run_bit_for_bit() {
+    for authenticate in [true, false] {
+        let mut g = Guard::new(if authenticate {
+            "script_on"
+        } else {
+            "script_off"
+        });
+        let script = g.out("mixed.toml");
+        std::fs::write(&script, MIXED_SCRIPT).unwrap();
+        let sets = [
+            "run.duration_s=3".to_string(),
+            "security.warmup_s=0.25".into(),
+            format!("security.authenticate={authenticate}"),
+            SLOW_OK.into(),
+        ];
+        let mut args: Vec<&str> = sets.iter().flat_map(|x| ["--set", x.as_str()]).collect();
+        let script_arg = script.display().to_string();
+        args.extend(["--attack", &script_arg]);
+        let i = g.launch("run", &args);
+        let (status, err) = g.wait(i);
+        assert!(status.success(), "launch failed: {err}");
+        let dir = g.out("run");
+        let got = std::fs::read_to_string(dir.join("trajectory.csv")).unwrap();
+        let want = oracle_csv_attacked(&sets, Some(&script));
+        assert_eq!(got.lines().count(), 1 + 60 * 4);
+        assert!(
+            got == want,
+            "the attacked run over processes differs from in-process (authenticate {authenticate})"
+        );
+        let s = summary(&dir);
+        let attacks = &s["attacks"];
+        assert_eq!(attacks["windows"].as_array().unwrap().len(), 7, "{attacks}");
+        let outsiders = attacks["outsider_accepted"].as_u64().unwrap();
+        if authenticate {
+            assert_eq!(outsiders, 0, "{attacks}");
+            assert!(
+                attacks["rejected"]["bad_tag"].as_u64().unwrap() > 0,
+                "{attacks}"
+            );
+        } else {
+            assert!(outsiders > 0, "{attacks}");
+        }
+        // The attacker took part: it appears in the process list and exited cleanly.
+        assert!(pids(&dir).iter().any(|(n, _)| n == "attacker"));
+        assert!(
+            protocol::leftovers(&format!("{}run_", g.prefix)).is_empty(),
+            "shared memory left behind"
+        );
     }
 }

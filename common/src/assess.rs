@@ -1,0 +1,308 @@
+//! What the attacks did and what the defences caught: the `attacks` section of `summary.json`,
+//! computed from the trajectory records (the same in every runtime) and the agents' counters.
+//!
+//! An alarm is a step at which a guard flagged a robot's measurement or one of its neighbour
+//! samples ([`crate::robot::flags`]). It counts as a detection when an attack that can explain
+//! it is active then or ended less than [`GRACE_S`] before (the loop needs time to settle back):
+//! - a measurement alarm on robot `l`: any attack on robot `l`'s sensor or actuator;
+//! - a sample alarm on robot `l`: any attack on a robot `l` hears (its sensor, actuator or
+//!   messages), since what a neighbour sends is its own measurement.
+//!
+//! Every other alarm is a false alarm. The time to detect an event is from its start to the
+//! first alarm it explains.
+
+use serde::{Deserialize, Serialize};
+
+use crate::attack::{Attack, AttackScript};
+use crate::graph::Graph;
+use crate::record::AgentReport;
+use crate::robot::flags;
+use crate::runner::StepRecord;
+use crate::RobotId;
+
+/// How long after an attack's window its alarms still count as detections (s).
+pub const GRACE_S: f64 = 1.0;
+
+/// One attack window.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WindowReport {
+    /// Event index in the script (0-based).
+    pub event: usize,
+    /// Its kind.
+    pub kind: String,
+    /// Target robot (1-based; the sender for message attacks).
+    pub robot: usize,
+    /// Window start (s).
+    pub from_s: f64,
+    /// Window end (s; the run's end if open).
+    pub to_s: f64,
+    /// RMS of the target's consensus error `[d1, d2]` over the window.
+    pub rmse_target: [f64; 2],
+    /// RMS over the window and every robot.
+    pub rmse_all: [f64; 2],
+    /// Largest `|d_l,1|` of any robot over the window.
+    pub max_abs_d1: f64,
+    /// Alarms this event explains.
+    pub detections: u64,
+    /// From the start to the first alarm it explains (s).
+    pub time_to_detect_s: Option<f64>,
+}
+
+/// One detector's alarms over the run.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct DetectorReport {
+    /// Robot-steps with an alarm.
+    pub alarms: u64,
+    /// Alarms an attack explains.
+    pub detections: u64,
+    /// The others.
+    pub false_alarms: u64,
+    /// False alarms per robot-step.
+    pub false_alarm_rate: f64,
+}
+
+/// The `attacks` section of `summary.json`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct AttackReport {
+    /// Per event.
+    pub windows: Vec<WindowReport>,
+    /// Measurement guard.
+    pub measurement: DetectorReport,
+    /// Neighbour-sample guards.
+    pub samples: DetectorReport,
+    /// Authentication (steps at which a sample failed its tag or sequence check).
+    pub authentication: DetectorReport,
+    /// Samples refused, summed over robots, by reason.
+    pub rejected: Rejected,
+    /// Spoofed or replayed samples accepted (made by an outsider): authentication's misses.
+    pub outsider_accepted: u64,
+    /// Samples corrupted by a compromised sender and accepted.
+    pub insider_accepted: u64,
+    /// Steps that used a prediction instead of the measurement, and of a neighbour sample.
+    pub predicted: [u64; 2],
+    /// Re-synchronisations: measurement, samples.
+    pub resyncs: [u64; 2],
+    /// Neighbour values removed by W-MSR.
+    pub trimmed: u64,
+}
+
+/// Samples refused by reason (see [`crate::robot::Rejection`]).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Rejected {
+    /// Not an in-neighbour.
+    pub not_a_neighbour: u64,
+    /// NaN or infinite.
+    pub non_finite: u64,
+    /// A second sample for the same step.
+    pub duplicate: u64,
+    /// Too old.
+    pub stale: u64,
+    /// On the wrong channel.
+    pub misrouted: u64,
+    /// Tag does not verify.
+    pub bad_tag: u64,
+    /// Sequence number not newer.
+    pub replayed: u64,
+}
+
+/// Assesses a run: `records` step-major, `reports` the agents' end-of-run reports.
+pub fn assess(
+    records: &[StepRecord],
+    reports: &[AgentReport],
+    script: &AttackScript,
+    graph: &Graph,
+    ts_s: f64,
+) -> AttackReport {
+    let steps = records.iter().map(|r| r.step + 1).max().unwrap_or(0);
+    let grace = (GRACE_S / ts_s).round() as u64;
+    let end = |e: usize| script.events[e].window.to.unwrap_or(steps);
+    // Events that can explain an alarm of each kind on robot l at step u.
+    let explains = |e: usize, l: RobotId, u: u64, measurement: bool| {
+        let ev = &script.events[e];
+        if u < ev.window.from || u >= end(e) + grace {
+            return false;
+        }
+        let plant = matches!(ev.attack, Attack::Plant(_));
+        if measurement {
+            plant && ev.robot == l
+        } else {
+            graph.hears(l, ev.robot) && ev.receiver.is_none_or(|r| r == l)
+        }
+    };
+    let mut measurement = DetectorReport::default();
+    let mut samples = DetectorReport::default();
+    let mut authentication = DetectorReport::default();
+    let mut detections = vec![0u64; script.events.len()];
+    let mut first = vec![None::<u64>; script.events.len()];
+    for r in records {
+        for (is_measurement, bits, report) in [
+            (true, flags::MEASUREMENT_ALARM, &mut measurement),
+            (false, flags::SAMPLE_ALARM, &mut samples),
+            (false, flags::SAMPLE_FORGED, &mut authentication),
+        ] {
+            if r.flags & bits == 0 {
+                continue;
+            }
+            report.alarms += 1;
+            let mut explained = false;
+            for e in 0..script.events.len() {
+                if explains(e, r.robot, r.step, is_measurement) {
+                    explained = true;
+                    detections[e] += 1;
+                    first[e] = Some(first[e].map_or(r.step, |f: u64| f.min(r.step)));
+                }
+            }
+            if explained {
+                report.detections += 1;
+            } else {
+                report.false_alarms += 1;
+            }
+        }
+    }
+    let robot_steps = records.len().max(1) as f64;
+    for d in [&mut measurement, &mut samples, &mut authentication] {
+        d.false_alarm_rate = d.false_alarms as f64 / robot_steps;
+    }
+    let windows = script
+        .events
+        .iter()
+        .enumerate()
+        .map(|(e, ev)| {
+            let (from, to) = (ev.window.from, end(e));
+            let inside = |r: &&StepRecord| r.step >= from && r.step < to;
+            let rms = |rows: &[&StepRecord], i: usize| {
+                let n = rows.len().max(1) as f64;
+                (rows.iter().map(|r| r.d[i] * r.d[i]).sum::<f64>() / n).sqrt()
+            };
+            let all: Vec<&StepRecord> = records.iter().filter(inside).collect();
+            let target: Vec<&StepRecord> = all
+                .iter()
+                .copied()
+                .filter(|r| r.robot == ev.robot)
+                .collect();
+            WindowReport {
+                event: e,
+                kind: ev.kind().into(),
+                robot: ev.robot.number(),
+                from_s: from as f64 * ts_s,
+                to_s: to as f64 * ts_s,
+                rmse_target: [rms(&target, 0), rms(&target, 1)],
+                rmse_all: [rms(&all, 0), rms(&all, 1)],
+                max_abs_d1: all.iter().map(|r| r.d[0].abs()).fold(0.0, f64::max),
+                detections: detections[e],
+                time_to_detect_s: first[e].map(|f| (f - from) as f64 * ts_s),
+            }
+        })
+        .collect();
+    let sum = |f: &dyn Fn(&AgentReport) -> u64| reports.iter().map(f).sum::<u64>();
+    let rej = |i: usize| sum(&|a| a.counters.samples_rejected[i]);
+    AttackReport {
+        windows,
+        measurement,
+        samples,
+        authentication,
+        rejected: Rejected {
+            not_a_neighbour: rej(0),
+            non_finite: rej(1),
+            duplicate: rej(2),
+            stale: rej(3),
+            misrouted: rej(4),
+            bad_tag: rej(5),
+            replayed: rej(6),
+        },
+        outsider_accepted: sum(&|a| a.counters.outsider_accepted),
+        insider_accepted: sum(&|a| a.counters.insider_accepted),
+        predicted: [
+            sum(&|a| a.counters.measurements_predicted),
+            sum(&|a| a.counters.samples_predicted),
+        ],
+        resyncs: [
+            sum(&|a| a.counters.measurement_resyncs),
+            sum(&|a| a.counters.sample_resyncs),
+        ],
+        trimmed: sum(&|a| a.counters.samples_trimmed),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::attack::{AttackEvent, PlantAttack, Window};
+    use crate::mpc::MpcStatus;
+
+    fn row(step: u64, robot: u16, d1: f64, flags: u32) -> StepRecord {
+        StepRecord {
+            step,
+            robot: RobotId(robot),
+            t_s: step as f64 * 0.05,
+            state: [0.0; 2],
+            measured: [0.0; 2],
+            v1: 0.0,
+            v2: 0.0,
+            v: 0.0,
+            d: [d1, 0.0],
+            h_hat: 0.0,
+            k_hat: 0.05,
+            xi: 0.0,
+            mpc: MpcStatus::Solved,
+            flags,
+            solve: None,
+        }
+    }
+
+    #[test]
+    fn alarms_are_attributed_by_hand() {
+        // Robot 2 (index 1) has a sensor bias over steps 10..20; the paper's graph: robot 1
+        // hears robot 2, robot 4 hears nobody.
+        let script = AttackScript {
+            events: vec![AttackEvent {
+                robot: RobotId(1),
+                receiver: None,
+                window: Window {
+                    from: 10,
+                    to: Some(20),
+                },
+                attack: Attack::Plant(PlantAttack::SensorBias { bias: [2.0, 0.0] }),
+            }],
+        };
+        let m = flags::MEASUREMENT_INCONSISTENT;
+        let s = flags::SAMPLE_INCONSISTENT;
+        let mut records = Vec::new();
+        for u in 0..100u64 {
+            for l in 0..4u16 {
+                let f = match (u, l) {
+                    (12, 1) => m, // detection, 2 steps after the start
+                    (25, 1) => m, // within the 1 s (20 step) grace: detection
+                    (13, 0) => s, // robot 1 hears robot 2: detection
+                    (14, 3) => s, // robot 4 hears nobody: false alarm
+                    (5, 1) => m,  // before the attack: false alarm
+                    (50, 1) => m, // after the grace: false alarm
+                    _ => 0,
+                };
+                let d1 = if (10..20).contains(&u) && l == 1 {
+                    3.0
+                } else {
+                    0.0
+                };
+                records.push(row(u, l, d1, f));
+            }
+        }
+        let a = assess(&records, &[], &script, &Graph::paper(), 0.05);
+        assert_eq!(
+            (
+                a.measurement.alarms,
+                a.measurement.detections,
+                a.measurement.false_alarms
+            ),
+            (4, 2, 2)
+        );
+        assert_eq!((a.samples.detections, a.samples.false_alarms), (1, 1));
+        assert_eq!(a.measurement.false_alarm_rate, 2.0 / 400.0);
+        let w = &a.windows[0];
+        assert_eq!((w.detections, w.time_to_detect_s), (3, Some(0.1)));
+        assert_eq!(w.rmse_target, [3.0, 0.0]);
+        // Over all 4 robots in the window: sqrt(9 / 4) = 1.5.
+        assert_eq!(w.rmse_all, [1.5, 0.0]);
+        assert_eq!((w.from_s, w.to_s, w.max_abs_d1), (0.5, 1.0, 3.0));
+    }
+}
