@@ -1065,6 +1065,118 @@ mod tests {
     }
 
     #[test]
+    fn message_attacks_by_hand() {
+        let g = Graph::paper(); // robot 4 (index 3) sends to robots 1, 2, 3
+        let plan = |attack, receiver| {
+            AttackPlan::new(
+                &script(3, receiver, 10, Some(20), Attack::Message(attack)),
+                &g,
+                TS,
+            )
+        };
+        // Equivocation: +offset to the first and third out-neighbour, -offset to the second.
+        let mut p = plan(
+            MessageAttack::InsiderEquivocate { offset: [1.0, 0.5] },
+            None,
+        );
+        assert!(p.step(9).tamper.is_empty());
+        let sa = p.step(10);
+        let plus = Tamper::Add(State::new(1.0, 0.5));
+        let minus = Tamper::Add(State::new(-1.0, -0.5));
+        assert_eq!(
+            [0, 1, 2].map(|to| sa.tamper(RobotId(3), RobotId(to))),
+            [plus, minus, plus]
+        );
+        assert_eq!(sa.tamper(RobotId(2), RobotId(0)), Tamper::Keep);
+        // A spoof on one edge is a forgery there and nothing else.
+        let mut p = plan(MessageAttack::Spoof { state: [3.0, 0.0] }, Some(2));
+        let sa = p.step(12);
+        assert_eq!(
+            sa.forgeries,
+            vec![(RobotId(3), RobotId(2), Forgery::Spoof(State::new(3.0, 0.0)))]
+        );
+        assert!(sa.tamper.is_empty() && sa.plant.iter().all(|e| *e == PlantEffect::default()));
+        // NaN and infinity are what the insider sends.
+        let mut p = plan(MessageAttack::InsiderNan, Some(0));
+        assert!(
+            matches!(p.step(10).tamper(RobotId(3), RobotId(0)), Tamper::Set(x) if x[0].is_nan())
+        );
+        // Link DoS drops each sample with its probability, independently per edge.
+        let mut p = AttackPlan::new(
+            &script(
+                3,
+                None,
+                0,
+                None,
+                Attack::Message(MessageAttack::LinkDos {
+                    probability: 0.3,
+                    seed: 5,
+                }),
+            ),
+            &g,
+            TS,
+        );
+        let mut jammed = [0usize; 3];
+        for u in 0..10_000 {
+            let sa = p.step(u);
+            for (to, n) in jammed.iter_mut().enumerate() {
+                *n += (sa.tamper(RobotId(3), RobotId(to as u16)) == Tamper::Jam) as usize;
+            }
+        }
+        for n in jammed {
+            assert!((n as f64 / 10_000.0 - 0.3).abs() < 0.02, "{jammed:?}");
+        }
+        // Plant effects compose: scale then bias is y = 2 (a) + 1.
+        let two = AttackScript {
+            events: vec![
+                AttackEvent {
+                    robot: RobotId(0),
+                    receiver: None,
+                    window: Window { from: 0, to: None },
+                    attack: Attack::Plant(PlantAttack::SensorScale { factor: 2.0 }),
+                },
+                AttackEvent {
+                    robot: RobotId(0),
+                    receiver: None,
+                    window: Window { from: 0, to: None },
+                    attack: Attack::Plant(PlantAttack::SensorBias { bias: [1.0, 0.0] }),
+                },
+            ],
+        };
+        let e = AttackPlan::new(&two, &g, TS).step(0).plant[0];
+        assert_eq!(e.sensor(State::new(3.0, 1.0)), Some(State::new(7.0, 2.0)));
+    }
+
+    #[test]
+    fn message_events_are_checked_against_the_graph() {
+        let head = "[[event]]\nkind = \"insider_offset\"\noffset = [1.0, 0.0]\n";
+        // Robot 2 does not hear robot 1 (robot 1 hears robots 2, 3 and 4).
+        let (line, _, f, r) = invalid(&format!("{head}robot = 1\nreceiver = 2\n"));
+        assert_eq!((line, f.as_str()), (Some(5), "receiver"));
+        assert!(r.contains("does not hear"), "{r}");
+        // Robot 1 sends to nobody in the paper's graph.
+        let (_, _, f, r) = invalid(&format!("{head}robot = 1\n"));
+        assert_eq!(f, "robot");
+        assert!(r.contains("sends to nobody"), "{r}");
+        let (_, _, f, r) = invalid("[[event]]\nkind = \"replay\"\nrobot = 4\nlag = 1\n");
+        assert_eq!(f, "lag");
+        assert!(r.contains("2..=100"), "{r}");
+        let (_, _, f, _) = invalid(
+            "[[event]]\nkind = \"spoof\"\nrobot = 4\nstate = [1.0, 0.0]\nbias = [1.0, 0.0]\n",
+        );
+        assert_eq!(f, "bias");
+        let ok = AttackScript::parse(
+            "[[event]]\nkind = \"insider_nan\"\nrobot = 4\nreceiver = 3\nfrom = \"1s\"\n",
+            "ok.toml",
+            &Graph::paper(),
+            TS,
+        )
+        .unwrap();
+        assert_eq!(ok.events[0].receiver, Some(RobotId(2)));
+        assert_eq!(ok.events[0].kind(), "insider_nan");
+    }
+
+    #[test]
     fn times_parse_as_steps_or_with_units() {
         assert_eq!(parse_time("160", TS), Ok(160));
         assert_eq!(parse_time("8s", TS), Ok(160));

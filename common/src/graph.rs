@@ -216,11 +216,14 @@ impl Graph {
             let faulty: Vec<usize> = (0..w).filter(|l| mask & (1 << l) != 0).collect();
             let normal: Vec<usize> = (0..w).filter(|l| mask & (1 << l) == 0).collect();
             if let Some((s1, s2)) = self.robustness_witness(&normal, f + 1) {
+                let when = if faulty.is_empty() {
+                    "even with no robot faulty".to_string()
+                } else {
+                    format!("with robots {{{}}} faulty", names(&faulty))
+                };
                 let mut why = format!(
-                    "W-MSR with F = {f} cannot work on this graph: with robots {{{}}} faulty, \
-                     robots {{{}}} and {{{}}} both have fewer than {} in-neighbours outside \
-                     their own set",
-                    names(&faulty),
+                    "W-MSR with F = {f} cannot work on this graph: {when}, robots {{{}}} and \
+                     {{{}}} both have fewer than {} in-neighbours outside their own set",
                     names(&s1),
                     names(&s2),
                     f + 1

@@ -811,6 +811,96 @@ mod tests {
     }
 
     #[test]
+    fn a_compromised_sender_tampers_before_tagging() {
+        let s = Scenario::paper();
+        let g = s.graph().unwrap();
+        let key = RunKey::from_seed(1);
+        let mut sender = Sender::new(&s, &g, RobotId(3), &key);
+        let tamper = |to: RobotId| match to.0 {
+            0 => Tamper::Jam,
+            1 => Tamper::Add(State::new(1.0, 0.0)),
+            _ => Tamper::Replay(2),
+        };
+        for k in 0..2 {
+            sender.samples(Step(k), State::new(k as f64, 0.0), |_| Tamper::Keep);
+        }
+        let out = sender.samples(Step(2), State::new(2.0, 0.0), tamper);
+        // The jammed edge sends nothing (its sequence number is used up all the same).
+        assert_eq!(out.iter().map(|x| x.0 .0).collect::<Vec<_>>(), [1, 2]);
+        let (to2, to3) = (&out[0].1, &out[1].1);
+        assert_eq!(
+            (to2.state, to2.origin, to2.seq),
+            (State::new(3.0, 0.0), Origin::Insider, 3)
+        );
+        // Replay 2 steps back: the state of step 0, claimed for step 2.
+        assert_eq!((to3.state, to3.step), (State::new(0.0, 0.0), Step(2)));
+        // Correctly tagged: an insider has the key, authentication cannot tell.
+        let mut n = RobotNode::new(&s, &g, RobotId(2))
+            .unwrap()
+            .with_key(&s, &key);
+        assert_eq!(n.receive(*to3), Ok(()));
+        assert_eq!(n.counters().insider_accepted, 1);
+        let next = sender.samples(Step(3), State::new(3.0, 0.0), |_| Tamper::Keep);
+        assert_eq!(next[0].1.seq, 4, "sequence numbers continue past the jam");
+    }
+
+    #[test]
+    fn forgeries_are_taken_in_by_content_order_and_refused_with_a_key() {
+        let g = Scenario::paper().graph().unwrap();
+        let key = RunKey::from_seed(2);
+        for authenticate in [false, true] {
+            let mut s = Scenario::paper();
+            s.security.authenticate = authenticate;
+            let mut n = RobotNode::new(&s, &g, RobotId(2))
+                .unwrap()
+                .with_key(&s, &key);
+            let mut sender = Sender::new(&s, &g, RobotId(3), &key);
+            let mut outsider = Outsider::default();
+            let to_3 = |v: Vec<(RobotId, NeighbourSample)>| {
+                v.into_iter().find(|(to, _)| *to == RobotId(2)).unwrap().1
+            };
+            for k in 0..3u64 {
+                let x = to_3(
+                    sender.samples(Step(k), State::new(0.1 * k as f64, 0.0), |_| Tamper::Keep),
+                );
+                outsider.overhear(RobotId(2), x);
+                n.offer(x);
+            }
+            // At step 2 the outsider forges a sample claiming step 3, offered before the genuine one.
+            let spoof = outsider
+                .forge(
+                    RobotId(3),
+                    RobotId(2),
+                    Step(2),
+                    Forgery::Spoof(State::new(5.0, 0.0)),
+                )
+                .unwrap();
+            assert_eq!(
+                (spoof.step, spoof.seq, spoof.origin),
+                (Step(3), 0, Origin::Outsider)
+            );
+            let replay = outsider
+                .forge(RobotId(3), RobotId(2), Step(2), Forgery::Replay(2))
+                .unwrap();
+            assert_eq!((replay.step, replay.state), (Step(3), State::new(0.1, 0.0)));
+            n.offer(spoof);
+            let genuine = to_3(sender.samples(Step(3), State::new(0.3, 0.0), |_| Tamper::Keep));
+            n.offer(genuine);
+            for u in 0..5 {
+                n.step(Step(u), Some(State::new(0.0, 0.0)));
+            }
+            let c = n.counters();
+            if authenticate {
+                // Refused (bad tag); the genuine sample is used.
+                assert_eq!((c.samples_rejected[5], c.outsider_accepted), (1, 0));
+            } else {
+                // Sequence 0 sorts first: the forgery wins, the genuine one is a duplicate.
+                assert_eq!((c.samples_rejected[2], c.outsider_accepted), (1, 1));
+            }
+        }
+    }
+
+    #[test]
     fn consensus_error_uses_the_delayed_sample() {
         let mut n = node(2);
         // Before any sample can be due (u < T), the neighbour term is zero.

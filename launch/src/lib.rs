@@ -35,6 +35,14 @@ enum Command {
     Run(RunArgs),
     /// Offline feasibility check of Theorem 5.1 for every robot (Remark 5.3).
     CheckLmi(CheckArgs),
+    /// Can the W-MSR resilient filter work on the scenario's graph? (r-robustness check)
+    CheckGraph {
+        #[command(flatten)]
+        scenario: ScenarioArgs,
+        /// Byzantine robots to tolerate (W-MSR's F).
+        #[arg(long, default_value_t = 1)]
+        trim: usize,
+    },
     /// Measure lockstep rounds per second: coordinator and agents with no control work.
     BenchRounds(BenchArgs),
     /// Draw (again) the plots of a run directory.
@@ -113,12 +121,35 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Run(a) => run_scenario(a),
         Command::CheckLmi(a) => check_lmi(a),
         Command::BenchRounds(a) => bench_rounds(a),
+        Command::CheckGraph { scenario, trim } => check_graph(&scenario.load()?, trim),
         Command::Plot { dir } => {
             let files = plots::plot_run(&dir)?;
             println!("wrote {} in {}", files.join(", "), dir.display());
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+fn check_graph(s: &Scenario, trim: usize) -> Result<ExitCode> {
+    let g = s.graph()?;
+    for l in 0..g.robots() {
+        let hears: Vec<String> = g
+            .in_neighbours(RobotId::from_index(l))
+            .iter()
+            .map(|m| m.number().to_string())
+            .collect();
+        println!("robot {} hears [{}]", l + 1, hears.join(", "));
+    }
+    Ok(match g.resilience_check(trim) {
+        Ok(()) => {
+            println!("W-MSR with F = {trim}: the normal robots stay together whichever {trim} turn Byzantine");
+            ExitCode::SUCCESS
+        }
+        Err(why) => {
+            println!("{why}");
+            ExitCode::FAILURE
+        }
+    })
 }
 
 fn run_dir(out: Option<PathBuf>, name: &str) -> Result<PathBuf> {

@@ -4,7 +4,10 @@
 //! - `states.png`: position and velocity of every robot (the paper's Figures 4-5);
 //! - `consensus.png`: consensus error `d1`, `d2` (Figure 7);
 //! - `inputs.png`: `v1`, `v2` and the applied `v` (Figures 8-9);
-//! - `approximation.png`: the learned model's one-step velocity prediction error `xi` (Figure 6).
+//! - `approximation.png`: the learned model's one-step velocity prediction error `xi` (Figure 6);
+//! - `attacks.png`, for runs with an attack script (`attack.toml` in the run directory): the
+//!   positions and consensus errors with the attack windows shaded, and every defence alarm per
+//!   robot and time (the paper's Figures 10-12).
 //!
 //! Text needs a TrueType font: DejaVu Sans from Debian's `fonts-dejavu-core` (installed by
 //! `scripts/setup.sh`). Without it the plots are skipped with a warning, never the run.
@@ -24,7 +27,9 @@ struct Series {
 }
 
 /// The columns plotted, by CSV name.
-const COLUMNS: [&str; 9] = ["x1", "x2", "d1", "d2", "v1", "v2", "v", "xi", "t_s"];
+const COLUMNS: [&str; 10] = [
+    "x1", "x2", "d1", "d2", "v1", "v2", "v", "xi", "t_s", "flags",
+];
 
 fn read(dir: &Path) -> Result<Vec<Series>> {
     let text =
@@ -125,15 +130,41 @@ fn range(robots: &[Series], col: usize) -> (f64, f64) {
 }
 
 fn figure(path: &Path, title: &str, robots: &[Series], panels: &[Panel<'_>]) -> Result<()> {
-    let t_max = robots
-        .iter()
-        .filter_map(|s| s.t.last().copied())
-        .fold(0.0, f64::max)
-        .max(1e-9);
     let root = BitMapBackend::new(path, (1100, 340 * panels.len() as u32 + 40)).into_drawing_area();
     root.fill(&WHITE)?;
     let root = root.titled(title, ("sans-serif", 26))?;
-    for (area, p) in root.split_evenly((panels.len(), 1)).iter().zip(panels) {
+    draw_panels(&root, robots, panels, &[])?;
+    root.present()?;
+    Ok(())
+}
+
+/// A shaded time window with its label.
+struct Shade {
+    from_s: f64,
+    to_s: f64,
+    label: String,
+}
+
+type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
+
+/// The last time in the records.
+fn t_max(robots: &[Series]) -> f64 {
+    robots
+        .iter()
+        .filter_map(|s| s.t.last().copied())
+        .fold(0.0, f64::max)
+        .max(1e-9)
+}
+
+/// Panels stacked in `area`, one line per robot, with shaded windows.
+fn draw_panels(
+    area: &Area<'_>,
+    robots: &[Series],
+    panels: &[Panel<'_>],
+    shades: &[Shade],
+) -> Result<()> {
+    let t_max = t_max(robots);
+    for (area, p) in area.split_evenly((panels.len(), 1)).iter().zip(panels) {
         let (lo, hi) = range(robots, p.col);
         let mut chart = ChartBuilder::on(area)
             .caption(p.title, ("sans-serif", 20))
@@ -147,6 +178,18 @@ fn figure(path: &Path, title: &str, robots: &[Series], panels: &[Panel<'_>]) -> 
             .y_desc(p.y_label)
             .label_style(("sans-serif", 15))
             .draw()?;
+        for (k, w) in shades.iter().enumerate() {
+            chart.draw_series(std::iter::once(Rectangle::new(
+                [(w.from_s, lo), (w.to_s.min(t_max), hi)],
+                RGBAColor(214, 39, 40, 0.10).filled(),
+            )))?;
+            // Labels of overlapping windows stack downwards.
+            chart.draw_series(std::iter::once(Text::new(
+                w.label.clone(),
+                (w.from_s, hi - (hi - lo) * (0.02 + 0.07 * k as f64)),
+                ("sans-serif", 14),
+            )))?;
+        }
         for (l, s) in robots.iter().enumerate() {
             let c = COLOURS[l % COLOURS.len()];
             let pts =
@@ -169,7 +212,6 @@ fn figure(path: &Path, title: &str, robots: &[Series], panels: &[Panel<'_>]) -> 
             .position(SeriesLabelPosition::UpperRight)
             .draw()?;
     }
-    root.present()?;
     Ok(())
 }
 
@@ -250,5 +292,100 @@ pub fn plot_run(dir: &Path) -> Result<Vec<String>> {
             .with_context(|| format!("drawing {file}"))?;
         written.push(file.to_string());
     }
+    if dir.join("attack.toml").exists() {
+        attack_figure(dir, &robots).context("drawing attacks.png")?;
+        written.push("attacks.png".into());
+    }
     Ok(written)
+}
+
+/// `attacks.png`: positions and consensus errors with the script's windows shaded, and the
+/// defences' alarms.
+fn attack_figure(dir: &Path, robots: &[Series]) -> Result<()> {
+    use common::robot::flags;
+    let s = common::scenario::Scenario::load(&dir.join("scenario.toml"), &[])?;
+    let script =
+        common::attack::AttackScript::load(&dir.join("attack.toml"), &s.graph()?, s.run.ts_s)?;
+    let t_end = robots
+        .iter()
+        .filter_map(|r| r.t.last().copied())
+        .fold(0.0, f64::max);
+    let shades: Vec<Shade> = script
+        .events
+        .iter()
+        .map(|e| Shade {
+            from_s: e.window.from as f64 * s.run.ts_s,
+            to_s: e.window.to.map_or(t_end, |t| t as f64 * s.run.ts_s),
+            label: format!("{} on {}", e.kind(), e.robot.number()),
+        })
+        .collect();
+    let n = robots.len();
+    let strip_h = 110 + 50 * n as u32;
+    let path = dir.join("attacks.png");
+    let root = BitMapBackend::new(&path, (1100, 2 * 340 + strip_h + 40)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled("Under attack (shaded: attack windows)", ("sans-serif", 26))?;
+    let (top, strip) = root.split_vertically(2 * 340);
+    draw_panels(
+        &top,
+        robots,
+        &[
+            Panel {
+                col: 0,
+                title: "position a_l1",
+                y_label: "position (m)",
+            },
+            Panel {
+                col: 2,
+                title: "consensus error d_l1",
+                y_label: "error (m)",
+            },
+        ],
+        &shades,
+    )?;
+    let mut chart = ChartBuilder::on(&strip)
+        .caption(
+            "Alarms: o measurement guard, x sample guard, | authentication",
+            ("sans-serif", 20),
+        )
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..t_max(robots), 0.5..n as f64 + 0.5)?;
+    chart
+        .configure_mesh()
+        .x_desc("time (s)")
+        .y_desc("robot")
+        .y_labels(n)
+        .y_label_formatter(&|y| format!("{}", y.round() as i64))
+        .label_style(("sans-serif", 15))
+        .draw()?;
+    for w in &shades {
+        chart.draw_series(std::iter::once(Rectangle::new(
+            [(w.from_s, 0.5), (w.to_s, n as f64 + 0.5)],
+            RGBAColor(214, 39, 40, 0.10).filled(),
+        )))?;
+    }
+    for (l, r) in robots.iter().enumerate() {
+        let y = (l + 1) as f64;
+        let at = |bits: u32| {
+            r.t.iter()
+                .zip(&r.cols[9])
+                .filter(move |(_, f)| (**f as u32) & bits != 0)
+                .map(|(t, _)| *t)
+        };
+        let c = COLOURS[l % COLOURS.len()];
+        chart.draw_series(
+            at(flags::MEASUREMENT_ALARM).map(|t| Circle::new((t, y + 0.2), 3, c.filled())),
+        )?;
+        chart.draw_series(
+            at(flags::SAMPLE_ALARM).map(|t| Cross::new((t, y), 3, c.stroke_width(1))),
+        )?;
+        chart
+            .draw_series(at(flags::SAMPLE_FORGED).map(|t| {
+                PathElement::new(vec![(t, y - 0.32), (t, y - 0.08)], c.stroke_width(1))
+            }))?;
+    }
+    root.present()?;
+    Ok(())
 }

@@ -259,13 +259,32 @@ fn lockstep_over_processes_is_bit_identical_to_in_process() {
 #[test]
 fn realtime_mode_ticks_on_the_wall_clock_and_records() {
     let mut g = Guard::new("rt");
+    // With a scripted attacker acting on the ticks as they come: a bias on robot 2 from step 5.
+    let script = g.out("bias.toml");
+    std::fs::write(
+        &script,
+        "[[event]]\nkind = \"sensor_bias\"\nrobot = 2\nfrom = 5\nbias = [0.5, 0.0]\n",
+    )
+    .unwrap();
+    let script = script.display().to_string();
     let i = g.launch(
         "run",
-        &["--realtime", "--set", "run.duration_s=2", "--set", SLOW_OK],
+        &[
+            "--realtime",
+            "--set",
+            "run.duration_s=2",
+            "--set",
+            SLOW_OK,
+            "--attack",
+            &script,
+        ],
     );
     let (status, err) = g.wait(i);
     assert!(status.success(), "{err}");
     let s = summary(&g.out("run"));
+    // The attacker's one command reached robot 2's plant side (on whichever step it arrived).
+    assert_eq!(s["agents"][1]["injections"], serde_json::json!([1, 0]));
+    assert_eq!(s["attacks"]["windows"][0]["kind"], "sensor_bias");
     assert_eq!(s["run"]["mode"], "realtime");
     assert_eq!(s["run"]["interrupted"], false);
     // Every tick went out; what arrived was recorded in step order (late or not).
