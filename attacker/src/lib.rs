@@ -46,8 +46,14 @@ pub const EXIT_REFUSED: u8 = 3;
 #[command(version, about)]
 pub struct Args {
     /// The run directory (holds `prefix` and `scenario.toml`).
-    #[arg(long)]
-    pub run: PathBuf,
+    #[arg(long, required_unless_present_all = ["prefix", "scenario"])]
+    pub run: Option<PathBuf>,
+    /// Or the run's iceoryx2 prefix ...
+    #[arg(long, conflicts_with = "run", requires = "scenario")]
+    pub prefix: Option<String>,
+    /// ... and its scenario file.
+    #[arg(long, conflicts_with = "run", requires = "prefix")]
+    pub scenario: Option<PathBuf>,
     /// Run an attack script as a registered participant, from the start of the run.
     #[arg(long)]
     pub script: Option<PathBuf>,
@@ -110,13 +116,19 @@ pub fn run(args: Args) -> Result<ExitCode> {
         signal_hook::flag::register(sig, Arc::clone(&stop))
             .context("installing the signal handler")?;
     }
-    let prefix = std::fs::read_to_string(args.run.join("prefix")).with_context(|| {
-        format!(
-            "{} is not a live multi-process run directory (no prefix file)",
-            args.run.display()
-        )
-    })?;
-    let s = Scenario::load(&args.run.join("scenario.toml"), &[])?;
+    let (prefix, s) = match (&args.run, &args.prefix, &args.scenario) {
+        (Some(run), _, _) => {
+            let prefix = std::fs::read_to_string(run.join("prefix")).with_context(|| {
+                format!(
+                    "{} is not a live multi-process run directory (no prefix file)",
+                    run.display()
+                )
+            })?;
+            (prefix, Scenario::load(&run.join("scenario.toml"), &[])?)
+        }
+        (None, Some(prefix), Some(scenario)) => (prefix.clone(), Scenario::load(scenario, &[])?),
+        _ => bail!("give --run DIR, or --prefix and --scenario"),
+    };
     if let Some(path) = &args.script {
         if args.command.is_some() {
             bail!("--script and a one-shot command exclude each other");
@@ -518,5 +530,20 @@ mod tests {
         assert!(a.script.is_some() && a.command.is_none());
         let a = Args::try_parse_from(["attacker", "--run", "d", "clear", "--robot", "2"]).unwrap();
         assert!(matches!(a.command, Some(OneShot::Clear { robot: 2 })));
+        let a = Args::try_parse_from([
+            "attacker",
+            "--prefix",
+            "p_",
+            "--scenario",
+            "s.toml",
+            "clear",
+            "--robot",
+            "1",
+        ]);
+        assert!(a.is_ok_and(|a| a.run.is_none()));
+        assert!(
+            Args::try_parse_from(["attacker", "--prefix", "p_", "clear", "--robot", "1"]).is_err()
+        );
+        assert!(Args::try_parse_from(["attacker", "clear", "--robot", "1"]).is_err());
     }
 }

@@ -392,6 +392,9 @@ pub struct SecuritySection {
     pub predict_max: u32,
     /// Most consecutive steps a position is reconstructed from a consistent velocity.
     pub reconstruct_max: u32,
+    /// The MPC's input bound, LMI (58) with `mpc.v_max`, and the clamp of `v2` to it: the MPC's
+    /// own security constraint (off: no bound on what a false measurement can make it command).
+    pub input_bound: bool,
     /// The W-MSR resilient neighbour filter; refused on graphs where it cannot work.
     pub resilient: bool,
     /// W-MSR's `F`: values trimmed on each side.
@@ -412,6 +415,7 @@ impl Default for SecuritySection {
             invariant_factor: 0.0,
             predict_max: 10,
             reconstruct_max: 200,
+            input_bound: true,
             resilient: false,
             trim: 1,
         }
@@ -679,7 +683,12 @@ impl Scenario {
         TheoremParams {
             y_d: Matrix2::new(m.y_d[0], 0.0, 0.0, m.y_d[1]),
             y_v: m.y_v,
-            v_max: m.v_max,
+            // Without the input bound, (58) holds trivially (C / infinity = 0) and nothing clamps.
+            v_max: if self.security.input_bound {
+                m.v_max
+            } else {
+                f64::INFINITY
+            },
             margin: m.margin,
             settings: SolverSettings::tuned(),
         }

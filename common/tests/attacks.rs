@@ -338,3 +338,25 @@ fn wmsr_keeps_normal_robots_together_where_the_graph_allows_it() {
         );
     }
 }
+
+#[test]
+fn the_input_bound_limits_what_a_false_measurement_can_command() {
+    // Sign-flipped sensor on robot 2, no other defence: with LMI (58) and its clamp, |v2| stays
+    // within v_max = 20; without them the MPC follows the lie much further.
+    let peak = |bound: bool| {
+        let flag = format!("security.input_bound={bound}");
+        let mut sets = OFF.to_vec();
+        sets.push(&flag);
+        let s = scenario(&sets);
+        let out = run(&s, Some(&script(&s, "sensor_scale")));
+        out.records
+            .iter()
+            .filter(|r| r.robot.0 == 1)
+            .map(|r| r.v2.abs())
+            .fold(0.0, f64::max)
+    };
+    let (with, without) = (peak(true), peak(false));
+    println!("sign flip: max |v2| {with:.1} with the input bound, {without:.1} without");
+    assert!(with <= 20.0 + 1e-9, "{with}");
+    assert!(without > 5.0 * 20.0, "{without}");
+}
