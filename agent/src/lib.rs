@@ -15,8 +15,7 @@ use std::time::{Duration, Instant};
 use common::attack::Tamper;
 use common::auth::RunKey;
 use common::protocol::{
-    self, AttackCommand, Hello, Injected, Limits, Role, Telemetry, TickCommand, WireSample,
-    PROTOCOL_VERSION,
+    self, AttackCommand, Injected, Joined, Limits, Role, Telemetry, TickCommand, WireSample,
 };
 use common::robot::{PlantSide, Rejection, RobotNode, Sender};
 use common::runner::StepRecord;
@@ -74,40 +73,21 @@ pub fn run(args: Args) -> Result<ExitCode> {
     };
 
     // Header first: refuse to run with a coordinator of another protocol or scenario.
-    let header_sub = protocol::subscriber(&protocol::header_channel(&node, &limits)?, "header", 1)?;
-    let t0 = Instant::now();
-    let header = loop {
-        if let Some(h) = protocol::drain(&header_sub)?.pop() {
-            break h;
+    let joined = protocol::await_header(
+        &node,
+        &limits,
+        &args.prefix,
+        s.hash(),
+        args.join_timeout_s,
+        &stop,
+    )?;
+    match joined {
+        Joined::Header(_) => {}
+        Joined::Interrupted => return Ok(ExitCode::from(130)),
+        Joined::Refused(why) => {
+            eprintln!("agent {}: refused: {why}", me.number());
+            return Ok(ExitCode::from(EXIT_REFUSED));
         }
-        if stop.load(Ordering::Relaxed) {
-            return Ok(ExitCode::from(130));
-        }
-        if t0.elapsed().as_secs_f64() > args.join_timeout_s {
-            bail!(
-                "no coordinator header after {} s on prefix {}",
-                args.join_timeout_s,
-                args.prefix
-            );
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    };
-    if header.protocol != PROTOCOL_VERSION {
-        eprintln!(
-            "agent {}: refused: coordinator speaks protocol {}, this agent {PROTOCOL_VERSION}",
-            me.number(),
-            header.protocol
-        );
-        return Ok(ExitCode::from(EXIT_REFUSED));
-    }
-    if header.scenario_hash != s.hash() {
-        eprintln!(
-            "agent {}: refused: scenario hash mismatch (coordinator {:016x}, agent {:016x}): the processes were started with different scenarios",
-            me.number(),
-            header.scenario_hash,
-            s.hash()
-        );
-        return Ok(ExitCode::from(EXIT_REFUSED));
     }
 
     let tick_sub = protocol::subscriber(&protocol::tick_channel(&node, &limits)?, "tick", 0)?;
@@ -147,19 +127,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         .create()
         .map_err(|e| anyhow::anyhow!("report publisher: {e:?}"))?;
     let mut injections = [0u64; 2];
-    let hello_pub = protocol::publisher(&protocol::hello_channel(&node, &limits)?, "hello")?;
-    let hello_ev = protocol::notifier(
-        &protocol::event_channel(&node, &limits, "hello.ev")?,
-        "hello.ev",
-    )?;
-    let hello = Hello {
-        protocol: PROTOCOL_VERSION,
-        role: Role::Agent as u8,
-        robot: me.0,
-        scenario_hash: s.hash(),
-        pid: std::process::id(),
-    };
-    protocol::send(&hello_pub, Some(&hello_ev), hello)?;
+    let _announced = protocol::announce(&node, &limits, Role::Agent, me, s.hash())?;
 
     let key = match &args.key_file {
         Some(path) => {
@@ -195,9 +163,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         if ticks.is_empty() {
             if last_tick.elapsed() > Duration::from_secs(1) {
                 last_tick = Instant::now();
-                let alive = protocol::list_nodes(&args.prefix)?
-                    .iter()
-                    .any(|(n, a)| n == "coordinator" && *a);
+                let alive = protocol::coordinator_alive(&args.prefix)?;
                 if !alive {
                     bail!("the coordinator is gone (prefix {})", args.prefix);
                 }

@@ -31,8 +31,7 @@ use common::attack::{
     parse_time, AttackPlan, AttackScript, Forgery, PlantEffect, StepAttacks, Tamper,
 };
 use common::protocol::{
-    self, AttackCommand, Hello, Limits, Role, Telemetry, TickCommand, WireSample, ATTACKER,
-    PROTOCOL_VERSION,
+    self, AttackCommand, Joined, Limits, Role, Telemetry, TickCommand, WireSample, ATTACKER,
 };
 use common::robot::{Origin, Outsider};
 use common::scenario::Scenario;
@@ -209,10 +208,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             }
             if last_check.elapsed() > Duration::from_secs(1) {
                 last_check = Instant::now();
-                if !protocol::list_nodes(&prefix)?
-                    .iter()
-                    .any(|(n, a)| n == "coordinator" && *a)
-                {
+                if !protocol::coordinator_alive(&prefix)? {
                     return Ok(false);
                 }
             }
@@ -337,27 +333,22 @@ fn scripted(
         robots: s.robots(),
         delay: s.delay.samples,
     };
-    let header_sub = protocol::subscriber(&protocol::header_channel(&node, &limits)?, "header", 1)?;
     let t0 = Instant::now();
-    let header = loop {
-        if let Some(h) = protocol::drain(&header_sub)?.pop() {
-            break h;
+    let header = match protocol::await_header(
+        &node,
+        &limits,
+        prefix,
+        s.hash(),
+        args.join_timeout_s,
+        stop,
+    )? {
+        Joined::Header(h) => h,
+        Joined::Interrupted => return Ok(ExitCode::from(130)),
+        Joined::Refused(why) => {
+            eprintln!("attacker: refused: {why}");
+            return Ok(ExitCode::from(EXIT_REFUSED));
         }
-        if stop.load(Ordering::Relaxed) {
-            return Ok(ExitCode::from(130));
-        }
-        if t0.elapsed().as_secs_f64() > args.join_timeout_s {
-            bail!(
-                "no coordinator header after {} s on prefix {prefix}",
-                args.join_timeout_s
-            );
-        }
-        std::thread::sleep(Duration::from_millis(5));
     };
-    if header.protocol != PROTOCOL_VERSION || header.scenario_hash != s.hash() {
-        eprintln!("attacker: refused: the coordinator runs another protocol or scenario");
-        return Ok(ExitCode::from(EXIT_REFUSED));
-    }
     let steps = header.steps;
     // Ports: every robot's injection port; the edges it forges on; the edges it overhears.
     let mut attack_factories = Vec::new();
@@ -440,19 +431,7 @@ fn scripted(
     sent.send(&first, 0, &ports)?;
     let mut forgeries: Vec<(RobotId, RobotId, Forgery)> = first.forgeries;
     let mut outsider = Outsider::default();
-    let hello_pub = protocol::publisher(&protocol::hello_channel(&node, &limits)?, "hello")?;
-    let hello_ev = protocol::notifier(
-        &protocol::event_channel(&node, &limits, "hello.ev")?,
-        "hello.ev",
-    )?;
-    let hello = Hello {
-        protocol: PROTOCOL_VERSION,
-        role: Role::Attacker as u8,
-        robot: ATTACKER.0,
-        scenario_hash: s.hash(),
-        pid: std::process::id(),
-    };
-    protocol::send(&hello_pub, Some(&hello_ev), hello)?;
+    let _announced = protocol::announce(&node, &limits, Role::Attacker, ATTACKER, s.hash())?;
     eprintln!(
         "attacker: {} events from {} registered",
         script.events.len(),
@@ -469,10 +448,7 @@ fn scripted(
         if got.is_empty() {
             if last_tick.elapsed() > Duration::from_secs(1) {
                 last_tick = Instant::now();
-                if !protocol::list_nodes(prefix)?
-                    .iter()
-                    .any(|(n, a)| n == "coordinator" && *a)
-                {
+                if !protocol::coordinator_alive(prefix)? {
                     bail!("the coordinator is gone (prefix {prefix})");
                 }
             }

@@ -729,6 +729,103 @@ pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
         .map_err(|e| ipc_err(format!("publisher on {what}"))(&e))
 }
 
+/// What waiting for the coordinator's header gave a participant.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Joined {
+    /// The header, of this protocol and scenario.
+    Header(Header),
+    /// Refused: another protocol or scenario (the reason, for the user).
+    Refused(String),
+    /// A signal came first.
+    Interrupted,
+}
+
+/// Waits for the coordinator's header (history 1) and checks it against this participant's
+/// protocol and scenario hash; an error after `timeout_s`.
+pub fn await_header(
+    node: &Node<Ipc>,
+    limits: &Limits,
+    prefix: &str,
+    scenario_hash: u64,
+    timeout_s: f64,
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<Joined, ProtocolError> {
+    let sub = subscriber(&header_channel(node, limits)?, "header", 1)?;
+    let t0 = std::time::Instant::now();
+    let header = loop {
+        if let Some(h) = drain(&sub)?.pop() {
+            break h;
+        }
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            return Ok(Joined::Interrupted);
+        }
+        if t0.elapsed().as_secs_f64() > timeout_s {
+            return Err(ProtocolError::Ipc {
+                what: "joining".into(),
+                detail: format!("no coordinator header after {timeout_s} s on prefix {prefix}"),
+            });
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    };
+    Ok(if header.protocol != PROTOCOL_VERSION {
+        Joined::Refused(format!(
+            "coordinator speaks protocol {}, this process {PROTOCOL_VERSION}",
+            header.protocol
+        ))
+    } else if header.scenario_hash != scenario_hash {
+        Joined::Refused(format!(
+            "scenario hash mismatch (coordinator {:016x}, this process {scenario_hash:016x}): the processes were started with different scenarios",
+            header.scenario_hash
+        ))
+    } else {
+        Joined::Header(header)
+    })
+}
+
+/// The ports a participant announced itself with; keep it alive for the run (a publisher's
+/// samples can go with it).
+pub struct Announced {
+    _publisher: PublisherOf<Hello>,
+    _notifier: NotifierPort,
+}
+
+impl std::fmt::Debug for Announced {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Announced")
+    }
+}
+
+/// Announces a participant to the coordinator: its role, robot index, and scenario hash.
+pub fn announce(
+    node: &Node<Ipc>,
+    limits: &Limits,
+    role: Role,
+    robot: RobotId,
+    scenario_hash: u64,
+) -> Result<Announced, ProtocolError> {
+    let publisher = publisher(&hello_channel(node, limits)?, "hello")?;
+    let notifier = notifier(&event_channel(node, limits, "hello.ev")?, "hello.ev")?;
+    let hello = Hello {
+        protocol: PROTOCOL_VERSION,
+        role: role as u8,
+        robot: robot.0,
+        scenario_hash,
+        pid: std::process::id(),
+    };
+    send(&publisher, Some(&notifier), hello)?;
+    Ok(Announced {
+        _publisher: publisher,
+        _notifier: notifier,
+    })
+}
+
+/// True while the run's coordinator is alive.
+pub fn coordinator_alive(prefix: &str) -> Result<bool, ProtocolError> {
+    Ok(list_nodes(prefix)?
+        .iter()
+        .any(|(n, alive)| n == "coordinator" && *alive))
+}
+
 /// How many subscribers a channel has now (to wait until a receiver listens).
 pub fn subscriber_count<T: std::fmt::Debug + ZeroCopySend + 'static>(f: &PubSub<T>) -> usize {
     f.dynamic_config().number_of_subscribers()

@@ -30,26 +30,10 @@ const OFF: [&str; 4] = [
     "security.predict_max=0",
 ];
 
-const SCRIPTS: [&str; 18] = [
-    "sensor_bias",
-    "sensor_ramp",
-    "sensor_scale",
-    "sensor_noise",
-    "sensor_dos",
-    "actuator_bias",
-    "actuator_sine",
-    "actuator_noise",
-    "link_dos",
-    "spoof",
-    "replay",
-    "insider_offset",
-    "insider_random",
-    "insider_replay",
-    "insider_nan",
-    "insider_inf",
-    "insider_equivocate",
-    "combined",
-];
+/// One example script per kind, named as the kind, and the combined one.
+fn scripts() -> impl Iterator<Item = &'static str> {
+    common::attack::KINDS.into_iter().chain(["combined"])
+}
 
 fn script(s: &Scenario, name: &str) -> AttackScript {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../attacks");
@@ -74,7 +58,8 @@ struct Case {
 fn run_all(s: &Scenario) -> BTreeMap<&'static str, Case> {
     let g = s.graph().unwrap();
     let mut cases = BTreeMap::new();
-    for pair in SCRIPTS.chunks(2) {
+    let names: Vec<&'static str> = scripts().collect();
+    for pair in names.chunks(2) {
         let done: Vec<(&str, Case)> = std::thread::scope(|scope| {
             let handles: Vec<_> = pair
                 .iter()
@@ -148,7 +133,7 @@ fn attacks_with_and_without_defences() {
         "{:20} {:>8} {:>9} {:>9} {:>7} {:>7} {:>6} {:>6} {:>8}",
         "attack", "clean", "off x", "on x", "det", "f.a.", "ttd s", "out.acc", "max|x|"
     );
-    for name in SCRIPTS {
+    for name in scripts() {
         let base = baseline(name);
         let (w, d) = (&without[name], &with[name]);
         let r = &d.report;
