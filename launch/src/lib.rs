@@ -1,5 +1,6 @@
 //! The launcher: the user's entry point to runs and checks.
 
+pub mod experiment;
 pub mod plots;
 pub mod supervise;
 
@@ -43,6 +44,8 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         trim: usize,
     },
+    /// Run one of the paper's experiments and write its table (see `experiment`).
+    Experiment(experiment::ExperimentArgs),
     /// Measure lockstep rounds per second: coordinator and agents with no control work.
     BenchRounds(BenchArgs),
     /// Draw (again) the plots of a run directory.
@@ -121,6 +124,14 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Run(a) => run_scenario(a),
         Command::CheckLmi(a) => check_lmi(a),
         Command::BenchRounds(a) => bench_rounds(a),
+        Command::Experiment(a) => {
+            let stop = Arc::new(AtomicBool::new(false));
+            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+                signal_hook::flag::register(sig, Arc::clone(&stop))
+                    .context("installing the signal handler")?;
+            }
+            experiment::run(a, &stop)
+        }
         Command::CheckGraph { scenario, trim } => check_graph(&scenario.load()?, trim),
         Command::Plot { dir } => {
             let files = plots::plot_run(&dir)?;
@@ -190,13 +201,42 @@ fn progress_bar(steps: u64) -> indicatif::ProgressBar {
 fn run_scenario(a: RunArgs) -> Result<ExitCode> {
     let s = a.scenario.load()?;
     let dir = run_dir(a.out, &s.name)?;
-    write_atomic(&dir.join("scenario.toml"), s.to_toml().as_bytes())?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop))
             .context("installing the signal handler")?;
     }
-    let script = match &a.attack {
+    execute(
+        &Plan {
+            s: &s,
+            dir: &dir,
+            attack: a.attack.as_deref(),
+            in_process: a.in_process,
+            realtime: a.realtime,
+            prefix: a.prefix,
+            verbose: true,
+        },
+        &stop,
+    )
+}
+
+/// One run to carry out into a directory.
+pub(crate) struct Plan<'a> {
+    pub s: &'a Scenario,
+    pub dir: &'a Path,
+    pub attack: Option<&'a Path>,
+    pub in_process: bool,
+    pub realtime: bool,
+    pub prefix: Option<String>,
+    /// Print the summary table and where the records are.
+    pub verbose: bool,
+}
+
+/// Carries out a run: records, summary and plots in `p.dir`.
+pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
+    let (s, dir) = (p.s, p.dir);
+    write_atomic(&dir.join("scenario.toml"), s.to_toml().as_bytes())?;
+    let script = match p.attack {
         Some(path) => {
             let script = AttackScript::load(path, &s.graph()?, s.run.ts_s)?;
             std::fs::copy(path, dir.join("attack.toml"))
@@ -205,16 +245,28 @@ fn run_scenario(a: RunArgs) -> Result<ExitCode> {
         }
         None => None,
     };
-    if !a.in_process {
-        let prefix = a.prefix.unwrap_or_else(protocol::unique_prefix);
+    if !p.in_process {
+        let prefix = p.prefix.clone().unwrap_or_else(protocol::unique_prefix);
         let attack = script.is_some().then(|| dir.join("attack.toml"));
-        return run_distributed(&s, &dir, &prefix, a.realtime, attack.as_deref(), &stop);
+        return run_distributed(
+            s,
+            dir,
+            &prefix,
+            p.realtime,
+            attack.as_deref(),
+            p.verbose,
+            stop,
+        );
     }
     let mut csv = TrajectoryWriter::create(&dir.join("trajectory.csv"))?;
-    let bar = progress_bar(s.steps());
+    let bar = if p.verbose {
+        progress_bar(s.steps())
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
     let t0 = Instant::now();
     let mut io_error = None;
-    let out = run_in_process(&s, script.as_ref(), |p| {
+    let out = run_in_process(s, script.as_ref(), |p| {
         if let Err(e) = csv.write_step(p.rows) {
             io_error = Some(e);
             return ControlFlow::Break(());
@@ -249,10 +301,12 @@ fn run_scenario(a: RunArgs) -> Result<ExitCode> {
         )
     });
     summary.agents = out.reports.clone();
-    write_summary(&dir, &summary)?;
-    print!("{}", summary.table());
-    draw_plots(&dir);
-    println!("records: {}", dir.display());
+    write_summary(dir, &summary)?;
+    draw_plots(dir);
+    if p.verbose {
+        print!("{}", summary.table());
+        println!("records: {}", dir.display());
+    }
     Ok(if out.interrupted {
         ExitCode::from(130)
     } else {
@@ -268,6 +322,7 @@ fn run_distributed(
     prefix: &str,
     realtime: bool,
     attack: Option<&Path>,
+    verbose: bool,
     stop: &AtomicBool,
 ) -> Result<ExitCode> {
     let bin = supervise::bin_dir()?;
@@ -288,7 +343,7 @@ fn run_distributed(
     }
     // So that `attacker --run DIR` can join this run.
     write_atomic(&dir.join("prefix"), prefix.as_bytes())?;
-    if std::io::stderr().is_terminal() {
+    if verbose && std::io::stderr().is_terminal() {
         coord_args.push("--progress".into());
     }
     // The run's secret: for the agents only (the attacker never gets it).
@@ -356,12 +411,16 @@ fn run_distributed(
         Ok(bytes) => {
             let summary: Summary =
                 serde_json::from_slice(&bytes).context("reading summary.json")?;
-            print!("{}", summary.table());
+            if verbose {
+                print!("{}", summary.table());
+            }
         }
         Err(_) => eprintln!("launch: the coordinator wrote no summary"),
     }
     draw_plots(dir);
-    println!("records: {}", dir.display());
+    if verbose {
+        println!("records: {}", dir.display());
+    }
     if !outcome.interrupted {
         for name in &outcome.failed {
             eprintln!("launch: {name} failed");

@@ -9,7 +9,6 @@ use std::io::Read;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::Once;
 use std::time::{Duration, Instant};
 
 use common::protocol;
@@ -17,35 +16,11 @@ use common::record::csv_row;
 use common::runner::run_in_process;
 use common::scenario::Scenario;
 
+mod support;
+use support::bin;
+
 /// Failsafe for any single wait: far beyond what a run needs on 2 busy cores.
 const FAILSAFE: Duration = Duration::from_secs(600);
-
-fn bin(name: &str) -> PathBuf {
-    static BUILD: Once = Once::new();
-    BUILD.call_once(|| {
-        // The binaries of other packages are not built for this test target: build them once.
-        let status = Command::new(env!("CARGO"))
-            .args([
-                "build",
-                "-p",
-                "agent",
-                "-p",
-                "coordinator",
-                "-p",
-                "launch",
-                "-p",
-                "attacker",
-            ])
-            .status()
-            .expect("running cargo build");
-        assert!(status.success(), "building the binaries failed");
-    });
-    let exe = std::env::current_exe().expect("test executable");
-    exe.parent()
-        .and_then(Path::parent)
-        .expect("target dir")
-        .join(name)
-}
 
 /// A run's prefix and directory; cleans both up and kills stragglers on drop.
 struct Guard {
