@@ -327,6 +327,24 @@ fn table_cases(
             s.sdp.solves
         )?;
     }
+    let runs: Vec<(String, PathBuf)> = labels
+        .iter()
+        .map(|l| {
+            (
+                format!("{what} {l}"),
+                ctx.out.join("cases").join(format!("{name}-{l}")),
+            )
+        })
+        .collect();
+    if let Err(e) = crate::plots::compare_runs(
+        &ctx.out.join(format!("{name}.png")),
+        &format!("Consensus error d_l1 by {what}"),
+        "d1",
+        "d_l1 (m)",
+        &runs,
+    ) {
+        eprintln!("experiment: no {name}.png: {e:#}");
+    }
     ctx.write(name, &md, &csv)
 }
 
@@ -383,6 +401,26 @@ fn baselines(ctx: &Ctx<'_>) -> Result<()> {
                 mean(1)
             )?;
         }
+    }
+    let runs: Vec<(String, PathBuf)> = kinds
+        .iter()
+        .map(|k| (k.to_string(), ctx.out.join("cases").join(k)))
+        .collect();
+    let figures = crate::plots::compare_runs(
+        &ctx.out.join("baselines.png"),
+        "Consensus error d_l1 by controller (no attack)",
+        "d1",
+        "d_l1 (m)",
+        &runs,
+    )
+    .and_then(|()| {
+        crate::plots::phase_portrait(
+            &ctx.out.join("cases").join("proposed"),
+            &ctx.out.join("phase.png"),
+        )
+    });
+    if let Err(e) = figures {
+        eprintln!("experiment: no baselines figures: {e:#}");
     }
     ctx.write("baselines", &md, &csv)
 }

@@ -389,3 +389,115 @@ fn attack_figure(dir: &Path, robots: &[Series]) -> Result<()> {
     root.present()?;
     Ok(())
 }
+
+/// One column of several runs overlaid, a panel per robot (e.g. the consensus error for delays
+/// of 1, 5 and 10 samples). `runs`: a label and a run directory each.
+pub fn compare_runs(
+    out: &Path,
+    title: &str,
+    col: &str,
+    y_label: &str,
+    runs: &[(String, std::path::PathBuf)],
+) -> Result<()> {
+    load_font()?;
+    let c = COLUMNS
+        .iter()
+        .position(|x| *x == col)
+        .with_context(|| format!("no column {col}"))?;
+    let data: Vec<(String, Vec<Series>)> = runs
+        .iter()
+        .map(|(label, dir)| Ok((label.clone(), read(dir)?)))
+        .collect::<Result<_>>()?;
+    let robots = data.iter().map(|d| d.1.len()).max().unwrap_or(0);
+    if robots == 0 {
+        bail!("no rows to compare");
+    }
+    let root = BitMapBackend::new(out, (1100, 260 * robots as u32 + 40)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled(title, ("sans-serif", 26))?;
+    for (l, area) in root.split_evenly((robots, 1)).iter().enumerate() {
+        let per_robot: Vec<Series> = data.iter().filter_map(|d| d.1.get(l).cloned()).collect();
+        let (lo, hi) = range(&per_robot, c);
+        let mut chart = ChartBuilder::on(area)
+            .caption(format!("robot {}", l + 1), ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..t_max(&per_robot), lo..hi)?;
+        chart
+            .configure_mesh()
+            .x_desc("time (s)")
+            .y_desc(y_label)
+            .label_style(("sans-serif", 14))
+            .draw()?;
+        for (k, (label, series)) in data.iter().enumerate() {
+            let Some(s) = series.get(l) else { continue };
+            let colour = COLOURS[k % COLOURS.len()];
+            let pts =
+                s.t.iter()
+                    .zip(&s.cols[c])
+                    .filter(|(_, v)| v.is_finite())
+                    .map(|(t, v)| (*t, *v));
+            chart
+                .draw_series(LineSeries::new(pts, colour.stroke_width(2)))?
+                .label(label.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 13))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+/// Phase portraits of a run: velocity against position, one line per robot (Figure 19).
+pub fn phase_portrait(dir: &Path, out: &Path) -> Result<()> {
+    load_font()?;
+    let robots = read(dir)?;
+    let (xl, xh) = range(&robots, 0);
+    let (vl, vh) = range(&robots, 1);
+    let root = BitMapBackend::new(out, (900, 800)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            "Phase portraits: velocity against position",
+            ("sans-serif", 24),
+        )
+        .margin(14)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d(xl..xh, vl..vh)?;
+    chart
+        .configure_mesh()
+        .x_desc("position a_l1 (m)")
+        .y_desc("velocity a_l2 (m/s)")
+        .label_style(("sans-serif", 15))
+        .draw()?;
+    for (l, s) in robots.iter().enumerate() {
+        let c = COLOURS[l % COLOURS.len()];
+        let pts = s.cols[0]
+            .iter()
+            .zip(&s.cols[1])
+            .filter(|(x, v)| x.is_finite() && v.is_finite())
+            .map(|(x, v)| (*x, *v));
+        chart
+            .draw_series(LineSeries::new(pts, c.stroke_width(1)))?
+            .label(format!("robot {}", l + 1))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
