@@ -102,10 +102,18 @@ pub struct Guard {
     /// Sign of the last failing stream residual, and whether each of the last 16 flipped it.
     last_sign: Option<bool>,
     flips: u16,
+    /// The stream is noisy: its values are used as they come, with the alarm.
+    noisy: bool,
+    /// Consecutive passes of the stream test.
+    calm: u32,
 }
 
-/// Flips among the last 10 failing stream residuals that make a stream noisy rather than lying.
+/// Sign flips among the last 10 failing stream residuals that make a stream noisy rather than
+/// lying (an offset fails once at each end, a drift with one sign).
 const NOISY_FLIPS: u32 = 4;
+
+/// Consecutive passes of the stream test that end a noisy spell.
+const CALM_STEPS: u32 = 5;
 
 impl Guard {
     /// A guard that has seen nothing yet; it gives `start` until a first value arrives, and
@@ -119,6 +127,8 @@ impl Guard {
             since: 0,
             last_sign: None,
             flips: 0,
+            noisy: false,
+            calm: 0,
         }
     }
 
@@ -132,6 +142,8 @@ impl Guard {
             since: 0,
             last_sign: None,
             flips: 0,
+            noisy: false,
+            calm: 0,
         }
     }
 
@@ -184,12 +196,17 @@ impl Guard {
             };
             implausible = !in_bounds(&y) || !rate_ok(0) || !rate_ok(1);
             let velocity_ok = !p.consistency || (y[1] - v).abs() <= p.velocity_tol;
+            let stream_ok = prev_raw.is_none_or(|a| kinematic(&a, &y).abs() <= p.kinematic_tol);
+            self.calm = if stream_ok { self.calm + 1 } else { 0 };
+            if self.calm >= CALM_STEPS {
+                self.noisy = false;
+            }
             let consistent = if !p.consistency {
                 true
             } else if !self.lying {
                 // Trusting the stream: two consecutive raw values must obey kinematics (after a
                 // gap there is nothing to compare: a denial is not a lie).
-                prev_raw.is_none_or(|a| kinematic(&a, &y).abs() <= p.kinematic_tol)
+                stream_ok
             } else {
                 // Suspecting it: the value must come back to the estimate, whose drift the gate
                 // allows for (10% of the tolerance per step).
@@ -218,7 +235,8 @@ impl Guard {
                     self.last_sign = Some(sign);
                 }
             }
-            if p.consistency && !implausible && (self.flips & 0x3ff).count_ones() >= NOISY_FLIPS {
+            self.noisy |= (self.flips & 0x3ff).count_ones() >= NOISY_FLIPS;
+            if p.consistency && !implausible && self.noisy {
                 let mut sc = self.take(y, Source::Accepted, false, true);
                 sc.inconsistent = true;
                 return sc;

@@ -418,11 +418,71 @@ fn baselines(ctx: &Ctx<'_>) -> Result<()> {
             &ctx.out.join("cases").join("proposed"),
             &ctx.out.join("phase.png"),
         )
-    });
+    })
+    .and_then(|()| lyapunov_figure(ctx, &ctx.out.join("cases").join("proposed")));
     if let Err(e) = figures {
         eprintln!("experiment: no baselines figures: {e:#}");
     }
     ctx.write("baselines", &md, &csv)
+}
+
+/// The Lyapunov-Krasovskii functional of Theorem 5.1 along a run (the paper's Figures 17-18):
+/// for each robot, the first solution found along its recorded consensus error is kept, and
+/// `V(u) = d(u)' A^-1 d(u) + sum_k d(u-k)' B^-1 d(u-k)` (k = 1..e) is evaluated with it at every
+/// step. Inside the certified set `V <= 1`; its decrease shows the certificate at work. Drawn as
+/// log10 V in `lyapunov.png`.
+fn lyapunov_figure(ctx: &Ctx<'_>, dir: &Path) -> Result<()> {
+    use common::mpc::{solve_theorem, Invariance};
+    let s = ctx.scenario(&[])?;
+    let rows = read_rows(&dir.join("trajectory.csv"))?;
+    let e = s.mpc_history();
+    let params = s.theorem_params();
+    let mut series = Vec::new();
+    for l in 0..s.robots() {
+        let d: Vec<common::State> = rows
+            .iter()
+            .filter(|r| r.1 == l)
+            .map(|r| common::State::new(r.2, r.3))
+            .collect();
+        // history[0] = d(u), history[k] = d(u - k); before the start, d(0).
+        let history =
+            |u: usize| -> Vec<common::State> { (0..=e).map(|k| d[u.saturating_sub(k)]).collect() };
+        let vertices = s.vertices(RobotId::from_index(l));
+        let mut solution = None;
+        for u in 0..d.len() {
+            let h = history(u);
+            if let Ok(Some(o)) = solve_theorem(&vertices, &params, Invariance::History(&h)) {
+                if let Some(sol) = o.solution {
+                    solution = Some((u, sol));
+                    break;
+                }
+            }
+        }
+        let Some((from, sol)) = solution else {
+            continue;
+        };
+        let (Some(a_inv), Some(b_inv)) = (sol.a.try_inverse(), sol.b.try_inverse()) else {
+            continue;
+        };
+        let pts: Vec<(f64, f64)> = (from..d.len())
+            .map(|u| {
+                let h = history(u);
+                let v = (h[0].transpose() * a_inv * h[0])[(0, 0)]
+                    + h[1..]
+                        .iter()
+                        .map(|x| (x.transpose() * b_inv * x)[(0, 0)])
+                        .sum::<f64>();
+                (u as f64 * s.run.ts_s, v.max(1e-300).log10())
+            })
+            .collect();
+        series.push((format!("robot {} (solution of step {from})", l + 1), pts));
+    }
+    crate::plots::lines(
+        &ctx.out.join("lyapunov.png"),
+        "Lyapunov-Krasovskii functional of Theorem 5.1 along the run",
+        "log10 V",
+        &series,
+    )
 }
 
 /// RMS of every robot's `d1` over steps `[from, to)`.
@@ -633,7 +693,9 @@ mod tests {
         // The last step at or above 0.1 is 2: converged from step 3, 1.5 s.
         assert_eq!(convergence_time(&rows, 0.5, 0.1), Some(1.5));
         assert_eq!(convergence_time(&rows, 0.5, 2.0), Some(0.0));
-        assert_eq!(convergence_time(&rows, 0.5, 0.001), None);
+        assert_eq!(convergence_time(&rows, 0.5, 0.001), Some(2.0));
+        // Still at or above the tolerance at the last step: never converged.
+        assert_eq!(convergence_time(&rows, 0.5, 0.0), None);
         assert_eq!(mean_sd(&[1.0, 3.0]), (2.0, 1.0));
     }
 }
