@@ -413,6 +413,26 @@ fn join(
     Ok(Some(joined))
 }
 
+/// Real time: drains the telemetry into `pending` (steps not yet written, live robots only;
+/// the attacker's acknowledgements carry no row). Returns how many arrived after the next tick.
+fn take_telemetry(
+    ports: &Ports,
+    ts_s: f64,
+    written: u64,
+    ticked: u64,
+    live: &BTreeSet<RobotId>,
+    pending: &mut BTreeMap<u64, Vec<StepRecord>>,
+) -> Result<u64> {
+    let mut late = 0;
+    for t in protocol::drain(&ports.telemetry)? {
+        late += (t.step + 1 < ticked) as u64;
+        if t.step >= written && t.robot != ATTACKER.0 && live.contains(&RobotId(t.robot)) {
+            pending.entry(t.step).or_default().push(t.to_record(ts_s));
+        }
+    }
+    Ok(late)
+}
+
 /// The robots among the live participants.
 fn robots_in(live: &BTreeSet<RobotId>) -> usize {
     live.iter().filter(|l| **l != ATTACKER).count()
@@ -578,17 +598,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
                     (due - now).min(Duration::from_millis(5)),
                 )?;
             }
-            for t in protocol::drain(&ports.telemetry)? {
-                if t.step + 1 < ticked {
-                    late += 1; // the next tick went out before this acknowledgement
-                }
-                if t.step >= written && t.robot != ATTACKER.0 && live.contains(&RobotId(t.robot)) {
-                    pending
-                        .entry(t.step)
-                        .or_default()
-                        .push(t.to_record(s.run.ts_s));
-                }
-            }
+            late += take_telemetry(ports, s.run.ts_s, written, ticked, &live, &mut pending)?;
             // Steps far behind the clock are written with whatever arrived.
             written += flush(
                 recorder,
@@ -625,15 +635,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
             && written + (pending.len() as u64) <= ticked
         {
             protocol::wait(&ports.telemetry_ev, Duration::from_millis(10))?;
-            for t in protocol::drain(&ports.telemetry)? {
-                late += (t.step + 1 < ticked) as u64;
-                if t.step >= written && t.robot != ATTACKER.0 && live.contains(&RobotId(t.robot)) {
-                    pending
-                        .entry(t.step)
-                        .or_default()
-                        .push(t.to_record(s.run.ts_s));
-                }
-            }
+            late += take_telemetry(ports, s.run.ts_s, written, ticked, &live, &mut pending)?;
             written += flush(recorder, &mut pending, 0, robots_in(&live), false)?;
             if written >= ticked {
                 break;
