@@ -1,9 +1,14 @@
 #!/usr/bin/env bash
 # Installs the system packages the build needs, only when they are missing (idempotent).
-# clarabel's SDP cones link the system OpenBLAS (see ../shared/DESIGN.md section 9).
+#   scripts/setup.sh          # to build and run: reference BLAS/LAPACK (linked statically, see
+#                             # docs/NUMERICS.md), the Fortran runtime, a font for the plots
+#   scripts/setup.sh --test   # also what the tests need: qemu-user (emulated CPUs), binutils (nm)
 set -euo pipefail
 
-packages=(pkg-config libopenblas-dev libgfortran-12-dev fonts-dejavu-core)
+packages=(libblas-dev liblapack-dev libgfortran-12-dev fonts-dejavu-core)
+if [[ "${1:-}" == "--test" ]]; then
+  packages+=(qemu-user binutils)
+fi
 missing=()
 for p in "${packages[@]}"; do
   if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed"; then

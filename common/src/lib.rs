@@ -1,9 +1,6 @@
 //! Control core of the secure-consensus testbed: the paper's controller as pure library code
 //! (no processes, no IPC). See `../shared/DESIGN.md` for how each equation maps to a module.
 
-// Links the system OpenBLAS that clarabel's SDP cones use.
-use openblas_src as _;
-
 pub mod fuzzy;
 pub mod lmi;
 pub mod plant;
@@ -15,6 +12,7 @@ pub mod graph;
 pub mod ids;
 pub mod metrics;
 pub mod mpc;
+pub mod numerics;
 
 pub use ids::{RobotId, Step};
 pub mod assess;

@@ -18,7 +18,6 @@ use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
 use nalgebra::DMatrix;
-use std::sync::Once;
 use thiserror::Error;
 
 /// Errors in building an LMI problem (solver outcomes are [`LmiStatus`], not errors).
@@ -464,19 +463,6 @@ impl Default for SolverSettings {
     }
 }
 
-extern "C" {
-    fn openblas_set_num_threads(num_threads: std::os::raw::c_int);
-}
-
-/// Sets OpenBLAS to one thread, once per process: its default pool spends much of each small
-/// LAPACK call yielding (DESIGN.md section 9).
-pub fn single_thread_blas() {
-    static ONCE: Once = Once::new();
-    // SAFETY: a plain setter exported by the system OpenBLAS that clarabel links; no arguments
-    // are pointers and it is called once before any solve.
-    ONCE.call_once(|| unsafe { openblas_set_num_threads(1) });
-}
-
 /// An LMI problem: variables, a linear objective, LMIs.
 #[derive(Debug, Clone, Default)]
 pub struct LmiProblem {
@@ -661,7 +647,8 @@ impl LmiProblem {
 
     /// Builds clarabel's data and solves.
     pub fn solve(&self, settings: &SolverSettings) -> Result<LmiSolution, LmiError> {
-        single_thread_blas();
+        // The reference LAPACK and this process's own math functions, on every CPU.
+        crate::numerics::ensure_linked();
         let rows: usize = self.lmis.iter().map(|l| svec_len(l.m.rows)).sum();
         let mut b = Vec::with_capacity(rows);
         let mut cones = Vec::with_capacity(self.lmis.len());

@@ -714,7 +714,7 @@ pub fn check_feasibility(
         let m = v.alpha + v.gamma * g;
         m.complex_eigenvalues()
             .iter()
-            .map(|z| z.norm())
+            .map(|z| z.re.hypot(z.im))
             .fold(0.0, f64::max)
     };
     Ok(Feasibility {
@@ -977,7 +977,10 @@ mod tests {
         let m = ErrorModel::nominal(0.05, [0.1, 0.1], 0.0);
         let k = dlqr(&m.alpha, &m.gamma, &(Matrix2::identity() * 0.01), 0.01).unwrap();
         let cl = m.alpha + m.gamma * k;
-        assert!(cl.complex_eigenvalues().iter().all(|z| z.norm() < 1.0));
+        assert!(cl
+            .complex_eigenvalues()
+            .iter()
+            .all(|z| z.re.hypot(z.im) < 1.0));
     }
 
     #[test]

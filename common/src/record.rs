@@ -182,6 +182,9 @@ pub struct Summary {
     /// What the attacks did and what the defences caught (runs with an attack script).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub attacks: Option<crate::assess::AttackReport>,
+    /// What the run computed with: BLAS, LAPACK and math library ([`crate::numerics`]).
+    #[serde(default)]
+    pub numerics: Option<crate::numerics::Numerics>,
 }
 
 impl Summary {
@@ -208,6 +211,7 @@ impl Summary {
             non_finite_rows: m.non_finite_rows,
             agents: Vec::new(),
             attacks: None,
+            numerics: Some(crate::numerics::describe()),
         }
     }
 

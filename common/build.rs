@@ -1,0 +1,69 @@
+//! Checks that the reference BLAS and LAPACK archives are installed and records their versions
+//! for `summary.json`'s `numerics` ([`common::numerics`]).
+//!
+//! `.cargo/config.toml` links them statically in place of `netlib-src`'s own build: clarabel's
+//! PSD cones call LAPACK at every interior-point iteration, and OpenBLAS picked its kernels from
+//! the CPU, so the same binary gave different trajectories on different machines
+//! (docs/NUMERICS.md). The reference implementation has one code path.
+
+use std::path::Path;
+use std::process::Command;
+
+const DIRS: [&str; 2] = [
+    "/usr/lib/x86_64-linux-gnu/lapack",
+    "/usr/lib/x86_64-linux-gnu/blas",
+];
+
+fn main() {
+    let lapack = Path::new(DIRS[0]).join("liblapack.a");
+    let blas = Path::new(DIRS[1]).join("libblas.a");
+    for a in [&lapack, &blas] {
+        println!("cargo:rerun-if-changed={}", a.display());
+        if !a.exists() {
+            panic!(
+                "{} is missing: run scripts/setup.sh (it installs libblas-dev and liblapack-dev)",
+                a.display()
+            );
+        }
+    }
+    println!("cargo:rerun-if-changed=build.rs");
+    println!(
+        "cargo:rustc-env=NUMERICS_BLAS_PACKAGE=libblas-dev {}",
+        package_version("libblas-dev")
+    );
+    println!(
+        "cargo:rustc-env=NUMERICS_LAPACK_PACKAGE=liblapack-dev {}",
+        package_version("liblapack-dev")
+    );
+    println!(
+        "cargo:rustc-env=NUMERICS_LIBM_CRATE=libm {}",
+        libm_version()
+    );
+}
+
+/// The installed Debian package's version, or "unknown".
+fn package_version(p: &str) -> String {
+    Command::new("dpkg-query")
+        .args(["-W", "-f=${Version}", p])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .and_then(|o| String::from_utf8(o.stdout).ok())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// The `libm` crate's version from the workspace's Cargo.lock, or "unknown".
+fn libm_version() -> String {
+    let lock = Path::new(env!("CARGO_MANIFEST_DIR")).join("../Cargo.lock");
+    println!("cargo:rerun-if-changed={}", lock.display());
+    let text = std::fs::read_to_string(lock).unwrap_or_default();
+    let mut lines = text.lines();
+    while let Some(l) = lines.next() {
+        if l == "name = \"libm\"" {
+            if let Some(v) = lines.next().and_then(|v| v.strip_prefix("version = ")) {
+                return v.trim_matches('"').to_string();
+            }
+        }
+    }
+    "unknown".into()
+}
