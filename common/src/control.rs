@@ -115,6 +115,9 @@ pub struct Controller {
     eta: [f64; 2],
     feedforward: Feedforward,
     feedback: Feedback,
+    /// The actuator's limit `|v| <= v_limit`: the robot knows its own actuator.
+    v_limit: f64,
+    /// The last state and the input the actuator applied then (the command, saturated).
     previous: Option<(State, f64)>,
 }
 
@@ -155,6 +158,7 @@ impl Controller {
             eta: s.control.eta,
             feedforward,
             feedback,
+            v_limit: s.plant.v_limit,
             previous: None,
         })
     }
@@ -240,7 +244,9 @@ impl Controller {
             }
         };
         let v = v1 + v2 / k_hat;
-        self.previous = Some((*state, v));
+        // Learn from what the actuator applies, not from what was asked: a saturated command
+        // taught as if applied winds the model up.
+        self.previous = Some((*state, v.clamp(-self.v_limit, self.v_limit)));
         Control {
             v1,
             v2,
@@ -299,6 +305,22 @@ mod tests {
         let s1 = (smc.surface * next)[(0, 0)];
         // s0 = 0.5 > boundary: s1 = (1 - 0.25) 0.5 - 0.5 * 0.05 = 0.35.
         assert!((s1 - (0.75 * s0 - 0.025)).abs() < 1e-12, "{s1}");
+    }
+
+    #[test]
+    fn learning_uses_the_applied_input_not_the_command() {
+        // An actuator limit of 1: the command of the first step (about -96 for robot 1) is
+        // applied as -1, and the model's next prediction must use -1.
+        let mut s = Scenario::paper();
+        s.plant.v_limit = 1.0;
+        let mut c = Controller::for_robot(&s, RobotId(0)).unwrap();
+        let a = State::new(1.0, 0.0);
+        let out = c.step(&a, &[a, a]);
+        assert!(out.v < -1.0, "{}", out.v);
+        let Feedforward::Fuzzy(m) = c.feedforward() else {
+            panic!("the proposed controller learns")
+        };
+        assert_eq!(c.predict_velocity(), Some(m.predict(&a, -1.0)));
     }
 
     #[test]

@@ -135,6 +135,31 @@ pub struct TheoremSolution {
     /// `sqrt(F A F') / vmax`: the largest `|v2| / vmax` over the invariant ellipsoid
     /// `d' A^-1 d <= 1`. About 1 when the input bound (58) is active at the optimum.
     pub input_use: f64,
+    /// The solve's scale `sigma` (1 for the fallback design).
+    pub scale: f64,
+    /// `A^-1` in the solver's units (`sigma^2 A^-1` in the units of `d`).
+    pub a_inv_scaled: Matrix2<f64>,
+    /// `B^-1` in the solver's units.
+    pub b_inv_scaled: Matrix2<f64>,
+}
+
+impl TheoremSolution {
+    /// The Lyapunov-Krasovskii value `d(u)' A^-1 d(u) + sum_k d(u-k)' B^-1 d(u-k)` of `history`
+    /// (`[d(u), d(u-1), ...]`) under this solution: at most 1 inside its invariant set,
+    /// eq. (88). Computed in the solver's units, so it stays exact when `|d|` is so small that
+    /// `A = sigma^2 A_scaled` underflows.
+    pub fn lk_value(&self, history: &[State]) -> f64 {
+        let quad = |m: &Matrix2<f64>, d: &State| {
+            let x = d / self.scale;
+            (x.transpose() * m * x)[(0, 0)]
+        };
+        history.first().map_or(0.0, |d| quad(&self.a_inv_scaled, d))
+            + history
+                .iter()
+                .skip(1)
+                .map(|d| quad(&self.b_inv_scaled, d))
+                .sum::<f64>()
+    }
 }
 
 /// Outcome of one solve.
@@ -158,6 +183,9 @@ fn sqrt_psd(m: &Matrix2<f64>) -> Matrix2<f64> {
     e.eigenvectors * s * e.eigenvectors.transpose()
 }
 
+/// Largest input bound of the scaled problem (`vmax / sigma`).
+const MAX_SCALED_BOUND: f64 = 1e100;
+
 /// Tolerance on `lambda_min` for accepting a reduced-accuracy solution.
 const ACCEPT_TOL: f64 = 1e-7;
 
@@ -173,14 +201,17 @@ pub fn solve_theorem(
     }
     let (scale, v_max) = match invariance {
         Invariance::History(h) => {
-            let sigma = h.iter().map(|d| d.norm()).fold(0.0, f64::max);
+            // hypot: `norm` squares first and loses every |d| below ~1e-162 to underflow.
+            let sigma = h.iter().map(|d| d[0].hypot(d[1])).fold(0.0, f64::max);
             if !sigma.is_finite() {
                 return Err(MpcError::Param("non-finite consensus error history".into()));
             }
             if sigma == 0.0 || h.is_empty() {
                 return Ok(None);
             }
-            (sigma, p.v_max / sigma)
+            // Capped: a coefficient of 1/1e171 in (58) defeats the solver once |d| is ~1e-170,
+            // and a tighter bound than needed keeps every solution sound.
+            (sigma, (p.v_max / sigma).min(MAX_SCALED_BOUND))
         }
         Invariance::UnitBall => (1.0, p.v_max),
     };
@@ -275,11 +306,11 @@ pub fn solve_theorem(
             .iter()
             .copied()
             .fold(f64::INFINITY, f64::min);
-        am.try_inverse()
-            .filter(|inv| inv.iter().all(|v| v.is_finite()))
-            .map(|inv| {
+        let finite = |m: &Matrix2<f64>| m.iter().all(|v| v.is_finite());
+        match (am.try_inverse(), bm.try_inverse()) {
+            (Some(inv), Some(b_inv)) if finite(&inv) && finite(&b_inv) => {
                 let s2 = scale * scale;
-                TheoremSolution {
+                Some(TheoremSolution {
                     a: am * s2,
                     b: bm * s2,
                     c: cm * s2,
@@ -290,8 +321,13 @@ pub fn solve_theorem(
                         .max(0.0)
                         .sqrt()
                         / v_max,
-                }
-            })
+                    scale,
+                    a_inv_scaled: inv,
+                    b_inv_scaled: b_inv,
+                })
+            }
+            _ => None,
+        }
     } else {
         None
     };
@@ -363,15 +399,22 @@ pub fn dlqr(
 pub enum ResolvePolicy {
     /// Solve every step (the paper's receding horizon).
     EveryStep,
-    /// Keep the last gain while it is certified and cannot be improved; re-solve when
+    /// Keep the last gain while it is certified; re-solve when
     /// - the Lyapunov-Krasovskii value `rho = d'A^-1 d + sum d_k'B^-1 d_k` of the last solution
     ///   exceeds 1: the state left the last invariant set, where the gain's guarantees hold;
     /// - or `rho < shrink` and the input bound (58) was active at the last solve
     ///   ([`TheoremSolution::input_use`] >= [`INPUT_ACTIVE`]): the state has moved deep inside,
-    ///   so a less constrained gain exists. If (58) was inactive, shrinking cannot help: the old
-    ///   optimum stays optimal when `vmax / sigma` grows (a convex problem's optimum with an
-    ///   inactive constraint solves every relaxation of it);
+    ///   so a less constrained gain may exist;
     /// - or the gain is `max_age` steps old.
+    ///
+    /// What holds: while `rho <= 1` the last solution satisfies (58), (59) and the current
+    /// (60), so it is *feasible* for the current problem and its certificate (decrease of the
+    /// functional, input bound on the invariant set) applies. What does not: it is in general
+    /// not the current problem's *optimum*. (60) depends on the direction of the history, not
+    /// only its size, so even with (58) inactive the optimal gain changes from step to step
+    /// (for robot 1 of the paper, `(-9.760, -0.147)` at `d0 = (1, 0)` and `(-8.597, -0.118)` at
+    /// `d0 = (0, 1)`). The rule trades that optimality for fewer solves; `launch experiment
+    /// resolve` measures what it costs against solving every step.
     ///
     /// After a failed solve, retry every `retry_every` steps.
     Triggered {
@@ -466,9 +509,7 @@ pub struct MpcStep {
 
 #[derive(Debug, Clone, Copy)]
 struct ActiveGain {
-    gain: RowVector2<f64>,
-    a_inv: Matrix2<f64>,
-    b_inv: Matrix2<f64>,
+    solution: TheoremSolution,
     input_active: bool,
     age: u32,
 }
@@ -516,22 +557,18 @@ impl RobustMpc {
 
     /// The gain applied at the last step (fallback if none solved yet).
     pub fn gain(&self) -> RowVector2<f64> {
-        self.active.map_or(self.fallback, |a| a.gain)
+        self.active.map_or(self.fallback, |a| a.solution.gain)
     }
 
     /// The Lyapunov-Krasovskii value of `history` (`[d(u), d(u-1), ...]`) under the last
     /// solution: at most 1 inside its invariant set, eq. (88). `None` before any solution.
     pub fn certified_value(&self, history: &[State]) -> Option<f64> {
-        self.active.as_ref().map(|g| Self::lk_value(g, history))
+        self.active.as_ref().map(|g| g.solution.lk_value(history))
     }
 
-    fn lk_value(g: &ActiveGain, history: &[State]) -> f64 {
-        let d = history[0];
-        let head = (d.transpose() * g.a_inv * d)[(0, 0)];
-        head + history[1..]
-            .iter()
-            .map(|dk| (dk.transpose() * g.b_inv * dk)[(0, 0)])
-            .sum::<f64>()
+    /// The last solution, if any.
+    pub fn solution(&self) -> Option<&TheoremSolution> {
+        self.active.as_ref().map(|g| &g.solution)
     }
 
     fn wants_solve(&self, history: &[State]) -> bool {
@@ -544,7 +581,7 @@ impl RobustMpc {
             } => match &self.active {
                 None => self.since_attempt >= retry_every,
                 Some(g) => {
-                    let rho = Self::lk_value(g, history);
+                    let rho = g.solution.lk_value(history);
                     rho > 1.0 + 1e-9 || (g.input_active && rho < shrink) || g.age >= max_age
                 }
             },
@@ -572,21 +609,20 @@ impl RobustMpc {
             let us = t0.elapsed().as_micros().min(u32::MAX as u128) as u32;
             let (solution, status, iterations) = match outcome {
                 Ok(Some(o)) => (o.solution, o.status, o.iterations),
-                Ok(None) => (None, LmiStatus::Solved, 0),
+                // A zero history (every |d| is 0): nothing to solve, nothing failed.
+                Ok(None) => return idle,
                 Err(_) => (None, LmiStatus::NumericalError, 0),
             };
-            let accepted = solution.and_then(|s| Some((s, s.a.try_inverse()?, s.b.try_inverse()?)));
+            let accepted = solution;
             self.stats.solves += 1;
             self.stats.iterations += iterations as u64;
             self.stats.solve_us.push(us);
             match accepted {
-                Some((s, a_inv, b_inv)) => {
+                Some(s) => {
                     self.stats.solved += 1;
                     let input_active = s.input_use >= INPUT_ACTIVE;
                     self.active = Some(ActiveGain {
-                        gain: s.gain,
-                        a_inv,
-                        b_inv,
+                        solution: s,
                         input_active,
                         age: 0,
                     });
@@ -655,7 +691,8 @@ pub struct Feasibility {
     pub feasible: bool,
     /// Clarabel's status of that solve.
     pub status: Option<LmiStatus>,
-    /// `lambda` (in the units of `d`), when feasible.
+    /// `lambda` (in the units of `d`), when feasible: the infimum of the strict problem (solved
+    /// without the margin, which otherwise biases it upwards).
     pub lambda: Option<f64>,
     /// `F = C A^-1`, when feasible.
     pub gain: Option<[f64; 2]>,
@@ -692,6 +729,20 @@ pub fn check_feasibility(
     let outcome = solve_at(e)?;
     let solution = outcome.and_then(|o| o.solution);
     let feasible = outcome.is_none() || solution.is_some();
+    // The margin makes the LMIs strict and biases lambda upwards (about 7e-6 relative at 1e-6);
+    // the value reported is the strict problem's infimum, the same problem without the margin.
+    let unbiased = |lambda: f64| -> Result<f64, MpcError> {
+        let p0 = TheoremParams {
+            margin: 0.0,
+            ..*params
+        };
+        let hist = vec![d0; e + 1];
+        let s0 = solve_theorem(vertices, &p0, Invariance::History(&hist))?;
+        Ok(s0
+            .and_then(|o| o.solution)
+            .map_or(lambda, |s| s.lambda.min(lambda)))
+    };
+    let lambda = solution.map(|s| unbiased(s.lambda)).transpose()?;
     let max_delay = if !feasible_at(0)? {
         None
     } else if feasible_at(e_max)? {
@@ -720,7 +771,7 @@ pub fn check_feasibility(
     Ok(Feasibility {
         feasible,
         status: outcome.map(|o| o.status),
-        lambda: solution.map(|s| s.lambda),
+        lambda,
         gain: solution.map(|s| [s.gain[0], s.gain[1]]),
         fallback_gain: [fallback[0], fallback[1]],
         closed_loop_radius: solution.map(|s| radius(s.gain)),
@@ -981,6 +1032,77 @@ mod tests {
             .complex_eigenvalues()
             .iter()
             .all(|z| z.re.hypot(z.im) < 1.0));
+    }
+
+    #[test]
+    fn reported_lambda_is_free_of_the_margin_bias() {
+        let vs = paper_vertices(0.2);
+        let d0 = State::new(1.0, 0.0);
+        let f = check_feasibility(&vs, &params(20.0), d0, 1, 1).unwrap();
+        let lambda_at = |margin: f64| {
+            let p = TheoremParams {
+                margin,
+                ..params(20.0)
+            };
+            solve_theorem(&vs, &p, Invariance::History(&[d0, d0]))
+                .unwrap()
+                .unwrap()
+                .solution
+                .unwrap()
+                .lambda
+        };
+        let (biased, tight) = (lambda_at(1e-6), lambda_at(1e-9));
+        let reported = f.lambda.unwrap();
+        // The margin of 1e-6 moves lambda by ~7e-6 relative; the reported value is within
+        // 1e-7 of a solve whose margin is a thousand times smaller.
+        assert!((biased - reported) / reported > 1e-6, "{biased} vs {reported}");
+        assert!(
+            ((tight - reported) / reported).abs() < 1e-7,
+            "{tight} vs {reported}"
+        );
+    }
+
+    #[test]
+    fn a_kept_solution_is_feasible_but_not_the_optimum() {
+        // Robot 1 (x_e = 0.2), e = 1, constant histories of two directions.
+        let vs = paper_vertices(0.2);
+        let p = params(20.0);
+        let solve = |d: State| {
+            solve_theorem(&vs, &p, Invariance::History(&[d, d]))
+                .unwrap()
+                .unwrap()
+                .solution
+                .unwrap()
+        };
+        let (along, across) = (solve(State::new(1.0, 0.0)), solve(State::new(0.0, 1.0)));
+        // The optimum depends on the direction, not only on the size: (58) is not what moves it.
+        assert!(
+            (along.gain[0] - across.gain[0]).abs() > 0.5,
+            "{} vs {}",
+            along.gain,
+            across.gain
+        );
+        // Yet a history inside the first solution's invariant set keeps it feasible: every LMI
+        // of the new problem holds at the old solution (rebuilt independently).
+        let inside = [State::new(0.0, 0.3), State::new(0.0, 0.3)];
+        assert!(along.lk_value(&inside) <= 1.0, "{}", along.lk_value(&inside));
+        assert!(check_lmis(&vs, &p, &along, &inside) >= -1e-7);
+    }
+
+    #[test]
+    fn tiny_errors_are_solved_not_lost_to_underflow() {
+        // sigma = 1e-170: sigma^2 underflows, so A in the units of d is zero; the certificate is
+        // kept in the solver's units and the solve counts as what it is, a success.
+        let vs = paper_vertices(0.4);
+        let mut mpc = RobustMpc::new(vs, params(20.0), ResolvePolicy::EveryStep).unwrap();
+        for scale in [1e-3, 1e-100, 1e-170] {
+            let hist = [State::new(0.3, -0.1) * scale, State::new(0.25, 0.0) * scale];
+            let out = mpc.step(&hist);
+            assert_eq!(out.status, MpcStatus::Solved, "scale {scale}");
+            let rho = mpc.certified_value(&hist).unwrap();
+            assert!(rho.is_finite() && rho <= 1.0 + 1e-6, "scale {scale}: {rho}");
+        }
+        assert_eq!((mpc.stats().solved, mpc.stats().infeasible), (3, 0));
     }
 
     #[test]

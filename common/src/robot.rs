@@ -455,6 +455,11 @@ impl RobotNode {
         let d = consensus_error(&used, &neighbours, self.normaliser);
         self.d_history.push_front(d);
         self.d_history.truncate(self.history_len + 1);
+        // Before the start the error is held at its first value, as the plant's history is held
+        // at the initial state: the first solve already sees `e + 1` entries, as `check-lmi` does.
+        if let Some(&oldest) = self.d_history.back() {
+            self.d_history.resize(self.history_len + 1, oldest);
+        }
         let history = self.d_history.make_contiguous();
         // Learning goes on through a prediction: its velocity assumes the model's last error
         // persists (it is nearly constant from step to step: the learning lags the forcing by a
@@ -896,6 +901,39 @@ mod tests {
             } else {
                 // Sequence 0 sorts first: the forgery wins, the genuine one is a duplicate.
                 assert_eq!((c.samples_rejected[2], c.outsider_accepted), (1, 1));
+            }
+        }
+    }
+
+    #[test]
+    fn the_first_solve_sees_the_history_check_lmi_assumes() {
+        // Before the start the error is held at d(0), so the first step's solve is check-lmi's
+        // (a constant history of e + 1 entries): robot 4 is infeasible at e = 1 in both.
+        use crate::control::Feedback;
+        use crate::mpc::{check_feasibility, MpcStatus};
+        for e in [1, 5] {
+            let mut s = Scenario::paper();
+            s.delay.samples = e;
+            let g = s.graph().unwrap();
+            for l in (0..4).map(RobotId::from_index) {
+                let mut n = RobotNode::new(&s, &g, l).unwrap();
+                let out = n.step(Step(0), Some(s.initial_state(l)));
+                let f = check_feasibility(
+                    &s.vertices(l),
+                    &s.theorem_params(),
+                    s.initial_state(l),
+                    e,
+                    e,
+                )
+                .unwrap();
+                let solved = out.control.mpc == MpcStatus::Solved;
+                assert_eq!(solved, f.feasible, "robot {} at e = {e}", l.number());
+                assert!(solved || out.control.mpc == MpcStatus::Fallback);
+                if let Feedback::Mpc(m) = n.controller().feedback() {
+                    if let (Some(sol), Some(gain)) = (m.solution(), f.gain) {
+                        assert!((sol.gain[0] - gain[0]).abs() < 1e-9 * gain[0].abs());
+                    }
+                }
             }
         }
     }

@@ -461,17 +461,9 @@ fn lyapunov_figure(ctx: &Ctx<'_>, dir: &Path) -> Result<()> {
         let Some((from, sol)) = solution else {
             continue;
         };
-        let (Some(a_inv), Some(b_inv)) = (sol.a.try_inverse(), sol.b.try_inverse()) else {
-            continue;
-        };
         let pts: Vec<(f64, f64)> = (from..d.len())
             .map(|u| {
-                let h = history(u);
-                let v = (h[0].transpose() * a_inv * h[0])[(0, 0)]
-                    + h[1..]
-                        .iter()
-                        .map(|x| (x.transpose() * b_inv * x)[(0, 0)])
-                        .sum::<f64>();
+                let v = sol.lk_value(&history(u));
                 (u as f64 * s.run.ts_s, v.max(1e-300).log10())
             })
             .collect();
