@@ -18,7 +18,6 @@ use common::protocol::{
     self, AttackCommand, Injected, Joined, Limits, Role, Telemetry, TickCommand, WireSample,
 };
 use common::robot::{PlantSide, Rejection, RobotNode, Sender};
-use common::runner::StepRecord;
 use common::scenario::Scenario;
 use common::{RobotId, Step};
 
@@ -235,10 +234,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
                             protocol::send(p, None, WireSample::from_sample(to, &sample))?;
                         }
                     }
-                    let truth = plant.true_state();
                     let out = robot.step(u, measured);
-                    plant.actuate(out.control.v);
-                    Telemetry::from_record(&StepRecord::new(u, me, s.run.ts_s, truth, &out))
+                    Telemetry::from_record(&plant.close_loop(u, me, s.run.ts_s, &out))
                 };
                 protocol::send(&telemetry_pub, Some(&telemetry_ev), telemetry)?;
                 next += 1;

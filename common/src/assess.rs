@@ -243,6 +243,7 @@ mod tests {
             d: [d1, 0.0],
             h_hat: 0.0,
             k_hat: 0.05,
+            gain_ratio: 1.0,
             xi: 0.0,
             mpc: MpcStatus::Solved,
             flags,

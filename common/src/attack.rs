@@ -292,7 +292,7 @@ impl StepAttacks {
 }
 
 /// A standard normal draw (Box-Muller on two uniforms in (0, 1]).
-fn gaussian(rng: &mut Xoshiro256PlusPlus) -> f64 {
+pub fn gaussian(rng: &mut Xoshiro256PlusPlus) -> f64 {
     let u1: f64 = 1.0 - rng.random::<f64>();
     let u2: f64 = rng.random::<f64>();
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()

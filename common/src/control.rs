@@ -1,26 +1,32 @@
 //! Controllers behind one interface, [`Controller::step`], used by the same per-robot loop.
 //!
-//! Every controller is `v = v1 + v2 / k_hat` (eqs. 3-5 and 92):
+//! Every controller is `v = v1 + v2 / k` (eqs. 3-5 and 92):
 //! - the feed-forward `v1 = k_hat^-1 (-h_hat + (alpha_l a)_2)` cancels the modelled dynamics and
 //!   imposes the second row of `alpha_l` (eq. 4; `eta = 0.1, 0.1` in eq. 96);
 //! - the feedback `v2` acts on the local consensus error `d` and is designed to enter the velocity
 //!   with unit gain, eq. (5). The plant's discrete input gain is `k ~ Ts`, so `v2` is divided by
-//!   `k_hat` (DESIGN.md section 9: otherwise the designed gain is 20-100 times too weak).
+//!   `k = k_hat` (DESIGN.md section 9: otherwise the designed gain is 20-100 times too weak), or,
+//!   with `control.certify_gain`, by `k_hat` kept in the range where Theorem 5.1's polytope holds
+//!   the true gain ([`Scenario::certified_gain_range`]).
 //!
-//! | kind | model for `v1` | feedback `v2` |
+//! Feed-forward and feedback are separate choices (`control.feedforward`, `control.feedback`);
+//! the presets (`control.kind`) name four pairs:
+//!
+//! | preset | feed-forward `v1` | feedback `v2` |
 //! |---|---|---|
-//! | proposed | fuzzy `h_hat`, `k_hat`, learned online | robust MPC, Theorem 5.1 |
-//! | standard MPC | nominal (linear part of eq. 94) | robust MPC, Theorem 5.1 |
+//! | proposed | learned: fuzzy `h_hat`, `k_hat`, online | Theorem 5.1 (delayed term `x_e I`) |
+//! | standard MPC | nominal (linear part of eq. 94) | LMI MPC without the delayed term |
 //! | LQR | nominal | discrete LQR on the nominal error model |
 //! | sliding mode | nominal | discrete reaching law on `s = slope d1 + d2` |
 //!
-//! The fuzzy type (T1/T2/T3) is the scenario's `fuzzy.kind`.
+//! With `none`, `v1 = 0` and the feedback is designed on the nominal plant itself. The fuzzy
+//! type (T1/T2/T3) is the scenario's `fuzzy.kind`.
 
 use nalgebra::RowVector2;
 
 use crate::estimator::{FuzzyModel, NominalModel};
 use crate::mpc::{dlqr, ErrorModel, MpcError, MpcStatus, RobustMpc, SolveRecord};
-use crate::scenario::{ControllerKind, Scenario};
+use crate::scenario::{FeedbackKind, FeedforwardKind, Scenario};
 use crate::{RobotId, State};
 
 /// The model behind `v1`.
@@ -30,6 +36,9 @@ pub enum Feedforward {
     Fuzzy(Box<FuzzyModel>),
     /// The linear part of eq. (94), fixed.
     Nominal(NominalModel),
+    /// No `v1`; the nominal model still gives the input gain `v2` is divided by and the
+    /// velocity prediction the defences use.
+    Off(NominalModel),
 }
 
 /// The law behind `v2`.
@@ -85,14 +94,16 @@ impl SlidingMode {
 pub struct Control {
     /// Feed-forward part `v1`.
     pub v1: f64,
-    /// Feedback part `v2` (before division by `k_hat`).
+    /// Feedback part `v2` (before division by `k_feedback`).
     pub v2: f64,
-    /// Applied command `v = v1 + v2 / k_hat`.
+    /// Applied command `v = v1 + v2 / k_feedback`.
     pub v: f64,
     /// `h_hat(a(u))`.
     pub h_hat: f64,
     /// `k_hat(a(u))`.
     pub k_hat: f64,
+    /// What `v2` was divided by: `k_hat`, or `k_hat` kept in the certified range.
+    pub k_feedback: f64,
     /// Prior one-step prediction error of the velocity, `xi` (eq. 29); NaN on the first step.
     pub xi: f64,
     /// What the MPC did.
@@ -110,11 +121,13 @@ pub struct Control {
 /// One robot's controller: feed-forward + feedback, with the memory learning needs.
 #[derive(Debug, Clone)]
 pub struct Controller {
-    kind: ControllerKind,
+    parts: (FeedforwardKind, FeedbackKind),
     ts_s: f64,
     eta: [f64; 2],
     feedforward: Feedforward,
     feedback: Feedback,
+    /// Where `v2`'s divisor is kept (`control.certify_gain`), if anywhere.
+    k_feedback_range: Option<(f64, f64)>,
     /// The actuator's limit `|v| <= v_limit`: the robot knows its own actuator.
     v_limit: f64,
     /// The last state and the input the actuator applied then (the command, saturated).
@@ -124,25 +137,26 @@ pub struct Controller {
 impl Controller {
     /// The scenario's controller for robot `l`.
     pub fn for_robot(s: &Scenario, l: RobotId) -> Result<Self, MpcError> {
-        let kind = s.control.kind;
+        let parts = s.control.parts();
         let ts = s.run.ts_s;
         let p = s.theorem_params();
-        let feedforward = match kind {
-            ControllerKind::Proposed => Feedforward::Fuzzy(Box::new(s.fuzzy_model())),
-            _ => Feedforward::Nominal(s.nominal),
+        let feedforward = match parts.0 {
+            FeedforwardKind::Learned => Feedforward::Fuzzy(Box::new(s.fuzzy_model())),
+            FeedforwardKind::Nominal => Feedforward::Nominal(s.nominal),
+            FeedforwardKind::None => Feedforward::Off(s.nominal),
         };
         let nominal = s.error_model(l);
-        let feedback = match kind {
-            ControllerKind::Proposed | ControllerKind::StandardMpc => Feedback::Mpc(Box::new(
+        let feedback = match parts.1 {
+            FeedbackKind::Theorem51 | FeedbackKind::StandardMpc => Feedback::Mpc(Box::new(
                 RobustMpc::new(s.vertices(l), p, s.resolve_policy())?,
             )),
-            ControllerKind::Lqr => Feedback::Lqr {
+            FeedbackKind::Lqr => Feedback::Lqr {
                 gain: dlqr(&nominal.alpha, &nominal.gamma, &p.y_d, p.y_v).ok_or_else(|| {
                     MpcError::Param("the LQR Riccati iteration did not converge".into())
                 })?,
                 v_max: p.v_max,
             },
-            ControllerKind::SlidingMode => Feedback::SlidingMode(SlidingMode {
+            FeedbackKind::SlidingMode => Feedback::SlidingMode(SlidingMode {
                 surface: RowVector2::new(s.smc.slope, 1.0),
                 model: nominal,
                 reaching_rate: s.smc.reaching_rate,
@@ -153,19 +167,20 @@ impl Controller {
             }),
         };
         Ok(Self {
-            kind,
+            parts,
             ts_s: ts,
             eta: s.control.eta,
             feedforward,
             feedback,
+            k_feedback_range: s.control.certify_gain.then(|| s.certified_gain_range()),
             v_limit: s.plant.v_limit,
             previous: None,
         })
     }
 
-    /// Which controller this is.
-    pub fn kind(&self) -> ControllerKind {
-        self.kind
+    /// The feed-forward and feedback this controller runs.
+    pub fn parts(&self) -> (FeedforwardKind, FeedbackKind) {
+        self.parts
     }
 
     /// The feedback law (for statistics).
@@ -185,7 +200,7 @@ impl Controller {
         let (prev, v) = self.previous?;
         Some(match &self.feedforward {
             Feedforward::Fuzzy(m) => m.predict(&prev, v),
-            Feedforward::Nominal(n) => {
+            Feedforward::Nominal(n) | Feedforward::Off(n) => {
                 let (h, k) = n.estimate(&prev, self.ts_s);
                 h + k * v
             }
@@ -210,7 +225,7 @@ impl Controller {
                     let out = m.learn(&prev, v_prev, state[1]);
                     (xi, learning_skipped) = (out.xi, out.skipped);
                 }
-                Feedforward::Nominal(n) => {
+                Feedforward::Nominal(n) | Feedforward::Off(n) => {
                     let (h, k) = n.estimate(&prev, self.ts_s);
                     xi = state[1] - (h + k * v_prev);
                 }
@@ -219,13 +234,18 @@ impl Controller {
         // 2. Feed-forward v1, eq. (3).
         let (h_hat, k_hat, fuzzy_fallback) = match &self.feedforward {
             Feedforward::Fuzzy(m) => m.estimate(state),
-            Feedforward::Nominal(n) => {
+            Feedforward::Nominal(n) | Feedforward::Off(n) => {
                 let (h, k) = n.estimate(state, self.ts_s);
                 (h, k, false)
             }
         };
-        let target = -self.eta[0] * state[0] - self.eta[1] * state[1];
-        let v1 = (target - h_hat) / k_hat;
+        let v1 = match self.feedforward {
+            Feedforward::Off(_) => 0.0,
+            _ => (-self.eta[0] * state[0] - self.eta[1] * state[1] - h_hat) / k_hat,
+        };
+        let k_feedback = self
+            .k_feedback_range
+            .map_or(k_hat, |(lo, hi)| k_hat.clamp(lo, hi));
         // 3. Feedback v2 on the consensus error.
         let d = d_history[0];
         let (v2, mpc, saturated, solve) = match &mut self.feedback {
@@ -243,7 +263,7 @@ impl Controller {
                 (v2, MpcStatus::NotMpc, v2.abs() >= smc.v_max, None)
             }
         };
-        let v = v1 + v2 / k_hat;
+        let v = v1 + v2 / k_feedback;
         // Learn from what the actuator applies, not from what was asked: a saturated command
         // taught as if applied winds the model up.
         self.previous = Some((*state, v.clamp(-self.v_limit, self.v_limit)));
@@ -253,6 +273,7 @@ impl Controller {
             v,
             h_hat,
             k_hat,
+            k_feedback,
             xi,
             mpc,
             saturated,
@@ -272,8 +293,8 @@ mod tests {
         // With the nominal model exact and d = 0, v1 must make a2(u+1) = -eta1 a1 - eta2 a2.
         let s = Scenario {
             control: crate::scenario::ControlSection {
-                kind: ControllerKind::Lqr,
-                eta: [0.1, 0.1],
+                kind: crate::scenario::ControllerKind::Lqr,
+                ..Default::default()
             },
             ..Scenario::paper()
         };
@@ -325,6 +346,7 @@ mod tests {
 
     #[test]
     fn every_kind_builds_and_gives_finite_commands() {
+        use crate::scenario::ControllerKind;
         for kind in [
             ControllerKind::Proposed,
             ControllerKind::StandardMpc,

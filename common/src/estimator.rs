@@ -147,6 +147,9 @@ pub struct NominalModel {
     pub damping: f64,
     /// Input gain (continuous time; 1).
     pub input_gain: f64,
+    /// What the designer knows of the true input gain: within this relative tolerance of
+    /// `input_gain` (0.2, the polytope's +-20%). Used by `control.certify_gain`.
+    pub input_gain_tolerance: f64,
 }
 
 impl Default for NominalModel {
@@ -155,6 +158,7 @@ impl Default for NominalModel {
             stiffness: 1.0,
             damping: 0.1,
             input_gain: 1.0,
+            input_gain_tolerance: 0.2,
         }
     }
 }

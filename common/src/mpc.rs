@@ -215,13 +215,16 @@ pub fn solve_theorem(
         }
         Invariance::UnitBall => (1.0, p.v_max),
     };
+    // Without a delayed term (alpha_e = 0 at every vertex) the functional needs no delayed part
+    // (Q = lambda B^-1 -> 0 is optimal): the problem is Kothare et al.'s robust MPC, with no B.
+    let delayed = vertices.iter().any(|v| v.alpha_e != Matrix2::zeros());
     let mut prob = LmiProblem::new();
     let a = prob.symmetric(2);
-    let b = prob.symmetric(2);
+    let b = delayed.then(|| prob.symmetric(2));
     let c = prob.matrix(1, 2);
     let lambda = prob.scalar();
     prob.minimize_scalar(lambda, 1.0);
-    let (ae, be, ce) = (a.expr(), b.expr(), c.expr());
+    let (ae, ce) = (a.expr(), c.expr());
     let id = |n| Affine::constant(DMatrix::identity(n, n));
 
     // (58): [[I, C / vmax], [C' / vmax, A]] >= margin.
@@ -242,40 +245,21 @@ pub fn solve_theorem(
         let closed = ae
             .lmul(&dm2(&v.alpha))?
             .add(&ce.lmul(&DMatrix::from_column_slice(2, 1, v.gamma.as_slice()))?)?;
-        let b_aet = be.rmul(&dm2(&v.alpha_e.transpose()))?;
-        let z = |r, c| Some(Affine::zeros(r, c));
-        prob.add_lmi(
-            &[
+        let head = [Some(ae.clone()), Some(ct_yv.clone()), Some(a_yd.clone())];
+        let blocks = match b {
+            Some(b) => decrease_blocks(head, &ae, &b.expr(), &closed, v, lambda)?,
+            None => {
+                let z = |r, c| Some(Affine::zeros(r, c));
+                let [h0, h1, h2] = head;
                 vec![
-                    Some(ae.clone()),
-                    Some(ct_yv.clone()),
-                    Some(a_yd.clone()),
-                    Some(ae.clone()),
-                    z(2, 2),
-                    Some(closed.transpose()),
-                ],
-                vec![
-                    None,
-                    Some(lambda.times_identity(1)),
-                    z(1, 2),
-                    z(1, 2),
-                    z(1, 2),
-                    z(1, 2),
-                ],
-                vec![
-                    None,
-                    None,
-                    Some(lambda.times_identity(2)),
-                    z(2, 2),
-                    z(2, 2),
-                    z(2, 2),
-                ],
-                vec![None, None, None, Some(be.clone()), z(2, 2), z(2, 2)],
-                vec![None, None, None, None, Some(be.clone()), Some(b_aet)],
-                vec![None, None, None, None, None, Some(ae.clone())],
-            ],
-            p.margin,
-        )?;
+                    vec![h0, h1, h2, Some(closed.transpose())],
+                    vec![None, Some(lambda.times_identity(1)), z(1, 2), z(1, 2)],
+                    vec![None, None, Some(lambda.times_identity(2)), z(2, 2)],
+                    vec![None, None, None, Some(ae.clone())],
+                ]
+            }
+        };
+        prob.add_lmi(&blocks, p.margin)?;
     }
 
     match invariance {
@@ -297,8 +281,10 @@ pub fn solve_theorem(
     let solution = if sol.usable(ACCEPT_TOL) {
         let am = sol.symmetric(a);
         let am = Matrix2::new(am[(0, 0)], am[(0, 1)], am[(1, 0)], am[(1, 1)]);
-        let bm = sol.symmetric(b);
-        let bm = Matrix2::new(bm[(0, 0)], bm[(0, 1)], bm[(1, 0)], bm[(1, 1)]);
+        let bm = b.map_or(Matrix2::zeros(), |b| {
+            let bm = sol.symmetric(b);
+            Matrix2::new(bm[(0, 0)], bm[(0, 1)], bm[(1, 0)], bm[(1, 1)])
+        });
         let cm = sol.matrix(c);
         let cm = RowVector2::new(cm[(0, 0)], cm[(0, 1)]);
         let min_eigenvalue = sol
@@ -307,7 +293,13 @@ pub fn solve_theorem(
             .copied()
             .fold(f64::INFINITY, f64::min);
         let finite = |m: &Matrix2<f64>| m.iter().all(|v| v.is_finite());
-        match (am.try_inverse(), bm.try_inverse()) {
+        // Without B the delayed part of the functional is zero.
+        let b_inv = if delayed {
+            bm.try_inverse()
+        } else {
+            Some(Matrix2::zeros())
+        };
+        match (am.try_inverse(), b_inv) {
             (Some(inv), Some(b_inv)) if finite(&inv) && finite(&b_inv) => {
                 let s2 = scale * scale;
                 Some(TheoremSolution {
@@ -338,31 +330,80 @@ pub fn solve_theorem(
     }))
 }
 
+/// The block rows of (59) with the delayed term: the 6x6 form derived in the module doc.
+fn decrease_blocks(
+    head: [Option<Affine>; 3],
+    ae: &Affine,
+    be: &Affine,
+    closed: &Affine,
+    v: &ErrorModel,
+    lambda: crate::lmi::ScalarVar,
+) -> Result<Vec<Vec<Option<Affine>>>, LmiError> {
+    let b_aet = be.rmul(&dm2(&v.alpha_e.transpose()))?;
+    let z = |r, c| Some(Affine::zeros(r, c));
+    let [h0, h1, h2] = head;
+    Ok(vec![
+        vec![
+            h0,
+            h1,
+            h2,
+            Some(ae.clone()),
+            z(2, 2),
+            Some(closed.transpose()),
+        ],
+        vec![
+            None,
+            Some(lambda.times_identity(1)),
+            z(1, 2),
+            z(1, 2),
+            z(1, 2),
+            z(1, 2),
+        ],
+        vec![
+            None,
+            None,
+            Some(lambda.times_identity(2)),
+            z(2, 2),
+            z(2, 2),
+            z(2, 2),
+        ],
+        vec![None, None, None, Some(be.clone()), z(2, 2), z(2, 2)],
+        vec![None, None, None, None, Some(be.clone()), Some(b_aet)],
+        vec![None, None, None, None, None, Some(ae.clone())],
+    ])
+}
+
 /// (60) in the delay-free form: `[[1, d0', r_1', ..], [d0, A, 0..], [r_i, 0, B]] >= margin`,
-/// with `S = R R'` from the eigen-decomposition (zero eigenvalues dropped).
+/// with `S = R R'` from the eigen-decomposition (zero eigenvalues dropped). Without `B` (no
+/// delayed term) only `[[1, d0'], [d0, A]]`.
 fn add_invariance_lmi(
     prob: &mut LmiProblem,
     a: SymVar,
-    b: SymVar,
+    b: Option<SymVar>,
     d0: &State,
     s: &Matrix2<f64>,
     margin: f64,
 ) -> Result<(), LmiError> {
     let eig = s.symmetric_eigen();
     let tol = 1e-14 * (1.0 + s.trace().abs());
-    let cols: Vec<Vector2<f64>> = (0..2)
-        .filter(|&i| eig.eigenvalues[i] > tol)
-        .map(|i| eig.eigenvectors.column(i) * eig.eigenvalues[i].sqrt())
-        .collect();
+    let cols: Vec<Vector2<f64>> = match b {
+        Some(_) => (0..2)
+            .filter(|&i| eig.eigenvalues[i] > tol)
+            .map(|i| eig.eigenvectors.column(i) * eig.eigenvalues[i].sqrt())
+            .collect(),
+        None => Vec::new(),
+    };
     let k = 2 + cols.len();
     let mut blocks: Vec<Vec<Option<Affine>>> = vec![vec![None; k]; k];
     let row = |v: &Vector2<f64>| Affine::constant(DMatrix::from_row_slice(1, 2, v.as_slice()));
     blocks[0][0] = Some(Affine::constant(DMatrix::from_element(1, 1, 1.0)));
     blocks[0][1] = Some(row(d0));
     blocks[1][1] = Some(a.expr());
-    for (i, r) in cols.iter().enumerate() {
-        blocks[0][2 + i] = Some(row(r));
-        blocks[2 + i][2 + i] = Some(b.expr());
+    if let Some(b) = b {
+        for (i, r) in cols.iter().enumerate() {
+            blocks[0][2 + i] = Some(row(r));
+            blocks[2 + i][2 + i] = Some(b.expr());
+        }
     }
     prob.add_lmi(&blocks, margin).map(|_| ())
 }
@@ -1055,7 +1096,10 @@ mod tests {
         let reported = f.lambda.unwrap();
         // The margin of 1e-6 moves lambda by ~7e-6 relative; the reported value is within
         // 1e-7 of a solve whose margin is a thousand times smaller.
-        assert!((biased - reported) / reported > 1e-6, "{biased} vs {reported}");
+        assert!(
+            (biased - reported) / reported > 1e-6,
+            "{biased} vs {reported}"
+        );
         assert!(
             ((tight - reported) / reported).abs() < 1e-7,
             "{tight} vs {reported}"
@@ -1085,7 +1129,11 @@ mod tests {
         // Yet a history inside the first solution's invariant set keeps it feasible: every LMI
         // of the new problem holds at the old solution (rebuilt independently).
         let inside = [State::new(0.0, 0.3), State::new(0.0, 0.3)];
-        assert!(along.lk_value(&inside) <= 1.0, "{}", along.lk_value(&inside));
+        assert!(
+            along.lk_value(&inside) <= 1.0,
+            "{}",
+            along.lk_value(&inside)
+        );
         assert!(check_lmis(&vs, &p, &along, &inside) >= -1e-7);
     }
 

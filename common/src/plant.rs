@@ -41,6 +41,11 @@ pub struct DuffingParams {
     /// the clean paper run (255), so it never acts there, but a plant fed bad or stale data by an
     /// attack saturates instead of diverging to infinity.
     pub v_limit: f64,
+    /// Standard deviation of the sensor's own Gaussian noise on position and velocity (not an
+    /// attack; 0 in the paper).
+    pub sensor_noise: [f64; 2],
+    /// Seed of that noise (robot `l` draws from `noise_seed + l`).
+    pub noise_seed: u64,
 }
 
 impl Default for DuffingParams {
@@ -56,6 +61,8 @@ impl Default for DuffingParams {
             forcing_freq_rad_s: 1.29,
             k_true: 1.0,
             v_limit: 500.0,
+            sensor_noise: [0.0, 0.0],
+            noise_seed: 0,
         }
     }
 }

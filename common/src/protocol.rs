@@ -33,7 +33,7 @@ use crate::runner::{SolveRecord, StepRecord};
 use crate::RobotId;
 
 /// Version of this protocol; processes of different versions refuse to run together.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// The participant id the attacker acknowledges ticks with (in the telemetry channel's `robot`).
 pub const ATTACKER: RobotId = RobotId(u16::MAX);
@@ -331,8 +331,8 @@ pub struct Telemetry {
     pub input: [f64; 3],
     /// Consensus error.
     pub d: [f64; 2],
-    /// `[h_hat, k_hat, xi]`.
-    pub model: [f64; 3],
+    /// `[h_hat, k_hat, xi, gain_ratio]`.
+    pub model: [f64; 4],
 }
 
 fn status_from_u8(v: u8) -> MpcStatus {
@@ -363,7 +363,7 @@ impl Telemetry {
             measured: r.measured,
             input: [r.v1, r.v2, r.v],
             d: r.d,
-            model: [r.h_hat, r.k_hat, r.xi],
+            model: [r.h_hat, r.k_hat, r.xi, r.gain_ratio],
         }
     }
 
@@ -383,7 +383,7 @@ impl Telemetry {
             measured: [0.0; 2],
             input: [0.0; 3],
             d: [0.0; 2],
-            model: [0.0; 3],
+            model: [0.0; 4],
         }
     }
 
@@ -402,6 +402,7 @@ impl Telemetry {
             h_hat: self.model[0],
             k_hat: self.model[1],
             xi: self.model[2],
+            gain_ratio: self.model[3],
             mpc: status_from_u8(self.mpc),
             flags: self.flags,
             solve: (self.solve_attempted != 0).then_some(SolveRecord {

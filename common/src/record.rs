@@ -17,6 +17,7 @@
 //! | `xi` | velocity prediction error of the last step (eq. 29) |
 //! | `mpc` | MPC status: solved, reused, kept_last, fallback, idle, not_mpc |
 //! | `flags` | bits ([`crate::robot::flags`]): 1 missing sample, 2 measurement not finite, 4 saturated, 8 fuzzy fallback, 16 learning skipped, 32 measurement missing, 64/128 measurement implausible/inconsistent, 256 measurement predicted, 512 measurement re-synchronised, 1024/2048 sample implausible/inconsistent, 4096 sample predicted, 8192 sample trimmed (W-MSR), 16384 sample re-synchronised, 32768 sample failed authentication |
+//! | `gain_ratio` | true input gain over the divisor of `v2`: where the loop ran in Theorem 5.1's `gamma` polytope (ground truth) |
 
 use serde::{Deserialize, Serialize};
 use std::fs::File;
@@ -27,7 +28,8 @@ use crate::mpc::MpcStatus;
 use crate::runner::{Metrics, StepRecord};
 
 /// Header of `trajectory.csv`.
-pub const CSV_HEADER: &str = "step,t_s,robot,x1,x2,y1,y2,v1,v2,v,d1,d2,h_hat,k_hat,xi,mpc,flags";
+pub const CSV_HEADER: &str =
+    "step,t_s,robot,x1,x2,y1,y2,v1,v2,v,d1,d2,h_hat,k_hat,xi,mpc,flags,gain_ratio";
 
 /// Name of an MPC status in the CSV.
 pub fn status_name(s: MpcStatus) -> &'static str {
@@ -44,7 +46,7 @@ pub fn status_name(s: MpcStatus) -> &'static str {
 /// One CSV row (floats in Rust's shortest round-trip form, so the file is bit-exact).
 pub fn csv_row(r: &StepRecord) -> String {
     format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         r.step,
         r.t_s,
         r.robot.number(),
@@ -61,7 +63,8 @@ pub fn csv_row(r: &StepRecord) -> String {
         r.k_hat,
         r.xi,
         status_name(r.mpc),
-        r.flags
+        r.flags,
+        r.gain_ratio
     )
 }
 
@@ -112,6 +115,19 @@ impl AgentReport {
     pub fn decode(bytes: &[u8]) -> Option<Self> {
         postcard::from_bytes(bytes).ok()
     }
+}
+
+/// What a finished run left, for [`Summary::of_run`].
+#[derive(Debug, Clone, Copy)]
+pub struct RunOutcome<'a> {
+    /// Trajectory rows, step-major.
+    pub records: &'a [StepRecord],
+    /// Metrics of those rows.
+    pub metrics: &'a Metrics,
+    /// The agents' end-of-run reports.
+    pub reports: &'a [AgentReport],
+    /// The attack script, if any.
+    pub script: Option<&'a crate::attack::AttackScript>,
 }
 
 /// How a run went.
@@ -185,6 +201,10 @@ pub struct Summary {
     /// What the run computed with: BLAS, LAPACK and math library ([`crate::numerics`]).
     #[serde(default)]
     pub numerics: Option<crate::numerics::Numerics>,
+    /// Whether Theorem 5.1's polytope held the running loop ([`crate::certificate`]); absent
+    /// without an LMI MPC.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub certificate: Option<crate::certificate::CertificateReport>,
 }
 
 impl Summary {
@@ -212,7 +232,29 @@ impl Summary {
             agents: Vec::new(),
             attacks: None,
             numerics: Some(crate::numerics::describe()),
+            certificate: None,
         }
+    }
+
+    /// The summary of a finished run, the same from every runtime: metrics, the attacks'
+    /// assessment (with a script), the agents' reports and the certificate's coverage.
+    pub fn of_run(
+        s: &crate::scenario::Scenario,
+        run: RunOutcome<'_>,
+        info: RunInfo,
+        wall_s: f64,
+    ) -> Self {
+        let mut summary = Self::new(&s.name, run.metrics, info, wall_s);
+        summary.attacks = run
+            .script
+            .zip(s.graph().ok())
+            .map(|(a, g)| crate::assess::assess(run.records, run.reports, a, &g, s.run.ts_s));
+        summary.agents = run.reports.to_vec();
+        let polytopes: Vec<_> = (0..s.robots())
+            .map(|l| s.polytope(crate::RobotId::from_index(l)))
+            .collect();
+        summary.certificate = crate::certificate::coverage(run.records, &polytopes);
+        summary
     }
 
     /// A plain-text table of the summary, for the terminal.

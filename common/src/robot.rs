@@ -19,15 +19,18 @@
 //! two samples claiming the same step wins does not depend on arrival order, and the in-process
 //! and multi-process runtimes agree bit for bit even under forgery.
 
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::SeedableRng;
 use std::collections::VecDeque;
 
-use crate::attack::{Forgery, PlantEffect, Tamper, MAX_LAG};
+use crate::attack::{gaussian, Forgery, PlantEffect, Tamper, MAX_LAG};
 use crate::auth::{self, EdgeKey, RunKey};
 use crate::control::{Control, Controller, Feedback};
 use crate::defence::{wmsr, Guard, GuardParams, Screened, Source};
 use crate::graph::{consensus_error, Graph};
 use crate::mpc::MpcError;
 use crate::plant::DuffingPlant;
+use crate::runner::StepRecord;
 use crate::scenario::Scenario;
 use crate::{RobotId, State, Step};
 
@@ -696,15 +699,23 @@ impl Outsider {
 pub struct PlantSide {
     plant: DuffingPlant,
     injection: PlantEffect,
+    /// The sensor's own noise (`plant.sensor_noise`), with its generator.
+    noise: Option<([f64; 2], Xoshiro256PlusPlus)>,
 }
 
 impl PlantSide {
     /// Robot `l`'s plant at its initial state, nothing injected.
     pub fn new(s: &Scenario, l: RobotId) -> Self {
         let plant = DuffingPlant::new(s.plant, s.run.ts_s, s.delay.samples, s.initial_state(l));
+        let std = s.plant.sensor_noise;
+        let noise = (std != [0.0, 0.0]).then(|| {
+            let seed = s.plant.noise_seed.wrapping_add(l.0 as u64);
+            (std, Xoshiro256PlusPlus::seed_from_u64(seed))
+        });
         Self {
             plant,
             injection: PlantEffect::default(),
+            noise,
         }
     }
 
@@ -730,12 +741,40 @@ impl PlantSide {
 
     /// What the sensor reports this step (eq. 14); `None` if the sample is denied.
     pub fn measure(&mut self) -> Option<State> {
-        self.injection.sensor(self.plant.state())
+        let mut y = self.plant.state();
+        if let Some((std, rng)) = &mut self.noise {
+            y += State::new(std[0] * gaussian(rng), std[1] * gaussian(rng));
+        }
+        self.injection.sensor(y)
     }
 
     /// Applies the command through the actuator for one sample (eq. 15).
     pub fn actuate(&mut self, v: f64) -> State {
         self.plant.advance(self.injection.actuator(v))
+    }
+
+    /// The true discrete input gain at this step, `d a2(u+1) / d v` at the command `v`
+    /// (central difference through the actuator and the plant; 0 where the actuator
+    /// saturates). Ground truth for the certificate's coverage, never seen by the controller.
+    pub fn input_gain(&self, v: f64) -> f64 {
+        let h = 1e-4 * (1.0 + v.abs());
+        let next = |w: f64| self.plant.clone().advance(self.injection.actuator(w))[1];
+        (next(v + h) - next(v - h)) / (2.0 * h)
+    }
+
+    /// Closes the loop for one step: records it (with the true state and input gain before
+    /// the command acts) and applies the command.
+    pub fn close_loop(&mut self, u: Step, l: RobotId, ts_s: f64, out: &NodeOutput) -> StepRecord {
+        let record = StepRecord::new(
+            u,
+            l,
+            ts_s,
+            self.true_state(),
+            self.input_gain(out.control.v),
+            out,
+        );
+        self.actuate(out.control.v);
+        record
     }
 }
 

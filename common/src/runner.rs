@@ -67,6 +67,9 @@ pub struct StepRecord {
     pub h_hat: f64,
     /// `k_hat(a(u))`.
     pub k_hat: f64,
+    /// True input gain over the one `v2` was divided by: the polytope's `gamma` scale the loop
+    /// ran at (ground truth; [`crate::certificate`]).
+    pub gain_ratio: f64,
     /// Velocity prediction error `xi` (NaN at step 0).
     pub xi: f64,
     /// MPC status.
@@ -78,8 +81,15 @@ pub struct StepRecord {
 }
 
 impl StepRecord {
-    /// Builds a row from the controller side's output and the true state.
-    pub fn new(step: Step, robot: RobotId, ts_s: f64, truth: State, out: &NodeOutput) -> Self {
+    /// Builds a row from the controller side's output, the true state and the true input gain.
+    pub fn new(
+        step: Step,
+        robot: RobotId,
+        ts_s: f64,
+        truth: State,
+        input_gain: f64,
+        out: &NodeOutput,
+    ) -> Self {
         let c = &out.control;
         Self {
             step: step.0,
@@ -93,6 +103,7 @@ impl StepRecord {
             d: [out.d[0], out.d[1]],
             h_hat: c.h_hat,
             k_hat: c.k_hat,
+            gain_ratio: input_gain / c.k_feedback,
             xi: c.xi,
             mpc: c.mpc,
             flags: out.flags,
@@ -358,10 +369,8 @@ pub fn run_in_process(
             }
         }
         for l in 0..w {
-            let truth = plants[l].true_state();
             let out = nodes[l].step(u, measured[l]);
-            records.push(StepRecord::new(u, ids[l], s.run.ts_s, truth, &out));
-            plants[l].actuate(out.control.v);
+            records.push(plants[l].close_loop(u, ids[l], s.run.ts_s, &out));
         }
         let rows = &records[records.len() - w..];
         if on_step(StepProgress {

@@ -204,36 +204,107 @@ impl Default for FuzzySection {
     }
 }
 
-/// Which controller runs.
+/// A named controller: a feed-forward and a feedback ([`ControllerKind::parts`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ControllerKind {
-    /// The paper's: fuzzy `v1` + robust MPC `v2`.
+    /// The paper's: learned fuzzy `v1` + Theorem 5.1 `v2`.
     Proposed,
-    /// Robust MPC on the nominal model, no fuzzy learning.
+    /// A standard robust MPC: nominal `v1` + the LMI MPC without the delayed term
+    /// (Theorem 5.1 with `alpha_e = 0`, which is Kothare et al.'s 1996 robust MPC).
     StandardMpc,
-    /// LQR (discrete Riccati) on the nominal model.
+    /// Nominal `v1` + LQR (discrete Riccati) on the nominal error model.
     Lqr,
-    /// Sliding mode on the nominal model.
+    /// Nominal `v1` + sliding mode on the nominal error model.
     SlidingMode,
 }
 
-/// The control law.
+impl ControllerKind {
+    /// The preset's feed-forward and feedback.
+    pub fn parts(self) -> (FeedforwardKind, FeedbackKind) {
+        match self {
+            ControllerKind::Proposed => (FeedforwardKind::Learned, FeedbackKind::Theorem51),
+            ControllerKind::StandardMpc => (FeedforwardKind::Nominal, FeedbackKind::StandardMpc),
+            ControllerKind::Lqr => (FeedforwardKind::Nominal, FeedbackKind::Lqr),
+            ControllerKind::SlidingMode => (FeedforwardKind::Nominal, FeedbackKind::SlidingMode),
+        }
+    }
+}
+
+/// What `v1` cancels (eq. 3): the part of the dynamics the controller models.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeedforwardKind {
+    /// Nothing: `v1 = 0`, the feedback acts on the plant as it is (its design model is the
+    /// nominal plant, without `eta`).
+    None,
+    /// The linear part of eq. (94) (`[nominal]`), fixed.
+    Nominal,
+    /// The paper's fuzzy systems, learned online (`[fuzzy]`).
+    Learned,
+}
+
+/// The law behind `v2`, designed on the error model that the feed-forward leaves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeedbackKind {
+    /// Theorem 5.1: robust LMI MPC over the polytope, with the delayed term `alpha_e = x_e I`.
+    Theorem51,
+    /// The same LMI MPC without the delayed term (`alpha_e = 0`; Kothare et al. 1996).
+    StandardMpc,
+    /// Discrete LQR on the nominal error model, saturated at `v_max`.
+    Lqr,
+    /// Discrete sliding mode on the nominal error model (`[smc]`).
+    SlidingMode,
+}
+
+impl FeedbackKind {
+    /// True for the LMI MPCs (a polytope, a certificate).
+    pub fn is_mpc(self) -> bool {
+        matches!(self, FeedbackKind::Theorem51 | FeedbackKind::StandardMpc)
+    }
+}
+
+/// The control law: a preset, whose feed-forward and feedback can each be replaced.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ControlSection {
-    /// Which controller.
+    /// The preset: `proposed`, `standard_mpc`, `lqr`, `sliding_mode`.
     pub kind: ControllerKind,
+    /// Replaces the preset's feed-forward: `none`, `nominal`, `learned`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub feedforward: Option<FeedforwardKind>,
+    /// Replaces the preset's feedback: `theorem51`, `standard_mpc`, `lqr`, `sliding_mode`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub feedback: Option<FeedbackKind>,
     /// `(eta_1, eta_2)`, the second row of `alpha_l` (eq. 96: 0.1, 0.1).
     pub eta: [f64; 2],
+    /// Divide `v2` by `k_hat` kept in [`Scenario::certified_gain_range`] instead of by `k_hat`
+    /// itself: then every input gain the prior allows (`nominal.input_gain` within
+    /// `nominal.input_gain_tolerance`) leaves the ratio true/assumed gain inside
+    /// `mpc.gamma_scales`, and Theorem 5.1's polytope holds the running loop's input gain by
+    /// design. Off, the learned `k_hat` (0.08-0.09 against a true 0.05 in the paper scenario)
+    /// puts that ratio at 0.5-0.65, outside the polytope.
+    pub certify_gain: bool,
 }
 
 impl Default for ControlSection {
     fn default() -> Self {
         Self {
             kind: ControllerKind::Proposed,
+            feedforward: None,
+            feedback: None,
             eta: [0.1, 0.1],
+            certify_gain: false,
         }
+    }
+}
+
+impl ControlSection {
+    /// The feed-forward and feedback that run: the preset's, with the replacements.
+    pub fn parts(&self) -> (FeedforwardKind, FeedbackKind) {
+        let (ff, fb) = self.kind.parts();
+        (self.feedforward.unwrap_or(ff), self.feedback.unwrap_or(fb))
     }
 }
 
@@ -694,15 +765,74 @@ impl Scenario {
         }
     }
 
-    /// The nominal error model of a robot (alpha, alpha_e = x_e I, gamma).
+    /// The nominal error model of a robot (alpha, alpha_e = x_e I, gamma) under the scenario's
+    /// feed-forward: with `v1` the velocity row is `-eta` (eq. 4); without it, the nominal
+    /// plant's own `a2(u+1) = (1 - Ts c) a2 - Ts k1 a1 + v2`.
     pub fn error_model(&self, l: RobotId) -> ErrorModel {
-        ErrorModel::nominal(self.run.ts_s, self.control.eta, self.mpc.x_e[l.index()])
+        let ts = self.run.ts_s;
+        let eta = match self.control.parts().0 {
+            FeedforwardKind::None => [ts * self.nominal.stiffness, ts * self.nominal.damping - 1.0],
+            FeedforwardKind::Nominal | FeedforwardKind::Learned => self.control.eta,
+        };
+        ErrorModel::nominal(ts, eta, self.mpc.x_e[l.index()])
     }
 
-    /// The polytope's vertices for a robot.
+    /// The range `[lo, hi]` of the divisor of `v2` that keeps Theorem 5.1's polytope true: with
+    /// the discrete gain `k` anywhere in `Ts k_nom [1 - tol, 1 + tol]` (the prior), the ratio
+    /// `k / divisor` stays in `[min gamma_scales, max gamma_scales]` exactly when
+    /// `lo = Ts k_nom (1 + tol) / max` and `hi = Ts k_nom (1 - tol) / min`. Empty (`lo > hi`)
+    /// when the polytope is narrower than the prior; validation refuses that.
+    pub fn certified_gain_range(&self) -> (f64, f64) {
+        let k = self.run.ts_s * self.nominal.input_gain;
+        let tol = self.nominal.input_gain_tolerance;
+        let (g_lo, g_hi) = self.gamma_range();
+        (k * (1.0 + tol) / g_hi, k * (1.0 - tol) / g_lo)
+    }
+
+    /// `[min, max]` of `mpc.gamma_scales`.
+    pub fn gamma_range(&self) -> (f64, f64) {
+        let g = &self.mpc.gamma_scales;
+        (
+            g.iter().copied().fold(f64::INFINITY, f64::min),
+            g.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        )
+    }
+
+    /// The polytope's vertices for a robot: `gamma` scaled by `mpc.gamma_scales` and the
+    /// delayed term by `mpc.alpha_e_scales`, or no delayed term for the standard MPC.
     pub fn vertices(&self, l: RobotId) -> Vec<ErrorModel> {
+        let delayed: &[f64] = match self.control.parts().1 {
+            FeedbackKind::StandardMpc => &[0.0],
+            _ => &self.mpc.alpha_e_scales,
+        };
         self.error_model(l)
-            .vertices(&self.mpc.gamma_scales, &self.mpc.alpha_e_scales)
+            .vertices(&self.mpc.gamma_scales, delayed)
+    }
+
+    /// What robot `l`'s certificate assumes ([`crate::certificate`]); `None` without an LMI MPC.
+    pub fn polytope(&self, l: RobotId) -> Option<crate::certificate::Polytope> {
+        if !self.control.parts().1.is_mpc() {
+            return None;
+        }
+        let m = self.error_model(l);
+        let delayed = match self.control.parts().1 {
+            FeedbackKind::StandardMpc => 0.0,
+            _ => {
+                self.mpc.x_e[l.index()]
+                    * self
+                        .mpc
+                        .alpha_e_scales
+                        .iter()
+                        .fold(0.0f64, |a, s| a.max(s.abs()))
+            }
+        };
+        Some(crate::certificate::Polytope {
+            alpha: m.alpha,
+            gamma: m.gamma,
+            gain: self.gamma_range(),
+            delayed_gain: delayed,
+            history: self.mpc_history(),
+        })
     }
 
     /// The MPC's re-solve policy.
@@ -765,6 +895,13 @@ impl Scenario {
             finite(v, field(name))?;
         }
         positive(p.k_true, field("plant.k_true"))?;
+        for (k, v) in p.sensor_noise.iter().enumerate() {
+            ensure(
+                v.is_finite() && *v >= 0.0,
+                item("plant.sensor_noise", k),
+                "must be finite and >= 0",
+            )?;
+        }
         positive(p.v_limit, field("plant.v_limit"))?;
 
         if self.graph.topology == Topology::Custom {
@@ -993,6 +1130,24 @@ impl Scenario {
         finite(n.stiffness, field("nominal.stiffness"))?;
         finite(n.damping, field("nominal.damping"))?;
         positive(n.input_gain, field("nominal.input_gain"))?;
+        ensure(
+            (0.0..1.0).contains(&n.input_gain_tolerance),
+            field("nominal.input_gain_tolerance"),
+            "must be in [0, 1)",
+        )?;
+        if self.control.certify_gain {
+            let (lo, hi) = self.certified_gain_range();
+            let (g_lo, g_hi) = self.gamma_range();
+            ensure(
+                lo <= hi,
+                field("mpc.gamma_scales"),
+                format!(
+                    "control.certify_gain: the polytope [{g_lo}, {g_hi}] cannot hold an input gain \
+                     known to +-{:.0}% (it needs max/min >= (1 + tol)/(1 - tol))",
+                    100.0 * n.input_gain_tolerance
+                ),
+            )?;
+        }
         Ok(())
     }
 }

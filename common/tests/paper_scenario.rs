@@ -3,7 +3,7 @@
 use std::ops::ControlFlow;
 
 use common::runner::{run_in_process, RunOutput};
-use common::scenario::{ControllerKind, Scenario};
+use common::scenario::{ControllerKind, FeedbackKind, Scenario};
 
 fn print_table(name: &str, out: &RunOutput) {
     let m = &out.metrics;
@@ -28,6 +28,33 @@ fn print_table(name: &str, out: &RunOutput) {
         "final disagreement {:?}; sdp {:?}",
         m.final_disagreement, m.sdp
     );
+}
+
+/// Every number of a trajectory, as bits (solve times, which are wall clock, left out).
+fn bits(o: &RunOutput) -> Vec<u64> {
+    o.records
+        .iter()
+        .flat_map(|r| {
+            [
+                r.state[0],
+                r.state[1],
+                r.measured[0],
+                r.measured[1],
+                r.v1,
+                r.v2,
+                r.v,
+                r.d[0],
+                r.d[1],
+                r.k_hat,
+                r.h_hat,
+                r.xi,
+                r.gain_ratio,
+                r.mpc as u8 as f64,
+                r.flags as f64,
+            ]
+        })
+        .map(f64::to_bits)
+        .collect()
 }
 
 #[test]
@@ -64,33 +91,13 @@ fn in_process_run_is_deterministic_to_the_bit() {
     let a = run_in_process(&s, None, |_| ControlFlow::Continue(())).unwrap();
     let b = run_in_process(&s, None, |_| ControlFlow::Continue(())).unwrap();
     assert_eq!(a.records.len(), b.records.len());
-    let bits = |o: &RunOutput| -> Vec<u64> {
-        o.records
-            .iter()
-            .flat_map(|r| {
-                [
-                    r.state[0], r.state[1], r.v1, r.v2, r.v, r.d[0], r.d[1], r.k_hat, r.h_hat,
-                ]
-            })
-            .map(f64::to_bits)
-            .collect()
-    };
     assert_eq!(bits(&a), bits(&b));
 }
 
 #[test]
-fn every_controller_and_fuzzy_kind_runs_without_nan() {
+fn every_fuzzy_kind_and_option_runs_without_nan() {
     let kinds = [
         ("proposed", vec![]),
-        (
-            "standard_mpc",
-            vec!["control.kind=standard_mpc".to_string()],
-        ),
-        ("lqr", vec!["control.kind=lqr".to_string()]),
-        (
-            "sliding_mode",
-            vec!["control.kind=sliding_mode".to_string()],
-        ),
         ("t2", vec!["fuzzy.kind=t2".to_string()]),
         ("t1", vec!["fuzzy.kind=t1".to_string()]),
         ("delay 5", vec!["delay.samples=5".to_string()]),
@@ -105,4 +112,96 @@ fn every_controller_and_fuzzy_kind_runs_without_nan() {
             assert!(out.metrics.sdp.solves > 0, "{name}");
         }
     }
+}
+
+fn run(sets: &[String]) -> RunOutput {
+    let s = Scenario::paper_with(sets).unwrap();
+    run_in_process(&s, None, |_| ControlFlow::Continue(())).unwrap()
+}
+
+fn sets(v: &[&str]) -> Vec<String> {
+    v.iter().map(|x| x.to_string()).collect()
+}
+
+#[test]
+fn every_feedforward_and_feedback_pair_runs_and_presets_are_their_pairs() {
+    for ff in ["none", "nominal", "learned"] {
+        for fb in ["theorem51", "standard_mpc", "lqr", "sliding_mode"] {
+            let out = run(&sets(&[
+                &format!("control.feedforward={ff}"),
+                &format!("control.feedback={fb}"),
+                "run.duration_s=2.0",
+            ]));
+            assert_eq!(out.metrics.non_finite_rows, 0, "{ff} + {fb}");
+            let mpc = fb == "theorem51" || fb == "standard_mpc";
+            assert_eq!(out.metrics.sdp.solves > 0, mpc, "{ff} + {fb}");
+        }
+    }
+    // A preset is exactly its pair, bit for bit.
+    for (preset, ff, fb) in [
+        ("proposed", "learned", "theorem51"),
+        ("standard_mpc", "nominal", "standard_mpc"),
+        ("lqr", "nominal", "lqr"),
+        ("sliding_mode", "nominal", "sliding_mode"),
+    ] {
+        let a = run(&sets(&[
+            &format!("control.kind={preset}"),
+            "run.duration_s=3.0",
+        ]));
+        let b = run(&sets(&[
+            "control.kind=lqr",
+            &format!("control.feedforward={ff}"),
+            &format!("control.feedback={fb}"),
+            "run.duration_s=3.0",
+        ]));
+        assert_eq!(bits(&a), bits(&b), "{preset}");
+    }
+}
+
+#[test]
+fn certificate_coverage_inside_and_outside_the_polytope() {
+    // Inside by construction: two robots that hear nobody (d = a), a linear plant that the
+    // nominal model describes up to the integration rule, nominal v1 + Theorem 5.1.
+    let alone = sets(&[
+        "run.initial_states=[[1.0, 0.0], [-0.5, 0.2]]",
+        "graph.adjacency=[[0, 0], [0, 0]]",
+        "mpc.x_e=[0.2, 0.4]",
+        "plant.cubic=0",
+        "plant.delayed_position=0",
+        "plant.delayed_position_sq=0",
+        "plant.delayed_velocity=0",
+        "plant.forcing_amplitude=0",
+        "control.feedforward=nominal",
+        "run.duration_s=5.0",
+    ]);
+    let s = Scenario::paper_with(&alone).unwrap();
+    assert_eq!(s.control.parts().1, FeedbackKind::Theorem51);
+    let out = run(&alone);
+    let c = common::certificate::coverage(
+        &out.records,
+        &[
+            s.polytope(common::RobotId(0)),
+            s.polytope(common::RobotId(1)),
+        ],
+    )
+    .unwrap();
+    assert_eq!((c.steps, c.steps_covered), (198, 198), "{c:?}");
+    // The paper scenario: the learned k_hat puts the input gain at 0.5-0.65 of the design,
+    // outside [0.8, 1.2], at every step.
+    let paper = sets(&["run.duration_s=5.0"]);
+    let s = Scenario::paper_with(&paper).unwrap();
+    let out = run(&paper);
+    let polytopes: Vec<_> = (0..4).map(|l| s.polytope(common::RobotId(l))).collect();
+    let c = common::certificate::coverage(&out.records, &polytopes).unwrap();
+    assert_eq!((c.steps, c.gain_covered, c.steps_covered), (396, 0, 0));
+    assert!(c.worst_gain_ratio < 0.55, "{}", c.worst_gain_ratio);
+    // With the divisor kept in the certified range, the gain premise holds wherever the
+    // actuator does not saturate.
+    let mut certified = paper.clone();
+    certified.push("control.certify_gain=true".into());
+    let out = run(&certified);
+    let c = common::certificate::coverage(&out.records, &polytopes).unwrap();
+    let saturated = out.records.iter().filter(|r| r.gain_ratio == 0.0).count() as u64;
+    assert_eq!(c.gain_covered + saturated, c.steps, "{c:?}");
+    assert!(c.gain_covered >= c.steps - 4);
 }

@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 use common::protocol::{
     self, Header, Hello, Limits, Role, Telemetry, Tick, TickCommand, ATTACKER, PROTOCOL_VERSION,
 };
-use common::record::{write_summary, RunInfo, Summary, TrajectoryWriter};
+use common::record::{write_summary, RunInfo, RunOutcome, Summary, TrajectoryWriter};
 use common::runner::{Metrics, StepRecord, TAIL_S};
 use common::scenario::{FailurePolicy, Scenario};
 use common::RobotId;
@@ -323,11 +323,13 @@ pub fn run(args: Args) -> Result<ExitCode> {
             late_acks: late,
             finished: true,
         };
-        let mut summary = Summary::new(&s.name, &metrics, info, wall_s);
-        summary.attacks = script
-            .as_ref()
-            .map(|a| common::assess::assess(&recorder.records, &reports, a, &graph, s.run.ts_s));
-        summary.agents = reports;
+        let run = RunOutcome {
+            records: &recorder.records,
+            metrics: &metrics,
+            reports: &reports,
+            script: script.as_ref(),
+        };
+        let summary = Summary::of_run(&s, run, info, wall_s);
         write_summary(&args.out, &summary)?;
     } else {
         println!(

@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 use common::attack::AttackScript;
 use common::mpc::check_feasibility;
 use common::protocol;
-use common::record::{write_atomic, write_summary, RunInfo, Summary, TrajectoryWriter};
+use common::record::{write_atomic, write_summary, RunInfo, RunOutcome, Summary, TrajectoryWriter};
 use common::runner::run_in_process;
 use common::scenario::{FailurePolicy, Scenario};
 use common::RobotId;
@@ -290,17 +290,13 @@ pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
         late_acks: 0,
         finished: true,
     };
-    let mut summary = Summary::new(&s.name, &out.metrics, info, t0.elapsed().as_secs_f64());
-    summary.attacks = script.as_ref().map(|a| {
-        common::assess::assess(
-            &out.records,
-            &out.reports,
-            a,
-            &s.graph().expect("validated"),
-            s.run.ts_s,
-        )
-    });
-    summary.agents = out.reports.clone();
+    let run = RunOutcome {
+        records: &out.records,
+        metrics: &out.metrics,
+        reports: &out.reports,
+        script: script.as_ref(),
+    };
+    let summary = Summary::of_run(s, run, info, t0.elapsed().as_secs_f64());
     write_summary(dir, &summary)?;
     draw_plots(dir);
     if p.verbose {
@@ -537,10 +533,14 @@ fn print_check(
     e: usize,
     reports: &[(RobotId, common::State, common::mpc::Feasibility)],
 ) {
+    let what = match s.control.parts().1 {
+        common::scenario::FeedbackKind::StandardMpc => "The LMI MPC without delayed term",
+        _ => "Theorem 5.1",
+    };
     println!(
-        "Theorem 5.1 at the initial consensus error, e = {e}, vmax = {}, {} vertices per robot",
+        "{what} at the initial consensus error, e = {e}, vmax = {}, {} vertices per robot",
         s.mpc.v_max,
-        s.mpc.gamma_scales.len() * s.mpc.alpha_e_scales.len()
+        s.vertices(RobotId(0)).len()
     );
     println!("robot | x_e  | |d0|   | feasible | lambda     | F = C A^-1          | radius | max e   | fallback F");
     for (l, d0, f) in reports {
