@@ -1,12 +1,15 @@
 #!/usr/bin/env bash
-# Regenerates the tables and figures of docs/RESULTS.md: every experiment over processes
-# (lockstep, so the numbers are the same bit for bit on any machine and core count).
-#   ./scripts/results.sh           # write docs/results/ (about 10 minutes on 2 cores)
+# Regenerates the tables and figures of docs/RESULTS.md: every experiment as an ensemble of
+# ENSEMBLE runs per case (default 20; means with 95% confidence intervals), the delays over
+# processes, the others in-process (lockstep runs are bit-identical to in-process ones, and every
+# trajectory is the same bytes on any x86-64 CPU: docs/NUMERICS.md).
+#   ./scripts/results.sh           # write docs/results/ (about an hour on 2 cores)
 #   ./scripts/results.sh --check   # regenerate into a temporary directory and compare the tables
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/setup.sh
 cargo build --release --quiet -p launch -p coordinator -p agent -p attacker
+n=${ENSEMBLE:-20}
 # docs/RESULTS.md is docs/RESULTS.in.md with each TABLE:<name> line replaced by docs/results/<name>.md.
 render() {
   python3 - <<'PY'
@@ -20,14 +23,17 @@ check=false
 [[ "${1:-}" == "--check" ]] && check=true
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
-for e in lmi delays fls baselines; do
-  target/release/launch experiment "$e" --out "$work" > /dev/null
+experiments=(lmi delays fls baselines attacks resolve certificate)
+for e in "${experiments[@]}"; do
+  mode=--in-process
+  [[ $e == delays ]] && mode=
+  echo "results: $e ($n runs per case)" >&2
+  target/release/launch experiment "$e" --ensemble "$n" $mode --out "$work" > /dev/null
 done
-target/release/launch experiment attacks --seeds 3 --out "$work" > /dev/null
-cp "$work/cases/combined-on-0/attacks.png" "$work/attacks.png"
+cp "$work/cases/combined-on/0/attacks.png" "$work/attacks.png"
 if $check; then
   status=0
-  for t in lmi delays fls baselines attacks; do
+  for t in "${experiments[@]}"; do
     if ! diff -u "docs/results/$t.md" "$work/$t.md"; then
       echo "docs/results/$t.md differs from a fresh run" >&2
       status=1

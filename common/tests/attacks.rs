@@ -1,7 +1,14 @@
 //! Every example attack script against the paper scenario (in-process), with every defence off
 //! and with the defaults on: what each attack does, what the defences give back, and that a
-//! run without attack raises no alarm. The table is printed (`--nocapture`); the bounds
-//! asserted are the ones reached, with a margin, so a regression shows.
+//! run without attack raises no alarm. The table is printed (`--nocapture`).
+//!
+//! The bounds asserted hold, with a margin, in every run of a 10-run ensemble (initial states
+//! jittered, random attacks reseeded: `launch experiment attacks --in-process --ensemble 10
+//! --duration-s 14 --set mpc.resolve=triggered`), not only in this one run. Claims that held in
+//! most runs but not all are not asserted here; docs/RESULTS.md gives them with their counts
+//! (the defences do not reliably help against sensor denial of service or noise, and one
+//! run's own velocity burst at 7-9 s trips the velocity test, after which insider attacks
+//! are not undone).
 
 use std::collections::BTreeMap;
 use std::ops::ControlFlow;
@@ -170,47 +177,40 @@ fn attacks_with_and_without_defences() {
         );
     }
     let factor = |c: &BTreeMap<&str, Case>, name: &str| rmse(&c[name]) / baseline(name);
-    // Strong attacks, visible without defences (factors measured: see the issue note).
+    // Strong attacks, visible without defences (smallest factor over the ensemble in brackets).
     for (name, at_least) in [
-        ("sensor_bias", 5.0),
-        ("sensor_scale", 100.0),
-        ("sensor_noise", 4.0),
-        ("sensor_dos", 20.0),
-        ("actuator_sine", 2.0),
-        ("actuator_noise", 1.5),
-        ("spoof", 3.0),
-        ("insider_offset", 2.0),
-        ("insider_random", 5.0),
-        ("insider_equivocate", 2.0),
+        ("sensor_bias", 5.0),        // 6.85
+        ("sensor_scale", 100.0),     // 587
+        ("sensor_noise", 4.0),       // 5.45
+        ("sensor_dos", 20.0),        // 101
+        ("actuator_sine", 2.0),      // 2.76
+        ("actuator_noise", 1.5),     // 1.98
+        ("spoof", 3.0),              // 4.57
+        ("insider_offset", 1.8),     // 2.31
+        ("insider_random", 5.0),     // 8.54
+        ("insider_equivocate", 1.8), // 2.26
     ] {
         let f = factor(&without, name);
         assert!(f >= at_least, "{name}: x{f:.2} without defences");
     }
-    // With the defences: back to the clean run (within 10%) where they can undo the attack ...
-    for name in [
-        "sensor_bias",
-        "sensor_ramp",
-        "link_dos",
-        "spoof",
-        "replay",
-        "insider_offset",
-        "insider_replay",
-        "insider_nan",
-        "insider_inf",
-        "insider_equivocate",
-    ] {
+    // With the defences: back to the clean run (within 10%) where they undo the attack in every
+    // run of the ensemble (largest factor 1.02, 1.02, 1.00, 1.00) ...
+    for name in ["sensor_bias", "sensor_ramp", "spoof", "replay"] {
         let f = factor(&with, name);
         assert!(f <= 1.1, "{name}: x{f:.2} with defences");
     }
-    // ... and never worse than without them where they cannot (noise, actuator, the sign flip,
-    // a random insider the paper's graph cannot out-vote), with denial of service halved.
+    // ... and never worse than without them where that held in every run (largest ratio on/off
+    // in brackets). Not listed, because some run was worse with the defences: sensor noise
+    // (x2.4), link DoS (x1.08), the insiders' replay, NaN and equivocation (x3.4, x1.5, x1.7).
     for name in [
-        "sensor_noise",
-        "sensor_scale",
-        "actuator_bias",
-        "actuator_sine",
-        "actuator_noise",
-        "insider_random",
+        "sensor_scale",   // 0.81
+        "sensor_dos",     // 0.69
+        "actuator_bias",  // 1.00
+        "actuator_sine",  // 1.00
+        "actuator_noise", // 1.00
+        "insider_offset", // 0.97
+        "insider_random", // 0.99
+        "combined",       // 0.43
     ] {
         let (on_f, off_f) = (factor(&with, name), factor(&without, name));
         assert!(
@@ -218,7 +218,6 @@ fn attacks_with_and_without_defences() {
             "{name}: x{on_f:.2} on vs x{off_f:.2} off"
         );
     }
-    assert!(factor(&with, "sensor_dos") <= factor(&without, "sensor_dos") / 1.5);
     // Each attack the guards can see is detected at once (sensor lies, insiders, NaN).
     for name in [
         "sensor_bias",

@@ -188,13 +188,16 @@ fn run_dir(out: Option<PathBuf>, name: &str) -> Result<PathBuf> {
 }
 
 fn progress_bar(steps: u64) -> indicatif::ProgressBar {
-    let bar = indicatif::ProgressBar::new(steps);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} steps ({eta})",
-        )
-        .expect("static template"),
-    );
+    progress(steps, "{pos}/{len} steps ({eta})")
+}
+
+/// A progress bar on standard error (hidden when it is not a terminal) with `what` after the bar.
+pub(crate) fn progress(len: u64, what: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len);
+    let template = format!("{{spinner}} [{{elapsed_precise}}] {{bar:40}} {what}");
+    if let Ok(style) = indicatif::ProgressStyle::with_template(&template) {
+        bar.set_style(style);
+    }
     bar
 }
 

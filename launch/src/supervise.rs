@@ -22,6 +22,24 @@ pub struct Proc {
 }
 
 impl Proc {
+    /// Its exit status if it has exited (polls without blocking).
+    pub fn try_status(&mut self) -> Option<ExitStatus> {
+        self.poll()
+    }
+
+    /// Sends SIGINT (the child stops cleanly, as on Ctrl-C).
+    pub fn interrupt(&self) {
+        self.signal(libc::SIGINT);
+    }
+
+    /// Waits for it to exit.
+    pub fn wait(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            self.status = self.child.wait().ok();
+        }
+        self.status
+    }
+
     /// Process id.
     pub fn pid(&self) -> u32 {
         self.child.id()
@@ -61,8 +79,23 @@ pub fn bin_dir() -> Result<PathBuf> {
 
 /// Spawns `bin_dir/program args`.
 pub fn spawn(name: &str, program: &Path, args: &[String]) -> Result<Proc> {
-    let mut cmd = Command::new(program);
-    cmd.args(args);
+    spawn_command(name, Command::new(program).args(args))
+}
+
+/// Spawns `program args` with its standard output discarded and its standard error in `log`.
+pub fn spawn_logged(name: &str, program: &Path, args: &[String], log: &Path) -> Result<Proc> {
+    let err = std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
+    spawn_command(
+        name,
+        Command::new(program)
+            .args(args)
+            .stdout(std::process::Stdio::null())
+            .stderr(err),
+    )
+}
+
+fn spawn_command(name: &str, cmd: &mut Command) -> Result<Proc> {
+    let program = PathBuf::from(cmd.get_program());
     // SAFETY: only async-signal-safe calls between fork and exec (setpgid, prctl).
     unsafe {
         cmd.pre_exec(|| {

@@ -48,35 +48,84 @@ fn row<'a>(md: &'a str, first: &str) -> Vec<&'a str> {
         .collect()
 }
 
+/// The mean of a `mean ± half-width` cell (or of a plain number).
+fn mean(cell: &str) -> f64 {
+    cell.split(" ± ")
+        .next()
+        .and_then(|m| m.trim_start_matches('x').parse().ok())
+        .unwrap_or_else(|| panic!("not a number: {cell}"))
+}
+
 #[test]
 fn delays_and_fls_tables_over_processes_and_in_process() {
     let dir = out_dir("delays");
-    // Over processes (the default), 1 s.
-    let md = experiment("delays", &dir, &["--duration-s", "1"]);
+    // Over processes (the default), an ensemble of 2, 1 s.
+    let md = experiment("delays", &dir, &["--duration-s", "1", "--ensemble", "2"]);
     for l in 1..=4 {
         for i in 1..=2 {
             let r = row(&md, &format!("a{l}{i}"));
             assert_eq!(r.len(), 7, "{r:?}");
-            assert!(r[1..4].iter().all(|v| v.parse::<f64>().is_ok()), "{r:?}");
+            assert!(r[1..4].iter().all(|v| v.contains(" ± ")), "{r:?}");
         }
     }
     // The paper's Table 2 beside ours, verbatim.
     assert_eq!(row(&md, "a11")[4..], ["1.2651", "1.2670", "1.3021"]);
-    assert!(dir.join("cases/delays-10/trajectory.csv").exists());
+    assert!(dir.join("cases/delays-10/1/trajectory.csv").exists());
+    assert_eq!(row(&md, "delay 1 vs delay 5").len(), 3, "{md}");
+    // Two runs of one case differ (jittered starts) but share the scenario otherwise.
+    let a = std::fs::read(dir.join("cases/delays-1/0/trajectory.csv")).unwrap();
+    let b = std::fs::read(dir.join("cases/delays-1/1/trajectory.csv")).unwrap();
+    assert_ne!(a, b);
     let md = experiment("fls", &dir, &["--duration-s", "1", "--in-process"]);
     assert_eq!(row(&md, "a42")[4..], ["1.0738", "1.7408", "1.9052"]);
+    // Five conditions x three fuzzy systems, and two comparisons per condition.
+    for c in ["paper", "state-0.1", "state-0.3", "state-1", "noise-0.3"] {
+        let rows = md
+            .lines()
+            .filter(|l| l.starts_with(&format!("| {c} |")))
+            .count();
+        assert_eq!(rows, 5, "{c}: {md}");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
-fn baselines_attacks_and_lmi_tables() {
+fn an_ensemble_is_determined_by_its_seed() {
+    let run = |tag: &str, seed: &str| {
+        let dir = out_dir(tag);
+        let md = experiment(
+            "delays",
+            &dir,
+            &[
+                "--duration-s",
+                "1",
+                "--in-process",
+                "--ensemble",
+                "3",
+                "--ensemble-seed",
+                seed,
+            ],
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+        md
+    };
+    let (a, b, c) = (run("seed-a", "7"), run("seed-b", "7"), run("seed-c", "8"));
+    assert_eq!(a, b);
+    assert_ne!(a, c);
+}
+
+#[test]
+fn baselines_attacks_lmi_resolve_and_certificate_tables() {
     let dir = out_dir("rest");
     let md = experiment("baselines", &dir, &["--duration-s", "1", "--in-process"]);
-    for k in ["proposed", "standard_mpc", "lqr", "sliding_mode"] {
-        assert_eq!(row(&md, k).len(), 7, "{md}");
-    }
-    assert_eq!(md.matches("| combined |").count(), 4, "{md}");
-    // Attacks: two kinds, 14 s (the windows are 8-12 s).
+    // 2 forcings x 3 feed-forwards x 4 feedbacks.
+    let pairs = md
+        .lines()
+        .filter(|l| l.starts_with("| on |") || l.starts_with("| off |"))
+        .count();
+    assert_eq!(pairs, 24 + 8 + 6, "{md}");
+    assert_eq!(row(&md, "on").len(), 8, "{md}");
+    // Attacks: two kinds, 14 s (the windows are 8-12 s), an ensemble of 2.
     let md = experiment(
         "attacks",
         &dir,
@@ -86,15 +135,16 @@ fn baselines_attacks_and_lmi_tables() {
             "14",
             "--kinds",
             "sensor_bias,spoof",
+            "--ensemble",
+            "2",
         ],
     );
-    let factor = |cell: &str| cell.trim_start_matches('x').parse::<f64>().unwrap();
     let bias = row(&md, "sensor_bias");
-    assert!(factor(bias[1]) > 3.0 * factor(bias[2]), "{bias:?}");
+    assert!(mean(bias[1]) > 3.0 * mean(bias[2]), "{bias:?}");
     let spoof = row(&md, "spoof");
     // Outsider samples accepted: some without defences (no authentication), none with.
     assert!(
-        spoof[6].ends_with("/ 0") && !spoof[6].starts_with("0 "),
+        spoof[7].ends_with("/ 0") && !spoof[7].starts_with("0 "),
         "{spoof:?}"
     );
     let md = experiment("lmi", &dir, &[]);
@@ -104,6 +154,25 @@ fn baselines_attacks_and_lmi_tables() {
     assert!(
         r[2..5].iter().all(|v| v.parse::<f64>().is_ok()) && r[5] == "infeasible",
         "{r:?}"
+    );
+    let md = experiment(
+        "resolve",
+        &dir,
+        &["--duration-s", "2", "--in-process", "--ensemble", "2"],
+    );
+    // Every step solves 4 x 40 times; the triggered rule fewer.
+    assert_eq!(mean(row(&md, "every step")[1]), 160.0);
+    assert!(mean(row(&md, "triggered")[1]) < 160.0, "{md}");
+    let md = experiment(
+        "certificate",
+        &dir,
+        &["--duration-s", "2", "--in-process", "--ensemble", "2"],
+    );
+    // The paper's divisor leaves the gain outside the polytope; the certified one inside.
+    assert_eq!(mean(row(&md, "k_hat (paper)")[1]), 0.0, "{md}");
+    assert!(
+        mean(row(&md, "k_hat kept in the certified range")[1]) > 95.0,
+        "{md}"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

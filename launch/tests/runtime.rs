@@ -585,10 +585,20 @@ fn forge_sample_4_to_3(prefix: &str, dir: &Path, step: u64) {
     wait_rows(dir, 4 * (step as usize + 2));
 }
 
-/// A trajectory.csv without its last column (the flags).
-fn without_flags(csv: &str) -> Vec<&str> {
+/// Column of the flags in trajectory.csv.
+const FLAGS: usize = 16;
+
+/// A trajectory.csv without its flags column.
+fn without_flags(csv: &str) -> Vec<String> {
     csv.lines()
-        .map(|l| l.rsplit_once(',').map_or(l, |x| x.0))
+        .map(|l| {
+            l.split(',')
+                .enumerate()
+                .filter(|(i, _)| *i != FLAGS)
+                .map(|(_, c)| c)
+                .collect::<Vec<_>>()
+                .join(",")
+        })
         .collect()
 }
 
@@ -636,7 +646,9 @@ fn forged_samples_are_refused_with_authentication_and_accepted_without() {
             let flagged = got
                 .lines()
                 .skip(1)
-                .filter(|l| l.rsplit(',').next().unwrap().parse::<u32>().unwrap() & (1 << 15) != 0)
+                .filter(|l| {
+                    l.split(',').nth(FLAGS).unwrap().parse::<u32>().unwrap() & (1 << 15) != 0
+                })
                 .count();
             assert_eq!(flagged, 1);
         } else {

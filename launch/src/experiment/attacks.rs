@@ -1,0 +1,126 @@
+//! Every example attack with the defences off and on, against the same run without attack.
+
+use anyhow::{Context, Result};
+
+use common::attack::{AttackScript, KINDS};
+use common::stats::Estimate;
+
+use super::{cell, csv, table, verdict, Case, Ctx, Member};
+
+/// Every defence off, authentication included.
+const OFF: [&str; 4] = [
+    "security.authenticate=false",
+    "security.plausibility=false",
+    "security.consistency=false",
+    "security.predict_max=0",
+];
+
+/// The attacks experiment: window RMSE of every robot's `d1` as a factor of the same window of
+/// the same member without attack.
+pub(super) fn attacks(ctx: &Ctx<'_>) -> Result<bool> {
+    let mut kinds: Vec<String> = if ctx.args.kinds.is_empty() {
+        KINDS.iter().map(|k| k.to_string()).collect()
+    } else {
+        ctx.args.kinds.clone()
+    };
+    if ctx.args.kinds.is_empty() {
+        kinds.push("combined".into());
+    }
+    let mut cases = vec![Case::new("clean", &[])];
+    let mut windows = Vec::new();
+    for kind in &kinds {
+        let path = ctx.script(kind);
+        let s = ctx.scenario(&[])?;
+        let script = AttackScript::load(&path, &s.graph()?, s.run.ts_s)
+            .with_context(|| format!("attack script {}", path.display()))?;
+        let w = script.events[0].window;
+        windows.push((w.from, w.to.unwrap_or(s.steps())));
+        for defended in [false, true] {
+            cases.push(Case {
+                label: format!("{kind}-{}", if defended { "on" } else { "off" }),
+                sets: if defended {
+                    vec![]
+                } else {
+                    OFF.iter().map(|s| s.to_string()).collect()
+                },
+                script: Some(path.clone()),
+            });
+        }
+    }
+    let Some(done) = ctx.run_cases(&cases)? else {
+        return Ok(false);
+    };
+    let clean = &done[0];
+    let header = [
+        "attack",
+        "no defence",
+        "defences on",
+        "verdict",
+        "detections",
+        "false alarms",
+        "time to detect (s)",
+        "outsider samples accepted (off / on)",
+    ];
+    let mut rows = Vec::new();
+    for (i, kind) in kinds.iter().enumerate() {
+        let (from, to) = windows[i];
+        let (off, on) = (&done[1 + 2 * i], &done[2 + 2 * i]);
+        // Member k against the clean member k: the same initial states.
+        let factors = |members: &[Member]| {
+            let f: Vec<f64> = members
+                .iter()
+                .zip(clean)
+                .map(|(m, c)| m.window_rms(from, to) / c.window_rms(from, to).max(1e-12))
+                .collect();
+            Estimate::of(&f)
+        };
+        let (f_off, f_on) = (factors(off), factors(on));
+        let reports: Vec<_> = on
+            .iter()
+            .filter_map(|m| m.summary.attacks.as_ref())
+            .collect();
+        let mean = |f: &dyn Fn(&common::assess::AttackReport) -> u64| {
+            Estimate::of(&reports.iter().map(|a| f(a) as f64).collect::<Vec<_>>())
+        };
+        let detections = mean(&|a| {
+            a.measurement.detections + a.samples.detections + a.authentication.detections
+        });
+        let false_alarms = mean(&|a| {
+            a.measurement.false_alarms + a.samples.false_alarms + a.authentication.false_alarms
+        });
+        let mut ttd: Vec<f64> = reports
+            .iter()
+            .filter_map(|a| a.windows.first().and_then(|w| w.time_to_detect_s))
+            .collect();
+        ttd.sort_by(f64::total_cmp);
+        let ttd = match common::metrics::median(&ttd) {
+            Some(t) if ttd.len() == reports.len() => format!("{t:.2}"),
+            Some(t) => format!("{t:.2} ({} of {} detected)", ttd.len(), reports.len()),
+            None => "-".into(),
+        };
+        let outsiders = |members: &[Member]| -> u64 {
+            members
+                .iter()
+                .filter_map(|m| m.summary.attacks.as_ref())
+                .map(|a| a.outsider_accepted)
+                .sum()
+        };
+        rows.push(vec![
+            kind.clone(),
+            cell(f_off, 2),
+            cell(f_on, 2),
+            verdict(f_on, f_off, "defences", "no defence"),
+            cell(detections, 1),
+            cell(false_alarms, 1),
+            ttd,
+            format!("{} / {}", outsiders(off), outsiders(on)),
+        ]);
+    }
+    let md = format!(
+        "Window RMSE of every robot's d1, as a factor of the same window of the same run without attack; defences off and on. Detections and false alarms: robot-steps with an alarm, with defences on (attributed as in `common/src/assess.rs`). {}\n\n{}",
+        ctx.provenance(),
+        table(&header, &rows)
+    );
+    ctx.write("attacks", &md, &csv(&header, &rows))?;
+    Ok(true)
+}

@@ -1,0 +1,620 @@
+//! `launch experiment NAME`: the paper's experiments, and the ones its claims call for, on the
+//! real system. Each run is a child `launch run` (over processes by default: lockstep, so
+//! bit-identical to in-process; or in-process on request), up to `--jobs` at a time; its
+//! records stay in `OUT/cases/<label>/`. The experiment writes `OUT/<name>.md` (tables, the
+//! paper's numbers beside ours where it has some, and every comparison's verdict),
+//! `OUT/<name>.csv` and figures, and prints the markdown.
+//!
+//! **Ensembles** (`--ensemble N`): every case runs `N` times. Member `k` starts from the
+//! case's initial states plus a jitter drawn uniformly from `[-JITTER, JITTER]` on each
+//! position and velocity (seeded by `--ensemble-seed` and `k`, the same for every case, so
+//! cases are compared on the same starts), with the sensor-noise seed and every random
+//! attack's seed moved by `k`. Each metric is reported as the mean and the half-width of its
+//! 95% confidence interval (Student's t, [`common::stats`]); a difference between two cases is
+//! called only when their intervals do not overlap, otherwise the verdict reads "no difference
+//! at N runs". Without `--ensemble` every case runs once, unperturbed.
+//!
+//! - `delays`: the paper's Table 2, delays of 1, 5, 10 samples;
+//! - `fls`: Table 3, T3 vs T2 vs T1, in the paper scenario and where the unknown is a function
+//!   of the state (forcing off) at learning rates 0.1, 0.3, 1, and with sensor noise;
+//! - `baselines`: every feed-forward (none, nominal, learned) with every feedback (Theorem 5.1,
+//!   the LMI MPC without delayed term, LQR, sliding mode), with and without the forcing;
+//! - `attacks`: every example attack with and without the defences;
+//! - `lmi`: Theorem 5.1 offline: feasibility and lambda against `e` and `v_max`;
+//! - `resolve`: the triggered re-solve against solving every step;
+//! - `certificate`: how much of the loop Theorem 5.1's polytope covers, with `v2`'s divisor
+//!   learned and kept in the certified range.
+
+mod attacks;
+mod baselines;
+mod design;
+mod paper;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{RngExt, SeedableRng};
+use std::collections::VecDeque;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use common::record::Summary;
+use common::scenario::Scenario;
+use common::stats::Estimate;
+
+use crate::supervise::{spawn_logged, Proc};
+
+/// Half-width of the uniform jitter added to each initial position and velocity of an ensemble
+/// member (the paper's initial states lie in [-1, 1]).
+pub const JITTER: f64 = 0.1;
+
+/// Which experiment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Name {
+    /// Table 2: delays of 1, 5, 10 samples.
+    Delays,
+    /// Table 3: T3, T2, T1 fuzzy systems, and where the unknown is a function of the state.
+    Fls,
+    /// Every feed-forward with every feedback, with and without the forcing.
+    Baselines,
+    /// Every attack kind with and without defences.
+    Attacks,
+    /// Theorem 5.1 feasibility against e and v_max.
+    Lmi,
+    /// Triggered re-solve against every step.
+    Resolve,
+    /// Coverage of the loop by Theorem 5.1's polytope.
+    Certificate,
+}
+
+impl Name {
+    fn as_str(self) -> &'static str {
+        match self {
+            Name::Delays => "delays",
+            Name::Fls => "fls",
+            Name::Baselines => "baselines",
+            Name::Attacks => "attacks",
+            Name::Lmi => "lmi",
+            Name::Resolve => "resolve",
+            Name::Certificate => "certificate",
+        }
+    }
+}
+
+/// `launch experiment` arguments.
+#[derive(Debug, Args)]
+pub struct ExperimentArgs {
+    /// The experiment.
+    #[arg(value_enum)]
+    pub name: Name,
+    /// Run each case in-process instead of over processes (the same numbers, bit for bit).
+    #[arg(long)]
+    pub in_process: bool,
+    /// Runs per case, each from jittered initial states with reseeded noise and attacks; the
+    /// tables give means with 95% confidence intervals.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=10_000))]
+    pub ensemble: u64,
+    /// Seed of the ensemble's jitter.
+    #[arg(long, default_value_t = 1)]
+    pub ensemble_seed: u64,
+    /// Runs at a time (default: the machine's cores).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=256))]
+    pub jobs: Option<u64>,
+    /// Output directory (default: experiments/<name>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Shorter runs (seconds), for smoke tests; the attack windows need at least 12 s.
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// Attack kinds to include (attacks; default: every example script).
+    #[arg(long, value_delimiter = ',')]
+    pub kinds: Vec<String>,
+    /// Where the example attack scripts are.
+    #[arg(long, default_value = "attacks")]
+    pub attacks_dir: PathBuf,
+    /// Scenario overrides applied to every case.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+}
+
+/// One case of an experiment: a label, its overrides and its attack script.
+#[derive(Debug, Clone)]
+struct Case {
+    label: String,
+    sets: Vec<String>,
+    script: Option<PathBuf>,
+}
+
+impl Case {
+    fn new(label: impl Into<String>, sets: &[&str]) -> Self {
+        Self {
+            label: label.into(),
+            sets: sets.iter().map(|s| s.to_string()).collect(),
+            script: None,
+        }
+    }
+}
+
+/// One row of a run's trajectory, as the experiments read it.
+#[derive(Debug, Clone, Copy)]
+struct Row {
+    step: u64,
+    robot: usize,
+    d: [f64; 2],
+    xi: f64,
+}
+
+/// What one run of a case left behind.
+#[derive(Debug)]
+struct Member {
+    dir: PathBuf,
+    summary: Summary,
+    rows: Vec<Row>,
+    ts_s: f64,
+}
+
+impl Member {
+    /// Mean over robots of the RMSE of `d_i`.
+    fn rmse_d(&self, i: usize) -> f64 {
+        let c = &self.summary.rmse.consensus;
+        c.iter().map(|r| r[i]).sum::<f64>() / c.len().max(1) as f64
+    }
+
+    /// Largest `|d1|` of any robot over the tail window.
+    fn tail_d1(&self) -> f64 {
+        self.summary
+            .final_
+            .tail_max_consensus
+            .iter()
+            .map(|r| r[0])
+            .fold(0.0, f64::max)
+    }
+
+    /// Mean over robots of the RMS command.
+    fn rms_v(&self) -> f64 {
+        let v = &self.summary.rms_input;
+        v.iter().sum::<f64>() / v.len().max(1) as f64
+    }
+
+    /// RMS of every robot's velocity prediction error `xi` from `from_s` on.
+    fn rms_xi(&self, from_s: f64) -> f64 {
+        let from = (from_s / self.ts_s).round() as u64;
+        rms(self
+            .rows
+            .iter()
+            .filter(|r| r.step >= from && r.xi.is_finite())
+            .map(|r| r.xi))
+    }
+
+    /// RMS of every robot's `d1` over steps `[from, to)`.
+    fn window_rms(&self, from: u64, to: u64) -> f64 {
+        rms(self
+            .rows
+            .iter()
+            .filter(|r| r.step >= from && r.step < to)
+            .map(|r| r.d[0]))
+    }
+
+    /// First time after which every robot's `|d1|` stays below `tol` to the end.
+    fn converged_s(&self, tol: f64) -> Option<f64> {
+        convergence_time(&self.rows, self.ts_s, tol)
+    }
+}
+
+/// RMS of the values (NaN for none).
+fn rms(values: impl Iterator<Item = f64>) -> f64 {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for v in values {
+        sum += v * v;
+        n += 1;
+    }
+    (sum / n as f64).sqrt()
+}
+
+/// First time after which every robot's `|d1|` stays below `tol` to the end (None: never).
+fn convergence_time(rows: &[Row], ts_s: f64, tol: f64) -> Option<f64> {
+    let last_bad = rows
+        .iter()
+        .filter(|r| r.d[0].abs() >= tol)
+        .map(|r| r.step)
+        .max();
+    let end = rows.iter().map(|r| r.step).max()?;
+    match last_bad {
+        None => Some(0.0),
+        Some(u) if u < end => Some((u + 1) as f64 * ts_s),
+        Some(_) => None,
+    }
+}
+
+/// The estimate of `f` over a case's members (NaN-valued members make it `None`).
+fn estimate(members: &[Member], f: impl Fn(&Member) -> f64) -> Option<Estimate> {
+    Estimate::of(&members.iter().map(f).collect::<Vec<_>>())
+}
+
+/// A table cell: `mean ± half-width`, or `-`.
+fn cell(e: Option<Estimate>, digits: usize) -> String {
+    e.map_or("-".into(), |e| e.show(digits))
+}
+
+/// The verdict on two cases' estimates, or why there is none.
+fn verdict(a: Option<Estimate>, b: Option<Estimate>, a_name: &str, b_name: &str) -> String {
+    match (a, b) {
+        (Some(a), Some(b)) => common::stats::verdict(&a, &b, a_name, b_name),
+        _ => "-".into(),
+    }
+}
+
+/// Everything an experiment needs: its arguments, where it writes, the stop flag.
+struct Ctx<'a> {
+    args: &'a ExperimentArgs,
+    out: PathBuf,
+    stop: &'a AtomicBool,
+}
+
+/// A run waiting to start or running.
+struct Job {
+    case: usize,
+    member: usize,
+    dir: PathBuf,
+    args: Vec<String>,
+}
+
+impl Ctx<'_> {
+    /// Members per case.
+    fn n(&self) -> usize {
+        self.args.ensemble as usize
+    }
+
+    /// The scenario of a case (overrides of the command line, then the case's).
+    fn scenario(&self, sets: &[String]) -> Result<Scenario> {
+        let mut all = self.args.overrides.clone();
+        if let Some(d) = self.args.duration_s {
+            all.push(format!("run.duration_s={d}"));
+        }
+        all.extend_from_slice(sets);
+        Ok(Scenario::paper_with(&all)?)
+    }
+
+    fn script(&self, kind: &str) -> PathBuf {
+        self.args.attacks_dir.join(format!("{kind}.toml"))
+    }
+
+    /// The overrides of member `k` of a case: the case's, then (in an ensemble) the jittered
+    /// initial states and the moved noise seed.
+    fn member_sets(&self, case: &Case, k: usize) -> Result<Vec<String>> {
+        let mut sets = self.args.overrides.clone();
+        if let Some(d) = self.args.duration_s {
+            sets.push(format!("run.duration_s={d}"));
+        }
+        sets.extend_from_slice(&case.sets);
+        if self.n() > 1 {
+            let s = self.scenario(&case.sets)?;
+            let seed = self
+                .args
+                .ensemble_seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add(k as u64);
+            let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+            let mut jitter = || JITTER * (2.0 * rng.random::<f64>() - 1.0);
+            let states: Vec<String> = s
+                .run
+                .initial_states
+                .iter()
+                .map(|x| format!("[{:?}, {:?}]", x[0] + jitter(), x[1] + jitter()))
+                .collect();
+            sets.push(format!("run.initial_states=[{}]", states.join(", ")));
+            sets.push(format!(
+                "plant.noise_seed={}",
+                s.plant.noise_seed.wrapping_add(k as u64)
+            ));
+        }
+        Ok(sets)
+    }
+
+    /// The attack script of member `k`: the case's, with its seeds moved by `k` in an ensemble.
+    fn member_script(&self, case: &Case, k: usize) -> Result<Option<PathBuf>> {
+        let Some(path) = &case.script else {
+            return Ok(None);
+        };
+        if self.n() == 1 {
+            return Ok(Some(path.clone()));
+        }
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let dir = self.out.join("scripts");
+        std::fs::create_dir_all(&dir)?;
+        let moved = dir.join(format!("{}-{k}.toml", case.label));
+        std::fs::write(&moved, reseeded(&text, k as u64))?;
+        Ok(Some(moved))
+    }
+
+    /// Runs every member of every case, `--jobs` at a time, with a progress bar; the members
+    /// of case `i` are `result[i]`. `Ok(None)` when interrupted.
+    fn run_cases(&self, cases: &[Case]) -> Result<Option<Vec<Vec<Member>>>> {
+        let exe = std::env::current_exe().context("locating the launcher")?;
+        let mut pending = VecDeque::new();
+        for (i, case) in cases.iter().enumerate() {
+            for k in 0..self.n() {
+                let label = if self.n() > 1 {
+                    format!("{}/{k}", case.label)
+                } else {
+                    case.label.clone()
+                };
+                let dir = self.out.join("cases").join(&label);
+                let _ = std::fs::remove_dir_all(&dir);
+                std::fs::create_dir_all(&dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
+                let mut args = vec!["run".to_string(), "--out".into(), path_arg(&dir)?];
+                if self.args.in_process {
+                    args.push("--in-process".into());
+                }
+                if let Some(script) = self.member_script(case, k)? {
+                    args.extend(["--attack".into(), path_arg(&script)?]);
+                }
+                for set in self.member_sets(case, k)? {
+                    args.extend(["--set".into(), set]);
+                }
+                pending.push_back(Job {
+                    case: i,
+                    member: k,
+                    dir,
+                    args,
+                });
+            }
+        }
+        let total = pending.len() as u64;
+        let jobs = self.args.jobs.map_or_else(
+            || std::thread::available_parallelism().map_or(1, |n| n.get()),
+            |j| j as usize,
+        );
+        let bar = crate::progress(
+            total,
+            &format!(
+                "{} {{pos}}/{{len}} runs ({{eta}}) {{msg}}",
+                self.args.name.as_str()
+            ),
+        );
+        let mut done: Vec<Vec<Option<Member>>> = cases
+            .iter()
+            .map(|_| (0..self.n()).map(|_| None).collect())
+            .collect();
+        let mut running: Vec<(Job, Proc)> = Vec::new();
+        loop {
+            if self.stop.load(Ordering::Relaxed) {
+                for (_, p) in &running {
+                    p.interrupt();
+                }
+                for (_, p) in &mut running {
+                    p.wait();
+                }
+                bar.abandon_with_message("interrupted");
+                return Ok(None);
+            }
+            while running.len() < jobs {
+                let Some(job) = pending.pop_front() else {
+                    break;
+                };
+                let log = job.dir.join("stderr.txt");
+                let p = spawn_logged(&job.dir.display().to_string(), &exe, &job.args, &log)?;
+                running.push((job, p));
+            }
+            if running.is_empty() {
+                break;
+            }
+            let mut i = 0;
+            while i < running.len() {
+                let Some(status) = running[i].1.try_status() else {
+                    i += 1;
+                    continue;
+                };
+                let (job, _) = running.swap_remove(i);
+                if !status.success() {
+                    for (_, p) in &running {
+                        p.interrupt();
+                    }
+                    bail!(
+                        "{} failed ({status}); its log: {}",
+                        job.dir.display(),
+                        job.dir.join("stderr.txt").display()
+                    );
+                }
+                let s = self.scenario(&cases[job.case].sets)?;
+                done[job.case][job.member] = Some(read_member(&job.dir, s.run.ts_s)?);
+                bar.inc(1);
+                bar.set_message(cases[job.case].label.clone());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        bar.finish_and_clear();
+        Ok(Some(
+            done.into_iter()
+                .map(|c| c.into_iter().map(|m| m.expect("every job ran")).collect())
+                .collect(),
+        ))
+    }
+
+    /// Writes the markdown and CSV, and prints the markdown.
+    fn write(&self, name: &str, md: &str, csv: &str) -> Result<()> {
+        std::fs::write(self.out.join(format!("{name}.md")), md)?;
+        std::fs::write(self.out.join(format!("{name}.csv")), csv)?;
+        print!("{md}");
+        println!("tables: {}", self.out.display());
+        Ok(())
+    }
+
+    /// The line that says how the numbers were made.
+    fn provenance(&self) -> String {
+        if self.n() > 1 {
+            format!(
+                "{} runs per case (initial states jittered by U(-{JITTER}, {JITTER}), noise and random attacks reseeded; ensemble seed {}): mean ± half-width of the 95% confidence interval.",
+                self.n(),
+                self.args.ensemble_seed
+            )
+        } else {
+            "One run per case (no ensemble: no interval, no difference can be called).".into()
+        }
+    }
+}
+
+fn path_arg(p: &Path) -> Result<String> {
+    p.to_str()
+        .map(str::to_string)
+        .with_context(|| format!("{} is not UTF-8", p.display()))
+}
+
+fn read_member(dir: &Path, ts_s: f64) -> Result<Member> {
+    let summary: Summary = serde_json::from_slice(
+        &std::fs::read(dir.join("summary.json"))
+            .with_context(|| format!("reading {}/summary.json", dir.display()))?,
+    )
+    .with_context(|| format!("parsing {}/summary.json", dir.display()))?;
+    Ok(Member {
+        dir: dir.to_path_buf(),
+        summary,
+        rows: read_rows(&dir.join("trajectory.csv"))?,
+        ts_s,
+    })
+}
+
+fn read_rows(path: &Path) -> Result<Vec<Row>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut out = Vec::new();
+    for (n, line) in text.lines().enumerate().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let num = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok());
+        match (num(0), num(2), num(10), num(11), num(14)) {
+            (Some(u), Some(r), Some(d1), Some(d2), Some(xi)) if r >= 1.0 => out.push(Row {
+                step: u as u64,
+                robot: r as usize - 1,
+                d: [d1, d2],
+                xi,
+            }),
+            _ => bail!("{}:{}: malformed row `{line}`", path.display(), n + 1),
+        }
+    }
+    Ok(out)
+}
+
+/// The script's text with every `seed = N` moved to `N + k`.
+fn reseeded(text: &str, k: u64) -> String {
+    text.lines()
+        .map(|l| match l.trim().strip_prefix("seed") {
+            Some(rest) => match rest
+                .trim()
+                .strip_prefix('=')
+                .and_then(|v| v.trim().parse::<u64>().ok())
+            {
+                Some(n) => format!("seed = {}", n + k),
+                None => l.to_string(),
+            },
+            None => l.to_string(),
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// A markdown table from a header and rows of cells.
+fn table(header: &[&str], rows: &[Vec<String>]) -> String {
+    let mut md = format!(
+        "| {} |\n|{}\n",
+        header.join(" | "),
+        "---|".repeat(header.len())
+    );
+    for r in rows {
+        let _ = writeln!(md, "| {} |", r.join(" | "));
+    }
+    md
+}
+
+/// The same rows as CSV (cells with `±` split into mean and half-width columns by the reader).
+fn csv(header: &[&str], rows: &[Vec<String>]) -> String {
+    let mut out = header.join(",") + "\n";
+    for r in rows {
+        out += &r.join(",").replace(" ± ", " +- ");
+        out.push('\n');
+    }
+    out
+}
+
+/// Runs an experiment.
+pub fn run(args: ExperimentArgs, stop: &AtomicBool) -> Result<ExitCode> {
+    let name = args.name.as_str();
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("experiments").join(name));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let ctx = Ctx {
+        args: &args,
+        out,
+        stop,
+    };
+    let finished = match args.name {
+        Name::Delays => paper::delays(&ctx)?,
+        Name::Fls => paper::fls(&ctx)?,
+        Name::Baselines => baselines::baselines(&ctx)?,
+        Name::Attacks => attacks::attacks(&ctx)?,
+        Name::Lmi => design::lmi(&ctx).map(|()| true)?,
+        Name::Resolve => design::resolve(&ctx)?,
+        Name::Certificate => design::certificate(&ctx)?,
+    };
+    Ok(if finished {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(130)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reseeding_moves_every_seed_and_nothing_else() {
+        let t = "[[event]]\nkind = \"sensor_noise\"\nseed = 11\nstd = [0.2, 1.0]\n  seed=3";
+        assert_eq!(
+            reseeded(t, 2),
+            "[[event]]\nkind = \"sensor_noise\"\nseed = 13\nstd = [0.2, 1.0]\nseed = 5"
+        );
+    }
+
+    fn row(step: u64, d1: f64) -> Row {
+        Row {
+            step,
+            robot: 0,
+            d: [d1, 0.0],
+            xi: 0.0,
+        }
+    }
+
+    #[test]
+    fn convergence_time_by_hand() {
+        let rows = [
+            row(0, 1.0),
+            row(1, 0.05),
+            row(2, 0.2),
+            row(3, 0.01),
+            row(4, 0.0),
+        ];
+        // The last step at or above 0.1 is 2: converged from step 3, 1.5 s.
+        assert_eq!(convergence_time(&rows, 0.5, 0.1), Some(1.5));
+        assert_eq!(convergence_time(&rows, 0.5, 2.0), Some(0.0));
+        assert_eq!(convergence_time(&rows, 0.5, 0.001), Some(2.0));
+        // Still at or above the tolerance at the last step: never converged.
+        assert_eq!(convergence_time(&rows, 0.5, 0.0), None);
+    }
+
+    #[test]
+    fn markdown_and_csv_tables() {
+        let rows = vec![vec!["a".to_string(), "1.00 ± 0.10".into()]];
+        assert_eq!(
+            table(&["case", "x"], &rows),
+            "| case | x |\n|---|---|\n| a | 1.00 ± 0.10 |\n"
+        );
+        assert_eq!(csv(&["case", "x"], &rows), "case,x\na,1.00 +- 0.10\n");
+    }
+}
