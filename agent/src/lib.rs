@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 
 use common::attack::Tamper;
 use common::auth::RunKey;
+use common::exit::BadInput;
 use common::protocol::{
     self, AttackCommand, Injected, Joined, Limits, Role, Telemetry, TickCommand, WireSample,
 };
@@ -21,8 +22,9 @@ use common::robot::{PlantSide, Rejection, RobotNode, Sender};
 use common::scenario::Scenario;
 use common::{RobotId, Step};
 
-/// Exit code when the coordinator's header does not match (protocol or scenario).
-pub const EXIT_REFUSED: u8 = 3;
+/// Exit code when the coordinator's header does not match (protocol or scenario): the agent was
+/// given the wrong scenario or binary for this run, bad input.
+pub const EXIT_REFUSED: u8 = common::exit::BAD_INPUT;
 
 /// One robot of a run.
 #[derive(Debug, Parser)]
@@ -57,11 +59,11 @@ pub fn run(args: Args) -> Result<ExitCode> {
     }
     let s = Scenario::load(&args.scenario, &[])?;
     if args.id == 0 || args.id > s.robots() {
-        bail!(
+        bail!(BadInput(format!(
             "--id {} is not a robot of this scenario (1..={})",
             args.id,
             s.robots()
-        );
+        )));
     }
     let me = RobotId::from_index(args.id - 1);
     let graph = s.graph()?;
@@ -82,7 +84,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     )?;
     match joined {
         Joined::Header(_) => {}
-        Joined::Interrupted => return Ok(ExitCode::from(130)),
+        Joined::Interrupted => return Ok(ExitCode::from(common::exit::INTERRUPTED)),
         Joined::Refused(why) => {
             eprintln!("agent {}: refused: {why}", me.number());
             return Ok(ExitCode::from(EXIT_REFUSED));
@@ -155,12 +157,12 @@ pub fn run(args: Args) -> Result<ExitCode> {
     loop {
         protocol::wait(&tick_listener, Duration::from_millis(100))?;
         if stop.load(Ordering::Relaxed) {
-            return Ok(ExitCode::from(130));
+            return Ok(ExitCode::from(common::exit::INTERRUPTED));
         }
         // Drain even after a timeout: a wake-up can be lost.
         let ticks = protocol::drain(&tick_sub)?;
         if ticks.is_empty() {
-            if last_tick.elapsed() > Duration::from_secs(1) {
+            if last_tick.elapsed() > protocol::LIVENESS_CHECK {
                 last_tick = Instant::now();
                 let alive = protocol::coordinator_alive(&args.prefix)?;
                 if !alive {

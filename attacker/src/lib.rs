@@ -30,6 +30,7 @@ use std::time::{Duration, Instant};
 use common::attack::{
     parse_time, AttackPlan, AttackScript, Forgery, PlantEffect, StepAttacks, Tamper,
 };
+use common::exit::BadInput;
 use common::protocol::{
     self, AttackCommand, Joined, Limits, Role, Telemetry, TickCommand, WireSample, ATTACKER,
 };
@@ -37,8 +38,9 @@ use common::robot::{Origin, Outsider};
 use common::scenario::Scenario;
 use common::{RobotId, Step};
 
-/// Exit code when the coordinator's header does not match (protocol or scenario).
-pub const EXIT_REFUSED: u8 = 3;
+/// Exit code when the coordinator's header does not match (protocol or scenario): the wrong
+/// scenario or binary for this run, bad input.
+pub const EXIT_REFUSED: u8 = common::exit::BAD_INPUT;
 
 /// Attack a live run.
 #[derive(Debug, Parser)]
@@ -126,16 +128,22 @@ pub fn run(args: Args) -> Result<ExitCode> {
             (prefix, Scenario::load(&run.join("scenario.toml"), &[])?)
         }
         (None, Some(prefix), Some(scenario)) => (prefix.clone(), Scenario::load(scenario, &[])?),
-        _ => bail!("give --run DIR, or --prefix and --scenario"),
+        _ => bail!(BadInput(
+            "give --run DIR, or --prefix and --scenario".into()
+        )),
     };
     if let Some(path) = &args.script {
         if args.command.is_some() {
-            bail!("--script and a one-shot command exclude each other");
+            bail!(BadInput(
+                "--script and a one-shot command exclude each other".into()
+            ));
         }
         return scripted(&args, &prefix, &s, path, &stop);
     }
     let Some(one_shot) = &args.command else {
-        bail!("give a one-shot command (sensor, actuator, clear) or --script FILE");
+        bail!(BadInput(
+            "give a one-shot command (sensor, actuator, clear) or --script FILE".into()
+        ));
     };
     let ts = s.run.ts_s;
     let robot = match one_shot {
@@ -144,10 +152,10 @@ pub fn run(args: Args) -> Result<ExitCode> {
         | OneShot::Clear { robot } => *robot,
     };
     if robot == 0 || robot > s.robots() {
-        bail!(
+        bail!(BadInput(format!(
             "--robot {robot} is not a robot of this run (1..={})",
             s.robots()
-        );
+        )));
     }
     let (cmd, from, to) = match one_shot {
         OneShot::Sensor {
@@ -163,18 +171,18 @@ pub fn run(args: Args) -> Result<ExitCode> {
         OneShot::Clear { .. } => (command(robot, [0.0, 0.0], 1.0, 0.0), &None, &None),
     };
     if cmd.decode().is_none() {
-        bail!("attack values must be finite");
+        bail!(BadInput("attack values must be finite".into()));
     }
     let step_of = |t: &Option<String>| {
         t.as_deref()
             .map(|t| parse_time(t, ts))
             .transpose()
-            .map_err(anyhow::Error::msg)
+            .map_err(|e| BadInput(format!("--from/--to: {e}")))
     };
     let (from, to) = (step_of(from)?, step_of(to)?);
     if let (Some(f), Some(t)) = (from, to) {
         if t <= f {
-            bail!("--to must be after --from");
+            bail!(BadInput("--to must be after --from".into()));
         }
     }
     let node = protocol::create_node(&prefix, &format!("attacker-{}", std::process::id()))?;
@@ -206,7 +214,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             if stop.load(Ordering::Relaxed) {
                 return Ok(false);
             }
-            if last_check.elapsed() > Duration::from_secs(1) {
+            if last_check.elapsed() > protocol::LIVENESS_CHECK {
                 last_check = Instant::now();
                 if !protocol::coordinator_alive(&prefix)? {
                     return Ok(false);
@@ -326,7 +334,7 @@ fn scripted(
     stop: &AtomicBool,
 ) -> Result<ExitCode> {
     let graph = s.graph()?;
-    let script = AttackScript::load(path, &graph, s.run.ts_s)?;
+    let script = AttackScript::load(path, &graph, s.run.ts_s, s.steps())?;
     let mut plan = AttackPlan::new(&script, &graph, s.run.ts_s);
     let node = protocol::create_node(prefix, &protocol::agent_node_name(ATTACKER))?;
     let limits = Limits {
@@ -343,7 +351,7 @@ fn scripted(
         stop,
     )? {
         Joined::Header(h) => h,
-        Joined::Interrupted => return Ok(ExitCode::from(130)),
+        Joined::Interrupted => return Ok(ExitCode::from(common::exit::INTERRUPTED)),
         Joined::Refused(why) => {
             eprintln!("attacker: refused: {why}");
             return Ok(ExitCode::from(EXIT_REFUSED));
@@ -402,7 +410,7 @@ fn scripted(
             break;
         }
         if stop.load(Ordering::Relaxed) {
-            return Ok(ExitCode::from(130));
+            return Ok(ExitCode::from(common::exit::INTERRUPTED));
         }
         if t0.elapsed().as_secs_f64() > args.join_timeout_s {
             bail!(
@@ -442,11 +450,11 @@ fn scripted(
     loop {
         protocol::wait(&tick_ev, Duration::from_millis(100))?;
         if stop.load(Ordering::Relaxed) {
-            return Ok(ExitCode::from(130));
+            return Ok(ExitCode::from(common::exit::INTERRUPTED));
         }
         let got = protocol::drain(&ticks)?;
         if got.is_empty() {
-            if last_tick.elapsed() > Duration::from_secs(1) {
+            if last_tick.elapsed() > protocol::LIVENESS_CHECK {
                 last_tick = Instant::now();
                 if !protocol::coordinator_alive(prefix)? {
                     bail!("the coordinator is gone (prefix {prefix})");

@@ -568,7 +568,7 @@ struct RawEvent {
     from: Option<TimeSpec>,
     to: Option<TimeSpec>,
     bias: Option<toml::Value>,
-    slope: Option<[f64; 2]>,
+    slope: Option<toml::Value>,
     factor: Option<f64>,
     std: Option<toml::Value>,
     probability: Option<f64>,
@@ -576,8 +576,8 @@ struct RawEvent {
     freq_rad_s: Option<f64>,
     seed: Option<u64>,
     receiver: Option<i64>,
-    state: Option<[f64; 2]>,
-    offset: Option<[f64; 2]>,
+    state: Option<toml::Value>,
+    offset: Option<toml::Value>,
     lag: Option<i64>,
 }
 
@@ -620,22 +620,48 @@ fn pair(v: &toml::Value) -> Option<[f64; 2]> {
         .flatten()
 }
 
+/// A required `[position, velocity]` field of a `kind` event: exactly two finite numbers.
+fn finite_pair(kind: &str, name: &str, v: &Option<toml::Value>) -> Result<[f64; 2], String> {
+    let v = v
+        .as_ref()
+        .ok_or_else(|| format!("`{kind}` needs `{name}`"))?;
+    let p = pair(v).ok_or_else(|| "expected [position, velocity], two numbers".to_string())?;
+    if p.iter().all(|x| x.is_finite()) {
+        Ok(p)
+    } else {
+        Err(format!("must be finite, got [{}, {}]", p[0], p[1]))
+    }
+}
+
 fn scalar(v: &toml::Value) -> Option<f64> {
     v.as_float().or_else(|| v.as_integer().map(|i| i as f64))
 }
 
 impl AttackScript {
-    /// Reads and validates a script for a run on `graph` with sample period `ts_s`.
-    pub fn load(path: &std::path::Path, graph: &Graph, ts_s: f64) -> Result<Self, AttackError> {
+    /// Reads and validates a script for a run of `steps` steps on `graph` with sample period
+    /// `ts_s`.
+    pub fn load(
+        path: &std::path::Path,
+        graph: &Graph,
+        ts_s: f64,
+        steps: u64,
+    ) -> Result<Self, AttackError> {
         let src = std::fs::read_to_string(path).map_err(|cause| AttackError::Io {
             path: path.display().to_string(),
             cause,
         })?;
-        Self::parse(&src, &path.display().to_string(), graph, ts_s)
+        Self::parse(&src, &path.display().to_string(), graph, ts_s, steps)
     }
 
-    /// Parses and validates a script; `origin` names the source in errors.
-    pub fn parse(src: &str, origin: &str, graph: &Graph, ts_s: f64) -> Result<Self, AttackError> {
+    /// Parses and validates a script; `origin` names the source in errors. Every window must
+    /// start before the run's last step (an event that can never act is a mistake, not a no-op).
+    pub fn parse(
+        src: &str,
+        origin: &str,
+        graph: &Graph,
+        ts_s: f64,
+        steps: u64,
+    ) -> Result<Self, AttackError> {
         let robots = graph.robots();
         let raw: RawScript = toml::from_str(src).map_err(|e| AttackError::Parse {
             origin: origin.into(),
@@ -669,6 +695,15 @@ impl AttackScript {
                     .map(|t| t.to_step(ts_s))
                     .transpose()
                     .map_err(|r| invalid("to", r))?;
+            if from >= steps {
+                return Err(invalid(
+                    "from",
+                    format!(
+                        "the window starts at step {from}, after the run's last step ({})",
+                        steps.saturating_sub(1)
+                    ),
+                ));
+            }
             if to.is_some_and(|t| t <= from) {
                 return Err(invalid(
                     "to",
@@ -686,19 +721,9 @@ impl AttackScript {
                     Err(invalid(name, format!("must be finite, got {v}")))
                 }
             };
-            let need_pair =
-                |name: &str, v: &Option<toml::Value>| -> Result<[f64; 2], AttackError> {
-                    let v = v
-                        .as_ref()
-                        .ok_or_else(|| invalid(name, format!("`{}` needs `{name}`", e.kind)))?;
-                    let p = pair(v)
-                        .ok_or_else(|| invalid(name, "expected [position, velocity]".into()))?;
-                    if p.iter().all(|x| x.is_finite()) {
-                        Ok(p)
-                    } else {
-                        Err(invalid(name, "must be finite".into()))
-                    }
-                };
+            let need_pair = |name: &str, v: &Option<toml::Value>| {
+                finite_pair(&e.kind, name, v).map_err(|r| invalid(name, r))
+            };
             let need_scalar = |name: &str, v: &Option<toml::Value>| -> Result<f64, AttackError> {
                 let v = v
                     .as_ref()
@@ -724,9 +749,7 @@ impl AttackScript {
                     bias: need_pair("bias", &e.bias)?,
                 },
                 "sensor_ramp" => PlantAttack::SensorRamp {
-                    slope: e
-                        .slope
-                        .ok_or_else(|| invalid("slope", "`sensor_ramp` needs `slope`".into()))?,
+                    slope: need_pair("slope", &e.slope)?,
                 },
                 "sensor_scale" => PlantAttack::SensorScale {
                     factor: need("factor", e.factor)?,
@@ -824,13 +847,8 @@ impl AttackScript {
             ));
         }
         let kind = e.kind.as_str();
-        let finite_pair = |name: &str, v: Option<[f64; 2]>| -> Result<[f64; 2], AttackError> {
-            let v = v.ok_or_else(|| invalid(name, format!("`{kind}` needs `{name}`")))?;
-            if v.iter().all(|x| x.is_finite()) {
-                Ok(v)
-            } else {
-                Err(invalid(name, "must be finite".into()))
-            }
+        let finite_pair = |name: &str, v: &Option<toml::Value>| {
+            finite_pair(kind, name, v).map_err(|r| invalid(name, r))
         };
         let lag = |min: u32| -> Result<u32, AttackError> {
             let v = e
@@ -867,7 +885,7 @@ impl AttackScript {
             }
             "spoof" => (
                 MessageAttack::Spoof {
-                    state: finite_pair("state", e.state)?,
+                    state: finite_pair("state", &e.state)?,
                 },
                 &["state"],
             ),
@@ -875,30 +893,23 @@ impl AttackScript {
             "replay" => (MessageAttack::Replay { lag: lag(2)? }, &["lag"]),
             "insider_offset" => (
                 MessageAttack::InsiderOffset {
-                    offset: finite_pair("offset", e.offset)?,
+                    offset: finite_pair("offset", &e.offset)?,
                 },
                 &["offset"],
             ),
-            "insider_random" => {
-                let std = match &e.std {
-                    Some(v) => pair(v)
-                        .ok_or_else(|| invalid("std", "expected [position, velocity]".into()))?,
-                    None => return Err(invalid("std", "`insider_random` needs `std`".into())),
-                };
-                (
-                    MessageAttack::InsiderRandom {
-                        std: finite_pair("std", Some(std))?,
-                        seed,
-                    },
-                    &["std", "seed"],
-                )
-            }
+            "insider_random" => (
+                MessageAttack::InsiderRandom {
+                    std: finite_pair("std", &e.std)?,
+                    seed,
+                },
+                &["std", "seed"],
+            ),
             "insider_replay" => (MessageAttack::InsiderReplay { lag: lag(1)? }, &["lag"]),
             "insider_nan" => (MessageAttack::InsiderNan, &[]),
             "insider_inf" => (MessageAttack::InsiderInf, &[]),
             "insider_equivocate" => (
                 MessageAttack::InsiderEquivocate {
-                    offset: finite_pair("offset", e.offset)?,
+                    offset: finite_pair("offset", &e.offset)?,
                 },
                 &["offset"],
             ),
@@ -947,6 +958,8 @@ mod tests {
     use super::*;
 
     const TS: f64 = 0.05;
+    /// The paper run's steps (20 s).
+    const STEPS: u64 = 400;
 
     /// A plan with one plant attack on robot 1, read step by step.
     struct One(AttackPlan);
@@ -1170,6 +1183,7 @@ mod tests {
             "ok.toml",
             &Graph::paper(),
             TS,
+            STEPS,
         )
         .unwrap();
         assert_eq!(ok.events[0].receiver, Some(RobotId(2)));
@@ -1213,7 +1227,7 @@ to = "1 s"
 probability = 0.5
 seed = 9
 "#;
-        let s = AttackScript::parse(src, "a.toml", &Graph::paper(), TS).unwrap();
+        let s = AttackScript::parse(src, "a.toml", &Graph::paper(), TS, STEPS).unwrap();
         assert_eq!(s.events.len(), 3);
         assert_eq!(s.events[0].robot, RobotId(1));
         assert_eq!(
@@ -1248,7 +1262,7 @@ seed = 9
     }
 
     fn invalid(src: &str) -> (Option<usize>, usize, String, String) {
-        match AttackScript::parse(src, "bad.toml", &Graph::paper(), TS) {
+        match AttackScript::parse(src, "bad.toml", &Graph::paper(), TS, STEPS) {
             Err(AttackError::Invalid {
                 line,
                 event,
@@ -1295,12 +1309,48 @@ seed = 9
         assert_eq!(f, "to");
         let (_, _, f, _) = invalid("[[event]]\nkind = \"actuator_bias\"\nrobot = 1\nbias = nan\n");
         assert_eq!(f, "bias");
+        // Pairs take exactly two finite numbers; a third is not dropped.
+        for (kind, field, rest) in [
+            ("sensor_ramp", "slope", "slope = [nan, 0.0]"),
+            ("sensor_ramp", "slope", "slope = [inf, 0.0]"),
+            ("sensor_ramp", "slope", "slope = [0.5, 0.0, 1.0]"),
+            ("sensor_bias", "bias", "bias = [2.0, 0.0, 1.0]"),
+            ("sensor_noise", "std", "std = [0.2]"),
+        ] {
+            let (line, _, f, r) = invalid(&format!(
+                "[[event]]\nkind = \"{kind}\"\nrobot = 1\n{rest}\n"
+            ));
+            assert_eq!((line, f.as_str()), (Some(4), field), "{rest}: {r}");
+        }
+        for (kind, field, rest) in [
+            ("spoof", "state", "state = [1.0, 0.0, 2.0]"),
+            ("insider_offset", "offset", "offset = [1.5, -inf]"),
+            ("insider_random", "std", "std = [1.0, 1.0, 1.0]"),
+        ] {
+            let (_, _, f, r) = invalid(&format!(
+                "[[event]]\nkind = \"{kind}\"\nrobot = 4\n{rest}\n"
+            ));
+            assert_eq!(f, field, "{rest}: {r}");
+        }
+        // A window that starts after the run's end can never act.
+        let (_, _, f, r) = invalid(&format!("{head}from = {STEPS}\n"));
+        assert_eq!(f, "from");
+        assert!(r.contains("after the run's last step (399)"), "{r}");
+        assert!(AttackScript::parse(
+            &format!("{head}from = {}\n", STEPS - 1),
+            "ok.toml",
+            &Graph::paper(),
+            TS,
+            STEPS
+        )
+        .is_ok());
         // Unknown fields and bad syntax come from toml with the line.
         let e = AttackScript::parse(
             "[[event]]\nkind = \"sensor_bias\"\nbais = 1\n",
             "bad.toml",
             &Graph::paper(),
             TS,
+            STEPS,
         )
         .unwrap_err()
         .to_string();

@@ -127,7 +127,12 @@ impl Graph {
 
     /// `phi[l][m]`.
     pub fn hears(&self, l: RobotId, m: RobotId) -> bool {
-        self.adjacency[l.index()][m.index()]
+        // Total: ids from the wire may name robots that do not exist (then nobody hears).
+        self.adjacency
+            .get(l.index())
+            .and_then(|row| row.get(m.index()))
+            .copied()
+            .unwrap_or(false)
     }
 
     /// Robots that `l` hears, in index order.
@@ -312,6 +317,16 @@ mod tests {
             ],
         );
         assert_eq!(Graph::paper().laplacian(), expected);
+    }
+
+    #[test]
+    fn hears_is_total_for_ids_off_the_wire() {
+        let g = Graph::paper();
+        let r = RobotId::from_index;
+        assert!(g.hears(r(0), r(1)) && !g.hears(r(1), r(0)));
+        // A malformed attack command named receiver 65535: false, not a panic.
+        assert!(!g.hears(RobotId(u16::MAX), r(0)));
+        assert!(!g.hears(r(0), RobotId(4)));
     }
 
     #[test]

@@ -13,6 +13,7 @@ pub mod ids;
 pub mod metrics;
 pub mod mpc;
 pub mod numerics;
+pub mod pairs;
 
 pub use ids::{RobotId, Step};
 pub mod assess;
@@ -21,6 +22,7 @@ pub mod auth;
 pub mod certificate;
 pub mod control;
 pub mod defence;
+pub mod exit;
 pub mod protocol;
 pub mod record;
 pub mod robot;

@@ -43,6 +43,7 @@ pub struct DuffingParams {
     pub v_limit: f64,
     /// Standard deviation of the sensor's own Gaussian noise on position and velocity (not an
     /// attack; 0 in the paper).
+    #[serde(deserialize_with = "crate::pairs::pair")]
     pub sensor_noise: [f64; 2],
     /// Seed of that noise (robot `l` draws from `noise_seed + l`).
     pub noise_seed: u64,

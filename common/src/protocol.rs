@@ -820,6 +820,11 @@ pub fn announce(
     })
 }
 
+/// How long a participant waits without ticks before it asks whether the coordinator is still
+/// alive (through iceoryx2's node list; cheap): a dead coordinator is noticed within about this
+/// plus one wait (100 ms), well inside the 1 s the launcher allows.
+pub const LIVENESS_CHECK: std::time::Duration = std::time::Duration::from_millis(250);
+
 /// True while the run's coordinator is alive.
 pub fn coordinator_alive(prefix: &str) -> Result<bool, ProtocolError> {
     Ok(list_nodes(prefix)?

@@ -68,6 +68,85 @@ pub fn csv_row(r: &StepRecord) -> String {
     )
 }
 
+/// The MPC status a CSV name stands for (the inverse of [`status_name`]).
+pub fn status_of_name(name: &str) -> Option<MpcStatus> {
+    [
+        MpcStatus::Solved,
+        MpcStatus::Reused,
+        MpcStatus::KeptLast,
+        MpcStatus::Fallback,
+        MpcStatus::Idle,
+        MpcStatus::NotMpc,
+    ]
+    .into_iter()
+    .find(|&s| status_name(s) == name)
+}
+
+/// One CSV row back into a record (the inverse of [`csv_row`]; the solve's statistics are not
+/// in the CSV). `None` if the line is not a whole, well-formed row.
+pub fn parse_row(line: &str) -> Option<StepRecord> {
+    let f: Vec<&str> = line.split(',').collect();
+    if f.len() != CSV_HEADER.split(',').count() {
+        return None;
+    }
+    let x = |i: usize| f[i].parse::<f64>().ok();
+    let robot: usize = f[2].parse().ok()?;
+    if robot == 0 || robot > u16::MAX as usize {
+        return None;
+    }
+    Some(StepRecord {
+        step: f[0].parse().ok()?,
+        t_s: x(1)?,
+        robot: crate::RobotId::from_index(robot - 1),
+        state: [x(3)?, x(4)?],
+        measured: [x(5)?, x(6)?],
+        v1: x(7)?,
+        v2: x(8)?,
+        v: x(9)?,
+        d: [x(10)?, x(11)?],
+        h_hat: x(12)?,
+        k_hat: x(13)?,
+        xi: x(14)?,
+        mpc: status_of_name(f[15])?,
+        flags: f[16].parse().ok()?,
+        gain_ratio: x(17)?,
+        solve: None,
+    })
+}
+
+/// The complete steps of a `trajectory.csv` that a crash may have cut: rows up to the last
+/// whole line, without the last step if it has fewer rows than the step before (a step cut in
+/// the middle). For a summary of a run whose coordinator died.
+pub fn read_complete_steps(path: &Path) -> std::io::Result<Vec<StepRecord>> {
+    let text = std::fs::read_to_string(path)?;
+    let mut lines: Vec<&str> = text.split_inclusive('\n').collect();
+    if lines.last().is_some_and(|l| !l.ends_with('\n')) {
+        lines.pop();
+    }
+    if lines.first().map(|l| l.trim_end()) != Some(CSV_HEADER) {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("{}: not a trajectory.csv (header)", path.display()),
+        ));
+    }
+    let mut rows = Vec::with_capacity(lines.len());
+    for (n, l) in lines.iter().enumerate().skip(1) {
+        rows.push(parse_row(l.trim_end()).ok_or_else(|| {
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("{}:{}: malformed row", path.display(), n + 1),
+            )
+        })?);
+    }
+    if let Some(last) = rows.last().map(|r| r.step) {
+        let rows_of = |step: u64| rows.iter().filter(|r| r.step == step).count();
+        if last > 0 && rows_of(last) < rows_of(last - 1) {
+            rows.retain(|r| r.step < last);
+        }
+    }
+    Ok(rows)
+}
+
 /// Streams `trajectory.csv`.
 #[derive(Debug)]
 pub struct TrajectoryWriter {
@@ -145,6 +224,10 @@ pub struct RunInfo {
     pub late_acks: u64,
     /// False for the periodic checkpoints written while the run is going.
     pub finished: bool,
+    /// Set when the launcher rebuilt the summary from `trajectory.csv` because the coordinator
+    /// died: what happened (solver timing and the agents' reports are then missing).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recovered: Option<String>,
 }
 
 /// RMSE tables, per robot and state (the paper's Table 2 layout).
@@ -312,7 +395,13 @@ impl Summary {
 
 /// Writes `contents` to `path` atomically (temporary file in the same directory, then rename).
 pub fn write_atomic(path: &Path, contents: &[u8]) -> std::io::Result<()> {
-    let tmp: PathBuf = path.with_extension("tmp");
+    // A temporary name of this process and call alone: two writers of the same file (two runs
+    // given the same --out) never write through one temporary file.
+    static CALLS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let k = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(format!(".{}.{k}.tmp", std::process::id()));
+    let tmp: PathBuf = path.with_file_name(name);
     {
         let mut f = File::create(&tmp)?;
         f.write_all(contents)?;
@@ -325,4 +414,59 @@ pub fn write_atomic(path: &Path, contents: &[u8]) -> std::io::Result<()> {
 pub fn write_summary(dir: &Path, s: &Summary) -> std::io::Result<()> {
     let json = serde_json::to_vec_pretty(s).map_err(std::io::Error::other)?;
     write_atomic(&dir.join("summary.json"), &json)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::runner::run_in_process;
+    use crate::scenario::Scenario;
+    use std::ops::ControlFlow;
+
+    fn paper_rows(steps: u64) -> Vec<StepRecord> {
+        let s = Scenario::paper_with(&[format!("run.duration_s={}", steps as f64 * 0.05)]).unwrap();
+        run_in_process(&s, None, |_| ControlFlow::Continue(()))
+            .unwrap()
+            .records
+    }
+
+    #[test]
+    fn rows_read_back_bit_for_bit() {
+        for r in paper_rows(5) {
+            let back = parse_row(&csv_row(&r)).unwrap();
+            // Everything but the solve statistics, which the CSV does not hold; NaN (xi at
+            // step 0) compared by bits.
+            assert_eq!(csv_row(&back), csv_row(&r));
+            assert_eq!(back.xi.to_bits(), r.xi.to_bits());
+            assert!(back.solve.is_none());
+        }
+        assert!(parse_row("1,0.05,1,0").is_none());
+        assert!(parse_row(&csv_row(&paper_rows(1)[0]).replace("solved", "dreamt")).is_none());
+    }
+
+    #[test]
+    fn a_cut_trajectory_keeps_its_complete_steps() {
+        let rows = paper_rows(3);
+        let dir = std::env::temp_dir().join(format!("record-cut-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("trajectory.csv");
+        let mut text = format!("{CSV_HEADER}\n");
+        for r in &rows {
+            text.push_str(&csv_row(r));
+            text.push('\n');
+        }
+        // Whole file: every step. Cut inside the last line, and after the first row of step 2.
+        std::fs::write(&path, &text).unwrap();
+        assert_eq!(read_complete_steps(&path).unwrap().len(), 12);
+        std::fs::write(&path, &text[..text.len() - 5]).unwrap();
+        assert_eq!(read_complete_steps(&path).unwrap().len(), 8);
+        let upto = text.match_indices('\n').nth(9).unwrap().0 + 1;
+        std::fs::write(&path, &text[..upto]).unwrap();
+        let kept = read_complete_steps(&path).unwrap();
+        assert_eq!(kept.len(), 8);
+        assert!(kept.iter().all(|r| r.step < 2));
+        std::fs::write(&path, "not,a,header\n").unwrap();
+        assert!(read_complete_steps(&path).is_err());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

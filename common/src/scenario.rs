@@ -24,6 +24,9 @@ use crate::{RobotId, State};
 /// The paper's scenario file, bundled.
 pub const PAPER_TOML: &str = include_str!("../../scenarios/paper.toml");
 
+/// The sections a scenario file must state (the rest default to the paper's values).
+pub const REQUIRED_SECTIONS: [&str; 2] = ["run", "graph"];
+
 /// Errors loading a scenario.
 #[derive(Debug, Error)]
 pub enum ScenarioError {
@@ -83,6 +86,7 @@ pub struct RunSection {
     pub duration_s: f64,
     /// Initial state `[position, velocity]` of each robot; their number is the number of robots.
     /// Not given by the paper; chosen spread over [-1, 1] so that every robot must move.
+    #[serde(deserialize_with = "crate::pairs::pairs")]
     pub initial_states: Vec<[f64; 2]>,
 }
 
@@ -161,8 +165,10 @@ pub struct FuzzySection {
     /// Right width (see `width_left`).
     pub width_right: f64,
     /// Levels `[r_lower, r_upper]`, Table 1: (0.2, 0.7), (0.3, 0.8), (0.4, 0.9).
+    #[serde(deserialize_with = "crate::pairs::pairs")]
     pub levels: Vec<[f64; 2]>,
     /// Inputs are `a / input_scale` before clamping to the universe (states reach about +-8).
+    #[serde(deserialize_with = "crate::pairs::pair")]
     pub input_scale: [f64; 2],
     /// Normalised learning rate `mu` (0 < mu < 2). 1.0 removes the whole prior error at the
     /// learned point; it tracks the forcing with about one step of lag (0.5 lagged two steps
@@ -278,6 +284,7 @@ pub struct ControlSection {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub feedback: Option<FeedbackKind>,
     /// `(eta_1, eta_2)`, the second row of `alpha_l` (eq. 96: 0.1, 0.1).
+    #[serde(deserialize_with = "crate::pairs::pair")]
     pub eta: [f64; 2],
     /// Divide `v2` by `k_hat` kept in [`Scenario::certified_gain_range`] instead of by `k_hat`
     /// itself: then every input gain the prior allows (`nominal.input_gain` within
@@ -323,6 +330,7 @@ pub enum ResolveMode {
 #[serde(deny_unknown_fields, default)]
 pub struct MpcSection {
     /// Diagonal of `Y_d` (paper: 0.01, 0.01).
+    #[serde(deserialize_with = "crate::pairs::pair")]
     pub y_d: [f64; 2],
     /// `Y_v` (paper: 0.01).
     pub y_v: f64,
@@ -438,9 +446,11 @@ pub struct SecuritySection {
     pub plausibility: bool,
     /// Largest physically possible `|position|`, `|velocity|` (chosen: the clean paper run peaks
     /// at 0.96 and 13; 100 is beyond what `plant.v_limit` lets the robot reach in 20 s).
+    #[serde(deserialize_with = "crate::pairs::pair")]
     pub state_bound: [f64; 2],
     /// Largest physically possible change per sample (chosen: the clean run peaks at 0.64 and
     /// 12.3; `Ts (v_limit + forcing)` is about 28 for the velocity).
+    #[serde(deserialize_with = "crate::pairs::pair")]
     pub rate_bound: [f64; 2],
     /// Consistency tests against the one-step prediction ([`crate::defence`]).
     pub consistency: bool,
@@ -514,7 +524,8 @@ impl SecuritySection {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct Scenario {
-    /// Free-form name.
+    /// Name, the start of the run directory's name: letters, digits, `-`, `_`, `.` (not first),
+    /// at most 64; empty names the directory `run`.
     pub name: String,
     /// Sampling and initial conditions.
     pub run: RunSection,
@@ -625,10 +636,26 @@ impl Scenario {
             origin: origin.to_string(),
             message: e.to_string().trim_end().to_string(),
         };
+        let mut table: toml::Table = toml::from_str(src).map_err(|e| parse_err(origin, &e))?;
+        // Every other section has documented defaults, but a file without these two is almost
+        // surely not a scenario (an empty file would silently run the paper's robots).
+        for section in REQUIRED_SECTIONS {
+            if !table.contains_key(section) {
+                return Err(ScenarioError::Invalid {
+                    origin: origin.into(),
+                    line: None,
+                    field: section.into(),
+                    reason: format!(
+                        "missing section [{section}]: a scenario states at least {} \
+                         (scenarios/paper.toml shows every field)",
+                        REQUIRED_SECTIONS.map(|s| format!("[{s}]")).join(" and ")
+                    ),
+                });
+            }
+        }
         let scenario: Scenario = if overrides.is_empty() {
             toml::from_str(src).map_err(|e| parse_err(origin, &e))?
         } else {
-            let mut table: toml::Table = toml::from_str(src).map_err(|e| parse_err(origin, &e))?;
             for arg in overrides {
                 apply_override(&mut table, arg)?;
             }
@@ -849,6 +876,21 @@ impl Scenario {
 
     /// Checks every value; the error names the field.
     fn validate(&self) -> Check {
+        // The name becomes the run directory's name: it must not leave the run root.
+        ensure(
+            self.name.len() <= 64
+                && !self.name.starts_with('.')
+                && self
+                    .name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)),
+            field("name"),
+            format!(
+                "{:?}: at most 64 letters, digits, '-', '_' or '.', not starting with '.' \
+                 (it names the run directory)",
+                self.name
+            ),
+        )?;
         let r = &self.run;
         positive(r.ts_s, field("run.ts_s"))?;
         positive(r.duration_s, field("run.duration_s"))?;
@@ -1095,6 +1137,18 @@ impl Scenario {
             positive(sec.state_bound[i], item("security.state_bound", i))?;
             positive(sec.rate_bound[i], item("security.rate_bound", i))?;
         }
+        // The state bound is physical (whether or not the plausibility test uses it): a robot
+        // cannot start beyond it, and states near f64's range would overflow the records.
+        for (i, a) in r.initial_states.iter().enumerate() {
+            ensure(
+                a[0].abs() <= sec.state_bound[0] && a[1].abs() <= sec.state_bound[1],
+                item("run.initial_states", i),
+                format!(
+                    "[{}, {}] is beyond security.state_bound [{}, {}]",
+                    a[0], a[1], sec.state_bound[0], sec.state_bound[1]
+                ),
+            )?;
+        }
         positive(sec.kinematic_tol, field("security.kinematic_tol"))?;
         positive(sec.velocity_tol, field("security.velocity_tol"))?;
         ensure(
@@ -1158,6 +1212,9 @@ fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ScenarioErro
         arg: arg.to_string(),
         reason: reason.to_string(),
     };
+    if arg.contains(['\n', '\r']) {
+        return Err(err("a line break in a value would smuggle in more TOML"));
+    }
     let (key, raw) = arg
         .split_once('=')
         .ok_or_else(|| err("expected KEY=VALUE"))?;
@@ -1218,8 +1275,20 @@ mod tests {
         assert_eq!(Scenario::from_toml_str(&s.to_toml(), "copy").unwrap(), s);
     }
 
+    /// `src` with the required sections it lacks appended (empty: the defaults), so that line
+    /// numbers stay those of `src`.
+    fn complete(src: &str) -> String {
+        let mut s = src.to_string();
+        for section in REQUIRED_SECTIONS {
+            if !src.contains(&format!("[{section}]")) {
+                s.push_str(&format!("\n[{section}]\n"));
+            }
+        }
+        s
+    }
+
     fn invalid(src: &str) -> (Option<usize>, String, String) {
-        match Scenario::from_toml_str(src, "bad.toml") {
+        match Scenario::from_toml_str(&complete(src), "bad.toml") {
             Err(ScenarioError::Invalid {
                 line,
                 field,
@@ -1262,21 +1331,67 @@ mod tests {
 
     #[test]
     fn unknown_fields_and_wrong_types_name_the_field() {
-        let e = Scenario::from_toml_str("[fuzzy]\nwidht = 1.0\n", "bad.toml")
+        let e = Scenario::from_toml_str(&complete("[fuzzy]\nwidht = 1.0\n"), "bad.toml")
             .unwrap_err()
             .to_string();
         assert!(
             e.contains("widht") && e.contains("bad.toml") && e.contains("line 2"),
             "{e}"
         );
-        let e = Scenario::from_toml_str("[fuzzy]\nkind = \"t4\"\n", "bad.toml")
+        let e = Scenario::from_toml_str(&complete("[fuzzy]\nkind = \"t4\"\n"), "bad.toml")
             .unwrap_err()
             .to_string();
         assert!(e.contains("t4") && e.contains("line 2"), "{e}");
-        let e = Scenario::from_toml_str("[run]\nts_s = \"fast\"\n", "bad.toml")
+        let e = Scenario::from_toml_str(&complete("[run]\nts_s = \"fast\"\n"), "bad.toml")
             .unwrap_err()
             .to_string();
         assert!(e.contains("ts_s") || e.contains("line 2"), "{e}");
+    }
+
+    #[test]
+    fn silent_cases_are_refused() {
+        // An empty file, or one without [run] or [graph], is not a scenario.
+        for src in ["", "[run]\n", "[graph]\ntopology = \"ring\"\n"] {
+            let e = Scenario::from_toml_str(src, "empty.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("missing section"), "{src:?}: {e}");
+        }
+        // Pairs take exactly two numbers.
+        for src in [
+            "[run]\ninitial_states = [[1.0, 0.0, 2.0], [0.0, 0.0]]\n",
+            "[run]\ninitial_states = [[1.0], [0.0, 0.0]]\n",
+            "[fuzzy]\nlevels = [[0.2, 0.7, 0.9]]\n",
+            "[fuzzy]\ninput_scale = [8.0, 8.0, 8.0]\n",
+            "[control]\neta = [0.1]\n",
+            "[mpc]\ny_d = [0.01, 0.01, 0.01]\n",
+            "[security]\nstate_bound = [100.0, 100.0, 1.0]\n",
+            "[security]\nrate_bound = [1.0]\n",
+            "[plant]\nsensor_noise = [0.1, 0.1, 0.1]\n",
+        ] {
+            let e = Scenario::from_toml_str(&complete(src), "bad.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("expected 2 numbers") && e.contains("line 2"),
+                "{src}: {e}"
+            );
+        }
+        // A finite state beyond the physical bound (1e300 overflowed the records).
+        let (_, f, reason) =
+            invalid("[run]\ninitial_states = [[1e300, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]]\n");
+        assert_eq!(f, "run.initial_states[0]");
+        assert!(reason.contains("state_bound"), "{reason}");
+        // Names that would leave the run root, or hide the run.
+        for name in ["../../x", "a/b", ".hidden", "x\\y", "a b"] {
+            let src = format!("name = {name:?}\n");
+            let (line, f, _) = invalid(&src);
+            assert_eq!((line, f.as_str()), (Some(1), "name"), "{name}");
+        }
+        assert!(Scenario::paper_with(&["name=my-run_2.b".into()]).is_ok());
+        // A --set value cannot carry a second TOML line.
+        let e = Scenario::paper_with(&["name=x\n[run]\nts_s=1".into()]).unwrap_err();
+        assert!(matches!(e, ScenarioError::Override { .. }), "{e}");
     }
 
     #[test]

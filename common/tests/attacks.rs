@@ -48,6 +48,7 @@ fn script(s: &Scenario, name: &str) -> AttackScript {
         &dir.join(format!("{name}.toml")),
         &s.graph().unwrap(),
         s.run.ts_s,
+        s.steps(),
     )
     .unwrap()
 }

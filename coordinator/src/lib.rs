@@ -111,6 +111,7 @@ impl Recorder {
             steps_completed: completed,
             late_acks: 0,
             finished: false,
+            recovered: None,
         };
         write_summary(
             out,
@@ -141,7 +142,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let script = args
         .attack
         .as_ref()
-        .map(|p| common::attack::AttackScript::load(p, &graph, s.run.ts_s))
+        .map(|p| common::attack::AttackScript::load(p, &graph, s.run.ts_s, s.steps()))
         .transpose()?;
     let steps = args.steps.unwrap_or_else(|| s.steps());
     let robots = s.robots();
@@ -198,7 +199,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
                     command: TickCommand::Stop as u8,
                 },
             );
-            return Ok(ExitCode::from(130));
+            return Ok(ExitCode::from(common::exit::INTERRUPTED));
         }
     };
     let mut recorder = Recorder {
@@ -322,6 +323,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             steps_completed: completed,
             late_acks: late,
             finished: true,
+            recovered: None,
         };
         let run = RunOutcome {
             records: &recorder.records,
@@ -338,7 +340,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         );
     }
     Ok(if interrupted {
-        ExitCode::from(130)
+        ExitCode::from(common::exit::INTERRUPTED)
     } else if failed.is_empty() {
         ExitCode::SUCCESS
     } else {

@@ -163,28 +163,42 @@ fn check_graph(s: &Scenario, trim: usize) -> Result<ExitCode> {
     })
 }
 
+/// The run directory: `out`, or a new `runs/<name>-<unix time>[-k]` that no other run has taken
+/// (each candidate is claimed with an atomic `create_dir`, so runs started in the same second,
+/// even concurrently, get different directories).
 fn run_dir(out: Option<PathBuf>, name: &str) -> Result<PathBuf> {
-    let dir = match out {
-        Some(d) => d,
-        None => {
-            let secs = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_secs());
-            let base = PathBuf::from("runs").join(format!(
-                "{}-{secs}",
-                if name.is_empty() { "run" } else { name }
-            ));
-            let mut dir = base.clone();
-            let mut k = 1;
-            while dir.exists() {
-                dir = PathBuf::from(format!("{}-{k}", base.display()));
-                k += 1;
-            }
-            dir
+    if let Some(dir) = out {
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        return Ok(dir);
+    }
+    let root = PathBuf::from("runs");
+    std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let base = format!("{}-{secs}", if name.is_empty() { "run" } else { name });
+    for k in 0..10_000 {
+        let dir = root.join(if k == 0 {
+            base.clone()
+        } else {
+            format!("{base}-{k}")
+        });
+        match std::fs::create_dir(&dir) {
+            Ok(()) => return Ok(dir),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => return Err(e).with_context(|| format!("creating {}", dir.display())),
         }
-    };
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    Ok(dir)
+    }
+    anyhow::bail!("no free run directory {}/{base}-k", root.display())
+}
+
+/// Removes a file when dropped (the run key, on every way out of a run).
+struct RemoveOnDrop(PathBuf);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
 }
 
 fn progress_bar(steps: u64) -> indicatif::ProgressBar {
@@ -241,7 +255,7 @@ pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
     write_atomic(&dir.join("scenario.toml"), s.to_toml().as_bytes())?;
     let script = match p.attack {
         Some(path) => {
-            let script = AttackScript::load(path, &s.graph()?, s.run.ts_s)?;
+            let script = AttackScript::load(path, &s.graph()?, s.run.ts_s, s.steps())?;
             std::fs::copy(path, dir.join("attack.toml"))
                 .with_context(|| format!("copying {}", path.display()))?;
             Some(script)
@@ -292,6 +306,7 @@ pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
         steps_completed: out.metrics.steps,
         late_acks: 0,
         finished: true,
+        recovered: None,
     };
     let run = RunOutcome {
         records: &out.records,
@@ -307,7 +322,7 @@ pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
         println!("records: {}", dir.display());
     }
     Ok(if out.interrupted {
-        ExitCode::from(130)
+        ExitCode::from(common::exit::INTERRUPTED)
     } else {
         ExitCode::SUCCESS
     })
@@ -324,6 +339,7 @@ fn run_distributed(
     verbose: bool,
     stop: &AtomicBool,
 ) -> Result<ExitCode> {
+    let t0 = Instant::now();
     let bin = supervise::bin_dir()?;
     let scenario = dir.join("scenario.toml").display().to_string();
     let mut coord_args = vec![
@@ -359,6 +375,8 @@ fn run_distributed(
             .open(&key_file)?;
         f.write_all(key.bytes())?;
     }
+    // The agents read it at start; it must not outlive the run.
+    let _key_guard = RemoveOnDrop(key_file.clone());
     let mut procs = vec![supervise::spawn(
         "coordinator",
         &bin.join("coordinator"),
@@ -406,33 +424,109 @@ fn run_distributed(
     // Every child has exited: release the run's iceoryx2 resources.
     let _ = protocol::cleanup_dead_nodes(prefix);
     let _ = protocol::remove_leftovers(prefix);
-    match std::fs::read(dir.join("summary.json")) {
-        Ok(bytes) => {
-            let summary: Summary =
-                serde_json::from_slice(&bytes).context("reading summary.json")?;
-            if verbose {
-                print!("{}", summary.table());
+    let coordinator_ok = outcome.coordinator.is_some_and(|s| s.success());
+    if !outcome.interrupted {
+        report_failures(&procs, &outcome);
+    }
+    let summary = match read_summary(dir) {
+        Some(summary) if summary.run.finished => Some(summary),
+        // The coordinator died before its final summary: rebuild it from the records.
+        stale => {
+            let why = match outcome.coordinator {
+                Some(st) if !st.success() => {
+                    format!("the coordinator failed ({})", supervise::describe(st))
+                }
+                _ => "the coordinator wrote no final summary".to_string(),
+            };
+            match recover_summary(s, dir, realtime, attack, &why, t0) {
+                Ok(summary) => {
+                    eprintln!("launch: {why}; summary.json rebuilt from the {} complete steps of trajectory.csv", summary.steps);
+                    Some(summary)
+                }
+                Err(e) => {
+                    eprintln!("launch: {why}, and no summary could be rebuilt: {e:#}");
+                    stale
+                }
             }
         }
-        Err(_) => eprintln!("launch: the coordinator wrote no summary"),
+    };
+    if let (Some(summary), true) = (&summary, verbose) {
+        print!("{}", summary.table());
     }
     draw_plots(dir);
     if verbose {
         println!("records: {}", dir.display());
     }
-    if !outcome.interrupted {
-        for name in &outcome.failed {
-            eprintln!("launch: {name} failed");
-        }
-    }
-    let coordinator_ok = outcome.coordinator.is_some_and(|s| s.success());
     Ok(if outcome.interrupted {
-        ExitCode::from(130)
+        ExitCode::from(common::exit::INTERRUPTED)
     } else if coordinator_ok && outcome.failed.is_empty() {
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE
     })
+}
+
+/// Says which child broke the run first, and which stopped after it.
+fn report_failures(procs: &[supervise::Proc], outcome: &supervise::Outcome) {
+    let Some((first, rest)) = outcome.failed.split_first() else {
+        return;
+    };
+    let status = procs
+        .iter()
+        .find(|p| &p.name == first)
+        .and_then(supervise::Proc::status)
+        .map(supervise::describe)
+        .unwrap_or_default();
+    eprintln!("launch: {first} failed first ({status})");
+    if !rest.is_empty() {
+        eprintln!("launch: then stopped: {}", rest.join(", "));
+    }
+}
+
+fn read_summary(dir: &Path) -> Option<Summary> {
+    let bytes = std::fs::read(dir.join("summary.json")).ok()?;
+    serde_json::from_slice(&bytes).ok()
+}
+
+/// The summary of a run whose coordinator died, from the complete steps of `trajectory.csv`
+/// (no solver timing, no agents' reports), written in place of a missing or stale checkpoint.
+fn recover_summary(
+    s: &Scenario,
+    dir: &Path,
+    realtime: bool,
+    attack: Option<&Path>,
+    why: &str,
+    t0: Instant,
+) -> Result<Summary> {
+    let records = common::record::read_complete_steps(&dir.join("trajectory.csv"))
+        .context("reading trajectory.csv")?;
+    let script = attack
+        .map(|p| {
+            AttackScript::load(p, &s.graph()?, s.run.ts_s, s.steps()).map_err(anyhow::Error::from)
+        })
+        .transpose()?;
+    let metrics =
+        common::runner::Metrics::compute(&records, s.robots(), s.run.ts_s, common::runner::TAIL_S);
+    let info = RunInfo {
+        mode: if realtime { "realtime" } else { "lockstep" }.into(),
+        interrupted: false,
+        failed_robots: vec![],
+        steps_completed: metrics.steps,
+        late_acks: 0,
+        finished: true,
+        recovered: Some(format!(
+            "{why}: rebuilt by the launcher from trajectory.csv (no solver timing, no agents' reports)"
+        )),
+    };
+    let run = RunOutcome {
+        records: &records,
+        metrics: &metrics,
+        reports: &[],
+        script: script.as_ref(),
+    };
+    let summary = Summary::of_run(s, run, info, t0.elapsed().as_secs_f64());
+    write_summary(dir, &summary)?;
+    Ok(summary)
 }
 
 /// Draws the plots; a failure (no font, no rows) is reported, not fatal: the records are what counts.
@@ -523,11 +617,12 @@ fn check_lmi(a: CheckArgs) -> Result<ExitCode> {
     } else {
         print_check(&s, e, &reports);
     }
+    // An infeasible robot is a check that did not pass (1), not bad input (2).
     let all = reports.iter().all(|(_, _, f)| f.feasible);
     Ok(if all {
         ExitCode::SUCCESS
     } else {
-        ExitCode::from(2)
+        ExitCode::FAILURE
     })
 }
 

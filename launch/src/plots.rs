@@ -304,8 +304,12 @@ pub fn plot_run(dir: &Path) -> Result<Vec<String>> {
 fn attack_figure(dir: &Path, robots: &[Series]) -> Result<()> {
     use common::robot::flags;
     let s = common::scenario::Scenario::load(&dir.join("scenario.toml"), &[])?;
-    let script =
-        common::attack::AttackScript::load(&dir.join("attack.toml"), &s.graph()?, s.run.ts_s)?;
+    let script = common::attack::AttackScript::load(
+        &dir.join("attack.toml"),
+        &s.graph()?,
+        s.run.ts_s,
+        s.steps(),
+    )?;
     let t_end = robots
         .iter()
         .filter_map(|r| r.t.last().copied())

@@ -19,6 +19,8 @@ pub struct Proc {
     pub name: String,
     child: Child,
     status: Option<ExitStatus>,
+    /// When its exit was noticed.
+    exited_at: Option<Instant>,
 }
 
 impl Proc {
@@ -53,8 +55,22 @@ impl Proc {
     fn poll(&mut self) -> Option<ExitStatus> {
         if self.status.is_none() {
             self.status = self.child.try_wait().ok().flatten();
+            if self.status.is_some() {
+                self.exited_at = Some(Instant::now());
+            }
         }
         self.status
+    }
+
+    /// Asks it to stop: SIGCONT first, so that a stopped (SIGSTOPped) process can act on the
+    /// SIGTERM that follows.
+    fn terminate(&self) {
+        self.signal(libc::SIGCONT);
+        self.signal(libc::SIGTERM);
+    }
+
+    fn failed(&self) -> bool {
+        self.status.is_some_and(|s| !s.success())
     }
 
     fn signal(&self, sig: i32) {
@@ -111,6 +127,7 @@ fn spawn_command(name: &str, cmd: &mut Command) -> Result<Proc> {
         name: name.to_string(),
         child,
         status: None,
+        exited_at: None,
     })
 }
 
@@ -130,17 +147,33 @@ pub struct Outcome {
     pub interrupted: bool,
     /// The coordinator's exit status.
     pub coordinator: Option<ExitStatus>,
-    /// Agents that exited with a failure (or were killed), by name.
+    /// Children that exited with a failure (or were killed), by name, in the order they exited:
+    /// the first is where the run broke, the others may have stopped because of it.
     pub failed: Vec<String>,
+}
+
+/// After SIGTERM, how long a child has before SIGKILL.
+pub const KILL_AFTER: Duration = Duration::from_secs(1);
+
+/// A child's exit status in words: `exit 1`, `killed by signal 9`.
+pub fn describe(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exit {c}"),
+        (None, Some(sig)) => format!("killed by signal {sig}"),
+        _ => status.to_string(),
+    }
 }
 
 /// Supervises `procs[0]` (the coordinator) and the rest until all have exited.
 ///
-/// - The coordinator ends the run; the others then get `grace` to exit on its stop tick.
+/// - The coordinator ends the run; the others then get `grace` to exit on its stop tick. If it
+///   failed (died, was killed), they are stopped at once: they have nobody to run with.
 /// - If another child fails, the coordinator is given `failure_grace` to notice and record it
 ///   (it normally does within milliseconds), then stopped.
 /// - On `stop` (a signal to the launcher): SIGINT to the coordinator, SIGTERM to the others.
-/// - Whatever is still alive at the end is killed.
+/// - Stopping is SIGCONT and SIGTERM (so a stopped process acts on it), then SIGKILL after
+///   [`KILL_AFTER`]; nothing outlives the launcher's return.
 pub fn supervise(
     procs: &mut [Proc],
     stop: &AtomicBool,
@@ -149,13 +182,14 @@ pub fn supervise(
 ) -> Outcome {
     let mut interrupted = false;
     let mut failed_at: Option<Instant> = None;
+    // When the rest were asked to stop (SIGTERM), and when the run's end was noticed.
+    let mut terminated_at: Option<Instant> = None;
     let mut stopping_since: Option<Instant> = None;
     loop {
         for p in procs.iter_mut() {
             p.poll();
         }
-        let all_done = procs.iter().all(|p| p.status.is_some());
-        if all_done {
+        if procs.iter().all(|p| p.status.is_some()) {
             break;
         }
         if stop.load(Ordering::Relaxed) && !interrupted {
@@ -166,46 +200,40 @@ pub fn supervise(
                 p.signal(libc::SIGTERM);
             }
         }
-        let coordinator_done = procs[0].status.is_some();
-        if failed_at.is_none()
-            && procs[1..]
-                .iter()
-                .any(|p| p.status.is_some_and(|s| !s.success()))
-        {
+        if failed_at.is_none() && procs[1..].iter().any(Proc::failed) {
             failed_at = Some(Instant::now());
         }
-        if !coordinator_done {
+        if procs[0].status.is_none() {
             if let (Some(t), Some(g)) = (failed_at, failure_grace) {
                 if t.elapsed() > g && stopping_since.is_none() {
-                    procs[0].signal(libc::SIGTERM);
+                    procs[0].terminate();
                     stopping_since = Some(Instant::now());
                 }
             }
         } else if stopping_since.is_none() {
             stopping_since = Some(Instant::now());
         }
+        let coordinator_died = procs[0].failed() && !interrupted;
         if let Some(t) = stopping_since {
-            if t.elapsed() > grace {
+            if terminated_at.is_none() && (coordinator_died || t.elapsed() > grace) {
                 for p in procs.iter() {
-                    p.signal(libc::SIGTERM);
+                    p.terminate();
                 }
+                terminated_at = Some(Instant::now());
             }
-            if t.elapsed() > grace * 2 {
-                for p in procs.iter() {
-                    p.signal(libc::SIGKILL);
-                }
+        }
+        if terminated_at.is_some_and(|t| t.elapsed() > KILL_AFTER) {
+            for p in procs.iter() {
+                p.signal(libc::SIGKILL);
             }
         }
         std::thread::sleep(Duration::from_millis(10));
     }
-    let failed = procs[1..]
-        .iter()
-        .filter(|p| p.status.is_some_and(|s| !s.success()))
-        .map(|p| p.name.clone())
-        .collect();
+    let mut failed: Vec<&Proc> = procs.iter().filter(|p| p.failed()).collect();
+    failed.sort_by_key(|p| p.exited_at);
     Outcome {
         interrupted,
         coordinator: procs[0].status,
-        failed,
+        failed: failed.iter().map(|p| p.name.clone()).collect(),
     }
 }

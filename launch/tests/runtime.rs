@@ -166,8 +166,9 @@ fn oracle_csv(overrides: &[String]) -> String {
 /// The same, under an attack script.
 fn oracle_csv_attacked(overrides: &[String], script: Option<&Path>) -> String {
     let s = Scenario::paper_with(overrides).unwrap();
-    let script = script
-        .map(|p| common::attack::AttackScript::load(p, &s.graph().unwrap(), s.run.ts_s).unwrap());
+    let script = script.map(|p| {
+        common::attack::AttackScript::load(p, &s.graph().unwrap(), s.run.ts_s, s.steps()).unwrap()
+    });
     let out = run_in_process(&s, script.as_ref(), |_| ControlFlow::Continue(())).unwrap();
     let mut text = String::from(common::record::CSV_HEADER);
     text.push('\n');
@@ -358,6 +359,12 @@ fn two_runs_at_once_do_not_interfere() {
     let (sb, eb) = g.wait(b);
     assert!(sa.success(), "{ea}");
     assert!(sb.success(), "{eb}");
+    for run in ["a", "b"] {
+        assert!(
+            !g.out(run).join("run.key").exists(),
+            "the run key outlived run {run}"
+        );
+    }
     let base = vec!["run.duration_s=2".to_string(), SLOW_OK.to_string()];
     let with_delay = [base.clone(), vec!["delay.samples=3".to_string()]].concat();
     assert!(
@@ -401,7 +408,7 @@ fn a_process_with_another_scenario_is_refused() {
     let _ = coordinator.kill();
     let _ = coordinator.wait();
     let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(3), "{err}");
+    assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("scenario hash mismatch"), "{err}");
 }
 
@@ -428,8 +435,21 @@ fn the_injection_port_reaches_the_plant_side_of_a_live_agent() {
         sensor_bias: common::State::new(2.0, 0.0),
         ..Default::default()
     };
-    let cmd = protocol::AttackCommand::plant(target, 0, &bias);
-    protocol::send(&publisher, None, cmd).unwrap();
+    // Two malformed commands first: an edge command naming a robot that does not exist (it
+    // reached the graph unchecked and panicked the agent) and an unknown target. Refused,
+    // counted, the agent carries on.
+    let mut bad_receiver =
+        protocol::AttackCommand::edge(target, common::RobotId(0), 0, common::attack::Tamper::Jam);
+    bad_receiver.receiver = u16::MAX;
+    let mut bad_target = protocol::AttackCommand::plant(target, 0, &bias);
+    bad_target.target = 9;
+    for cmd in [
+        bad_receiver,
+        bad_target,
+        protocol::AttackCommand::plant(target, 0, &bias),
+    ] {
+        protocol::send(&publisher, None, cmd).unwrap();
+    }
     let (status, err) = g.wait(i);
     assert!(status.success(), "{err}");
     drop(publisher);
@@ -462,7 +482,7 @@ fn the_injection_port_reaches_the_plant_side_of_a_live_agent() {
     );
     assert_eq!(
         summary(&dir)["agents"][1]["injections"],
-        serde_json::json!([1, 0])
+        serde_json::json!([1, 2])
     );
 }
 
@@ -771,5 +791,129 @@ fn a_scripted_attack_over_processes_equals_the_in_process_run_bit_for_bit() {
             protocol::leftovers(&format!("{}run_", g.prefix)).is_empty(),
             "shared memory left behind"
         );
+    }
+}
+
+#[test]
+fn a_killed_coordinator_takes_the_run_down_and_its_summary_is_rebuilt() {
+    let mut g = Guard::new("coordkill");
+    let i = g.launch(
+        "run",
+        &[
+            "--set",
+            "run.duration_s=500",
+            "--set",
+            "mpc.resolve=triggered",
+            "--set",
+            SLOW_OK,
+        ],
+    );
+    let dir = g.out("run");
+    wait_rows(&dir, 4 * 30);
+    let procs = pids(&dir);
+    let coordinator = procs.iter().find(|(n, _)| n == "coordinator").unwrap().1;
+    signal(coordinator as u32, 9);
+    let killed = Instant::now();
+    let (status, err) = g.wait(i);
+    eprintln!(
+        "launcher exited {:.2} s after the coordinator was killed",
+        killed.elapsed().as_secs_f64()
+    );
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("coordinator failed first (killed by signal 9)"),
+        "{err}"
+    );
+    for (name, pid) in &procs {
+        assert!(!pid_alive(*pid), "{name} survived the coordinator");
+    }
+    // The summary is the records', not a stale checkpoint's: every complete step of the CSV.
+    let s = summary(&dir);
+    let rows = std::fs::read_to_string(dir.join("trajectory.csv"))
+        .unwrap()
+        .lines()
+        .count()
+        - 1;
+    assert_eq!(s["run"]["finished"], true);
+    assert!(
+        s["run"]["recovered"]
+            .as_str()
+            .unwrap()
+            .contains("killed by signal 9"),
+        "{s}"
+    );
+    let steps = s["steps"].as_u64().unwrap();
+    assert!(
+        steps >= 30 && (4 * steps as usize..=4 * steps as usize + 3).contains(&rows),
+        "steps {steps}, rows {rows}"
+    );
+    assert!(!dir.join("run.key").exists());
+}
+
+#[test]
+fn a_stopped_agent_is_torn_down() {
+    let mut g = Guard::new("sigstop");
+    let i = g.launch(
+        "run",
+        &[
+            "--set",
+            "run.duration_s=500",
+            "--set",
+            "mpc.resolve=triggered",
+            "--set",
+            "runtime.step_deadline_s=3",
+        ],
+    );
+    let dir = g.out("run");
+    wait_rows(&dir, 4 * 20);
+    let procs = pids(&dir);
+    let agent3 = procs.iter().find(|(n, _)| n == "agent-3").unwrap().1;
+    signal(agent3 as u32, 19); // SIGSTOP: alive, but it will never answer
+    let (status, err) = g.wait(i);
+    assert_eq!(status.code(), Some(1), "{err}");
+    for (name, pid) in &procs {
+        assert!(!pid_alive(*pid), "{name} survived");
+    }
+    assert_eq!(
+        summary(&dir)["run"]["failed_robots"],
+        serde_json::json!([3])
+    );
+}
+
+#[test]
+fn runs_started_together_without_out_get_their_own_directories() {
+    let g = Guard::new("samedir");
+    let cwd = g.out("cwd");
+    std::fs::create_dir_all(&cwd).unwrap();
+    let start = || {
+        Command::new(bin("launch"))
+            .args(["run", "--in-process", "--set", "run.duration_s=0.5"])
+            .current_dir(&cwd)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let children: Vec<Child> = (0..4).map(|_| start()).collect();
+    for c in children {
+        let out = c.wait_with_output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let dirs: Vec<PathBuf> = std::fs::read_dir(cwd.join("runs"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(dirs.len(), 4, "{dirs:?}");
+    for d in &dirs {
+        assert_eq!(summary(d)["steps"], 10, "{}", d.display());
+        let names: Vec<String> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(!names.iter().any(|n| n.ends_with(".tmp")), "{names:?}");
     }
 }

@@ -31,7 +31,7 @@ pub(super) fn attacks(ctx: &Ctx<'_>) -> Result<bool> {
     for kind in &kinds {
         let path = ctx.script(kind);
         let s = ctx.scenario(&[])?;
-        let script = AttackScript::load(&path, &s.graph()?, s.run.ts_s)
+        let script = AttackScript::load(&path, &s.graph()?, s.run.ts_s, s.steps())
             .with_context(|| format!("attack script {}", path.display()))?;
         let w = script.events[0].window;
         windows.push((w.from, w.to.unwrap_or(s.steps())));

@@ -565,7 +565,7 @@ pub fn run(args: ExperimentArgs, stop: &AtomicBool) -> Result<ExitCode> {
     Ok(if finished {
         ExitCode::SUCCESS
     } else {
-        ExitCode::from(130)
+        ExitCode::from(common::exit::INTERRUPTED)
     })
 }
 

@@ -1,0 +1,205 @@
+//! Bad input, at the command line of every binary: refused before anything runs, with exit
+//! code 2 and a message naming the file, line and field; a check that fails exits 1.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+mod support;
+use support::bin;
+
+/// A scratch directory for this test process, removed on drop.
+struct Scratch(PathBuf);
+
+impl Scratch {
+    fn new(tag: &str) -> Self {
+        let d = std::env::temp_dir().join(format!("sc-inputs-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        Self(d)
+    }
+
+    fn file(&self, name: &str, text: &str) -> String {
+        let p = self.0.join(name);
+        std::fs::write(&p, text).unwrap();
+        p.display().to_string()
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Runs a binary; its exit code and standard error.
+fn run(name: &str, args: &[&str], cwd: &std::path::Path) -> (Option<i32>, String) {
+    let out = Command::new(bin(name))
+        .args(args)
+        .current_dir(cwd)
+        .output()
+        .unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+const PAPER: &str = include_str!("../../scenarios/paper.toml");
+
+#[test]
+fn bad_scenarios_and_overrides_exit_2_naming_the_field() {
+    let d = Scratch::new("scenario");
+    let three = PAPER.replacen("[1.0, 0.0]", "[1.0, 0.0, 2.0]", 1);
+    assert_ne!(
+        three, PAPER,
+        "the paper scenario's first initial state moved"
+    );
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (vec![d.file("empty.toml", "")], "missing section [run]"),
+        (
+            vec![d.file("three.toml", &three)],
+            "invalid length 3, expected 2 numbers",
+        ),
+        (
+            vec![d.file(
+                "huge.toml",
+                &PAPER.replacen("[1.0, 0.0]", "[1e300, 0.0]", 1),
+            )],
+            "run.initial_states[0]",
+        ),
+        (
+            vec![d.file(
+                "typo.toml",
+                &PAPER.replacen("[fuzzy]", "[fuzzy]\nwidht = 1", 1),
+            )],
+            "widht",
+        ),
+        (vec!["missing.toml".into()], "missing.toml"),
+        (vec!["--set".into(), "name=../../escape".into()], "name"),
+        (
+            vec!["--set".into(), "name=x\n[run]\nts_s = 1".into()],
+            "line break",
+        ),
+        (
+            vec!["--set".into(), "delay.samples=0".into()],
+            "delay.samples",
+        ),
+        (vec!["--set".into(), "mpc".into()], "KEY=VALUE"),
+    ];
+    for (args, expect) in cases {
+        let mut argv = vec!["run", "--in-process"];
+        argv.extend(args.iter().map(String::as_str));
+        let (code, err) = run("launch", &argv, &d.0);
+        assert_eq!(code, Some(2), "{args:?}: {err}");
+        assert!(
+            err.contains(expect),
+            "{args:?}: expected {expect:?} in {err}"
+        );
+    }
+    // Nothing ran: no run directory was made.
+    assert!(!d.0.join("runs").exists());
+}
+
+#[test]
+fn bad_attack_scripts_exit_2_naming_event_and_field() {
+    let d = Scratch::new("script");
+    for (text, expect) in [
+        (
+            "[[event]]\nkind = \"sensor_ramp\"\nrobot = 2\nslope = [nan, 0.0]\n",
+            "event[0].slope: must be finite",
+        ),
+        (
+            "[[event]]\nkind = \"sensor_bias\"\nrobot = 2\nbias = [2.0, 0.0, 1.0]\n",
+            "event[0].bias",
+        ),
+        (
+            "[[event]]\nkind = \"sensor_bias\"\nrobot = 2\nbias = [2.0, 0.0]\nfrom = \"30s\"\n",
+            "event[0].from: the window starts at step 600",
+        ),
+        (
+            "[[event]]\nkind = \"spoof\"\nrobot = 4\nstate = [1.0, 0.0, 2.0]\n",
+            "event[0].state",
+        ),
+    ] {
+        let script = d.file("a.toml", text);
+        let (code, err) = run(
+            "launch",
+            &["run", "--in-process", "--attack", &script],
+            &d.0,
+        );
+        assert_eq!(code, Some(2), "{text}: {err}");
+        assert!(
+            err.contains(expect) && err.contains("a.toml:"),
+            "{text}: {err}"
+        );
+    }
+}
+
+#[test]
+fn the_other_binaries_exit_2_on_bad_input() {
+    let d = Scratch::new("bins");
+    let paper = d.file("paper.toml", PAPER);
+    let (code, err) = run(
+        "agent",
+        &[
+            "--id",
+            "9",
+            "--prefix",
+            "sc_inputs_none_",
+            "--scenario",
+            &paper,
+        ],
+        &d.0,
+    );
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("--id 9"), "{err}");
+    let (code, err) = run(
+        "coordinator",
+        &[
+            "--prefix",
+            "sc_inputs_none_",
+            "--scenario",
+            &d.file("e.toml", ""),
+            "--out",
+            &d.0.join("out").display().to_string(),
+        ],
+        &d.0,
+    );
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("missing section"), "{err}");
+    let (code, err) = run(
+        "attacker",
+        &[
+            "--prefix",
+            "sc_inputs_none_",
+            "--scenario",
+            &paper,
+            "sensor",
+            "--robot",
+            "7",
+            "--bias",
+            "1,0",
+        ],
+        &d.0,
+    );
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("--robot 7"), "{err}");
+    // Usage errors are clap's: 2 as well.
+    assert_eq!(run("launch", &["run", "--no-such-flag"], &d.0).0, Some(2));
+}
+
+#[test]
+fn a_failed_check_exits_1() {
+    let d = Scratch::new("check");
+    // With v_max = 5 no robot is feasible at its initial error (docs/RESULTS.md): a check that
+    // did not pass, not bad input.
+    let (code, err) = run("launch", &["check-lmi", "--set", "mpc.v_max=5"], &d.0);
+    assert_eq!(code, Some(1), "{err}");
+    assert_eq!(run("launch", &["check-lmi"], &d.0).0, Some(1));
+    let (code, _) = run(
+        "launch",
+        &["check-lmi", "--set", "mpc.v_max=100", "--e-max", "5"],
+        &d.0,
+    );
+    assert_eq!(code, Some(0));
+}
