@@ -13,10 +13,11 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use common::attack::Tamper;
-use common::auth::RunKey;
+use common::auth::{ControlKey, RunKey, Signer};
 use common::exit::BadInput;
 use common::protocol::{
-    self, AttackCommand, Injected, Joined, Limits, Role, Telemetry, TickCommand, WireSample,
+    self, AttackCommand, ControlRefusals, Injected, Joined, Limits, Role, Telemetry, TickCommand,
+    WireSample,
 };
 use common::robot::{PlantSide, Rejection, RobotNode, Sender};
 use common::scenario::Scenario;
@@ -42,9 +43,10 @@ pub struct Args {
     /// How long to wait for the coordinator's header.
     #[arg(long, default_value_t = 30.0)]
     pub join_timeout_s: f64,
-    /// The run's secret key (32 bytes), for authenticated samples.
+    /// The run's secret key (32 bytes): signs this robot's control messages and, with
+    /// `security.authenticate`, its samples; verifies the coordinator's and the attacker's.
     #[arg(long)]
-    pub key_file: Option<PathBuf>,
+    pub key_file: PathBuf,
     /// Acknowledge ticks without any plant or control work (for the lockstep benchmark).
     #[arg(long, hide = true)]
     pub echo: bool,
@@ -73,6 +75,11 @@ pub fn run(args: Args) -> Result<ExitCode> {
         delay: s.delay.samples,
     };
 
+    let key = RunKey::from_bytes(common::auth::read_key_file(&args.key_file)?);
+    let my_key = key.control_key(Signer::Robot(me));
+    let coordinator_key = key.control_key(Signer::Coordinator);
+    let mut refused = ControlRefusals::default();
+
     // Header first: refuse to run with a coordinator of another protocol or scenario.
     let joined = protocol::await_header(
         &node,
@@ -80,6 +87,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
         &args.prefix,
         s.hash(),
         args.join_timeout_s,
+        Some(&coordinator_key),
+        &mut refused,
         &stop,
     )?;
     match joined {
@@ -124,33 +133,18 @@ pub fn run(args: Args) -> Result<ExitCode> {
         protocol::subscriber(&protocol::attack_channel(&node, &limits, me)?, "attack", 0)?;
     let report_pub = protocol::report_channel(&node, &limits)?
         .publisher_builder()
-        .initial_max_slice_len(protocol::MAX_REPORT_BYTES)
+        .initial_max_slice_len(protocol::MAX_REPORT_BYTES + common::auth::TAG_LEN)
         .create()
         .map_err(|e| anyhow::anyhow!("report publisher: {e:?}"))?;
-    let mut injections = [0u64; 2];
-    let _announced = protocol::announce(&node, &limits, Role::Agent, me, s.hash())?;
+    let mut port = InjectionPort::new(key.control_key(Signer::Attacker));
+    let _announced = protocol::announce(&node, &limits, Role::Agent, me, s.hash(), &my_key)?;
 
-    let key = match &args.key_file {
-        Some(path) => {
-            let bytes = std::fs::read(path)
-                .with_context(|| format!("reading the run key {}", path.display()))?;
-            let bytes: [u8; 32] = bytes
-                .try_into()
-                .map_err(|_| anyhow::anyhow!("{}: a run key is 32 bytes", path.display()))?;
-            RunKey::from_bytes(bytes)
-        }
-        None if s.security.authenticate => {
-            bail!("security.authenticate is on: --key-file is needed")
-        }
-        None => RunKey::from_bytes([0; 32]),
-    };
     let mut sender = Sender::new(&s, &graph, me, &key);
     let mut robot = RobotNode::new(&s, &graph, me)
         .with_context(|| format!("building {me}"))?
         .with_key(&s, &key);
     let mut plant = PlantSide::new(&s, me);
-    // Attack commands not yet due, and the tamper in force on each outgoing edge.
-    let mut commands: Vec<AttackCommand> = Vec::new();
+    // The tamper in force on each outgoing edge.
     let mut tamper: Vec<(RobotId, Tamper)> = Vec::new();
     let mut next = 0u64;
     let mut last_tick = Instant::now();
@@ -160,7 +154,10 @@ pub fn run(args: Args) -> Result<ExitCode> {
             return Ok(ExitCode::from(common::exit::INTERRUPTED));
         }
         // Drain even after a timeout: a wake-up can be lost.
-        let ticks = protocol::drain(&tick_sub)?;
+        let (ticks, forged): (Vec<_>, Vec<_>) = protocol::drain(&tick_sub)?
+            .into_iter()
+            .partition(|t| protocol::verify(t, &coordinator_key));
+        refused.forged += forged.len() as u64;
         if ticks.is_empty() {
             if last_tick.elapsed() > protocol::LIVENESS_CHECK {
                 last_tick = Instant::now();
@@ -177,10 +174,12 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 return Ok(ExitCode::SUCCESS);
             }
             if t.command == TickCommand::Report as u8 {
-                protocol::send_report(
-                    &report_pub,
-                    &common::runner::node_report(&robot, injections),
-                )?;
+                let mut report = common::runner::node_report(&robot, port.injections);
+                report.injection_steps = port.steps;
+                report.control = refused;
+                report.control.forged += port.refused.forged;
+                report.control.replayed += port.refused.replayed;
+                protocol::send_report(&report_pub, &report, &my_key)?;
                 continue;
             }
             // Catch up in order (real-time mode can run ahead); the plant advances one sample per step.
@@ -191,11 +190,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 } else {
                     // The attack-injection port: commands due by this step, in the order sent,
                     // applied before the sensor reads.
-                    commands.extend(protocol::drain(&attack_sub)?);
-                    let (due, later): (Vec<_>, Vec<_>) =
-                        commands.drain(..).partition(|c| c.step <= u.0);
-                    commands = later;
-                    for cmd in due {
+                    port.receive(protocol::drain(&attack_sub)?);
+                    for cmd in port.due(u) {
                         let ok = cmd.robot == me.0
                             && match cmd.decode() {
                                 Some(Injected::Plant(e)) => plant.inject(e),
@@ -206,7 +202,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
                                 }
                                 _ => false,
                             };
-                        injections[!ok as usize] += 1;
+                        port.applied(u, ok);
                     }
                     for (from, sub) in &incoming {
                         for w in protocol::drain(sub)? {
@@ -239,9 +235,160 @@ pub fn run(args: Args) -> Result<ExitCode> {
                     let out = robot.step(u, measured);
                     Telemetry::from_record(&plant.close_loop(u, me, s.run.ts_s, &out))
                 };
-                protocol::send(&telemetry_pub, Some(&telemetry_ev), telemetry)?;
+                protocol::send(
+                    &telemetry_pub,
+                    Some(&telemetry_ev),
+                    protocol::sign(telemetry, &my_key),
+                )?;
                 next += 1;
             }
         }
+    }
+}
+
+/// Most attack commands an agent holds before they are due; more are refused (a flood of
+/// far-future commands cannot grow the agent's memory).
+pub const MAX_PENDING_COMMANDS: usize = 4096;
+
+/// A robot's attack-injection port: only commands signed with the run's attacker key, each
+/// with a sequence number above the last accepted one, are queued until their step.
+#[derive(Debug)]
+pub struct InjectionPort {
+    key: ControlKey,
+    pending: Vec<AttackCommand>,
+    last_seq: u64,
+    /// Commands applied and refused at application (malformed, or not for this robot).
+    pub injections: [u64; 2],
+    /// First and last step a command was applied at.
+    pub steps: Option<[u64; 2]>,
+    /// Commands refused on arrival: forged (or over the queue's limit), replayed.
+    pub refused: ControlRefusals,
+}
+
+impl InjectionPort {
+    /// A port that accepts commands signed with `attacker` (the run's attacker key).
+    pub fn new(attacker: ControlKey) -> Self {
+        Self {
+            key: attacker,
+            pending: Vec::new(),
+            last_seq: 0,
+            injections: [0; 2],
+            steps: None,
+            refused: ControlRefusals::default(),
+        }
+    }
+
+    /// Takes what arrived: authentic, fresh commands are queued; the rest counted.
+    pub fn receive(&mut self, commands: impl IntoIterator<Item = AttackCommand>) {
+        for c in commands {
+            if !protocol::verify(&c, &self.key) {
+                self.refused.forged += 1;
+            } else if c.seq <= self.last_seq {
+                self.refused.replayed += 1;
+            } else if self.pending.len() >= MAX_PENDING_COMMANDS {
+                self.refused.malformed += 1;
+            } else {
+                self.last_seq = c.seq;
+                self.pending.push(c);
+            }
+        }
+    }
+
+    /// The queued commands due by step `u`, in the order sent.
+    pub fn due(&mut self, u: Step) -> Vec<AttackCommand> {
+        let (due, later): (Vec<_>, Vec<_>) = self.pending.drain(..).partition(|c| c.step <= u.0);
+        self.pending = later;
+        due
+    }
+
+    /// Counts a due command as applied (`ok`) or refused at step `u`.
+    pub fn applied(&mut self, u: Step, ok: bool) {
+        self.injections[!ok as usize] += 1;
+        if ok {
+            let [first, _] = self.steps.unwrap_or([u.0, u.0]);
+            self.steps = Some([first, u.0]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::attack::PlantEffect;
+
+    /// splitmix64.
+    fn rng(state: &mut u64) -> u64 {
+        *state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = *state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+
+    fn random_command(r: &mut u64) -> AttackCommand {
+        let mut c = AttackCommand::plant(RobotId(rng(r) as u16 % 6), 0, &PlantEffect::default());
+        c.receiver = rng(r) as u16;
+        c.target = (rng(r) % 4) as u8;
+        c.mode = (rng(r) % 8) as u8;
+        c.lag = (rng(r) % 300) as u32;
+        c.step = rng(r) % 50;
+        c.value = [f64::from_bits(rng(r)), (rng(r) as i64 as f64) / 1e18];
+        c.sensor_scale = f64::from_bits(rng(r));
+        c.actuator_bias = (rng(r) as i64 as f64) / 1e16;
+        c.seq = rng(r);
+        c.tag = [rng(r) as u8; 32];
+        c
+    }
+
+    /// 1e6 commands at the injection port, through to the plant side and the edge tampers, as
+    /// the agent's loop applies them: unsigned ones never pass, signed ones with any field
+    /// values never panic and never leave a non-finite effect.
+    #[test]
+    fn the_injection_port_survives_a_million_random_commands() {
+        let s = Scenario::paper();
+        let graph = s.graph().unwrap();
+        let run = RunKey::from_seed(8);
+        let attacker = run.control_key(Signer::Attacker);
+        let me = RobotId(3);
+        let mut port = InjectionPort::new(attacker.clone());
+        let mut plant = PlantSide::new(&s, me);
+        let mut tamper: Vec<(RobotId, Tamper)> = Vec::new();
+        let mut r = 11u64;
+        let mut seq = 0u64;
+        for k in 0..1_000_000u64 {
+            let mut c = random_command(&mut r);
+            if k % 2 == 1 {
+                // Authentic: the attacker's key, a growing sequence (sometimes a replay).
+                seq += 1;
+                c.seq = if k % 10 == 1 { seq / 2 } else { seq };
+                c = protocol::sign(c, &attacker);
+            }
+            port.receive([c]);
+            let u = Step(k / 20);
+            for cmd in port.due(u) {
+                let ok = cmd.robot == me.0
+                    && match cmd.decode() {
+                        Some(Injected::Plant(e)) => plant.inject(e),
+                        Some(Injected::Edge(to, t)) if graph.hears(to, me) => {
+                            tamper.retain(|(r, _)| *r != to);
+                            tamper.push((to, t));
+                            true
+                        }
+                        _ => false,
+                    };
+                port.applied(u, ok);
+            }
+            assert!(plant.injection().is_finite());
+        }
+        // Every unsigned one refused as forged; the replays as replayed.
+        assert_eq!(port.refused.forged, 500_000, "{:?}", port.refused);
+        assert!(port.refused.replayed > 0);
+        assert!(
+            port.injections[0] > 0 && port.injections[1] > 0,
+            "{:?}",
+            port.injections
+        );
+        // Robot 4 sends to robots 1, 2, 3 only (graph 93).
+        assert!(tamper.iter().all(|(to, _)| to.0 < 3));
     }
 }

@@ -30,6 +30,7 @@ use std::time::{Duration, Instant};
 use common::attack::{
     parse_time, AttackPlan, AttackScript, Forgery, PlantEffect, StepAttacks, Tamper,
 };
+use common::auth::ControlKey;
 use common::exit::BadInput;
 use common::protocol::{
     self, AttackCommand, Joined, Limits, Role, Telemetry, TickCommand, WireSample, ATTACKER,
@@ -61,6 +62,10 @@ pub struct Args {
     /// How long to wait for the coordinator's header (scripted mode).
     #[arg(long, default_value_t = 30.0)]
     pub join_timeout_s: f64,
+    /// The run's attacker key (32 bytes), which the injection ports require: default
+    /// `attacker.key` in the `--run` directory (the launcher writes it, mode 0600).
+    #[arg(long)]
+    pub key_file: Option<PathBuf>,
     /// A one-shot command against the live run.
     #[command(subcommand)]
     pub command: Option<OneShot>,
@@ -132,13 +137,26 @@ pub fn run(args: Args) -> Result<ExitCode> {
             "give --run DIR, or --prefix and --scenario".into()
         )),
     };
+    let key_file = match (&args.key_file, &args.run) {
+        (Some(k), _) => k.clone(),
+        (None, Some(run)) => run.join("attacker.key"),
+        (None, None) => bail!(BadInput(
+            "give --key-file (the run's attacker key), or --run DIR".into()
+        )),
+    };
+    // Read when about to send (after the arguments are checked): the file goes with its run.
+    let signing = || -> Result<Signing> {
+        Ok(Signing::new(ControlKey::from_bytes(
+            common::auth::read_key_file(&key_file)?,
+        )))
+    };
     if let Some(path) = &args.script {
         if args.command.is_some() {
             bail!(BadInput(
                 "--script and a one-shot command exclude each other".into()
             ));
         }
-        return scripted(&args, &prefix, &s, path, &stop);
+        return scripted(&args, &prefix, &s, path, &signing()?, &stop);
     }
     let Some(one_shot) = &args.command else {
         bail!(BadInput(
@@ -185,6 +203,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             bail!(BadInput("--to must be after --from".into()));
         }
     }
+    let signing = signing()?;
     let node = protocol::create_node(&prefix, &format!("attacker-{}", std::process::id()))?;
     let limits = Limits {
         robots: s.robots(),
@@ -228,7 +247,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         eprintln!("attacker: the run ended before the attack could start");
         return Ok(ExitCode::FAILURE);
     }
-    protocol::send(&publisher, None, cmd)?;
+    protocol::send(&publisher, None, signing.sign(cmd))?;
     eprintln!(
         "attacker: injected into robot {robot} at step {}",
         step.get()
@@ -237,7 +256,11 @@ pub fn run(args: Args) -> Result<ExitCode> {
     wait_for(step.get() + 2)?;
     if let Some(t) = to {
         if wait_for(t)? {
-            protocol::send(&publisher, None, command(robot, [0.0, 0.0], 1.0, 0.0))?;
+            protocol::send(
+                &publisher,
+                None,
+                signing.sign(command(robot, [0.0, 0.0], 1.0, 0.0)),
+            )?;
             eprintln!("attacker: cleared robot {robot} at step {}", step.get());
             wait_for(step.get() + 2)?;
         }
@@ -287,11 +310,16 @@ impl Sent {
         sa: &StepAttacks,
         step: u64,
         ports: &[protocol::PublisherOf<AttackCommand>],
+        signing: &Signing,
     ) -> Result<()> {
         for (l, e) in sa.plant.iter().enumerate() {
             if *e != self.plant[l] {
                 let to = RobotId::from_index(l);
-                protocol::send(&ports[l], None, AttackCommand::plant(to, step, e))?;
+                protocol::send(
+                    &ports[l],
+                    None,
+                    signing.sign(AttackCommand::plant(to, step, e)),
+                )?;
                 self.plant[l] = *e;
             }
         }
@@ -314,7 +342,7 @@ impl Sent {
             // NaN never equals itself: a NaN tamper is resent each step, which is harmless.
             if now != before {
                 let cmd = AttackCommand::edge(from, to, step, now);
-                protocol::send(&ports[from.index()], None, cmd)?;
+                protocol::send(&ports[from.index()], None, signing.sign(cmd))?;
                 self.tamper.retain(|(f, t, _)| !(*f == from && *t == to));
                 if now != Tamper::Keep {
                     self.tamper.push((from, to, now));
@@ -331,6 +359,7 @@ fn scripted(
     prefix: &str,
     s: &Scenario,
     path: &std::path::Path,
+    signing: &Signing,
     stop: &AtomicBool,
 ) -> Result<ExitCode> {
     let graph = s.graph()?;
@@ -348,6 +377,10 @@ fn scripted(
         prefix,
         s.hash(),
         args.join_timeout_s,
+        // The attacker holds no coordinator key: it takes the header and ticks as they come
+        // (a forged tick can only confuse the attacker itself; the robots verify theirs).
+        None,
+        &mut protocol::ControlRefusals::default(),
         stop,
     )? {
         Joined::Header(h) => h,
@@ -436,10 +469,17 @@ fn scripted(
         tamper: Vec::new(),
     };
     let first = plan.step(0);
-    sent.send(&first, 0, &ports)?;
+    sent.send(&first, 0, &ports, signing)?;
     let mut forgeries: Vec<(RobotId, RobotId, Forgery)> = first.forgeries;
     let mut outsider = Outsider::default();
-    let _announced = protocol::announce(&node, &limits, Role::Attacker, ATTACKER, s.hash())?;
+    let _announced = protocol::announce(
+        &node,
+        &limits,
+        Role::Attacker,
+        ATTACKER,
+        s.hash(),
+        &signing.key,
+    )?;
     eprintln!(
         "attacker: {} events from {} registered",
         script.events.len(),
@@ -492,13 +532,47 @@ fn scripted(
                 }
                 if next + 1 < steps {
                     let sa = plan.step(next + 1);
-                    sent.send(&sa, next + 1, &ports)?;
+                    sent.send(&sa, next + 1, &ports, signing)?;
                     forgeries = sa.forgeries;
                 }
-                protocol::send(&ack, Some(&ack_ev), Telemetry::ack(next, ATTACKER))?;
+                protocol::send(
+                    &ack,
+                    Some(&ack_ev),
+                    protocol::sign(Telemetry::ack(next, ATTACKER), &signing.key),
+                )?;
                 next += 1;
             }
         }
+    }
+}
+
+/// Signs attack commands with the run's attacker key, with sequence numbers that grow across
+/// processes (the clock in microseconds, kept strictly increasing), so that a robot refuses a
+/// replay of any command it has seen.
+#[derive(Debug)]
+pub struct Signing {
+    key: ControlKey,
+    last: std::cell::Cell<u64>,
+}
+
+impl Signing {
+    /// From the attacker key.
+    pub fn new(key: ControlKey) -> Self {
+        Self {
+            key,
+            last: std::cell::Cell::new(0),
+        }
+    }
+
+    /// `cmd` with the next sequence number, signed.
+    pub fn sign(&self, mut cmd: AttackCommand) -> AttackCommand {
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_micros() as u64);
+        let seq = now.max(self.last.get() + 1);
+        self.last.set(seq);
+        cmd.seq = seq;
+        protocol::sign(cmd, &self.key)
     }
 }
 

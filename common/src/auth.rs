@@ -6,6 +6,12 @@
 //! number, step and state, so a forged sample (an outsider without the key) or a sample moved
 //! to another edge fails verification; the receiver's sequence check refuses replays.
 //! Verification is constant-time (`Mac::verify_slice`).
+//!
+//! The control plane (header, ticks, hellos, telemetry, reports, attack commands) is signed the
+//! same way, with one key per signer derived from the run key, `HMAC(run key, "control" ||
+//! signer)`: the coordinator, each robot, the registered attacker. The coordinator and the agents
+//! hold the run key; the attacker process only its own derived key (so it can command the
+//! injection ports but cannot forge a robot's samples or telemetry, nor a tick).
 
 use hmac::{Hmac, KeyInit, Mac};
 use sha2::Sha256;
@@ -61,6 +67,105 @@ impl RunKey {
         mac.update(&from.0.to_le_bytes());
         mac.update(&to.0.to_le_bytes());
         EdgeKey(mac.finalize().into_bytes().into())
+    }
+}
+
+impl RunKey {
+    /// The control-plane key of a signer.
+    pub fn control_key(&self, who: Signer) -> ControlKey {
+        let mut mac = HmacSha256::new_from_slice(&self.0).expect("any key length");
+        mac.update(b"control");
+        match who {
+            Signer::Coordinator => mac.update(b"coordinator"),
+            Signer::Robot(l) => {
+                mac.update(b"robot");
+                mac.update(&l.0.to_le_bytes());
+            }
+            Signer::Attacker => mac.update(b"attacker"),
+        }
+        ControlKey(mac.finalize().into_bytes().into())
+    }
+}
+
+/// Reads a 32-byte key file (the run key, or the attacker's control key).
+pub fn read_key_file(path: &std::path::Path) -> std::io::Result<[u8; 32]> {
+    let bytes = std::fs::read(path).map_err(|e| {
+        std::io::Error::new(e.kind(), format!("reading the key {}: {e}", path.display()))
+    })?;
+    bytes.try_into().map_err(|b: Vec<u8>| {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!(
+                "{}: a key is 32 bytes, this file has {}",
+                path.display(),
+                b.len()
+            ),
+        )
+    })
+}
+
+/// Writes a key file readable by its owner only (mode 0600), replacing any.
+pub fn write_key_file(path: &std::path::Path, key: &[u8; 32]) -> std::io::Result<()> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(0o600)
+        .open(path)?;
+    f.write_all(key)
+}
+
+/// Who signs a control-plane message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Signer {
+    /// Header and ticks.
+    Coordinator,
+    /// A robot's hello, telemetry and report.
+    Robot(RobotId),
+    /// The attacker's hello, acknowledgements and attack commands.
+    Attacker,
+}
+
+/// One signer's control-plane key.
+#[derive(Clone, PartialEq, Eq)]
+pub struct ControlKey([u8; 32]);
+
+impl std::fmt::Debug for ControlKey {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ControlKey(..)")
+    }
+}
+
+impl ControlKey {
+    /// From raw bytes (the attacker's key file).
+    pub fn from_bytes(b: [u8; 32]) -> Self {
+        Self(b)
+    }
+
+    /// The raw bytes (to hand to the attacker).
+    pub fn bytes(&self) -> &[u8; 32] {
+        &self.0
+    }
+
+    fn mac(&self, kind: &[u8], payload: &[u8]) -> HmacSha256 {
+        let mut m = HmacSha256::new_from_slice(&self.0).expect("any key length");
+        // Length-prefixed kind: no payload of one kind is the payload of another.
+        m.update(&(kind.len() as u32).to_le_bytes());
+        m.update(kind);
+        m.update(payload);
+        m
+    }
+
+    /// The tag of a message of `kind` (its channel) with these bytes.
+    pub fn tag(&self, kind: &[u8], payload: &[u8]) -> [u8; TAG_LEN] {
+        self.mac(kind, payload).finalize().into_bytes().into()
+    }
+
+    /// True if `tag` is the message's tag (constant-time comparison).
+    pub fn verify(&self, kind: &[u8], payload: &[u8], tag: &[u8; TAG_LEN]) -> bool {
+        self.mac(kind, payload).verify_slice(tag).is_ok()
     }
 }
 
@@ -162,5 +267,38 @@ mod tests {
         ));
         assert!(!verify(&k, m, l, 7, Step(40), &s, &[0; TAG_LEN]));
         assert_ne!(run.edge_key(m, l), run.edge_key(l, m));
+    }
+
+    #[test]
+    fn control_keys_are_per_signer_and_per_kind() {
+        let run = RunKey::from_seed(1);
+        let c = run.control_key(Signer::Coordinator);
+        let t = c.tag(b"tick", &[1, 2, 3]);
+        assert!(c.verify(b"tick", &[1, 2, 3], &t));
+        assert!(!c.verify(b"tick", &[1, 2, 4], &t), "payload");
+        assert!(!c.verify(b"header", &[1, 2, 3], &t), "kind");
+        assert!(!c.verify(b"tic", &[b'k', 1, 2, 3], &t), "kind boundary");
+        for other in [
+            Signer::Attacker,
+            Signer::Robot(RobotId(0)),
+            Signer::Robot(RobotId(1)),
+        ] {
+            assert!(
+                !run.control_key(other).verify(b"tick", &[1, 2, 3], &t),
+                "{other:?}"
+            );
+        }
+        assert_ne!(
+            run.control_key(Signer::Robot(RobotId(0))),
+            run.control_key(Signer::Robot(RobotId(1)))
+        );
+        assert!(!RunKey::from_seed(2)
+            .control_key(Signer::Coordinator)
+            .verify(b"tick", &[1, 2, 3], &t));
+        // Control keys are not edge keys.
+        assert_ne!(
+            run.control_key(Signer::Robot(RobotId(3))).bytes(),
+            &run.edge_key(RobotId(3), RobotId(2)).0
+        );
     }
 }

@@ -15,6 +15,13 @@
 //! | `attack.L` | pub/sub | attacker -> robot L's plant side | [`AttackCommand`] |
 //! | `report` | pub/sub of bytes | agent -> coordinator, at the end | [`AgentReport`], postcard |
 //!
+//! Every control-plane message carries a tag ([`Signed`]): HMAC-SHA256 under its signer's key
+//! ([`crate::auth::Signer`]) over its other fields, so a process without the run's keys can
+//! neither forge nor alter a tick, header, hello, acknowledgement, report or attack command;
+//! receivers refuse and count what does not verify. Replays are harmless by construction (a
+//! tick or acknowledgement of a step already done is ignored, a hello or report is idempotent)
+//! except for attack commands, which carry a sequence number that must grow.
+//!
 //! Fixed-size payloads are `#[repr(C)]` zero-copy types. Events coalesce, so receivers always
 //! drain every subscriber after a wake-up, and poll again after a timeout before concluding
 //! anything (a lost wake-up was seen in iceoryx2 0.10 lockstep runs).
@@ -28,12 +35,13 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use thiserror::Error;
 
+use crate::auth::{ControlKey, RunKey, Signer, TAG_LEN};
 use crate::mpc::MpcStatus;
 use crate::runner::{SolveRecord, StepRecord};
 use crate::RobotId;
 
 /// Version of this protocol; processes of different versions refuse to run together.
-pub const PROTOCOL_VERSION: u32 = 3;
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// The participant id the attacker acknowledges ticks with (in the telemetry channel's `robot`).
 pub const ATTACKER: RobotId = RobotId(u16::MAX);
@@ -65,8 +73,85 @@ fn ipc_err(what: impl Into<String>) -> impl FnOnce(&dyn std::fmt::Debug) -> Prot
     }
 }
 
+/// A control-plane message with a tag over its other fields and its channel's kind.
+pub trait Signed: Copy + serde::Serialize {
+    /// The channel it travels on (domain separation between message types).
+    const KIND: &'static [u8];
+    /// Its tag field.
+    fn tag_mut(&mut self) -> &mut [u8; TAG_LEN];
+}
+
+macro_rules! signed {
+    ($t:ty, $kind:literal) => {
+        impl Signed for $t {
+            const KIND: &'static [u8] = $kind;
+            fn tag_mut(&mut self) -> &mut [u8; TAG_LEN] {
+                &mut self.tag
+            }
+        }
+    };
+}
+signed!(Header, b"header");
+signed!(Hello, b"hello");
+signed!(Tick, b"tick");
+signed!(Telemetry, b"telemetry");
+signed!(AttackCommand, b"attack");
+
+/// The bytes a tag covers: the message with a zero tag, postcard-encoded (fixed-size messages,
+/// well under 512 bytes; `None` cannot happen for them).
+fn covered<T: Signed>(m: &T, buf: &mut [u8; 512]) -> Option<usize> {
+    let mut c = *m;
+    *c.tag_mut() = [0; TAG_LEN];
+    postcard::to_slice(&c, buf).ok().map(|b| b.len())
+}
+
+/// `m` with its tag set under `key`.
+pub fn sign<T: Signed>(mut m: T, key: &ControlKey) -> T {
+    let mut buf = [0u8; 512];
+    if let Some(n) = covered(&m, &mut buf) {
+        *m.tag_mut() = key.tag(T::KIND, &buf[..n]);
+    }
+    m
+}
+
+/// True if `m`'s tag verifies under `key`.
+pub fn verify<T: Signed>(m: &T, key: &ControlKey) -> bool {
+    let mut buf = [0u8; 512];
+    let mut c = *m;
+    let tag = *c.tag_mut();
+    covered(m, &mut buf).is_some_and(|n| key.verify(T::KIND, &buf[..n], &tag))
+}
+
+/// The key a participant's hello and telemetry are signed with: robot `l`'s, or the
+/// attacker's for [`ATTACKER`]; `None` for an id that is neither.
+pub fn participant_key(run: &RunKey, robots: usize, id: u16) -> Option<ControlKey> {
+    if id == ATTACKER.0 {
+        Some(run.control_key(Signer::Attacker))
+    } else {
+        ((id as usize) < robots).then(|| run.control_key(Signer::Robot(RobotId(id))))
+    }
+}
+
+/// Control messages refused by a receiver, by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ControlRefusals {
+    /// Tag missing or wrong: forged, altered, or signed with another run's key.
+    pub forged: u64,
+    /// Authentic but old (an attack command whose sequence number did not grow).
+    pub replayed: u64,
+    /// Authentic but not well-formed (a field out of range).
+    pub malformed: u64,
+}
+
+impl ControlRefusals {
+    /// All refused.
+    pub fn total(&self) -> u64 {
+        self.forged + self.replayed + self.malformed
+    }
+}
+
 /// The run's header, published once by the coordinator with history 1.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, serde::Serialize)]
 #[type_name("SecureConsensusHeader")]
 #[repr(C)]
 pub struct Header {
@@ -80,6 +165,8 @@ pub struct Header {
     pub scenario_hash: u64,
     /// 1 in real-time mode, 0 in lockstep.
     pub realtime: u8,
+    /// Signed by the coordinator.
+    pub tag: [u8; TAG_LEN],
 }
 
 /// Who a participant is.
@@ -93,7 +180,7 @@ pub enum Role {
 }
 
 /// A participant announcing itself.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, serde::Serialize)]
 #[type_name("SecureConsensusHello")]
 #[repr(C)]
 pub struct Hello {
@@ -107,6 +194,8 @@ pub struct Hello {
     pub scenario_hash: u64,
     /// Its process id.
     pub pid: u32,
+    /// Signed by the robot (or the attacker).
+    pub tag: [u8; TAG_LEN],
 }
 
 /// What a tick asks for.
@@ -123,7 +212,7 @@ pub enum TickCommand {
 }
 
 /// The coordinator's clock.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, serde::Serialize)]
 #[type_name("SecureConsensusTick")]
 #[repr(C)]
 pub struct Tick {
@@ -131,6 +220,19 @@ pub struct Tick {
     pub step: u64,
     /// [`TickCommand`] as `u8`.
     pub command: u8,
+    /// Signed by the coordinator.
+    pub tag: [u8; TAG_LEN],
+}
+
+impl Tick {
+    /// An unsigned tick (sign it with [`sign`]).
+    pub fn new(step: u64, command: TickCommand) -> Self {
+        Self {
+            step,
+            command: command as u8,
+            tag: [0; TAG_LEN],
+        }
+    }
 }
 
 /// A state sample on a graph edge.
@@ -194,7 +296,7 @@ pub enum AttackTarget {
 /// A command to a robot's attack-injection port: the plant side's effect, or the tamper on one
 /// outgoing edge (a compromised sender). It holds from step `step` until the next command for
 /// the same target; a scripted attacker sends each step's changes one step ahead.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize)]
 #[type_name("SecureConsensusAttack")]
 #[repr(C)]
 pub struct AttackCommand {
@@ -216,6 +318,11 @@ pub struct AttackCommand {
     pub sensor_scale: f64,
     /// Plant: actuator bias, eq. (15).
     pub actuator_bias: f64,
+    /// Sequence number: each command's must exceed the last one the robot accepted (replays
+    /// are refused). The sender's clock in microseconds, kept strictly increasing.
+    pub seq: u64,
+    /// Signed by the attacker.
+    pub tag: [u8; TAG_LEN],
 }
 
 /// What an agent does with a command.
@@ -240,6 +347,8 @@ impl AttackCommand {
             value: [e.sensor_bias[0], e.sensor_bias[1]],
             sensor_scale: e.sensor_scale,
             actuator_bias: e.actuator_bias,
+            seq: 0,
+            tag: [0; TAG_LEN],
         }
     }
 
@@ -263,6 +372,8 @@ impl AttackCommand {
             value,
             sensor_scale: 1.0,
             actuator_bias: 0.0,
+            seq: 0,
+            tag: [0; TAG_LEN],
         }
     }
 
@@ -303,7 +414,7 @@ pub use crate::record::AgentReport;
 pub const MAX_REPORT_BYTES: usize = 4096;
 
 /// One robot's record of one step: the step's acknowledgement to the coordinator.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize)]
 #[type_name("SecureConsensusTelemetry")]
 #[repr(C)]
 pub struct Telemetry {
@@ -333,6 +444,8 @@ pub struct Telemetry {
     pub d: [f64; 2],
     /// `[h_hat, k_hat, xi, gain_ratio]`.
     pub model: [f64; 4],
+    /// Signed by the robot (or the attacker, for its acknowledgements).
+    pub tag: [u8; TAG_LEN],
 }
 
 fn status_from_u8(v: u8) -> MpcStatus {
@@ -364,6 +477,7 @@ impl Telemetry {
             input: [r.v1, r.v2, r.v],
             d: r.d,
             model: [r.h_hat, r.k_hat, r.xi, r.gain_ratio],
+            tag: [0; TAG_LEN],
         }
     }
 
@@ -384,6 +498,7 @@ impl Telemetry {
             input: [0.0; 3],
             d: [0.0; 2],
             model: [0.0; 4],
+            tag: [0; TAG_LEN],
         }
     }
 
@@ -675,12 +790,15 @@ pub fn report_channel(
         .map_err(|e| ipc_err("opening report")(&e))
 }
 
-/// Sends a report as postcard bytes.
+/// Sends a report as postcard bytes followed by their tag under the robot's `key`.
 pub fn send_report(
     p: &Publisher<Ipc, [u8], ()>,
     report: &AgentReport,
+    key: &ControlKey,
 ) -> Result<(), ProtocolError> {
-    let bytes = report.encode();
+    let mut bytes = report.encode();
+    let tag = key.tag(b"report", &bytes);
+    bytes.extend_from_slice(&tag);
     let sample = p
         .loan_slice_uninit(bytes.len())
         .map_err(|e| ipc_err("loan report")(&e))?;
@@ -691,22 +809,50 @@ pub fn send_report(
         .map_err(|e| ipc_err("send report")(&e))
 }
 
-/// Receives every waiting report; malformed ones are counted in the second value.
+/// Receives every waiting report: those whose tag verifies under their robot's key (of `run`
+/// with `robots` robots); the others are counted in `refused`.
 pub fn drain_reports(
     s: &Subscriber<Ipc, [u8], ()>,
-) -> Result<(Vec<AgentReport>, usize), ProtocolError> {
-    let (mut ok, mut bad) = (Vec::new(), 0);
+    run: &RunKey,
+    robots: usize,
+    refused: &mut ControlRefusals,
+) -> Result<Vec<AgentReport>, ProtocolError> {
+    let mut ok = Vec::new();
     while let Some(sample) = s.receive().map_err(|e| ipc_err("receive report")(&e))? {
-        let bytes = sample.payload();
-        match (bytes.len() <= MAX_REPORT_BYTES)
-            .then(|| AgentReport::decode(bytes))
-            .flatten()
-        {
-            Some(r) => ok.push(r),
-            None => bad += 1,
+        match open_report(sample.payload(), run, robots) {
+            Ok(r) => ok.push(r),
+            Err(Refused::Forged) => refused.forged += 1,
+            Err(Refused::Malformed) => refused.malformed += 1,
         }
     }
-    Ok((ok, bad))
+    Ok(ok)
+}
+
+/// Why a report was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refused {
+    /// The tag does not verify.
+    Forged,
+    /// Not a report: too long or short, not decodable, no such robot.
+    Malformed,
+}
+
+/// A report's bytes (postcard, then the tag) checked and decoded.
+pub fn open_report(bytes: &[u8], run: &RunKey, robots: usize) -> Result<AgentReport, Refused> {
+    if bytes.len() > MAX_REPORT_BYTES + TAG_LEN || bytes.len() < TAG_LEN {
+        return Err(Refused::Malformed);
+    }
+    let (body, tag) = bytes.split_at(bytes.len() - TAG_LEN);
+    let tag: &[u8; TAG_LEN] = tag.try_into().map_err(|_| Refused::Malformed)?;
+    let report = AgentReport::decode(body).ok_or(Refused::Malformed)?;
+    let key = participant_key(run, robots, report.robot)
+        .filter(|_| report.robot != ATTACKER.0)
+        .ok_or(Refused::Malformed)?;
+    if key.verify(b"report", body, tag) {
+        Ok(report)
+    } else {
+        Err(Refused::Forged)
+    }
 }
 
 /// An event channel (`hello.ev`, `tick.ev`, `telemetry.ev`).
@@ -742,19 +888,27 @@ pub enum Joined {
 }
 
 /// Waits for the coordinator's header (history 1) and checks it against this participant's
-/// protocol and scenario hash; an error after `timeout_s`.
+/// protocol and scenario hash; an error after `timeout_s`. With `coordinator` (the coordinator's
+/// key), headers that do not verify are refused, counted in `refused`, and waited past.
+#[allow(clippy::too_many_arguments)]
 pub fn await_header(
     node: &Node<Ipc>,
     limits: &Limits,
     prefix: &str,
     scenario_hash: u64,
     timeout_s: f64,
+    coordinator: Option<&ControlKey>,
+    refused: &mut ControlRefusals,
     stop: &std::sync::atomic::AtomicBool,
 ) -> Result<Joined, ProtocolError> {
     let sub = subscriber(&header_channel(node, limits)?, "header", 1)?;
     let t0 = std::time::Instant::now();
     let header = loop {
-        if let Some(h) = drain(&sub)?.pop() {
+        let (good, forged): (Vec<Header>, Vec<Header>) = drain(&sub)?.into_iter().partition(|h| {
+            h.protocol != PROTOCOL_VERSION || coordinator.is_none_or(|k| verify(h, k))
+        });
+        refused.forged += forged.len() as u64;
+        if let Some(h) = good.into_iter().next_back() {
             break h;
         }
         if stop.load(std::sync::atomic::Ordering::Relaxed) {
@@ -803,6 +957,7 @@ pub fn announce(
     role: Role,
     robot: RobotId,
     scenario_hash: u64,
+    key: &ControlKey,
 ) -> Result<Announced, ProtocolError> {
     let publisher = publisher(&hello_channel(node, limits)?, "hello")?;
     let notifier = notifier(&event_channel(node, limits, "hello.ev")?, "hello.ev")?;
@@ -812,8 +967,9 @@ pub fn announce(
         robot: robot.0,
         scenario_hash,
         pid: std::process::id(),
+        tag: [0; TAG_LEN],
     };
-    send(&publisher, Some(&notifier), hello)?;
+    send(&publisher, Some(&notifier), sign(hello, key))?;
     Ok(Announced {
         _publisher: publisher,
         _notifier: notifier,

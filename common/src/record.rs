@@ -180,8 +180,14 @@ pub struct AgentReport {
     pub counters: crate::robot::NodeCounters,
     /// Failed MPC solves by solver status.
     pub failed_by_status: Vec<(crate::lmi::LmiStatus, u64)>,
-    /// Attack commands applied and refused.
+    /// Attack commands applied and refused (malformed, or not applicable here).
     pub injections: [u64; 2],
+    /// First and last step at which an attack command was applied (whoever sent it: the
+    /// registered attacker, or an operator's `attacker --run DIR`).
+    pub injection_steps: Option<[u64; 2]>,
+    /// Control messages this agent refused: forged headers, ticks and attack commands,
+    /// replayed attack commands.
+    pub control: crate::protocol::ControlRefusals,
 }
 
 impl AgentReport {
@@ -288,6 +294,10 @@ pub struct Summary {
     /// without an LMI MPC.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub certificate: Option<crate::certificate::CertificateReport>,
+    /// Control messages the coordinator refused (forged or malformed hellos, acknowledgements,
+    /// reports); the agents' own are in `agents[].control`. Absent in-process.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub control: Option<crate::protocol::ControlRefusals>,
 }
 
 impl Summary {
@@ -316,6 +326,7 @@ impl Summary {
             attacks: None,
             numerics: Some(crate::numerics::describe()),
             certificate: None,
+            control: None,
         }
     }
 

@@ -180,7 +180,18 @@ pub struct NodeCounters {
     pub outsider_accepted: u64,
     /// Samples accepted that a compromised sender corrupted.
     pub insider_accepted: u64,
+    /// Samples refused on arrival because they claim a step more than [`MAX_AHEAD`] steps
+    /// ahead of this robot, or arrive while [`MAX_OFFERED`] are already waiting: a flood of
+    /// far-future forgeries cannot grow the robot's memory.
+    pub samples_early: u64,
 }
+
+/// How far ahead of a robot a neighbour's sample may claim to be (steps): far beyond any real
+/// lag between agents (real-time mode catches up in order), far below what memory minds.
+pub const MAX_AHEAD: u64 = 1000;
+
+/// Most samples waiting to be taken in.
+pub const MAX_OFFERED: usize = 4096;
 
 /// Everything the controller side produced at one step.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -230,6 +241,8 @@ pub struct RobotNode {
     invariant_factor: f64,
     /// Samples offered, taken in at the next step.
     pending: Vec<NeighbourSample>,
+    /// The step this robot runs next.
+    next_step: u64,
     counters: NodeCounters,
 }
 
@@ -262,6 +275,7 @@ impl RobotNode {
             xi_last: 0.0,
             invariant_factor: s.security.invariant_factor,
             pending: Vec::new(),
+            next_step: 0,
             counters: NodeCounters::default(),
         })
     }
@@ -300,6 +314,12 @@ impl RobotNode {
     /// Offers a neighbour sample as it arrives: it is taken in (and accepted or refused) at the
     /// start of the first step after the one it claims.
     pub fn offer(&mut self, sample: NeighbourSample) {
+        if sample.step.0 > self.next_step.saturating_add(MAX_AHEAD)
+            || self.pending.len() >= MAX_OFFERED
+        {
+            self.counters.samples_early += 1;
+            return;
+        }
         self.pending.push(sample);
     }
 
@@ -391,6 +411,7 @@ impl RobotNode {
 
     /// One step at `u` with the measured state (`None`: denied).
     pub fn step(&mut self, u: Step, measured: Option<State>) -> NodeOutput {
+        self.next_step = u.0 + 1;
         let mut flags = self.take_in(u);
         let mut p = self.params;
         p.consistency &= u.0 >= self.armed_from;

@@ -291,6 +291,8 @@ pub fn node_report(node: &RobotNode, injections: [u64; 2]) -> crate::record::Age
         counters: node.counters(),
         failed_by_status: node_mpc_stats(node).failed_by_status,
         injections,
+        injection_steps: None,
+        control: Default::default(),
     }
 }
 

@@ -17,14 +17,17 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use common::auth::{ControlKey, RunKey, Signer};
 use common::protocol::{
-    self, Header, Hello, Limits, Role, Telemetry, Tick, TickCommand, ATTACKER, PROTOCOL_VERSION,
+    self, ControlRefusals, Header, Limits, Role, Telemetry, Tick, TickCommand, ATTACKER,
+    PROTOCOL_VERSION,
 };
 use common::record::{write_summary, RunInfo, RunOutcome, Summary, TrajectoryWriter};
 use common::runner::{Metrics, StepRecord, TAIL_S};
 use common::scenario::{FailurePolicy, Scenario};
 use common::RobotId;
 use iceoryx2::port::update_connections::UpdateConnections;
+use std::cell::Cell;
 
 /// Drives one run.
 #[derive(Debug, Parser)]
@@ -55,6 +58,10 @@ pub struct Args {
     /// acknowledgements in lockstep, and assess the attacks in `summary.json`.
     #[arg(long)]
     pub attack: Option<PathBuf>,
+    /// The run's secret key (32 bytes): signs the header and ticks, verifies every hello,
+    /// acknowledgement and report.
+    #[arg(long)]
+    pub key_file: PathBuf,
 }
 
 /// Why a participant was dropped.
@@ -66,13 +73,64 @@ enum Failure {
 
 struct Ports {
     header: protocol::PublisherOf<Header>,
-    hello: protocol::SubscriberOf<Hello>,
+    hello: protocol::SubscriberOf<protocol::Hello>,
     hello_ev: protocol::ListenerPort,
     tick: protocol::PublisherOf<Tick>,
     tick_ev: protocol::NotifierPort,
     telemetry: protocol::SubscriberOf<Telemetry>,
     telemetry_ev: protocol::ListenerPort,
     report: iceoryx2::port::subscriber::Subscriber<protocol::Ipc, [u8], ()>,
+    /// The run key, the coordinator's signing key, and each participant's (robots, then the
+    /// attacker) to verify theirs.
+    run_key: RunKey,
+    signing: ControlKey,
+    participants: Vec<ControlKey>,
+    /// Control messages refused so far.
+    refused: Cell<ControlRefusals>,
+}
+
+impl Ports {
+    /// Signs and publishes a tick.
+    fn tick(&self, step: u64, command: TickCommand) -> Result<()> {
+        let t = protocol::sign(Tick::new(step, command), &self.signing);
+        Ok(protocol::send(&self.tick, Some(&self.tick_ev), t)?)
+    }
+
+    /// The signing key of participant `id` (a robot index, or [`ATTACKER`]).
+    fn key_of(&self, id: u16) -> Option<&ControlKey> {
+        let robots = self.participants.len() - 1;
+        if id == ATTACKER.0 {
+            self.participants.last()
+        } else {
+            self.participants[..robots].get(id as usize)
+        }
+    }
+
+    /// Keeps the messages signed by the participant they name; counts the rest.
+    fn authentic<T: protocol::Signed>(&self, got: Vec<T>, id: impl Fn(&T) -> u16) -> Vec<T> {
+        let mut refused = self.refused.get();
+        let kept = got
+            .into_iter()
+            .filter(|m| match self.key_of(id(m)) {
+                Some(k) if protocol::verify(m, k) => true,
+                Some(_) => {
+                    refused.forged += 1;
+                    false
+                }
+                None => {
+                    refused.malformed += 1;
+                    false
+                }
+            })
+            .collect();
+        self.refused.set(refused);
+        kept
+    }
+
+    /// The authentic acknowledgements waiting.
+    fn telemetry(&self) -> Result<Vec<Telemetry>> {
+        Ok(self.authentic(protocol::drain(&self.telemetry)?, |t| t.robot))
+    }
 }
 
 struct Recorder {
@@ -146,6 +204,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         .transpose()?;
     let steps = args.steps.unwrap_or_else(|| s.steps());
     let robots = s.robots();
+    let run_key = RunKey::from_bytes(common::auth::read_key_file(&args.key_file)?);
     let node = protocol::create_node(&args.prefix, "coordinator")?;
     let limits = Limits {
         robots,
@@ -176,6 +235,13 @@ pub fn run(args: Args) -> Result<ExitCode> {
             .subscriber_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("report subscriber: {e:?}"))?,
+        signing: run_key.control_key(Signer::Coordinator),
+        participants: (0..robots)
+            .map(|l| run_key.control_key(Signer::Robot(RobotId::from_index(l))))
+            .chain([run_key.control_key(Signer::Attacker)])
+            .collect(),
+        run_key,
+        refused: Cell::new(ControlRefusals::default()),
     };
     let header = Header {
         protocol: PROTOCOL_VERSION,
@@ -183,22 +249,16 @@ pub fn run(args: Args) -> Result<ExitCode> {
         steps,
         scenario_hash: s.hash(),
         realtime: args.realtime as u8,
+        tag: [0; common::auth::TAG_LEN],
     };
-    protocol::send(&ports.header, None, header)?;
+    protocol::send(&ports.header, None, protocol::sign(header, &ports.signing))?;
 
     let t0 = Instant::now();
     let mut failed: BTreeMap<RobotId, (u64, Failure)> = BTreeMap::new();
     let live: BTreeSet<RobotId> = match join(&args, &s, &ports, &stop)? {
         Some(live) => live,
         None => {
-            let _ = protocol::send(
-                &ports.tick,
-                Some(&ports.tick_ev),
-                Tick {
-                    step: 0,
-                    command: TickCommand::Stop as u8,
-                },
-            );
+            let _ = ports.tick(0, TickCommand::Stop);
             return Ok(ExitCode::from(common::exit::INTERRUPTED));
         }
     };
@@ -255,14 +315,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         b.finish_and_clear();
     }
     if !interrupted {
-        protocol::send(
-            &ports.tick,
-            Some(&ports.tick_ev),
-            Tick {
-                step: completed,
-                command: TickCommand::Report as u8,
-            },
-        )?;
+        ports.tick(completed, TickCommand::Report)?;
     }
     let wall_s = t0.elapsed().as_secs_f64();
     // End-of-run reports from the agents still alive (a dead one sends none).
@@ -274,23 +327,24 @@ pub fn run(args: Args) -> Result<ExitCode> {
     };
     let until = Instant::now() + Duration::from_secs(3);
     while reports.len() < expected && Instant::now() < until {
-        let (mut got, bad) = protocol::drain_reports(&ports.report)?;
-        if bad > 0 {
-            eprintln!("coordinator: {bad} malformed agent reports refused");
-        }
+        let mut refused = ports.refused.get();
+        let mut got = protocol::drain_reports(&ports.report, &ports.run_key, robots, &mut refused)?;
+        ports.refused.set(refused);
         reports.append(&mut got);
         std::thread::sleep(Duration::from_millis(10));
     }
     reports.sort_by_key(|r| r.robot);
     reports.dedup_by_key(|r| r.robot);
-    let _ = protocol::send(
-        &ports.tick,
-        Some(&ports.tick_ev),
-        Tick {
-            step: completed,
-            command: TickCommand::Stop as u8,
-        },
-    );
+    for r in &reports {
+        if let (Some([first, last]), None) = (r.injection_steps, &args.attack) {
+            eprintln!(
+                "coordinator: robot {} applied {} attack command(s) at steps {first}-{last} from an operator holding the run's attacker key (summary.json agents[].injections)",
+                r.robot as usize + 1,
+                r.injections[0]
+            );
+        }
+    }
+    let _ = ports.tick(completed, TickCommand::Stop);
     for (l, (u, why)) in &failed {
         let who = if *l == ATTACKER {
             "the attacker".to_string()
@@ -331,7 +385,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
             reports: &reports,
             script: script.as_ref(),
         };
-        let summary = Summary::of_run(&s, run, info, wall_s);
+        let mut summary = Summary::of_run(&s, run, info, wall_s);
+        summary.control = Some(ports.refused.get());
         write_summary(&args.out, &summary)?;
     } else {
         println!(
@@ -376,7 +431,7 @@ fn join(
             .update_connections()
             .map_err(|e| anyhow::anyhow!("updating header connections: {e:?}"))?;
         protocol::wait(&ports.hello_ev, Duration::from_millis(20))?;
-        for h in protocol::drain(&ports.hello)? {
+        for h in ports.authentic(protocol::drain(&ports.hello)?, |h| h.robot) {
             let ok = h.protocol == PROTOCOL_VERSION
                 && h.scenario_hash == s.hash()
                 && (h.robot as usize) < s.robots();
@@ -428,7 +483,7 @@ fn take_telemetry(
     pending: &mut BTreeMap<u64, Vec<StepRecord>>,
 ) -> Result<u64> {
     let mut late = 0;
-    for t in protocol::drain(&ports.telemetry)? {
+    for t in ports.telemetry()? {
         late += (t.step + 1 < ticked) as u64;
         if t.step >= written && t.robot != ATTACKER.0 && live.contains(&RobotId(t.robot)) {
             pending.entry(t.step).or_default().push(t.to_record(ts_s));
@@ -504,14 +559,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
         let steps = *steps;
         let deadline = Duration::from_secs_f64(s.runtime.step_deadline_s);
         for u in 0..steps {
-            protocol::send(
-                &ports.tick,
-                Some(&ports.tick_ev),
-                Tick {
-                    step: u,
-                    command: TickCommand::Step as u8,
-                },
-            )?;
+            ports.tick(u, TickCommand::Step)?;
             let mut pending = live.clone();
             let mut rows = Vec::with_capacity(live.len());
             let started = Instant::now();
@@ -519,7 +567,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
             while !pending.is_empty() {
                 protocol::wait(&ports.telemetry_ev, Duration::from_millis(20))?;
                 // Always drain, wake-up or not: events coalesce and can be lost.
-                for t in protocol::drain(&ports.telemetry)? {
+                for t in ports.telemetry()? {
                     let l = RobotId(t.robot);
                     if t.step == u && pending.remove(&l) && l != ATTACKER {
                         rows.push(t.to_record(s.run.ts_s));
@@ -587,14 +635,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
             let due = t0 + ts * ticked as u32;
             let now = Instant::now();
             if now >= due {
-                protocol::send(
-                    &ports.tick,
-                    Some(&ports.tick_ev),
-                    Tick {
-                        step: ticked,
-                        command: TickCommand::Step as u8,
-                    },
-                )?;
+                ports.tick(ticked, TickCommand::Step)?;
                 ticked += 1;
             } else {
                 protocol::wait(

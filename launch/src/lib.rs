@@ -192,6 +192,22 @@ fn run_dir(out: Option<PathBuf>, name: &str) -> Result<PathBuf> {
     anyhow::bail!("no free run directory {}/{base}-k", root.display())
 }
 
+/// Writes a fresh run key and the attacker key derived from it (mode 0600); both are removed
+/// when the returned guards drop.
+fn write_run_keys(run_key: &Path, attacker_key: &Path) -> Result<[RemoveOnDrop; 2]> {
+    let key = common::auth::RunKey::random().context("generating the run key")?;
+    let guards = [
+        RemoveOnDrop(run_key.to_path_buf()),
+        RemoveOnDrop(attacker_key.to_path_buf()),
+    ];
+    common::auth::write_key_file(run_key, key.bytes())
+        .with_context(|| format!("writing {}", run_key.display()))?;
+    let attacker = key.control_key(common::auth::Signer::Attacker);
+    common::auth::write_key_file(attacker_key, attacker.bytes())
+        .with_context(|| format!("writing {}", attacker_key.display()))?;
+    Ok(guards)
+}
+
 /// Removes a file when dropped (the run key, on every way out of a run).
 struct RemoveOnDrop(PathBuf);
 
@@ -361,22 +377,12 @@ fn run_distributed(
     if verbose && std::io::stderr().is_terminal() {
         coord_args.push("--progress".into());
     }
-    // The run's secret: for the agents only (the attacker never gets it).
+    // The run's secret, for the coordinator and the agents; the attacker gets only its own
+    // derived key. Neither outlives the run.
     let key_file = dir.join("run.key");
-    {
-        use std::io::Write;
-        use std::os::unix::fs::OpenOptionsExt;
-        let key = common::auth::RunKey::random().context("generating the run key")?;
-        let mut f = std::fs::OpenOptions::new()
-            .write(true)
-            .create(true)
-            .truncate(true)
-            .mode(0o600)
-            .open(&key_file)?;
-        f.write_all(key.bytes())?;
-    }
-    // The agents read it at start; it must not outlive the run.
-    let _key_guard = RemoveOnDrop(key_file.clone());
+    let attacker_key = dir.join("attacker.key");
+    let _key_guards = write_run_keys(&key_file, &attacker_key)?;
+    coord_args.extend(["--key-file".into(), key_file.display().to_string()]);
     let mut procs = vec![supervise::spawn(
         "coordinator",
         &bin.join("coordinator"),
@@ -549,12 +555,17 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
     write_atomic(&scenario, s.to_toml().as_bytes())?;
     let prefix = protocol::unique_prefix();
     let bin = supervise::bin_dir()?;
+    // The control plane is signed in the benchmark too: its rounds/s include that cost.
+    let key_file = dir.join("run.key");
+    let _key_guards = write_run_keys(&key_file, &dir.join("attacker.key"))?;
     let common_args = |v: &mut Vec<String>| {
         v.extend([
             "--prefix".into(),
             prefix.clone(),
             "--scenario".into(),
             scenario.display().to_string(),
+            "--key-file".into(),
+            key_file.display().to_string(),
         ]);
     };
     let mut c = vec![

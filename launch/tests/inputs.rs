@@ -139,6 +139,9 @@ fn bad_attack_scripts_exit_2_naming_event_and_field() {
 fn the_other_binaries_exit_2_on_bad_input() {
     let d = Scratch::new("bins");
     let paper = d.file("paper.toml", PAPER);
+    let key = d.0.join("run.key");
+    common::auth::write_key_file(&key, &[1; 32]).unwrap();
+    let key = key.display().to_string();
     let (code, err) = run(
         "agent",
         &[
@@ -148,6 +151,8 @@ fn the_other_binaries_exit_2_on_bad_input() {
             "sc_inputs_none_",
             "--scenario",
             &paper,
+            "--key-file",
+            &key,
         ],
         &d.0,
     );
@@ -162,6 +167,8 @@ fn the_other_binaries_exit_2_on_bad_input() {
             &d.file("e.toml", ""),
             "--out",
             &d.0.join("out").display().to_string(),
+            "--key-file",
+            &key,
         ],
         &d.0,
     );
@@ -174,6 +181,8 @@ fn the_other_binaries_exit_2_on_bad_input() {
             "sc_inputs_none_",
             "--scenario",
             &paper,
+            "--key-file",
+            &key,
             "sensor",
             "--robot",
             "7",
@@ -184,6 +193,22 @@ fn the_other_binaries_exit_2_on_bad_input() {
     );
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("--robot 7"), "{err}");
+    // Without the attacker key nothing can be sent: bad input too.
+    let (code, err) = run(
+        "attacker",
+        &[
+            "--prefix",
+            "sc_inputs_none_",
+            "--scenario",
+            &paper,
+            "sensor",
+            "--robot",
+            "1",
+        ],
+        &d.0,
+    );
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("--key-file"), "{err}");
     // Usage errors are clap's: 2 as well.
     assert_eq!(run("launch", &["run", "--no-such-flag"], &d.0).0, Some(2));
 }

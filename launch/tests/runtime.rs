@@ -392,17 +392,23 @@ fn a_process_with_another_scenario_is_refused() {
     )
     .unwrap();
     let prefix = format!("{}run_", g.prefix);
+    let key = dir.join("run.key");
+    common::auth::write_key_file(&key, &[7; 32]).unwrap();
     let mut coordinator = Command::new(bin("coordinator"))
         .args(["--prefix", &prefix, "--scenario"])
         .arg(&a)
         .arg("--out")
         .arg(&dir)
+        .arg("--key-file")
+        .arg(&key)
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
     let out = Command::new(bin("agent"))
         .args(["--id", "1", "--prefix", &prefix, "--scenario"])
         .arg(&b)
+        .arg("--key-file")
+        .arg(&key)
         .output()
         .unwrap();
     let _ = coordinator.kill();
@@ -418,7 +424,11 @@ fn the_injection_port_reaches_the_plant_side_of_a_live_agent() {
     let i = g.launch("run", &["--set", "run.duration_s=6", "--set", SLOW_OK]);
     let dir = g.out("run");
     wait_rows(&dir, 4 * 10);
-    // This test process acts as an attacker: a sensor bias of +2 on robot 2.
+    // This test process acts as an operator holding the run's attacker key: a sensor bias of
+    // +2 on robot 2.
+    let attacker = common::auth::ControlKey::from_bytes(
+        common::auth::read_key_file(&dir.join("attacker.key")).unwrap(),
+    );
     let prefix = format!("{}run_", g.prefix);
     let node = protocol::create_node(&prefix, "test-injector").unwrap();
     let limits = protocol::Limits {
@@ -443,12 +453,13 @@ fn the_injection_port_reaches_the_plant_side_of_a_live_agent() {
     bad_receiver.receiver = u16::MAX;
     let mut bad_target = protocol::AttackCommand::plant(target, 0, &bias);
     bad_target.target = 9;
-    for cmd in [
+    for (seq, mut cmd) in (1..).zip([
         bad_receiver,
         bad_target,
         protocol::AttackCommand::plant(target, 0, &bias),
-    ] {
-        protocol::send(&publisher, None, cmd).unwrap();
+    ]) {
+        cmd.seq = seq;
+        protocol::send(&publisher, None, protocol::sign(cmd, &attacker)).unwrap();
     }
     let (status, err) = g.wait(i);
     assert!(status.success(), "{err}");
@@ -915,5 +926,88 @@ fn runs_started_together_without_out_get_their_own_directories() {
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
             .collect();
         assert!(!names.iter().any(|n| n.ends_with(".tmp")), "{names:?}");
+    }
+}
+
+#[test]
+fn forged_control_messages_are_refused_and_the_run_is_unchanged() {
+    let mut g = Guard::new("forge");
+    let set = ["--set", "run.duration_s=30", "--set", SLOW_OK];
+    let i = g.launch("run", &set);
+    let dir = g.out("run");
+    wait_rows(&dir, 4 * 10);
+    // A process of the same user, without the run's keys: it tries to publish ticks, forges
+    // telemetry rows for every robot and steps to come, and an attack command per robot
+    // (unsigned, and signed with another run's key).
+    let prefix = format!("{}run_", g.prefix);
+    let node = protocol::create_node(&prefix, "test-forger").unwrap();
+    let limits = protocol::Limits {
+        robots: 4,
+        delay: 1,
+    };
+    // The tick channel admits one publisher, the coordinator's: a second is refused by
+    // iceoryx2 itself (forged ticks from a process that got there first fail the tag; the
+    // agents' unit of that is `protocol::verify`).
+    assert!(
+        protocol::publisher(&protocol::tick_channel(&node, &limits).unwrap(), "tick").is_err(),
+        "a second tick publisher was admitted"
+    );
+    let telemetry = protocol::publisher(
+        &protocol::telemetry_channel(&node, &limits).unwrap(),
+        "telemetry",
+    )
+    .unwrap();
+    let wrong = common::auth::RunKey::from_seed(99);
+    let mut forged_rows = 0;
+    let mut ports = Vec::new();
+    for l in 0..4u16 {
+        for u in 0..8u64 {
+            let mut t = protocol::Telemetry::ack(u + 200, common::RobotId(l));
+            t.state = [9.0, 9.0];
+            protocol::send(&telemetry, None, t).unwrap();
+            forged_rows += 1;
+        }
+        let port = protocol::publisher(
+            &protocol::attack_channel(&node, &limits, common::RobotId(l)).unwrap(),
+            "attack",
+        )
+        .unwrap();
+        let bias = common::attack::PlantEffect {
+            sensor_bias: common::State::new(3.0, 0.0),
+            ..Default::default()
+        };
+        let mut cmd = protocol::AttackCommand::plant(common::RobotId(l), 0, &bias);
+        cmd.seq = u64::MAX;
+        protocol::send(&port, None, cmd).unwrap();
+        let signed_elsewhere =
+            protocol::sign(cmd, &wrong.control_key(common::auth::Signer::Attacker));
+        protocol::send(&port, None, signed_elsewhere).unwrap();
+        // Kept until the agent has drained it (a publisher's samples go with it).
+        ports.push(port);
+    }
+    let (status, err) = g.wait(i);
+    drop(ports);
+    assert!(status.success(), "{err}");
+    let base = vec!["run.duration_s=30".to_string(), SLOW_OK.to_string()];
+    assert!(
+        std::fs::read_to_string(dir.join("trajectory.csv")).unwrap() == oracle_csv(&base),
+        "the forgeries changed the run"
+    );
+    let s = summary(&dir);
+    assert_eq!(
+        s["control"]["forged"].as_u64().unwrap(),
+        forged_rows,
+        "coordinator's refusals: {}",
+        s["control"]
+    );
+    for (l, a) in s["agents"].as_array().unwrap().iter().enumerate() {
+        // Both forged commands; nothing applied.
+        assert_eq!(a["control"]["forged"], 2, "robot {}: {a}", l + 1);
+        assert_eq!(
+            a["injections"],
+            serde_json::json!([0, 0]),
+            "robot {}",
+            l + 1
+        );
     }
 }
