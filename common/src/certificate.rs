@@ -47,12 +47,13 @@ pub struct RobotCoverage {
     pub steps_covered: u64,
     /// Steps with the input gain in the polytope.
     pub gain_covered: u64,
-    /// Smallest and largest input-gain ratio seen.
-    pub gain_ratio: [f64; 2],
+    /// Smallest and largest (finite) input-gain ratio seen; `None` if none was.
+    pub gain_ratio: Option<[f64; 2]>,
     /// Steps with the unmodelled part within the delayed term's bound.
     pub delayed_covered: u64,
-    /// Median of `|r(u)| / |d(u-e)|` (compare with `x_e max|s|`).
-    pub delayed_ratio_median: f64,
+    /// Median of `|r(u)| / |d(u-e)|` over the steps with `d(u-e) != 0` (compare with
+    /// `x_e max|s|`); `None` if there were none (consensus held exactly).
+    pub delayed_ratio_median: Option<f64>,
 }
 
 /// `summary.json`'s `certificate`: coverage over every robot whose feedback is an LMI MPC.
@@ -67,8 +68,8 @@ pub struct CertificateReport {
     /// Robot-steps with the unmodelled part within the delayed term's bound.
     pub delayed_covered: u64,
     /// The input-gain ratio farthest outside `[min, max] gamma_scales` (inside: the extreme
-    /// nearest a bound).
-    pub worst_gain_ratio: f64,
+    /// nearest a bound); `None` without a finite one.
+    pub worst_gain_ratio: Option<f64>,
     /// The polytope's gain range.
     pub gain_range: [f64; 2],
     /// Per robot.
@@ -97,7 +98,7 @@ pub fn coverage(
     if report.robots.is_empty() {
         return None;
     }
-    report.worst_gain_ratio = worst.map_or(f64::NAN, |w| w.1);
+    report.worst_gain_ratio = worst.map(|w| w.1);
     Some(report)
 }
 
@@ -115,7 +116,6 @@ fn robot_coverage(
     let d = |r: &StepRecord| State::new(r.d[0], r.d[1]);
     let mut c = RobotCoverage {
         robot: l + 1,
-        gain_ratio: [f64::INFINITY, f64::NEG_INFINITY],
         ..Default::default()
     };
     let mut ratios = Vec::with_capacity(rows.len());
@@ -132,16 +132,20 @@ fn robot_coverage(
         c.delayed_covered += delayed_ok as u64;
         c.steps_covered += (gain_ok && delayed_ok) as u64;
         if g.is_finite() {
-            c.gain_ratio = [c.gain_ratio[0].min(g), c.gain_ratio[1].max(g)];
+            let [lo, hi] = c.gain_ratio.unwrap_or([g, g]);
+            c.gain_ratio = Some([lo.min(g), hi.max(g)]);
             let o = outside(g, p.gain);
             if worst.is_none_or(|w| o > w.0) {
                 *worst = Some((o, g));
             }
         }
-        ratios.push(r.norm() / past.norm());
+        let ratio = r.norm() / past.norm();
+        if ratio.is_finite() {
+            ratios.push(ratio);
+        }
     }
     ratios.sort_by(f64::total_cmp);
-    c.delayed_ratio_median = ratios.get(ratios.len() / 2).copied().unwrap_or(f64::NAN);
+    c.delayed_ratio_median = ratios.get(ratios.len() / 2).copied();
     c
 }
 
@@ -204,9 +208,9 @@ mod tests {
         let records = simulate(&m, 1.1, 0.7, 60);
         let c = coverage(&records, &[Some(polytope(&m))]).unwrap();
         assert_eq!((c.steps, c.steps_covered), (59, 59));
-        assert_eq!(c.worst_gain_ratio, 1.1);
+        assert_eq!(c.worst_gain_ratio, Some(1.1));
         // The unmodelled part is exactly 0.7 x_e d(u-e): its ratio is 0.7 x_e = 0.28.
-        assert!((c.robots[0].delayed_ratio_median - 0.28).abs() < 1e-9);
+        assert!((c.robots[0].delayed_ratio_median.unwrap() - 0.28).abs() < 1e-9);
     }
 
     #[test]
@@ -222,8 +226,8 @@ mod tests {
         let c = coverage(&records, &[Some(polytope(&m))]).unwrap();
         assert_eq!(c.steps, 59);
         assert_eq!(c.gain_covered, 39);
-        assert_eq!(c.worst_gain_ratio, 0.6);
-        assert_eq!(c.robots[0].gain_ratio, [0.6, 1.0]);
+        assert_eq!(c.worst_gain_ratio, Some(0.6));
+        assert_eq!(c.robots[0].gain_ratio, Some([0.6, 1.0]));
         // A delayed term twice what the polytope allows fails the necessary test everywhere.
         let records = simulate(&m, 1.0, 2.0, 30);
         let c = coverage(&records, &[Some(polytope(&m))]).unwrap();

@@ -194,7 +194,11 @@ fn certificate_coverage_inside_and_outside_the_polytope() {
     let polytopes: Vec<_> = (0..4).map(|l| s.polytope(common::RobotId(l))).collect();
     let c = common::certificate::coverage(&out.records, &polytopes).unwrap();
     assert_eq!((c.steps, c.gain_covered, c.steps_covered), (396, 0, 0));
-    assert!(c.worst_gain_ratio < 0.55, "{}", c.worst_gain_ratio);
+    assert!(
+        c.worst_gain_ratio.is_some_and(|g| g < 0.55),
+        "{:?}",
+        c.worst_gain_ratio
+    );
     // With the divisor kept in the certified range, the gain premise holds wherever the
     // actuator does not saturate.
     let mut certified = paper.clone();
@@ -204,4 +208,25 @@ fn certificate_coverage_inside_and_outside_the_polytope() {
     let saturated = out.records.iter().filter(|r| r.gain_ratio == 0.0).count() as u64;
     assert_eq!(c.gain_covered + saturated, c.steps, "{c:?}");
     assert!(c.gain_covered >= c.steps - 4);
+    // Without forcing and with the nominal model exact, the errors reach exactly zero on most
+    // steps (the idle status): the delayed term's ratio is undefined there and left out, and
+    // the report still round-trips through JSON (NaN was written as null and broke the reader).
+    let exact = sets(&[
+        "run.duration_s=20.0",
+        "plant.forcing_amplitude=0",
+        "control.feedforward=nominal",
+    ]);
+    let s = Scenario::paper_with(&exact).unwrap();
+    let out = run(&exact);
+    let idle = out
+        .records
+        .iter()
+        .filter(|r| r.mpc == common::mpc::MpcStatus::Idle)
+        .count();
+    assert!(idle > 100, "{idle} idle steps");
+    let polytopes: Vec<_> = (0..4).map(|l| s.polytope(common::RobotId(l))).collect();
+    let c = common::certificate::coverage(&out.records, &polytopes).unwrap();
+    let json = serde_json::to_string(&c).unwrap();
+    let back: common::certificate::CertificateReport = serde_json::from_str(&json).unwrap();
+    assert_eq!(back, c);
 }

@@ -162,7 +162,7 @@ pub(super) fn certificate(ctx: &Ctx<'_>) -> Result<bool> {
                 .filter_map(|m| m.summary.certificate.as_ref())
                 .fold([f64::INFINITY, f64::NEG_INFINITY], |acc, c| {
                     c.robots.iter().fold(acc, |a, r| {
-                        [a[0].min(r.gain_ratio[0]), a[1].max(r.gain_ratio[1])]
+                        r.gain_ratio.map_or(a, |g| [a[0].min(g[0]), a[1].max(g[1])])
                     })
                 });
             vec![
