@@ -29,7 +29,7 @@ pub const EXIT_REFUSED: u8 = common::exit::BAD_INPUT;
 
 /// One robot of a run.
 #[derive(Debug, Parser)]
-#[command(version, about)]
+#[command(version, about, after_help = common::exit::HELP)]
 pub struct Args {
     /// Robot number, 1-based as in the paper.
     #[arg(long)]

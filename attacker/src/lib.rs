@@ -45,7 +45,7 @@ pub const EXIT_REFUSED: u8 = common::exit::BAD_INPUT;
 
 /// Attack a live run.
 #[derive(Debug, Parser)]
-#[command(version, about)]
+#[command(version, about, after_help = common::exit::HELP)]
 pub struct Args {
     /// The run directory (holds `prefix` and `scenario.toml`).
     #[arg(long, required_unless_present_all = ["prefix", "scenario"])]

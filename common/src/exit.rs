@@ -4,6 +4,9 @@
 use crate::attack::AttackError;
 use crate::scenario::ScenarioError;
 
+/// The exit codes in words, for every binary's `--help`.
+pub const HELP: &str = "Exit codes: 0 success; 1 a run that failed (a process died, a check did not pass); 2 bad input or usage (arguments, scenario, attack script, --set; nothing ran); 130 interrupted (Ctrl-C or SIGTERM; records up to the last complete step are kept).";
+
 /// The run (or check) succeeded.
 pub const OK: u8 = 0;
 /// The run failed: a process died, a check did not pass, an I/O error.

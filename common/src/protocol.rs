@@ -626,6 +626,39 @@ pub fn remove_leftovers(prefix: &str) -> Result<usize, ProtocolError> {
     Ok(n)
 }
 
+/// Removes what runs whose creator has died left in shared memory: every `/dev/shm` file of a
+/// prefix made by [`unique_prefix`] (`sc_<pid>_<nanos>_`) whose process no longer exists (a
+/// launcher killed with SIGKILL cannot clean up after itself). Returns the number removed.
+/// A reused pid only makes it keep files it could have removed.
+pub fn remove_stale_runs() -> usize {
+    let Ok(dir) = std::fs::read_dir("/dev/shm") else {
+        return 0;
+    };
+    let mut n = 0;
+    for e in dir.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some((pid, prefix)) = creator_of(&name) else {
+            continue;
+        };
+        if std::path::Path::new(&format!("/proc/{pid}")).exists() {
+            continue;
+        }
+        let _ = cleanup_dead_nodes(&prefix);
+        n += std::fs::remove_file(e.path()).is_ok() as usize;
+    }
+    n
+}
+
+/// The creating pid and prefix of a name that starts like [`unique_prefix`]'s.
+fn creator_of(name: &str) -> Option<(u32, String)> {
+    let rest = name.strip_prefix("sc_")?;
+    let (pid, rest) = rest.split_once('_')?;
+    let (nanos, _) = rest.split_once('_')?;
+    let pid: u32 = pid.parse().ok()?;
+    nanos.parse::<u128>().ok()?;
+    Some((pid, format!("sc_{pid}_{nanos}_")))
+}
+
 /// Files a run left in shared memory (`/dev/shm/<prefix>*`).
 pub fn leftovers(prefix: &str) -> Vec<String> {
     std::fs::read_dir("/dev/shm")
@@ -1062,4 +1095,24 @@ pub fn unique_prefix() -> String {
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos());
     format!("sc_{}_{}_", std::process::id(), nanos)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stale_run_files_are_recognised_by_their_prefix() {
+        assert_eq!(
+            creator_of("sc_123_456789_tick"),
+            Some((123, "sc_123_456789_".to_string()))
+        );
+        assert_eq!(
+            creator_of(&format!("{}x", unique_prefix())).map(|c| c.0),
+            Some(std::process::id())
+        );
+        for other in ["sc_abc_1_x", "sc_1_x", "iox2_1_2_x", "sc_1_2"] {
+            assert_eq!(creator_of(other), None, "{other}");
+        }
+    }
 }

@@ -31,7 +31,7 @@ use std::cell::Cell;
 
 /// Drives one run.
 #[derive(Debug, Parser)]
-#[command(version, about)]
+#[command(version, about, after_help = common::exit::HELP)]
 pub struct Args {
     /// The run's iceoryx2 prefix.
     #[arg(long)]

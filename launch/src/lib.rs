@@ -24,7 +24,7 @@ use common::RobotId;
 
 /// Secure consensus of delayed multi-robot networks: runs and checks.
 #[derive(Debug, Parser)]
-#[command(version, about)]
+#[command(version, about, after_help = common::exit::HELP)]
 pub struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -356,6 +356,11 @@ fn run_distributed(
     stop: &AtomicBool,
 ) -> Result<ExitCode> {
     let t0 = Instant::now();
+    // What killed launchers left behind in shared memory goes first.
+    let stale = protocol::remove_stale_runs();
+    if stale > 0 && verbose {
+        eprintln!("launch: removed {stale} shared-memory files of runs whose launcher died");
+    }
     let bin = supervise::bin_dir()?;
     let scenario = dir.join("scenario.toml").display().to_string();
     let mut coord_args = vec![

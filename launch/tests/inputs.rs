@@ -209,6 +209,15 @@ fn the_other_binaries_exit_2_on_bad_input() {
     );
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("--key-file"), "{err}");
+    // Every binary documents its exit codes.
+    for b in ["launch", "agent", "coordinator", "attacker"] {
+        let out = Command::new(bin(b)).arg("--help").output().unwrap();
+        let help = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            help.contains("2 bad input or usage") && help.contains("130 interrupted"),
+            "{b}: {help}"
+        );
+    }
     // Usage errors are clap's: 2 as well.
     assert_eq!(run("launch", &["run", "--no-such-flag"], &d.0).0, Some(2));
 }

@@ -315,10 +315,25 @@ fn a_killed_agent_is_detected_recorded_and_the_next_run_starts_cleanly() {
         assert!(!pid_alive(pid), "{name} survived");
     }
     // A new run right after starts cleanly.
+    // What a SIGKILLed launcher leaves in /dev/shm is removed by the next run; a live
+    // process's files are not.
+    let mut dead = Command::new("true").spawn().unwrap();
+    let dead_pid = dead.id();
+    dead.wait().unwrap();
+    let stale = format!("/dev/shm/sc_{dead_pid}_42_stale");
+    let live = format!("/dev/shm/sc_{}_42_live", std::process::id());
+    std::fs::write(&stale, b"x").unwrap();
+    std::fs::write(&live, b"x").unwrap();
     let j = g.launch("again", &["--set", "run.duration_s=1", "--set", SLOW_OK]);
     let (status, err) = g.wait(j);
     assert!(status.success(), "second run failed: {err}");
     assert_eq!(summary(&g.out("again"))["steps"], 20);
+    assert!(!Path::new(&stale).exists(), "a dead run's file was left");
+    assert!(
+        Path::new(&live).exists(),
+        "a live process's file was removed"
+    );
+    let _ = std::fs::remove_file(&live);
 }
 
 #[test]
