@@ -439,28 +439,7 @@ fn run_distributed(
     if !outcome.interrupted {
         report_failures(&procs, &outcome);
     }
-    let summary = match read_summary(dir) {
-        Some(summary) if summary.run.finished => Some(summary),
-        // The coordinator died before its final summary: rebuild it from the records.
-        stale => {
-            let why = match outcome.coordinator {
-                Some(st) if !st.success() => {
-                    format!("the coordinator failed ({})", supervise::describe(st))
-                }
-                _ => "the coordinator wrote no final summary".to_string(),
-            };
-            match recover_summary(s, dir, realtime, attack, &why, t0) {
-                Ok(summary) => {
-                    eprintln!("launch: {why}; summary.json rebuilt from the {} complete steps of trajectory.csv", summary.steps);
-                    Some(summary)
-                }
-                Err(e) => {
-                    eprintln!("launch: {why}, and no summary could be rebuilt: {e:#}");
-                    stale
-                }
-            }
-        }
-    };
+    let summary = final_summary(s, dir, &outcome, realtime, attack, t0);
     if let (Some(summary), true) = (&summary, verbose) {
         print!("{}", summary.table());
     }
@@ -475,6 +454,41 @@ fn run_distributed(
     } else {
         ExitCode::FAILURE
     })
+}
+
+/// The run's final summary: the coordinator's, or, if it died before writing it, one rebuilt
+/// from the records (said on standard error).
+fn final_summary(
+    s: &Scenario,
+    dir: &Path,
+    outcome: &supervise::Outcome,
+    realtime: bool,
+    attack: Option<&Path>,
+    t0: Instant,
+) -> Option<Summary> {
+    let stale = match read_summary(dir) {
+        Some(summary) if summary.run.finished => return Some(summary),
+        stale => stale,
+    };
+    let why = match outcome.coordinator {
+        Some(st) if !st.success() => {
+            format!("the coordinator failed ({})", supervise::describe(st))
+        }
+        _ => "the coordinator wrote no final summary".to_string(),
+    };
+    match recover_summary(s, dir, realtime, attack, &why, t0) {
+        Ok(summary) => {
+            eprintln!(
+                "launch: {why}; summary.json rebuilt from the {} complete steps of trajectory.csv",
+                summary.steps
+            );
+            Some(summary)
+        }
+        Err(e) => {
+            eprintln!("launch: {why}, and no summary could be rebuilt: {e:#}");
+            stale
+        }
+    }
 }
 
 /// Says which child broke the run first, and which stopped after it.
