@@ -113,114 +113,188 @@ pub fn assess(
     graph: &Graph,
     ts_s: f64,
 ) -> AttackReport {
-    let steps = records.iter().map(|r| r.step + 1).max().unwrap_or(0);
-    let grace = (GRACE_S / ts_s).round() as u64;
-    let end = |e: usize| script.events[e].window.to.unwrap_or(steps);
-    // Events that can explain an alarm of each kind on robot l at step u.
-    let explains = |e: usize, l: RobotId, u: u64, measurement: bool| {
-        let ev = &script.events[e];
-        if u < ev.window.from || u >= end(e) + grace {
+    let mut stream = AssessStream::new(script, graph, ts_s);
+    for r in records {
+        stream.push(r);
+    }
+    stream.finish(reports)
+}
+
+/// Sums over one event's window.
+#[derive(Debug, Clone, Default)]
+struct WindowSums {
+    all: [f64; 2],
+    n_all: usize,
+    target: [f64; 2],
+    n_target: usize,
+    max_abs_d1: f64,
+}
+
+/// [`assess`] row by row in bounded memory (what the coordinator keeps instead of the
+/// records); [`assess`] is this over a slice, so both give the same bits.
+#[derive(Debug, Clone)]
+pub struct AssessStream {
+    script: AttackScript,
+    graph: Graph,
+    ts_s: f64,
+    grace: u64,
+    measurement: DetectorReport,
+    samples: DetectorReport,
+    authentication: DetectorReport,
+    detections: Vec<u64>,
+    first: Vec<Option<u64>>,
+    windows: Vec<WindowSums>,
+    rows: u64,
+    steps: u64,
+}
+
+impl AssessStream {
+    /// For a run under `script` on `graph` with sample period `ts_s`.
+    pub fn new(script: &AttackScript, graph: &Graph, ts_s: f64) -> Self {
+        let n = script.events.len();
+        Self {
+            script: script.clone(),
+            graph: graph.clone(),
+            ts_s,
+            grace: (GRACE_S / ts_s).round() as u64,
+            measurement: DetectorReport::default(),
+            samples: DetectorReport::default(),
+            authentication: DetectorReport::default(),
+            detections: vec![0; n],
+            first: vec![None; n],
+            windows: vec![WindowSums::default(); n],
+            rows: 0,
+            steps: 0,
+        }
+    }
+
+    /// Whether event `e` can explain an alarm of this kind on robot `l` at step `u` (an open
+    /// window lasts to the end of the run, so every later step is in it).
+    fn explains(&self, e: usize, l: RobotId, u: u64, measurement: bool) -> bool {
+        let ev = &self.script.events[e];
+        if u < ev.window.from || ev.window.to.is_some_and(|t| u >= t + self.grace) {
             return false;
         }
-        let plant = matches!(ev.attack, Attack::Plant(_));
         if measurement {
-            plant && ev.robot == l
+            matches!(ev.attack, Attack::Plant(_)) && ev.robot == l
         } else {
-            graph.hears(l, ev.robot) && ev.receiver.is_none_or(|r| r == l)
+            self.graph.hears(l, ev.robot) && ev.receiver.is_none_or(|r| r == l)
         }
-    };
-    let mut measurement = DetectorReport::default();
-    let mut samples = DetectorReport::default();
-    let mut authentication = DetectorReport::default();
-    let mut detections = vec![0u64; script.events.len()];
-    let mut first = vec![None::<u64>; script.events.len()];
-    for r in records {
-        for (is_measurement, bits, report) in [
-            (true, flags::MEASUREMENT_ALARM, &mut measurement),
-            (false, flags::SAMPLE_ALARM, &mut samples),
-            (false, flags::SAMPLE_FORGED, &mut authentication),
+    }
+
+    /// Takes one row (rows in step-major order).
+    pub fn push(&mut self, r: &StepRecord) {
+        self.rows += 1;
+        self.steps = self.steps.max(r.step + 1);
+        for (kind, is_measurement, bits) in [
+            (0, true, flags::MEASUREMENT_ALARM),
+            (1, false, flags::SAMPLE_ALARM),
+            (2, false, flags::SAMPLE_FORGED),
         ] {
             if r.flags & bits == 0 {
                 continue;
             }
-            report.alarms += 1;
             let mut explained = false;
-            for e in 0..script.events.len() {
-                if explains(e, r.robot, r.step, is_measurement) {
+            for e in 0..self.script.events.len() {
+                if self.explains(e, r.robot, r.step, is_measurement) {
                     explained = true;
-                    detections[e] += 1;
-                    first[e] = Some(first[e].map_or(r.step, |f: u64| f.min(r.step)));
+                    self.detections[e] += 1;
+                    self.first[e] = Some(self.first[e].map_or(r.step, |f| f.min(r.step)));
                 }
             }
+            let report = match kind {
+                0 => &mut self.measurement,
+                1 => &mut self.samples,
+                _ => &mut self.authentication,
+            };
+            report.alarms += 1;
             if explained {
                 report.detections += 1;
             } else {
                 report.false_alarms += 1;
             }
         }
-    }
-    let robot_steps = records.len().max(1) as f64;
-    for d in [&mut measurement, &mut samples, &mut authentication] {
-        d.false_alarm_rate = d.false_alarms as f64 / robot_steps;
-    }
-    let windows = script
-        .events
-        .iter()
-        .enumerate()
-        .map(|(e, ev)| {
-            let (from, to) = (ev.window.from, end(e));
-            let inside = |r: &&StepRecord| r.step >= from && r.step < to;
-            let rms = |rows: &[&StepRecord], i: usize| {
-                let n = rows.len().max(1) as f64;
-                (rows.iter().map(|r| r.d[i] * r.d[i]).sum::<f64>() / n).sqrt()
-            };
-            let all: Vec<&StepRecord> = records.iter().filter(inside).collect();
-            let target: Vec<&StepRecord> = all
-                .iter()
-                .copied()
-                .filter(|r| r.robot == ev.robot)
-                .collect();
-            WindowReport {
-                event: e,
-                kind: ev.kind().into(),
-                robot: ev.robot.number(),
-                from_s: from as f64 * ts_s,
-                to_s: to as f64 * ts_s,
-                rmse_target: [rms(&target, 0), rms(&target, 1)],
-                rmse_all: [rms(&all, 0), rms(&all, 1)],
-                max_abs_d1: all.iter().map(|r| r.d[0].abs()).fold(0.0, f64::max),
-                detections: detections[e],
-                time_to_detect_s: first[e].map(|f| (f - from) as f64 * ts_s),
+        for (ev, w) in self.script.events.iter().zip(&mut self.windows) {
+            if r.step < ev.window.from || ev.window.to.is_some_and(|t| r.step >= t) {
+                continue;
             }
-        })
-        .collect();
-    let sum = |f: &dyn Fn(&AgentReport) -> u64| reports.iter().map(f).sum::<u64>();
-    let rej = |i: usize| sum(&|a| a.counters.samples_rejected[i]);
-    AttackReport {
-        windows,
-        measurement,
-        samples,
-        authentication,
-        rejected: Rejected {
-            not_a_neighbour: rej(0),
-            non_finite: rej(1),
-            duplicate: rej(2),
-            stale: rej(3),
-            misrouted: rej(4),
-            bad_tag: rej(5),
-            replayed: rej(6),
-        },
-        outsider_accepted: sum(&|a| a.counters.outsider_accepted),
-        insider_accepted: sum(&|a| a.counters.insider_accepted),
-        predicted: [
-            sum(&|a| a.counters.measurements_predicted),
-            sum(&|a| a.counters.samples_predicted),
-        ],
-        resyncs: [
-            sum(&|a| a.counters.measurement_resyncs),
-            sum(&|a| a.counters.sample_resyncs),
-        ],
-        trimmed: sum(&|a| a.counters.samples_trimmed),
+            w.n_all += 1;
+            w.max_abs_d1 = w.max_abs_d1.max(r.d[0].abs());
+            for i in 0..2 {
+                w.all[i] += r.d[i] * r.d[i];
+            }
+            if r.robot == ev.robot {
+                w.n_target += 1;
+                for i in 0..2 {
+                    w.target[i] += r.d[i] * r.d[i];
+                }
+            }
+        }
+    }
+
+    /// The report of what was pushed, with the agents' end-of-run `reports`.
+    pub fn finish(&self, reports: &[AgentReport]) -> AttackReport {
+        let robot_steps = self.rows.max(1) as f64;
+        let (mut measurement, mut samples, mut authentication) = (
+            self.measurement.clone(),
+            self.samples.clone(),
+            self.authentication.clone(),
+        );
+        for d in [&mut measurement, &mut samples, &mut authentication] {
+            d.false_alarm_rate = d.false_alarms as f64 / robot_steps;
+        }
+        let ts_s = self.ts_s;
+        let windows = self
+            .script
+            .events
+            .iter()
+            .zip(&self.windows)
+            .enumerate()
+            .map(|(e, (ev, w))| {
+                let (from, to) = (ev.window.from, ev.window.to.unwrap_or(self.steps));
+                let rms = |sum: f64, n: usize| (sum / n.max(1) as f64).sqrt();
+                WindowReport {
+                    event: e,
+                    kind: ev.kind().into(),
+                    robot: ev.robot.number(),
+                    from_s: from as f64 * ts_s,
+                    to_s: to as f64 * ts_s,
+                    rmse_target: [rms(w.target[0], w.n_target), rms(w.target[1], w.n_target)],
+                    rmse_all: [rms(w.all[0], w.n_all), rms(w.all[1], w.n_all)],
+                    max_abs_d1: w.max_abs_d1,
+                    detections: self.detections[e],
+                    time_to_detect_s: self.first[e].map(|f| (f - from) as f64 * ts_s),
+                }
+            })
+            .collect();
+        let sum = |f: &dyn Fn(&AgentReport) -> u64| reports.iter().map(f).sum::<u64>();
+        let rej = |i: usize| sum(&|a| a.counters.samples_rejected[i]);
+        AttackReport {
+            windows,
+            measurement,
+            samples,
+            authentication,
+            rejected: Rejected {
+                not_a_neighbour: rej(0),
+                non_finite: rej(1),
+                duplicate: rej(2),
+                stale: rej(3),
+                misrouted: rej(4),
+                bad_tag: rej(5),
+                replayed: rej(6),
+            },
+            outsider_accepted: sum(&|a| a.counters.outsider_accepted),
+            insider_accepted: sum(&|a| a.counters.insider_accepted),
+            predicted: [
+                sum(&|a| a.counters.measurements_predicted),
+                sum(&|a| a.counters.samples_predicted),
+            ],
+            resyncs: [
+                sum(&|a| a.counters.measurement_resyncs),
+                sum(&|a| a.counters.sample_resyncs),
+            ],
+            trimmed: sum(&|a| a.counters.samples_trimmed),
+        }
     }
 }
 

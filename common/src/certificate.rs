@@ -52,7 +52,8 @@ pub struct RobotCoverage {
     /// Steps with the unmodelled part within the delayed term's bound.
     pub delayed_covered: u64,
     /// Median of `|r(u)| / |d(u-e)|` over the steps with `d(u-e) != 0` (compare with
-    /// `x_e max|s|`); `None` if there were none (consensus held exactly).
+    /// `x_e max|s|`), to [`BINS_PER_DECADE`]'s resolution; `None` if there were none
+    /// (consensus held exactly).
     pub delayed_ratio_median: Option<f64>,
 }
 
@@ -82,71 +83,168 @@ pub fn coverage(
     records: &[StepRecord],
     polytopes: &[Option<Polytope>],
 ) -> Option<CertificateReport> {
-    let mut report = CertificateReport::default();
-    let mut worst: Option<(f64, f64)> = None; // (distance outside, ratio)
-    for (l, p) in polytopes.iter().enumerate() {
-        let Some(p) = p else { continue };
-        let rows: Vec<&StepRecord> = records.iter().filter(|r| r.robot.index() == l).collect();
-        let c = robot_coverage(l, &rows, p, &mut worst);
-        report.steps += c.steps;
-        report.steps_covered += c.steps_covered;
-        report.gain_covered += c.gain_covered;
-        report.delayed_covered += c.delayed_covered;
-        report.gain_range = [p.gain.0, p.gain.1];
-        report.robots.push(c);
+    let mut stream = CoverageStream::new(polytopes);
+    for r in records {
+        stream.push(r);
     }
-    if report.robots.is_empty() {
-        return None;
+    stream.finish()
+}
+
+/// Resolution of the median of the delayed ratios: bins of `10^(1/BINS_PER_DECADE)`, so the
+/// reported median is within 0.12% of the sample median.
+pub const BINS_PER_DECADE: f64 = 1000.0;
+
+/// [`coverage`] row by row in bounded memory (what the coordinator keeps instead of the
+/// records): per robot, the last `e + 1` rows, and the delayed ratios as a histogram of
+/// logarithmic bins; [`coverage`] is this over a slice.
+#[derive(Debug, Clone)]
+pub struct CoverageStream {
+    robots: Vec<Option<RobotStream>>,
+}
+
+#[derive(Debug, Clone)]
+struct RobotStream {
+    p: Polytope,
+    c: RobotCoverage,
+    /// The robot's last `e + 1` rows: `d`, gain ratio, `v2`.
+    ring: std::collections::VecDeque<(State, f64, f64)>,
+    first_d: Option<State>,
+    seen: usize,
+    worst: Option<(f64, f64)>,
+    /// Delayed ratios: zeros, and counts per logarithmic bin.
+    zeros: u64,
+    bins: std::collections::BTreeMap<i64, u64>,
+}
+
+impl CoverageStream {
+    /// For robots whose polytope is given.
+    pub fn new(polytopes: &[Option<Polytope>]) -> Self {
+        Self {
+            robots: polytopes
+                .iter()
+                .enumerate()
+                .map(|(l, p)| {
+                    p.map(|p| RobotStream {
+                        p,
+                        c: RobotCoverage {
+                            robot: l + 1,
+                            ..Default::default()
+                        },
+                        ring: std::collections::VecDeque::with_capacity(p.history + 2),
+                        first_d: None,
+                        seen: 0,
+                        worst: None,
+                        zeros: 0,
+                        bins: std::collections::BTreeMap::new(),
+                    })
+                })
+                .collect(),
+        }
     }
-    report.worst_gain_ratio = worst.map(|w| w.1);
-    Some(report)
+
+    /// Takes one row (each robot's rows in step order).
+    pub fn push(&mut self, r: &StepRecord) {
+        if let Some(Some(rs)) = self.robots.get_mut(r.robot.index()) {
+            rs.push(r);
+        }
+    }
+
+    /// The report of what was pushed; `None` if no robot has an LMI MPC.
+    pub fn finish(&self) -> Option<CertificateReport> {
+        let mut report = CertificateReport::default();
+        let mut worst: Option<(f64, f64)> = None; // (distance outside, ratio)
+        for rs in self.robots.iter().flatten() {
+            let mut c = rs.c.clone();
+            c.delayed_ratio_median = rs.median();
+            report.steps += c.steps;
+            report.steps_covered += c.steps_covered;
+            report.gain_covered += c.gain_covered;
+            report.delayed_covered += c.delayed_covered;
+            report.gain_range = [rs.p.gain.0, rs.p.gain.1];
+            if let Some(w) = rs.worst {
+                if worst.is_none_or(|best| w.0 > best.0) {
+                    worst = Some(w);
+                }
+            }
+            report.robots.push(c);
+        }
+        if report.robots.is_empty() {
+            return None;
+        }
+        report.worst_gain_ratio = worst.map(|w| w.1);
+        Some(report)
+    }
+}
+
+impl RobotStream {
+    /// Assesses the previous row (step `u`) now that its successor `next` is here.
+    fn push(&mut self, next: &StepRecord) {
+        let d_next = State::new(next.d[0], next.d[1]);
+        if let Some(&(d_now, g, v2)) = self.ring.back() {
+            let p = &self.p;
+            let u = self.seen - 1;
+            // Before the start the error is held at d(0), as the controller holds it.
+            let past = if u >= p.history {
+                self.ring.front().map_or(d_now, |x| x.0)
+            } else {
+                self.first_d.unwrap_or(d_now)
+            };
+            let r = d_next - p.alpha * d_now - p.gamma * (g * v2);
+            let gain_ok = g >= p.gain.0 && g <= p.gain.1;
+            let delayed_ok = r.norm() <= p.delayed_gain * past.norm();
+            let c = &mut self.c;
+            c.steps += 1;
+            c.gain_covered += gain_ok as u64;
+            c.delayed_covered += delayed_ok as u64;
+            c.steps_covered += (gain_ok && delayed_ok) as u64;
+            if g.is_finite() {
+                let [lo, hi] = c.gain_ratio.unwrap_or([g, g]);
+                c.gain_ratio = Some([lo.min(g), hi.max(g)]);
+                let o = outside(g, p.gain);
+                if self.worst.is_none_or(|w| o > w.0) {
+                    self.worst = Some((o, g));
+                }
+            }
+            let ratio = r.norm() / past.norm();
+            if ratio == 0.0 {
+                self.zeros += 1;
+            } else if ratio.is_finite() {
+                let bin = (ratio.log10() * BINS_PER_DECADE).floor() as i64;
+                *self.bins.entry(bin).or_default() += 1;
+            }
+        }
+        self.first_d.get_or_insert(d_next);
+        self.ring.push_back((d_next, next.gain_ratio, next.v2));
+        while self.ring.len() > self.p.history + 1 {
+            self.ring.pop_front();
+        }
+        self.seen += 1;
+    }
+
+    /// The upper median of the delayed ratios (the middle of the bin it falls in).
+    fn median(&self) -> Option<f64> {
+        let n = self.zeros + self.bins.values().sum::<u64>();
+        if n == 0 {
+            return None;
+        }
+        let k = n / 2;
+        if k < self.zeros {
+            return Some(0.0);
+        }
+        let mut seen = self.zeros;
+        for (&bin, &count) in &self.bins {
+            seen += count;
+            if seen > k {
+                return Some(10f64.powf((bin as f64 + 0.5) / BINS_PER_DECADE));
+            }
+        }
+        None
+    }
 }
 
 /// Signed distance of `g` outside `[lo, hi]` (negative inside).
 fn outside(g: f64, (lo, hi): (f64, f64)) -> f64 {
     (lo - g).max(g - hi)
-}
-
-fn robot_coverage(
-    l: usize,
-    rows: &[&StepRecord],
-    p: &Polytope,
-    worst: &mut Option<(f64, f64)>,
-) -> RobotCoverage {
-    let d = |r: &StepRecord| State::new(r.d[0], r.d[1]);
-    let mut c = RobotCoverage {
-        robot: l + 1,
-        ..Default::default()
-    };
-    let mut ratios = Vec::with_capacity(rows.len());
-    for u in 0..rows.len().saturating_sub(1) {
-        let (now, next) = (rows[u], rows[u + 1]);
-        let g = now.gain_ratio;
-        // Before the start the error is held at d(0), as the controller holds it.
-        let past = d(rows[u.saturating_sub(p.history)]);
-        let r = d(next) - p.alpha * d(now) - p.gamma * (g * now.v2);
-        let gain_ok = g >= p.gain.0 && g <= p.gain.1;
-        let delayed_ok = r.norm() <= p.delayed_gain * past.norm();
-        c.steps += 1;
-        c.gain_covered += gain_ok as u64;
-        c.delayed_covered += delayed_ok as u64;
-        c.steps_covered += (gain_ok && delayed_ok) as u64;
-        if g.is_finite() {
-            let [lo, hi] = c.gain_ratio.unwrap_or([g, g]);
-            c.gain_ratio = Some([lo.min(g), hi.max(g)]);
-            let o = outside(g, p.gain);
-            if worst.is_none_or(|w| o > w.0) {
-                *worst = Some((o, g));
-            }
-        }
-        let ratio = r.norm() / past.norm();
-        if ratio.is_finite() {
-            ratios.push(ratio);
-        }
-    }
-    ratios.sort_by(f64::total_cmp);
-    c.delayed_ratio_median = ratios.get(ratios.len() / 2).copied();
-    c
 }
 
 #[cfg(test)]
@@ -210,7 +308,8 @@ mod tests {
         assert_eq!((c.steps, c.steps_covered), (59, 59));
         assert_eq!(c.worst_gain_ratio, Some(1.1));
         // The unmodelled part is exactly 0.7 x_e d(u-e): its ratio is 0.7 x_e = 0.28.
-        assert!((c.robots[0].delayed_ratio_median.unwrap() - 0.28).abs() < 1e-9);
+        // Within the histogram's resolution (0.12%).
+        assert!((c.robots[0].delayed_ratio_median.unwrap() / 0.28 - 1.0).abs() < 1.2e-3);
     }
 
     #[test]

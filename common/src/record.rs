@@ -207,8 +207,6 @@ impl AgentReport {
 pub struct RunOutcome<'a> {
     /// Trajectory rows, step-major.
     pub records: &'a [StepRecord],
-    /// Metrics of those rows.
-    pub metrics: &'a Metrics,
     /// The agents' end-of-run reports.
     pub reports: &'a [AgentReport],
     /// The attack script, if any.
@@ -331,24 +329,19 @@ impl Summary {
     }
 
     /// The summary of a finished run, the same from every runtime: metrics, the attacks'
-    /// assessment (with a script), the agents' reports and the certificate's coverage.
+    /// assessment (with a script), the agents' reports and the certificate's coverage. The
+    /// records go through a [`SummaryStream`], as the coordinator's do one step at a time.
     pub fn of_run(
         s: &crate::scenario::Scenario,
         run: RunOutcome<'_>,
         info: RunInfo,
         wall_s: f64,
     ) -> Self {
-        let mut summary = Self::new(&s.name, run.metrics, info, wall_s);
-        summary.attacks = run
-            .script
-            .zip(s.graph().ok())
-            .map(|(a, g)| crate::assess::assess(run.records, run.reports, a, &g, s.run.ts_s));
-        summary.agents = run.reports.to_vec();
-        let polytopes: Vec<_> = (0..s.robots())
-            .map(|l| s.polytope(crate::RobotId::from_index(l)))
-            .collect();
-        summary.certificate = crate::certificate::coverage(run.records, &polytopes);
-        summary
+        let mut stream = SummaryStream::new(s, run.script);
+        for rows in run.records.chunk_by(|a, b| a.step == b.step) {
+            stream.push_step(rows);
+        }
+        stream.finish(s, run.reports, info, wall_s)
     }
 
     /// A plain-text table of the summary, for the terminal.
@@ -401,6 +394,70 @@ impl Summary {
         }
         s += &format!("wall time {:.2} s\n", self.wall_s);
         s
+    }
+}
+
+/// Everything `summary.json` needs, accumulated one step at a time in bounded memory: the
+/// metrics, the attacks' assessment and the certificate's coverage (the coordinator keeps this
+/// instead of the records; [`Summary::of_run`] is this over a slice).
+#[derive(Debug, Clone)]
+pub struct SummaryStream {
+    metrics: crate::runner::MetricsStream,
+    attacks: Option<crate::assess::AssessStream>,
+    coverage: crate::certificate::CoverageStream,
+}
+
+impl SummaryStream {
+    /// For a run of `s`, under `script` if any.
+    pub fn new(
+        s: &crate::scenario::Scenario,
+        script: Option<&crate::attack::AttackScript>,
+    ) -> Self {
+        let polytopes: Vec<_> = (0..s.robots())
+            .map(|l| s.polytope(crate::RobotId::from_index(l)))
+            .collect();
+        Self {
+            metrics: crate::runner::MetricsStream::new(
+                s.robots(),
+                s.run.ts_s,
+                crate::runner::TAIL_S,
+            ),
+            attacks: script
+                .zip(s.graph().ok())
+                .map(|(a, g)| crate::assess::AssessStream::new(a, &g, s.run.ts_s)),
+            coverage: crate::certificate::CoverageStream::new(&polytopes),
+        }
+    }
+
+    /// Takes the rows of one step.
+    pub fn push_step(&mut self, rows: &[StepRecord]) {
+        self.metrics.push_step(rows);
+        for r in rows {
+            if let Some(a) = &mut self.attacks {
+                a.push(r);
+            }
+            self.coverage.push(r);
+        }
+    }
+
+    /// The metrics so far (for checkpoints).
+    pub fn metrics(&self) -> Metrics {
+        self.metrics.finish()
+    }
+
+    /// The summary of what was pushed, with the agents' `reports`.
+    pub fn finish(
+        &self,
+        s: &crate::scenario::Scenario,
+        reports: &[AgentReport],
+        info: RunInfo,
+        wall_s: f64,
+    ) -> Summary {
+        let mut summary = Summary::new(&s.name, &self.metrics.finish(), info, wall_s);
+        summary.attacks = self.attacks.as_ref().map(|a| a.finish(reports));
+        summary.agents = reports.to_vec();
+        summary.certificate = self.coverage.finish();
+        summary
     }
 }
 

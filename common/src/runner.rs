@@ -19,7 +19,6 @@ use crate::attack::{AttackPlan, AttackScript, StepAttacks};
 use crate::auth::RunKey;
 use crate::control::Feedback;
 use crate::graph::{disagreement, GraphError};
-use crate::metrics::median;
 pub use crate::mpc::SolveRecord;
 use crate::mpc::{MpcError, MpcStats, MpcStatus};
 use crate::robot::{NodeOutput, Outsider, PlantSide, RobotNode, Sender};
@@ -136,23 +135,74 @@ pub struct SdpSummary {
 impl SdpSummary {
     /// From the per-step records (the same computation in-process and distributed).
     pub fn from_records(records: &[StepRecord]) -> Self {
-        let solves: Vec<&SolveRecord> = records.iter().filter_map(|r| r.solve.as_ref()).collect();
-        let count = |s: MpcStatus| records.iter().filter(|r| r.mpc == s).count() as u64;
-        let us: Vec<f64> = solves.iter().map(|s| s.us as f64).collect();
-        let n = solves.len() as u64;
-        Self {
+        let mut stream = SdpStream::default();
+        for r in records {
+            stream.push(r);
+        }
+        stream.finish()
+    }
+}
+
+/// [`SdpSummary`] accumulated row by row in bounded memory: the solve times are kept as a
+/// histogram of whole microseconds (the values the records hold), so the median is exact.
+#[derive(Debug, Clone, Default)]
+pub struct SdpStream {
+    solves: u64,
+    infeasible: u64,
+    fallback: u64,
+    kept_last: u64,
+    reused: u64,
+    saturated: u64,
+    iterations: f64,
+    us: std::collections::BTreeMap<u32, u64>,
+}
+
+impl SdpStream {
+    /// Takes one row.
+    pub fn push(&mut self, r: &StepRecord) {
+        if let Some(solve) = &r.solve {
+            self.solves += 1;
+            self.infeasible += !solve.ok as u64;
+            self.iterations += solve.iterations as f64;
+            *self.us.entry(solve.us).or_default() += 1;
+        }
+        self.fallback += (r.mpc == MpcStatus::Fallback) as u64;
+        self.kept_last += (r.mpc == MpcStatus::KeptLast) as u64;
+        self.reused += (r.mpc == MpcStatus::Reused) as u64;
+        self.saturated += (r.flags & crate::robot::flags::SATURATED != 0) as u64;
+    }
+
+    /// The `k`-th smallest solve time (0-based).
+    fn us_at(&self, k: u64) -> f64 {
+        let mut seen = 0;
+        for (&us, &n) in &self.us {
+            seen += n;
+            if seen > k {
+                return us as f64;
+            }
+        }
+        f64::NAN
+    }
+
+    /// The summary so far.
+    pub fn finish(&self) -> SdpSummary {
+        let n = self.solves;
+        SdpSummary {
             solves: n,
-            infeasible: solves.iter().filter(|s| !s.ok).count() as u64,
-            fallback: count(MpcStatus::Fallback),
-            kept_last: count(MpcStatus::KeptLast),
-            reused: count(MpcStatus::Reused),
-            saturated: records
-                .iter()
-                .filter(|r| r.flags & crate::robot::flags::SATURATED != 0)
-                .count() as u64,
-            median_us: median(&us),
-            mean_iterations: (n > 0)
-                .then(|| solves.iter().map(|s| s.iterations as f64).sum::<f64>() / n as f64),
+            infeasible: self.infeasible,
+            fallback: self.fallback,
+            kept_last: self.kept_last,
+            reused: self.reused,
+            saturated: self.saturated,
+            // As `metrics::median`: the middle value, or the mean of the two middle ones.
+            median_us: (n > 0).then(|| {
+                if n % 2 == 1 {
+                    self.us_at(n / 2)
+                } else {
+                    0.5 * (self.us_at(n / 2 - 1) + self.us_at(n / 2))
+                }
+            }),
+            mean_iterations: (n > 0).then(|| self.iterations / n as f64),
         }
     }
 }
@@ -187,50 +237,105 @@ pub struct Metrics {
 impl Metrics {
     /// Computes the metrics of a trajectory; `records` holds `steps x robots` rows, step-major.
     pub fn compute(records: &[StepRecord], robots: usize, ts_s: f64, tail_s: f64) -> Self {
-        // One pass, grouped by step (rows are step-major; a failed robot may be missing).
-        let steps = records.iter().map(|r| r.step + 1).max().unwrap_or(0);
-        let tail_from = steps.saturating_sub((tail_s / ts_s).round() as u64);
-        let mut sq_state = vec![[0.0f64; 2]; robots];
-        let mut sq_d = vec![[0.0f64; 2]; robots];
-        let mut sq_v = vec![0.0f64; robots];
-        let mut count = vec![0usize; robots];
+        let mut stream = MetricsStream::new(robots, ts_s, tail_s);
+        for rows in records.chunk_by(|a, b| a.step == b.step) {
+            stream.push_step(rows);
+        }
+        stream.finish()
+    }
+}
+
+/// One step of the tail window: its step, its disagreement, each robot's `|d|`.
+type TailStep = (u64, State, Vec<(usize, [f64; 2])>);
+
+/// [`Metrics`] accumulated step by step in bounded memory (what the coordinator keeps instead
+/// of the records): running sums, and the rows of the last `tail_s` seconds for the tail
+/// figures. [`Metrics::compute`] is this over a slice, so both give the same bits.
+#[derive(Debug, Clone)]
+pub struct MetricsStream {
+    robots: usize,
+    tail_s: f64,
+    tail_steps: usize,
+    sq_state: Vec<[f64; 2]>,
+    sq_d: Vec<[f64; 2]>,
+    sq_v: Vec<f64>,
+    count: Vec<usize>,
+    non_finite_rows: u64,
+    /// The steps of the tail window.
+    tail: std::collections::VecDeque<TailStep>,
+    sdp: SdpStream,
+}
+
+impl MetricsStream {
+    /// For a run of `robots` robots with sample period `ts_s`; tail window `tail_s`.
+    pub fn new(robots: usize, ts_s: f64, tail_s: f64) -> Self {
+        Self {
+            robots,
+            tail_s,
+            tail_steps: (tail_s / ts_s).round() as usize,
+            sq_state: vec![[0.0; 2]; robots],
+            sq_d: vec![[0.0; 2]; robots],
+            sq_v: vec![0.0; robots],
+            count: vec![0; robots],
+            non_finite_rows: 0,
+            tail: std::collections::VecDeque::new(),
+            sdp: SdpStream::default(),
+        }
+    }
+
+    /// Takes the rows of one step (a failed robot's may be missing).
+    pub fn push_step(&mut self, rows: &[StepRecord]) {
+        let Some(first) = rows.first() else { return };
+        let states: Vec<State> = rows
+            .iter()
+            .map(|r| State::new(r.state[0], r.state[1]))
+            .collect();
+        let mut tail_d = Vec::with_capacity(rows.len());
+        for r in rows {
+            self.sdp.push(r);
+            let finite = r
+                .state
+                .iter()
+                .chain(&r.measured)
+                .chain(&r.d)
+                .chain([&r.v1, &r.v2, &r.v])
+                .all(|v| v.is_finite());
+            self.non_finite_rows += !finite as u64;
+            let l = r.robot.index();
+            if l >= self.robots {
+                continue;
+            }
+            self.count[l] += 1;
+            self.sq_v[l] += r.v * r.v;
+            for i in 0..2 {
+                self.sq_state[l][i] += r.state[i] * r.state[i];
+                self.sq_d[l][i] += r.d[i] * r.d[i];
+            }
+            tail_d.push((l, [r.d[0].abs(), r.d[1].abs()]));
+        }
+        self.tail
+            .push_back((first.step, disagreement(&states), tail_d));
+        while self.tail.len() > self.tail_steps {
+            self.tail.pop_front();
+        }
+    }
+
+    /// The metrics of what was pushed so far.
+    pub fn finish(&self) -> Metrics {
+        let robots = self.robots;
+        let steps = self.tail.back().map_or(0, |t| t.0 + 1);
+        let tail_from = steps.saturating_sub(self.tail_steps as u64);
         let mut tail_d = vec![[0.0f64; 2]; robots];
         let mut tail_dis = [0.0f64; 2];
         let mut final_dis = [0.0f64; 2];
-        let mut non_finite_rows = 0;
-        for rows in records.chunk_by(|a, b| a.step == b.step) {
-            let states: Vec<State> = rows
-                .iter()
-                .map(|r| State::new(r.state[0], r.state[1]))
-                .collect();
-            let dis = disagreement(&states);
-            if rows[0].step >= tail_from {
-                tail_dis = [tail_dis[0].max(dis[0]), tail_dis[1].max(dis[1])];
-            }
-            if rows[0].step + 1 == steps {
+        for (step, dis, ds) in self.tail.iter().filter(|t| t.0 >= tail_from) {
+            tail_dis = [tail_dis[0].max(dis[0]), tail_dis[1].max(dis[1])];
+            if step + 1 == steps {
                 final_dis = [dis[0], dis[1]];
             }
-            for r in rows {
-                let finite = r
-                    .state
-                    .iter()
-                    .chain(&r.measured)
-                    .chain(&r.d)
-                    .chain([&r.v1, &r.v2, &r.v])
-                    .all(|v| v.is_finite());
-                non_finite_rows += !finite as u64;
-                let l = r.robot.index();
-                if l >= robots {
-                    continue;
-                }
-                count[l] += 1;
-                sq_v[l] += r.v * r.v;
+            for (l, d) in ds {
                 for i in 0..2 {
-                    sq_state[l][i] += r.state[i] * r.state[i];
-                    sq_d[l][i] += r.d[i] * r.d[i];
-                    if r.step >= tail_from {
-                        tail_d[l][i] = tail_d[l][i].max(r.d[i].abs());
-                    }
+                    tail_d[*l][i] = tail_d[*l][i].max(d[i]);
                 }
             }
         }
@@ -241,7 +346,8 @@ impl Metrics {
                 (sum / n as f64).sqrt()
             }
         };
-        Self {
+        let (sq_state, sq_d, count) = (&self.sq_state, &self.sq_d, &self.count);
+        Metrics {
             steps,
             robots,
             rmse_state: (0..robots)
@@ -256,12 +362,12 @@ impl Metrics {
                 .map(|l| [root(sq_d[l][0], count[l]), root(sq_d[l][1], count[l])])
                 .collect(),
             tail_max_consensus: tail_d,
-            tail_s,
+            tail_s: self.tail_s,
             final_disagreement: final_dis,
             tail_disagreement: tail_dis,
-            rms_input: (0..robots).map(|l| root(sq_v[l], count[l])).collect(),
-            sdp: SdpSummary::from_records(records),
-            non_finite_rows,
+            rms_input: (0..robots).map(|l| root(self.sq_v[l], count[l])).collect(),
+            sdp: self.sdp.finish(),
+            non_finite_rows: self.non_finite_rows,
         }
     }
 }

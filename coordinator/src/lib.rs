@@ -22,8 +22,8 @@ use common::protocol::{
     self, ControlRefusals, Header, Limits, Role, Telemetry, Tick, TickCommand, ATTACKER,
     PROTOCOL_VERSION,
 };
-use common::record::{write_summary, RunInfo, RunOutcome, Summary, TrajectoryWriter};
-use common::runner::{Metrics, StepRecord, TAIL_S};
+use common::record::{write_summary, RunInfo, Summary, SummaryStream, TrajectoryWriter};
+use common::runner::StepRecord;
 use common::scenario::{FailurePolicy, Scenario};
 use common::RobotId;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -133,15 +133,15 @@ impl Ports {
     }
 }
 
+/// What the coordinator keeps of the run: the CSV it streams, and what the summary needs
+/// accumulated step by step (memory that does not grow with the run's length).
 struct Recorder {
     csv: Option<TrajectoryWriter>,
-    records: Vec<StepRecord>,
+    summary: SummaryStream,
     /// Where checkpoints go (None: no records).
     out: Option<PathBuf>,
     name: String,
     mode: &'static str,
-    robots: usize,
-    ts_s: f64,
     t0: Instant,
     last_checkpoint: Instant,
 }
@@ -161,7 +161,7 @@ impl Recorder {
             return Ok(());
         }
         self.last_checkpoint = Instant::now();
-        let metrics = Metrics::compute(&self.records, self.robots, self.ts_s, TAIL_S);
+        let metrics = self.summary.metrics();
         let info = RunInfo {
             mode: self.mode.into(),
             interrupted: false,
@@ -183,7 +183,7 @@ impl Recorder {
         if let Some(csv) = self.csv.as_mut() {
             csv.write_step(&rows).context("writing trajectory.csv")?;
         }
-        self.records.extend(rows);
+        self.summary.push_step(&rows);
         Ok(())
     }
 }
@@ -268,7 +268,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         } else {
             Some(TrajectoryWriter::create(&args.out.join("trajectory.csv"))?)
         },
-        records: Vec::with_capacity(steps as usize * robots),
+        summary: SummaryStream::new(&s, script.as_ref()),
         out: (!args.no_record).then(|| args.out.clone()),
         name: s.name.clone(),
         mode: if args.realtime {
@@ -276,8 +276,6 @@ pub fn run(args: Args) -> Result<ExitCode> {
         } else {
             "lockstep"
         },
-        robots,
-        ts_s: s.run.ts_s,
         t0,
         last_checkpoint: Instant::now(),
     };
@@ -364,7 +362,6 @@ pub fn run(args: Args) -> Result<ExitCode> {
         eprintln!("coordinator: {late} acknowledgements arrived after the next tick");
     }
     if !args.no_record {
-        let metrics = Metrics::compute(&recorder.records, robots, s.run.ts_s, TAIL_S);
         let info = RunInfo {
             mode: if args.realtime {
                 "realtime"
@@ -379,19 +376,17 @@ pub fn run(args: Args) -> Result<ExitCode> {
             finished: true,
             recovered: None,
         };
-        let run = RunOutcome {
-            records: &recorder.records,
-            metrics: &metrics,
-            reports: &reports,
-            script: script.as_ref(),
-        };
-        let mut summary = Summary::of_run(&s, run, info, wall_s);
+        let mut summary = recorder.summary.finish(&s, &reports, info, wall_s);
         summary.control = Some(ports.refused.get());
         write_summary(&args.out, &summary)?;
-    } else {
+    }
+    if args.steps.is_some() {
+        // The benchmark's figures: rounds per second, and the peak resident memory, which
+        // stays flat however long the run (the records are streamed, not kept).
         println!(
-            "{completed} rounds in {wall_s:.3} s: {:.0} rounds/s",
-            completed as f64 / wall_s
+            "{completed} rounds in {wall_s:.3} s: {:.0} rounds/s; coordinator peak memory {} kB",
+            completed as f64 / wall_s,
+            peak_memory_kb().map_or("?".into(), |k| k.to_string())
         );
     }
     Ok(if interrupted {
@@ -401,6 +396,19 @@ pub fn run(args: Args) -> Result<ExitCode> {
     } else {
         ExitCode::FAILURE
     })
+}
+
+/// This process's peak resident memory (`VmHWM`, kB), where `/proc` tells it.
+fn peak_memory_kb() -> Option<u64> {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()?
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))?
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()
 }
 
 /// The failed robots' numbers (the attacker is not a robot).

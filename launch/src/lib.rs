@@ -63,6 +63,10 @@ struct BenchArgs {
     /// Robots (agents).
     #[arg(long, default_value_t = 4)]
     robots: usize,
+    /// Record as a run does (trajectory.csv, summary), to measure the coordinator's memory
+    /// over a long run (a soak); the files go to a temporary directory, removed after.
+    #[arg(long)]
+    record: bool,
 }
 
 /// Where the scenario comes from.
@@ -326,7 +330,6 @@ pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
     };
     let run = RunOutcome {
         records: &out.records,
-        metrics: &out.metrics,
         reports: &out.reports,
         script: script.as_ref(),
     };
@@ -530,13 +533,12 @@ fn recover_summary(
             AttackScript::load(p, &s.graph()?, s.run.ts_s, s.steps()).map_err(anyhow::Error::from)
         })
         .transpose()?;
-    let metrics =
-        common::runner::Metrics::compute(&records, s.robots(), s.run.ts_s, common::runner::TAIL_S);
+    let steps_completed = records.last().map_or(0, |r| r.step + 1);
     let info = RunInfo {
         mode: if realtime { "realtime" } else { "lockstep" }.into(),
         interrupted: false,
         failed_robots: vec![],
-        steps_completed: metrics.steps,
+        steps_completed,
         late_acks: 0,
         finished: true,
         recovered: Some(format!(
@@ -545,7 +547,6 @@ fn recover_summary(
     };
     let run = RunOutcome {
         records: &records,
-        metrics: &metrics,
         reports: &[],
         script: script.as_ref(),
     };
@@ -590,10 +591,12 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
     let mut c = vec![
         "--out".to_string(),
         dir.display().to_string(),
-        "--no-record".into(),
         "--steps".into(),
         a.rounds.to_string(),
     ];
+    if !a.record {
+        c.push("--no-record".into());
+    }
     common_args(&mut c);
     let mut procs = vec![supervise::spawn(
         "coordinator",

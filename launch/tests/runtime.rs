@@ -197,6 +197,27 @@ fn lockstep_over_processes_is_bit_identical_to_in_process() {
         "lockstep trajectory differs from the in-process runner"
     );
     let s = summary(&g.out("run"));
+    // The coordinator's summary, accumulated step by step, is the in-process one.
+    let sc = Scenario::paper_with(&[SLOW_OK.to_string()]).unwrap();
+    let out = run_in_process(&sc, None, |_| ControlFlow::Continue(())).unwrap();
+    let info: common::record::RunInfo = serde_json::from_value(s["run"].clone()).unwrap();
+    let run = common::record::RunOutcome {
+        records: &out.records,
+        reports: &out.reports,
+        script: None,
+    };
+    let want = serde_json::to_value(common::record::Summary::of_run(&sc, run, info, 0.0)).unwrap();
+    for k in [
+        "steps",
+        "rmse",
+        "final",
+        "rms_input",
+        "certificate",
+        "non_finite_rows",
+    ] {
+        assert_eq!(s[k], want[k], "{k}");
+    }
+    assert_eq!(s["sdp"]["solves"], want["sdp"]["solves"]);
     assert_eq!(s["run"]["mode"], "lockstep");
     assert_eq!(s["run"]["interrupted"], false);
     assert_eq!(s["run"]["finished"], true);
