@@ -83,7 +83,6 @@ pub(super) fn resolve(ctx: &Ctx<'_>) -> Result<bool> {
         "mean RMSE d1",
         "mean RMSE d2",
         "tail max abs(d1)",
-        "wall time (s)",
     ];
     let rows: Vec<Vec<String>> = ["every step", "triggered"]
         .iter()
@@ -95,7 +94,6 @@ pub(super) fn resolve(ctx: &Ctx<'_>) -> Result<bool> {
                 cell(estimate(m, |m| m.rmse_d(0)), 4),
                 cell(estimate(m, |m| m.rmse_d(1)), 4),
                 cell(estimate(m, Member::tail_d1), 4),
-                cell(estimate(m, |m| m.summary.wall_s), 2),
             ]
         })
         .collect();
@@ -113,7 +111,7 @@ pub(super) fn resolve(ctx: &Ctx<'_>) -> Result<bool> {
         on(&Member::tail_d1),
     ]];
     let md = format!(
-        "The triggered re-solve (`mpc.resolve = \"triggered\"`: keep the last gain while the state stays in its certified set) against solving Theorem 5.1 every step. Wall time of the whole run, in-process or over processes as run. {}\n\n{}\n{}",
+        "The triggered re-solve (`mpc.resolve = \"triggered\"`: keep the last gain while the state stays in its certified set) against solving Theorem 5.1 every step. (What it saves in time is a benchmark's to say, not a table's: `cargo bench -p common`, and the README's performance table.) {}\n\n{}\n{}",
         ctx.provenance(),
         table(&header, &rows),
         table(
