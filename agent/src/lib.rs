@@ -191,19 +191,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
                     // The attack-injection port: commands due by this step, in the order sent,
                     // applied before the sensor reads.
                     port.receive(protocol::drain(&attack_sub)?);
-                    for cmd in port.due(u) {
-                        let ok = cmd.robot == me.0
-                            && match cmd.decode() {
-                                Some(Injected::Plant(e)) => plant.inject(e),
-                                Some(Injected::Edge(to, t)) if graph.hears(to, me) => {
-                                    tamper.retain(|(r, _)| *r != to);
-                                    tamper.push((to, t));
-                                    true
-                                }
-                                _ => false,
-                            };
-                        port.applied(u, ok);
-                    }
+                    port.apply_due(u, me, &graph, &mut plant, &mut tamper);
                     for (from, sub) in &incoming {
                         for w in protocol::drain(sub)? {
                             // The channel is the sender's identity; a payload claiming otherwise is refused.
@@ -301,8 +289,34 @@ impl InjectionPort {
         due
     }
 
+    /// Applies robot `me`'s commands due by step `u`, in the order sent: a plant effect to its
+    /// plant side, an edge tamper to `tamper` (only on edges of `graph` it sends on); anything
+    /// else (another robot's, malformed, non-finite) is refused and counted.
+    pub fn apply_due(
+        &mut self,
+        u: Step,
+        me: RobotId,
+        graph: &common::graph::Graph,
+        plant: &mut PlantSide,
+        tamper: &mut Vec<(RobotId, Tamper)>,
+    ) {
+        for cmd in self.due(u) {
+            let ok = cmd.robot == me.0
+                && match cmd.decode() {
+                    Some(Injected::Plant(e)) => plant.inject(e),
+                    Some(Injected::Edge(to, t)) if graph.hears(to, me) => {
+                        tamper.retain(|(r, _)| *r != to);
+                        tamper.push((to, t));
+                        true
+                    }
+                    _ => false,
+                };
+            self.applied(u, ok);
+        }
+    }
+
     /// Counts a due command as applied (`ok`) or refused at step `u`.
-    pub fn applied(&mut self, u: Step, ok: bool) {
+    fn applied(&mut self, u: Step, ok: bool) {
         self.injections[!ok as usize] += 1;
         if ok {
             let [first, _] = self.steps.unwrap_or([u.0, u.0]);
@@ -364,20 +378,7 @@ mod tests {
                 c = protocol::sign(c, &attacker);
             }
             port.receive([c]);
-            let u = Step(k / 20);
-            for cmd in port.due(u) {
-                let ok = cmd.robot == me.0
-                    && match cmd.decode() {
-                        Some(Injected::Plant(e)) => plant.inject(e),
-                        Some(Injected::Edge(to, t)) if graph.hears(to, me) => {
-                            tamper.retain(|(r, _)| *r != to);
-                            tamper.push((to, t));
-                            true
-                        }
-                        _ => false,
-                    };
-                port.applied(u, ok);
-            }
+            port.apply_due(Step(k / 20), me, &graph, &mut plant, &mut tamper);
             assert!(plant.injection().is_finite());
         }
         // Every unsigned one refused as forged; the replays as replayed.
