@@ -15,13 +15,13 @@ use std::time::{Duration, Instant};
 use common::attack::Tamper;
 use common::auth::{ControlKey, RunKey, Signer};
 use common::exit::BadInput;
-use common::protocol::{
-    self, AttackCommand, ControlRefusals, Injected, Joined, Limits, Role, Telemetry, TickCommand,
-    WireSample,
-};
 use common::robot::{PlantSide, Rejection, RobotNode, Sender};
 use common::scenario::Scenario;
 use common::{RobotId, Step};
+use wire::{
+    self, AttackCommand, ControlRefusals, Injected, Joined, Limits, Role, Telemetry, TickCommand,
+    WireSample,
+};
 
 /// Exit code when the coordinator's header does not match (protocol or scenario): the agent was
 /// given the wrong scenario or binary for this run, bad input.
@@ -69,7 +69,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     }
     let me = RobotId::from_index(args.id - 1);
     let graph = s.graph()?;
-    let node = protocol::create_node(&args.prefix, &protocol::agent_node_name(me))?;
+    let node = wire::create_node(&args.prefix, &wire::agent_node_name(me))?;
     let limits = Limits {
         robots: s.robots(),
         delay: s.delay.samples,
@@ -81,7 +81,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let mut refused = ControlRefusals::default();
 
     // Header first: refuse to run with a coordinator of another protocol or scenario.
-    let joined = protocol::await_header(
+    let joined = wire::await_header(
         &node,
         &limits,
         &args.prefix,
@@ -100,44 +100,36 @@ pub fn run(args: Args) -> Result<ExitCode> {
         }
     }
 
-    let tick_sub = protocol::subscriber(&protocol::tick_channel(&node, &limits)?, "tick", 0)?;
-    let tick_listener = protocol::listener(
-        &protocol::event_channel(&node, &limits, "tick.ev")?,
-        "tick.ev",
-    )?;
-    let telemetry_pub =
-        protocol::publisher(&protocol::telemetry_channel(&node, &limits)?, "telemetry")?;
-    let telemetry_ev = protocol::notifier(
-        &protocol::event_channel(&node, &limits, "telemetry.ev")?,
+    let tick_sub = wire::subscriber(&wire::tick_channel(&node, &limits)?, "tick", 0)?;
+    let tick_listener =
+        wire::listener(&wire::event_channel(&node, &limits, "tick.ev")?, "tick.ev")?;
+    let telemetry_pub = wire::publisher(&wire::telemetry_channel(&node, &limits)?, "telemetry")?;
+    let telemetry_ev = wire::notifier(
+        &wire::event_channel(&node, &limits, "telemetry.ev")?,
         "telemetry.ev",
     )?;
     let mut outgoing = Vec::new();
     for to in graph.out_neighbours(me) {
         outgoing.push((
             to,
-            protocol::publisher(&protocol::edge_channel(&node, &limits, me, to)?, "edge")?,
+            wire::publisher(&wire::edge_channel(&node, &limits, me, to)?, "edge")?,
         ));
     }
     let mut incoming = Vec::new();
     for from in graph.in_neighbours(me) {
         incoming.push((
             from,
-            protocol::subscriber(
-                &protocol::edge_channel(&node, &limits, from, me)?,
-                "edge",
-                0,
-            )?,
+            wire::subscriber(&wire::edge_channel(&node, &limits, from, me)?, "edge", 0)?,
         ));
     }
-    let attack_sub =
-        protocol::subscriber(&protocol::attack_channel(&node, &limits, me)?, "attack", 0)?;
-    let report_pub = protocol::report_channel(&node, &limits)?
+    let attack_sub = wire::subscriber(&wire::attack_channel(&node, &limits, me)?, "attack", 0)?;
+    let report_pub = wire::report_channel(&node, &limits)?
         .publisher_builder()
-        .initial_max_slice_len(protocol::MAX_REPORT_BYTES + common::auth::TAG_LEN)
+        .initial_max_slice_len(wire::MAX_REPORT_BYTES + common::auth::TAG_LEN)
         .create()
         .map_err(|e| anyhow::anyhow!("report publisher: {e:?}"))?;
     let mut port = InjectionPort::new(key.control_key(Signer::Attacker));
-    let _announced = protocol::announce(&node, &limits, Role::Agent, me, s.hash(), &my_key)?;
+    let _announced = wire::announce(&node, &limits, Role::Agent, me, s.hash(), &my_key)?;
 
     let mut sender = Sender::new(&s, &graph, me, &key);
     let mut robot = RobotNode::new(&s, &graph, me)
@@ -149,19 +141,19 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let mut next = 0u64;
     let mut last_tick = Instant::now();
     loop {
-        protocol::wait(&tick_listener, Duration::from_millis(100))?;
+        wire::wait(&tick_listener, Duration::from_millis(100))?;
         if stop.load(Ordering::Relaxed) {
             return Ok(ExitCode::from(common::exit::INTERRUPTED));
         }
         // Drain even after a timeout: a wake-up can be lost.
-        let (ticks, forged): (Vec<_>, Vec<_>) = protocol::drain(&tick_sub)?
+        let (ticks, forged): (Vec<_>, Vec<_>) = wire::drain(&tick_sub)?
             .into_iter()
-            .partition(|t| protocol::verify(t, &coordinator_key));
+            .partition(|t| wire::verify(t, &coordinator_key));
         refused.forged += forged.len() as u64;
         if ticks.is_empty() {
-            if last_tick.elapsed() > protocol::LIVENESS_CHECK {
+            if last_tick.elapsed() > wire::LIVENESS_CHECK {
                 last_tick = Instant::now();
-                let alive = protocol::coordinator_alive(&args.prefix)?;
+                let alive = wire::coordinator_alive(&args.prefix)?;
                 if !alive {
                     bail!("the coordinator is gone (prefix {})", args.prefix);
                 }
@@ -179,7 +171,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 report.control = refused;
                 report.control.forged += port.refused.forged;
                 report.control.replayed += port.refused.replayed;
-                protocol::send_report(&report_pub, &report, &my_key)?;
+                wire::send_report(&report_pub, &report, &my_key)?;
                 continue;
             }
             // Catch up in order (real-time mode can run ahead); the plant advances one sample per step.
@@ -190,10 +182,10 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 } else {
                     // The attack-injection port: commands due by this step, in the order sent,
                     // applied before the sensor reads.
-                    port.receive(protocol::drain(&attack_sub)?);
+                    port.receive(wire::drain(&attack_sub)?);
                     port.apply_due(u, me, &graph, &mut plant, &mut tamper);
                     for (from, sub) in &incoming {
-                        for w in protocol::drain(sub)? {
+                        for w in wire::drain(sub)? {
                             // The channel is the sender's identity; a payload claiming otherwise is refused.
                             if w.from != from.0 || w.to != me.0 {
                                 robot.refuse(Rejection::Misrouted);
@@ -217,16 +209,16 @@ pub fn run(args: Args) -> Result<ExitCode> {
                                 .find(|(r, _)| *r == to)
                                 .expect("one publisher per out-edge")
                                 .1;
-                            protocol::send(p, None, WireSample::from_sample(to, &sample))?;
+                            wire::send(p, None, WireSample::from_sample(to, &sample))?;
                         }
                     }
                     let out = robot.step(u, measured);
                     Telemetry::from_record(&plant.close_loop(u, me, s.run.ts_s, &out))
                 };
-                protocol::send(
+                wire::send(
                     &telemetry_pub,
                     Some(&telemetry_ev),
-                    protocol::sign(telemetry, &my_key),
+                    wire::sign(telemetry, &my_key),
                 )?;
                 next += 1;
             }
@@ -269,7 +261,7 @@ impl InjectionPort {
     /// Takes what arrived: authentic, fresh commands are queued; the rest counted.
     pub fn receive(&mut self, commands: impl IntoIterator<Item = AttackCommand>) {
         for c in commands {
-            if !protocol::verify(&c, &self.key) {
+            if !wire::verify(&c, &self.key) {
                 self.refused.forged += 1;
             } else if c.seq <= self.last_seq {
                 self.refused.replayed += 1;
@@ -375,7 +367,7 @@ mod tests {
                 // Authentic: the attacker's key, a growing sequence (sometimes a replay).
                 seq += 1;
                 c.seq = if k % 10 == 1 { seq / 2 } else { seq };
-                c = protocol::sign(c, &attacker);
+                c = wire::sign(c, &attacker);
             }
             port.receive([c]);
             port.apply_due(Step(k / 20), me, &graph, &mut plant, &mut tamper);

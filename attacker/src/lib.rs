@@ -32,12 +32,12 @@ use common::attack::{
 };
 use common::auth::ControlKey;
 use common::exit::BadInput;
-use common::protocol::{
-    self, AttackCommand, Joined, Limits, Role, Telemetry, TickCommand, WireSample, ATTACKER,
-};
 use common::robot::{Origin, Outsider};
 use common::scenario::Scenario;
 use common::{RobotId, Step};
+use wire::{
+    self, AttackCommand, Joined, Limits, Role, Telemetry, TickCommand, WireSample, ATTACKER,
+};
 
 /// Exit code when the coordinator's header does not match (protocol or scenario): the wrong
 /// scenario or binary for this run, bad input.
@@ -204,27 +204,23 @@ pub fn run(args: Args) -> Result<ExitCode> {
         }
     }
     let signing = signing()?;
-    let node = protocol::create_node(&prefix, &format!("attacker-{}", std::process::id()))?;
+    let node = wire::create_node(&prefix, &format!("attacker-{}", std::process::id()))?;
     let limits = Limits {
         robots: s.robots(),
         delay: s.delay.samples,
     };
     let target = RobotId::from_index(robot - 1);
-    let publisher =
-        protocol::publisher(&protocol::attack_channel(&node, &limits, target)?, "attack")?;
-    let ticks = protocol::subscriber(&protocol::tick_channel(&node, &limits)?, "tick", 0)?;
-    let tick_ev = protocol::listener(
-        &protocol::event_channel(&node, &limits, "tick.ev")?,
-        "tick.ev",
-    )?;
+    let publisher = wire::publisher(&wire::attack_channel(&node, &limits, target)?, "attack")?;
+    let ticks = wire::subscriber(&wire::tick_channel(&node, &limits)?, "tick", 0)?;
+    let tick_ev = wire::listener(&wire::event_channel(&node, &limits, "tick.ev")?, "tick.ev")?;
 
     // Waits until the run reaches `step`; false if the run ended or a signal came first.
     let step = std::cell::Cell::new(0u64);
     let mut last_check = Instant::now();
     let mut wait_for = |target_step: u64| -> Result<bool> {
         while step.get() < target_step {
-            protocol::wait(&tick_ev, Duration::from_millis(50))?;
-            for t in protocol::drain(&ticks)? {
+            wire::wait(&tick_ev, Duration::from_millis(50))?;
+            for t in wire::drain(&ticks)? {
                 if t.command != TickCommand::Step as u8 {
                     return Ok(false);
                 }
@@ -233,9 +229,9 @@ pub fn run(args: Args) -> Result<ExitCode> {
             if stop.load(Ordering::Relaxed) {
                 return Ok(false);
             }
-            if last_check.elapsed() > protocol::LIVENESS_CHECK {
+            if last_check.elapsed() > wire::LIVENESS_CHECK {
                 last_check = Instant::now();
-                if !protocol::coordinator_alive(&prefix)? {
+                if !wire::coordinator_alive(&prefix)? {
                     return Ok(false);
                 }
             }
@@ -247,7 +243,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         eprintln!("attacker: the run ended before the attack could start");
         return Ok(ExitCode::FAILURE);
     }
-    protocol::send(&publisher, None, signing.sign(cmd))?;
+    wire::send(&publisher, None, signing.sign(cmd))?;
     eprintln!(
         "attacker: injected into robot {robot} at step {}",
         step.get()
@@ -256,7 +252,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     wait_for(step.get() + 2)?;
     if let Some(t) = to {
         if wait_for(t)? {
-            protocol::send(
+            wire::send(
                 &publisher,
                 None,
                 signing.sign(command(robot, [0.0, 0.0], 1.0, 0.0)),
@@ -309,13 +305,13 @@ impl Sent {
         &mut self,
         sa: &StepAttacks,
         step: u64,
-        ports: &[protocol::PublisherOf<AttackCommand>],
+        ports: &[wire::PublisherOf<AttackCommand>],
         signing: &Signing,
     ) -> Result<()> {
         for (l, e) in sa.plant.iter().enumerate() {
             if *e != self.plant[l] {
                 let to = RobotId::from_index(l);
-                protocol::send(
+                wire::send(
                     &ports[l],
                     None,
                     signing.sign(AttackCommand::plant(to, step, e)),
@@ -342,7 +338,7 @@ impl Sent {
             // NaN never equals itself: a NaN tamper is resent each step, which is harmless.
             if now != before {
                 let cmd = AttackCommand::edge(from, to, step, now);
-                protocol::send(&ports[from.index()], None, signing.sign(cmd))?;
+                wire::send(&ports[from.index()], None, signing.sign(cmd))?;
                 self.tamper.retain(|(f, t, _)| !(*f == from && *t == to));
                 if now != Tamper::Keep {
                     self.tamper.push((from, to, now));
@@ -365,13 +361,13 @@ fn scripted(
     let graph = s.graph()?;
     let script = AttackScript::load(path, &graph, s.run.ts_s, s.steps())?;
     let mut plan = AttackPlan::new(&script, &graph, s.run.ts_s);
-    let node = protocol::create_node(prefix, &protocol::agent_node_name(ATTACKER))?;
+    let node = wire::create_node(prefix, &wire::agent_node_name(ATTACKER))?;
     let limits = Limits {
         robots: s.robots(),
         delay: s.delay.samples,
     };
     let t0 = Instant::now();
-    let header = match protocol::await_header(
+    let header = match wire::await_header(
         &node,
         &limits,
         prefix,
@@ -380,7 +376,7 @@ fn scripted(
         // The attacker holds no coordinator key: it takes the header and ticks as they come
         // (a forged tick can only confuse the attacker itself; the robots verify theirs).
         None,
-        &mut protocol::ControlRefusals::default(),
+        &mut wire::ControlRefusals::default(),
         stop,
     )? {
         Joined::Header(h) => h,
@@ -395,8 +391,8 @@ fn scripted(
     let mut attack_factories = Vec::new();
     let mut ports = Vec::new();
     for l in 0..s.robots() {
-        let f = protocol::attack_channel(&node, &limits, RobotId::from_index(l))?;
-        ports.push(protocol::publisher(&f, "attack")?);
+        let f = wire::attack_channel(&node, &limits, RobotId::from_index(l))?;
+        ports.push(wire::publisher(&f, "attack")?);
         attack_factories.push(f);
     }
     let mut forge_edges: Vec<(RobotId, RobotId, bool)> = Vec::new();
@@ -424,10 +420,10 @@ fn scripted(
     let mut edge_pubs = Vec::new();
     let mut edge_subs = Vec::new();
     for &(from, to, replay) in &forge_edges {
-        let f = protocol::edge_channel(&node, &limits, from, to)?;
-        edge_pubs.push((from, to, protocol::publisher(&f, "edge")?));
+        let f = wire::edge_channel(&node, &limits, from, to)?;
+        edge_pubs.push((from, to, wire::publisher(&f, "edge")?));
         if replay {
-            edge_subs.push((to, protocol::subscriber(&f, "edge", 0)?));
+            edge_subs.push((to, wire::subscriber(&f, "edge", 0)?));
         }
         edge_factories.push((f, 1 + replay as usize));
     }
@@ -435,10 +431,10 @@ fn scripted(
     loop {
         let ready = attack_factories
             .iter()
-            .all(|f| protocol::subscriber_count(f) >= 1)
+            .all(|f| wire::subscriber_count(f) >= 1)
             && edge_factories
                 .iter()
-                .all(|(f, n)| protocol::subscriber_count(f) >= *n);
+                .all(|(f, n)| wire::subscriber_count(f) >= *n);
         if ready {
             break;
         }
@@ -453,14 +449,11 @@ fn scripted(
         }
         std::thread::sleep(Duration::from_millis(5));
     }
-    let ticks = protocol::subscriber(&protocol::tick_channel(&node, &limits)?, "tick", 0)?;
-    let tick_ev = protocol::listener(
-        &protocol::event_channel(&node, &limits, "tick.ev")?,
-        "tick.ev",
-    )?;
-    let ack = protocol::publisher(&protocol::telemetry_channel(&node, &limits)?, "telemetry")?;
-    let ack_ev = protocol::notifier(
-        &protocol::event_channel(&node, &limits, "telemetry.ev")?,
+    let ticks = wire::subscriber(&wire::tick_channel(&node, &limits)?, "tick", 0)?;
+    let tick_ev = wire::listener(&wire::event_channel(&node, &limits, "tick.ev")?, "tick.ev")?;
+    let ack = wire::publisher(&wire::telemetry_channel(&node, &limits)?, "telemetry")?;
+    let ack_ev = wire::notifier(
+        &wire::event_channel(&node, &limits, "telemetry.ev")?,
         "telemetry.ev",
     )?;
     // Step 0's effects go out before the hello, so they are in place when the run starts.
@@ -472,7 +465,7 @@ fn scripted(
     sent.send(&first, 0, &ports, signing)?;
     let mut forgeries: Vec<(RobotId, RobotId, Forgery)> = first.forgeries;
     let mut outsider = Outsider::default();
-    let _announced = protocol::announce(
+    let _announced = wire::announce(
         &node,
         &limits,
         Role::Attacker,
@@ -488,15 +481,15 @@ fn scripted(
     let mut next = 0u64;
     let mut last_tick = Instant::now();
     loop {
-        protocol::wait(&tick_ev, Duration::from_millis(100))?;
+        wire::wait(&tick_ev, Duration::from_millis(100))?;
         if stop.load(Ordering::Relaxed) {
             return Ok(ExitCode::from(common::exit::INTERRUPTED));
         }
-        let got = protocol::drain(&ticks)?;
+        let got = wire::drain(&ticks)?;
         if got.is_empty() {
-            if last_tick.elapsed() > protocol::LIVENESS_CHECK {
+            if last_tick.elapsed() > wire::LIVENESS_CHECK {
                 last_tick = Instant::now();
-                if !protocol::coordinator_alive(prefix)? {
+                if !wire::coordinator_alive(prefix)? {
                     bail!("the coordinator is gone (prefix {prefix})");
                 }
             }
@@ -514,7 +507,7 @@ fn scripted(
                 let u = Step(next);
                 // What it overheard: every sample up to step u - 1 is surely there by now.
                 for (to, sub) in &edge_subs {
-                    for w in protocol::drain(sub)? {
+                    for w in wire::drain(sub)? {
                         let x = w.to_sample();
                         if x.origin != Origin::Outsider {
                             outsider.overhear(*to, x);
@@ -527,7 +520,7 @@ fn scripted(
                             .iter()
                             .find(|(a, b, _)| *a == from && *b == to)
                             .expect("a publisher per forged edge");
-                        protocol::send(p, None, WireSample::from_sample(to, &x))?;
+                        wire::send(p, None, WireSample::from_sample(to, &x))?;
                     }
                 }
                 if next + 1 < steps {
@@ -535,10 +528,10 @@ fn scripted(
                     sent.send(&sa, next + 1, &ports, signing)?;
                     forgeries = sa.forgeries;
                 }
-                protocol::send(
+                wire::send(
                     &ack,
                     Some(&ack_ev),
-                    protocol::sign(Telemetry::ack(next, ATTACKER), &signing.key),
+                    wire::sign(Telemetry::ack(next, ATTACKER), &signing.key),
                 )?;
                 next += 1;
             }
@@ -572,7 +565,7 @@ impl Signing {
         let seq = now.max(self.last.get() + 1);
         self.last.set(seq);
         cmd.seq = seq;
-        protocol::sign(cmd, &self.key)
+        wire::sign(cmd, &self.key)
     }
 }
 

@@ -227,6 +227,24 @@ pub fn verify(
         .is_ok()
 }
 
+/// Control messages refused by a receiver, by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ControlRefusals {
+    /// Tag missing or wrong: forged, altered, or signed with another run's key.
+    pub forged: u64,
+    /// Authentic but old (an attack command whose sequence number did not grow).
+    pub replayed: u64,
+    /// Authentic but not well-formed (a field out of range).
+    pub malformed: u64,
+}
+
+impl ControlRefusals {
+    /// All refused.
+    pub fn total(&self) -> u64 {
+        self.forged + self.replayed + self.malformed
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -23,7 +23,6 @@ pub mod certificate;
 pub mod control;
 pub mod defence;
 pub mod exit;
-pub mod protocol;
 pub mod record;
 pub mod robot;
 pub mod runner;

@@ -171,7 +171,7 @@ impl TrajectoryWriter {
 }
 
 /// What an agent reports when the run ends: its counters (sent as postcard bytes on the
-/// `report` channel; built directly in-process).
+/// wire's `report` channel; built directly in-process).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AgentReport {
     /// Robot index.
@@ -187,19 +187,7 @@ pub struct AgentReport {
     pub injection_steps: Option<[u64; 2]>,
     /// Control messages this agent refused: forged headers, ticks and attack commands,
     /// replayed attack commands.
-    pub control: crate::protocol::ControlRefusals,
-}
-
-impl AgentReport {
-    /// postcard encoding (positional: field order is the protocol).
-    pub fn encode(&self) -> Vec<u8> {
-        postcard::to_stdvec(self).expect("a report always encodes")
-    }
-
-    /// Decodes; `None` for malformed bytes.
-    pub fn decode(bytes: &[u8]) -> Option<Self> {
-        postcard::from_bytes(bytes).ok()
-    }
+    pub control: crate::auth::ControlRefusals,
 }
 
 /// What a finished run left, for [`Summary::of_run`].
@@ -295,7 +283,7 @@ pub struct Summary {
     /// Control messages the coordinator refused (forged or malformed hellos, acknowledgements,
     /// reports); the agents' own are in `agents[].control`. Absent in-process.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub control: Option<crate::protocol::ControlRefusals>,
+    pub control: Option<crate::auth::ControlRefusals>,
 }
 
 impl Summary {

@@ -18,16 +18,15 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use common::auth::{ControlKey, RunKey, Signer};
-use common::protocol::{
-    self, ControlRefusals, Header, Limits, Role, Telemetry, Tick, TickCommand, ATTACKER,
-    PROTOCOL_VERSION,
-};
 use common::record::{write_summary, RunInfo, Summary, SummaryStream, TrajectoryWriter};
 use common::runner::StepRecord;
 use common::scenario::{FailurePolicy, Scenario};
 use common::RobotId;
-use iceoryx2::port::update_connections::UpdateConnections;
 use std::cell::Cell;
+use wire::{
+    self, ControlRefusals, Header, Limits, Role, Telemetry, Tick, TickCommand, ATTACKER,
+    PROTOCOL_VERSION,
+};
 
 /// Drives one run.
 #[derive(Debug, Parser)]
@@ -72,14 +71,14 @@ enum Failure {
 }
 
 struct Ports {
-    header: protocol::PublisherOf<Header>,
-    hello: protocol::SubscriberOf<protocol::Hello>,
-    hello_ev: protocol::ListenerPort,
-    tick: protocol::PublisherOf<Tick>,
-    tick_ev: protocol::NotifierPort,
-    telemetry: protocol::SubscriberOf<Telemetry>,
-    telemetry_ev: protocol::ListenerPort,
-    report: iceoryx2::port::subscriber::Subscriber<protocol::Ipc, [u8], ()>,
+    header: wire::PublisherOf<Header>,
+    hello: wire::SubscriberOf<wire::Hello>,
+    hello_ev: wire::ListenerPort,
+    tick: wire::PublisherOf<Tick>,
+    tick_ev: wire::NotifierPort,
+    telemetry: wire::SubscriberOf<Telemetry>,
+    telemetry_ev: wire::ListenerPort,
+    report: wire::ReportSubscriber,
     /// The run key, the coordinator's signing key, and each participant's (robots, then the
     /// attacker) to verify theirs.
     run_key: RunKey,
@@ -92,8 +91,8 @@ struct Ports {
 impl Ports {
     /// Signs and publishes a tick.
     fn tick(&self, step: u64, command: TickCommand) -> Result<()> {
-        let t = protocol::sign(Tick::new(step, command), &self.signing);
-        Ok(protocol::send(&self.tick, Some(&self.tick_ev), t)?)
+        let t = wire::sign(Tick::new(step, command), &self.signing);
+        Ok(wire::send(&self.tick, Some(&self.tick_ev), t)?)
     }
 
     /// The signing key of participant `id` (a robot index, or [`ATTACKER`]).
@@ -107,12 +106,12 @@ impl Ports {
     }
 
     /// Keeps the messages signed by the participant they name; counts the rest.
-    fn authentic<T: protocol::Signed>(&self, got: Vec<T>, id: impl Fn(&T) -> u16) -> Vec<T> {
+    fn authentic<T: wire::Signed>(&self, got: Vec<T>, id: impl Fn(&T) -> u16) -> Vec<T> {
         let mut refused = self.refused.get();
         let kept = got
             .into_iter()
             .filter(|m| match self.key_of(id(m)) {
-                Some(k) if protocol::verify(m, k) => true,
+                Some(k) if wire::verify(m, k) => true,
                 Some(_) => {
                     refused.forged += 1;
                     false
@@ -129,7 +128,7 @@ impl Ports {
 
     /// The authentic acknowledgements waiting.
     fn telemetry(&self) -> Result<Vec<Telemetry>> {
-        Ok(self.authentic(protocol::drain(&self.telemetry)?, |t| t.robot))
+        Ok(self.authentic(wire::drain(&self.telemetry)?, |t| t.robot))
     }
 }
 
@@ -205,33 +204,26 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let steps = args.steps.unwrap_or_else(|| s.steps());
     let robots = s.robots();
     let run_key = RunKey::from_bytes(common::auth::read_key_file(&args.key_file)?);
-    let node = protocol::create_node(&args.prefix, "coordinator")?;
+    let node = wire::create_node(&args.prefix, "coordinator")?;
     let limits = Limits {
         robots,
         delay: s.delay.samples,
     };
     let ports = Ports {
-        header: protocol::publisher(&protocol::header_channel(&node, &limits)?, "header")?,
-        hello: protocol::subscriber(&protocol::hello_channel(&node, &limits)?, "hello", 0)?,
-        hello_ev: protocol::listener(
-            &protocol::event_channel(&node, &limits, "hello.ev")?,
+        header: wire::publisher(&wire::header_channel(&node, &limits)?, "header")?,
+        hello: wire::subscriber(&wire::hello_channel(&node, &limits)?, "hello", 0)?,
+        hello_ev: wire::listener(
+            &wire::event_channel(&node, &limits, "hello.ev")?,
             "hello.ev",
         )?,
-        tick: protocol::publisher(&protocol::tick_channel(&node, &limits)?, "tick")?,
-        tick_ev: protocol::notifier(
-            &protocol::event_channel(&node, &limits, "tick.ev")?,
-            "tick.ev",
-        )?,
-        telemetry: protocol::subscriber(
-            &protocol::telemetry_channel(&node, &limits)?,
-            "telemetry",
-            0,
-        )?,
-        telemetry_ev: protocol::listener(
-            &protocol::event_channel(&node, &limits, "telemetry.ev")?,
+        tick: wire::publisher(&wire::tick_channel(&node, &limits)?, "tick")?,
+        tick_ev: wire::notifier(&wire::event_channel(&node, &limits, "tick.ev")?, "tick.ev")?,
+        telemetry: wire::subscriber(&wire::telemetry_channel(&node, &limits)?, "telemetry", 0)?,
+        telemetry_ev: wire::listener(
+            &wire::event_channel(&node, &limits, "telemetry.ev")?,
             "telemetry.ev",
         )?,
-        report: protocol::report_channel(&node, &limits)?
+        report: wire::report_channel(&node, &limits)?
             .subscriber_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("report subscriber: {e:?}"))?,
@@ -251,7 +243,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         realtime: args.realtime as u8,
         tag: [0; common::auth::TAG_LEN],
     };
-    protocol::send(&ports.header, None, protocol::sign(header, &ports.signing))?;
+    wire::send(&ports.header, None, wire::sign(header, &ports.signing))?;
 
     let t0 = Instant::now();
     let mut failed: BTreeMap<RobotId, (u64, Failure)> = BTreeMap::new();
@@ -326,7 +318,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let until = Instant::now() + Duration::from_secs(3);
     while reports.len() < expected && Instant::now() < until {
         let mut refused = ports.refused.get();
-        let mut got = protocol::drain_reports(&ports.report, &ports.run_key, robots, &mut refused)?;
+        let mut got = wire::drain_reports(&ports.report, &ports.run_key, robots, &mut refused)?;
         ports.refused.set(refused);
         reports.append(&mut got);
         std::thread::sleep(Duration::from_millis(10));
@@ -434,12 +426,9 @@ fn join(
     while joined.len() < expected {
         // A publisher hands its history to late subscribers only when it updates its
         // connections: keep doing so, or agents that start after the header never see it.
-        ports
-            .header
-            .update_connections()
-            .map_err(|e| anyhow::anyhow!("updating header connections: {e:?}"))?;
-        protocol::wait(&ports.hello_ev, Duration::from_millis(20))?;
-        for h in ports.authentic(protocol::drain(&ports.hello)?, |h| h.robot) {
+        wire::update_connections(&ports.header).context("updating the header's connections")?;
+        wire::wait(&ports.hello_ev, Duration::from_millis(20))?;
+        for h in ports.authentic(wire::drain(&ports.hello)?, |h| h.robot) {
             let ok = h.protocol == PROTOCOL_VERSION
                 && h.scenario_hash == s.hash()
                 && (h.robot as usize) < s.robots();
@@ -507,12 +496,12 @@ fn robots_in(live: &BTreeSet<RobotId>) -> usize {
 
 /// Participants in `pending` whose node is dead or gone.
 fn dead_among(prefix: &str, pending: &BTreeSet<RobotId>) -> Result<Vec<RobotId>> {
-    let nodes = protocol::list_nodes(prefix)?;
+    let nodes = wire::list_nodes(prefix)?;
     Ok(pending
         .iter()
         .copied()
         .filter(|l| {
-            let name = protocol::agent_node_name(*l);
+            let name = wire::agent_node_name(*l);
             !nodes.iter().any(|(n, alive)| *n == name && *alive)
         })
         .collect())
@@ -573,7 +562,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
             let started = Instant::now();
             let mut last_check = Instant::now();
             while !pending.is_empty() {
-                protocol::wait(&ports.telemetry_ev, Duration::from_millis(20))?;
+                wire::wait(&ports.telemetry_ev, Duration::from_millis(20))?;
                 // Always drain, wake-up or not: events coalesce and can be lost.
                 for t in ports.telemetry()? {
                     let l = RobotId(t.robot);
@@ -646,7 +635,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
                 ports.tick(ticked, TickCommand::Step)?;
                 ticked += 1;
             } else {
-                protocol::wait(
+                wire::wait(
                     &ports.telemetry_ev,
                     (due - now).min(Duration::from_millis(5)),
                 )?;
@@ -687,7 +676,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
             && Instant::now() < end
             && written + (pending.len() as u64) <= ticked
         {
-            protocol::wait(&ports.telemetry_ev, Duration::from_millis(10))?;
+            wire::wait(&ports.telemetry_ev, Duration::from_millis(10))?;
             late += take_telemetry(ports, s.run.ts_s, written, ticked, &live, &mut pending)?;
             written += flush(recorder, &mut pending, 0, robots_in(&live), false)?;
             if written >= ticked {

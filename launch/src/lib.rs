@@ -16,7 +16,6 @@ use std::time::{Duration, Instant};
 
 use common::attack::AttackScript;
 use common::mpc::check_feasibility;
-use common::protocol;
 use common::record::{write_atomic, write_summary, RunInfo, RunOutcome, Summary, TrajectoryWriter};
 use common::runner::run_in_process;
 use common::scenario::{FailurePolicy, Scenario};
@@ -283,7 +282,7 @@ pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
         None => None,
     };
     if !p.in_process {
-        let prefix = p.prefix.clone().unwrap_or_else(protocol::unique_prefix);
+        let prefix = p.prefix.clone().unwrap_or_else(wire::unique_prefix);
         let attack = script.is_some().then(|| dir.join("attack.toml"));
         return run_distributed(
             s,
@@ -360,7 +359,7 @@ fn run_distributed(
 ) -> Result<ExitCode> {
     let t0 = Instant::now();
     // What killed launchers left behind in shared memory goes first.
-    let stale = protocol::remove_stale_runs();
+    let stale = wire::remove_stale_runs();
     if stale > 0 && verbose {
         eprintln!("launch: removed {stale} shared-memory files of runs whose launcher died");
     }
@@ -436,8 +435,8 @@ fn run_distributed(
     };
     let outcome = supervise::supervise(&mut procs, stop, Duration::from_secs(5), failure_grace);
     // Every child has exited: release the run's iceoryx2 resources.
-    let _ = protocol::cleanup_dead_nodes(prefix);
-    let _ = protocol::remove_leftovers(prefix);
+    let _ = wire::cleanup_dead_nodes(prefix);
+    let _ = wire::remove_leftovers(prefix);
     let coordinator_ok = outcome.coordinator.is_some_and(|s| s.success());
     if !outcome.interrupted {
         report_failures(&procs, &outcome);
@@ -573,7 +572,7 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
     std::fs::create_dir_all(&dir)?;
     let scenario = dir.join("scenario.toml");
     write_atomic(&scenario, s.to_toml().as_bytes())?;
-    let prefix = protocol::unique_prefix();
+    let prefix = wire::unique_prefix();
     let bin = supervise::bin_dir()?;
     // The control plane is signed in the benchmark too: its rounds/s include that cost.
     let key_file = dir.join("run.key");
@@ -619,8 +618,8 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
         Duration::from_secs(5),
         Some(Duration::from_secs(5)),
     );
-    let _ = protocol::cleanup_dead_nodes(&prefix);
-    let _ = protocol::remove_leftovers(&prefix);
+    let _ = wire::cleanup_dead_nodes(&prefix);
+    let _ = wire::remove_leftovers(&prefix);
     let _ = std::fs::remove_dir_all(&dir);
     Ok(if outcome.coordinator.is_some_and(|s| s.success()) {
         ExitCode::SUCCESS

@@ -11,7 +11,6 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use common::protocol;
 use common::record::csv_row;
 use common::runner::run_in_process;
 use common::scenario::Scenario;
@@ -31,7 +30,7 @@ struct Guard {
 
 impl Guard {
     fn new(tag: &str) -> Self {
-        let prefix = format!("{}{tag}_", protocol::unique_prefix());
+        let prefix = format!("{}{tag}_", wire::unique_prefix());
         let dir = std::env::temp_dir().join(format!("sc-test-{tag}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
@@ -104,8 +103,8 @@ impl Drop for Guard {
             .map(|e| format!("{}{}_", self.prefix, e.file_name().to_string_lossy()))
             .collect();
         for p in runs.iter().chain(std::iter::once(&self.prefix)) {
-            let _ = protocol::cleanup_dead_nodes(p);
-            let _ = protocol::remove_leftovers(p);
+            let _ = wire::cleanup_dead_nodes(p);
+            let _ = wire::remove_leftovers(p);
         }
         let _ = std::fs::remove_dir_all(&self.dir);
     }
@@ -235,7 +234,7 @@ fn lockstep_over_processes_is_bit_identical_to_in_process() {
         assert_eq!(a["counters"]["measurements_rejected"], 0);
     }
     assert!(
-        protocol::leftovers(&format!("{}run_", g.prefix)).is_empty(),
+        wire::leftovers(&format!("{}run_", g.prefix)).is_empty(),
         "shared memory left behind"
     );
     // The plots (Figures 4-9) were drawn from the records: real PNG files.
@@ -382,7 +381,7 @@ fn sigint_stops_every_child_and_marks_the_run_interrupted() {
     for (name, pid) in pids(&dir) {
         assert!(!pid_alive(pid), "{name} survived the launcher");
     }
-    assert!(protocol::leftovers(&format!("{}run_", g.prefix)).is_empty());
+    assert!(wire::leftovers(&format!("{}run_", g.prefix)).is_empty());
 }
 
 #[test]
@@ -466,14 +465,14 @@ fn the_injection_port_reaches_the_plant_side_of_a_live_agent() {
         common::auth::read_key_file(&dir.join("attacker.key")).unwrap(),
     );
     let prefix = format!("{}run_", g.prefix);
-    let node = protocol::create_node(&prefix, "test-injector").unwrap();
-    let limits = protocol::Limits {
+    let node = wire::create_node(&prefix, "test-injector").unwrap();
+    let limits = wire::Limits {
         robots: 4,
         delay: 1,
     };
     let target = common::RobotId(1);
-    let publisher = protocol::publisher(
-        &protocol::attack_channel(&node, &limits, target).unwrap(),
+    let publisher = wire::publisher(
+        &wire::attack_channel(&node, &limits, target).unwrap(),
         "attack",
     )
     .unwrap();
@@ -485,17 +484,17 @@ fn the_injection_port_reaches_the_plant_side_of_a_live_agent() {
     // reached the graph unchecked and panicked the agent) and an unknown target. Refused,
     // counted, the agent carries on.
     let mut bad_receiver =
-        protocol::AttackCommand::edge(target, common::RobotId(0), 0, common::attack::Tamper::Jam);
+        wire::AttackCommand::edge(target, common::RobotId(0), 0, common::attack::Tamper::Jam);
     bad_receiver.receiver = u16::MAX;
-    let mut bad_target = protocol::AttackCommand::plant(target, 0, &bias);
+    let mut bad_target = wire::AttackCommand::plant(target, 0, &bias);
     bad_target.target = 9;
     for (seq, mut cmd) in (1..).zip([
         bad_receiver,
         bad_target,
-        protocol::AttackCommand::plant(target, 0, &bias),
+        wire::AttackCommand::plant(target, 0, &bias),
     ]) {
         cmd.seq = seq;
-        protocol::send(&publisher, None, protocol::sign(cmd, &attacker)).unwrap();
+        wire::send(&publisher, None, wire::sign(cmd, &attacker)).unwrap();
     }
     let (status, err) = g.wait(i);
     assert!(status.success(), "{err}");
@@ -628,15 +627,14 @@ fn a_one_shot_attacker_command_takes_effect_on_a_live_run() {
 
 /// Forges robot 4's sample to robot 3 for a step ahead of the run, as an outsider without the key.
 fn forge_sample_4_to_3(prefix: &str, dir: &Path, step: u64) {
-    let node = protocol::create_node(prefix, "test-forger").unwrap();
-    let limits = protocol::Limits {
+    let node = wire::create_node(prefix, "test-forger").unwrap();
+    let limits = wire::Limits {
         robots: 4,
         delay: 1,
     };
-    let edge =
-        protocol::edge_channel(&node, &limits, common::RobotId(3), common::RobotId(2)).unwrap();
-    let publisher = protocol::publisher(&edge, "edge").unwrap();
-    let forged = protocol::WireSample {
+    let edge = wire::edge_channel(&node, &limits, common::RobotId(3), common::RobotId(2)).unwrap();
+    let publisher = wire::publisher(&edge, "edge").unwrap();
+    let forged = wire::WireSample {
         from: 3,
         to: 2,
         // Sequence 0: taken in before the genuine sample of the same step (samples are taken
@@ -647,7 +645,7 @@ fn forge_sample_4_to_3(prefix: &str, dir: &Path, step: u64) {
         tag: [0; 32],
         origin: common::robot::Origin::Outsider as u8,
     };
-    protocol::send(&publisher, None, forged).unwrap();
+    wire::send(&publisher, None, forged).unwrap();
     // Stay until the run is past that step: the sample must not vanish with this publisher.
     wait_rows(dir, 4 * (step as usize + 2));
 }
@@ -835,7 +833,7 @@ fn a_scripted_attack_over_processes_equals_the_in_process_run_bit_for_bit() {
         // The attacker took part: it appears in the process list and exited cleanly.
         assert!(pids(&dir).iter().any(|(n, _)| n == "attacker"));
         assert!(
-            protocol::leftovers(&format!("{}run_", g.prefix)).is_empty(),
+            wire::leftovers(&format!("{}run_", g.prefix)).is_empty(),
             "shared memory left behind"
         );
     }
@@ -976,20 +974,20 @@ fn forged_control_messages_are_refused_and_the_run_is_unchanged() {
     // telemetry rows for every robot and steps to come, and an attack command per robot
     // (unsigned, and signed with another run's key).
     let prefix = format!("{}run_", g.prefix);
-    let node = protocol::create_node(&prefix, "test-forger").unwrap();
-    let limits = protocol::Limits {
+    let node = wire::create_node(&prefix, "test-forger").unwrap();
+    let limits = wire::Limits {
         robots: 4,
         delay: 1,
     };
     // The tick channel admits one publisher, the coordinator's: a second is refused by
     // iceoryx2 itself (forged ticks from a process that got there first fail the tag; the
-    // agents' unit of that is `protocol::verify`).
+    // agents' unit of that is `wire::verify`).
     assert!(
-        protocol::publisher(&protocol::tick_channel(&node, &limits).unwrap(), "tick").is_err(),
+        wire::publisher(&wire::tick_channel(&node, &limits).unwrap(), "tick").is_err(),
         "a second tick publisher was admitted"
     );
-    let telemetry = protocol::publisher(
-        &protocol::telemetry_channel(&node, &limits).unwrap(),
+    let telemetry = wire::publisher(
+        &wire::telemetry_channel(&node, &limits).unwrap(),
         "telemetry",
     )
     .unwrap();
@@ -998,13 +996,13 @@ fn forged_control_messages_are_refused_and_the_run_is_unchanged() {
     let mut ports = Vec::new();
     for l in 0..4u16 {
         for u in 0..8u64 {
-            let mut t = protocol::Telemetry::ack(u + 200, common::RobotId(l));
+            let mut t = wire::Telemetry::ack(u + 200, common::RobotId(l));
             t.state = [9.0, 9.0];
-            protocol::send(&telemetry, None, t).unwrap();
+            wire::send(&telemetry, None, t).unwrap();
             forged_rows += 1;
         }
-        let port = protocol::publisher(
-            &protocol::attack_channel(&node, &limits, common::RobotId(l)).unwrap(),
+        let port = wire::publisher(
+            &wire::attack_channel(&node, &limits, common::RobotId(l)).unwrap(),
             "attack",
         )
         .unwrap();
@@ -1012,12 +1010,11 @@ fn forged_control_messages_are_refused_and_the_run_is_unchanged() {
             sensor_bias: common::State::new(3.0, 0.0),
             ..Default::default()
         };
-        let mut cmd = protocol::AttackCommand::plant(common::RobotId(l), 0, &bias);
+        let mut cmd = wire::AttackCommand::plant(common::RobotId(l), 0, &bias);
         cmd.seq = u64::MAX;
-        protocol::send(&port, None, cmd).unwrap();
-        let signed_elsewhere =
-            protocol::sign(cmd, &wrong.control_key(common::auth::Signer::Attacker));
-        protocol::send(&port, None, signed_elsewhere).unwrap();
+        wire::send(&port, None, cmd).unwrap();
+        let signed_elsewhere = wire::sign(cmd, &wrong.control_key(common::auth::Signer::Attacker));
+        wire::send(&port, None, signed_elsewhere).unwrap();
         // Kept until the agent has drained it (a publisher's samples go with it).
         ports.push(port);
     }

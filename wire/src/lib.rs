@@ -1,5 +1,6 @@
 //! The wire: every message type, service name and channel of the distributed runtime, in one
-//! place. Only this module (and the binaries) know about iceoryx2.
+//! place. The only crate of the workspace that depends on iceoryx2: the math and the simulation
+//! (`common`) build and test without it.
 //!
 //! Services live under a per-run prefix (iceoryx2's `global.prefix`), so concurrent runs and tests
 //! never collide. Channels, all opened through the functions below so every process asks for the
@@ -16,7 +17,7 @@
 //! | `report` | pub/sub of bytes | agent -> coordinator, at the end | [`AgentReport`], postcard |
 //!
 //! Every control-plane message carries a tag ([`Signed`]): HMAC-SHA256 under its signer's key
-//! ([`crate::auth::Signer`]) over its other fields, so a process without the run's keys can
+//! ([`common::auth::Signer`]) over its other fields, so a process without the run's keys can
 //! neither forge nor alter a tick, header, hello, acknowledgement, report or attack command;
 //! receivers refuse and count what does not verify. Replays are harmless by construction (a
 //! tick or acknowledgement of a step already done is ignored, a hello or report is idempotent)
@@ -35,10 +36,11 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use thiserror::Error;
 
-use crate::auth::{ControlKey, RunKey, Signer, TAG_LEN};
-use crate::mpc::MpcStatus;
-use crate::runner::{SolveRecord, StepRecord};
-use crate::RobotId;
+pub use common::auth::ControlRefusals;
+use common::auth::{ControlKey, RunKey, Signer, TAG_LEN};
+use common::mpc::MpcStatus;
+use common::runner::{SolveRecord, StepRecord};
+use common::RobotId;
 
 /// Version of this protocol; processes of different versions refuse to run together.
 pub const PROTOCOL_VERSION: u32 = 4;
@@ -132,24 +134,6 @@ pub fn participant_key(run: &RunKey, robots: usize, id: u16) -> Option<ControlKe
     }
 }
 
-/// Control messages refused by a receiver, by reason.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct ControlRefusals {
-    /// Tag missing or wrong: forged, altered, or signed with another run's key.
-    pub forged: u64,
-    /// Authentic but old (an attack command whose sequence number did not grow).
-    pub replayed: u64,
-    /// Authentic but not well-formed (a field out of range).
-    pub malformed: u64,
-}
-
-impl ControlRefusals {
-    /// All refused.
-    pub fn total(&self) -> u64 {
-        self.forged + self.replayed + self.malformed
-    }
-}
-
 /// The run's header, published once by the coordinator with history 1.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, serde::Serialize)]
 #[type_name("SecureConsensusHeader")]
@@ -161,7 +145,7 @@ pub struct Header {
     pub robots: u32,
     /// Steps in the run.
     pub steps: u64,
-    /// [`crate::scenario::Scenario::hash`] of the coordinator's scenario.
+    /// [`common::scenario::Scenario::hash`] of the coordinator's scenario.
     pub scenario_hash: u64,
     /// 1 in real-time mode, 0 in lockstep.
     pub realtime: u8,
@@ -252,13 +236,13 @@ pub struct WireSample {
     pub state: [f64; 2],
     /// Authentication tag (zero when authentication is off).
     pub tag: [u8; 32],
-    /// [`crate::robot::Origin`] as `u8`: ground truth for the counters, never for decisions.
+    /// [`common::robot::Origin`] as `u8`: ground truth for the counters, never for decisions.
     pub origin: u8,
 }
 
 impl WireSample {
     /// From a sample on edge `from -> to`.
-    pub fn from_sample(to: RobotId, x: &crate::robot::NeighbourSample) -> Self {
+    pub fn from_sample(to: RobotId, x: &common::robot::NeighbourSample) -> Self {
         Self {
             from: x.from.0,
             to: to.0,
@@ -271,14 +255,14 @@ impl WireSample {
     }
 
     /// Back to a sample (the caller checks that the channel matches `from` and `to`).
-    pub fn to_sample(&self) -> crate::robot::NeighbourSample {
-        crate::robot::NeighbourSample {
+    pub fn to_sample(&self) -> common::robot::NeighbourSample {
+        common::robot::NeighbourSample {
             from: RobotId(self.from),
-            step: crate::Step(self.step),
-            state: crate::State::new(self.state[0], self.state[1]),
+            step: common::Step(self.step),
+            state: common::State::new(self.state[0], self.state[1]),
             seq: self.seq,
             tag: self.tag,
-            origin: crate::robot::Origin::from_u8(self.origin),
+            origin: common::robot::Origin::from_u8(self.origin),
         }
     }
 }
@@ -287,9 +271,9 @@ impl WireSample {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u8)]
 pub enum AttackTarget {
-    /// The plant side's sensor and actuator ([`crate::attack::PlantEffect`]).
+    /// The plant side's sensor and actuator ([`common::attack::PlantEffect`]).
     Plant = 0,
-    /// The robot's outgoing samples on the edge to `receiver` ([`crate::attack::Tamper`]).
+    /// The robot's outgoing samples on the edge to `receiver` ([`common::attack::Tamper`]).
     Edge = 1,
 }
 
@@ -329,14 +313,14 @@ pub struct AttackCommand {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Injected {
     /// Set the plant side's effect.
-    Plant(crate::attack::PlantEffect),
+    Plant(common::attack::PlantEffect),
     /// Set the tamper on the edge to this receiver.
-    Edge(RobotId, crate::attack::Tamper),
+    Edge(RobotId, common::attack::Tamper),
 }
 
 impl AttackCommand {
     /// A plant command.
-    pub fn plant(robot: RobotId, step: u64, e: &crate::attack::PlantEffect) -> Self {
+    pub fn plant(robot: RobotId, step: u64, e: &common::attack::PlantEffect) -> Self {
         Self {
             robot: robot.0,
             receiver: 0,
@@ -353,8 +337,8 @@ impl AttackCommand {
     }
 
     /// An edge command.
-    pub fn edge(from: RobotId, to: RobotId, step: u64, t: crate::attack::Tamper) -> Self {
-        use crate::attack::Tamper;
+    pub fn edge(from: RobotId, to: RobotId, step: u64, t: common::attack::Tamper) -> Self {
+        use common::attack::Tamper;
         let (mode, value, lag) = match t {
             Tamper::Keep => (0, [0.0; 2], 0),
             Tamper::Jam => (1, [0.0; 2], 0),
@@ -380,8 +364,8 @@ impl AttackCommand {
     /// What it asks for; `None` if malformed (unknown target or mode, non-finite plant values).
     /// Edge values may be NaN or infinite: sending those is what a Byzantine insider does.
     pub fn decode(&self) -> Option<Injected> {
-        use crate::attack::{PlantEffect, Tamper};
-        let value = crate::State::new(self.value[0], self.value[1]);
+        use common::attack::{PlantEffect, Tamper};
+        let value = common::State::new(self.value[0], self.value[1]);
         match self.target {
             0 if self.mode <= 1 => {
                 let e = PlantEffect {
@@ -398,7 +382,7 @@ impl AttackCommand {
                     1 => Tamper::Jam,
                     2 => Tamper::Add(value),
                     3 => Tamper::Set(value),
-                    4 if self.lag <= crate::attack::MAX_LAG => Tamper::Replay(self.lag),
+                    4 if self.lag <= common::attack::MAX_LAG => Tamper::Replay(self.lag),
                     _ => return None,
                 };
                 Some(Injected::Edge(RobotId(self.receiver), t))
@@ -408,7 +392,7 @@ impl AttackCommand {
     }
 }
 
-pub use crate::record::AgentReport;
+pub use common::record::AgentReport;
 
 /// Largest encoded [`AgentReport`] accepted.
 pub const MAX_REPORT_BYTES: usize = 4096;
@@ -697,6 +681,8 @@ pub type PublisherOf<T> = Publisher<Ipc, T, ()>;
 pub type SubscriberOf<T> = Subscriber<Ipc, T, ()>;
 /// A listener port.
 pub type ListenerPort = Listener<Ipc>;
+/// The coordinator's end of the `report` channel (bytes).
+pub type ReportSubscriber = Subscriber<Ipc, [u8], ()>;
 /// A notifier port.
 pub type NotifierPort = Notifier<Ipc>;
 
@@ -804,6 +790,15 @@ pub fn attack_channel(
         .map_err(|e| ipc_err(format!("opening attack.{}", robot.number()))(&e))
 }
 
+/// Hands a publisher's history to subscribers that connected since it last looked (a
+/// publisher does so only when asked, so late joiners would otherwise miss the header).
+pub fn update_connections<T: std::fmt::Debug + ZeroCopySend>(
+    p: &PublisherOf<T>,
+) -> Result<(), ProtocolError> {
+    iceoryx2::port::update_connections::UpdateConnections::update_connections(p)
+        .map_err(|e| ipc_err("updating connections")(&e))
+}
+
 /// The end-of-run report channel (bytes).
 pub fn report_channel(
     node: &Node<Ipc>,
@@ -823,13 +818,18 @@ pub fn report_channel(
         .map_err(|e| ipc_err("opening report")(&e))
 }
 
+/// A report's postcard encoding (positional: field order is the protocol).
+pub fn encode_report(report: &AgentReport) -> Vec<u8> {
+    postcard::to_stdvec(report).expect("a report always encodes")
+}
+
 /// Sends a report as postcard bytes followed by their tag under the robot's `key`.
 pub fn send_report(
     p: &Publisher<Ipc, [u8], ()>,
     report: &AgentReport,
     key: &ControlKey,
 ) -> Result<(), ProtocolError> {
-    let mut bytes = report.encode();
+    let mut bytes = encode_report(report);
     let tag = key.tag(b"report", &bytes);
     bytes.extend_from_slice(&tag);
     let sample = p
@@ -877,7 +877,7 @@ pub fn open_report(bytes: &[u8], run: &RunKey, robots: usize) -> Result<AgentRep
     }
     let (body, tag) = bytes.split_at(bytes.len() - TAG_LEN);
     let tag: &[u8; TAG_LEN] = tag.try_into().map_err(|_| Refused::Malformed)?;
-    let report = AgentReport::decode(body).ok_or(Refused::Malformed)?;
+    let report: AgentReport = postcard::from_bytes(body).map_err(|_| Refused::Malformed)?;
     let key = participant_key(run, robots, report.robot)
         .filter(|_| report.robot != ATTACKER.0)
         .ok_or(Refused::Malformed)?;

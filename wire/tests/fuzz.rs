@@ -4,12 +4,12 @@
 //! (a robot's intake of neighbour samples) get 1e6 random samples.
 
 use common::auth::{RunKey, Signer, TAG_LEN};
-use common::protocol::{
-    self, open_report, AttackCommand, Header, Hello, Injected, Signed, Telemetry, Tick, WireSample,
-};
 use common::robot::RobotNode;
 use common::scenario::Scenario;
 use common::{RobotId, Step};
+use wire::{
+    open_report, AttackCommand, Header, Hello, Injected, Signed, Telemetry, Tick, WireSample,
+};
 
 /// Payloads per message type.
 const N: u64 = 1_000_000;
@@ -62,8 +62,8 @@ fn fuzz<T: Signed + PartialEq + std::fmt::Debug>(
         let m = if k % 2 == 0 {
             random(rng)
         } else {
-            let good = protocol::sign(random(rng), key);
-            assert!(protocol::verify(&good, key));
+            let good = wire::sign(random(rng), key);
+            assert!(wire::verify(&good, key));
             let mut m = good;
             mutate(rng, &mut m);
             if m == good {
@@ -71,7 +71,7 @@ fn fuzz<T: Signed + PartialEq + std::fmt::Debug>(
             }
             m
         };
-        verified += protocol::verify(&m, key) as u64;
+        verified += wire::verify(&m, key) as u64;
         check(&m);
     }
     assert_eq!(verified, 0, "forged messages verified");
@@ -220,8 +220,8 @@ fn reports_refuse_random_and_altered_bytes() {
         injection_steps: Some([10, 40]),
         control: Default::default(),
     };
-    let mut good = report.encode();
-    good.extend_from_slice(&key.tag(b"report", &report.encode()));
+    let mut good = wire::encode_report(&report);
+    good.extend_from_slice(&key.tag(b"report", &wire::encode_report(&report)));
     assert_eq!(open_report(&good, &run, 4), Ok(report));
     let mut rng = Rng(2);
     let mut accepted = 0;
