@@ -1,5 +1,5 @@
 //! Checks that the reference BLAS and LAPACK archives are installed and records their versions
-//! for `summary.json`'s `numerics` ([`common::numerics`]).
+//! for `summary.json`'s `numerics` ([`common::math::numerics`]).
 //!
 //! `.cargo/config.toml` links them statically in place of `netlib-src`'s own build: clarabel's
 //! PSD cones call LAPACK at every interior-point iteration, and OpenBLAS picked its kernels from

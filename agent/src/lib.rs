@@ -1,6 +1,6 @@
 //! One robot as its own process: the plant side (true dynamics, sensor, actuator) and the
-//! controller side, the same per-robot code as the in-process runner ([`RobotNode`],
-//! [`PlantSide`]). Each tick it measures, publishes its sample on every outgoing edge, reads its
+//! controller side, the same per-robot step as the in-process runner ([`Robot::sense`],
+//! [`Robot::act`]). Each tick it measures, publishes its sample on every outgoing edge, reads its
 //! in-neighbours' edges, computes and applies its command, and reports the step's telemetry, which
 //! is also its acknowledgement to the coordinator.
 
@@ -12,11 +12,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use common::attack::Tamper;
-use common::auth::{ControlKey, RunKey, Signer};
-use common::exit::BadInput;
-use common::robot::{PlantSide, Rejection, RobotNode, Sender};
-use common::scenario::Scenario;
+use common::io::exit::BadInput;
+use common::io::scenario::Scenario;
+use common::security::attack::Tamper;
+use common::security::auth::{ControlKey, RunKey, Signer};
+use common::sim::robot::{PlantSide, Rejection, Robot};
 use common::{RobotId, Step};
 use wire::{
     self, AttackCommand, ControlRefusals, Injected, Joined, Limits, Role, Telemetry, TickCommand,
@@ -25,11 +25,11 @@ use wire::{
 
 /// Exit code when the coordinator's header does not match (protocol or scenario): the agent was
 /// given the wrong scenario or binary for this run, bad input.
-pub const EXIT_REFUSED: u8 = common::exit::BAD_INPUT;
+pub const EXIT_REFUSED: u8 = common::io::exit::BAD_INPUT;
 
 /// One robot of a run.
 #[derive(Debug, Parser)]
-#[command(version, about, after_help = common::exit::HELP)]
+#[command(version, about, after_help = common::io::exit::HELP)]
 pub struct Args {
     /// Robot number, 1-based as in the paper.
     #[arg(long)]
@@ -75,7 +75,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         delay: s.delay.samples,
     };
 
-    let key = RunKey::from_bytes(common::auth::read_key_file(&args.key_file)?);
+    let key = RunKey::from_bytes(common::security::auth::read_key_file(&args.key_file)?);
     let my_key = key.control_key(Signer::Robot(me));
     let coordinator_key = key.control_key(Signer::Coordinator);
     let mut refused = ControlRefusals::default();
@@ -93,7 +93,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     )?;
     match joined {
         Joined::Header(_) => {}
-        Joined::Interrupted => return Ok(ExitCode::from(common::exit::INTERRUPTED)),
+        Joined::Interrupted => return Ok(ExitCode::from(common::io::exit::INTERRUPTED)),
         Joined::Refused(why) => {
             eprintln!("agent {}: refused: {why}", me.number());
             return Ok(ExitCode::from(EXIT_REFUSED));
@@ -125,17 +125,14 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let attack_sub = wire::subscriber(&wire::attack_channel(&node, &limits, me)?, "attack", 0)?;
     let report_pub = wire::report_channel(&node, &limits)?
         .publisher_builder()
-        .initial_max_slice_len(wire::MAX_REPORT_BYTES + common::auth::TAG_LEN)
+        .initial_max_slice_len(wire::MAX_REPORT_BYTES + common::security::auth::TAG_LEN)
         .create()
         .map_err(|e| anyhow::anyhow!("report publisher: {e:?}"))?;
     let mut port = InjectionPort::new(key.control_key(Signer::Attacker));
     let _announced = wire::announce(&node, &limits, Role::Agent, me, s.hash(), &my_key)?;
 
-    let mut sender = Sender::new(&s, &graph, me, &key);
-    let mut robot = RobotNode::new(&s, &graph, me)
-        .with_context(|| format!("building {me}"))?
-        .with_key(&s, &key);
-    let mut plant = PlantSide::new(&s, me);
+    let mut robot = Robot::new(&s.robot_params(me), &s.plant_params(me), &graph, &key)
+        .with_context(|| format!("building {me}"))?;
     // The tamper in force on each outgoing edge.
     let mut tamper: Vec<(RobotId, Tamper)> = Vec::new();
     let mut next = 0u64;
@@ -143,7 +140,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     loop {
         wire::wait(&tick_listener, Duration::from_millis(100))?;
         if stop.load(Ordering::Relaxed) {
-            return Ok(ExitCode::from(common::exit::INTERRUPTED));
+            return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
         }
         // Drain even after a timeout: a wake-up can be lost.
         let (ticks, forged): (Vec<_>, Vec<_>) = wire::drain(&tick_sub)?
@@ -166,7 +163,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 return Ok(ExitCode::SUCCESS);
             }
             if t.command == TickCommand::Report as u8 {
-                let mut report = common::runner::node_report(&robot, port.injections);
+                let mut report = common::sim::runner::node_report(&robot.node, port.injections);
                 report.injection_steps = port.steps;
                 report.control = refused;
                 report.control.forged += port.refused.forged;
@@ -183,37 +180,33 @@ pub fn run(args: Args) -> Result<ExitCode> {
                     // The attack-injection port: commands due by this step, in the order sent,
                     // applied before the sensor reads.
                     port.receive(wire::drain(&attack_sub)?);
-                    port.apply_due(u, me, &graph, &mut plant, &mut tamper);
+                    port.apply_due(u, me, &graph, &mut robot.plant, &mut tamper);
                     for (from, sub) in &incoming {
                         for w in wire::drain(sub)? {
                             // The channel is the sender's identity; a payload claiming otherwise is refused.
                             if w.from != from.0 || w.to != me.0 {
-                                robot.refuse(Rejection::Misrouted);
+                                robot.node.refuse(Rejection::Misrouted);
                                 continue;
                             }
-                            robot.offer(w.to_sample());
+                            robot.node.offer(w.to_sample());
                         }
                     }
-                    let measured = plant.measure();
-                    // A denied measurement is neither used nor sent.
-                    if let Some(state) = measured {
-                        let tamper_of = |to| {
-                            tamper
-                                .iter()
-                                .find(|(r, _)| *r == to)
-                                .map_or(Tamper::Keep, |x| x.1)
-                        };
-                        for (to, sample) in sender.samples(u, state, tamper_of) {
-                            let p = &outgoing
-                                .iter()
-                                .find(|(r, _)| *r == to)
-                                .expect("one publisher per out-edge")
-                                .1;
-                            wire::send(p, None, WireSample::from_sample(to, &sample))?;
-                        }
+                    let tamper_of = |to| {
+                        tamper
+                            .iter()
+                            .find(|(r, _)| *r == to)
+                            .map_or(Tamper::Keep, |x| x.1)
+                    };
+                    let (measured, samples) = robot.sense(u, tamper_of);
+                    for (to, sample) in samples {
+                        let p = &outgoing
+                            .iter()
+                            .find(|(r, _)| *r == to)
+                            .expect("one publisher per out-edge")
+                            .1;
+                        wire::send(p, None, WireSample::from_sample(to, &sample))?;
                     }
-                    let out = robot.step(u, measured);
-                    Telemetry::from_record(&plant.close_loop(u, me, s.run.ts_s, &out))
+                    Telemetry::from_record(&robot.act(u, measured))
                 };
                 wire::send(
                     &telemetry_pub,
@@ -288,7 +281,7 @@ impl InjectionPort {
         &mut self,
         u: Step,
         me: RobotId,
-        graph: &common::graph::Graph,
+        graph: &common::math::graph::Graph,
         plant: &mut PlantSide,
         tamper: &mut Vec<(RobotId, Tamper)>,
     ) {
@@ -320,7 +313,7 @@ impl InjectionPort {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use common::attack::PlantEffect;
+    use common::security::attack::PlantEffect;
 
     /// splitmix64.
     fn rng(state: &mut u64) -> u64 {
@@ -357,7 +350,7 @@ mod tests {
         let attacker = run.control_key(Signer::Attacker);
         let me = RobotId(3);
         let mut port = InjectionPort::new(attacker.clone());
-        let mut plant = PlantSide::new(&s, me);
+        let mut plant = PlantSide::new(&s.plant_params(me));
         let mut tamper: Vec<(RobotId, Tamper)> = Vec::new();
         let mut r = 11u64;
         let mut seq = 0u64;

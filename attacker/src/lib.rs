@@ -27,13 +27,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use common::attack::{
+use common::io::exit::BadInput;
+use common::io::scenario::Scenario;
+use common::security::attack::{
     parse_time, AttackPlan, AttackScript, Forgery, PlantEffect, StepAttacks, Tamper,
 };
-use common::auth::ControlKey;
-use common::exit::BadInput;
-use common::robot::{Origin, Outsider};
-use common::scenario::Scenario;
+use common::security::auth::ControlKey;
+use common::sim::robot::{Origin, Outsider};
 use common::{RobotId, Step};
 use wire::{
     self, AttackCommand, Joined, Limits, Role, Telemetry, TickCommand, WireSample, ATTACKER,
@@ -41,11 +41,11 @@ use wire::{
 
 /// Exit code when the coordinator's header does not match (protocol or scenario): the wrong
 /// scenario or binary for this run, bad input.
-pub const EXIT_REFUSED: u8 = common::exit::BAD_INPUT;
+pub const EXIT_REFUSED: u8 = common::io::exit::BAD_INPUT;
 
 /// Attack a live run.
 #[derive(Debug, Parser)]
-#[command(version, about, after_help = common::exit::HELP)]
+#[command(version, about, after_help = common::io::exit::HELP)]
 pub struct Args {
     /// The run directory (holds `prefix` and `scenario.toml`).
     #[arg(long, required_unless_present_all = ["prefix", "scenario"])]
@@ -147,7 +147,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     // Read when about to send (after the arguments are checked): the file goes with its run.
     let signing = || -> Result<Signing> {
         Ok(Signing::new(ControlKey::from_bytes(
-            common::auth::read_key_file(&key_file)?,
+            common::security::auth::read_key_file(&key_file)?,
         )))
     };
     if let Some(path) = &args.script {
@@ -380,7 +380,7 @@ fn scripted(
         stop,
     )? {
         Joined::Header(h) => h,
-        Joined::Interrupted => return Ok(ExitCode::from(common::exit::INTERRUPTED)),
+        Joined::Interrupted => return Ok(ExitCode::from(common::io::exit::INTERRUPTED)),
         Joined::Refused(why) => {
             eprintln!("attacker: refused: {why}");
             return Ok(ExitCode::from(EXIT_REFUSED));
@@ -397,7 +397,7 @@ fn scripted(
     }
     let mut forge_edges: Vec<(RobotId, RobotId, bool)> = Vec::new();
     for e in &script.events {
-        use common::attack::{Attack, MessageAttack};
+        use common::security::attack::{Attack, MessageAttack};
         let replay = match e.attack {
             Attack::Message(MessageAttack::Spoof { .. }) => false,
             Attack::Message(MessageAttack::Replay { .. }) => true,
@@ -439,7 +439,7 @@ fn scripted(
             break;
         }
         if stop.load(Ordering::Relaxed) {
-            return Ok(ExitCode::from(common::exit::INTERRUPTED));
+            return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
         }
         if t0.elapsed().as_secs_f64() > args.join_timeout_s {
             bail!(
@@ -483,7 +483,7 @@ fn scripted(
     loop {
         wire::wait(&tick_ev, Duration::from_millis(100))?;
         if stop.load(Ordering::Relaxed) {
-            return Ok(ExitCode::from(common::exit::INTERRUPTED));
+            return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
         }
         let got = wire::drain(&ticks)?;
         if got.is_empty() {

@@ -8,7 +8,7 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             eprintln!("attacker: error: {e:#}");
-            ExitCode::from(common::exit::code_of(e.chain()))
+            ExitCode::from(common::io::exit::code_of(e.chain()))
         }
     }
 }

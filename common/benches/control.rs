@@ -8,11 +8,11 @@ use std::ops::ControlFlow;
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
-use common::control::Controller;
-use common::lmi::SolverSettings;
-use common::mpc::{solve_theorem, Invariance};
-use common::runner::run_in_process;
-use common::scenario::Scenario;
+use common::io::scenario::Scenario;
+use common::math::control::Controller;
+use common::math::lmi::SolverSettings;
+use common::math::mpc::{solve_theorem, Invariance};
+use common::sim::runner::run_in_process;
 use common::{RobotId, State};
 
 struct Stats {
@@ -140,13 +140,18 @@ fn main() {
     if on("step") {
         // Replay the paper run's measured states and consensus errors through fresh controllers:
         // the same inputs the controllers saw, step by step.
-        let out = run_in_process(&s, None, |_| ControlFlow::Continue(())).unwrap();
+        let out = run_in_process(
+            &s.run_params().unwrap(),
+            None,
+            |_| ControlFlow::Continue(()),
+        )
+        .unwrap();
         for resolve in ["every_step", "triggered"] {
             let sc = Scenario::paper_with(&[format!("mpc.resolve={resolve}")]).unwrap();
             let mut times = Vec::new();
             let mut solves = 0;
             for l in 0..4 {
-                let mut c = Controller::for_robot(&sc, RobotId(l)).unwrap();
+                let mut c = Controller::new(sc.controller_params(RobotId(l))).unwrap();
                 let mut hist: Vec<State> = Vec::new();
                 for r in out.records.iter().filter(|r| r.robot.0 == l) {
                     hist.insert(0, State::new(r.d[0], r.d[1]));
@@ -155,7 +160,7 @@ fn main() {
                     let t = Instant::now();
                     let o = black_box(c.step(&y, &hist));
                     times.push(t.elapsed());
-                    solves += (o.mpc == common::mpc::MpcStatus::Solved) as usize;
+                    solves += (o.mpc == common::math::mpc::MpcStatus::Solved) as usize;
                 }
             }
             let n = times.len();
@@ -170,7 +175,12 @@ fn main() {
         for resolve in ["every_step", "triggered"] {
             let sc = Scenario::paper_with(&[format!("mpc.resolve={resolve}")]).unwrap();
             let t = time_batched(3, 1, || {
-                black_box(run_in_process(&sc, None, |_| ControlFlow::Continue(())).unwrap());
+                black_box(
+                    run_in_process(&sc.run_params().unwrap(), None, |_| {
+                        ControlFlow::Continue(())
+                    })
+                    .unwrap(),
+                );
             });
             report(
                 &format!("paper scenario in-process (4 x 400 steps), {resolve}"),

@@ -1,31 +1,27 @@
 //! Control core of the secure-consensus testbed: the paper's controller as pure library code
-//! (no processes, no IPC). See `../shared/DESIGN.md` for how each equation maps to a module.
+//! (no processes, no IPC: the wire is the `wire` crate). Layers, each using only those above it:
+//!
+//! | layer | what it holds |
+//! |---|---|
+//! | [`math`] | the paper's equations: fuzzy systems, learning, plant, graph, LMIs, Theorem 5.1, controllers |
+//! | [`security`] | attack models, defences, authentication |
+//! | [`trace`] | what a step records: rows, flags, end-of-run reports |
+//! | [`eval`] | what a trace shows: metrics, certificate coverage, attack assessment, ensemble statistics |
+//! | [`sim`] | one robot (plant and controller sides) and the in-process runner |
+//! | [`io`] | the scenario file, records on disk, exit codes |
+//!
+//! `ARCHITECTURE.md` maps each of the paper's equations to the function that implements it.
 
-pub mod fuzzy;
-pub mod lmi;
-pub mod plant;
+pub mod eval;
+pub mod ids;
+pub mod io;
+pub mod math;
+pub mod pairs;
+pub mod security;
+pub mod sim;
+pub mod trace;
+
+pub use ids::{RobotId, Step};
 
 /// A robot's state `a_l = [position, velocity]`.
 pub type State = nalgebra::Vector2<f64>;
-pub mod estimator;
-pub mod graph;
-pub mod ids;
-pub mod metrics;
-pub mod mpc;
-pub mod numerics;
-pub mod pairs;
-
-pub use ids::{RobotId, Step};
-pub mod assess;
-pub mod attack;
-pub mod auth;
-pub mod certificate;
-pub mod control;
-pub mod defence;
-pub mod exit;
-pub mod record;
-pub mod robot;
-pub mod runner;
-pub mod scenario;
-pub mod stats;
-pub mod tomlspan;

@@ -14,10 +14,10 @@ use std::collections::BTreeMap;
 use std::ops::ControlFlow;
 use std::path::Path;
 
-use common::assess::{assess, AttackReport};
-use common::attack::AttackScript;
-use common::runner::{run_in_process, RunOutput};
-use common::scenario::Scenario;
+use common::eval::assess::{assess, AttackReport};
+use common::io::scenario::Scenario;
+use common::security::attack::AttackScript;
+use common::sim::runner::{run_in_process, RunOutput};
 
 /// 14 s covers the scripts' window (8-12 s) and 2 s after; triggered re-solves keep it quick.
 fn scenario(extra: &[&str]) -> Scenario {
@@ -39,7 +39,9 @@ const OFF: [&str; 4] = [
 
 /// One example script per kind, named as the kind, and the combined one.
 fn scripts() -> impl Iterator<Item = &'static str> {
-    common::attack::KINDS.into_iter().chain(["combined"])
+    common::security::attack::KINDS
+        .into_iter()
+        .chain(["combined"])
 }
 
 fn script(s: &Scenario, name: &str) -> AttackScript {
@@ -54,7 +56,7 @@ fn script(s: &Scenario, name: &str) -> AttackScript {
 }
 
 fn run(s: &Scenario, a: Option<&AttackScript>) -> RunOutput {
-    run_in_process(s, a, |_| ControlFlow::Continue(())).unwrap()
+    run_in_process(&s.run_params().unwrap(), a, |_| ControlFlow::Continue(())).unwrap()
 }
 
 struct Case {

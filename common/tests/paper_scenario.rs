@@ -2,8 +2,9 @@
 
 use std::ops::ControlFlow;
 
-use common::runner::{run_in_process, RunOutput};
-use common::scenario::{ControllerKind, FeedbackKind, Scenario};
+use common::io::scenario::{ControllerKind, Scenario};
+use common::math::control::FeedbackKind;
+use common::sim::runner::{run_in_process, RunOutput};
 
 fn print_table(name: &str, out: &RunOutput) {
     let m = &out.metrics;
@@ -61,7 +62,12 @@ fn bits(o: &RunOutput) -> Vec<u64> {
 fn paper_scenario_reaches_position_consensus() {
     let s = Scenario::paper();
     assert_eq!((s.robots(), s.delay.samples, s.steps()), (4, 1, 400));
-    let out = run_in_process(&s, None, |_| ControlFlow::Continue(())).unwrap();
+    let out = run_in_process(
+        &s.run_params().unwrap(),
+        None,
+        |_| ControlFlow::Continue(()),
+    )
+    .unwrap();
     print_table("paper", &out);
     let m = &out.metrics;
     assert_eq!(out.records.len(), 4 * 400);
@@ -88,8 +94,18 @@ fn paper_scenario_reaches_position_consensus() {
 #[test]
 fn in_process_run_is_deterministic_to_the_bit() {
     let s = Scenario::paper_with(&["run.duration_s=4.0".into()]).unwrap();
-    let a = run_in_process(&s, None, |_| ControlFlow::Continue(())).unwrap();
-    let b = run_in_process(&s, None, |_| ControlFlow::Continue(())).unwrap();
+    let a = run_in_process(
+        &s.run_params().unwrap(),
+        None,
+        |_| ControlFlow::Continue(()),
+    )
+    .unwrap();
+    let b = run_in_process(
+        &s.run_params().unwrap(),
+        None,
+        |_| ControlFlow::Continue(()),
+    )
+    .unwrap();
     assert_eq!(a.records.len(), b.records.len());
     assert_eq!(bits(&a), bits(&b));
 }
@@ -106,7 +122,12 @@ fn every_fuzzy_kind_and_option_runs_without_nan() {
     for (name, mut set) in kinds {
         set.push("run.duration_s=3.0".into());
         let s = Scenario::paper_with(&set).unwrap();
-        let out = run_in_process(&s, None, |_| ControlFlow::Continue(())).unwrap();
+        let out = run_in_process(
+            &s.run_params().unwrap(),
+            None,
+            |_| ControlFlow::Continue(()),
+        )
+        .unwrap();
         assert_eq!(out.metrics.non_finite_rows, 0, "{name}");
         if s.control.kind == ControllerKind::Proposed {
             assert!(out.metrics.sdp.solves > 0, "{name}");
@@ -116,7 +137,12 @@ fn every_fuzzy_kind_and_option_runs_without_nan() {
 
 fn run(sets: &[String]) -> RunOutput {
     let s = Scenario::paper_with(sets).unwrap();
-    run_in_process(&s, None, |_| ControlFlow::Continue(())).unwrap()
+    run_in_process(
+        &s.run_params().unwrap(),
+        None,
+        |_| ControlFlow::Continue(()),
+    )
+    .unwrap()
 }
 
 fn sets(v: &[&str]) -> Vec<String> {
@@ -177,7 +203,7 @@ fn certificate_coverage_inside_and_outside_the_polytope() {
     let s = Scenario::paper_with(&alone).unwrap();
     assert_eq!(s.control.parts().1, FeedbackKind::Theorem51);
     let out = run(&alone);
-    let c = common::certificate::coverage(
+    let c = common::eval::certificate::coverage(
         &out.records,
         &[
             s.polytope(common::RobotId(0)),
@@ -192,7 +218,7 @@ fn certificate_coverage_inside_and_outside_the_polytope() {
     let s = Scenario::paper_with(&paper).unwrap();
     let out = run(&paper);
     let polytopes: Vec<_> = (0..4).map(|l| s.polytope(common::RobotId(l))).collect();
-    let c = common::certificate::coverage(&out.records, &polytopes).unwrap();
+    let c = common::eval::certificate::coverage(&out.records, &polytopes).unwrap();
     assert_eq!((c.steps, c.gain_covered, c.steps_covered), (396, 0, 0));
     assert!(
         c.worst_gain_ratio.is_some_and(|g| g < 0.55),
@@ -204,7 +230,7 @@ fn certificate_coverage_inside_and_outside_the_polytope() {
     let mut certified = paper.clone();
     certified.push("control.certify_gain=true".into());
     let out = run(&certified);
-    let c = common::certificate::coverage(&out.records, &polytopes).unwrap();
+    let c = common::eval::certificate::coverage(&out.records, &polytopes).unwrap();
     let saturated = out.records.iter().filter(|r| r.gain_ratio == 0.0).count() as u64;
     assert_eq!(c.gain_covered + saturated, c.steps, "{c:?}");
     assert!(c.gain_covered >= c.steps - 4);
@@ -221,12 +247,12 @@ fn certificate_coverage_inside_and_outside_the_polytope() {
     let idle = out
         .records
         .iter()
-        .filter(|r| r.mpc == common::mpc::MpcStatus::Idle)
+        .filter(|r| r.mpc == common::math::mpc::MpcStatus::Idle)
         .count();
     assert!(idle > 100, "{idle} idle steps");
     let polytopes: Vec<_> = (0..4).map(|l| s.polytope(common::RobotId(l))).collect();
-    let c = common::certificate::coverage(&out.records, &polytopes).unwrap();
+    let c = common::eval::certificate::coverage(&out.records, &polytopes).unwrap();
     let json = serde_json::to_string(&c).unwrap();
-    let back: common::certificate::CertificateReport = serde_json::from_str(&json).unwrap();
+    let back: common::eval::certificate::CertificateReport = serde_json::from_str(&json).unwrap();
     assert_eq!(back, c);
 }

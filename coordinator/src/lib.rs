@@ -17,10 +17,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use common::auth::{ControlKey, RunKey, Signer};
-use common::record::{write_summary, RunInfo, Summary, SummaryStream, TrajectoryWriter};
-use common::runner::StepRecord;
-use common::scenario::{FailurePolicy, Scenario};
+use common::io::record::{write_summary, RunInfo, Summary, SummaryStream, TrajectoryWriter};
+use common::io::scenario::{FailurePolicy, Scenario};
+use common::security::auth::{ControlKey, RunKey, Signer};
+use common::trace::StepRecord;
 use common::RobotId;
 use std::cell::Cell;
 use wire::{
@@ -30,7 +30,7 @@ use wire::{
 
 /// Drives one run.
 #[derive(Debug, Parser)]
-#[command(version, about, after_help = common::exit::HELP)]
+#[command(version, about, after_help = common::io::exit::HELP)]
 pub struct Args {
     /// The run's iceoryx2 prefix.
     #[arg(long)]
@@ -199,11 +199,11 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let script = args
         .attack
         .as_ref()
-        .map(|p| common::attack::AttackScript::load(p, &graph, s.run.ts_s, s.steps()))
+        .map(|p| common::security::attack::AttackScript::load(p, &graph, s.run.ts_s, s.steps()))
         .transpose()?;
     let steps = args.steps.unwrap_or_else(|| s.steps());
     let robots = s.robots();
-    let run_key = RunKey::from_bytes(common::auth::read_key_file(&args.key_file)?);
+    let run_key = RunKey::from_bytes(common::security::auth::read_key_file(&args.key_file)?);
     let node = wire::create_node(&args.prefix, "coordinator")?;
     let limits = Limits {
         robots,
@@ -241,7 +241,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         steps,
         scenario_hash: s.hash(),
         realtime: args.realtime as u8,
-        tag: [0; common::auth::TAG_LEN],
+        tag: [0; common::security::auth::TAG_LEN],
     };
     wire::send(&ports.header, None, wire::sign(header, &ports.signing))?;
 
@@ -251,7 +251,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         Some(live) => live,
         None => {
             let _ = ports.tick(0, TickCommand::Stop);
-            return Ok(ExitCode::from(common::exit::INTERRUPTED));
+            return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
         }
     };
     let mut recorder = Recorder {
@@ -309,7 +309,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     }
     let wall_s = t0.elapsed().as_secs_f64();
     // End-of-run reports from the agents still alive (a dead one sends none).
-    let mut reports: Vec<common::record::AgentReport> = Vec::new();
+    let mut reports: Vec<common::trace::AgentReport> = Vec::new();
     let expected = if interrupted {
         0
     } else {
@@ -382,7 +382,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         );
     }
     Ok(if interrupted {
-        ExitCode::from(common::exit::INTERRUPTED)
+        ExitCode::from(common::io::exit::INTERRUPTED)
     } else if failed.is_empty() {
         ExitCode::SUCCESS
     } else {

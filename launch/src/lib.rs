@@ -14,16 +14,18 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use common::attack::AttackScript;
-use common::mpc::check_feasibility;
-use common::record::{write_atomic, write_summary, RunInfo, RunOutcome, Summary, TrajectoryWriter};
-use common::runner::run_in_process;
-use common::scenario::{FailurePolicy, Scenario};
+use common::io::record::{
+    write_atomic, write_summary, RunInfo, RunOutcome, Summary, TrajectoryWriter,
+};
+use common::io::scenario::{FailurePolicy, Scenario};
+use common::math::mpc::check_feasibility;
+use common::security::attack::AttackScript;
+use common::sim::runner::run_in_process;
 use common::RobotId;
 
 /// Secure consensus of delayed multi-robot networks: runs and checks.
 #[derive(Debug, Parser)]
-#[command(version, about, after_help = common::exit::HELP)]
+#[command(version, about, after_help = common::io::exit::HELP)]
 pub struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -198,15 +200,15 @@ fn run_dir(out: Option<PathBuf>, name: &str) -> Result<PathBuf> {
 /// Writes a fresh run key and the attacker key derived from it (mode 0600); both are removed
 /// when the returned guards drop.
 fn write_run_keys(run_key: &Path, attacker_key: &Path) -> Result<[RemoveOnDrop; 2]> {
-    let key = common::auth::RunKey::random().context("generating the run key")?;
+    let key = common::security::auth::RunKey::random().context("generating the run key")?;
     let guards = [
         RemoveOnDrop(run_key.to_path_buf()),
         RemoveOnDrop(attacker_key.to_path_buf()),
     ];
-    common::auth::write_key_file(run_key, key.bytes())
+    common::security::auth::write_key_file(run_key, key.bytes())
         .with_context(|| format!("writing {}", run_key.display()))?;
-    let attacker = key.control_key(common::auth::Signer::Attacker);
-    common::auth::write_key_file(attacker_key, attacker.bytes())
+    let attacker = key.control_key(common::security::auth::Signer::Attacker);
+    common::security::auth::write_key_file(attacker_key, attacker.bytes())
         .with_context(|| format!("writing {}", attacker_key.display()))?;
     Ok(guards)
 }
@@ -302,7 +304,7 @@ pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
     };
     let t0 = Instant::now();
     let mut io_error = None;
-    let out = run_in_process(s, script.as_ref(), |p| {
+    let out = run_in_process(&s.run_params()?, script.as_ref(), |p| {
         if let Err(e) = csv.write_step(p.rows) {
             io_error = Some(e);
             return ControlFlow::Break(());
@@ -340,7 +342,7 @@ pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
         println!("records: {}", dir.display());
     }
     Ok(if out.interrupted {
-        ExitCode::from(common::exit::INTERRUPTED)
+        ExitCode::from(common::io::exit::INTERRUPTED)
     } else {
         ExitCode::SUCCESS
     })
@@ -450,7 +452,7 @@ fn run_distributed(
         println!("records: {}", dir.display());
     }
     Ok(if outcome.interrupted {
-        ExitCode::from(common::exit::INTERRUPTED)
+        ExitCode::from(common::io::exit::INTERRUPTED)
     } else if coordinator_ok && outcome.failed.is_empty() {
         ExitCode::SUCCESS
     } else {
@@ -525,7 +527,7 @@ fn recover_summary(
     why: &str,
     t0: Instant,
 ) -> Result<Summary> {
-    let records = common::record::read_complete_steps(&dir.join("trajectory.csv"))
+    let records = common::io::record::read_complete_steps(&dir.join("trajectory.csv"))
         .context("reading trajectory.csv")?;
     let script = attack
         .map(|p| {
@@ -564,7 +566,7 @@ fn draw_plots(dir: &Path) {
 fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
     let mut s = Scenario::paper();
     s.run.initial_states = vec![[0.0, 0.0]; a.robots];
-    s.graph.topology = common::scenario::Topology::Complete;
+    s.graph.topology = common::io::scenario::Topology::Complete;
     s.mpc.x_e = vec![0.2; a.robots];
     // Echo agents exchange no samples: nothing to authenticate.
     s.security.authenticate = false;
@@ -661,10 +663,10 @@ fn check_lmi(a: CheckArgs) -> Result<ExitCode> {
 fn print_check(
     s: &Scenario,
     e: usize,
-    reports: &[(RobotId, common::State, common::mpc::Feasibility)],
+    reports: &[(RobotId, common::State, common::math::mpc::Feasibility)],
 ) {
     let what = match s.control.parts().1 {
-        common::scenario::FeedbackKind::StandardMpc => "The LMI MPC without delayed term",
+        common::math::control::FeedbackKind::StandardMpc => "The LMI MPC without delayed term",
         _ => "Theorem 5.1",
     };
     println!(

@@ -302,9 +302,9 @@ pub fn plot_run(dir: &Path) -> Result<Vec<String>> {
 /// `attacks.png`: positions and consensus errors with the script's windows shaded, and the
 /// defences' alarms.
 fn attack_figure(dir: &Path, robots: &[Series]) -> Result<()> {
-    use common::robot::flags;
-    let s = common::scenario::Scenario::load(&dir.join("scenario.toml"), &[])?;
-    let script = common::attack::AttackScript::load(
+    use common::trace::flags;
+    let s = common::io::scenario::Scenario::load(&dir.join("scenario.toml"), &[])?;
+    let script = common::security::attack::AttackScript::load(
         &dir.join("attack.toml"),
         &s.graph()?,
         s.run.ts_s,

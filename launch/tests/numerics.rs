@@ -118,7 +118,7 @@ fn the_binaries_import_no_cpu_dependent_numerics() {
             .map(|s| s.split('@').next().unwrap_or(s))
         {
             assert!(
-                !common::numerics::DEFINED.contains(&sym),
+                !common::math::numerics::DEFINED.contains(&sym),
                 "{name} takes `{sym}` from a shared library (glibc's libm chooses it by CPU)"
             );
             assert!(

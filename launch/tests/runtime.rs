@@ -11,9 +11,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use common::record::csv_row;
-use common::runner::run_in_process;
-use common::scenario::Scenario;
+use common::io::record::csv_row;
+use common::io::scenario::Scenario;
+use common::sim::runner::run_in_process;
 
 mod support;
 use support::bin;
@@ -166,10 +166,14 @@ fn oracle_csv(overrides: &[String]) -> String {
 fn oracle_csv_attacked(overrides: &[String], script: Option<&Path>) -> String {
     let s = Scenario::paper_with(overrides).unwrap();
     let script = script.map(|p| {
-        common::attack::AttackScript::load(p, &s.graph().unwrap(), s.run.ts_s, s.steps()).unwrap()
+        common::security::attack::AttackScript::load(p, &s.graph().unwrap(), s.run.ts_s, s.steps())
+            .unwrap()
     });
-    let out = run_in_process(&s, script.as_ref(), |_| ControlFlow::Continue(())).unwrap();
-    let mut text = String::from(common::record::CSV_HEADER);
+    let out = run_in_process(&s.run_params().unwrap(), script.as_ref(), |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    let mut text = String::from(common::io::record::CSV_HEADER);
     text.push('\n');
     for r in &out.records {
         text.push_str(&csv_row(r));
@@ -198,14 +202,18 @@ fn lockstep_over_processes_is_bit_identical_to_in_process() {
     let s = summary(&g.out("run"));
     // The coordinator's summary, accumulated step by step, is the in-process one.
     let sc = Scenario::paper_with(&[SLOW_OK.to_string()]).unwrap();
-    let out = run_in_process(&sc, None, |_| ControlFlow::Continue(())).unwrap();
-    let info: common::record::RunInfo = serde_json::from_value(s["run"].clone()).unwrap();
-    let run = common::record::RunOutcome {
+    let out = run_in_process(&sc.run_params().unwrap(), None, |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    let info: common::io::record::RunInfo = serde_json::from_value(s["run"].clone()).unwrap();
+    let run = common::io::record::RunOutcome {
         records: &out.records,
         reports: &out.reports,
         script: None,
     };
-    let want = serde_json::to_value(common::record::Summary::of_run(&sc, run, info, 0.0)).unwrap();
+    let want =
+        serde_json::to_value(common::io::record::Summary::of_run(&sc, run, info, 0.0)).unwrap();
     for k in [
         "steps",
         "rmse",
@@ -428,7 +436,7 @@ fn a_process_with_another_scenario_is_refused() {
     .unwrap();
     let prefix = format!("{}run_", g.prefix);
     let key = dir.join("run.key");
-    common::auth::write_key_file(&key, &[7; 32]).unwrap();
+    common::security::auth::write_key_file(&key, &[7; 32]).unwrap();
     let mut coordinator = Command::new(bin("coordinator"))
         .args(["--prefix", &prefix, "--scenario"])
         .arg(&a)
@@ -461,8 +469,8 @@ fn the_injection_port_reaches_the_plant_side_of_a_live_agent() {
     wait_rows(&dir, 4 * 10);
     // This test process acts as an operator holding the run's attacker key: a sensor bias of
     // +2 on robot 2.
-    let attacker = common::auth::ControlKey::from_bytes(
-        common::auth::read_key_file(&dir.join("attacker.key")).unwrap(),
+    let attacker = common::security::auth::ControlKey::from_bytes(
+        common::security::auth::read_key_file(&dir.join("attacker.key")).unwrap(),
     );
     let prefix = format!("{}run_", g.prefix);
     let node = wire::create_node(&prefix, "test-injector").unwrap();
@@ -476,15 +484,19 @@ fn the_injection_port_reaches_the_plant_side_of_a_live_agent() {
         "attack",
     )
     .unwrap();
-    let bias = common::attack::PlantEffect {
+    let bias = common::security::attack::PlantEffect {
         sensor_bias: common::State::new(2.0, 0.0),
         ..Default::default()
     };
     // Two malformed commands first: an edge command naming a robot that does not exist (it
     // reached the graph unchecked and panicked the agent) and an unknown target. Refused,
     // counted, the agent carries on.
-    let mut bad_receiver =
-        wire::AttackCommand::edge(target, common::RobotId(0), 0, common::attack::Tamper::Jam);
+    let mut bad_receiver = wire::AttackCommand::edge(
+        target,
+        common::RobotId(0),
+        0,
+        common::security::attack::Tamper::Jam,
+    );
     bad_receiver.receiver = u16::MAX;
     let mut bad_target = wire::AttackCommand::plant(target, 0, &bias);
     bad_target.target = 9;
@@ -643,7 +655,7 @@ fn forge_sample_4_to_3(prefix: &str, dir: &Path, step: u64) {
         step,
         state: [5.0, 0.0],
         tag: [0; 32],
-        origin: common::robot::Origin::Outsider as u8,
+        origin: common::sim::robot::Origin::Outsider as u8,
     };
     wire::send(&publisher, None, forged).unwrap();
     // Stay until the run is past that step: the sample must not vanish with this publisher.
@@ -991,7 +1003,7 @@ fn forged_control_messages_are_refused_and_the_run_is_unchanged() {
         "telemetry",
     )
     .unwrap();
-    let wrong = common::auth::RunKey::from_seed(99);
+    let wrong = common::security::auth::RunKey::from_seed(99);
     let mut forged_rows = 0;
     let mut ports = Vec::new();
     for l in 0..4u16 {
@@ -1006,14 +1018,17 @@ fn forged_control_messages_are_refused_and_the_run_is_unchanged() {
             "attack",
         )
         .unwrap();
-        let bias = common::attack::PlantEffect {
+        let bias = common::security::attack::PlantEffect {
             sensor_bias: common::State::new(3.0, 0.0),
             ..Default::default()
         };
         let mut cmd = wire::AttackCommand::plant(common::RobotId(l), 0, &bias);
         cmd.seq = u64::MAX;
         wire::send(&port, None, cmd).unwrap();
-        let signed_elsewhere = wire::sign(cmd, &wrong.control_key(common::auth::Signer::Attacker));
+        let signed_elsewhere = wire::sign(
+            cmd,
+            &wrong.control_key(common::security::auth::Signer::Attacker),
+        );
         wire::send(&port, None, signed_elsewhere).unwrap();
         // Kept until the agent has drained it (a publisher's samples go with it).
         ports.push(port);

@@ -17,7 +17,7 @@
 //! | `report` | pub/sub of bytes | agent -> coordinator, at the end | [`AgentReport`], postcard |
 //!
 //! Every control-plane message carries a tag ([`Signed`]): HMAC-SHA256 under its signer's key
-//! ([`common::auth::Signer`]) over its other fields, so a process without the run's keys can
+//! ([`common::security::auth::Signer`]) over its other fields, so a process without the run's keys can
 //! neither forge nor alter a tick, header, hello, acknowledgement, report or attack command;
 //! receivers refuse and count what does not verify. Replays are harmless by construction (a
 //! tick or acknowledgement of a step already done is ignored, a hello or report is idempotent)
@@ -36,10 +36,11 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use thiserror::Error;
 
-pub use common::auth::ControlRefusals;
-use common::auth::{ControlKey, RunKey, Signer, TAG_LEN};
-use common::mpc::MpcStatus;
-use common::runner::{SolveRecord, StepRecord};
+use common::math::mpc::MpcStatus;
+use common::math::mpc::SolveRecord;
+pub use common::security::auth::ControlRefusals;
+use common::security::auth::{ControlKey, RunKey, Signer, TAG_LEN};
+use common::trace::StepRecord;
 use common::RobotId;
 
 /// Version of this protocol; processes of different versions refuse to run together.
@@ -145,7 +146,7 @@ pub struct Header {
     pub robots: u32,
     /// Steps in the run.
     pub steps: u64,
-    /// [`common::scenario::Scenario::hash`] of the coordinator's scenario.
+    /// [`common::io::scenario::Scenario::hash`] of the coordinator's scenario.
     pub scenario_hash: u64,
     /// 1 in real-time mode, 0 in lockstep.
     pub realtime: u8,
@@ -236,13 +237,13 @@ pub struct WireSample {
     pub state: [f64; 2],
     /// Authentication tag (zero when authentication is off).
     pub tag: [u8; 32],
-    /// [`common::robot::Origin`] as `u8`: ground truth for the counters, never for decisions.
+    /// [`common::sim::robot::Origin`] as `u8`: ground truth for the counters, never for decisions.
     pub origin: u8,
 }
 
 impl WireSample {
     /// From a sample on edge `from -> to`.
-    pub fn from_sample(to: RobotId, x: &common::robot::NeighbourSample) -> Self {
+    pub fn from_sample(to: RobotId, x: &common::sim::robot::NeighbourSample) -> Self {
         Self {
             from: x.from.0,
             to: to.0,
@@ -255,14 +256,14 @@ impl WireSample {
     }
 
     /// Back to a sample (the caller checks that the channel matches `from` and `to`).
-    pub fn to_sample(&self) -> common::robot::NeighbourSample {
-        common::robot::NeighbourSample {
+    pub fn to_sample(&self) -> common::sim::robot::NeighbourSample {
+        common::sim::robot::NeighbourSample {
             from: RobotId(self.from),
             step: common::Step(self.step),
             state: common::State::new(self.state[0], self.state[1]),
             seq: self.seq,
             tag: self.tag,
-            origin: common::robot::Origin::from_u8(self.origin),
+            origin: common::sim::robot::Origin::from_u8(self.origin),
         }
     }
 }
@@ -271,9 +272,9 @@ impl WireSample {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u8)]
 pub enum AttackTarget {
-    /// The plant side's sensor and actuator ([`common::attack::PlantEffect`]).
+    /// The plant side's sensor and actuator ([`common::security::attack::PlantEffect`]).
     Plant = 0,
-    /// The robot's outgoing samples on the edge to `receiver` ([`common::attack::Tamper`]).
+    /// The robot's outgoing samples on the edge to `receiver` ([`common::security::attack::Tamper`]).
     Edge = 1,
 }
 
@@ -313,14 +314,14 @@ pub struct AttackCommand {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Injected {
     /// Set the plant side's effect.
-    Plant(common::attack::PlantEffect),
+    Plant(common::security::attack::PlantEffect),
     /// Set the tamper on the edge to this receiver.
-    Edge(RobotId, common::attack::Tamper),
+    Edge(RobotId, common::security::attack::Tamper),
 }
 
 impl AttackCommand {
     /// A plant command.
-    pub fn plant(robot: RobotId, step: u64, e: &common::attack::PlantEffect) -> Self {
+    pub fn plant(robot: RobotId, step: u64, e: &common::security::attack::PlantEffect) -> Self {
         Self {
             robot: robot.0,
             receiver: 0,
@@ -337,8 +338,13 @@ impl AttackCommand {
     }
 
     /// An edge command.
-    pub fn edge(from: RobotId, to: RobotId, step: u64, t: common::attack::Tamper) -> Self {
-        use common::attack::Tamper;
+    pub fn edge(
+        from: RobotId,
+        to: RobotId,
+        step: u64,
+        t: common::security::attack::Tamper,
+    ) -> Self {
+        use common::security::attack::Tamper;
         let (mode, value, lag) = match t {
             Tamper::Keep => (0, [0.0; 2], 0),
             Tamper::Jam => (1, [0.0; 2], 0),
@@ -364,7 +370,7 @@ impl AttackCommand {
     /// What it asks for; `None` if malformed (unknown target or mode, non-finite plant values).
     /// Edge values may be NaN or infinite: sending those is what a Byzantine insider does.
     pub fn decode(&self) -> Option<Injected> {
-        use common::attack::{PlantEffect, Tamper};
+        use common::security::attack::{PlantEffect, Tamper};
         let value = common::State::new(self.value[0], self.value[1]);
         match self.target {
             0 if self.mode <= 1 => {
@@ -382,7 +388,7 @@ impl AttackCommand {
                     1 => Tamper::Jam,
                     2 => Tamper::Add(value),
                     3 => Tamper::Set(value),
-                    4 if self.lag <= common::attack::MAX_LAG => Tamper::Replay(self.lag),
+                    4 if self.lag <= common::security::attack::MAX_LAG => Tamper::Replay(self.lag),
                     _ => return None,
                 };
                 Some(Injected::Edge(RobotId(self.receiver), t))
@@ -392,7 +398,7 @@ impl AttackCommand {
     }
 }
 
-pub use common::record::AgentReport;
+pub use common::trace::AgentReport;
 
 /// Largest encoded [`AgentReport`] accepted.
 pub const MAX_REPORT_BYTES: usize = 4096;

@@ -3,9 +3,9 @@
 //! random, half mutations of a valid, signed message); the handlers on the controller side
 //! (a robot's intake of neighbour samples) get 1e6 random samples.
 
-use common::auth::{RunKey, Signer, TAG_LEN};
-use common::robot::RobotNode;
-use common::scenario::Scenario;
+use common::io::scenario::Scenario;
+use common::security::auth::{RunKey, Signer, TAG_LEN};
+use common::sim::robot::RobotNode;
 use common::{RobotId, Step};
 use wire::{
     open_report, AttackCommand, Header, Hello, Injected, Signed, Telemetry, Tick, WireSample,
@@ -52,7 +52,7 @@ impl Rng {
 /// mutation changed nothing.
 fn fuzz<T: Signed + PartialEq + std::fmt::Debug>(
     rng: &mut Rng,
-    key: &common::auth::ControlKey,
+    key: &common::security::auth::ControlKey,
     random: impl Fn(&mut Rng) -> T,
     mutate: impl Fn(&mut Rng, &mut T),
     mut check: impl FnMut(&T),
@@ -212,7 +212,7 @@ fn control_messages_refuse_every_forgery_and_decode_without_panic() {
 fn reports_refuse_random_and_altered_bytes() {
     let run = RunKey::from_seed(4);
     let key = run.control_key(Signer::Robot(RobotId(2)));
-    let report = common::record::AgentReport {
+    let report = common::trace::AgentReport {
         robot: 2,
         counters: Default::default(),
         failed_by_status: vec![],
@@ -252,9 +252,9 @@ fn a_robot_takes_in_random_samples_without_panic_and_accepts_no_forgery() {
     let s = Scenario::paper();
     let graph = s.graph().unwrap();
     let me = RobotId(0);
-    let mut node = RobotNode::new(&s, &graph, me)
+    let mut node = RobotNode::new(&s.robot_params(me), &graph)
         .unwrap()
-        .with_key(&s, &RunKey::from_seed(5));
+        .with_key(s.security.authenticate.then_some(&RunKey::from_seed(5)));
     let mut rng = Rng(3);
     let mut step = 0u64;
     for k in 0..N {

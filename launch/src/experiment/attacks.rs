@@ -2,8 +2,8 @@
 
 use anyhow::{Context, Result};
 
-use common::attack::{AttackScript, KINDS};
-use common::stats::Estimate;
+use common::eval::stats::Estimate;
+use common::security::attack::{AttackScript, KINDS};
 
 use super::{cell, csv, table, verdict, Case, Ctx, Member};
 
@@ -79,7 +79,7 @@ pub(super) fn attacks(ctx: &Ctx<'_>) -> Result<bool> {
             .iter()
             .filter_map(|m| m.summary.attacks.as_ref())
             .collect();
-        let mean = |f: &dyn Fn(&common::assess::AttackReport) -> u64| {
+        let mean = |f: &dyn Fn(&common::eval::assess::AttackReport) -> u64| {
             Estimate::of(&reports.iter().map(|a| f(a) as f64).collect::<Vec<_>>())
         };
         let detections = mean(&|a| {
@@ -93,7 +93,7 @@ pub(super) fn attacks(ctx: &Ctx<'_>) -> Result<bool> {
             .filter_map(|a| a.windows.first().and_then(|w| w.time_to_detect_s))
             .collect();
         ttd.sort_by(f64::total_cmp);
-        let ttd = match common::metrics::median(&ttd) {
+        let ttd = match common::eval::metrics::median(&ttd) {
             Some(t) if ttd.len() == reports.len() => format!("{t:.2}"),
             Some(t) => format!("{t:.2} ({} of {} detected)", ttd.len(), reports.len()),
             None => "-".into(),
@@ -117,7 +117,7 @@ pub(super) fn attacks(ctx: &Ctx<'_>) -> Result<bool> {
         ]);
     }
     let md = format!(
-        "Window RMSE of every robot's d1, as a factor of the same window of the same run without attack; defences off and on. Detections and false alarms: robot-steps with an alarm, with defences on (attributed as in `common/src/assess.rs`). {}\n\n{}",
+        "Window RMSE of every robot's d1, as a factor of the same window of the same run without attack; defences off and on. Detections and false alarms: robot-steps with an alarm, with defences on (attributed as in `common/src/eval/assess.rs`). {}\n\n{}",
         ctx.provenance(),
         table(&header, &rows)
     );

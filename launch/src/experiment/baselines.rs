@@ -4,7 +4,7 @@
 use anyhow::Result;
 use std::path::{Path, PathBuf};
 
-use common::scenario::Scenario;
+use common::io::scenario::Scenario;
 use common::{RobotId, State};
 
 use super::{cell, csv, estimate, table, verdict, Case, Ctx, Member};
@@ -145,7 +145,7 @@ fn converged(members: &[Member]) -> String {
         "{}/{}, {:.2} s",
         t.len(),
         members.len(),
-        common::metrics::median(&t).unwrap_or(f64::NAN)
+        common::eval::metrics::median(&t).unwrap_or(f64::NAN)
     )
 }
 
@@ -183,7 +183,7 @@ fn figures(ctx: &Ctx<'_>, done: &[Vec<Member>]) {
 /// step. Inside the certified set `V <= 1`; its decrease shows the certificate at work. Drawn as
 /// log10 V.
 fn lyapunov_figure(dir: &Path, out: &Path) -> Result<()> {
-    use common::mpc::{solve_theorem, Invariance};
+    use common::math::mpc::{solve_theorem, Invariance};
     let s = Scenario::load(&dir.join("scenario.toml"), &[])?;
     let rows = super::read_rows(&dir.join("trajectory.csv"))?;
     let e = s.mpc_history();

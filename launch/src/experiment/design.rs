@@ -3,7 +3,7 @@
 
 use anyhow::Result;
 
-use common::certificate::CertificateReport;
+use common::eval::certificate::CertificateReport;
 use common::RobotId;
 
 use super::{cell, csv, estimate, table, verdict, Case, Ctx, Member};
@@ -32,7 +32,7 @@ pub(super) fn lmi(ctx: &Ctx<'_>) -> Result<()> {
             for l in (0..base.robots()).map(RobotId::from_index) {
                 let mut lambdas = Vec::new();
                 for s in &members {
-                    let f = common::mpc::check_feasibility(
+                    let f = common::math::mpc::check_feasibility(
                         &s.vertices(l),
                         &s.theorem_params(),
                         s.initial_state(l),
@@ -49,7 +49,7 @@ pub(super) fn lmi(ctx: &Ctx<'_>) -> Result<()> {
                     (0, _) => format!("0/{n}"),
                     (k, _) => format!(
                         "{k}/{n}: {}",
-                        cell(common::stats::Estimate::of(&lambdas), 4)
+                        cell(common::eval::stats::Estimate::of(&lambdas), 4)
                     ),
                 });
             }
@@ -189,7 +189,7 @@ pub(super) fn certificate(ctx: &Ctx<'_>) -> Result<bool> {
         on(&Member::tail_d1),
     ]];
     let md = format!(
-        "Does Theorem 5.1's polytope hold the loop that runs (`common/src/certificate.rs`)? Input gain: the true discrete gain over the number `v2` is divided by must lie in `mpc.gamma_scales` = [0.8, 1.2]. Delayed term: what the nominal model leaves unexplained must be no larger than `x_e |d(u-e)|` (necessary for coverage). The paper divides by the learned `k_hat`; `control.certify_gain` keeps the divisor in the range where every gain within the prior (+-20%) stays in the polytope. {}\n\n{}\n{}",
+        "Does Theorem 5.1's polytope hold the loop that runs (`common/src/eval/certificate.rs`)? Input gain: the true discrete gain over the number `v2` is divided by must lie in `mpc.gamma_scales` = [0.8, 1.2]. Delayed term: what the nominal model leaves unexplained must be no larger than `x_e |d(u-e)|` (necessary for coverage). The paper divides by the learned `k_hat`; `control.certify_gain` keeps the divisor in the range where every gain within the prior (+-20%) stays in the polytope. {}\n\n{}\n{}",
         ctx.provenance(),
         table(&header, &rows),
         table(

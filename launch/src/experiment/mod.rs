@@ -10,7 +10,7 @@
 //! position and velocity (seeded by `--ensemble-seed` and `k`, the same for every case, so
 //! cases are compared on the same starts), with the sensor-noise seed and every random
 //! attack's seed moved by `k`. Each metric is reported as the mean and the half-width of its
-//! 95% confidence interval (Student's t, [`common::stats`]); a difference between two cases is
+//! 95% confidence interval (Student's t, [`common::eval::stats`]); a difference between two cases is
 //! called only when their intervals do not overlap, otherwise the verdict reads "no difference
 //! at N runs". Without `--ensemble` every case runs once, unperturbed.
 //!
@@ -41,9 +41,9 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use common::record::Summary;
-use common::scenario::Scenario;
-use common::stats::Estimate;
+use common::eval::stats::Estimate;
+use common::io::record::Summary;
+use common::io::scenario::Scenario;
 
 use crate::supervise::{spawn_logged, Proc};
 
@@ -242,7 +242,7 @@ fn cell(e: Option<Estimate>, digits: usize) -> String {
 /// The verdict on two cases' estimates, or why there is none.
 fn verdict(a: Option<Estimate>, b: Option<Estimate>, a_name: &str, b_name: &str) -> String {
     match (a, b) {
-        (Some(a), Some(b)) => common::stats::verdict(&a, &b, a_name, b_name),
+        (Some(a), Some(b)) => common::eval::stats::verdict(&a, &b, a_name, b_name),
         _ => "-".into(),
     }
 }
@@ -565,7 +565,7 @@ pub fn run(args: ExperimentArgs, stop: &AtomicBool) -> Result<ExitCode> {
     Ok(if finished {
         ExitCode::SUCCESS
     } else {
-        ExitCode::from(common::exit::INTERRUPTED)
+        ExitCode::from(common::io::exit::INTERRUPTED)
     })
 }
 

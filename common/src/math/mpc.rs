@@ -33,7 +33,9 @@ use serde::{Deserialize, Serialize};
 use std::time::Instant;
 use thiserror::Error;
 
-use crate::lmi::{Affine, LmiError, LmiProblem, LmiStatus, SolverSettings, SymVar};
+use crate::math::lmi::{
+    Affine, LmiError, LmiProblem, LmiSolution, LmiStatus, MatVar, ScalarVar, SolverSettings, SymVar,
+};
 use crate::State;
 
 /// Errors of the MPC module (solver outcomes are statuses, not errors).
@@ -199,7 +201,62 @@ pub fn solve_theorem(
     if vertices.is_empty() {
         return Err(MpcError::Param("the polytope has no vertices".into()));
     }
-    let (scale, v_max) = match invariance {
+    let Some((scale, v_max)) = problem_scale(invariance, p.v_max)? else {
+        return Ok(None);
+    };
+    // Without a delayed term (alpha_e = 0 at every vertex) the functional needs no delayed part
+    // (Q = lambda B^-1 -> 0 is optimal): the problem is Kothare et al.'s robust MPC, with no B.
+    let delayed = vertices.iter().any(|v| v.alpha_e != Matrix2::zeros());
+    let mut prob = LmiProblem::new();
+    let vars = TheoremVars {
+        a: prob.symmetric(2),
+        b: delayed.then(|| prob.symmetric(2)),
+        c: prob.matrix(1, 2),
+        lambda: prob.scalar(),
+    };
+    prob.minimize_scalar(vars.lambda, 1.0);
+    add_input_bound_lmi(&mut prob, &vars, v_max, p.margin)?;
+    add_decrease_lmis(&mut prob, &vars, vertices, p)?;
+    match invariance {
+        Invariance::History(h) => {
+            let d0 = h[0] / scale;
+            let s = h[1..].iter().fold(Matrix2::zeros(), |acc, d| {
+                acc + (d / scale) * (d / scale).transpose()
+            });
+            add_invariance_lmi(&mut prob, vars.a, vars.b, &d0, &s, p.margin)?;
+        }
+        Invariance::UnitBall => {
+            let id = Affine::constant(DMatrix::identity(2, 2));
+            prob.add_matrix_lmi(vars.a.expr().add(&id.scale(-1.0))?, 0.0)?;
+            // B is otherwise free to grow; it only has to exist.
+        }
+    }
+    let sol = prob.solve(&p.settings)?;
+    let solution = if sol.usable(ACCEPT_TOL) {
+        theorem_solution(&sol, &vars, scale, v_max)
+    } else {
+        None
+    };
+    Ok(Some(SolveOutcome {
+        status: sol.status,
+        solution,
+        iterations: sol.iterations,
+    }))
+}
+
+/// The decision variables of Theorem 5.1: `A`, `B` (only with a delayed term), `C`, `lambda`.
+#[derive(Debug, Clone, Copy)]
+struct TheoremVars {
+    a: SymVar,
+    b: Option<SymVar>,
+    c: MatVar,
+    lambda: ScalarVar,
+}
+
+/// The problem's scale `sigma` and the input bound in its units: with [`Invariance::History`]
+/// `sigma = max_j |d(u-j)|` (`None` for a zero history: nothing to do), else 1.
+fn problem_scale(invariance: Invariance<'_>, v_max: f64) -> Result<Option<(f64, f64)>, MpcError> {
+    match invariance {
         Invariance::History(h) => {
             // hypot: `norm` squares first and loses every |d| below ~1e-162 to underflow.
             let sigma = h.iter().map(|d| d[0].hypot(d[1])).fold(0.0, f64::max);
@@ -211,32 +268,40 @@ pub fn solve_theorem(
             }
             // Capped: a coefficient of 1/1e171 in (58) defeats the solver once |d| is ~1e-170,
             // and a tighter bound than needed keeps every solution sound.
-            (sigma, (p.v_max / sigma).min(MAX_SCALED_BOUND))
+            Ok(Some((sigma, (v_max / sigma).min(MAX_SCALED_BOUND))))
         }
-        Invariance::UnitBall => (1.0, p.v_max),
-    };
-    // Without a delayed term (alpha_e = 0 at every vertex) the functional needs no delayed part
-    // (Q = lambda B^-1 -> 0 is optimal): the problem is Kothare et al.'s robust MPC, with no B.
-    let delayed = vertices.iter().any(|v| v.alpha_e != Matrix2::zeros());
-    let mut prob = LmiProblem::new();
-    let a = prob.symmetric(2);
-    let b = delayed.then(|| prob.symmetric(2));
-    let c = prob.matrix(1, 2);
-    let lambda = prob.scalar();
-    prob.minimize_scalar(lambda, 1.0);
-    let (ae, ce) = (a.expr(), c.expr());
-    let id = |n| Affine::constant(DMatrix::identity(n, n));
+        Invariance::UnitBall => Ok(Some((1.0, v_max))),
+    }
+}
 
-    // (58): [[I, C / vmax], [C' / vmax, A]] >= margin.
+/// The input bound, eq. (58): `[[I, C / vmax], [C' / vmax, A]] >= margin`.
+fn add_input_bound_lmi(
+    prob: &mut LmiProblem,
+    vars: &TheoremVars,
+    v_max: f64,
+    margin: f64,
+) -> Result<(), MpcError> {
+    let id = Affine::constant(DMatrix::identity(1, 1));
     prob.add_lmi(
         &[
-            vec![Some(id(1)), Some(ce.scale(1.0 / v_max))],
-            vec![None, Some(ae.clone())],
+            vec![Some(id), Some(vars.c.expr().scale(1.0 / v_max))],
+            vec![None, Some(vars.a.expr())],
         ],
-        p.margin,
+        margin,
     )?;
+    Ok(())
+}
 
-    // (59) at every vertex, corrected block (5,6) = B alpha_e'.
+/// The decrease of the Lyapunov-Krasovskii functional, eq. (59), at every vertex, with the
+/// corrected block (5,6) = `B alpha_e'` ([`decrease_blocks`]); without a delayed term the 4x4
+/// form of Kothare et al.
+fn add_decrease_lmis(
+    prob: &mut LmiProblem,
+    vars: &TheoremVars,
+    vertices: &[ErrorModel],
+    p: &TheoremParams,
+) -> Result<(), MpcError> {
+    let (ae, ce, lambda) = (vars.a.expr(), vars.c.expr(), vars.lambda);
     let yd_half = dm2(&sqrt_psd(&p.y_d));
     let yv_half = DMatrix::from_element(1, 1, p.y_v.sqrt());
     let ct_yv = ce.transpose().rmul(&yv_half)?;
@@ -246,7 +311,7 @@ pub fn solve_theorem(
             .lmul(&dm2(&v.alpha))?
             .add(&ce.lmul(&DMatrix::from_column_slice(2, 1, v.gamma.as_slice()))?)?;
         let head = [Some(ae.clone()), Some(ct_yv.clone()), Some(a_yd.clone())];
-        let blocks = match b {
+        let blocks = match vars.b {
             Some(b) => decrease_blocks(head, &ae, &b.expr(), &closed, v, lambda)?,
             None => {
                 let z = |r, c| Some(Affine::zeros(r, c));
@@ -261,73 +326,55 @@ pub fn solve_theorem(
         };
         prob.add_lmi(&blocks, p.margin)?;
     }
+    Ok(())
+}
 
-    match invariance {
-        Invariance::History(h) => {
-            let d0 = h[0] / scale;
-            let s = h[1..].iter().fold(Matrix2::zeros(), |acc, d| {
-                acc + (d / scale) * (d / scale).transpose()
-            });
-            add_invariance_lmi(&mut prob, a, b, &d0, &s, p.margin)?;
-        }
-        Invariance::UnitBall => {
-            prob.add_matrix_lmi(ae.add(&id(2).scale(-1.0))?, 0.0)?;
-            // B is otherwise free to grow; it only has to exist.
-        }
-    }
-
-    let sol = prob.solve(&p.settings)?;
-    let status = sol.status;
-    let solution = if sol.usable(ACCEPT_TOL) {
-        let am = sol.symmetric(a);
-        let am = Matrix2::new(am[(0, 0)], am[(0, 1)], am[(1, 0)], am[(1, 1)]);
-        let bm = b.map_or(Matrix2::zeros(), |b| {
-            let bm = sol.symmetric(b);
-            Matrix2::new(bm[(0, 0)], bm[(0, 1)], bm[(1, 0)], bm[(1, 1)])
-        });
-        let cm = sol.matrix(c);
-        let cm = RowVector2::new(cm[(0, 0)], cm[(0, 1)]);
-        let min_eigenvalue = sol
-            .min_eigenvalues
-            .iter()
-            .copied()
-            .fold(f64::INFINITY, f64::min);
-        let finite = |m: &Matrix2<f64>| m.iter().all(|v| v.is_finite());
-        // Without B the delayed part of the functional is zero.
-        let b_inv = if delayed {
-            bm.try_inverse()
-        } else {
-            Some(Matrix2::zeros())
-        };
-        match (am.try_inverse(), b_inv) {
-            (Some(inv), Some(b_inv)) if finite(&inv) && finite(&b_inv) => {
-                let s2 = scale * scale;
-                Some(TheoremSolution {
-                    a: am * s2,
-                    b: bm * s2,
-                    c: cm * s2,
-                    lambda: sol.scalar(lambda) * s2,
-                    gain: cm * inv,
-                    min_eigenvalue,
-                    input_use: ((cm * inv * am * (cm * inv).transpose())[(0, 0)])
-                        .max(0.0)
-                        .sqrt()
-                        / v_max,
-                    scale,
-                    a_inv_scaled: inv,
-                    b_inv_scaled: b_inv,
-                })
-            }
-            _ => None,
-        }
+/// The solution in the problem's original units (`A`, `B`, `C`, `lambda` scale by `sigma^2`;
+/// the gain `F = C A^-1` does not); `None` if `A` or `B` cannot be inverted.
+fn theorem_solution(
+    sol: &LmiSolution,
+    vars: &TheoremVars,
+    scale: f64,
+    v_max: f64,
+) -> Option<TheoremSolution> {
+    let m2 = |m: DMatrix<f64>| Matrix2::new(m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]);
+    let am = m2(sol.symmetric(vars.a));
+    let bm = vars.b.map_or(Matrix2::zeros(), |b| m2(sol.symmetric(b)));
+    let cm = sol.matrix(vars.c);
+    let cm = RowVector2::new(cm[(0, 0)], cm[(0, 1)]);
+    let min_eigenvalue = sol
+        .min_eigenvalues
+        .iter()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    let finite = |m: &Matrix2<f64>| m.iter().all(|v| v.is_finite());
+    // Without B the delayed part of the functional is zero.
+    let b_inv = if vars.b.is_some() {
+        bm.try_inverse()
     } else {
-        None
+        Some(Matrix2::zeros())
     };
-    Ok(Some(SolveOutcome {
-        status,
-        solution,
-        iterations: sol.iterations,
-    }))
+    match (am.try_inverse(), b_inv) {
+        (Some(inv), Some(b_inv)) if finite(&inv) && finite(&b_inv) => {
+            let s2 = scale * scale;
+            Some(TheoremSolution {
+                a: am * s2,
+                b: bm * s2,
+                c: cm * s2,
+                lambda: sol.scalar(vars.lambda) * s2,
+                gain: cm * inv,
+                min_eigenvalue,
+                input_use: ((cm * inv * am * (cm * inv).transpose())[(0, 0)])
+                    .max(0.0)
+                    .sqrt()
+                    / v_max,
+                scale,
+                a_inv_scaled: inv,
+                b_inv_scaled: b_inv,
+            })
+        }
+        _ => None,
+    }
 }
 
 /// The block rows of (59) with the delayed term: the 6x6 form derived in the module doc.
@@ -337,7 +384,7 @@ fn decrease_blocks(
     be: &Affine,
     closed: &Affine,
     v: &ErrorModel,
-    lambda: crate::lmi::ScalarVar,
+    lambda: crate::math::lmi::ScalarVar,
 ) -> Result<Vec<Vec<Option<Affine>>>, LmiError> {
     let b_aet = be.rmul(&dm2(&v.alpha_e.transpose()))?;
     let z = |r, c| Some(Affine::zeros(r, c));

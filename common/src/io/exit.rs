@@ -1,8 +1,8 @@
 //! Exit codes, the same for every binary: 0 success, 1 a run that failed, 2 bad input or usage
 //! (arguments, a scenario, an attack script, `--set`), 130 interrupted (Ctrl-C or SIGTERM).
 
-use crate::attack::AttackError;
-use crate::scenario::ScenarioError;
+use crate::io::scenario::ScenarioError;
+use crate::security::attack::AttackError;
 
 /// The exit codes in words, for every binary's `--help`.
 pub const HELP: &str = "Exit codes: 0 success; 1 a run that failed (a process died, a check did not pass); 2 bad input or usage (arguments, scenario, attack script, --set; nothing ran); 130 interrupted (Ctrl-C or SIGTERM; records up to the last complete step are kept).";
@@ -50,7 +50,7 @@ mod tests {
 
     #[test]
     fn bad_input_is_found_anywhere_in_the_chain() {
-        let scenario = crate::scenario::Scenario::from_toml_str("", "empty.toml").unwrap_err();
+        let scenario = crate::io::scenario::Scenario::from_toml_str("", "empty.toml").unwrap_err();
         assert_eq!(code(&Wrapper(scenario)), BAD_INPUT);
         assert_eq!(code(&BadInput("--robot 9".into())), BAD_INPUT);
         assert_eq!(code(&std::io::Error::other("disk full")), FAILED);

@@ -13,16 +13,21 @@ use std::fmt;
 use std::path::Path;
 use thiserror::Error;
 
-use crate::estimator::{FuzzyModel, LearningParams, NominalModel};
-use crate::fuzzy::{FuzzyKind, FuzzyShape, Level};
-use crate::graph::{Graph, GraphError};
-use crate::lmi::SolverSettings;
-use crate::mpc::{ErrorModel, ResolvePolicy, TheoremParams};
-use crate::plant::DuffingParams;
+use crate::math::control::{
+    ControllerParams, FeedbackKind, Feedforward, FeedforwardKind, SmcGains,
+};
+use crate::math::estimator::{FuzzyModel, LearningParams, NominalModel};
+use crate::math::fuzzy::{FuzzyKind, FuzzyShape, Level};
+use crate::math::graph::{Graph, GraphError};
+use crate::math::lmi::SolverSettings;
+use crate::math::mpc::{ErrorModel, ResolvePolicy, TheoremParams};
+use crate::math::plant::DuffingParams;
+use crate::sim::robot::{PlantParams, RobotParams};
+use crate::sim::runner::RunParams;
 use crate::{RobotId, State};
 
 /// The paper's scenario file, bundled.
-pub const PAPER_TOML: &str = include_str!("../../scenarios/paper.toml");
+pub const PAPER_TOML: &str = include_str!("../../../scenarios/paper.toml");
 
 /// The sections a scenario file must state (the rest default to the paper's values).
 pub const REQUIRED_SECTIONS: [&str; 2] = ["run", "graph"];
@@ -237,40 +242,6 @@ impl ControllerKind {
     }
 }
 
-/// What `v1` cancels (eq. 3): the part of the dynamics the controller models.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum FeedforwardKind {
-    /// Nothing: `v1 = 0`, the feedback acts on the plant as it is (its design model is the
-    /// nominal plant, without `eta`).
-    None,
-    /// The linear part of eq. (94) (`[nominal]`), fixed.
-    Nominal,
-    /// The paper's fuzzy systems, learned online (`[fuzzy]`).
-    Learned,
-}
-
-/// The law behind `v2`, designed on the error model that the feed-forward leaves.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum FeedbackKind {
-    /// Theorem 5.1: robust LMI MPC over the polytope, with the delayed term `alpha_e = x_e I`.
-    Theorem51,
-    /// The same LMI MPC without the delayed term (`alpha_e = 0`; Kothare et al. 1996).
-    StandardMpc,
-    /// Discrete LQR on the nominal error model, saturated at `v_max`.
-    Lqr,
-    /// Discrete sliding mode on the nominal error model (`[smc]`).
-    SlidingMode,
-}
-
-impl FeedbackKind {
-    /// True for the LMI MPCs (a polytope, a certificate).
-    pub fn is_mpc(self) -> bool {
-        matches!(self, FeedbackKind::Theorem51 | FeedbackKind::StandardMpc)
-    }
-}
-
 /// The control law: a preset, whose feed-forward and feedback can each be replaced.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -377,32 +348,6 @@ impl Default for MpcSection {
     }
 }
 
-/// Sliding-mode baseline: surface `s = slope d1 + d2`, reaching law
-/// `s(u+1) = (1 - q Ts) s - eps Ts sat(s / boundary)` on the nominal error model.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SmcSection {
-    /// Surface slope (1/s).
-    pub slope: f64,
-    /// Reaching rate `q` (1/s), `q Ts < 1`.
-    pub reaching_rate: f64,
-    /// Switching gain `eps`.
-    pub switching_gain: f64,
-    /// Boundary layer width.
-    pub boundary: f64,
-}
-
-impl Default for SmcSection {
-    fn default() -> Self {
-        Self {
-            slope: 2.0,
-            reaching_rate: 5.0,
-            switching_gain: 0.5,
-            boundary: 0.05,
-        }
-    }
-}
-
 /// What the coordinator does when a participant dies or misses its deadline.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -440,9 +385,9 @@ impl Default for RuntimeSection {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SecuritySection {
-    /// Authenticated samples: HMAC-SHA256 per edge, sequence checks ([`crate::auth`]).
+    /// Authenticated samples: HMAC-SHA256 per edge, sequence checks ([`crate::security::auth`]).
     pub authenticate: bool,
-    /// Plausibility tests on measurements and samples ([`crate::defence`]).
+    /// Plausibility tests on measurements and samples ([`crate::security::defence`]).
     pub plausibility: bool,
     /// Largest physically possible `|position|`, `|velocity|` (chosen: the clean paper run peaks
     /// at 0.96 and 13; 100 is beyond what `plant.v_limit` lets the robot reach in 20 s).
@@ -452,7 +397,7 @@ pub struct SecuritySection {
     /// 12.3; `Ts (v_limit + forcing)` is about 28 for the velocity).
     #[serde(deserialize_with = "crate::pairs::pair")]
     pub rate_bound: [f64; 2],
-    /// Consistency tests against the one-step prediction ([`crate::defence`]).
+    /// Consistency tests against the one-step prediction ([`crate::security::defence`]).
     pub consistency: bool,
     /// Tolerance of the kinematic test `|y1 - x1 - Ts/2 (x2 + y2)|` (chosen: the clean run
     /// peaks at 0.0008).
@@ -505,8 +450,8 @@ impl Default for SecuritySection {
 
 impl SecuritySection {
     /// The guard thresholds for sample period `ts_s`.
-    pub fn guard_params(&self, ts_s: f64) -> crate::defence::GuardParams {
-        crate::defence::GuardParams {
+    pub fn guard_params(&self, ts_s: f64) -> crate::security::defence::GuardParams {
+        crate::security::defence::GuardParams {
             ts_s,
             plausibility: self.plausibility,
             state_bound: self.state_bound,
@@ -542,7 +487,7 @@ pub struct Scenario {
     /// Robust MPC.
     pub mpc: MpcSection,
     /// Sliding-mode baseline.
-    pub smc: SmcSection,
+    pub smc: SmcGains,
     /// The nominal model the baselines use.
     pub nominal: NominalModel,
     /// Distributed runtime.
@@ -754,6 +699,79 @@ impl Scenario {
         )
     }
 
+    /// Robot `l`'s controller side, as the scenario describes it.
+    pub fn robot_params(&self, l: RobotId) -> RobotParams {
+        let sec = &self.security;
+        RobotParams {
+            id: l,
+            robots: self.robots(),
+            delay: self.delay.samples as u64,
+            history_len: self.mpc_history(),
+            initial_state: self.initial_state(l),
+            guard: sec.guard_params(self.run.ts_s),
+            trim: sec.resilient.then_some(sec.trim),
+            armed_from: (sec.warmup_s / self.run.ts_s).round() as u64,
+            invariant_factor: sec.invariant_factor,
+            authenticate: sec.authenticate,
+            controller: self.controller_params(l),
+        }
+    }
+
+    /// Robot `l`'s plant side, as the scenario describes it.
+    pub fn plant_params(&self, l: RobotId) -> PlantParams {
+        PlantParams {
+            dynamics: self.plant,
+            ts_s: self.run.ts_s,
+            delay_samples: self.delay.samples,
+            initial_state: self.initial_state(l),
+            noise_seed: self.plant.noise_seed.wrapping_add(l.0 as u64),
+        }
+    }
+
+    /// The whole run, as the scenario describes it: what the in-process runner takes.
+    pub fn run_params(&self) -> Result<RunParams, GraphError> {
+        let ids = (0..self.robots()).map(RobotId::from_index);
+        Ok(RunParams {
+            graph: self.graph()?,
+            ts_s: self.run.ts_s,
+            steps: self.steps(),
+            key_seed: self.hash(),
+            robots: ids
+                .map(|l| (self.robot_params(l), self.plant_params(l)))
+                .collect(),
+        })
+    }
+
+    /// Robot `l`'s controller, as the scenario describes it: the one seam between the file and
+    /// the math.
+    pub fn controller_params(&self, l: RobotId) -> ControllerParams {
+        let (feedforward, feedback) = self.control.parts();
+        ControllerParams {
+            feedforward: match feedforward {
+                FeedforwardKind::Learned => Feedforward::Fuzzy(Box::new(self.fuzzy_model())),
+                FeedforwardKind::Nominal => Feedforward::Nominal(self.nominal),
+                FeedforwardKind::None => Feedforward::Off(self.nominal),
+            },
+            feedback,
+            ts_s: self.run.ts_s,
+            eta: self.control.eta,
+            nominal: self.error_model(l),
+            vertices: if feedback.is_mpc() {
+                self.vertices(l)
+            } else {
+                Vec::new()
+            },
+            theorem: self.theorem_params(),
+            resolve: self.resolve_policy(),
+            smc: self.smc,
+            k_feedback_range: self
+                .control
+                .certify_gain
+                .then(|| self.certified_gain_range()),
+            v_limit: self.plant.v_limit,
+        }
+    }
+
     /// A fresh fuzzy velocity model for a robot.
     pub fn fuzzy_model(&self) -> FuzzyModel {
         let f = &self.fuzzy;
@@ -836,8 +854,8 @@ impl Scenario {
             .vertices(&self.mpc.gamma_scales, delayed)
     }
 
-    /// What robot `l`'s certificate assumes ([`crate::certificate`]); `None` without an LMI MPC.
-    pub fn polytope(&self, l: RobotId) -> Option<crate::certificate::Polytope> {
+    /// What robot `l`'s certificate assumes ([`crate::eval::certificate`]); `None` without an LMI MPC.
+    pub fn polytope(&self, l: RobotId) -> Option<crate::eval::certificate::Polytope> {
         if !self.control.parts().1.is_mpc() {
             return None;
         }
@@ -853,7 +871,7 @@ impl Scenario {
                         .fold(0.0f64, |a, s| a.max(s.abs()))
             }
         };
-        Some(crate::certificate::Polytope {
+        Some(crate::eval::certificate::Polytope {
             alpha: m.alpha,
             gamma: m.gamma,
             gain: self.gamma_range(),
@@ -1244,10 +1262,10 @@ fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ScenarioErro
 
 /// The 1-based line of a field in the source, via toml's spans.
 fn line_of(src: &str, f: &Field) -> Option<usize> {
-    use crate::tomlspan::Seg;
+    use crate::io::tomlspan::Seg;
     let mut path: Vec<Seg<'_>> = f.keys.iter().map(|k| Seg::Key(k)).collect();
     path.extend(f.index.map(Seg::Index));
-    crate::tomlspan::line_of(src, &path)
+    crate::io::tomlspan::line_of(src, &path)
 }
 
 #[cfg(test)]

@@ -194,7 +194,7 @@ pub fn consensus_error<'a>(
 }
 
 impl Graph {
-    /// Whether the W-MSR filter ([`crate::defence::wmsr`]) with parameter `f` can keep the normal
+    /// Whether the W-MSR filter ([`crate::security::defence::wmsr`]) with parameter `f` can keep the normal
     /// robots together whatever `f` robots turn Byzantine: for every set `B` of at most `f`
     /// robots, the graph of the others must be `(f + 1)`-robust (LeBlanc et al., 2013, the
     /// F-total Byzantine model). `r`-robust: of any two disjoint non-empty sets of robots, one

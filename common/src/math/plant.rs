@@ -106,7 +106,7 @@ impl DuffingPlant {
     /// A plant at `initial` at step 0 with sample period `ts_s` and delay `tau = delay_samples * ts_s`.
     pub fn new(params: DuffingParams, ts_s: f64, delay_samples: usize, initial: State) -> Self {
         // The forcing's cos: this process's CPU-independent one.
-        crate::numerics::ensure_linked();
+        crate::math::numerics::ensure_linked();
         let history = std::iter::repeat_n(initial, delay_samples + 1).collect();
         Self {
             params,

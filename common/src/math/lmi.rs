@@ -648,7 +648,7 @@ impl LmiProblem {
     /// Builds clarabel's data and solves.
     pub fn solve(&self, settings: &SolverSettings) -> Result<LmiSolution, LmiError> {
         // The reference LAPACK and this process's own math functions, on every CPU.
-        crate::numerics::ensure_linked();
+        crate::math::numerics::ensure_linked();
         let rows: usize = self.lmis.iter().map(|l| svec_len(l.m.rows)).sum();
         let mut b = Vec::with_capacity(rows);
         let mut cones = Vec::with_capacity(self.lmis.len());

@@ -16,7 +16,7 @@
 //! | `h_hat`, `k_hat` | fuzzy (or nominal) model at `y(u)` |
 //! | `xi` | velocity prediction error of the last step (eq. 29) |
 //! | `mpc` | MPC status: solved, reused, kept_last, fallback, idle, not_mpc |
-//! | `flags` | bits ([`crate::robot::flags`]): 1 missing sample, 2 measurement not finite, 4 saturated, 8 fuzzy fallback, 16 learning skipped, 32 measurement missing, 64/128 measurement implausible/inconsistent, 256 measurement predicted, 512 measurement re-synchronised, 1024/2048 sample implausible/inconsistent, 4096 sample predicted, 8192 sample trimmed (W-MSR), 16384 sample re-synchronised, 32768 sample failed authentication |
+//! | `flags` | bits ([`crate::trace::flags`]): 1 missing sample, 2 measurement not finite, 4 saturated, 8 fuzzy fallback, 16 learning skipped, 32 measurement missing, 64/128 measurement implausible/inconsistent, 256 measurement predicted, 512 measurement re-synchronised, 1024/2048 sample implausible/inconsistent, 4096 sample predicted, 8192 sample trimmed (W-MSR), 16384 sample re-synchronised, 32768 sample failed authentication |
 //! | `gain_ratio` | true input gain over the divisor of `v2`: where the loop ran in Theorem 5.1's `gamma` polytope (ground truth) |
 
 use serde::{Deserialize, Serialize};
@@ -24,8 +24,9 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use crate::mpc::MpcStatus;
-use crate::runner::{Metrics, StepRecord};
+use crate::eval::metrics::Metrics;
+use crate::math::mpc::MpcStatus;
+use crate::trace::{AgentReport, StepRecord};
 
 /// Header of `trajectory.csv`.
 pub const CSV_HEADER: &str =
@@ -170,26 +171,6 @@ impl TrajectoryWriter {
     }
 }
 
-/// What an agent reports when the run ends: its counters (sent as postcard bytes on the
-/// wire's `report` channel; built directly in-process).
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct AgentReport {
-    /// Robot index.
-    pub robot: u16,
-    /// Controller-side counters (samples accepted, rejected by reason, missing, measurements).
-    pub counters: crate::robot::NodeCounters,
-    /// Failed MPC solves by solver status.
-    pub failed_by_status: Vec<(crate::lmi::LmiStatus, u64)>,
-    /// Attack commands applied and refused (malformed, or not applicable here).
-    pub injections: [u64; 2],
-    /// First and last step at which an attack command was applied (whoever sent it: the
-    /// registered attacker, or an operator's `attacker --run DIR`).
-    pub injection_steps: Option<[u64; 2]>,
-    /// Control messages this agent refused: forged headers, ticks and attack commands,
-    /// replayed attack commands.
-    pub control: crate::auth::ControlRefusals,
-}
-
 /// What a finished run left, for [`Summary::of_run`].
 #[derive(Debug, Clone, Copy)]
 pub struct RunOutcome<'a> {
@@ -198,7 +179,7 @@ pub struct RunOutcome<'a> {
     /// The agents' end-of-run reports.
     pub reports: &'a [AgentReport],
     /// The attack script, if any.
-    pub script: Option<&'a crate::attack::AttackScript>,
+    pub script: Option<&'a crate::security::attack::AttackScript>,
 }
 
 /// How a run went.
@@ -261,7 +242,7 @@ pub struct Summary {
     /// RMS command per robot.
     pub rms_input: Vec<f64>,
     /// Solver statistics.
-    pub sdp: crate::runner::SdpSummary,
+    pub sdp: crate::eval::metrics::SdpSummary,
     /// How the run went.
     pub run: RunInfo,
     /// Wall time (s).
@@ -272,18 +253,18 @@ pub struct Summary {
     pub agents: Vec<AgentReport>,
     /// What the attacks did and what the defences caught (runs with an attack script).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub attacks: Option<crate::assess::AttackReport>,
-    /// What the run computed with: BLAS, LAPACK and math library ([`crate::numerics`]).
+    pub attacks: Option<crate::eval::assess::AttackReport>,
+    /// What the run computed with: BLAS, LAPACK and math library ([`crate::math::numerics`]).
     #[serde(default)]
-    pub numerics: Option<crate::numerics::Numerics>,
-    /// Whether Theorem 5.1's polytope held the running loop ([`crate::certificate`]); absent
+    pub numerics: Option<crate::math::numerics::Numerics>,
+    /// Whether Theorem 5.1's polytope held the running loop ([`crate::eval::certificate`]); absent
     /// without an LMI MPC.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub certificate: Option<crate::certificate::CertificateReport>,
+    pub certificate: Option<crate::eval::certificate::CertificateReport>,
     /// Control messages the coordinator refused (forged or malformed hellos, acknowledgements,
     /// reports); the agents' own are in `agents[].control`. Absent in-process.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub control: Option<crate::auth::ControlRefusals>,
+    pub control: Option<crate::security::auth::ControlRefusals>,
 }
 
 impl Summary {
@@ -310,7 +291,7 @@ impl Summary {
             non_finite_rows: m.non_finite_rows,
             agents: Vec::new(),
             attacks: None,
-            numerics: Some(crate::numerics::describe()),
+            numerics: Some(crate::math::numerics::describe()),
             certificate: None,
             control: None,
         }
@@ -320,7 +301,7 @@ impl Summary {
     /// assessment (with a script), the agents' reports and the certificate's coverage. The
     /// records go through a [`SummaryStream`], as the coordinator's do one step at a time.
     pub fn of_run(
-        s: &crate::scenario::Scenario,
+        s: &crate::io::scenario::Scenario,
         run: RunOutcome<'_>,
         info: RunInfo,
         wall_s: f64,
@@ -390,30 +371,30 @@ impl Summary {
 /// instead of the records; [`Summary::of_run`] is this over a slice).
 #[derive(Debug, Clone)]
 pub struct SummaryStream {
-    metrics: crate::runner::MetricsStream,
-    attacks: Option<crate::assess::AssessStream>,
-    coverage: crate::certificate::CoverageStream,
+    metrics: crate::eval::metrics::MetricsStream,
+    attacks: Option<crate::eval::assess::AssessStream>,
+    coverage: crate::eval::certificate::CoverageStream,
 }
 
 impl SummaryStream {
     /// For a run of `s`, under `script` if any.
     pub fn new(
-        s: &crate::scenario::Scenario,
-        script: Option<&crate::attack::AttackScript>,
+        s: &crate::io::scenario::Scenario,
+        script: Option<&crate::security::attack::AttackScript>,
     ) -> Self {
         let polytopes: Vec<_> = (0..s.robots())
             .map(|l| s.polytope(crate::RobotId::from_index(l)))
             .collect();
         Self {
-            metrics: crate::runner::MetricsStream::new(
+            metrics: crate::eval::metrics::MetricsStream::new(
                 s.robots(),
                 s.run.ts_s,
-                crate::runner::TAIL_S,
+                crate::eval::metrics::TAIL_S,
             ),
             attacks: script
                 .zip(s.graph().ok())
-                .map(|(a, g)| crate::assess::AssessStream::new(a, &g, s.run.ts_s)),
-            coverage: crate::certificate::CoverageStream::new(&polytopes),
+                .map(|(a, g)| crate::eval::assess::AssessStream::new(a, &g, s.run.ts_s)),
+            coverage: crate::eval::certificate::CoverageStream::new(&polytopes),
         }
     }
 
@@ -436,7 +417,7 @@ impl SummaryStream {
     /// The summary of what was pushed, with the agents' `reports`.
     pub fn finish(
         &self,
-        s: &crate::scenario::Scenario,
+        s: &crate::io::scenario::Scenario,
         reports: &[AgentReport],
         info: RunInfo,
         wall_s: f64,
@@ -475,15 +456,19 @@ pub fn write_summary(dir: &Path, s: &Summary) -> std::io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::runner::run_in_process;
-    use crate::scenario::Scenario;
+    use crate::io::scenario::Scenario;
+    use crate::sim::runner::run_in_process;
     use std::ops::ControlFlow;
 
     fn paper_rows(steps: u64) -> Vec<StepRecord> {
         let s = Scenario::paper_with(&[format!("run.duration_s={}", steps as f64 * 0.05)]).unwrap();
-        run_in_process(&s, None, |_| ControlFlow::Continue(()))
-            .unwrap()
-            .records
+        run_in_process(
+            &s.run_params().unwrap(),
+            None,
+            |_| ControlFlow::Continue(()),
+        )
+        .unwrap()
+        .records
     }
 
     #[test]

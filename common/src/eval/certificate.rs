@@ -18,7 +18,7 @@
 use nalgebra::{Matrix2, Vector2};
 use serde::{Deserialize, Serialize};
 
-use crate::runner::StepRecord;
+use crate::trace::StepRecord;
 use crate::State;
 
 /// What the certificate assumes about one robot's loop.
@@ -250,7 +250,7 @@ fn outside(g: f64, (lo, hi): (f64, f64)) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mpc::{ErrorModel, MpcStatus};
+    use crate::math::mpc::{ErrorModel, MpcStatus};
     use crate::RobotId;
 
     fn row(step: u64, d: State, v2: f64, g: f64) -> StepRecord {

@@ -24,8 +24,8 @@ use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::graph::Graph;
-use crate::tomlspan::{line_of, Seg};
+use crate::io::tomlspan::{line_of, Seg};
+use crate::math::graph::Graph;
 use crate::{RobotId, State};
 
 /// Errors loading a script.

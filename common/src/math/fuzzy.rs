@@ -157,6 +157,55 @@ pub struct Consequent {
     pub upper: f64,
 }
 
+/// Rule firing strengths at one cut, eqs. (21)-(24): the product t-norm of the memberships of
+/// each rule's sets, upper (`th_u[f]`) and lower (`th_l[f]`), from the grades `mu_u`, `mu_l`
+/// of every input `i` and set `j` (at `i * sets + j`); rule `f` takes set `j_i` of input `i`
+/// with the first input varying slowest. Returns `sum_f (th_u[f] + th_l[f])`.
+pub fn rule_firing(
+    mu_u: &[f64],
+    mu_l: &[f64],
+    inputs: usize,
+    sets: usize,
+    th_u: &mut [f64],
+    th_l: &mut [f64],
+) -> f64 {
+    let mut total = 0.0;
+    for f in 0..th_u.len() {
+        let (mut pu, mut pl) = (1.0, 1.0);
+        let mut rest = f;
+        for i in (0..inputs).rev() {
+            let j = rest % sets;
+            rest /= sets;
+            pu *= mu_u[i * sets + j];
+            pl *= mu_l[i * sets + j];
+        }
+        th_u[f] = pu;
+        th_l[f] = pl;
+        total += pu + pl;
+    }
+    total
+}
+
+/// Type reduction at one cut `r`, eqs. (27)-(28), weighted for eq. (26): the output at the cut
+/// is `b(r) = sum_f (th_u[f] zu_f + th_l[f] zl_f) / total` with `total = sum_f (th_u[f] +
+/// th_l[f])`, and eq. (26) averages the cuts with weight `r / r_total`. Linear in the
+/// consequents, so it adds `r / (r_total total) th[f]` to each rule's weights `upper`, `lower`.
+pub fn type_reduce_cut(
+    r: f64,
+    r_total: f64,
+    total: f64,
+    th_u: &[f64],
+    th_l: &[f64],
+    upper: &mut [f64],
+    lower: &mut [f64],
+) {
+    let scale = r / (r_total * total);
+    for f in 0..upper.len() {
+        upper[f] += scale * th_u[f];
+        lower[f] += scale * th_l[f];
+    }
+}
+
 /// A fuzzy system: shape plus one interval consequent per rule.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FuzzySystem {
@@ -219,31 +268,14 @@ impl FuzzySystem {
                         mu_l[i * sets + j] = l;
                     }
                 }
-                let mut total = 0.0;
-                for f in 0..rules {
-                    let (mut pu, mut pl) = (1.0, 1.0);
-                    let mut rest = f;
-                    for i in (0..s.inputs).rev() {
-                        let j = rest % sets;
-                        rest /= sets;
-                        pu *= mu_u[i * sets + j];
-                        pl *= mu_l[i * sets + j];
-                    }
-                    th_u[f] = pu;
-                    th_l[f] = pl;
-                    total += pu + pl;
-                }
+                let total = rule_firing(&mu_u, &mu_l, s.inputs, sets, &mut th_u, &mut th_l);
                 if total <= ZERO_FIRING {
                     // Zero firing depends on the input only (both memberships vanish together),
                     // so it holds for every cut: use the nearest-rule fallback.
                     fired = false;
                     break 'cuts;
                 }
-                let scale = r / (r_total * total);
-                for f in 0..rules {
-                    upper[f] += scale * th_u[f];
-                    lower[f] += scale * th_l[f];
-                }
+                type_reduce_cut(r, r_total, total, &th_u, &th_l, &mut upper, &mut lower);
             }
         }
         if !fired {
@@ -358,6 +390,26 @@ mod tests {
 
     fn close(a: f64, b: f64, tol: f64) -> bool {
         (a - b).abs() <= tol
+    }
+
+    #[test]
+    fn rule_firing_and_type_reduction_by_hand() {
+        // Two inputs, two sets each: rule f = 2 j_0 + j_1 (first input slowest).
+        let (mu_u, mu_l) = ([1.0, 0.5, 0.5, 0.25], [0.5, 0.25, 1.0, 0.0]);
+        let (mut th_u, mut th_l) = ([0.0; 4], [0.0; 4]);
+        let total = rule_firing(&mu_u, &mu_l, 2, 2, &mut th_u, &mut th_l);
+        assert_eq!(th_u, [0.5, 0.25, 0.25, 0.125]);
+        assert_eq!(th_l, [0.5, 0.0, 0.25, 0.0]);
+        assert_eq!(total, 1.875);
+        // Eq. (27) at one cut, weighted r / r_total = 0.5 for eq. (26): with consequents
+        // zu = [2, 4, 6, 8], zl = [1, 3, 5, 7] the cut's output is
+        // b = (0.5*2 + 0.25*4 + 0.25*6 + 0.125*8 + 0.5*1 + 0.25*5) / 1.875 = 6.25 / 1.875.
+        let (mut upper, mut lower) = ([0.0; 4], [0.0; 4]);
+        type_reduce_cut(0.3, 0.6, total, &th_u, &th_l, &mut upper, &mut lower);
+        let out: f64 = (0..4)
+            .map(|f| upper[f] * [2.0, 4.0, 6.0, 8.0][f] + lower[f] * [1.0, 3.0, 5.0, 7.0][f])
+            .sum();
+        assert!((out - 0.5 * 6.25 / 1.875).abs() < 1e-15, "{out}");
     }
 
     #[test]

@@ -23,56 +23,15 @@ use rand::rngs::Xoshiro256PlusPlus;
 use rand::SeedableRng;
 use std::collections::VecDeque;
 
-use crate::attack::{gaussian, Forgery, PlantEffect, Tamper, MAX_LAG};
-use crate::auth::{self, EdgeKey, RunKey};
-use crate::control::{Control, Controller, Feedback};
-use crate::defence::{wmsr, Guard, GuardParams, Screened, Source};
-use crate::graph::{consensus_error, Graph};
-use crate::mpc::MpcError;
-use crate::plant::DuffingPlant;
-use crate::runner::StepRecord;
-use crate::scenario::Scenario;
+use crate::math::control::{Control, Controller, ControllerParams, Feedback};
+use crate::math::graph::{consensus_error, Graph};
+use crate::math::mpc::MpcError;
+use crate::math::plant::{DuffingParams, DuffingPlant};
+use crate::security::attack::{gaussian, Forgery, PlantEffect, Tamper, MAX_LAG};
+use crate::security::auth::{self, EdgeKey, RunKey};
+use crate::security::defence::{wmsr, Guard, GuardParams, Screened, Source};
+use crate::trace::{flags, NodeCounters, StepRecord};
 use crate::{RobotId, State, Step};
-
-/// Bit flags recorded per step and robot.
-pub mod flags {
-    /// A neighbour's sample for `u - T` was missing; an older one was held.
-    pub const MISSING_SAMPLE: u32 = 1;
-    /// The measurement was not finite; the last good one was used.
-    pub const MEASUREMENT_REJECTED: u32 = 1 << 1;
-    /// `v2` was saturated at `vmax`.
-    pub const SATURATED: u32 = 1 << 2;
-    /// The fuzzy systems fired no rule.
-    pub const FUZZY_FALLBACK: u32 = 1 << 3;
-    /// The learning update was skipped.
-    pub const LEARNING_SKIPPED: u32 = 1 << 4;
-    /// No measurement this step (sensor denial of service); the last good one was held.
-    pub const MEASUREMENT_MISSING: u32 = 1 << 5;
-    /// The measurement failed a plausibility test (alarm).
-    pub const MEASUREMENT_IMPLAUSIBLE: u32 = 1 << 6;
-    /// The measurement failed a consistency test (alarm).
-    pub const MEASUREMENT_INCONSISTENT: u32 = 1 << 7;
-    /// The controller used the one-step prediction instead of the measurement.
-    pub const MEASUREMENT_PREDICTED: u32 = 1 << 8;
-    /// The measurement guard re-synchronised (took a value that failed a test).
-    pub const MEASUREMENT_RESYNCED: u32 = 1 << 9;
-    /// A neighbour sample failed a plausibility test (alarm).
-    pub const SAMPLE_IMPLAUSIBLE: u32 = 1 << 10;
-    /// A neighbour sample failed a consistency test (alarm).
-    pub const SAMPLE_INCONSISTENT: u32 = 1 << 11;
-    /// A neighbour term used a prediction.
-    pub const SAMPLE_PREDICTED: u32 = 1 << 12;
-    /// The W-MSR filter removed a neighbour value.
-    pub const SAMPLE_TRIMMED: u32 = 1 << 13;
-    /// A sample guard re-synchronised.
-    pub const SAMPLE_RESYNCED: u32 = 1 << 14;
-    /// A sample failed authentication (bad tag or replayed sequence number).
-    pub const SAMPLE_FORGED: u32 = 1 << 15;
-    /// Any alarm of the measurement guard.
-    pub const MEASUREMENT_ALARM: u32 = MEASUREMENT_IMPLAUSIBLE | MEASUREMENT_INCONSISTENT;
-    /// Any alarm of a sample guard.
-    pub const SAMPLE_ALARM: u32 = SAMPLE_IMPLAUSIBLE | SAMPLE_INCONSISTENT;
-}
 
 /// Who made a sample: ground truth for the testbed's counters, set by whoever builds the sample
 /// and never read by any decision of the controller side.
@@ -110,15 +69,23 @@ pub struct NeighbourSample {
     pub state: State,
     /// Sequence number on its edge (starts at 1).
     pub seq: u64,
-    /// Authentication tag ([`crate::auth`]); zero when authentication is off.
-    pub tag: [u8; crate::auth::TAG_LEN],
+    /// Authentication tag ([`crate::security::auth`]); zero when authentication is off.
+    pub tag: [u8; crate::security::auth::TAG_LEN],
     /// Ground truth for the counters only.
     pub origin: Origin,
 }
 
 impl NeighbourSample {
     /// The order in which samples are taken in (nothing in it is ground truth).
-    fn order_key(&self) -> (u16, u64, u64, [u8; crate::auth::TAG_LEN], [u64; 2]) {
+    fn order_key(
+        &self,
+    ) -> (
+        u16,
+        u64,
+        u64,
+        [u8; crate::security::auth::TAG_LEN],
+        [u64; 2],
+    ) {
         (
             self.from.0,
             self.step.0,
@@ -148,44 +115,6 @@ pub enum Rejection {
     Replayed,
 }
 
-/// Counters of the controller side.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct NodeCounters {
-    /// Samples accepted.
-    pub samples_accepted: u64,
-    /// Samples refused, by reason: not a neighbour, non-finite, duplicate, stale, misrouted,
-    /// bad tag, replayed.
-    pub samples_rejected: [u64; 7],
-    /// Neighbour terms that used a held sample.
-    pub samples_missing: u64,
-    /// Measurements rejected as non-finite.
-    pub measurements_rejected: u64,
-    /// Steps without a measurement (denied).
-    pub measurements_missing: u64,
-    /// Measurement alarms: implausible, inconsistent.
-    pub measurement_alarms: [u64; 2],
-    /// Steps that used the prediction instead of the measurement.
-    pub measurements_predicted: u64,
-    /// Re-synchronisations of the measurement guard.
-    pub measurement_resyncs: u64,
-    /// Sample alarms: implausible, inconsistent.
-    pub sample_alarms: [u64; 2],
-    /// Neighbour terms that used a prediction.
-    pub samples_predicted: u64,
-    /// Re-synchronisations of sample guards.
-    pub sample_resyncs: u64,
-    /// Neighbour values removed by W-MSR.
-    pub samples_trimmed: u64,
-    /// Samples accepted that an outsider made (spoofed or replayed): the authentication's miss.
-    pub outsider_accepted: u64,
-    /// Samples accepted that a compromised sender corrupted.
-    pub insider_accepted: u64,
-    /// Samples refused on arrival because they claim a step more than [`MAX_AHEAD`] steps
-    /// ahead of this robot, or arrive while [`MAX_OFFERED`] are already waiting: a flood of
-    /// far-future forgeries cannot grow the robot's memory.
-    pub samples_early: u64,
-}
-
 /// How far ahead of a robot a neighbour's sample may claim to be (steps): far beyond any real
 /// lag between agents (real-time mode catches up in order), far below what memory minds.
 pub const MAX_AHEAD: u64 = 1000;
@@ -206,6 +135,39 @@ pub struct NodeOutput {
     pub flags: u32,
 }
 
+impl NodeOutput {
+    /// The trajectory row of this output, with the true state and the true input gain.
+    pub fn record(
+        &self,
+        step: Step,
+        robot: RobotId,
+        ts_s: f64,
+        truth: State,
+        input_gain: f64,
+    ) -> StepRecord {
+        let out = self;
+        let c = &out.control;
+        StepRecord {
+            step: step.0,
+            robot,
+            t_s: step.0 as f64 * ts_s,
+            state: [truth[0], truth[1]],
+            measured: [out.measured[0], out.measured[1]],
+            v1: c.v1,
+            v2: c.v2,
+            v: c.v,
+            d: [out.d[0], out.d[1]],
+            h_hat: c.h_hat,
+            k_hat: c.k_hat,
+            gain_ratio: input_gain / c.k_feedback,
+            xi: c.xi,
+            mpc: c.mpc,
+            flags: out.flags,
+            solve: c.solve,
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 struct Inbox {
     from: RobotId,
@@ -217,6 +179,111 @@ struct Inbox {
     last_seq: u64,
     /// Screens the due samples.
     guard: Guard,
+}
+
+/// Everything one robot's controller side is built from (converted from the scenario by
+/// `Scenario::robot_params`).
+#[derive(Debug, Clone)]
+pub struct RobotParams {
+    /// Which robot.
+    pub id: RobotId,
+    /// Robots in the network (normalises the consensus error, eq. 10).
+    pub robots: usize,
+    /// The communication delay `T` in samples.
+    pub delay: u64,
+    /// Steps of consensus-error history the controller keeps.
+    pub history_len: usize,
+    /// The robot's initial state (where the measurement guard starts).
+    pub initial_state: State,
+    /// The guards' thresholds.
+    pub guard: GuardParams,
+    /// W-MSR's `F` when the filter is on.
+    pub trim: Option<usize>,
+    /// First step of the consistency tests.
+    pub armed_from: u64,
+    /// Multiple of the model's last error the velocity test allows.
+    pub invariant_factor: f64,
+    /// Whether samples on the edges are authenticated.
+    pub authenticate: bool,
+    /// The controller.
+    pub controller: ControllerParams,
+}
+
+/// Everything one robot's plant side is built from (`Scenario::plant_params`).
+#[derive(Debug, Clone, Copy)]
+pub struct PlantParams {
+    /// Dynamics, actuator and sensor noise (eq. 94).
+    pub dynamics: DuffingParams,
+    /// Sample period `Ts` (s).
+    pub ts_s: f64,
+    /// The dynamics' delay `tau` in samples.
+    pub delay_samples: usize,
+    /// The initial state.
+    pub initial_state: State,
+    /// Seed of this robot's sensor noise.
+    pub noise_seed: u64,
+}
+
+/// One whole robot: plant side, controller side and its outgoing edges. Its step, in two
+/// halves around the exchange of samples ([`Robot::sense`], then [`Robot::act`]), is the one
+/// both the in-process runner and the agent process run.
+#[derive(Debug, Clone)]
+pub struct Robot {
+    /// The plant side (true dynamics, sensor, actuator, attack-injection port).
+    pub plant: PlantSide,
+    /// The controller side.
+    pub node: RobotNode,
+    /// The outgoing edges.
+    pub sender: Sender,
+    ts_s: f64,
+}
+
+impl Robot {
+    /// Robot `p.id` on `graph`, its samples tagged with `key` when `p.authenticate`.
+    pub fn new(
+        p: &RobotParams,
+        plant: &PlantParams,
+        graph: &Graph,
+        key: &RunKey,
+    ) -> Result<Self, MpcError> {
+        let key = p.authenticate.then_some(key);
+        Ok(Self {
+            plant: PlantSide::new(plant),
+            node: RobotNode::new(p, graph)?.with_key(key),
+            sender: Sender::new(graph, p.id, key),
+            ts_s: plant.ts_s,
+        })
+    }
+
+    /// This robot.
+    pub fn id(&self) -> RobotId {
+        self.node.id()
+    }
+
+    /// The first half of step `u`: the sensor measures `y_l(u)` (eq. 14; `None` when denied)
+    /// and, if it did, the samples for every out-neighbour, tampered as `tamper` says for each
+    /// edge. A denied measurement is neither used nor sent.
+    pub fn sense(
+        &mut self,
+        u: Step,
+        tamper: impl Fn(RobotId) -> Tamper,
+    ) -> (Option<State>, Vec<(RobotId, NeighbourSample)>) {
+        let measured = self.plant.measure();
+        let samples = match measured {
+            Some(state) => self.sender.samples(u, state, tamper),
+            None => Vec::new(),
+        };
+        (measured, samples)
+    }
+
+    /// The second half of step `u`, once the neighbours' samples are offered: the controller
+    /// computes `v_l(u)` from `measured` and the samples due, the plant advances one sample
+    /// under it, and the step's trajectory row is returned.
+    pub fn act(&mut self, u: Step, measured: Option<State>) -> StepRecord {
+        let out = self.node.step(u, measured);
+        let id = self.node.id();
+        self.plant.close_loop(u, id, self.ts_s, &out)
+    }
 }
 
 /// The controller side of one robot.
@@ -247,8 +314,9 @@ pub struct RobotNode {
 }
 
 impl RobotNode {
-    /// The controller side of robot `l` in a scenario.
-    pub fn new(s: &Scenario, graph: &Graph, l: RobotId) -> Result<Self, MpcError> {
+    /// The controller side `p` describes, hearing its in-neighbours on `graph`.
+    pub fn new(p: &RobotParams, graph: &Graph) -> Result<Self, MpcError> {
+        let l = p.id;
         let inboxes = graph
             .in_neighbours(l)
             .into_iter()
@@ -262,18 +330,18 @@ impl RobotNode {
             .collect();
         Ok(Self {
             id: l,
-            normaliser: s.robots(),
-            delay: s.delay.samples as u64,
-            history_len: s.mpc_history(),
+            normaliser: p.robots,
+            delay: p.delay,
+            history_len: p.history_len,
             inboxes,
-            d_history: VecDeque::with_capacity(s.mpc_history() + 1),
-            controller: Controller::for_robot(s, l)?,
-            guard: Guard::new(s.initial_state(l)),
-            params: s.security.guard_params(s.run.ts_s),
-            trim: s.security.resilient.then_some(s.security.trim),
-            armed_from: (s.security.warmup_s / s.run.ts_s).round() as u64,
+            d_history: VecDeque::with_capacity(p.history_len + 1),
+            controller: Controller::new(p.controller.clone())?,
+            guard: Guard::new(p.initial_state),
+            params: p.guard,
+            trim: p.trim,
+            armed_from: p.armed_from,
             xi_last: 0.0,
-            invariant_factor: s.security.invariant_factor,
+            invariant_factor: p.invariant_factor,
             pending: Vec::new(),
             next_step: 0,
             counters: NodeCounters::default(),
@@ -295,9 +363,9 @@ impl RobotNode {
         &self.controller
     }
 
-    /// Authenticates incoming samples with the run's key (when the scenario says so).
-    pub fn with_key(mut self, s: &Scenario, key: &RunKey) -> Self {
-        if s.security.authenticate {
+    /// Authenticates incoming samples with the run's key (`None`: samples are not tagged).
+    pub fn with_key(mut self, key: Option<&RunKey>) -> Self {
+        if let Some(key) = key {
             let to = self.id;
             for i in &mut self.inboxes {
                 i.key = Some(key.edge_key(i.from, to));
@@ -520,7 +588,7 @@ impl RobotNode {
 
     /// Counts a guard's decision; returns its flags.
     fn count(c: &mut NodeCounters, sc: &Screened, own: bool) -> u32 {
-        use flags::*;
+        use crate::trace::flags::*;
         let (alarms, predicted, resyncs) = if own {
             (
                 &mut c.measurement_alarms,
@@ -588,12 +656,12 @@ pub struct Sender {
 }
 
 impl Sender {
-    /// Robot `l`'s outgoing edges; tagged with the run key when the scenario authenticates.
-    pub fn new(s: &Scenario, graph: &Graph, l: RobotId, key: &RunKey) -> Self {
+    /// Robot `l`'s outgoing edges on `graph`; tagged with the run key if one is given.
+    pub fn new(graph: &Graph, l: RobotId, key: Option<&RunKey>) -> Self {
         let edges = graph
             .out_neighbours(l)
             .into_iter()
-            .map(|to| (to, s.security.authenticate.then(|| key.edge_key(l, to)), 0))
+            .map(|to| (to, key.map(|k| k.edge_key(l, to)), 0))
             .collect();
         Self {
             from: l,
@@ -725,14 +793,12 @@ pub struct PlantSide {
 }
 
 impl PlantSide {
-    /// Robot `l`'s plant at its initial state, nothing injected.
-    pub fn new(s: &Scenario, l: RobotId) -> Self {
-        let plant = DuffingPlant::new(s.plant, s.run.ts_s, s.delay.samples, s.initial_state(l));
-        let std = s.plant.sensor_noise;
-        let noise = (std != [0.0, 0.0]).then(|| {
-            let seed = s.plant.noise_seed.wrapping_add(l.0 as u64);
-            (std, Xoshiro256PlusPlus::seed_from_u64(seed))
-        });
+    /// The plant `p` describes at its initial state, nothing injected.
+    pub fn new(p: &PlantParams) -> Self {
+        let plant = DuffingPlant::new(p.dynamics, p.ts_s, p.delay_samples, p.initial_state);
+        let std = p.dynamics.sensor_noise;
+        let noise =
+            (std != [0.0, 0.0]).then(|| (std, Xoshiro256PlusPlus::seed_from_u64(p.noise_seed)));
         Self {
             plant,
             injection: PlantEffect::default(),
@@ -786,13 +852,12 @@ impl PlantSide {
     /// Closes the loop for one step: records it (with the true state and input gain before
     /// the command acts) and applies the command.
     pub fn close_loop(&mut self, u: Step, l: RobotId, ts_s: f64, out: &NodeOutput) -> StepRecord {
-        let record = StepRecord::new(
+        let record = out.record(
             u,
             l,
             ts_s,
             self.true_state(),
             self.input_gain(out.control.v),
-            out,
         );
         self.actuate(out.control.v);
         record
@@ -802,6 +867,7 @@ impl PlantSide {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::io::scenario::Scenario;
 
     /// Robot 3 with the delay rules alone (no screening of values).
     fn node(delay: usize) -> RobotNode {
@@ -810,7 +876,8 @@ mod tests {
         s.security.plausibility = false;
         s.security.consistency = false;
         s.security.predict_max = 0;
-        RobotNode::new(&s, &s.graph().unwrap(), RobotId(2)).unwrap() // robot 3 hears robot 4 only
+        RobotNode::new(&s.robot_params(RobotId(2)), &s.graph().unwrap()).unwrap()
+        // robot 3 hears robot 4 only
     }
 
     /// An untagged sample (these nodes do not authenticate).
@@ -830,10 +897,10 @@ mod tests {
         let s = Scenario::paper();
         let g = s.graph().unwrap();
         let key = RunKey::from_seed(42);
-        let mut n = RobotNode::new(&s, &g, RobotId(2))
+        let mut n = RobotNode::new(&s.robot_params(RobotId(2)), &g)
             .unwrap()
-            .with_key(&s, &key);
-        let mut sender = Sender::new(&s, &g, RobotId(3), &key); // robot 4 sends to 1, 2, 3
+            .with_key(s.security.authenticate.then_some(&key));
+        let mut sender = Sender::new(&g, RobotId(3), s.security.authenticate.then_some(&key)); // robot 4 sends to 1, 2, 3
         let to_3 = |v: Vec<(RobotId, NeighbourSample)>| {
             v.into_iter().find(|(to, _)| *to == RobotId(2)).unwrap().1
         };
@@ -880,7 +947,7 @@ mod tests {
         let s = Scenario::paper();
         let g = s.graph().unwrap();
         let key = RunKey::from_seed(1);
-        let mut sender = Sender::new(&s, &g, RobotId(3), &key);
+        let mut sender = Sender::new(&g, RobotId(3), s.security.authenticate.then_some(&key));
         let tamper = |to: RobotId| match to.0 {
             0 => Tamper::Jam,
             1 => Tamper::Add(State::new(1.0, 0.0)),
@@ -900,9 +967,9 @@ mod tests {
         // Replay 2 steps back: the state of step 0, claimed for step 2.
         assert_eq!((to3.state, to3.step), (State::new(0.0, 0.0), Step(2)));
         // Correctly tagged: an insider has the key, authentication cannot tell.
-        let mut n = RobotNode::new(&s, &g, RobotId(2))
+        let mut n = RobotNode::new(&s.robot_params(RobotId(2)), &g)
             .unwrap()
-            .with_key(&s, &key);
+            .with_key(s.security.authenticate.then_some(&key));
         assert_eq!(n.receive(*to3), Ok(()));
         assert_eq!(n.counters().insider_accepted, 1);
         let next = sender.samples(Step(3), State::new(3.0, 0.0), |_| Tamper::Keep);
@@ -916,10 +983,10 @@ mod tests {
         for authenticate in [false, true] {
             let mut s = Scenario::paper();
             s.security.authenticate = authenticate;
-            let mut n = RobotNode::new(&s, &g, RobotId(2))
+            let mut n = RobotNode::new(&s.robot_params(RobotId(2)), &g)
                 .unwrap()
-                .with_key(&s, &key);
-            let mut sender = Sender::new(&s, &g, RobotId(3), &key);
+                .with_key(s.security.authenticate.then_some(&key));
+            let mut sender = Sender::new(&g, RobotId(3), s.security.authenticate.then_some(&key));
             let mut outsider = Outsider::default();
             let to_3 = |v: Vec<(RobotId, NeighbourSample)>| {
                 v.into_iter().find(|(to, _)| *to == RobotId(2)).unwrap().1
@@ -969,14 +1036,14 @@ mod tests {
     fn the_first_solve_sees_the_history_check_lmi_assumes() {
         // Before the start the error is held at d(0), so the first step's solve is check-lmi's
         // (a constant history of e + 1 entries): robot 4 is infeasible at e = 1 in both.
-        use crate::control::Feedback;
-        use crate::mpc::{check_feasibility, MpcStatus};
+        use crate::math::control::Feedback;
+        use crate::math::mpc::{check_feasibility, MpcStatus};
         for e in [1, 5] {
             let mut s = Scenario::paper();
             s.delay.samples = e;
             let g = s.graph().unwrap();
             for l in (0..4).map(RobotId::from_index) {
-                let mut n = RobotNode::new(&s, &g, l).unwrap();
+                let mut n = RobotNode::new(&s.robot_params(l), &g).unwrap();
                 let out = n.step(Step(0), Some(s.initial_state(l)));
                 let f = check_feasibility(
                     &s.vertices(l),
@@ -1046,7 +1113,7 @@ mod tests {
     #[test]
     fn injection_port_corrupts_sensor_and_actuator_only() {
         let s = Scenario::paper();
-        let mut a = PlantSide::new(&s, RobotId(0));
+        let mut a = PlantSide::new(&s.plant_params(RobotId(0)));
         let mut b = a.clone();
         assert!(a.inject(PlantEffect {
             sensor_bias: State::new(2.0, 0.0),

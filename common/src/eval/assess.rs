@@ -2,7 +2,7 @@
 //! computed from the trajectory records (the same in every runtime) and the agents' counters.
 //!
 //! An alarm is a step at which a guard flagged a robot's measurement or one of its neighbour
-//! samples ([`crate::robot::flags`]). It counts as a detection when an attack that can explain
+//! samples ([`crate::trace::flags`]). It counts as a detection when an attack that can explain
 //! it is active then or ended less than [`GRACE_S`] before (the loop needs time to settle back):
 //! - a measurement alarm on robot `l`: any attack on robot `l`'s sensor or actuator;
 //! - a sample alarm on robot `l`: any attack on a robot `l` hears (its sensor, actuator or
@@ -13,11 +13,11 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::attack::{Attack, AttackScript};
-use crate::graph::Graph;
-use crate::record::AgentReport;
-use crate::robot::flags;
-use crate::runner::StepRecord;
+use crate::math::graph::Graph;
+use crate::security::attack::{Attack, AttackScript};
+use crate::trace::flags;
+use crate::trace::AgentReport;
+use crate::trace::StepRecord;
 use crate::RobotId;
 
 /// How long after an attack's window its alarms still count as detections (s).
@@ -86,7 +86,7 @@ pub struct AttackReport {
     pub trimmed: u64,
 }
 
-/// Samples refused by reason (see [`crate::robot::Rejection`]).
+/// Samples refused by reason (see [`crate::sim::robot::Rejection`]).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct Rejected {
     /// Not an in-neighbour.
@@ -301,8 +301,8 @@ impl AssessStream {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::attack::{AttackEvent, PlantAttack, Window};
-    use crate::mpc::MpcStatus;
+    use crate::math::mpc::MpcStatus;
+    use crate::security::attack::{AttackEvent, PlantAttack, Window};
 
     fn row(step: u64, robot: u16, d1: f64, flags: u32) -> StepRecord {
         StepRecord {

@@ -7,7 +7,7 @@
 //!   with unit gain, eq. (5). The plant's discrete input gain is `k ~ Ts`, so `v2` is divided by
 //!   `k = k_hat` (DESIGN.md section 9: otherwise the designed gain is 20-100 times too weak), or,
 //!   with `control.certify_gain`, by `k_hat` kept in the range where Theorem 5.1's polytope holds
-//!   the true gain ([`Scenario::certified_gain_range`]).
+//!   the true gain (`Scenario::certified_gain_range`).
 //!
 //! Feed-forward and feedback are separate choices (`control.feedforward`, `control.feedback`);
 //! the presets (`control.kind`) name four pairs:
@@ -23,11 +23,12 @@
 //! type (T1/T2/T3) is the scenario's `fuzzy.kind`.
 
 use nalgebra::RowVector2;
+use serde::{Deserialize, Serialize};
 
-use crate::estimator::{FuzzyModel, NominalModel};
-use crate::mpc::{dlqr, ErrorModel, MpcError, MpcStatus, RobustMpc, SolveRecord};
-use crate::scenario::{FeedbackKind, FeedforwardKind, Scenario};
-use crate::{RobotId, State};
+use crate::math::estimator::{FuzzyModel, NominalModel};
+use crate::math::mpc::{dlqr, ErrorModel, MpcError, MpcStatus, RobustMpc, SolveRecord};
+use crate::math::mpc::{ResolvePolicy, TheoremParams};
+use crate::State;
 
 /// The model behind `v1`.
 #[derive(Debug, Clone)]
@@ -39,6 +40,17 @@ pub enum Feedforward {
     /// No `v1`; the nominal model still gives the input gain `v2` is divided by and the
     /// velocity prediction the defences use.
     Off(NominalModel),
+}
+
+impl Feedforward {
+    /// Which feed-forward this is.
+    pub fn kind(&self) -> FeedforwardKind {
+        match self {
+            Feedforward::Fuzzy(_) => FeedforwardKind::Learned,
+            Feedforward::Nominal(_) => FeedforwardKind::Nominal,
+            Feedforward::Off(_) => FeedforwardKind::None,
+        }
+    }
 }
 
 /// The law behind `v2`.
@@ -118,6 +130,95 @@ pub struct Control {
     pub solve: Option<SolveRecord>,
 }
 
+/// What `v1` cancels (eq. 3): the part of the dynamics the controller models.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeedforwardKind {
+    /// Nothing: `v1 = 0`, the feedback acts on the plant as it is (its design model is the
+    /// nominal plant, without `eta`).
+    None,
+    /// The linear part of eq. (94) (`[nominal]`), fixed.
+    Nominal,
+    /// The paper's fuzzy systems, learned online (`[fuzzy]`).
+    Learned,
+}
+
+/// The law behind `v2`, designed on the error model that the feed-forward leaves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeedbackKind {
+    /// Theorem 5.1: robust LMI MPC over the polytope, with the delayed term `alpha_e = x_e I`.
+    Theorem51,
+    /// The same LMI MPC without the delayed term (`alpha_e = 0`; Kothare et al. 1996).
+    StandardMpc,
+    /// Discrete LQR on the nominal error model, saturated at `v_max`.
+    Lqr,
+    /// Discrete sliding mode on the nominal error model (`[smc]`).
+    SlidingMode,
+}
+
+impl FeedbackKind {
+    /// True for the LMI MPCs (a polytope, a certificate).
+    pub fn is_mpc(self) -> bool {
+        matches!(self, FeedbackKind::Theorem51 | FeedbackKind::StandardMpc)
+    }
+}
+
+/// Sliding-mode baseline: surface `s = slope d1 + d2`, reaching law
+/// `s(u+1) = (1 - q Ts) s - eps Ts sat(s / boundary)` on the nominal error model.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SmcGains {
+    /// Surface slope (1/s).
+    pub slope: f64,
+    /// Reaching rate `q` (1/s), `q Ts < 1`.
+    pub reaching_rate: f64,
+    /// Switching gain `eps`.
+    pub switching_gain: f64,
+    /// Boundary layer width.
+    pub boundary: f64,
+}
+
+impl Default for SmcGains {
+    fn default() -> Self {
+        Self {
+            slope: 2.0,
+            reaching_rate: 5.0,
+            switching_gain: 0.5,
+            boundary: 0.05,
+        }
+    }
+}
+
+/// Everything a robot's controller is built from (the scenario's `[control]`, `[nominal]`,
+/// `[fuzzy]`, `[mpc]`, `[smc]` and the plant's actuator limit, converted for one robot by
+/// `Scenario::controller_params`).
+#[derive(Debug, Clone)]
+pub struct ControllerParams {
+    /// The feed-forward, with its model (the fuzzy systems of eqs. 17-33 when learned).
+    pub feedforward: Feedforward,
+    /// The feedback law.
+    pub feedback: FeedbackKind,
+    /// Sample period `Ts` (s).
+    pub ts_s: f64,
+    /// The second row of `alpha_l` the feed-forward imposes (eq. 4).
+    pub eta: [f64; 2],
+    /// The nominal error model `d(u+1) = alpha d + gamma v2` (LQR and sliding mode).
+    pub nominal: ErrorModel,
+    /// The polytope's vertices (the MPCs).
+    pub vertices: Vec<ErrorModel>,
+    /// Theorem 5.1's weights and bounds.
+    pub theorem: TheoremParams,
+    /// When the MPC re-solves.
+    pub resolve: ResolvePolicy,
+    /// The sliding-mode gains.
+    pub smc: SmcGains,
+    /// Where `v2`'s divisor is kept (`control.certify_gain`), if anywhere.
+    pub k_feedback_range: Option<(f64, f64)>,
+    /// The actuator's limit `|v| <= v_limit`.
+    pub v_limit: f64,
+}
+
 /// One robot's controller: feed-forward + feedback, with the memory learning needs.
 #[derive(Debug, Clone)]
 pub struct Controller {
@@ -135,45 +236,46 @@ pub struct Controller {
 }
 
 impl Controller {
-    /// The scenario's controller for robot `l`.
-    pub fn for_robot(s: &Scenario, l: RobotId) -> Result<Self, MpcError> {
-        let parts = s.control.parts();
-        let ts = s.run.ts_s;
-        let p = s.theorem_params();
-        let feedforward = match parts.0 {
-            FeedforwardKind::Learned => Feedforward::Fuzzy(Box::new(s.fuzzy_model())),
-            FeedforwardKind::Nominal => Feedforward::Nominal(s.nominal),
-            FeedforwardKind::None => Feedforward::Off(s.nominal),
-        };
-        let nominal = s.error_model(l);
-        let feedback = match parts.1 {
-            FeedbackKind::Theorem51 | FeedbackKind::StandardMpc => Feedback::Mpc(Box::new(
-                RobustMpc::new(s.vertices(l), p, s.resolve_policy())?,
-            )),
+    /// The controller `p` describes; fails only if the MPC's problem cannot be built or the
+    /// LQR's Riccati iteration does not converge.
+    pub fn new(p: ControllerParams) -> Result<Self, MpcError> {
+        let ControllerParams {
+            feedforward,
+            feedback,
+            ts_s,
+            nominal,
+            theorem,
+            ..
+        } = p;
+        let parts = (feedforward.kind(), feedback);
+        let feedback = match feedback {
+            FeedbackKind::Theorem51 | FeedbackKind::StandardMpc => {
+                Feedback::Mpc(Box::new(RobustMpc::new(p.vertices, theorem, p.resolve)?))
+            }
             FeedbackKind::Lqr => Feedback::Lqr {
-                gain: dlqr(&nominal.alpha, &nominal.gamma, &p.y_d, p.y_v).ok_or_else(|| {
-                    MpcError::Param("the LQR Riccati iteration did not converge".into())
-                })?,
-                v_max: p.v_max,
+                gain: dlqr(&nominal.alpha, &nominal.gamma, &theorem.y_d, theorem.y_v).ok_or_else(
+                    || MpcError::Param("the LQR Riccati iteration did not converge".into()),
+                )?,
+                v_max: theorem.v_max,
             },
             FeedbackKind::SlidingMode => Feedback::SlidingMode(SlidingMode {
-                surface: RowVector2::new(s.smc.slope, 1.0),
+                surface: RowVector2::new(p.smc.slope, 1.0),
                 model: nominal,
-                reaching_rate: s.smc.reaching_rate,
-                switching_gain: s.smc.switching_gain,
-                boundary: s.smc.boundary,
-                ts_s: ts,
-                v_max: p.v_max,
+                reaching_rate: p.smc.reaching_rate,
+                switching_gain: p.smc.switching_gain,
+                boundary: p.smc.boundary,
+                ts_s,
+                v_max: theorem.v_max,
             }),
         };
         Ok(Self {
             parts,
-            ts_s: ts,
-            eta: s.control.eta,
+            ts_s,
+            eta: p.eta,
             feedforward,
             feedback,
-            k_feedback_range: s.control.certify_gain.then(|| s.certified_gain_range()),
-            v_limit: s.plant.v_limit,
+            k_feedback_range: p.k_feedback_range,
+            v_limit: p.v_limit,
             previous: None,
         })
     }
@@ -287,18 +389,20 @@ impl Controller {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::io::scenario::Scenario;
+    use crate::RobotId;
 
     #[test]
     fn nominal_feedforward_imposes_eta_on_the_nominal_plant() {
         // With the nominal model exact and d = 0, v1 must make a2(u+1) = -eta1 a1 - eta2 a2.
         let s = Scenario {
-            control: crate::scenario::ControlSection {
-                kind: crate::scenario::ControllerKind::Lqr,
+            control: crate::io::scenario::ControlSection {
+                kind: crate::io::scenario::ControllerKind::Lqr,
                 ..Default::default()
             },
             ..Scenario::paper()
         };
-        let mut c = Controller::for_robot(&s, RobotId(0)).unwrap();
+        let mut c = Controller::new(s.controller_params(RobotId(0))).unwrap();
         let a = State::new(0.5, -0.2);
         let out = c.step(&a, &[State::zeros()]);
         let (h, k) = s.nominal.estimate(&a, s.run.ts_s);
@@ -334,7 +438,7 @@ mod tests {
         // applied as -1, and the model's next prediction must use -1.
         let mut s = Scenario::paper();
         s.plant.v_limit = 1.0;
-        let mut c = Controller::for_robot(&s, RobotId(0)).unwrap();
+        let mut c = Controller::new(s.controller_params(RobotId(0))).unwrap();
         let a = State::new(1.0, 0.0);
         let out = c.step(&a, &[a, a]);
         assert!(out.v < -1.0, "{}", out.v);
@@ -346,7 +450,7 @@ mod tests {
 
     #[test]
     fn every_kind_builds_and_gives_finite_commands() {
-        use crate::scenario::ControllerKind;
+        use crate::io::scenario::ControllerKind;
         for kind in [
             ControllerKind::Proposed,
             ControllerKind::StandardMpc,
@@ -355,7 +459,7 @@ mod tests {
         ] {
             let mut s = Scenario::paper();
             s.control.kind = kind;
-            let mut c = Controller::for_robot(&s, RobotId(3)).unwrap();
+            let mut c = Controller::new(s.controller_params(RobotId(3))).unwrap();
             let out = c.step(&State::new(-1.0, 0.3), &[State::new(-1.0, 0.3); 2]);
             assert!(
                 out.v.is_finite() && out.v1.is_finite() && out.v2.is_finite(),

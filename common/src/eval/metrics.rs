@@ -1,115 +1,40 @@
-//! The in-process runner: a whole scenario in one thread, with the same per-robot code the agent
-//! processes run ([`RobotNode`], [`PlantSide`]). It is the oracle for the distributed runtime and
-//! the fast path for sweeps, and it is deterministic to the bit: no clocks, threads or random
-//! numbers feed the trajectory (solve times go to statistics only).
-//!
-//! One step `u`, for every robot `l`:
-//! 1. the sensor measures `y_l(u)` and `l` sends `(l, u, y_l(u))` to every robot that hears it;
-//! 2. the controller side takes `y_l(u)` and the neighbour samples due (`u - T`) and computes `v_l(u)`;
-//! 3. the plant side applies `v_l(u)` over one sample.
-//!
-//! Since `T >= 1`, step 2 uses only samples sent at earlier steps, so the order of robots within
-//! a step does not matter: the distributed runtime can run them in parallel and match bit for bit.
+//! Run metrics: the paper's Table 2 layout (per-robot RMSE of state and consensus error), tail
+//! errors, disagreement, RMS input and solver statistics, accumulated step by step
+//! ([`MetricsStream`]) so a run of any length is summarised in bounded memory; and the small
+//! statistics (median, RMS) they use.
 
 use serde::{Deserialize, Serialize};
-use std::ops::ControlFlow;
-use thiserror::Error;
 
-use crate::attack::{AttackPlan, AttackScript, StepAttacks};
-use crate::auth::RunKey;
-use crate::control::Feedback;
-use crate::graph::{disagreement, GraphError};
-pub use crate::mpc::SolveRecord;
-use crate::mpc::{MpcError, MpcStats, MpcStatus};
-use crate::robot::{NodeOutput, Outsider, PlantSide, RobotNode, Sender};
-use crate::scenario::Scenario;
-use crate::{RobotId, State, Step};
+use crate::math::graph::disagreement;
+use crate::math::mpc::MpcStatus;
+use crate::trace::{flags, StepRecord};
+use crate::State;
 
-/// Errors setting a run up.
-#[derive(Debug, Error)]
-pub enum RunError {
-    /// The scenario's graph is invalid.
-    #[error(transparent)]
-    Graph(#[from] GraphError),
-    /// A controller could not be built.
-    #[error("{robot}: {source}")]
-    Controller {
-        /// Which robot.
-        robot: RobotId,
-        /// Cause.
-        source: MpcError,
-    },
-}
-
-/// One row of the trajectory: one robot at one step.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct StepRecord {
-    /// Step `u`.
-    pub step: u64,
-    /// Robot.
-    pub robot: RobotId,
-    /// Time `u Ts` in seconds.
-    pub t_s: f64,
-    /// True state `a_l(u)`.
-    pub state: [f64; 2],
-    /// Measured state used by the controller.
-    pub measured: [f64; 2],
-    /// `v1`.
-    pub v1: f64,
-    /// `v2`.
-    pub v2: f64,
-    /// Applied command `v`.
-    pub v: f64,
-    /// Consensus error `d_l(u)`.
-    pub d: [f64; 2],
-    /// `h_hat(a(u))`.
-    pub h_hat: f64,
-    /// `k_hat(a(u))`.
-    pub k_hat: f64,
-    /// True input gain over the one `v2` was divided by: the polytope's `gamma` scale the loop
-    /// ran at (ground truth; [`crate::certificate`]).
-    pub gain_ratio: f64,
-    /// Velocity prediction error `xi` (NaN at step 0).
-    pub xi: f64,
-    /// MPC status.
-    pub mpc: MpcStatus,
-    /// [`crate::robot::flags`] bits.
-    pub flags: u32,
-    /// The MPC solve attempted at this step (its time is statistics, not trajectory).
-    pub solve: Option<SolveRecord>,
-}
-
-impl StepRecord {
-    /// Builds a row from the controller side's output, the true state and the true input gain.
-    pub fn new(
-        step: Step,
-        robot: RobotId,
-        ts_s: f64,
-        truth: State,
-        input_gain: f64,
-        out: &NodeOutput,
-    ) -> Self {
-        let c = &out.control;
-        Self {
-            step: step.0,
-            robot,
-            t_s: step.0 as f64 * ts_s,
-            state: [truth[0], truth[1]],
-            measured: [out.measured[0], out.measured[1]],
-            v1: c.v1,
-            v2: c.v2,
-            v: c.v,
-            d: [out.d[0], out.d[1]],
-            h_hat: c.h_hat,
-            k_hat: c.k_hat,
-            gain_ratio: input_gain / c.k_feedback,
-            xi: c.xi,
-            mpc: c.mpc,
-            flags: out.flags,
-            solve: c.solve,
-        }
+/// Median of a sample (mean of the two middle values for even sizes); `None` if empty.
+pub fn median(xs: &[f64]) -> Option<f64> {
+    if xs.is_empty() {
+        return None;
     }
+    let mut v = xs.to_vec();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    Some(if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    })
 }
+
+/// Root mean square; `None` if empty.
+pub fn rms(xs: impl IntoIterator<Item = f64>) -> Option<f64> {
+    let (sum, n) = xs
+        .into_iter()
+        .fold((0.0, 0usize), |(s, n), x| (s + x * x, n + 1));
+    (n > 0).then(|| (sum / n as f64).sqrt())
+}
+
+/// Length of the tail window for convergence metrics (the "last 5 s").
+pub const TAIL_S: f64 = 5.0;
 
 /// Solver statistics over all robots.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -169,7 +94,7 @@ impl SdpStream {
         self.fallback += (r.mpc == MpcStatus::Fallback) as u64;
         self.kept_last += (r.mpc == MpcStatus::KeptLast) as u64;
         self.reused += (r.mpc == MpcStatus::Reused) as u64;
-        self.saturated += (r.flags & crate::robot::flags::SATURATED != 0) as u64;
+        self.saturated += (r.flags & flags::SATURATED != 0) as u64;
     }
 
     /// The `k`-th smallest solve time (0-based).
@@ -372,134 +297,17 @@ impl MetricsStream {
     }
 }
 
-/// A finished in-process run.
-#[derive(Debug, Clone)]
-pub struct RunOutput {
-    /// Trajectory rows, step-major (`steps x robots`).
-    pub records: Vec<StepRecord>,
-    /// True if the step callback stopped the run early.
-    pub interrupted: bool,
-    /// Metrics.
-    pub metrics: Metrics,
-    /// Per-robot MPC statistics (empty entries for non-MPC controllers).
-    pub mpc_stats: Vec<MpcStats>,
-    /// Per-robot end-of-run reports.
-    pub reports: Vec<crate::record::AgentReport>,
-}
+#[cfg(test)]
+mod tests {
+    use super::*;
 
-/// Length of the tail window for convergence metrics (the "last 5 s").
-pub const TAIL_S: f64 = 5.0;
-
-/// The end-of-run report of a node (the agent sends the same over IPC).
-pub fn node_report(node: &RobotNode, injections: [u64; 2]) -> crate::record::AgentReport {
-    crate::record::AgentReport {
-        robot: node.id().0,
-        counters: node.counters(),
-        failed_by_status: node_mpc_stats(node).failed_by_status,
-        injections,
-        injection_steps: None,
-        control: Default::default(),
+    #[test]
+    fn median_and_rms_by_hand() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), Some(2.5));
+        assert_eq!(median(&[]), None);
+        // rms(3, 4) = sqrt((9 + 16) / 2) = sqrt(12.5)
+        assert_eq!(rms([3.0, 4.0]), Some(12.5f64.sqrt()));
+        assert_eq!(rms([]), None);
     }
-}
-
-/// MPC statistics of a node (default for non-MPC controllers).
-pub fn node_mpc_stats(node: &RobotNode) -> MpcStats {
-    match node.controller().feedback() {
-        Feedback::Mpc(m) => m.stats().clone(),
-        _ => MpcStats::default(),
-    }
-}
-
-/// What the step callback sees after each step.
-#[derive(Debug, Clone, Copy)]
-pub struct StepProgress<'a> {
-    /// Steps done so far.
-    pub done: u64,
-    /// Steps in the run.
-    pub steps: u64,
-    /// This step's rows, one per robot.
-    pub rows: &'a [StepRecord],
-}
-
-/// Runs a whole scenario in this thread, with an attack script's plant-side attacks if given.
-/// `on_step` is called after each step; returning
-/// `ControlFlow::Break(())` stops the run there (the output is then marked interrupted).
-pub fn run_in_process(
-    s: &Scenario,
-    attacks: Option<&AttackScript>,
-    mut on_step: impl FnMut(StepProgress<'_>) -> ControlFlow<()>,
-) -> Result<RunOutput, RunError> {
-    let graph = s.graph()?;
-    let w = s.robots();
-    let ids: Vec<RobotId> = (0..w).map(RobotId::from_index).collect();
-    // In-process there is no one to keep a secret from: a key fixed by the scenario.
-    let key = RunKey::from_seed(s.hash());
-    let mut nodes = ids
-        .iter()
-        .map(|&l| {
-            RobotNode::new(s, &graph, l)
-                .map(|n| n.with_key(s, &key))
-                .map_err(|source| RunError::Controller { robot: l, source })
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    let mut plants: Vec<PlantSide> = ids.iter().map(|&l| PlantSide::new(s, l)).collect();
-    let mut plan = attacks.map(|a| AttackPlan::new(a, &graph, s.run.ts_s));
-    let mut outsider = Outsider::default();
-    let mut senders: Vec<Sender> = ids
-        .iter()
-        .map(|&l| Sender::new(s, &graph, l, &key))
-        .collect();
-    let steps = s.steps();
-    let mut records = Vec::with_capacity(steps as usize * w);
-    let mut interrupted = false;
-    for u in 0..steps {
-        let u = Step(u);
-        let step_attacks = plan
-            .as_mut()
-            .map_or_else(StepAttacks::default, |p| p.step(u.0));
-        for (plant, effect) in plants.iter_mut().zip(&step_attacks.plant) {
-            plant.inject(*effect);
-        }
-        let measured: Vec<Option<State>> = plants.iter_mut().map(PlantSide::measure).collect();
-        for (l, sender) in senders.iter_mut().enumerate() {
-            // A denied measurement is neither used nor sent.
-            let Some(state) = measured[l] else { continue };
-            for (to, sample) in sender.samples(u, state, |to| step_attacks.tamper(ids[l], to)) {
-                if plan.is_some() {
-                    outsider.overhear(to, sample);
-                }
-                nodes[to.index()].offer(sample);
-            }
-        }
-        for &(from, to, f) in &step_attacks.forgeries {
-            if let Some(x) = outsider.forge(from, to, u, f) {
-                nodes[to.index()].offer(x);
-            }
-        }
-        for l in 0..w {
-            let out = nodes[l].step(u, measured[l]);
-            records.push(plants[l].close_loop(u, ids[l], s.run.ts_s, &out));
-        }
-        let rows = &records[records.len() - w..];
-        if on_step(StepProgress {
-            done: u.0 + 1,
-            steps,
-            rows,
-        })
-        .is_break()
-        {
-            interrupted = u.0 + 1 < steps;
-            break;
-        }
-    }
-    let mpc_stats: Vec<MpcStats> = nodes.iter().map(node_mpc_stats).collect();
-    let reports = nodes.iter().map(|n| node_report(n, [0, 0])).collect();
-    let metrics = Metrics::compute(&records, w, s.run.ts_s, TAIL_S);
-    Ok(RunOutput {
-        records,
-        interrupted,
-        metrics,
-        mpc_stats,
-        reports,
-    })
 }

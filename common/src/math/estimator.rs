@@ -21,7 +21,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::fuzzy::{firing_norm_sq, Firing, FuzzyShape, FuzzySystem};
+use crate::math::fuzzy::{firing_norm_sq, Firing, FuzzyShape, FuzzySystem};
 use crate::State;
 
 /// Learning-law parameters of [`FuzzyModel`].
@@ -176,7 +176,7 @@ impl NominalModel {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fuzzy::{FuzzyKind, Level};
+    use crate::math::fuzzy::{FuzzyKind, Level};
 
     fn model(kind: FuzzyKind) -> FuzzyModel {
         let levels = [

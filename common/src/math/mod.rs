@@ -1,0 +1,10 @@
+//! The paper's equations, pure: no files, clocks, processes or attack models.
+
+pub mod control;
+pub mod estimator;
+pub mod fuzzy;
+pub mod graph;
+pub mod lmi;
+pub mod mpc;
+pub mod numerics;
+pub mod plant;

@@ -1,0 +1,5 @@
+//! One robot, split into plant and controller sides, and the in-process runner that steps them
+//! all in one thread (the oracle the distributed runtime matches bit for bit).
+
+pub mod robot;
+pub mod runner;

@@ -1,0 +1,144 @@
+//! What every runtime records: one row per robot and step ([`StepRecord`]), its flag bits, and
+//! what a robot reports when the run ends ([`AgentReport`]). Plain data: the simulation writes it,
+//! the evaluation and the records read it, the wire carries it.
+
+use serde::{Deserialize, Serialize};
+
+use crate::math::mpc::{MpcStatus, SolveRecord};
+use crate::RobotId;
+
+/// Bit flags recorded per step and robot.
+pub mod flags {
+    /// A neighbour's sample for `u - T` was missing; an older one was held.
+    pub const MISSING_SAMPLE: u32 = 1;
+    /// The measurement was not finite; the last good one was used.
+    pub const MEASUREMENT_REJECTED: u32 = 1 << 1;
+    /// `v2` was saturated at `vmax`.
+    pub const SATURATED: u32 = 1 << 2;
+    /// The fuzzy systems fired no rule.
+    pub const FUZZY_FALLBACK: u32 = 1 << 3;
+    /// The learning update was skipped.
+    pub const LEARNING_SKIPPED: u32 = 1 << 4;
+    /// No measurement this step (sensor denial of service); the last good one was held.
+    pub const MEASUREMENT_MISSING: u32 = 1 << 5;
+    /// The measurement failed a plausibility test (alarm).
+    pub const MEASUREMENT_IMPLAUSIBLE: u32 = 1 << 6;
+    /// The measurement failed a consistency test (alarm).
+    pub const MEASUREMENT_INCONSISTENT: u32 = 1 << 7;
+    /// The controller used the one-step prediction instead of the measurement.
+    pub const MEASUREMENT_PREDICTED: u32 = 1 << 8;
+    /// The measurement guard re-synchronised (took a value that failed a test).
+    pub const MEASUREMENT_RESYNCED: u32 = 1 << 9;
+    /// A neighbour sample failed a plausibility test (alarm).
+    pub const SAMPLE_IMPLAUSIBLE: u32 = 1 << 10;
+    /// A neighbour sample failed a consistency test (alarm).
+    pub const SAMPLE_INCONSISTENT: u32 = 1 << 11;
+    /// A neighbour term used a prediction.
+    pub const SAMPLE_PREDICTED: u32 = 1 << 12;
+    /// The W-MSR filter removed a neighbour value.
+    pub const SAMPLE_TRIMMED: u32 = 1 << 13;
+    /// A sample guard re-synchronised.
+    pub const SAMPLE_RESYNCED: u32 = 1 << 14;
+    /// A sample failed authentication (bad tag or replayed sequence number).
+    pub const SAMPLE_FORGED: u32 = 1 << 15;
+    /// Any alarm of the measurement guard.
+    pub const MEASUREMENT_ALARM: u32 = MEASUREMENT_IMPLAUSIBLE | MEASUREMENT_INCONSISTENT;
+    /// Any alarm of a sample guard.
+    pub const SAMPLE_ALARM: u32 = SAMPLE_IMPLAUSIBLE | SAMPLE_INCONSISTENT;
+}
+
+/// One row of the trajectory: one robot at one step.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StepRecord {
+    /// Step `u`.
+    pub step: u64,
+    /// Robot.
+    pub robot: RobotId,
+    /// Time `u Ts` in seconds.
+    pub t_s: f64,
+    /// True state `a_l(u)`.
+    pub state: [f64; 2],
+    /// Measured state used by the controller.
+    pub measured: [f64; 2],
+    /// `v1`.
+    pub v1: f64,
+    /// `v2`.
+    pub v2: f64,
+    /// Applied command `v`.
+    pub v: f64,
+    /// Consensus error `d_l(u)`.
+    pub d: [f64; 2],
+    /// `h_hat(a(u))`.
+    pub h_hat: f64,
+    /// `k_hat(a(u))`.
+    pub k_hat: f64,
+    /// True input gain over the one `v2` was divided by: the polytope's `gamma` scale the loop
+    /// ran at (ground truth; [`crate::eval::certificate`]).
+    pub gain_ratio: f64,
+    /// Velocity prediction error `xi` (NaN at step 0).
+    pub xi: f64,
+    /// MPC status.
+    pub mpc: MpcStatus,
+    /// [`flags`] bits.
+    pub flags: u32,
+    /// The MPC solve attempted at this step (its time is statistics, not trajectory).
+    pub solve: Option<SolveRecord>,
+}
+
+/// Counters of the controller side.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct NodeCounters {
+    /// Samples accepted.
+    pub samples_accepted: u64,
+    /// Samples refused, by reason: not a neighbour, non-finite, duplicate, stale, misrouted,
+    /// bad tag, replayed.
+    pub samples_rejected: [u64; 7],
+    /// Neighbour terms that used a held sample.
+    pub samples_missing: u64,
+    /// Measurements rejected as non-finite.
+    pub measurements_rejected: u64,
+    /// Steps without a measurement (denied).
+    pub measurements_missing: u64,
+    /// Measurement alarms: implausible, inconsistent.
+    pub measurement_alarms: [u64; 2],
+    /// Steps that used the prediction instead of the measurement.
+    pub measurements_predicted: u64,
+    /// Re-synchronisations of the measurement guard.
+    pub measurement_resyncs: u64,
+    /// Sample alarms: implausible, inconsistent.
+    pub sample_alarms: [u64; 2],
+    /// Neighbour terms that used a prediction.
+    pub samples_predicted: u64,
+    /// Re-synchronisations of sample guards.
+    pub sample_resyncs: u64,
+    /// Neighbour values removed by W-MSR.
+    pub samples_trimmed: u64,
+    /// Samples accepted that an outsider made (spoofed or replayed): the authentication's miss.
+    pub outsider_accepted: u64,
+    /// Samples accepted that a compromised sender corrupted.
+    pub insider_accepted: u64,
+    /// Samples refused on arrival because they claim a step more than [`crate::sim::robot::MAX_AHEAD`] steps
+    /// ahead of this robot, or arrive while [`crate::sim::robot::MAX_OFFERED`] are already waiting: a flood of
+    /// far-future forgeries cannot grow the robot's memory.
+    pub samples_early: u64,
+}
+
+/// What an agent reports when the run ends: its counters (sent as postcard bytes on the
+/// wire's `report` channel; built directly in-process).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AgentReport {
+    /// Robot index.
+    pub robot: u16,
+    /// Controller-side counters (samples accepted, rejected by reason, missing, measurements).
+    pub counters: NodeCounters,
+    /// Failed MPC solves by solver status.
+    pub failed_by_status: Vec<(crate::math::lmi::LmiStatus, u64)>,
+    /// Attack commands applied and refused (malformed, or not applicable here).
+    pub injections: [u64; 2],
+    /// First and last step at which an attack command was applied (whoever sent it: the
+    /// registered attacker, or an operator's `attacker --run DIR`).
+    pub injection_steps: Option<[u64; 2]>,
+    /// Control messages this agent refused: forged headers, ticks and attack commands,
+    /// replayed attack commands.
+    pub control: crate::security::auth::ControlRefusals,
+}
