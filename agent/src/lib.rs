@@ -8,8 +8,7 @@ use anyhow::{bail, Context, Result};
 use clap::Parser;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use common::io::exit::BadInput;
@@ -54,11 +53,7 @@ pub struct Args {
 
 /// Runs the agent until the coordinator says stop, a signal arrives, or the coordinator dies.
 pub fn run(args: Args) -> Result<ExitCode> {
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
-            .context("installing the signal handler")?;
-    }
+    let stop = wire::stop_on_signals()?;
     let s = Scenario::load(&args.scenario, &[])?;
     if args.id == 0 || args.id > s.robots() {
         bail!(BadInput(format!(
@@ -95,7 +90,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         Joined::Header(_) => {}
         Joined::Interrupted => return Ok(ExitCode::from(common::io::exit::INTERRUPTED)),
         Joined::Refused(why) => {
-            eprintln!("agent {}: refused: {why}", me.number());
+            tracing::error!("robot {}: refused: {why}", me.number());
             return Ok(ExitCode::from(EXIT_REFUSED));
         }
     }
@@ -127,7 +122,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
         .publisher_builder()
         .initial_max_slice_len(wire::MAX_REPORT_BYTES + common::security::auth::TAG_LEN)
         .create()
-        .map_err(|e| anyhow::anyhow!("report publisher: {e:?}"))?;
+        .map_err(anyhow::Error::new)
+        .context("creating the report publisher")?;
     let mut port = InjectionPort::new(key.control_key(Signer::Attacker));
     let _announced = wire::announce(&node, &limits, Role::Agent, me, s.hash(), &my_key)?;
 
@@ -206,7 +202,9 @@ pub fn run(args: Args) -> Result<ExitCode> {
                             .1;
                         wire::send(p, None, WireSample::from_sample(to, &sample))?;
                     }
-                    Telemetry::from_record(&robot.act(u, measured))
+                    let record = robot.act(u, measured);
+                    tracing::trace!(step = u.0, v = record.v, mpc = ?record.mpc, flags = record.flags);
+                    Telemetry::from_record(&record)
                 };
                 wire::send(
                     &telemetry_pub,

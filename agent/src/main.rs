@@ -4,11 +4,5 @@ use clap::Parser;
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
-    match agent::run(agent::Args::parse()) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("agent: error: {e:#}");
-            ExitCode::from(common::io::exit::code_of(e.chain()))
-        }
-    }
+    wire::main_with("agent", || agent::run(agent::Args::parse()))
 }

@@ -24,7 +24,6 @@ use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use common::io::exit::BadInput;
@@ -117,11 +116,7 @@ pub enum OneShot {
 
 /// Runs a one-shot command to its end (or until the run ends).
 pub fn run(args: Args) -> Result<ExitCode> {
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
-            .context("installing the signal handler")?;
-    }
+    let stop = wire::stop_on_signals()?;
     let (prefix, s) = match (&args.run, &args.prefix, &args.scenario) {
         (Some(run), _, _) => {
             let prefix = std::fs::read_to_string(run.join("prefix")).with_context(|| {
@@ -240,14 +235,11 @@ pub fn run(args: Args) -> Result<ExitCode> {
     };
     // Learn the current step first (at least one tick), then wait for `--from`.
     if !wait_for(from.unwrap_or(0).max(1))? {
-        eprintln!("attacker: the run ended before the attack could start");
+        tracing::error!("the run ended before the attack could start");
         return Ok(ExitCode::FAILURE);
     }
     wire::send(&publisher, None, signing.sign(cmd))?;
-    eprintln!(
-        "attacker: injected into robot {robot} at step {}",
-        step.get()
-    );
+    tracing::info!("injected into robot {robot} at step {}", step.get());
     // A publisher's samples go with it: stay until the agent has surely drained the command.
     wait_for(step.get() + 2)?;
     if let Some(t) = to {
@@ -257,7 +249,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 None,
                 signing.sign(command(robot, [0.0, 0.0], 1.0, 0.0)),
             )?;
-            eprintln!("attacker: cleared robot {robot} at step {}", step.get());
+            tracing::info!("cleared robot {robot} at step {}", step.get());
             wait_for(step.get() + 2)?;
         }
     }
@@ -382,7 +374,7 @@ fn scripted(
         Joined::Header(h) => h,
         Joined::Interrupted => return Ok(ExitCode::from(common::io::exit::INTERRUPTED)),
         Joined::Refused(why) => {
-            eprintln!("attacker: refused: {why}");
+            tracing::error!("refused: {why}");
             return Ok(ExitCode::from(EXIT_REFUSED));
         }
     };
@@ -473,8 +465,8 @@ fn scripted(
         s.hash(),
         &signing.key,
     )?;
-    eprintln!(
-        "attacker: {} events from {} registered",
+    tracing::info!(
+        "{} events from {} registered",
         script.events.len(),
         path.display()
     );

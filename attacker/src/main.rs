@@ -4,11 +4,5 @@ use clap::Parser;
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
-    match attacker::run(attacker::Args::parse()) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("attacker: error: {e:#}");
-            ExitCode::from(common::io::exit::code_of(e.chain()))
-        }
-    }
+    wire::main_with("attacker", || attacker::run(attacker::Args::parse()))
 }

@@ -14,10 +14,9 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use common::io::record::{write_summary, RunInfo, Summary, SummaryStream, TrajectoryWriter};
+use common::io::record::{Recorder, RunInfo};
 use common::io::scenario::{FailurePolicy, Scenario};
 use common::security::auth::{ControlKey, RunKey, Signer};
 use common::trace::StepRecord;
@@ -132,68 +131,9 @@ impl Ports {
     }
 }
 
-/// What the coordinator keeps of the run: the CSV it streams, and what the summary needs
-/// accumulated step by step (memory that does not grow with the run's length).
-struct Recorder {
-    csv: Option<TrajectoryWriter>,
-    summary: SummaryStream,
-    /// Where checkpoints go (None: no records).
-    out: Option<PathBuf>,
-    name: String,
-    mode: &'static str,
-    t0: Instant,
-    last_checkpoint: Instant,
-}
-
-/// How often a partial summary is written while the run goes.
-const CHECKPOINT: Duration = Duration::from_secs(2);
-
-impl Recorder {
-    /// Writes a partial `summary.json` if the last one is older than [`CHECKPOINT`].
-    fn checkpoint(
-        &mut self,
-        completed: u64,
-        failed: &BTreeMap<RobotId, (u64, Failure)>,
-    ) -> Result<()> {
-        let Some(out) = &self.out else { return Ok(()) };
-        if self.last_checkpoint.elapsed() < CHECKPOINT {
-            return Ok(());
-        }
-        self.last_checkpoint = Instant::now();
-        let metrics = self.summary.metrics();
-        let info = RunInfo {
-            mode: self.mode.into(),
-            interrupted: false,
-            failed_robots: failed_robots(failed),
-            steps_completed: completed,
-            late_acks: 0,
-            finished: false,
-            recovered: None,
-        };
-        write_summary(
-            out,
-            &Summary::new(&self.name, &metrics, info, self.t0.elapsed().as_secs_f64()),
-        )?;
-        Ok(())
-    }
-
-    fn step(&mut self, mut rows: Vec<StepRecord>) -> Result<()> {
-        rows.sort_by_key(|r| r.robot);
-        if let Some(csv) = self.csv.as_mut() {
-            csv.write_step(&rows).context("writing trajectory.csv")?;
-        }
-        self.summary.push_step(&rows);
-        Ok(())
-    }
-}
-
 /// Runs the coordinator to the end of the run, a failure, or a signal.
 pub fn run(args: Args) -> Result<ExitCode> {
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
-            .context("installing the signal handler")?;
-    }
+    let stop = wire::stop_on_signals()?;
     let s = Scenario::load(&args.scenario, &[])?;
     let graph = s.graph()?;
     let script = args
@@ -226,7 +166,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
         report: wire::report_channel(&node, &limits)?
             .subscriber_builder()
             .create()
-            .map_err(|e| anyhow::anyhow!("report subscriber: {e:?}"))?,
+            .map_err(anyhow::Error::new)
+            .context("creating the report subscriber")?,
         signing: run_key.control_key(Signer::Coordinator),
         participants: (0..robots)
             .map(|l| run_key.control_key(Signer::Robot(RobotId::from_index(l))))
@@ -254,23 +195,14 @@ pub fn run(args: Args) -> Result<ExitCode> {
             return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
         }
     };
-    let mut recorder = Recorder {
-        csv: if args.no_record {
-            None
-        } else {
-            Some(TrajectoryWriter::create(&args.out.join("trajectory.csv"))?)
-        },
-        summary: SummaryStream::new(&s, script.as_ref()),
-        out: (!args.no_record).then(|| args.out.clone()),
-        name: s.name.clone(),
-        mode: if args.realtime {
-            "realtime"
-        } else {
-            "lockstep"
-        },
-        t0,
-        last_checkpoint: Instant::now(),
+    let mode = if args.realtime {
+        "realtime"
+    } else {
+        "lockstep"
     };
+    let out = (!args.no_record).then_some(args.out.as_path());
+    let mut recorder =
+        Recorder::create(out, &s, script.as_ref(), mode, t0).context("creating trajectory.csv")?;
     let bar = args.progress.then(|| {
         let b = indicatif::ProgressBar::new(steps);
         b.set_style(
@@ -327,8 +259,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
     reports.dedup_by_key(|r| r.robot);
     for r in &reports {
         if let (Some([first, last]), None) = (r.injection_steps, &args.attack) {
-            eprintln!(
-                "coordinator: robot {} applied {} attack command(s) at steps {first}-{last} from an operator holding the run's attacker key (summary.json agents[].injections)",
+            tracing::warn!(
+                "robot {} applied {} attack command(s) at steps {first}-{last} from an operator holding the run's attacker key (summary.json agents[].injections)",
                 r.robot as usize + 1,
                 r.injections[0]
             );
@@ -341,8 +273,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
         } else {
             l.to_string()
         };
-        eprintln!(
-            "coordinator: {who} {} at step {u}",
+        tracing::warn!(
+            "{who} {} at step {u}",
             if *why == Failure::Died {
                 "died"
             } else {
@@ -351,27 +283,16 @@ pub fn run(args: Args) -> Result<ExitCode> {
         );
     }
     if late > 0 {
-        eprintln!("coordinator: {late} acknowledgements arrived after the next tick");
+        tracing::warn!("{late} acknowledgements arrived after the next tick");
     }
-    if !args.no_record {
-        let info = RunInfo {
-            mode: if args.realtime {
-                "realtime"
-            } else {
-                "lockstep"
-            }
-            .into(),
-            interrupted,
-            failed_robots: failed_robots(&failed),
-            steps_completed: completed,
-            late_acks: late,
-            finished: true,
-            recovered: None,
-        };
-        let mut summary = recorder.summary.finish(&s, &reports, info, wall_s);
-        summary.control = Some(ports.refused.get());
-        write_summary(&args.out, &summary)?;
-    }
+    let info = RunInfo {
+        interrupted,
+        failed_robots: failed_robots(&failed),
+        late_acks: late,
+        finished: true,
+        ..recorder.info(completed)
+    };
+    recorder.finish(&s, &reports, info, Some(ports.refused.get()))?;
     if args.steps.is_some() {
         // The benchmark's figures: rounds per second, and the peak resident memory, which
         // stays flat however long the run (the records are streamed, not kept).
@@ -438,10 +359,11 @@ fn join(
                 && h.scenario_hash == s.hash()
                 && args.attack.is_some();
             if (h.role == Role::Agent as u8 && ok) || attacker {
+                tracing::debug!(participant = h.robot, pid = h.pid, attacker, "joined");
                 joined.insert(RobotId(h.robot));
             } else {
-                eprintln!(
-                    "coordinator: refused a participant (pid {}): protocol or scenario mismatch",
+                tracing::warn!(
+                    "refused a participant (pid {}): protocol or scenario mismatch",
                     h.pid
                 );
             }
@@ -521,8 +443,9 @@ fn flush(
         if !(rows.len() >= live || (force && k < upto)) {
             break;
         }
-        let rows = pending.pop_first().expect("non-empty").1;
-        recorder.step(rows)?;
+        let mut rows = pending.pop_first().expect("non-empty").1;
+        rows.sort_by_key(|r| r.robot);
+        recorder.step(&rows).context("writing trajectory.csv")?;
         n += 1;
     }
     Ok(n)
@@ -600,8 +523,10 @@ impl<P: Fn(u64)> Driver<'_, P> {
                     }
                 }
             }
-            recorder.step(rows)?;
-            recorder.checkpoint(u + 1, failed)?;
+            rows.sort_by_key(|r| r.robot);
+            recorder.step(&rows).context("writing trajectory.csv")?;
+            tracing::trace!(step = u, "recorded");
+            recorder.checkpoint(u + 1, || failed_robots(failed))?;
             progress(u + 1);
         }
         Ok((steps, false, 0))
@@ -649,7 +574,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
                 robots_in(&live),
                 true,
             )?;
-            recorder.checkpoint(ticked, failed)?;
+            recorder.checkpoint(ticked, || failed_robots(failed))?;
             progress(written);
             if stop.load(Ordering::Relaxed) {
                 interrupted = true;

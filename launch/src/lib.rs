@@ -11,12 +11,9 @@ use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use common::io::record::{
-    write_atomic, write_summary, RunInfo, RunOutcome, Summary, TrajectoryWriter,
-};
+use common::io::record::{write_atomic, Recorder, RunInfo, Summary};
 use common::io::scenario::{FailurePolicy, Scenario};
 use common::math::mpc::check_feasibility;
 use common::security::attack::AttackScript;
@@ -130,11 +127,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::CheckLmi(a) => check_lmi(a),
         Command::BenchRounds(a) => bench_rounds(a),
         Command::Experiment(a) => {
-            let stop = Arc::new(AtomicBool::new(false));
-            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-                signal_hook::flag::register(sig, Arc::clone(&stop))
-                    .context("installing the signal handler")?;
-            }
+            let stop = wire::stop_on_signals()?;
             experiment::run(a, &stop)
         }
         Command::CheckGraph { scenario, trim } => check_graph(&scenario.load()?, trim),
@@ -239,11 +232,7 @@ pub(crate) fn progress(len: u64, what: &str) -> indicatif::ProgressBar {
 fn run_scenario(a: RunArgs) -> Result<ExitCode> {
     let s = a.scenario.load()?;
     let dir = run_dir(a.out, &s.name)?;
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
-            .context("installing the signal handler")?;
-    }
+    let stop = wire::stop_on_signals()?;
     execute(
         &Plan {
             s: &s,
@@ -296,16 +285,20 @@ pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
             stop,
         );
     }
-    let mut csv = TrajectoryWriter::create(&dir.join("trajectory.csv"))?;
+    let t0 = Instant::now();
+    let mut recorder = Recorder::create(Some(dir), s, script.as_ref(), "in_process", t0)
+        .context("creating trajectory.csv")?;
     let bar = if p.verbose {
         progress_bar(s.steps())
     } else {
         indicatif::ProgressBar::hidden()
     };
-    let t0 = Instant::now();
     let mut io_error = None;
     let out = run_in_process(&s.run_params()?, script.as_ref(), |p| {
-        if let Err(e) = csv.write_step(p.rows) {
+        let recorded = recorder
+            .step(p.rows)
+            .and_then(|()| recorder.checkpoint(p.done, Vec::new));
+        if let Err(e) = recorded {
             io_error = Some(e);
             return ControlFlow::Break(());
         }
@@ -318,24 +311,14 @@ pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
     })?;
     bar.finish_and_clear();
     if let Some(e) = io_error {
-        return Err(e).context("writing trajectory.csv");
+        return Err(e).context("writing the records");
     }
     let info = RunInfo {
-        mode: "in_process".into(),
         interrupted: out.interrupted,
-        failed_robots: vec![],
-        steps_completed: out.metrics.steps,
-        late_acks: 0,
         finished: true,
-        recovered: None,
+        ..recorder.info(out.metrics.steps)
     };
-    let run = RunOutcome {
-        records: &out.records,
-        reports: &out.reports,
-        script: script.as_ref(),
-    };
-    let summary = Summary::of_run(s, run, info, t0.elapsed().as_secs_f64());
-    write_summary(dir, &summary)?;
+    let summary = recorder.finish(s, &out.reports, info, None)?;
     draw_plots(dir);
     if p.verbose {
         print!("{}", summary.table());
@@ -363,7 +346,7 @@ fn run_distributed(
     // What killed launchers left behind in shared memory goes first.
     let stale = wire::remove_stale_runs();
     if stale > 0 && verbose {
-        eprintln!("launch: removed {stale} shared-memory files of runs whose launcher died");
+        tracing::info!("removed {stale} shared-memory files of runs whose launcher died");
     }
     let bin = supervise::bin_dir()?;
     let scenario = dir.join("scenario.toml").display().to_string();
@@ -482,14 +465,14 @@ fn final_summary(
     };
     match recover_summary(s, dir, realtime, attack, &why, t0) {
         Ok(summary) => {
-            eprintln!(
-                "launch: {why}; summary.json rebuilt from the {} complete steps of trajectory.csv",
+            tracing::warn!(
+                "{why}; summary.json rebuilt from the {} complete steps of trajectory.csv",
                 summary.steps
             );
             Some(summary)
         }
         Err(e) => {
-            eprintln!("launch: {why}, and no summary could be rebuilt: {e:#}");
+            tracing::error!("{why}, and no summary could be rebuilt: {e:#}");
             stale
         }
     }
@@ -506,9 +489,9 @@ fn report_failures(procs: &[supervise::Proc], outcome: &supervise::Outcome) {
         .and_then(supervise::Proc::status)
         .map(supervise::describe)
         .unwrap_or_default();
-    eprintln!("launch: {first} failed first ({status})");
+    tracing::error!("{first} failed first ({status})");
     if !rest.is_empty() {
-        eprintln!("launch: then stopped: {}", rest.join(", "));
+        tracing::error!("then stopped: {}", rest.join(", "));
     }
 }
 
@@ -535,31 +518,25 @@ fn recover_summary(
         })
         .transpose()?;
     let steps_completed = records.last().map_or(0, |r| r.step + 1);
+    let mode = if realtime { "realtime" } else { "lockstep" };
+    let mut recorder = Recorder::summary_only(dir, s, script.as_ref(), mode, t0);
+    for step in records.chunk_by(|a, b| a.step == b.step) {
+        recorder.step(step)?;
+    }
     let info = RunInfo {
-        mode: if realtime { "realtime" } else { "lockstep" }.into(),
-        interrupted: false,
-        failed_robots: vec![],
-        steps_completed,
-        late_acks: 0,
         finished: true,
         recovered: Some(format!(
             "{why}: rebuilt by the launcher from trajectory.csv (no solver timing, no agents' reports)"
         )),
+        ..recorder.info(steps_completed)
     };
-    let run = RunOutcome {
-        records: &records,
-        reports: &[],
-        script: script.as_ref(),
-    };
-    let summary = Summary::of_run(s, run, info, t0.elapsed().as_secs_f64());
-    write_summary(dir, &summary)?;
-    Ok(summary)
+    Ok(recorder.finish(s, &[], info, None)?)
 }
 
 /// Draws the plots; a failure (no font, no rows) is reported, not fatal: the records are what counts.
 fn draw_plots(dir: &Path) {
     if let Err(e) = plots::plot_run(dir) {
-        eprintln!("launch: no plots: {e:#}");
+        tracing::warn!("no plots: {e:#}");
     }
 }
 

@@ -36,6 +36,9 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use thiserror::Error;
 
+mod process;
+pub use process::{init_logging, main_with, stop_on_signals};
+
 use common::math::mpc::MpcStatus;
 use common::math::mpc::SolveRecord;
 pub use common::security::auth::ControlRefusals;
@@ -55,24 +58,40 @@ pub type Ipc = ipc::Service;
 /// Errors of the IPC layer.
 #[derive(Debug, Error)]
 pub enum ProtocolError {
+    /// The signal handlers could not be installed.
+    #[error("installing the signal handlers")]
+    Signals {
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// No coordinator published a header in time.
+    #[error("joining: no coordinator header after {timeout_s} s on prefix {prefix}")]
+    NoHeader {
+        /// How long the participant waited.
+        timeout_s: f64,
+        /// The run's prefix.
+        prefix: String,
+    },
     /// A prefix or name that iceoryx2 does not accept.
     #[error("invalid name `{0}`")]
     Name(String),
     /// An iceoryx2 call failed.
-    #[error("{what}: {detail}")]
+    #[error("{what}")]
     Ipc {
         /// What was being done.
         what: String,
         /// iceoryx2's error.
-        detail: String,
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
 }
 
-fn ipc_err(what: impl Into<String>) -> impl FnOnce(&dyn std::fmt::Debug) -> ProtocolError {
+fn ipc_err<E: std::error::Error + Send + Sync + 'static>(
+    what: impl Into<String>,
+) -> impl FnOnce(E) -> ProtocolError {
     let what = what.into();
     move |e| ProtocolError::Ipc {
         what,
-        detail: format!("{e:?}"),
+        source: Box::new(e),
     }
 }
 
@@ -551,7 +570,7 @@ pub fn create_node(prefix: &str, name: &str) -> Result<Node<Ipc>, ProtocolError>
         .config(&config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
-        .map_err(|e| ipc_err(format!("creating node {name}"))(&e))
+        .map_err(|e| ipc_err(format!("creating node {name}"))(e))
 }
 
 /// State of the named nodes of a run: `(name, alive)` for every node the listing shows.
@@ -574,7 +593,7 @@ pub fn list_nodes(prefix: &str) -> Result<Vec<(String, bool)>, ProtocolError> {
         }
         CallbackProgression::Continue
     })
-    .map_err(|e| ipc_err("listing nodes")(&e))?;
+    .map_err(|e| ipc_err("listing nodes")(e))?;
     Ok(out)
 }
 
@@ -588,7 +607,7 @@ pub fn cleanup_dead_nodes(prefix: &str) -> Result<usize, ProtocolError> {
         }
         CallbackProgression::Continue
     })
-    .map_err(|e| ipc_err("listing nodes")(&e))?;
+    .map_err(|e| ipc_err("listing nodes")(e))?;
     let n = dead.len();
     for v in dead {
         // Best effort: another process may be cleaning the same node.
@@ -707,7 +726,7 @@ pub fn header_channel(node: &Node<Ipc>, l: &Limits) -> Result<PubSub<Header>, Pr
         .max_subscribers(l.nodes())
         .max_nodes(l.nodes())
         .open_or_create()
-        .map_err(|e| ipc_err("opening header")(&e))
+        .map_err(|e| ipc_err("opening header")(e))
 }
 
 /// The hello channel.
@@ -721,7 +740,7 @@ pub fn hello_channel(node: &Node<Ipc>, l: &Limits) -> Result<PubSub<Hello>, Prot
         .max_subscribers(2)
         .max_nodes(l.nodes())
         .open_or_create()
-        .map_err(|e| ipc_err("opening hello")(&e))
+        .map_err(|e| ipc_err("opening hello")(e))
 }
 
 /// The tick channel.
@@ -736,7 +755,7 @@ pub fn tick_channel(node: &Node<Ipc>, l: &Limits) -> Result<PubSub<Tick>, Protoc
         .max_subscribers(l.nodes())
         .max_nodes(l.nodes())
         .open_or_create()
-        .map_err(|e| ipc_err("opening tick")(&e))
+        .map_err(|e| ipc_err("opening tick")(e))
 }
 
 /// The channel of edge `from -> to`.
@@ -760,7 +779,7 @@ pub fn edge_channel(
     .max_subscribers(2)
     .max_nodes(l.nodes())
     .open_or_create()
-    .map_err(|e| ipc_err(format!("opening edge {from} -> {to}"))(&e))
+    .map_err(|e| ipc_err(format!("opening edge {from} -> {to}"))(e))
 }
 
 /// The telemetry channel.
@@ -775,7 +794,7 @@ pub fn telemetry_channel(node: &Node<Ipc>, l: &Limits) -> Result<PubSub<Telemetr
         .max_subscribers(2)
         .max_nodes(l.nodes())
         .open_or_create()
-        .map_err(|e| ipc_err("opening telemetry")(&e))
+        .map_err(|e| ipc_err("opening telemetry")(e))
 }
 
 /// The attack-injection channel of robot `l`.
@@ -793,7 +812,7 @@ pub fn attack_channel(
         .max_subscribers(2)
         .max_nodes(l.nodes())
         .open_or_create()
-        .map_err(|e| ipc_err(format!("opening attack.{}", robot.number()))(&e))
+        .map_err(|e| ipc_err(format!("opening attack.{}", robot.number()))(e))
 }
 
 /// Hands a publisher's history to subscribers that connected since it last looked (a
@@ -802,7 +821,7 @@ pub fn update_connections<T: std::fmt::Debug + ZeroCopySend>(
     p: &PublisherOf<T>,
 ) -> Result<(), ProtocolError> {
     iceoryx2::port::update_connections::UpdateConnections::update_connections(p)
-        .map_err(|e| ipc_err("updating connections")(&e))
+        .map_err(|e| ipc_err("updating connections")(e))
 }
 
 /// The end-of-run report channel (bytes).
@@ -821,7 +840,7 @@ pub fn report_channel(
         .max_subscribers(2)
         .max_nodes(l.nodes())
         .open_or_create()
-        .map_err(|e| ipc_err("opening report")(&e))
+        .map_err(|e| ipc_err("opening report")(e))
 }
 
 /// A report's postcard encoding (positional: field order is the protocol).
@@ -840,12 +859,12 @@ pub fn send_report(
     bytes.extend_from_slice(&tag);
     let sample = p
         .loan_slice_uninit(bytes.len())
-        .map_err(|e| ipc_err("loan report")(&e))?;
+        .map_err(|e| ipc_err("loan report")(e))?;
     let sample = sample.write_from_slice(&bytes);
     sample
         .send()
         .map(|_| ())
-        .map_err(|e| ipc_err("send report")(&e))
+        .map_err(|e| ipc_err("send report")(e))
 }
 
 /// Receives every waiting report: those whose tag verifies under their robot's key (of `run`
@@ -857,7 +876,7 @@ pub fn drain_reports(
     refused: &mut ControlRefusals,
 ) -> Result<Vec<AgentReport>, ProtocolError> {
     let mut ok = Vec::new();
-    while let Some(sample) = s.receive().map_err(|e| ipc_err("receive report")(&e))? {
+    while let Some(sample) = s.receive().map_err(|e| ipc_err("receive report")(e))? {
         match open_report(sample.payload(), run, robots) {
             Ok(r) => ok.push(r),
             Err(Refused::Forged) => refused.forged += 1,
@@ -902,7 +921,7 @@ pub fn event_channel(node: &Node<Ipc>, l: &Limits, name: &str) -> Result<Event, 
         .max_listeners(l.nodes())
         .max_nodes(l.nodes())
         .open_or_create()
-        .map_err(|e| ipc_err(format!("opening {name}"))(&e))
+        .map_err(|e| ipc_err(format!("opening {name}"))(e))
 }
 
 /// A publisher.
@@ -912,7 +931,7 @@ pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
 ) -> Result<Publisher<Ipc, T, ()>, ProtocolError> {
     f.publisher_builder()
         .create()
-        .map_err(|e| ipc_err(format!("publisher on {what}"))(&e))
+        .map_err(|e| ipc_err(format!("publisher on {what}"))(e))
 }
 
 /// What waiting for the coordinator's header gave a participant.
@@ -954,9 +973,9 @@ pub fn await_header(
             return Ok(Joined::Interrupted);
         }
         if t0.elapsed().as_secs_f64() > timeout_s {
-            return Err(ProtocolError::Ipc {
-                what: "joining".into(),
-                detail: format!("no coordinator header after {timeout_s} s on prefix {prefix}"),
+            return Err(ProtocolError::NoHeader {
+                timeout_s,
+                prefix: prefix.to_string(),
             });
         }
         std::thread::sleep(std::time::Duration::from_millis(5));
@@ -1045,21 +1064,21 @@ pub fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
         b
     };
     b.create()
-        .map_err(|e| ipc_err(format!("subscriber on {what}"))(&e))
+        .map_err(|e| ipc_err(format!("subscriber on {what}"))(e))
 }
 
 /// A notifier.
 pub fn notifier(f: &Event, what: &str) -> Result<Notifier<Ipc>, ProtocolError> {
     f.notifier_builder()
         .create()
-        .map_err(|e| ipc_err(format!("notifier on {what}"))(&e))
+        .map_err(|e| ipc_err(format!("notifier on {what}"))(e))
 }
 
 /// A listener.
 pub fn listener(f: &Event, what: &str) -> Result<Listener<Ipc>, ProtocolError> {
     f.listener_builder()
         .create()
-        .map_err(|e| ipc_err(format!("listener on {what}"))(&e))
+        .map_err(|e| ipc_err(format!("listener on {what}"))(e))
 }
 
 /// Sends one value and wakes the listeners.
@@ -1068,9 +1087,9 @@ pub fn send<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
     n: Option<&Notifier<Ipc>>,
     value: T,
 ) -> Result<(), ProtocolError> {
-    p.send_copy(value).map_err(|e| ipc_err("send")(&e))?;
+    p.send_copy(value).map_err(|e| ipc_err("send")(e))?;
     if let Some(n) = n {
-        n.notify().map_err(|e| ipc_err("notify")(&e))?;
+        n.notify().map_err(|e| ipc_err("notify")(e))?;
     }
     Ok(())
 }
@@ -1080,7 +1099,7 @@ pub fn drain<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
     s: &Subscriber<Ipc, T, ()>,
 ) -> Result<Vec<T>, ProtocolError> {
     let mut out = Vec::new();
-    while let Some(sample) = s.receive().map_err(|e| ipc_err("receive")(&e))? {
+    while let Some(sample) = s.receive().map_err(|e| ipc_err("receive")(e))? {
         out.push(*sample.payload());
     }
     Ok(out)
@@ -1091,7 +1110,7 @@ pub fn drain<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
 pub fn wait(l: &Listener<Ipc>, timeout: std::time::Duration) -> Result<(), ProtocolError> {
     match l.timed_wait(|_| {}, timeout) {
         Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
-        Err(e) => Err(ipc_err("wait")(&e)),
+        Err(e) => Err(ipc_err("wait")(e)),
     }
 }
 

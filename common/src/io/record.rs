@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use crate::eval::metrics::Metrics;
 use crate::math::mpc::MpcStatus;
@@ -427,6 +428,132 @@ impl SummaryStream {
         summary.agents = reports.to_vec();
         summary.certificate = self.coverage.finish();
         summary
+    }
+}
+
+/// How often [`Recorder::checkpoint`] writes a partial summary while the run goes.
+pub const CHECKPOINT: Duration = Duration::from_secs(2);
+
+/// Records one run as it goes: the rows streamed to `trajectory.csv`, the summary accumulated
+/// step by step (memory that does not grow with the run), a partial `summary.json` every
+/// [`CHECKPOINT`] and the final one at the end. The coordinator, the in-process launcher and
+/// the launcher's recovery of a dead coordinator's run all record through it.
+#[derive(Debug)]
+pub struct Recorder {
+    csv: Option<TrajectoryWriter>,
+    summary: SummaryStream,
+    /// The run directory (`None`: nothing is written).
+    dir: Option<PathBuf>,
+    name: String,
+    mode: &'static str,
+    t0: Instant,
+    last_checkpoint: Instant,
+}
+
+impl Recorder {
+    /// A recorder of a run of `s` (under `script`, if any) in `mode` (`in_process`, `lockstep`,
+    /// `realtime`) that started at `t0`, writing into `dir` (creating `trajectory.csv`) if given.
+    pub fn create(
+        dir: Option<&Path>,
+        s: &crate::io::scenario::Scenario,
+        script: Option<&crate::security::attack::AttackScript>,
+        mode: &'static str,
+        t0: Instant,
+    ) -> std::io::Result<Self> {
+        let csv = dir
+            .map(|d| TrajectoryWriter::create(&d.join("trajectory.csv")))
+            .transpose()?;
+        Ok(Self {
+            csv,
+            summary: SummaryStream::new(s, script),
+            dir: dir.map(Path::to_path_buf),
+            name: s.name.clone(),
+            mode,
+            t0,
+            last_checkpoint: Instant::now(),
+        })
+    }
+
+    /// A recorder that only accumulates the summary (rows that are already on disk).
+    pub fn summary_only(
+        dir: &Path,
+        s: &crate::io::scenario::Scenario,
+        script: Option<&crate::security::attack::AttackScript>,
+        mode: &'static str,
+        t0: Instant,
+    ) -> Self {
+        Self {
+            csv: None,
+            summary: SummaryStream::new(s, script),
+            dir: Some(dir.to_path_buf()),
+            name: s.name.clone(),
+            mode,
+            t0,
+            last_checkpoint: Instant::now(),
+        }
+    }
+
+    /// Takes one step's rows, by robot.
+    pub fn step(&mut self, rows: &[StepRecord]) -> std::io::Result<()> {
+        if let Some(csv) = self.csv.as_mut() {
+            csv.write_step(rows)?;
+        }
+        self.summary.push_step(rows);
+        Ok(())
+    }
+
+    /// What the run is so far, `completed` steps in: change what differs at the end.
+    pub fn info(&self, completed: u64) -> RunInfo {
+        RunInfo {
+            mode: self.mode.into(),
+            interrupted: false,
+            failed_robots: Vec::new(),
+            steps_completed: completed,
+            late_acks: 0,
+            finished: false,
+            recovered: None,
+        }
+    }
+
+    /// Writes a partial `summary.json` if the last one is older than [`CHECKPOINT`];
+    /// `failed_robots` is asked only then.
+    pub fn checkpoint(
+        &mut self,
+        completed: u64,
+        failed_robots: impl FnOnce() -> Vec<usize>,
+    ) -> std::io::Result<()> {
+        let Some(dir) = &self.dir else { return Ok(()) };
+        if self.last_checkpoint.elapsed() < CHECKPOINT {
+            return Ok(());
+        }
+        self.last_checkpoint = Instant::now();
+        let info = RunInfo {
+            failed_robots: failed_robots(),
+            ..self.info(completed)
+        };
+        let wall_s = self.t0.elapsed().as_secs_f64();
+        write_summary(
+            dir,
+            &Summary::new(&self.name, &self.summary.metrics(), info, wall_s),
+        )
+    }
+
+    /// The summary of the run, with the agents' `reports` and the control messages refused
+    /// (distributed runs); written as the final `summary.json` if the recorder has a directory.
+    pub fn finish(
+        &self,
+        s: &crate::io::scenario::Scenario,
+        reports: &[AgentReport],
+        info: RunInfo,
+        control: Option<crate::security::auth::ControlRefusals>,
+    ) -> std::io::Result<Summary> {
+        let wall_s = self.t0.elapsed().as_secs_f64();
+        let mut summary = self.summary.finish(s, reports, info, wall_s);
+        summary.control = control;
+        if let Some(dir) = &self.dir {
+            write_summary(dir, &summary)?;
+        }
+        Ok(summary)
     }
 }
 

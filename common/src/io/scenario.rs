@@ -892,8 +892,21 @@ impl Scenario {
         }
     }
 
-    /// Checks every value; the error names the field.
+    /// Checks every value, section by section; the error names the field.
     fn validate(&self) -> Check {
+        self.validate_name_and_run()?;
+        self.validate_plant()?;
+        self.validate_graph()?;
+        self.validate_fuzzy()?;
+        self.validate_mpc()?;
+        self.validate_smc()?;
+        self.validate_security()?;
+        self.validate_nominal()?;
+        Ok(())
+    }
+
+    /// Checks `name` and `[run]`.
+    fn validate_name_and_run(&self) -> Check {
         // The name becomes the run directory's name: it must not leave the run root.
         ensure(
             self.name.len() <= 64
@@ -939,8 +952,11 @@ impl Scenario {
                 "must be finite",
             )?;
         }
-        let w = self.robots();
+        Ok(())
+    }
 
+    /// Checks `[plant]`.
+    fn validate_plant(&self) -> Check {
         let p = &self.plant;
         for (v, name) in [
             (p.cubic, "plant.cubic"),
@@ -963,7 +979,12 @@ impl Scenario {
             )?;
         }
         positive(p.v_limit, field("plant.v_limit"))?;
+        Ok(())
+    }
 
+    /// Checks `[graph]` and `[delay]`.
+    fn validate_graph(&self) -> Check {
+        let w = self.robots();
         if self.graph.topology == Topology::Custom {
             let adj = &self.graph.adjacency;
             ensure(
@@ -993,7 +1014,11 @@ impl Scenario {
             field("delay.samples"),
             format!("must be in 1..=10000, got {d}"),
         )?;
+        Ok(())
+    }
 
+    /// Checks `[fuzzy]`.
+    fn validate_fuzzy(&self) -> Check {
         let f = &self.fuzzy;
         ensure(
             f.centres.len() >= 2,
@@ -1062,11 +1087,16 @@ impl Scenario {
             field("fuzzy.spread"),
             "must be finite and >= 0",
         )?;
+        Ok(())
+    }
 
+    /// Checks `control.eta` and `[mpc]`.
+    fn validate_mpc(&self) -> Check {
         for (i, e) in self.control.eta.iter().enumerate() {
             finite(*e, item("control.eta", i))?;
         }
 
+        let w = self.robots();
         let m = &self.mpc;
         for (i, v) in m.y_d.iter().enumerate() {
             positive(*v, item("mpc.y_d", i))?;
@@ -1128,7 +1158,12 @@ impl Scenario {
         )?;
         ensure(m.max_age >= 1, field("mpc.max_age"), "must be >= 1")?;
         ensure(m.retry_every >= 1, field("mpc.retry_every"), "must be >= 1")?;
+        Ok(())
+    }
 
+    /// Checks `[smc]` and `[runtime]`.
+    fn validate_smc(&self) -> Check {
+        let r = &self.run;
         let s = &self.smc;
         positive(s.slope, field("smc.slope"))?;
         ensure(
@@ -1149,7 +1184,12 @@ impl Scenario {
         let rt = &self.runtime;
         positive(rt.step_deadline_s, field("runtime.step_deadline_s"))?;
         positive(rt.join_timeout_s, field("runtime.join_timeout_s"))?;
+        Ok(())
+    }
 
+    /// Checks `[security]` (and the initial states against its state bound).
+    fn validate_security(&self) -> Check {
+        let r = &self.run;
         let sec = &self.security;
         for i in 0..2 {
             positive(sec.state_bound[i], item("security.state_bound", i))?;
@@ -1197,7 +1237,11 @@ impl Scenario {
                 }
             }
         }
+        Ok(())
+    }
 
+    /// Checks `[nominal]` (and, with `control.certify_gain`, the polytope against its tolerance).
+    fn validate_nominal(&self) -> Check {
         let n = &self.nominal;
         finite(n.stiffness, field("nominal.stiffness"))?;
         finite(n.damping, field("nominal.damping"))?;

@@ -560,6 +560,10 @@ pub struct MpcStats {
     pub iterations: u64,
     /// Wall time of every solve in microseconds (statistics only: never feeds the control).
     pub solve_us: Vec<u32>,
+    /// Solves whose problem could not be built ([`MpcError`]: a defect, not a numerical
+    /// outcome; kept out of `infeasible` and `failed_by_status`).
+    #[serde(default)]
+    pub problem_errors: u64,
 }
 
 impl MpcStats {
@@ -696,17 +700,17 @@ impl RobustMpc {
             let outcome = solve_theorem(&self.vertices, &self.params, Invariance::History(history));
             let us = t0.elapsed().as_micros().min(u32::MAX as u128) as u32;
             let (solution, status, iterations) = match outcome {
-                Ok(Some(o)) => (o.solution, o.status, o.iterations),
+                Ok(Some(o)) => (o.solution, Some(o.status), o.iterations),
                 // A zero history (every |d| is 0): nothing to solve, nothing failed.
                 Ok(None) => return idle,
-                Err(_) => (None, LmiStatus::NumericalError, 0),
+                Err(_) => (None, None, 0),
             };
             let accepted = solution;
             self.stats.solves += 1;
             self.stats.iterations += iterations as u64;
             self.stats.solve_us.push(us);
-            match accepted {
-                Some(s) => {
+            match (accepted, status) {
+                (Some(s), _) => {
                     self.stats.solved += 1;
                     let input_active = s.input_use >= INPUT_ACTIVE;
                     self.active = Some(ActiveGain {
@@ -715,10 +719,11 @@ impl RobustMpc {
                         age: 0,
                     });
                 }
-                None => {
+                (None, Some(status)) => {
                     self.stats.infeasible += 1;
                     self.stats.count_failure(status);
                 }
+                (None, None) => self.stats.problem_errors += 1,
             }
             solve = Some(SolveRecord {
                 ok: accepted.is_some(),

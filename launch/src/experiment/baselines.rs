@@ -173,7 +173,7 @@ fn figures(ctx: &Ctx<'_>, done: &[Vec<Member>]) {
     .and_then(|()| crate::plots::phase_portrait(proposed, &ctx.out.join("phase.png")))
     .and_then(|()| lyapunov_figure(proposed, &ctx.out.join("lyapunov.png")));
     if let Err(e) = figures {
-        eprintln!("experiment: no baselines figures: {e:#}");
+        tracing::warn!("no baselines figures: {e:#}");
     }
 }
 

@@ -87,7 +87,7 @@ pub(super) fn delays(ctx: &Ctx<'_>) -> Result<bool> {
         "d_l1 (m)",
         &runs,
     ) {
-        eprintln!("experiment: no delays.png: {e:#}");
+        tracing::warn!("no delays.png: {e:#}");
     }
     ctx.write("delays", &md, &out_csv)?;
     Ok(true)
@@ -283,7 +283,7 @@ pub(super) fn fls(ctx: &Ctx<'_>) -> Result<bool> {
         "d_l1 (m)",
         &runs,
     ) {
-        eprintln!("experiment: no fls.png: {e:#}");
+        tracing::warn!("no fls.png: {e:#}");
     }
     ctx.write("fls", &md, &out_csv)?;
     Ok(true)

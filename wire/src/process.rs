@@ -1,0 +1,93 @@
+//! What every process of the runtime does the same way: install its log subscriber, turn
+//! SIGINT and SIGTERM into a flag it polls, and map its outcome to an exit code.
+
+use std::process::ExitCode;
+use std::str::FromStr;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use tracing::level_filters::LevelFilter;
+use tracing::Level;
+use tracing_subscriber::fmt::format::{FormatEvent, FormatFields, Writer};
+use tracing_subscriber::fmt::FmtContext;
+use tracing_subscriber::registry::LookupSpan;
+
+use crate::ProtocolError;
+
+/// A flag that SIGINT and SIGTERM raise: every process polls it and winds down cleanly
+/// (records flushed, services released, exit code 130).
+pub fn stop_on_signals() -> Result<Arc<AtomicBool>, ProtocolError> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .map_err(|source| ProtocolError::Signals { source })?;
+    }
+    Ok(stop)
+}
+
+/// Installs this process's log subscriber: events at or above `RUST_LOG`'s level (`off`,
+/// `error`, `warn`, `info` (default), `debug`: joins and failures in detail, `trace`: every
+/// step) to standard error, as `name: level: message` (`name: message` at info). Children
+/// inherit `RUST_LOG`.
+pub fn init_logging(name: &'static str) -> Result<(), common::io::exit::BadInput> {
+    let level = match std::env::var("RUST_LOG") {
+        Ok(v) if !v.trim().is_empty() => LevelFilter::from_str(v.trim()).map_err(|_| {
+            common::io::exit::BadInput(format!(
+                "RUST_LOG={v}: not a level (off, error, warn, info, debug, trace)"
+            ))
+        })?,
+        _ => LevelFilter::INFO,
+    };
+    // Only fails if a subscriber is already set (a second call in one process): keep that one.
+    let _ = tracing_subscriber::fmt()
+        .with_max_level(level)
+        .with_writer(std::io::stderr)
+        .event_format(Prefixed(name))
+        .try_init();
+    Ok(())
+}
+
+/// A binary's `main`: logging installed, `run` run, an error logged with its causes and mapped
+/// to its exit code (2 for bad input anywhere in the chain, else 1).
+pub fn main_with(name: &'static str, run: impl FnOnce() -> anyhow::Result<ExitCode>) -> ExitCode {
+    let outcome = init_logging(name)
+        .map_err(anyhow::Error::from)
+        .and_then(|()| run());
+    match outcome {
+        Ok(code) => code,
+        Err(e) => {
+            tracing::error!("{e:#}");
+            if !tracing::dispatcher::has_been_set() {
+                eprintln!("{name}: error: {e:#}");
+            }
+            ExitCode::from(common::io::exit::code_of(e.chain()))
+        }
+    }
+}
+
+/// `name: level: message`, the way command-line tools report.
+struct Prefixed(&'static str);
+
+impl<S, N> FormatEvent<S, N> for Prefixed
+where
+    S: tracing::Subscriber + for<'a> LookupSpan<'a>,
+    N: for<'a> FormatFields<'a> + 'static,
+{
+    fn format_event(
+        &self,
+        ctx: &FmtContext<'_, S, N>,
+        mut w: Writer<'_>,
+        event: &tracing::Event<'_>,
+    ) -> std::fmt::Result {
+        let level = match *event.metadata().level() {
+            Level::ERROR => "error: ",
+            Level::WARN => "warning: ",
+            Level::INFO => "",
+            Level::DEBUG => "debug: ",
+            Level::TRACE => "trace: ",
+        };
+        write!(w, "{}: {level}", self.0)?;
+        ctx.field_format().format_fields(w.by_ref(), event)?;
+        writeln!(w)
+    }
+}
