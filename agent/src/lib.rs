@@ -8,18 +8,17 @@ use anyhow::{bail, Context, Result};
 use clap::Parser;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::Ordering;
-use std::time::{Duration, Instant};
 
 use common::io::exit::BadInput;
 use common::io::scenario::Scenario;
+use common::math::graph::Graph;
 use common::security::attack::Tamper;
 use common::security::auth::{ControlKey, RunKey, Signer};
 use common::sim::robot::{PlantSide, Rejection, Robot};
 use common::{RobotId, Step};
 use wire::{
-    self, AttackCommand, ControlRefusals, Injected, Joined, Limits, Role, Telemetry, TickCommand,
-    WireSample,
+    self, AttackCommand, ControlRefusals, Followed, Injected, Joined, Limits, Participant, Role,
+    Telemetry, TickPorts, WireSample,
 };
 
 /// Exit code when the coordinator's header does not match (protocol or scenario): the agent was
@@ -63,7 +62,6 @@ pub fn run(args: Args) -> Result<ExitCode> {
         )));
     }
     let me = RobotId::from_index(args.id - 1);
-    let graph = s.graph()?;
     let node = wire::create_node(&args.prefix, &wire::agent_node_name(me))?;
     let limits = Limits {
         robots: s.robots(),
@@ -71,7 +69,6 @@ pub fn run(args: Args) -> Result<ExitCode> {
     };
 
     let key = RunKey::from_bytes(common::security::auth::read_key_file(&args.key_file)?);
-    let my_key = key.control_key(Signer::Robot(me));
     let coordinator_key = key.control_key(Signer::Coordinator);
     let mut refused = ControlRefusals::default();
 
@@ -98,122 +95,158 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let tick_sub = wire::subscriber(&wire::tick_channel(&node, &limits)?, "tick", 0)?;
     let tick_listener =
         wire::listener(&wire::event_channel(&node, &limits, "tick.ev")?, "tick.ev")?;
-    let telemetry_pub = wire::publisher(&wire::telemetry_channel(&node, &limits)?, "telemetry")?;
-    let telemetry_ev = wire::notifier(
-        &wire::event_channel(&node, &limits, "telemetry.ev")?,
-        "telemetry.ev",
-    )?;
-    let mut outgoing = Vec::new();
-    for to in graph.out_neighbours(me) {
-        outgoing.push((
-            to,
-            wire::publisher(&wire::edge_channel(&node, &limits, me, to)?, "edge")?,
-        ));
-    }
-    let mut incoming = Vec::new();
-    for from in graph.in_neighbours(me) {
-        incoming.push((
-            from,
-            wire::subscriber(&wire::edge_channel(&node, &limits, from, me)?, "edge", 0)?,
-        ));
-    }
-    let attack_sub = wire::subscriber(&wire::attack_channel(&node, &limits, me)?, "attack", 0)?;
-    let report_pub = wire::report_channel(&node, &limits)?
-        .publisher_builder()
-        .initial_max_slice_len(wire::MAX_REPORT_BYTES + common::security::auth::TAG_LEN)
-        .create()
-        .map_err(anyhow::Error::new)
-        .context("creating the report publisher")?;
-    let mut port = InjectionPort::new(key.control_key(Signer::Attacker));
-    let _announced = wire::announce(&node, &limits, Role::Agent, me, s.hash(), &my_key)?;
+    let mut agent = Agent::open(&node, &limits, &s, me, &key, args.echo)?;
+    let _announced = wire::announce(&node, &limits, Role::Agent, me, s.hash(), &agent.key)?;
+    let ticks = TickPorts {
+        prefix: &args.prefix,
+        ticks: &tick_sub,
+        wake: &tick_listener,
+        coordinator: Some(&coordinator_key),
+    };
+    Ok(
+        match wire::follow_ticks(&ticks, &mut refused, &stop, &mut agent)? {
+            Followed::Stopped => ExitCode::SUCCESS,
+            Followed::Interrupted => ExitCode::from(common::io::exit::INTERRUPTED),
+        },
+    )
+}
 
-    let mut robot = Robot::new(&s.robot_params(me), &s.plant_params(me), &graph, &key)
-        .with_context(|| format!("building {me}"))?;
-    // The tamper in force on each outgoing edge.
-    let mut tamper: Vec<(RobotId, Tamper)> = Vec::new();
-    let mut next = 0u64;
-    let mut last_tick = Instant::now();
-    loop {
-        wire::wait(&tick_listener, Duration::from_millis(100))?;
-        if stop.load(Ordering::Relaxed) {
-            return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
+/// One robot on the wire: its plant and controller sides, its edges, its injection port and
+/// its channels to the coordinator.
+struct Agent {
+    me: RobotId,
+    graph: Graph,
+    /// Acknowledge without any plant or control work (the lockstep benchmark).
+    echo: bool,
+    robot: Robot,
+    port: InjectionPort,
+    /// The tamper in force on each outgoing edge.
+    tamper: Vec<(RobotId, Tamper)>,
+    incoming: Vec<(RobotId, wire::SubscriberOf<WireSample>)>,
+    outgoing: Vec<(RobotId, wire::PublisherOf<WireSample>)>,
+    attacks: wire::SubscriberOf<AttackCommand>,
+    telemetry: wire::PublisherOf<Telemetry>,
+    telemetry_ev: wire::NotifierPort,
+    report: wire::ReportPublisher,
+    /// This robot's control key (signs its acknowledgements and report).
+    key: ControlKey,
+    /// Tick refusals, as of the last report.
+    ticks_refused: ControlRefusals,
+}
+
+impl Agent {
+    /// Robot `me` of `s`, with its ports opened on `node`.
+    fn open(
+        node: &wire::IpcNode,
+        limits: &Limits,
+        s: &Scenario,
+        me: RobotId,
+        key: &RunKey,
+        echo: bool,
+    ) -> Result<Self> {
+        let graph = s.graph()?;
+        let mut outgoing = Vec::new();
+        for to in graph.out_neighbours(me) {
+            let f = wire::edge_channel(node, limits, me, to)?;
+            outgoing.push((to, wire::publisher(&f, "edge")?));
         }
-        // Drain even after a timeout: a wake-up can be lost.
-        let (ticks, forged): (Vec<_>, Vec<_>) = wire::drain(&tick_sub)?
-            .into_iter()
-            .partition(|t| wire::verify(t, &coordinator_key));
-        refused.forged += forged.len() as u64;
-        if ticks.is_empty() {
-            if last_tick.elapsed() > wire::LIVENESS_CHECK {
-                last_tick = Instant::now();
-                let alive = wire::coordinator_alive(&args.prefix)?;
-                if !alive {
-                    bail!("the coordinator is gone (prefix {})", args.prefix);
+        let mut incoming = Vec::new();
+        for from in graph.in_neighbours(me) {
+            let f = wire::edge_channel(node, limits, from, me)?;
+            incoming.push((from, wire::subscriber(&f, "edge", 0)?));
+        }
+        let report = wire::report_channel(node, limits)?
+            .publisher_builder()
+            .initial_max_slice_len(wire::MAX_REPORT_BYTES + common::security::auth::TAG_LEN)
+            .create()
+            .map_err(anyhow::Error::new)
+            .context("creating the report publisher")?;
+        let robot = Robot::new(&s.robot_params(me), &s.plant_params(me), &graph, key)
+            .with_context(|| format!("building {me}"))?;
+        Ok(Self {
+            me,
+            echo,
+            robot,
+            port: InjectionPort::new(key.control_key(Signer::Attacker)),
+            tamper: Vec::new(),
+            incoming,
+            outgoing,
+            attacks: wire::subscriber(&wire::attack_channel(node, limits, me)?, "attack", 0)?,
+            telemetry: wire::publisher(&wire::telemetry_channel(node, limits)?, "telemetry")?,
+            telemetry_ev: wire::notifier(
+                &wire::event_channel(node, limits, "telemetry.ev")?,
+                "telemetry.ev",
+            )?,
+            report,
+            key: key.control_key(Signer::Robot(me)),
+            ticks_refused: ControlRefusals::default(),
+            graph,
+        })
+    }
+
+    /// The robot's step `u` on the wire (the same step as in-process: [`Robot::sense`], the
+    /// exchange, [`Robot::act`]); its row is the telemetry.
+    fn robot_step(&mut self, u: Step) -> Result<Telemetry> {
+        // The attack-injection port: commands due by this step, in the order sent, applied
+        // before the sensor reads.
+        self.port.receive(wire::drain(&self.attacks)?);
+        let me = self.me;
+        self.port
+            .apply_due(u, me, &self.graph, &mut self.robot.plant, &mut self.tamper);
+        for (from, sub) in &self.incoming {
+            for w in wire::drain(sub)? {
+                // The channel is the sender's identity; a payload claiming otherwise is refused.
+                if w.from != from.0 || w.to != me.0 {
+                    self.robot.node.refuse(Rejection::Misrouted);
+                    continue;
                 }
-            }
-            continue;
-        }
-        last_tick = Instant::now();
-        for t in ticks {
-            if t.command == TickCommand::Stop as u8 {
-                return Ok(ExitCode::SUCCESS);
-            }
-            if t.command == TickCommand::Report as u8 {
-                let mut report = common::sim::runner::node_report(&robot.node, port.injections);
-                report.injection_steps = port.steps;
-                report.control = refused;
-                report.control.forged += port.refused.forged;
-                report.control.replayed += port.refused.replayed;
-                wire::send_report(&report_pub, &report, &my_key)?;
-                continue;
-            }
-            // Catch up in order (real-time mode can run ahead); the plant advances one sample per step.
-            while next <= t.step {
-                let u = Step(next);
-                let telemetry = if args.echo {
-                    Telemetry::ack(u.0, me)
-                } else {
-                    // The attack-injection port: commands due by this step, in the order sent,
-                    // applied before the sensor reads.
-                    port.receive(wire::drain(&attack_sub)?);
-                    port.apply_due(u, me, &graph, &mut robot.plant, &mut tamper);
-                    for (from, sub) in &incoming {
-                        for w in wire::drain(sub)? {
-                            // The channel is the sender's identity; a payload claiming otherwise is refused.
-                            if w.from != from.0 || w.to != me.0 {
-                                robot.node.refuse(Rejection::Misrouted);
-                                continue;
-                            }
-                            robot.node.offer(w.to_sample());
-                        }
-                    }
-                    let tamper_of = |to| {
-                        tamper
-                            .iter()
-                            .find(|(r, _)| *r == to)
-                            .map_or(Tamper::Keep, |x| x.1)
-                    };
-                    let (measured, samples) = robot.sense(u, tamper_of);
-                    for (to, sample) in samples {
-                        let p = &outgoing
-                            .iter()
-                            .find(|(r, _)| *r == to)
-                            .expect("one publisher per out-edge")
-                            .1;
-                        wire::send(p, None, WireSample::from_sample(to, &sample))?;
-                    }
-                    let record = robot.act(u, measured);
-                    tracing::trace!(step = u.0, v = record.v, mpc = ?record.mpc, flags = record.flags);
-                    Telemetry::from_record(&record)
-                };
-                wire::send(
-                    &telemetry_pub,
-                    Some(&telemetry_ev),
-                    wire::sign(telemetry, &my_key),
-                )?;
-                next += 1;
+                self.robot.node.offer(w.to_sample());
             }
         }
+        let tamper = &self.tamper;
+        let tamper_of = |to| {
+            tamper
+                .iter()
+                .find(|(r, _)| *r == to)
+                .map_or(Tamper::Keep, |x| x.1)
+        };
+        let (measured, samples) = self.robot.sense(u, tamper_of);
+        for (to, sample) in samples {
+            let p = &self
+                .outgoing
+                .iter()
+                .find(|(r, _)| *r == to)
+                .expect("one publisher per out-edge")
+                .1;
+            wire::send(p, None, WireSample::from_sample(to, &sample))?;
+        }
+        let record = self.robot.act(u, measured);
+        tracing::trace!(step = u.0, v = record.v, mpc = ?record.mpc, flags = record.flags);
+        Ok(Telemetry::from_record(&record))
+    }
+}
+
+impl Participant for Agent {
+    fn step(&mut self, u: Step) -> Result<()> {
+        let telemetry = if self.echo {
+            Telemetry::ack(u.0, self.me)
+        } else {
+            self.robot_step(u)?
+        };
+        let signed = wire::sign(telemetry, &self.key);
+        wire::send(&self.telemetry, Some(&self.telemetry_ev), signed)?;
+        Ok(())
+    }
+
+    fn report(&mut self, ticks_refused: &ControlRefusals) -> Result<()> {
+        self.ticks_refused = *ticks_refused;
+        let mut report = common::sim::runner::node_report(&self.robot.node, self.port.injections);
+        report.injection_steps = self.port.steps;
+        report.control = self.ticks_refused;
+        report.control.forged += self.port.refused.forged;
+        report.control.replayed += self.port.refused.replayed;
+        wire::send_report(&self.report, &report, &self.key)?;
+        Ok(())
     }
 }
 

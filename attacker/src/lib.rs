@@ -28,6 +28,7 @@ use std::time::{Duration, Instant};
 
 use common::io::exit::BadInput;
 use common::io::scenario::Scenario;
+use common::math::graph::Graph;
 use common::security::attack::{
     parse_time, AttackPlan, AttackScript, Forgery, PlantEffect, StepAttacks, Tamper,
 };
@@ -35,7 +36,8 @@ use common::security::auth::ControlKey;
 use common::sim::robot::{Origin, Outsider};
 use common::{RobotId, Step};
 use wire::{
-    self, AttackCommand, Joined, Limits, Role, Telemetry, TickCommand, WireSample, ATTACKER,
+    self, AttackCommand, Followed, Joined, Limits, Participant, Role, Telemetry, TickCommand,
+    TickPorts, WireSample, ATTACKER,
 };
 
 /// Exit code when the coordinator's header does not match (protocol or scenario): the wrong
@@ -352,7 +354,6 @@ fn scripted(
 ) -> Result<ExitCode> {
     let graph = s.graph()?;
     let script = AttackScript::load(path, &graph, s.run.ts_s, s.steps())?;
-    let mut plan = AttackPlan::new(&script, &graph, s.run.ts_s);
     let node = wire::create_node(prefix, &wire::agent_node_name(ATTACKER))?;
     let limits = Limits {
         robots: s.robots(),
@@ -378,58 +379,9 @@ fn scripted(
             return Ok(ExitCode::from(EXIT_REFUSED));
         }
     };
-    let steps = header.steps;
-    // Ports: every robot's injection port; the edges it forges on; the edges it overhears.
-    let mut attack_factories = Vec::new();
-    let mut ports = Vec::new();
-    for l in 0..s.robots() {
-        let f = wire::attack_channel(&node, &limits, RobotId::from_index(l))?;
-        ports.push(wire::publisher(&f, "attack")?);
-        attack_factories.push(f);
-    }
-    let mut forge_edges: Vec<(RobotId, RobotId, bool)> = Vec::new();
-    for e in &script.events {
-        use common::security::attack::{Attack, MessageAttack};
-        let replay = match e.attack {
-            Attack::Message(MessageAttack::Spoof { .. }) => false,
-            Attack::Message(MessageAttack::Replay { .. }) => true,
-            _ => continue,
-        };
-        let receivers = e
-            .receiver
-            .map_or_else(|| graph.out_neighbours(e.robot), |r| vec![r]);
-        for to in receivers {
-            match forge_edges
-                .iter_mut()
-                .find(|(f, t, _)| *f == e.robot && *t == to)
-            {
-                Some(x) => x.2 |= replay,
-                None => forge_edges.push((e.robot, to, replay)),
-            }
-        }
-    }
-    let mut edge_factories = Vec::new();
-    let mut edge_pubs = Vec::new();
-    let mut edge_subs = Vec::new();
-    for &(from, to, replay) in &forge_edges {
-        let f = wire::edge_channel(&node, &limits, from, to)?;
-        edge_pubs.push((from, to, wire::publisher(&f, "edge")?));
-        if replay {
-            edge_subs.push((to, wire::subscriber(&f, "edge", 0)?));
-        }
-        edge_factories.push((f, 1 + replay as usize));
-    }
+    let ports = ScriptPorts::open(&node, &limits, s, &script, &graph)?;
     // Wait until every robot listens: what is sent before would be lost.
-    loop {
-        let ready = attack_factories
-            .iter()
-            .all(|f| wire::subscriber_count(f) >= 1)
-            && edge_factories
-                .iter()
-                .all(|(f, n)| wire::subscriber_count(f) >= *n);
-        if ready {
-            break;
-        }
+    while !ports.listened_to() {
         if stop.load(Ordering::Relaxed) {
             return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
         }
@@ -443,20 +395,29 @@ fn scripted(
     }
     let ticks = wire::subscriber(&wire::tick_channel(&node, &limits)?, "tick", 0)?;
     let tick_ev = wire::listener(&wire::event_channel(&node, &limits, "tick.ev")?, "tick.ev")?;
-    let ack = wire::publisher(&wire::telemetry_channel(&node, &limits)?, "telemetry")?;
-    let ack_ev = wire::notifier(
-        &wire::event_channel(&node, &limits, "telemetry.ev")?,
-        "telemetry.ev",
-    )?;
-    // Step 0's effects go out before the hello, so they are in place when the run starts.
-    let mut sent = Sent {
-        plant: vec![PlantEffect::default(); s.robots()],
-        tamper: Vec::new(),
+    let mut attacker = Scripted {
+        plan: AttackPlan::new(&script, &graph, s.run.ts_s),
+        sent: Sent {
+            plant: vec![PlantEffect::default(); s.robots()],
+            tamper: Vec::new(),
+        },
+        forgeries: Vec::new(),
+        outsider: Outsider::default(),
+        steps: header.steps,
+        ack: wire::publisher(&wire::telemetry_channel(&node, &limits)?, "telemetry")?,
+        ack_ev: wire::notifier(
+            &wire::event_channel(&node, &limits, "telemetry.ev")?,
+            "telemetry.ev",
+        )?,
+        ports,
+        signing,
     };
-    let first = plan.step(0);
-    sent.send(&first, 0, &ports, signing)?;
-    let mut forgeries: Vec<(RobotId, RobotId, Forgery)> = first.forgeries;
-    let mut outsider = Outsider::default();
+    // Step 0's effects go out before the hello, so they are in place when the run starts.
+    let first = attacker.plan.step(0);
+    attacker
+        .sent
+        .send(&first, 0, &attacker.ports.robots, signing)?;
+    attacker.forgeries = first.forgeries;
     let _announced = wire::announce(
         &node,
         &limits,
@@ -470,64 +431,146 @@ fn scripted(
         script.events.len(),
         path.display()
     );
-    let mut next = 0u64;
-    let mut last_tick = Instant::now();
-    loop {
-        wire::wait(&tick_ev, Duration::from_millis(100))?;
-        if stop.load(Ordering::Relaxed) {
-            return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
+    let tick_ports = TickPorts {
+        prefix,
+        ticks: &ticks,
+        wake: &tick_ev,
+        coordinator: None,
+    };
+    let mut refused = wire::ControlRefusals::default();
+    Ok(
+        match wire::follow_ticks(&tick_ports, &mut refused, stop, &mut attacker)? {
+            Followed::Stopped => ExitCode::SUCCESS,
+            Followed::Interrupted => ExitCode::from(common::io::exit::INTERRUPTED),
+        },
+    )
+}
+
+/// The scripted attacker's ports: every robot's injection port, the edges it forges on, the
+/// edges it overhears (for replays).
+struct ScriptPorts {
+    robots: Vec<wire::PublisherOf<AttackCommand>>,
+    robot_services: Vec<wire::PubSub<AttackCommand>>,
+    forge: Vec<(RobotId, RobotId, wire::PublisherOf<WireSample>)>,
+    overhear: Vec<(RobotId, wire::SubscriberOf<WireSample>)>,
+    /// Each forged edge's service and the subscribers it needs before the run starts.
+    edge_services: Vec<(wire::PubSub<WireSample>, usize)>,
+}
+
+impl ScriptPorts {
+    fn open(
+        node: &wire::IpcNode,
+        limits: &Limits,
+        s: &Scenario,
+        script: &AttackScript,
+        graph: &Graph,
+    ) -> Result<Self> {
+        let mut robots = Vec::new();
+        let mut robot_services = Vec::new();
+        for l in 0..s.robots() {
+            let f = wire::attack_channel(node, limits, RobotId::from_index(l))?;
+            robots.push(wire::publisher(&f, "attack")?);
+            robot_services.push(f);
         }
-        let got = wire::drain(&ticks)?;
-        if got.is_empty() {
-            if last_tick.elapsed() > wire::LIVENESS_CHECK {
-                last_tick = Instant::now();
-                if !wire::coordinator_alive(prefix)? {
-                    bail!("the coordinator is gone (prefix {prefix})");
-                }
+        let mut ports = Self {
+            robots,
+            robot_services,
+            forge: Vec::new(),
+            overhear: Vec::new(),
+            edge_services: Vec::new(),
+        };
+        for (from, to, replay) in forged_edges(script, graph) {
+            let f = wire::edge_channel(node, limits, from, to)?;
+            ports.forge.push((from, to, wire::publisher(&f, "edge")?));
+            if replay {
+                ports.overhear.push((to, wire::subscriber(&f, "edge", 0)?));
             }
-            continue;
+            ports.edge_services.push((f, 1 + replay as usize));
         }
-        last_tick = Instant::now();
-        for t in got {
-            if t.command == TickCommand::Stop as u8 {
-                return Ok(ExitCode::SUCCESS);
-            }
-            if t.command != TickCommand::Step as u8 {
-                continue;
-            }
-            while next <= t.step {
-                let u = Step(next);
-                // What it overheard: every sample up to step u - 1 is surely there by now.
-                for (to, sub) in &edge_subs {
-                    for w in wire::drain(sub)? {
-                        let x = w.to_sample();
-                        if x.origin != Origin::Outsider {
-                            outsider.overhear(*to, x);
-                        }
-                    }
-                }
-                for (from, to, f) in forgeries.drain(..) {
-                    if let Some(x) = outsider.forge(from, to, u, f) {
-                        let (_, _, p) = edge_pubs
-                            .iter()
-                            .find(|(a, b, _)| *a == from && *b == to)
-                            .expect("a publisher per forged edge");
-                        wire::send(p, None, WireSample::from_sample(to, &x))?;
-                    }
-                }
-                if next + 1 < steps {
-                    let sa = plan.step(next + 1);
-                    sent.send(&sa, next + 1, &ports, signing)?;
-                    forgeries = sa.forgeries;
-                }
-                wire::send(
-                    &ack,
-                    Some(&ack_ev),
-                    wire::sign(Telemetry::ack(next, ATTACKER), &signing.key),
-                )?;
-                next += 1;
+        Ok(ports)
+    }
+
+    /// True once every robot listens on its injection port and every forged edge has its
+    /// receiver (and, for replays, this attacker) subscribed.
+    fn listened_to(&self) -> bool {
+        self.robot_services
+            .iter()
+            .all(|f| wire::subscriber_count(f) >= 1)
+            && self
+                .edge_services
+                .iter()
+                .all(|(f, n)| wire::subscriber_count(f) >= *n)
+    }
+}
+
+/// The edges an outsider forges on (`from`, `to`, whether it replays there).
+fn forged_edges(script: &AttackScript, graph: &Graph) -> Vec<(RobotId, RobotId, bool)> {
+    use common::security::attack::{Attack, MessageAttack};
+    let mut edges: Vec<(RobotId, RobotId, bool)> = Vec::new();
+    for e in &script.events {
+        let replay = match e.attack {
+            Attack::Message(MessageAttack::Spoof { .. }) => false,
+            Attack::Message(MessageAttack::Replay { .. }) => true,
+            _ => continue,
+        };
+        let receivers = e
+            .receiver
+            .map_or_else(|| graph.out_neighbours(e.robot), |r| vec![r]);
+        for to in receivers {
+            match edges.iter_mut().find(|(f, t, _)| *f == e.robot && *t == to) {
+                Some(x) => x.2 |= replay,
+                None => edges.push((e.robot, to, replay)),
             }
         }
+    }
+    edges
+}
+
+/// The scripted attacker as a participant: each step it forges what is due on the edges,
+/// sends the next step's effects one step ahead, and acknowledges.
+struct Scripted<'a> {
+    plan: AttackPlan,
+    sent: Sent,
+    forgeries: Vec<(RobotId, RobotId, Forgery)>,
+    outsider: Outsider,
+    steps: u64,
+    ack: wire::PublisherOf<Telemetry>,
+    ack_ev: wire::NotifierPort,
+    ports: ScriptPorts,
+    signing: &'a Signing,
+}
+
+impl Participant for Scripted<'_> {
+    fn step(&mut self, u: Step) -> Result<()> {
+        // What it overheard: every sample up to step u - 1 is surely there by now.
+        for (to, sub) in &self.ports.overhear {
+            for w in wire::drain(sub)? {
+                let x = w.to_sample();
+                if x.origin != Origin::Outsider {
+                    self.outsider.overhear(*to, x);
+                }
+            }
+        }
+        for (from, to, f) in self.forgeries.drain(..) {
+            if let Some(x) = self.outsider.forge(from, to, u, f) {
+                let (_, _, p) = self
+                    .ports
+                    .forge
+                    .iter()
+                    .find(|(a, b, _)| *a == from && *b == to)
+                    .expect("a publisher per forged edge");
+                wire::send(p, None, WireSample::from_sample(to, &x))?;
+            }
+        }
+        if u.0 + 1 < self.steps {
+            let sa = self.plan.step(u.0 + 1);
+            self.sent
+                .send(&sa, u.0 + 1, &self.ports.robots, self.signing)?;
+            self.forgeries = sa.forgeries;
+        }
+        let ack = wire::sign(Telemetry::ack(u.0, ATTACKER), &self.signing.key);
+        wire::send(&self.ack, Some(&self.ack_ev), ack)?;
+        Ok(())
     }
 }
 

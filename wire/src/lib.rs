@@ -36,7 +36,9 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use thiserror::Error;
 
+mod participant;
 mod process;
+pub use participant::{follow_ticks, Followed, Participant, TickPorts};
 pub use process::{init_logging, main_with, stop_on_signals};
 
 use common::math::mpc::MpcStatus;
@@ -54,6 +56,8 @@ pub const ATTACKER: RobotId = RobotId(u16::MAX);
 
 /// The iceoryx2 service type used everywhere (inter-process).
 pub type Ipc = ipc::Service;
+/// A process's iceoryx2 node.
+pub type IpcNode = Node<Ipc>;
 
 /// Errors of the IPC layer.
 #[derive(Debug, Error)]
@@ -708,11 +712,13 @@ pub type SubscriberOf<T> = Subscriber<Ipc, T, ()>;
 pub type ListenerPort = Listener<Ipc>;
 /// The coordinator's end of the `report` channel (bytes).
 pub type ReportSubscriber = Subscriber<Ipc, [u8], ()>;
+/// An agent's end of the `report` channel (bytes).
+pub type ReportPublisher = Publisher<Ipc, [u8], ()>;
 /// A notifier port.
 pub type NotifierPort = Notifier<Ipc>;
 
-/// A pub/sub channel's ports.
-type PubSub<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>;
+/// A publish-subscribe service of `T` (opens publishers and subscribers, counts them).
+pub type PubSub<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>;
 /// An event channel's ports.
 type Event = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
 
