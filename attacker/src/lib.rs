@@ -116,31 +116,11 @@ pub enum OneShot {
     },
 }
 
-/// Runs a one-shot command to its end (or until the run ends).
+/// Runs a one-shot command to its end (or until the run ends), or a script.
 pub fn run(args: Args) -> Result<ExitCode> {
     let stop = wire::stop_on_signals()?;
-    let (prefix, s) = match (&args.run, &args.prefix, &args.scenario) {
-        (Some(run), _, _) => {
-            let prefix = std::fs::read_to_string(run.join("prefix")).with_context(|| {
-                format!(
-                    "{} is not a live multi-process run directory (no prefix file)",
-                    run.display()
-                )
-            })?;
-            (prefix, Scenario::load(&run.join("scenario.toml"), &[])?)
-        }
-        (None, Some(prefix), Some(scenario)) => (prefix.clone(), Scenario::load(scenario, &[])?),
-        _ => bail!(BadInput(
-            "give --run DIR, or --prefix and --scenario".into()
-        )),
-    };
-    let key_file = match (&args.key_file, &args.run) {
-        (Some(k), _) => k.clone(),
-        (None, Some(run)) => run.join("attacker.key"),
-        (None, None) => bail!(BadInput(
-            "give --key-file (the run's attacker key), or --run DIR".into()
-        )),
-    };
+    let (prefix, s) = target_run(&args)?;
+    let key_file = attacker_key_file(&args)?;
     // Read when about to send (after the arguments are checked): the file goes with its run.
     let signing = || -> Result<Signing> {
         Ok(Signing::new(ControlKey::from_bytes(
@@ -160,48 +140,116 @@ pub fn run(args: Args) -> Result<ExitCode> {
             "give a one-shot command (sensor, actuator, clear) or --script FILE".into()
         ));
     };
-    let ts = s.run.ts_s;
-    let robot = match one_shot {
-        OneShot::Sensor { robot, .. }
-        | OneShot::Actuator { robot, .. }
-        | OneShot::Clear { robot } => *robot,
-    };
-    if robot == 0 || robot > s.robots() {
-        bail!(BadInput(format!(
-            "--robot {robot} is not a robot of this run (1..={})",
-            s.robots()
-        )));
-    }
-    let (cmd, from, to) = match one_shot {
-        OneShot::Sensor {
-            bias,
-            scale,
+    let shot = Shot::of(one_shot, &s)?;
+    inject(&prefix, &s, &shot, &signing()?, &stop)
+}
+
+/// The run to attack: its prefix and scenario, from `--run DIR` or `--prefix` and `--scenario`.
+fn target_run(args: &Args) -> Result<(String, Scenario)> {
+    Ok(match (&args.run, &args.prefix, &args.scenario) {
+        (Some(run), _, _) => {
+            let prefix = std::fs::read_to_string(run.join("prefix")).with_context(|| {
+                format!(
+                    "{} is not a live multi-process run directory (no prefix file)",
+                    run.display()
+                )
+            })?;
+            (prefix, Scenario::load(&run.join("scenario.toml"), &[])?)
+        }
+        (None, Some(prefix), Some(scenario)) => (prefix.clone(), Scenario::load(scenario, &[])?),
+        _ => bail!(BadInput(
+            "give --run DIR, or --prefix and --scenario".into()
+        )),
+    })
+}
+
+/// The attacker key's file: `--key-file`, or the run directory's `attacker.key`.
+fn attacker_key_file(args: &Args) -> Result<PathBuf> {
+    Ok(match (&args.key_file, &args.run) {
+        (Some(k), _) => k.clone(),
+        (None, Some(run)) => run.join("attacker.key"),
+        (None, None) => bail!(BadInput(
+            "give --key-file (the run's attacker key), or --run DIR".into()
+        )),
+    })
+}
+
+/// A one-shot command, checked: its robot (1-based), the command, and its window in steps.
+#[derive(Debug, Clone, Copy)]
+struct Shot {
+    robot: usize,
+    cmd: AttackCommand,
+    from: Option<u64>,
+    to: Option<u64>,
+}
+
+impl Shot {
+    fn of(one_shot: &OneShot, s: &Scenario) -> Result<Self> {
+        let ts = s.run.ts_s;
+        let robot = match one_shot {
+            OneShot::Sensor { robot, .. }
+            | OneShot::Actuator { robot, .. }
+            | OneShot::Clear { robot } => *robot,
+        };
+        if robot == 0 || robot > s.robots() {
+            bail!(BadInput(format!(
+                "--robot {robot} is not a robot of this run (1..={})",
+                s.robots()
+            )));
+        }
+        let (cmd, from, to) = match one_shot {
+            OneShot::Sensor {
+                bias,
+                scale,
+                from,
+                to,
+                ..
+            } => (command(robot, *bias, *scale, 0.0), from, to),
+            OneShot::Actuator { bias, from, to, .. } => {
+                (command(robot, [0.0, 0.0], 1.0, *bias), from, to)
+            }
+            OneShot::Clear { .. } => (command(robot, [0.0, 0.0], 1.0, 0.0), &None, &None),
+        };
+        if cmd.decode().is_none() {
+            bail!(BadInput("attack values must be finite".into()));
+        }
+        let step_of = |t: &Option<String>| {
+            t.as_deref()
+                .map(|t| parse_time(t, ts))
+                .transpose()
+                .map_err(|e| BadInput(format!("--from/--to: {e}")))
+        };
+        let (from, to) = (step_of(from)?, step_of(to)?);
+        if let (Some(f), Some(t)) = (from, to) {
+            if t <= f {
+                bail!(BadInput("--to must be after --from".into()));
+            }
+        }
+        Ok(Self {
+            robot,
+            cmd,
             from,
             to,
-            ..
-        } => (command(robot, *bias, *scale, 0.0), from, to),
-        OneShot::Actuator { bias, from, to, .. } => {
-            (command(robot, [0.0, 0.0], 1.0, *bias), from, to)
-        }
-        OneShot::Clear { .. } => (command(robot, [0.0, 0.0], 1.0, 0.0), &None, &None),
-    };
-    if cmd.decode().is_none() {
-        bail!(BadInput("attack values must be finite".into()));
+        })
     }
-    let step_of = |t: &Option<String>| {
-        t.as_deref()
-            .map(|t| parse_time(t, ts))
-            .transpose()
-            .map_err(|e| BadInput(format!("--from/--to: {e}")))
-    };
-    let (from, to) = (step_of(from)?, step_of(to)?);
-    if let (Some(f), Some(t)) = (from, to) {
-        if t <= f {
-            bail!(BadInput("--to must be after --from".into()));
-        }
-    }
-    let signing = signing()?;
-    let node = wire::create_node(&prefix, &format!("attacker-{}", std::process::id()))?;
+}
+
+/// Sends a one-shot command at its `from` step (or at once) and the clearing command at its
+/// `to` step, following the run's ticks; exit 1 if the run ended before it could start.
+fn inject(
+    prefix: &str,
+    s: &Scenario,
+    shot: &Shot,
+    signing: &Signing,
+    stop: &AtomicBool,
+) -> Result<ExitCode> {
+    let Shot {
+        robot,
+        cmd,
+        from,
+        to,
+    } = *shot;
+    let node = wire::create_node(prefix, &format!("attacker-{}", std::process::id()))?;
     let limits = Limits {
         robots: s.robots(),
         delay: s.delay.samples,
@@ -228,7 +276,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             }
             if last_check.elapsed() > wire::LIVENESS_CHECK {
                 last_check = Instant::now();
-                if !wire::coordinator_alive(&prefix)? {
+                if !wire::coordinator_alive(prefix)? {
                     return Ok(false);
                 }
             }
@@ -360,7 +408,7 @@ fn scripted(
         delay: s.delay.samples,
     };
     let t0 = Instant::now();
-    let header = match wire::await_header(
+    let joined = wire::await_header(
         &node,
         &limits,
         prefix,
@@ -371,53 +419,19 @@ fn scripted(
         None,
         &mut wire::ControlRefusals::default(),
         stop,
-    )? {
+    )?;
+    let header = match joined {
         Joined::Header(h) => h,
-        Joined::Interrupted => return Ok(ExitCode::from(common::io::exit::INTERRUPTED)),
-        Joined::Refused(why) => {
-            tracing::error!("refused: {why}");
-            return Ok(ExitCode::from(EXIT_REFUSED));
-        }
+        other => return Ok(not_joined(other)),
     };
     let ports = ScriptPorts::open(&node, &limits, s, &script, &graph)?;
     // Wait until every robot listens: what is sent before would be lost.
-    while !ports.listened_to() {
-        if stop.load(Ordering::Relaxed) {
-            return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
-        }
-        if t0.elapsed().as_secs_f64() > args.join_timeout_s {
-            bail!(
-                "the robots did not open their ports within {} s",
-                args.join_timeout_s
-            );
-        }
-        std::thread::sleep(Duration::from_millis(5));
+    if !ports.await_listeners(stop, t0, args.join_timeout_s)? {
+        return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
     }
     let ticks = wire::subscriber(&wire::tick_channel(&node, &limits)?, "tick", 0)?;
     let tick_ev = wire::listener(&wire::event_channel(&node, &limits, "tick.ev")?, "tick.ev")?;
-    let mut attacker = Scripted {
-        plan: AttackPlan::new(&script, &graph, s.run.ts_s),
-        sent: Sent {
-            plant: vec![PlantEffect::default(); s.robots()],
-            tamper: Vec::new(),
-        },
-        forgeries: Vec::new(),
-        outsider: Outsider::default(),
-        steps: header.steps,
-        ack: wire::publisher(&wire::telemetry_channel(&node, &limits)?, "telemetry")?,
-        ack_ev: wire::notifier(
-            &wire::event_channel(&node, &limits, "telemetry.ev")?,
-            "telemetry.ev",
-        )?,
-        ports,
-        signing,
-    };
-    // Step 0's effects go out before the hello, so they are in place when the run starts.
-    let first = attacker.plan.step(0);
-    attacker
-        .sent
-        .send(&first, 0, &attacker.ports.robots, signing)?;
-    attacker.forgeries = first.forgeries;
+    let mut attacker = Scripted::new(&node, &limits, s, &script, header.steps, ports, signing)?;
     let _announced = wire::announce(
         &node,
         &limits,
@@ -444,6 +458,17 @@ fn scripted(
             Followed::Interrupted => ExitCode::from(common::io::exit::INTERRUPTED),
         },
     )
+}
+
+/// The exit code of a join that did not get the header: interrupted, or refused (bad input).
+fn not_joined(joined: Joined) -> ExitCode {
+    match joined {
+        Joined::Refused(why) => {
+            tracing::error!("refused: {why}");
+            ExitCode::from(EXIT_REFUSED)
+        }
+        _ => ExitCode::from(common::io::exit::INTERRUPTED),
+    }
 }
 
 /// The scripted attacker's ports: every robot's injection port, the edges it forges on, the
@@ -488,6 +513,21 @@ impl ScriptPorts {
             ports.edge_services.push((f, 1 + replay as usize));
         }
         Ok(ports)
+    }
+
+    /// Waits until [`ScriptPorts::listened_to`]; false if `stop` came first, an error after
+    /// `timeout_s` from `t0`.
+    fn await_listeners(&self, stop: &AtomicBool, t0: Instant, timeout_s: f64) -> Result<bool> {
+        while !self.listened_to() {
+            if stop.load(Ordering::Relaxed) {
+                return Ok(false);
+            }
+            if t0.elapsed().as_secs_f64() > timeout_s {
+                bail!("the robots did not open their ports within {timeout_s} s");
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        Ok(true)
     }
 
     /// True once every robot listens on its injection port and every forged edge has its
@@ -538,6 +578,45 @@ struct Scripted<'a> {
     ack_ev: wire::NotifierPort,
     ports: ScriptPorts,
     signing: &'a Signing,
+}
+
+impl<'a> Scripted<'a> {
+    /// The participant for `script` over `steps` steps, with step 0's effects already sent (so
+    /// they are in place when the run starts).
+    fn new(
+        node: &wire::IpcNode,
+        limits: &Limits,
+        s: &Scenario,
+        script: &AttackScript,
+        steps: u64,
+        ports: ScriptPorts,
+        signing: &'a Signing,
+    ) -> Result<Self> {
+        let graph = s.graph()?;
+        let mut attacker = Scripted {
+            plan: AttackPlan::new(script, &graph, s.run.ts_s),
+            sent: Sent {
+                plant: vec![PlantEffect::default(); s.robots()],
+                tamper: Vec::new(),
+            },
+            forgeries: Vec::new(),
+            outsider: Outsider::default(),
+            steps,
+            ack: wire::publisher(&wire::telemetry_channel(node, limits)?, "telemetry")?,
+            ack_ev: wire::notifier(
+                &wire::event_channel(node, limits, "telemetry.ev")?,
+                "telemetry.ev",
+            )?,
+            ports,
+            signing,
+        };
+        let first = attacker.plan.step(0);
+        attacker
+            .sent
+            .send(&first, 0, &attacker.ports.robots, signing)?;
+        attacker.forgeries = first.forgeries;
+        Ok(attacker)
+    }
 }
 
 impl Participant for Scripted<'_> {

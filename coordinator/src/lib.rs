@@ -131,6 +131,37 @@ impl Ports {
     }
 }
 
+impl Ports {
+    /// Opens every channel the coordinator uses, with the run's keys.
+    fn open(node: &wire::IpcNode, limits: &Limits, run_key: RunKey) -> Result<Self> {
+        let robots = limits.robots;
+        Ok(Ports {
+            header: wire::publisher(&wire::header_channel(node, limits)?, "header")?,
+            hello: wire::subscriber(&wire::hello_channel(node, limits)?, "hello", 0)?,
+            hello_ev: wire::listener(&wire::event_channel(node, limits, "hello.ev")?, "hello.ev")?,
+            tick: wire::publisher(&wire::tick_channel(node, limits)?, "tick")?,
+            tick_ev: wire::notifier(&wire::event_channel(node, limits, "tick.ev")?, "tick.ev")?,
+            telemetry: wire::subscriber(&wire::telemetry_channel(node, limits)?, "telemetry", 0)?,
+            telemetry_ev: wire::listener(
+                &wire::event_channel(node, limits, "telemetry.ev")?,
+                "telemetry.ev",
+            )?,
+            report: wire::report_channel(node, limits)?
+                .subscriber_builder()
+                .create()
+                .map_err(anyhow::Error::new)
+                .context("creating the report subscriber")?,
+            signing: run_key.control_key(Signer::Coordinator),
+            participants: (0..robots)
+                .map(|l| run_key.control_key(Signer::Robot(RobotId::from_index(l))))
+                .chain([run_key.control_key(Signer::Attacker)])
+                .collect(),
+            run_key,
+            refused: Cell::new(ControlRefusals::default()),
+        })
+    }
+}
+
 /// Runs the coordinator to the end of the run, a failure, or a signal.
 pub fn run(args: Args) -> Result<ExitCode> {
     let stop = wire::stop_on_signals()?;
@@ -149,33 +180,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         robots,
         delay: s.delay.samples,
     };
-    let ports = Ports {
-        header: wire::publisher(&wire::header_channel(&node, &limits)?, "header")?,
-        hello: wire::subscriber(&wire::hello_channel(&node, &limits)?, "hello", 0)?,
-        hello_ev: wire::listener(
-            &wire::event_channel(&node, &limits, "hello.ev")?,
-            "hello.ev",
-        )?,
-        tick: wire::publisher(&wire::tick_channel(&node, &limits)?, "tick")?,
-        tick_ev: wire::notifier(&wire::event_channel(&node, &limits, "tick.ev")?, "tick.ev")?,
-        telemetry: wire::subscriber(&wire::telemetry_channel(&node, &limits)?, "telemetry", 0)?,
-        telemetry_ev: wire::listener(
-            &wire::event_channel(&node, &limits, "telemetry.ev")?,
-            "telemetry.ev",
-        )?,
-        report: wire::report_channel(&node, &limits)?
-            .subscriber_builder()
-            .create()
-            .map_err(anyhow::Error::new)
-            .context("creating the report subscriber")?,
-        signing: run_key.control_key(Signer::Coordinator),
-        participants: (0..robots)
-            .map(|l| run_key.control_key(Signer::Robot(RobotId::from_index(l))))
-            .chain([run_key.control_key(Signer::Attacker)])
-            .collect(),
-        run_key,
-        refused: Cell::new(ControlRefusals::default()),
-    };
+    let ports = Ports::open(&node, &limits, run_key)?;
     let header = Header {
         protocol: PROTOCOL_VERSION,
         robots: robots as u32,
@@ -203,16 +208,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let out = (!args.no_record).then_some(args.out.as_path());
     let mut recorder =
         Recorder::create(out, &s, script.as_ref(), mode, t0).context("creating trajectory.csv")?;
-    let bar = args.progress.then(|| {
-        let b = indicatif::ProgressBar::new(steps);
-        b.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} steps ({eta})",
-            )
-            .expect("static template"),
-        );
-        b
-    });
+    let bar = args.progress.then(|| progress_bar(steps));
     let progress = |u: u64| {
         if let Some(b) = &bar {
             b.set_position(u);
@@ -236,63 +232,51 @@ pub fn run(args: Args) -> Result<ExitCode> {
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
+    wind_down(
+        &args,
+        &s,
+        &ports,
+        &recorder,
+        &failed,
+        (completed, interrupted, late),
+        t0,
+    )
+}
+
+/// The end of a run: the agents' reports asked for and collected, everyone told to stop, the
+/// final summary written, the benchmark's figures printed; the exit code.
+fn wind_down(
+    args: &Args,
+    s: &Scenario,
+    ports: &Ports,
+    recorder: &Recorder,
+    failed: &BTreeMap<RobotId, (u64, Failure)>,
+    (completed, interrupted, late): (u64, bool, u64),
+    t0: Instant,
+) -> Result<ExitCode> {
+    let robots = s.robots();
     if !interrupted {
         ports.tick(completed, TickCommand::Report)?;
     }
     let wall_s = t0.elapsed().as_secs_f64();
     // End-of-run reports from the agents still alive (a dead one sends none).
-    let mut reports: Vec<common::trace::AgentReport> = Vec::new();
     let expected = if interrupted {
         0
     } else {
-        robots - failed_robots(&failed).len()
+        robots - failed_robots(failed).len()
     };
-    let until = Instant::now() + Duration::from_secs(3);
-    while reports.len() < expected && Instant::now() < until {
-        let mut refused = ports.refused.get();
-        let mut got = wire::drain_reports(&ports.report, &ports.run_key, robots, &mut refused)?;
-        ports.refused.set(refused);
-        reports.append(&mut got);
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    reports.sort_by_key(|r| r.robot);
-    reports.dedup_by_key(|r| r.robot);
-    for r in &reports {
-        if let (Some([first, last]), None) = (r.injection_steps, &args.attack) {
-            tracing::warn!(
-                "robot {} applied {} attack command(s) at steps {first}-{last} from an operator holding the run's attacker key (summary.json agents[].injections)",
-                r.robot as usize + 1,
-                r.injections[0]
-            );
-        }
-    }
+    let reports = collect_reports(ports, expected)?;
+    warn_operator_injections(&reports, args.attack.is_some());
     let _ = ports.tick(completed, TickCommand::Stop);
-    for (l, (u, why)) in &failed {
-        let who = if *l == ATTACKER {
-            "the attacker".to_string()
-        } else {
-            l.to_string()
-        };
-        tracing::warn!(
-            "{who} {} at step {u}",
-            if *why == Failure::Died {
-                "died"
-            } else {
-                "missed its deadline"
-            }
-        );
-    }
-    if late > 0 {
-        tracing::warn!("{late} acknowledgements arrived after the next tick");
-    }
+    warn_failures(failed, late);
     let info = RunInfo {
         interrupted,
-        failed_robots: failed_robots(&failed),
+        failed_robots: failed_robots(failed),
         late_acks: late,
         finished: true,
         ..recorder.info(completed)
     };
-    recorder.finish(&s, &reports, info, Some(ports.refused.get()))?;
+    recorder.finish(s, &reports, info, Some(ports.refused.get()))?;
     if args.steps.is_some() {
         // The benchmark's figures: rounds per second, and the peak resident memory, which
         // stays flat however long the run (the records are streamed, not kept).
@@ -309,6 +293,69 @@ pub fn run(args: Args) -> Result<ExitCode> {
     } else {
         ExitCode::FAILURE
     })
+}
+
+/// The progress bar of a run of `steps` steps.
+fn progress_bar(steps: u64) -> indicatif::ProgressBar {
+    let b = indicatif::ProgressBar::new(steps);
+    b.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} steps ({eta})",
+        )
+        .expect("static template"),
+    );
+    b
+}
+
+/// The end-of-run reports of the `expected` agents still alive, by robot (waits up to 3 s:
+/// an agent that sends none is not waited for longer).
+fn collect_reports(ports: &Ports, expected: usize) -> Result<Vec<common::trace::AgentReport>> {
+    let mut reports = Vec::new();
+    let until = Instant::now() + Duration::from_secs(3);
+    while reports.len() < expected && Instant::now() < until {
+        let mut refused = ports.refused.get();
+        let robots = ports.participants.len() - 1;
+        let mut got = wire::drain_reports(&ports.report, &ports.run_key, robots, &mut refused)?;
+        ports.refused.set(refused);
+        reports.append(&mut got);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    reports.sort_by_key(|r| r.robot);
+    reports.dedup_by_key(|r| r.robot);
+    Ok(reports)
+}
+
+/// Says which robots applied attack commands in a run without a registered attacker (an
+/// operator holding the run's attacker key).
+fn warn_operator_injections(reports: &[common::trace::AgentReport], scripted: bool) {
+    for r in reports {
+        if let (Some([first, last]), false) = (r.injection_steps, scripted) {
+            tracing::warn!(
+                "robot {} applied {} attack command(s) at steps {first}-{last} from an operator holding the run's attacker key (summary.json agents[].injections)",
+                r.robot as usize + 1,
+                r.injections[0]
+            );
+        }
+    }
+}
+
+/// Says who failed, when and how, and how many acknowledgements were late.
+fn warn_failures(failed: &BTreeMap<RobotId, (u64, Failure)>, late: u64) {
+    for (l, (u, why)) in failed {
+        let who = if *l == ATTACKER {
+            "the attacker".to_string()
+        } else {
+            l.to_string()
+        };
+        let what = match why {
+            Failure::Died => "died",
+            Failure::Deadline => "missed its deadline",
+        };
+        tracing::warn!("{who} {what} at step {u}");
+    }
+    if late > 0 {
+        tracing::warn!("{late} acknowledgements arrived after the next tick");
+    }
 }
 
 /// This process's peak resident memory (`VmHWM`, kB), where `/proc` tells it.
