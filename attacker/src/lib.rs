@@ -28,9 +28,10 @@ use std::time::{Duration, Instant};
 
 use common::io::exit::BadInput;
 use common::io::scenario::Scenario;
+use common::io::script::parse_time;
 use common::math::graph::Graph;
 use common::security::attack::{
-    parse_time, AttackPlan, AttackScript, Forgery, PlantEffect, StepAttacks, Tamper,
+    AttackPlan, AttackScript, Forgery, PlantEffect, StepAttacks, Tamper,
 };
 use common::security::auth::ControlKey;
 use common::sim::robot::{Origin, Outsider};

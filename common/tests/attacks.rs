@@ -39,9 +39,7 @@ const OFF: [&str; 4] = [
 
 /// One example script per kind, named as the kind, and the combined one.
 fn scripts() -> impl Iterator<Item = &'static str> {
-    common::security::attack::KINDS
-        .into_iter()
-        .chain(["combined"])
+    common::io::script::KINDS.into_iter().chain(["combined"])
 }
 
 fn script(s: &Scenario, name: &str) -> AttackScript {

@@ -255,7 +255,7 @@ impl AssessStream {
                 let rms = |sum: f64, n: usize| (sum / n.max(1) as f64).sqrt();
                 WindowReport {
                     event: e,
-                    kind: ev.kind().into(),
+                    kind: ev.kind(),
                     robot: ev.robot.number(),
                     from_s: from as f64 * ts_s,
                     to_s: to as f64 * ts_s,

@@ -2,7 +2,7 @@
 //! (arguments, a scenario, an attack script, `--set`), 130 interrupted (Ctrl-C or SIGTERM).
 
 use crate::io::scenario::ScenarioError;
-use crate::security::attack::AttackError;
+use crate::io::script::AttackError;
 
 /// The exit codes in words, for every binary's `--help`.
 pub const HELP: &str = "Exit codes: 0 success; 1 a run that failed (a process died, a check did not pass); 2 bad input or usage (arguments, scenario, attack script, --set; nothing ran); 130 interrupted (Ctrl-C or SIGTERM; records up to the last complete step are kept).";

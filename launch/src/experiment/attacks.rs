@@ -3,7 +3,8 @@
 use anyhow::{Context, Result};
 
 use common::eval::stats::Estimate;
-use common::security::attack::{AttackScript, KINDS};
+use common::io::script::KINDS;
+use common::security::attack::AttackScript;
 
 use super::{cell, csv, table, verdict, Case, Ctx, Member};
 
