@@ -477,46 +477,15 @@ impl RobotNode {
         Ok(())
     }
 
-    /// One step at `u` with the measured state (`None`: denied).
+    /// One step at `u` with the measured state (`None`: denied): the samples due and the
+    /// measurement screened, `d_l(u)` (eq. 10), the controller's step.
     pub fn step(&mut self, u: Step, measured: Option<State>) -> NodeOutput {
         self.next_step = u.0 + 1;
         let mut flags = self.take_in(u);
         let mut p = self.params;
         p.consistency &= u.0 >= self.armed_from;
-        // Neighbour terms a_m(u - T): zero before the start, else the due sample through its guard.
-        let wanted = u.back(self.delay);
-        let mut neighbours = Vec::with_capacity(self.inboxes.len());
-        for inbox in &mut self.inboxes {
-            let Some(wanted) = wanted else {
-                neighbours.push(State::zeros());
-                continue;
-            };
-            let due = inbox
-                .samples
-                .iter()
-                .find(|(s, _)| *s == wanted)
-                .map(|x| x.1);
-            if due.is_none() {
-                self.counters.samples_missing += 1;
-                flags |= flags::MISSING_SAMPLE;
-            }
-            let sc = inbox.guard.screen(&p, due, None, |_| false);
-            flags |= Self::count(&mut self.counters, &sc, false);
-            neighbours.push(sc.state);
-        }
-        // The measurement, with the invariant-set test of eq. (88) as the extra consistency test.
-        match measured {
-            None => {
-                self.counters.measurements_missing += 1;
-                flags |= flags::MEASUREMENT_MISSING;
-            }
-            Some(m) if !m.iter().all(|v| v.is_finite()) => {
-                self.counters.measurements_rejected += 1;
-                self.counters.measurement_alarms[0] += 1;
-                flags |= flags::MEASUREMENT_REJECTED | flags::MEASUREMENT_IMPLAUSIBLE;
-            }
-            Some(_) => {}
-        }
+        let mut neighbours = self.due_neighbours(u, &p, &mut flags);
+        flags |= self.count_measurement(measured);
         let v_hat = self.controller.predict_velocity().map(|v| v + self.xi_last);
         let (normaliser, factor) = (self.normaliser, self.invariant_factor);
         let (controller, d_history, history_len) =
@@ -569,20 +538,55 @@ impl RobotNode {
         if clean && control.xi.is_finite() && control.xi.abs() <= p.velocity_tol {
             self.xi_last = control.xi;
         }
-        if control.saturated {
-            flags |= flags::SATURATED;
-        }
-        if control.fuzzy_fallback {
-            flags |= flags::FUZZY_FALLBACK;
-        }
-        if control.learning_skipped {
-            flags |= flags::LEARNING_SKIPPED;
-        }
+        flags |= control_flags(&control);
         NodeOutput {
             measured: used,
             d,
             control,
             flags,
+        }
+    }
+
+    /// The neighbour terms `a_m(u - T)`: zero before the start, else each in-neighbour's due
+    /// sample through its guard (missing ones counted and flagged in `flags`).
+    fn due_neighbours(&mut self, u: Step, p: &GuardParams, flags: &mut u32) -> Vec<State> {
+        let wanted = u.back(self.delay);
+        let mut neighbours = Vec::with_capacity(self.inboxes.len());
+        for inbox in &mut self.inboxes {
+            let Some(wanted) = wanted else {
+                neighbours.push(State::zeros());
+                continue;
+            };
+            let due = inbox
+                .samples
+                .iter()
+                .find(|(s, _)| *s == wanted)
+                .map(|x| x.1);
+            if due.is_none() {
+                self.counters.samples_missing += 1;
+                *flags |= flags::MISSING_SAMPLE;
+            }
+            let sc = inbox.guard.screen(p, due, None, |_| false);
+            *flags |= Self::count(&mut self.counters, &sc, false);
+            neighbours.push(sc.state);
+        }
+        neighbours
+    }
+
+    /// Counts a denied or non-finite measurement; returns its flags (the guard decides what
+    /// replaces it).
+    fn count_measurement(&mut self, measured: Option<State>) -> u32 {
+        match measured {
+            None => {
+                self.counters.measurements_missing += 1;
+                flags::MEASUREMENT_MISSING
+            }
+            Some(m) if !m.iter().all(|v| v.is_finite()) => {
+                self.counters.measurements_rejected += 1;
+                self.counters.measurement_alarms[0] += 1;
+                flags::MEASUREMENT_REJECTED | flags::MEASUREMENT_IMPLAUSIBLE
+            }
+            Some(_) => 0,
         }
     }
 
@@ -643,6 +647,21 @@ impl RobotNode {
         }
         f
     }
+}
+
+/// The flags of what the controller did: saturated, fuzzy fallback, learning skipped.
+fn control_flags(c: &Control) -> u32 {
+    let mut f = 0;
+    if c.saturated {
+        f |= flags::SATURATED;
+    }
+    if c.fuzzy_fallback {
+        f |= flags::FUZZY_FALLBACK;
+    }
+    if c.learning_skipped {
+        f |= flags::LEARNING_SKIPPED;
+    }
+    f
 }
 
 /// Numbers and tags a robot's outgoing samples, one sequence per edge; a compromised sender
