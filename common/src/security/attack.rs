@@ -137,6 +137,91 @@ pub enum MessageAttack {
     },
 }
 
+impl PlantAttack {
+    /// Adds this attack's effect `since` seconds into its window to `fx` (eqs. 14-15); random
+    /// attacks draw from `rng`.
+    fn apply(&self, fx: &mut PlantEffect, since: f64, rng: &mut Xoshiro256PlusPlus) {
+        match *self {
+            PlantAttack::SensorBias { bias } => fx.sensor_bias += State::new(bias[0], bias[1]),
+            PlantAttack::SensorRamp { slope } => {
+                fx.sensor_bias += State::new(slope[0], slope[1]) * since
+            }
+            PlantAttack::SensorScale { factor } => {
+                fx.sensor_scale *= factor;
+                fx.sensor_bias *= factor;
+            }
+            PlantAttack::SensorNoise { std, .. } => {
+                fx.sensor_bias += State::new(std[0] * gaussian(rng), std[1] * gaussian(rng));
+            }
+            PlantAttack::SensorDos { probability, .. } => {
+                // Always draw, so the stream does not depend on other attacks.
+                let r: f64 = rng.random();
+                fx.sensor_denied |= r < probability;
+            }
+            PlantAttack::ActuatorBias { bias } => fx.actuator_bias += bias,
+            PlantAttack::ActuatorSine {
+                amplitude,
+                freq_rad_s,
+            } => fx.actuator_bias += amplitude * (freq_rad_s * since).sin(),
+            PlantAttack::ActuatorNoise { std, .. } => fx.actuator_bias += std * gaussian(rng),
+        }
+    }
+}
+
+impl MessageAttack {
+    /// What this attack does to the samples `from` sends to `receivers` this step: tampers
+    /// (the sender's, an insider) or forgeries (an outsider's), added to `out`; random attacks
+    /// draw from `rng` (a random insider once per step, a link DoS once per edge).
+    fn apply(
+        &self,
+        from: RobotId,
+        receivers: &[RobotId],
+        rng: &mut Xoshiro256PlusPlus,
+        out: &mut StepAttacks,
+    ) {
+        let m = *self;
+        let random = match m {
+            MessageAttack::InsiderRandom { std, .. } => {
+                Some(State::new(std[0] * gaussian(rng), std[1] * gaussian(rng)))
+            }
+            _ => None,
+        };
+        for (k, &to) in receivers.iter().enumerate() {
+            let tamper = match m {
+                MessageAttack::LinkDos { probability, .. } => {
+                    let r: f64 = rng.random();
+                    (r < probability).then_some(Tamper::Jam)
+                }
+                MessageAttack::Spoof { state } => {
+                    out.forgeries
+                        .push((from, to, Forgery::Spoof(State::new(state[0], state[1]))));
+                    None
+                }
+                MessageAttack::Replay { lag } => {
+                    out.forgeries.push((from, to, Forgery::Replay(lag)));
+                    None
+                }
+                MessageAttack::InsiderOffset { offset } => {
+                    Some(Tamper::Add(State::new(offset[0], offset[1])))
+                }
+                MessageAttack::InsiderRandom { .. } => random.map(Tamper::Set),
+                MessageAttack::InsiderReplay { lag } => Some(Tamper::Replay(lag)),
+                MessageAttack::InsiderNan => Some(Tamper::Set(State::new(f64::NAN, f64::NAN))),
+                MessageAttack::InsiderInf => {
+                    Some(Tamper::Set(State::new(f64::INFINITY, f64::INFINITY)))
+                }
+                MessageAttack::InsiderEquivocate { offset } => {
+                    let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+                    Some(Tamper::Add(State::new(offset[0], offset[1]) * sign))
+                }
+            };
+            if let Some(t) = tamper {
+                out.tamper.push((from, to, t));
+            }
+        }
+    }
+}
+
 /// Any attack a script can name.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
@@ -328,88 +413,8 @@ impl AttackPlan {
             let since = (u - e.window.from) as f64 * self.ts_s;
             let l = e.robot.index();
             match e.attack {
-                Attack::Plant(p) => {
-                    let fx = &mut out.plant[l];
-                    match p {
-                        PlantAttack::SensorBias { bias } => {
-                            fx.sensor_bias += State::new(bias[0], bias[1])
-                        }
-                        PlantAttack::SensorRamp { slope } => {
-                            fx.sensor_bias += State::new(slope[0], slope[1]) * since
-                        }
-                        PlantAttack::SensorScale { factor } => {
-                            fx.sensor_scale *= factor;
-                            fx.sensor_bias *= factor;
-                        }
-                        PlantAttack::SensorNoise { std, .. } => {
-                            fx.sensor_bias += State::new(
-                                std[0] * gaussian(&mut a.rng),
-                                std[1] * gaussian(&mut a.rng),
-                            );
-                        }
-                        PlantAttack::SensorDos { probability, .. } => {
-                            // Always draw, so the stream does not depend on other attacks.
-                            let r: f64 = a.rng.random();
-                            fx.sensor_denied |= r < probability;
-                        }
-                        PlantAttack::ActuatorBias { bias } => fx.actuator_bias += bias,
-                        PlantAttack::ActuatorSine {
-                            amplitude,
-                            freq_rad_s,
-                        } => fx.actuator_bias += amplitude * (freq_rad_s * since).sin(),
-                        PlantAttack::ActuatorNoise { std, .. } => {
-                            fx.actuator_bias += std * gaussian(&mut a.rng)
-                        }
-                    }
-                }
-                Attack::Message(m) => {
-                    let random = match m {
-                        MessageAttack::InsiderRandom { std, .. } => Some(State::new(
-                            std[0] * gaussian(&mut a.rng),
-                            std[1] * gaussian(&mut a.rng),
-                        )),
-                        _ => None,
-                    };
-                    for (k, &to) in a.receivers.iter().enumerate() {
-                        let from = e.robot;
-                        let tamper = match m {
-                            MessageAttack::LinkDos { probability, .. } => {
-                                let r: f64 = a.rng.random();
-                                (r < probability).then_some(Tamper::Jam)
-                            }
-                            MessageAttack::Spoof { state } => {
-                                out.forgeries.push((
-                                    from,
-                                    to,
-                                    Forgery::Spoof(State::new(state[0], state[1])),
-                                ));
-                                None
-                            }
-                            MessageAttack::Replay { lag } => {
-                                out.forgeries.push((from, to, Forgery::Replay(lag)));
-                                None
-                            }
-                            MessageAttack::InsiderOffset { offset } => {
-                                Some(Tamper::Add(State::new(offset[0], offset[1])))
-                            }
-                            MessageAttack::InsiderRandom { .. } => random.map(Tamper::Set),
-                            MessageAttack::InsiderReplay { lag } => Some(Tamper::Replay(lag)),
-                            MessageAttack::InsiderNan => {
-                                Some(Tamper::Set(State::new(f64::NAN, f64::NAN)))
-                            }
-                            MessageAttack::InsiderInf => {
-                                Some(Tamper::Set(State::new(f64::INFINITY, f64::INFINITY)))
-                            }
-                            MessageAttack::InsiderEquivocate { offset } => {
-                                let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
-                                Some(Tamper::Add(State::new(offset[0], offset[1]) * sign))
-                            }
-                        };
-                        if let Some(t) = tamper {
-                            out.tamper.push((from, to, t));
-                        }
-                    }
-                }
+                Attack::Plant(p) => p.apply(&mut out.plant[l], since, &mut a.rng),
+                Attack::Message(m) => m.apply(e.robot, &a.receivers, &mut a.rng, &mut out),
             }
         }
         out

@@ -177,12 +177,7 @@ impl Guard {
             // Nothing to compare with: the first value in bounds starts the stream.
             return match value {
                 Some(y) if in_bounds(&y) => self.take(y, Source::Accepted, false, false),
-                other => Screened {
-                    state: self.start,
-                    source: Source::Held,
-                    implausible: other.is_some(),
-                    inconsistent: false,
-                },
+                other => self.held_at_start(other.is_some()),
             };
         };
         let k = self.since;
@@ -227,15 +222,7 @@ impl Guard {
             // Zero-mean noise fails the stream test with random signs, an offset or a drift with
             // one sign: a noisy stream is used as it comes (reconstructing from its velocity
             // would integrate the noise), still with the alarm.
-            if let Some(r) = prev_raw.map(|a| kinematic(&a, &y)) {
-                if r.abs() > p.kinematic_tol {
-                    let sign = r > 0.0;
-                    let flipped = self.last_sign.is_some_and(|s| s != sign);
-                    self.flips = (self.flips << 1) | flipped as u16;
-                    self.last_sign = Some(sign);
-                }
-            }
-            self.noisy |= (self.flips & 0x3ff).count_ones() >= NOISY_FLIPS;
+            self.track_signs(prev_raw.map(|a| kinematic(&a, &y)), p.kinematic_tol);
             if p.consistency && !implausible && self.noisy {
                 let mut sc = self.take(y, Source::Accepted, false, true);
                 sc.inconsistent = true;
@@ -248,21 +235,55 @@ impl Guard {
                 return self.keep(state, Source::Reconstructed, implausible, inconsistent);
             }
         }
-        if k < p.predict_max {
+        let resync = value.filter(|y| (implausible || inconsistent) && in_bounds(y));
+        self.stand_in(p, v, resync, (implausible, inconsistent))
+    }
+
+    /// Before any value was let through: the start, held (`implausible` if a value came).
+    fn held_at_start(&self, implausible: bool) -> Screened {
+        Screened {
+            state: self.start,
+            source: Source::Held,
+            implausible,
+            inconsistent: false,
+        }
+    }
+
+    /// Notes the sign of a kinematic residual beyond `tol`; ten recent sign flips make the
+    /// stream noisy.
+    fn track_signs(&mut self, residual: Option<f64>, tol: f64) {
+        if let Some(r) = residual.filter(|r| r.abs() > tol) {
+            let sign = r > 0.0;
+            let flipped = self.last_sign.is_some_and(|s| s != sign);
+            self.flips = (self.flips << 1) | flipped as u16;
+            self.last_sign = Some(sign);
+        }
+        self.noisy |= (self.flips & 0x3ff).count_ones() >= NOISY_FLIPS;
+    }
+
+    /// What stands in for a value that was not accepted: the prediction (within its budget),
+    /// else the value itself if it may re-synchronise (`resync`: within the physical bounds),
+    /// else the last value, held.
+    fn stand_in(
+        &mut self,
+        p: &GuardParams,
+        v: f64,
+        resync: Option<State>,
+        (implausible, inconsistent): (bool, bool),
+    ) -> Screened {
+        if self.since < p.predict_max {
             if let Some(pred) = self.prediction(p, Some(v)) {
                 return self.keep(pred, Source::Predicted, implausible, inconsistent);
             }
         }
-        match value {
+        match (resync, self.last) {
             // The way back: past the budgets (at once, if they are 0), a value within the
             // physical bounds is taken even though it failed a test.
-            Some(y) if (implausible || inconsistent) && in_bounds(&y) => {
-                self.take(y, Source::Resynced, implausible, inconsistent)
-            }
-            _ => {
+            (Some(y), _) => self.take(y, Source::Resynced, implausible, inconsistent),
+            (None, last) => {
                 self.since += 1;
                 Screened {
-                    state: last,
+                    state: last.unwrap_or(self.start),
                     source: Source::Held,
                     implausible,
                     inconsistent,
