@@ -26,59 +26,51 @@ struct Series {
     cols: Vec<Vec<f64>>,
 }
 
-/// The columns plotted, by CSV name.
+/// The columns plotted, by CSV name (indices into `Series::cols`).
 const COLUMNS: [&str; 10] = [
     "x1", "x2", "d1", "d2", "v1", "v2", "v", "xi", "t_s", "flags",
 ];
 
+/// The values plotted of one row, in the order of [`COLUMNS`].
+fn columns(r: &common::trace::StepRecord) -> [f64; COLUMNS.len()] {
+    [
+        r.state[0],
+        r.state[1],
+        r.d[0],
+        r.d[1],
+        r.v1,
+        r.v2,
+        r.v,
+        r.xi,
+        r.t_s,
+        r.flags as f64,
+    ]
+}
+
 fn read(dir: &Path) -> Result<Vec<Series>> {
-    let text =
-        std::fs::read_to_string(dir.join("trajectory.csv")).context("reading trajectory.csv")?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines
-        .next()
-        .context("empty trajectory.csv")?
-        .split(',')
-        .collect();
-    let idx = |name: &str| {
-        header
-            .iter()
-            .position(|h| *h == name)
-            .with_context(|| format!("no column {name}"))
-    };
-    let robot_col = idx("robot")?;
-    let cols: Vec<usize> = COLUMNS.iter().map(|c| idx(c)).collect::<Result<_>>()?;
+    let path = dir.join("trajectory.csv");
+    let text = std::fs::read_to_string(&path).context("reading trajectory.csv")?;
+    let rows = common::io::record::read_rows(&text, &path.display().to_string())?;
     let mut robots: Vec<Series> = Vec::new();
-    for (n, line) in lines.enumerate() {
-        let f: Vec<&str> = line.split(',').collect();
-        if f.len() != header.len() {
-            bail!(
-                "trajectory.csv line {}: {} fields, expected {}",
-                n + 2,
-                f.len(),
-                header.len()
-            );
+    for r in &rows {
+        let l = r.robot.index();
+        if l >= 1000 {
+            bail!("{}: robot {}", path.display(), r.robot.number());
         }
-        let r: usize = f[robot_col]
-            .parse()
-            .with_context(|| format!("trajectory.csv line {}: robot", n + 2))?;
-        if r == 0 || r > 1000 {
-            bail!("trajectory.csv line {}: robot {r}", n + 2);
-        }
-        if robots.len() < r {
+        if robots.len() <= l {
             robots.resize(
-                r,
+                l + 1,
                 Series {
                     t: vec![],
                     cols: vec![vec![]; COLUMNS.len()],
                 },
             );
         }
-        let s = &mut robots[r - 1];
-        for (k, &c) in cols.iter().enumerate() {
-            s.cols[k].push(f[c].parse().unwrap_or(f64::NAN));
+        let s = &mut robots[l];
+        for (k, v) in columns(r).into_iter().enumerate() {
+            s.cols[k].push(v);
         }
-        s.t.push(f[cols[8]].parse().unwrap_or(f64::NAN));
+        s.t.push(r.t_s);
     }
     Ok(robots)
 }

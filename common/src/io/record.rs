@@ -29,91 +29,130 @@ use crate::eval::metrics::Metrics;
 use crate::math::mpc::MpcStatus;
 use crate::trace::{AgentReport, StepRecord};
 
-/// Header of `trajectory.csv`.
+/// Header of `trajectory.csv`: the fields of [`CsvRow`], in order.
 pub const CSV_HEADER: &str =
     "step,t_s,robot,x1,x2,y1,y2,v1,v2,v,d1,d2,h_hat,k_hat,xi,mpc,flags,gain_ratio";
 
-/// Name of an MPC status in the CSV.
-pub fn status_name(s: MpcStatus) -> &'static str {
-    match s {
-        MpcStatus::Solved => "solved",
-        MpcStatus::Reused => "reused",
-        MpcStatus::KeptLast => "kept_last",
-        MpcStatus::Fallback => "fallback",
-        MpcStatus::Idle => "idle",
-        MpcStatus::NotMpc => "not_mpc",
+/// One row of `trajectory.csv`, column by column (the table above): the one type its writer
+/// and every reader go through (floats in their shortest round-trip form, so the file is
+/// bit-exact; the MPC status by its snake-case name).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
+pub struct CsvRow {
+    pub step: u64,
+    pub t_s: f64,
+    /// 1-based, as in the paper.
+    pub robot: u16,
+    pub x1: f64,
+    pub x2: f64,
+    pub y1: f64,
+    pub y2: f64,
+    pub v1: f64,
+    pub v2: f64,
+    pub v: f64,
+    pub d1: f64,
+    pub d2: f64,
+    pub h_hat: f64,
+    pub k_hat: f64,
+    pub xi: f64,
+    pub mpc: MpcStatus,
+    pub flags: u32,
+    pub gain_ratio: f64,
+}
+
+impl From<&StepRecord> for CsvRow {
+    fn from(r: &StepRecord) -> Self {
+        Self {
+            step: r.step,
+            t_s: r.t_s,
+            robot: r.robot.0.saturating_add(1),
+            x1: r.state[0],
+            x2: r.state[1],
+            y1: r.measured[0],
+            y2: r.measured[1],
+            v1: r.v1,
+            v2: r.v2,
+            v: r.v,
+            d1: r.d[0],
+            d2: r.d[1],
+            h_hat: r.h_hat,
+            k_hat: r.k_hat,
+            xi: r.xi,
+            mpc: r.mpc,
+            flags: r.flags,
+            gain_ratio: r.gain_ratio,
+        }
     }
 }
 
-/// One CSV row (floats in Rust's shortest round-trip form, so the file is bit-exact).
+impl CsvRow {
+    /// Back to a record (the solve's statistics are not in the CSV); `None` for robot 0.
+    pub fn record(&self) -> Option<StepRecord> {
+        Some(StepRecord {
+            step: self.step,
+            t_s: self.t_s,
+            robot: crate::RobotId(self.robot.checked_sub(1)?),
+            state: [self.x1, self.x2],
+            measured: [self.y1, self.y2],
+            v1: self.v1,
+            v2: self.v2,
+            v: self.v,
+            d: [self.d1, self.d2],
+            h_hat: self.h_hat,
+            k_hat: self.k_hat,
+            xi: self.xi,
+            mpc: self.mpc,
+            flags: self.flags,
+            gain_ratio: self.gain_ratio,
+            solve: None,
+        })
+    }
+}
+
+/// One CSV row, as [`TrajectoryWriter`] writes it (without the line break).
 pub fn csv_row(r: &StepRecord) -> String {
-    format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-        r.step,
-        r.t_s,
-        r.robot.number(),
-        r.state[0],
-        r.state[1],
-        r.measured[0],
-        r.measured[1],
-        r.v1,
-        r.v2,
-        r.v,
-        r.d[0],
-        r.d[1],
-        r.h_hat,
-        r.k_hat,
-        r.xi,
-        status_name(r.mpc),
-        r.flags,
-        r.gain_ratio
-    )
+    let mut w = csv::WriterBuilder::new()
+        .has_headers(false)
+        .from_writer(Vec::new());
+    w.serialize(CsvRow::from(r))
+        .expect("a row always serialises");
+    let bytes = w.into_inner().expect("writing to memory");
+    String::from_utf8(bytes)
+        .expect("a row is ASCII")
+        .trim_end()
+        .to_string()
 }
 
-/// The MPC status a CSV name stands for (the inverse of [`status_name`]).
-pub fn status_of_name(name: &str) -> Option<MpcStatus> {
-    [
-        MpcStatus::Solved,
-        MpcStatus::Reused,
-        MpcStatus::KeptLast,
-        MpcStatus::Fallback,
-        MpcStatus::Idle,
-        MpcStatus::NotMpc,
-    ]
-    .into_iter()
-    .find(|&s| status_name(s) == name)
-}
-
-/// One CSV row back into a record (the inverse of [`csv_row`]; the solve's statistics are not
-/// in the CSV). `None` if the line is not a whole, well-formed row.
+/// One CSV row back into a record (the inverse of [`csv_row`]); `None` if the line is not a
+/// whole, well-formed row.
 pub fn parse_row(line: &str) -> Option<StepRecord> {
-    let f: Vec<&str> = line.split(',').collect();
-    if f.len() != CSV_HEADER.split(',').count() {
-        return None;
+    csv::ReaderBuilder::new()
+        .has_headers(false)
+        .from_reader(line.as_bytes())
+        .deserialize::<CsvRow>()
+        .next()?
+        .ok()?
+        .record()
+}
+
+/// Every row of a `trajectory.csv` text (header checked); `origin` names it in errors, with
+/// the line.
+pub fn read_rows(text: &str, origin: &str) -> std::io::Result<Vec<StepRecord>> {
+    let bad = |what: String| std::io::Error::new(std::io::ErrorKind::InvalidData, what);
+    if text.lines().next().map(str::trim_end) != Some(CSV_HEADER) {
+        return Err(bad(format!("{origin}: not a trajectory.csv (header)")));
     }
-    let x = |i: usize| f[i].parse::<f64>().ok();
-    let robot: usize = f[2].parse().ok()?;
-    if robot == 0 || robot > u16::MAX as usize {
-        return None;
+    let mut reader = csv::Reader::from_reader(text.as_bytes());
+    let mut rows = Vec::new();
+    for (n, row) in reader.deserialize::<CsvRow>().enumerate() {
+        let line = n + 2;
+        let r = row.map_err(|e| bad(format!("{origin}:{line}: malformed row: {e}")))?;
+        rows.push(
+            r.record()
+                .ok_or_else(|| bad(format!("{origin}:{line}: robot 0")))?,
+        );
     }
-    Some(StepRecord {
-        step: f[0].parse().ok()?,
-        t_s: x(1)?,
-        robot: crate::RobotId::from_index(robot - 1),
-        state: [x(3)?, x(4)?],
-        measured: [x(5)?, x(6)?],
-        v1: x(7)?,
-        v2: x(8)?,
-        v: x(9)?,
-        d: [x(10)?, x(11)?],
-        h_hat: x(12)?,
-        k_hat: x(13)?,
-        xi: x(14)?,
-        mpc: status_of_name(f[15])?,
-        flags: f[16].parse().ok()?,
-        gain_ratio: x(17)?,
-        solve: None,
-    })
+    Ok(rows)
 }
 
 /// The complete steps of a `trajectory.csv` that a crash may have cut: rows up to the last
@@ -121,25 +160,11 @@ pub fn parse_row(line: &str) -> Option<StepRecord> {
 /// the middle). For a summary of a run whose coordinator died.
 pub fn read_complete_steps(path: &Path) -> std::io::Result<Vec<StepRecord>> {
     let text = std::fs::read_to_string(path)?;
-    let mut lines: Vec<&str> = text.split_inclusive('\n').collect();
-    if lines.last().is_some_and(|l| !l.ends_with('\n')) {
-        lines.pop();
-    }
-    if lines.first().map(|l| l.trim_end()) != Some(CSV_HEADER) {
-        return Err(std::io::Error::new(
-            std::io::ErrorKind::InvalidData,
-            format!("{}: not a trajectory.csv (header)", path.display()),
-        ));
-    }
-    let mut rows = Vec::with_capacity(lines.len());
-    for (n, l) in lines.iter().enumerate().skip(1) {
-        rows.push(parse_row(l.trim_end()).ok_or_else(|| {
-            std::io::Error::new(
-                std::io::ErrorKind::InvalidData,
-                format!("{}:{}: malformed row", path.display(), n + 1),
-            )
-        })?);
-    }
+    let whole = match text.rfind('\n') {
+        Some(end) => &text[..=end],
+        None => "",
+    };
+    let mut rows = read_rows(whole, &path.display().to_string())?;
     if let Some(last) = rows.last().map(|r| r.step) {
         let rows_of = |step: u64| rows.iter().filter(|r| r.step == step).count();
         if last > 0 && rows_of(last) < rows_of(last - 1) {
@@ -152,21 +177,23 @@ pub fn read_complete_steps(path: &Path) -> std::io::Result<Vec<StepRecord>> {
 /// Streams `trajectory.csv`.
 #[derive(Debug)]
 pub struct TrajectoryWriter {
-    out: BufWriter<File>,
+    out: csv::Writer<BufWriter<File>>,
 }
 
 impl TrajectoryWriter {
     /// Creates the file and writes the header.
     pub fn create(path: &Path) -> std::io::Result<Self> {
-        let mut out = BufWriter::new(File::create(path)?);
-        writeln!(out, "{CSV_HEADER}")?;
+        let mut out = csv::WriterBuilder::new()
+            .has_headers(false)
+            .from_writer(BufWriter::new(File::create(path)?));
+        out.write_record(CSV_HEADER.split(','))?;
         Ok(Self { out })
     }
 
     /// Appends the rows of one step and flushes them to the OS.
     pub fn write_step(&mut self, rows: &[StepRecord]) -> std::io::Result<()> {
         for r in rows {
-            writeln!(self.out, "{}", csv_row(r))?;
+            self.out.serialize(CsvRow::from(r))?;
         }
         self.out.flush()
     }
@@ -596,6 +623,15 @@ mod tests {
         )
         .unwrap()
         .records
+    }
+
+    #[test]
+    fn the_header_is_the_row_types_fields() {
+        let mut w = csv::Writer::from_writer(Vec::new());
+        w.serialize(CsvRow::from(&paper_rows(1)[0])).unwrap();
+        let text = String::from_utf8(w.into_inner().unwrap()).unwrap();
+        assert_eq!(text.lines().next(), Some(CSV_HEADER));
+        assert!(text.lines().nth(1).unwrap().contains(",solved,"), "{text}");
     }
 
     #[test]

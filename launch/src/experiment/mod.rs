@@ -482,21 +482,16 @@ fn read_member(dir: &Path, ts_s: f64) -> Result<Member> {
 fn read_rows(path: &Path) -> Result<Vec<Row>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut out = Vec::new();
-    for (n, line) in text.lines().enumerate().skip(1) {
-        let f: Vec<&str> = line.split(',').collect();
-        let num = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok());
-        match (num(0), num(2), num(10), num(11), num(14)) {
-            (Some(u), Some(r), Some(d1), Some(d2), Some(xi)) if r >= 1.0 => out.push(Row {
-                step: u as u64,
-                robot: r as usize - 1,
-                d: [d1, d2],
-                xi,
-            }),
-            _ => bail!("{}:{}: malformed row `{line}`", path.display(), n + 1),
-        }
-    }
-    Ok(out)
+    let rows = common::io::record::read_rows(&text, &path.display().to_string())?;
+    Ok(rows
+        .iter()
+        .map(|r| Row {
+            step: r.step,
+            robot: r.robot.index(),
+            d: r.d,
+            xi: r.xi,
+        })
+        .collect())
 }
 
 /// The script's text with every `seed = N` moved to `N + k`.
