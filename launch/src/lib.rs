@@ -349,60 +349,27 @@ fn run_distributed(
         tracing::info!("removed {stale} shared-memory files of runs whose launcher died");
     }
     let bin = supervise::bin_dir()?;
-    let scenario = dir.join("scenario.toml").display().to_string();
-    let mut coord_args = vec![
-        "--prefix".to_string(),
-        prefix.to_string(),
-        "--scenario".into(),
-        scenario.clone(),
-        "--out".into(),
-        dir.display().to_string(),
-    ];
-    if realtime {
-        coord_args.push("--realtime".into());
-    }
-    if let Some(script) = attack {
-        coord_args.extend(["--attack".into(), script.display().to_string()]);
-    }
     // So that `attacker --run DIR` can join this run.
     write_atomic(&dir.join("prefix"), prefix.as_bytes())?;
-    if verbose && std::io::stderr().is_terminal() {
-        coord_args.push("--progress".into());
-    }
     // The run's secret, for the coordinator and the agents; the attacker gets only its own
     // derived key. Neither outlives the run.
     let key_file = dir.join("run.key");
     let attacker_key = dir.join("attacker.key");
     let _key_guards = write_run_keys(&key_file, &attacker_key)?;
-    coord_args.extend(["--key-file".into(), key_file.display().to_string()]);
+    let run = ChildRun {
+        prefix,
+        dir,
+        scenario: dir.join("scenario.toml").display().to_string(),
+        key_file: key_file.display().to_string(),
+        attack,
+    };
+    let progress = verbose && std::io::stderr().is_terminal();
     let mut procs = vec![supervise::spawn(
         "coordinator",
         &bin.join("coordinator"),
-        &coord_args,
+        &run.coordinator_args(realtime, progress),
     )?];
-    let attacker_args = attack.map(|script| {
-        vec![
-            "--run".to_string(),
-            dir.display().to_string(),
-            "--script".into(),
-            script.display().to_string(),
-        ]
-    });
-    let children = (1..=s.robots())
-        .map(|l| {
-            let args = vec![
-                "--id".to_string(),
-                l.to_string(),
-                "--prefix".into(),
-                prefix.to_string(),
-                "--scenario".into(),
-                scenario.clone(),
-                "--key-file".into(),
-                key_file.display().to_string(),
-            ];
-            (format!("agent-{l}"), bin.join("agent"), args)
-        })
-        .chain(attacker_args.map(|a| ("attacker".to_string(), bin.join("attacker"), a)));
+    let children = run.participants(s.robots(), &bin);
     for (name, program, args) in children {
         match supervise::spawn(&name, &program, &args) {
             Ok(p) => procs.push(p),
@@ -441,6 +408,70 @@ fn run_distributed(
     } else {
         ExitCode::FAILURE
     })
+}
+
+/// What the processes of one distributed run are told: where the run is, its scenario, its
+/// key, its script.
+struct ChildRun<'a> {
+    prefix: &'a str,
+    dir: &'a Path,
+    scenario: String,
+    key_file: String,
+    attack: Option<&'a Path>,
+}
+
+impl ChildRun<'_> {
+    /// The coordinator's arguments.
+    fn coordinator_args(&self, realtime: bool, progress: bool) -> Vec<String> {
+        let mut args = vec![
+            "--prefix".to_string(),
+            self.prefix.to_string(),
+            "--scenario".into(),
+            self.scenario.clone(),
+            "--out".into(),
+            self.dir.display().to_string(),
+        ];
+        if realtime {
+            args.push("--realtime".into());
+        }
+        if let Some(script) = self.attack {
+            args.extend(["--attack".into(), script.display().to_string()]);
+        }
+        if progress {
+            args.push("--progress".into());
+        }
+        args.extend(["--key-file".into(), self.key_file.clone()]);
+        args
+    }
+
+    /// Every agent's, then the attacker's (with a script): name, program, arguments.
+    fn participants(&self, robots: usize, bin: &Path) -> Vec<(String, PathBuf, Vec<String>)> {
+        let mut out: Vec<_> = (1..=robots)
+            .map(|l| {
+                let args = vec![
+                    "--id".to_string(),
+                    l.to_string(),
+                    "--prefix".into(),
+                    self.prefix.to_string(),
+                    "--scenario".into(),
+                    self.scenario.clone(),
+                    "--key-file".into(),
+                    self.key_file.clone(),
+                ];
+                (format!("agent-{l}"), bin.join("agent"), args)
+            })
+            .collect();
+        if let Some(script) = self.attack {
+            let args = vec![
+                "--run".to_string(),
+                self.dir.display().to_string(),
+                "--script".into(),
+                script.display().to_string(),
+            ];
+            out.push(("attacker".to_string(), bin.join("attacker"), args));
+        }
+        out
+    }
 }
 
 /// The run's final summary: the coordinator's, or, if it died before writing it, one rebuilt
