@@ -130,8 +130,6 @@ struct Agent {
     report: wire::ReportPublisher,
     /// This robot's control key (signs its acknowledgements and report).
     key: ControlKey,
-    /// Tick refusals, as of the last report.
-    ticks_refused: ControlRefusals,
 }
 
 impl Agent {
@@ -179,7 +177,6 @@ impl Agent {
             )?,
             report,
             key: key.control_key(Signer::Robot(me)),
-            ticks_refused: ControlRefusals::default(),
             graph,
         })
     }
@@ -239,10 +236,9 @@ impl Participant for Agent {
     }
 
     fn report(&mut self, ticks_refused: &ControlRefusals) -> Result<()> {
-        self.ticks_refused = *ticks_refused;
         let mut report = common::sim::runner::node_report(&self.robot.node, self.port.injections);
         report.injection_steps = self.port.steps;
-        report.control = self.ticks_refused;
+        report.control = *ticks_refused;
         report.control.forged += self.port.refused.forged;
         report.control.replayed += self.port.refused.replayed;
         wire::send_report(&self.report, &report, &self.key)?;

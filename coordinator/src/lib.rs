@@ -265,7 +265,7 @@ fn wind_down(
     } else {
         robots - failed_robots(failed).len()
     };
-    let reports = collect_reports(ports, expected)?;
+    let reports = collect_reports(ports, robots, expected)?;
     warn_operator_injections(&reports, args.attack.is_some());
     let _ = ports.tick(completed, TickCommand::Stop);
     warn_failures(failed, late);
@@ -309,12 +309,15 @@ fn progress_bar(steps: u64) -> indicatif::ProgressBar {
 
 /// The end-of-run reports of the `expected` agents still alive, by robot (waits up to 3 s:
 /// an agent that sends none is not waited for longer).
-fn collect_reports(ports: &Ports, expected: usize) -> Result<Vec<common::trace::AgentReport>> {
+fn collect_reports(
+    ports: &Ports,
+    robots: usize,
+    expected: usize,
+) -> Result<Vec<common::trace::AgentReport>> {
     let mut reports = Vec::new();
     let until = Instant::now() + Duration::from_secs(3);
     while reports.len() < expected && Instant::now() < until {
         let mut refused = ports.refused.get();
-        let robots = ports.participants.len() - 1;
         let mut got = wire::drain_reports(&ports.report, &ports.run_key, robots, &mut refused)?;
         ports.refused.set(refused);
         reports.append(&mut got);

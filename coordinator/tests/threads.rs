@@ -23,6 +23,9 @@ use wire::{ControlRefusals, Joined, Limits, Role};
 /// Failsafe for one run: far beyond what it needs on 2 busy cores.
 const FAILSAFE: Duration = Duration::from_secs(600);
 
+/// The seed of the test runs' key (written to `run.key`, held by the hung participant).
+const KEY_SEED: u64 = 3;
+
 /// A run's prefix and directory (scenario, key, records); both released on drop.
 struct Run {
     prefix: String,
@@ -37,7 +40,7 @@ impl Run {
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(dir.join("out")).unwrap();
         std::fs::write(dir.join("scenario.toml"), scenario.to_toml()).unwrap();
-        write_key_file(&dir.join("run.key"), RunKey::from_seed(3).bytes()).unwrap();
+        write_key_file(&dir.join("run.key"), RunKey::from_seed(KEY_SEED).bytes()).unwrap();
         Self {
             prefix,
             dir,
@@ -180,7 +183,7 @@ fn a_hung_agent_is_dropped_at_the_deadline_and_recorded() {
 /// nothing but hold its node until `hold` says so.
 fn hung_participant(prefix: &str, hash: u64, hold: mpsc::Receiver<()>) -> anyhow::Result<ExitCode> {
     let me = RobotId(3);
-    let key = RunKey::from_seed(3);
+    let key = RunKey::from_seed(KEY_SEED);
     let node = wire::create_node(prefix, &wire::agent_node_name(me))?;
     let limits = Limits {
         robots: 4,

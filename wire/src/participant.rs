@@ -15,8 +15,7 @@ pub trait Participant {
     fn step(&mut self, u: Step) -> anyhow::Result<()>;
     /// Sends the end-of-run report (agents; the attacker has none), with the ticks refused
     /// so far.
-    fn report(&mut self, ticks_refused: &ControlRefusals) -> anyhow::Result<()> {
-        let _ = ticks_refused;
+    fn report(&mut self, _ticks_refused: &ControlRefusals) -> anyhow::Result<()> {
         Ok(())
     }
 }

@@ -492,16 +492,13 @@ impl Recorder {
             .transpose()?;
         Ok(Self {
             csv,
-            summary: SummaryStream::new(s, script),
             dir: dir.map(Path::to_path_buf),
-            name: s.name.clone(),
-            mode,
-            t0,
-            last_checkpoint: Instant::now(),
+            ..Self::summary_only(Path::new("."), s, script, mode, t0)
         })
     }
 
-    /// A recorder that only accumulates the summary (rows that are already on disk).
+    /// A recorder that only accumulates the summary (rows that are already on disk), writing
+    /// it into `dir`.
     pub fn summary_only(
         dir: &Path,
         s: &crate::io::scenario::Scenario,
