@@ -224,7 +224,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         stop: &stop,
         progress,
     };
-    let (completed, interrupted, late) = if args.realtime {
+    let ending = if args.realtime {
         driver.realtime(live)?
     } else {
         driver.lockstep(live)?
@@ -232,15 +232,29 @@ pub fn run(args: Args) -> Result<ExitCode> {
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    wind_down(
-        &args,
-        &s,
-        &ports,
-        &recorder,
-        &failed,
-        (completed, interrupted, late),
-        t0,
-    )
+    wind_down(&args, &s, &ports, &recorder, &failed, ending, t0)
+}
+
+/// How the driving of a run ended.
+#[derive(Debug, Clone, Copy)]
+struct Ending {
+    /// Steps completed (lockstep: every live participant acknowledged; real time: ticked).
+    completed: u64,
+    /// Stopped by a signal.
+    interrupted: bool,
+    /// Acknowledgements that came after their step was written (real time only).
+    late_acks: u64,
+}
+
+impl Ending {
+    /// The end of a lockstep run, which has no late acknowledgements.
+    fn lockstep(completed: u64, interrupted: bool) -> Self {
+        Self {
+            completed,
+            interrupted,
+            late_acks: 0,
+        }
+    }
 }
 
 /// The end of a run: the agents' reports asked for and collected, everyone told to stop, the
@@ -251,9 +265,14 @@ fn wind_down(
     ports: &Ports,
     recorder: &Recorder,
     failed: &BTreeMap<RobotId, (u64, Failure)>,
-    (completed, interrupted, late): (u64, bool, u64),
+    ending: Ending,
     t0: Instant,
 ) -> Result<ExitCode> {
+    let Ending {
+        completed,
+        interrupted,
+        late_acks: late,
+    } = ending;
     let robots = s.robots();
     if !interrupted {
         ports.tick(completed, TickCommand::Report)?;
@@ -466,6 +485,49 @@ fn robots_in(live: &BTreeSet<RobotId>) -> usize {
     live.iter().filter(|l| **l != ATTACKER).count()
 }
 
+/// A real-time run's grace period for the last acknowledgements (a second and two steps):
+/// records the steps that complete in it; returns the acknowledgements that came late.
+fn grace_period(
+    ports: &Ports,
+    recorder: &mut Recorder,
+    pending: &mut BTreeMap<u64, Vec<StepRecord>>,
+    live: &BTreeSet<RobotId>,
+    ts_s: f64,
+    mut written: u64,
+    ticked: u64,
+) -> Result<u64> {
+    let end = Instant::now() + Duration::from_secs(1) + Duration::from_secs_f64(2.0 * ts_s);
+    let mut late = 0;
+    while Instant::now() < end && written + (pending.len() as u64) <= ticked {
+        wire::wait(&ports.telemetry_ev, Duration::from_millis(10))?;
+        late += take_telemetry(ports, ts_s, written, ticked, live, pending)?;
+        written += flush(recorder, pending, 0, robots_in(live), false)?;
+        if written >= ticked {
+            break;
+        }
+    }
+    Ok(late)
+}
+
+/// Takes the lost participants out of `live`, and records at which step and why (the first
+/// failure of each stands).
+fn lose(
+    live: &mut BTreeSet<RobotId>,
+    failed: &mut BTreeMap<RobotId, (u64, Failure)>,
+    step: u64,
+    lost: impl IntoIterator<Item = (RobotId, Failure)>,
+) {
+    for (l, why) in lost {
+        live.remove(&l);
+        failed.entry(l).or_insert((step, why));
+    }
+}
+
+/// True if the run stops on its failures: the scenario says so, or no robot is left.
+fn must_stop(s: &Scenario, live: &BTreeSet<RobotId>) -> bool {
+    s.runtime.on_failure == FailurePolicy::Stop || robots_in(live) == 0
+}
+
 /// Participants in `pending` whose node is dead or gone.
 fn dead_among(prefix: &str, pending: &BTreeSet<RobotId>) -> Result<Vec<RobotId>> {
     let nodes = wire::list_nodes(prefix)?;
@@ -515,7 +577,7 @@ struct Driver<'a, P: Fn(u64)> {
 
 impl<P: Fn(u64)> Driver<'_, P> {
     /// Lockstep: tick, wait for every live participant's acknowledgement, record, next tick.
-    fn lockstep(&mut self, mut live: BTreeSet<RobotId>) -> Result<(u64, bool, u64)> {
+    fn lockstep(&mut self, mut live: BTreeSet<RobotId>) -> Result<Ending> {
         let Driver {
             args,
             s,
@@ -547,7 +609,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
                     break;
                 }
                 if stop.load(Ordering::Relaxed) {
-                    return Ok((u, true, 0));
+                    return Ok(Ending::lockstep(u, true));
                 }
                 let mut lost = Vec::new();
                 if last_check.elapsed() >= Duration::from_millis(20) {
@@ -562,14 +624,13 @@ impl<P: Fn(u64)> Driver<'_, P> {
                     lost.extend(pending.iter().map(|&l| (l, Failure::Deadline)));
                 }
                 if !lost.is_empty() {
-                    for (l, why) in lost {
-                        pending.remove(&l);
-                        live.remove(&l);
-                        failed.entry(l).or_insert((u, why));
+                    for (l, _) in &lost {
+                        pending.remove(l);
                     }
-                    if s.runtime.on_failure == FailurePolicy::Stop || robots_in(&live) == 0 {
+                    lose(&mut live, failed, u, lost);
+                    if must_stop(s, &live) {
                         // Step u is incomplete: the record stops at u - 1.
-                        return Ok((u, false, 0));
+                        return Ok(Ending::lockstep(u, false));
                     }
                 }
             }
@@ -579,11 +640,11 @@ impl<P: Fn(u64)> Driver<'_, P> {
             recorder.checkpoint(u + 1, || failed_robots(failed))?;
             progress(u + 1);
         }
-        Ok((steps, false, 0))
+        Ok(Ending::lockstep(steps, false))
     }
 
     /// Real time: tick every `Ts` of wall clock, record what arrives, count what is late.
-    fn realtime(&mut self, mut live: BTreeSet<RobotId>) -> Result<(u64, bool, u64)> {
+    fn realtime(&mut self, mut live: BTreeSet<RobotId>) -> Result<Ending> {
         let Driver {
             args,
             s,
@@ -633,33 +694,34 @@ impl<P: Fn(u64)> Driver<'_, P> {
             if last_check.elapsed() >= Duration::from_millis(200) {
                 last_check = Instant::now();
                 let dead = dead_among(&args.prefix, &live)?;
-                for l in dead {
-                    live.remove(&l);
-                    failed.entry(l).or_insert((ticked, Failure::Died));
-                }
-                if !failed.is_empty()
-                    && (s.runtime.on_failure == FailurePolicy::Stop || robots_in(&live) == 0)
-                {
+                lose(
+                    &mut live,
+                    failed,
+                    ticked,
+                    dead.iter().map(|&l| (l, Failure::Died)),
+                );
+                if !failed.is_empty() && must_stop(s, &live) {
                     break;
                 }
             }
         }
-        // Grace period for the last acknowledgements.
-        let end = Instant::now() + Duration::from_secs(1) + ts * 2;
-        while !interrupted
-            && failed.is_empty()
-            && Instant::now() < end
-            && written + (pending.len() as u64) <= ticked
-        {
-            wire::wait(&ports.telemetry_ev, Duration::from_millis(10))?;
-            late += take_telemetry(ports, s.run.ts_s, written, ticked, &live, &mut pending)?;
-            written += flush(recorder, &mut pending, 0, robots_in(&live), false)?;
-            if written >= ticked {
-                break;
-            }
+        if !interrupted && failed.is_empty() {
+            late += grace_period(
+                ports,
+                recorder,
+                &mut pending,
+                &live,
+                s.run.ts_s,
+                written,
+                ticked,
+            )?;
         }
         flush(recorder, &mut pending, u64::MAX, robots_in(&live), true)?;
         // Steps completed = ticks issued; what was recorded for them is in the records.
-        Ok((ticked, interrupted, late))
+        Ok(Ending {
+            completed: ticked,
+            interrupted,
+            late_acks: late,
+        })
     }
 }

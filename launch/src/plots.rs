@@ -207,6 +207,49 @@ fn draw_panels(
     Ok(())
 }
 
+/// A panel of a figure: a column of the trajectory, its title and its axis label.
+const fn panel(col: usize, title: &'static str, y_label: &'static str) -> Panel<'static> {
+    Panel {
+        col,
+        title,
+        y_label,
+    }
+}
+
+/// The figures of every run: file, title, panels.
+const RUN_FIGURES: [(&str, &str, &[Panel<'static>]); 4] = [
+    (
+        "states.png",
+        "Robot states",
+        &[
+            panel(0, "position a_l1", "position (m)"),
+            panel(1, "velocity a_l2", "velocity (m/s)"),
+        ],
+    ),
+    (
+        "consensus.png",
+        "Consensus error, eq. (10)",
+        &[
+            panel(2, "d_l1 (position)", "error (m)"),
+            panel(3, "d_l2 (velocity)", "error (m/s)"),
+        ],
+    ),
+    (
+        "inputs.png",
+        "Control inputs, v = v1 + v2 / k_hat",
+        &[
+            panel(4, "v1: fuzzy feed-forward, eq. (3)", "v1"),
+            panel(5, "v2: robust MPC, Theorem 5.1", "v2 (m/s per step)"),
+            panel(6, "v: applied command", "v"),
+        ],
+    ),
+    (
+        "approximation.png",
+        "Approximation error of the learned model",
+        &[panel(7, "xi = a2(u) - a2_hat(u), eq. (29)", "error (m/s)")],
+    ),
+];
+
 /// Draws the run's plots into its directory; returns the files written.
 pub fn plot_run(dir: &Path) -> Result<Vec<String>> {
     load_font()?;
@@ -214,72 +257,8 @@ pub fn plot_run(dir: &Path) -> Result<Vec<String>> {
     if robots.is_empty() {
         bail!("trajectory.csv has no rows");
     }
-    let figures: [(&str, &str, Vec<Panel<'_>>); 4] = [
-        (
-            "states.png",
-            "Robot states",
-            vec![
-                Panel {
-                    col: 0,
-                    title: "position a_l1",
-                    y_label: "position (m)",
-                },
-                Panel {
-                    col: 1,
-                    title: "velocity a_l2",
-                    y_label: "velocity (m/s)",
-                },
-            ],
-        ),
-        (
-            "consensus.png",
-            "Consensus error, eq. (10)",
-            vec![
-                Panel {
-                    col: 2,
-                    title: "d_l1 (position)",
-                    y_label: "error (m)",
-                },
-                Panel {
-                    col: 3,
-                    title: "d_l2 (velocity)",
-                    y_label: "error (m/s)",
-                },
-            ],
-        ),
-        (
-            "inputs.png",
-            "Control inputs, v = v1 + v2 / k_hat",
-            vec![
-                Panel {
-                    col: 4,
-                    title: "v1: fuzzy feed-forward, eq. (3)",
-                    y_label: "v1",
-                },
-                Panel {
-                    col: 5,
-                    title: "v2: robust MPC, Theorem 5.1",
-                    y_label: "v2 (m/s per step)",
-                },
-                Panel {
-                    col: 6,
-                    title: "v: applied command",
-                    y_label: "v",
-                },
-            ],
-        ),
-        (
-            "approximation.png",
-            "Approximation error of the learned model",
-            vec![Panel {
-                col: 7,
-                title: "xi = a2(u) - a2_hat(u), eq. (29)",
-                y_label: "error (m/s)",
-            }],
-        ),
-    ];
     let mut written = Vec::new();
-    for (file, title, panels) in &figures {
+    for (file, title, panels) in &RUN_FIGURES {
         figure(&dir.join(file), title, &robots, panels)
             .with_context(|| format!("drawing {file}"))?;
         written.push(file.to_string());
@@ -291,10 +270,8 @@ pub fn plot_run(dir: &Path) -> Result<Vec<String>> {
     Ok(written)
 }
 
-/// `attacks.png`: positions and consensus errors with the script's windows shaded, and the
-/// defences' alarms.
-fn attack_figure(dir: &Path, robots: &[Series]) -> Result<()> {
-    use common::trace::flags;
+/// The attack script's windows as shaded spans, from the run's own scenario and script.
+fn attack_shades(dir: &Path, robots: &[Series]) -> Result<Vec<Shade>> {
     let s = common::io::scenario::Scenario::load(&dir.join("scenario.toml"), &[])?;
     let script = common::security::attack::AttackScript::load(
         &dir.join("attack.toml"),
@@ -306,7 +283,7 @@ fn attack_figure(dir: &Path, robots: &[Series]) -> Result<()> {
         .iter()
         .filter_map(|r| r.t.last().copied())
         .fold(0.0, f64::max);
-    let shades: Vec<Shade> = script
+    Ok(script
         .events
         .iter()
         .map(|e| Shade {
@@ -314,9 +291,14 @@ fn attack_figure(dir: &Path, robots: &[Series]) -> Result<()> {
             to_s: e.window.to.map_or(t_end, |t| t as f64 * s.run.ts_s),
             label: format!("{} on {}", e.kind(), e.robot.number()),
         })
-        .collect();
-    let n = robots.len();
-    let strip_h = 110 + 50 * n as u32;
+        .collect())
+}
+
+/// `attacks.png`: positions and consensus errors with the script's windows shaded, and the
+/// defences' alarms.
+fn attack_figure(dir: &Path, robots: &[Series]) -> Result<()> {
+    let shades = attack_shades(dir, robots)?;
+    let strip_h = 110 + 50 * robots.len() as u32;
     let path = dir.join("attacks.png");
     let root = BitMapBackend::new(&path, (1100, 2 * 340 + strip_h + 40)).into_drawing_area();
     root.fill(&WHITE)?;
@@ -326,20 +308,21 @@ fn attack_figure(dir: &Path, robots: &[Series]) -> Result<()> {
         &top,
         robots,
         &[
-            Panel {
-                col: 0,
-                title: "position a_l1",
-                y_label: "position (m)",
-            },
-            Panel {
-                col: 2,
-                title: "consensus error d_l1",
-                y_label: "error (m)",
-            },
+            panel(0, "position a_l1", "position (m)"),
+            panel(2, "consensus error d_l1", "error (m)"),
         ],
         &shades,
     )?;
-    let mut chart = ChartBuilder::on(&strip)
+    draw_alarms(&strip, robots, &shades)?;
+    root.present()?;
+    Ok(())
+}
+
+/// A strip with a row per robot marking the steps on which each defence raised an alarm.
+fn draw_alarms(strip: &Area<'_>, robots: &[Series], shades: &[Shade]) -> Result<()> {
+    use common::trace::flags;
+    let n = robots.len();
+    let mut chart = ChartBuilder::on(strip)
         .caption(
             "Alarms: o measurement guard, x sample guard, | authentication",
             ("sans-serif", 20),
@@ -356,7 +339,7 @@ fn attack_figure(dir: &Path, robots: &[Series]) -> Result<()> {
         .y_label_formatter(&|y| format!("{}", y.round() as i64))
         .label_style(("sans-serif", 15))
         .draw()?;
-    for w in &shades {
+    for w in shades {
         chart.draw_series(std::iter::once(Rectangle::new(
             [(w.from_s, 0.5), (w.to_s, n as f64 + 0.5)],
             RGBAColor(214, 39, 40, 0.10).filled(),
@@ -382,7 +365,6 @@ fn attack_figure(dir: &Path, robots: &[Series]) -> Result<()> {
                 PathElement::new(vec![(t, y - 0.32), (t, y - 0.08)], c.stroke_width(1))
             }))?;
     }
-    root.present()?;
     Ok(())
 }
 

@@ -13,6 +13,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::eval::metrics::root_mean_square;
 use crate::math::graph::Graph;
 use crate::security::attack::{Attack, AttackScript};
 use crate::trace::flags;
@@ -252,7 +253,7 @@ impl AssessStream {
             .enumerate()
             .map(|(e, (ev, w))| {
                 let (from, to) = (ev.window.from, ev.window.to.unwrap_or(self.steps));
-                let rms = |sum: f64, n: usize| (sum / n.max(1) as f64).sqrt();
+                let rms = |sum: f64, n: usize| root_mean_square(sum, n).unwrap_or(0.0);
                 WindowReport {
                     event: e,
                     kind: ev.kind(),

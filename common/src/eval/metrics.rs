@@ -30,7 +30,12 @@ pub fn rms(xs: impl IntoIterator<Item = f64>) -> Option<f64> {
     let (sum, n) = xs
         .into_iter()
         .fold((0.0, 0usize), |(s, n), x| (s + x * x, n + 1));
-    (n > 0).then(|| (sum / n as f64).sqrt())
+    root_mean_square(sum, n)
+}
+
+/// The root mean square from a running sum of squares over `n` values; `None` if `n == 0`.
+pub fn root_mean_square(sum_sq: f64, n: usize) -> Option<f64> {
+    (n > 0).then(|| (sum_sq / n as f64).sqrt())
 }
 
 /// Length of the tail window for convergence metrics (the "last 5 s").
@@ -264,13 +269,7 @@ impl MetricsStream {
                 }
             }
         }
-        let root = |sum: f64, n: usize| {
-            if n == 0 {
-                f64::NAN
-            } else {
-                (sum / n as f64).sqrt()
-            }
-        };
+        let root = |sum: f64, n: usize| root_mean_square(sum, n).unwrap_or(f64::NAN);
         let (sq_state, sq_d, count) = (&self.sq_state, &self.sq_d, &self.count);
         Metrics {
             steps,

@@ -5,4 +5,5 @@ pub mod exit;
 pub mod record;
 pub mod scenario;
 pub mod script;
+pub mod source;
 pub mod tomlspan;

@@ -13,6 +13,8 @@ use std::fmt;
 use std::path::Path;
 use thiserror::Error;
 
+use crate::io::source::{self, SourceError};
+
 use crate::math::control::{
     ControllerParams, FeedbackKind, Feedforward, FeedforwardKind, SmcGains,
 };
@@ -35,22 +37,9 @@ pub const REQUIRED_SECTIONS: [&str; 2] = ["run", "graph"];
 /// Errors loading a scenario.
 #[derive(Debug, Error)]
 pub enum ScenarioError {
-    /// The file could not be read.
-    #[error("{path}: {cause}")]
-    Io {
-        /// File.
-        path: String,
-        /// Cause.
-        cause: std::io::Error,
-    },
-    /// TOML syntax, unknown field or wrong type (the message names line and field).
-    #[error("{origin}: {message}")]
-    Parse {
-        /// File name or `--set`.
-        origin: String,
-        /// toml's message.
-        message: String,
-    },
+    /// The file could not be read, or is not TOML of the right shape.
+    #[error(transparent)]
+    Source(#[from] SourceError),
     /// A value that parses but is not valid.
     #[error("{}: {field}: {reason}", location(.origin, *.line))]
     Invalid {
@@ -564,10 +553,7 @@ impl Scenario {
     /// Reads, overrides (`key=value`, TOML syntax for the value; bare words are strings) and
     /// validates a scenario file.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ScenarioError> {
-        let src = std::fs::read_to_string(path).map_err(|cause| ScenarioError::Io {
-            path: path.display().to_string(),
-            cause,
-        })?;
+        let src = source::read(path)?;
         Self::load_source(&src, &path.display().to_string(), overrides)
     }
 
@@ -577,11 +563,7 @@ impl Scenario {
     }
 
     fn load_source(src: &str, origin: &str, overrides: &[String]) -> Result<Self, ScenarioError> {
-        let parse_err = |origin: &str, e: &dyn fmt::Display| ScenarioError::Parse {
-            origin: origin.to_string(),
-            message: e.to_string().trim_end().to_string(),
-        };
-        let mut table: toml::Table = toml::from_str(src).map_err(|e| parse_err(origin, &e))?;
+        let mut table: toml::Table = source::parse_toml(src, origin)?;
         // Every other section has documented defaults, but a file without these two is almost
         // surely not a scenario (an empty file would silently run the paper's robots).
         for section in REQUIRED_SECTIONS {
@@ -599,14 +581,12 @@ impl Scenario {
             }
         }
         let scenario: Scenario = if overrides.is_empty() {
-            toml::from_str(src).map_err(|e| parse_err(origin, &e))?
+            source::parse_toml(src, origin)?
         } else {
             for arg in overrides {
                 apply_override(&mut table, arg)?;
             }
-            table
-                .try_into()
-                .map_err(|e: toml::de::Error| parse_err(&format!("{origin} with --set"), &e))?
+            source::from_table(table, &format!("{origin} with --set"))?
         };
         scenario.validate().map_err(|(f, reason)| {
             let overridden = overrides.iter().any(|o| {

@@ -16,6 +16,8 @@
 
 use thiserror::Error;
 
+use crate::io::source::{self, SourceError};
+
 use crate::io::tomlspan::{line_of, Seg};
 use crate::math::graph::Graph;
 use crate::security::attack::{
@@ -26,22 +28,9 @@ use crate::RobotId;
 /// Errors loading a script.
 #[derive(Debug, Error)]
 pub enum AttackError {
-    /// The file could not be read.
-    #[error("{path}: {cause}")]
-    Io {
-        /// File.
-        path: String,
-        /// Cause.
-        cause: std::io::Error,
-    },
-    /// TOML syntax or types.
-    #[error("{origin}: {message}")]
-    Parse {
-        /// File name.
-        origin: String,
-        /// toml's message.
-        message: String,
-    },
+    /// The file could not be read, or is not TOML of the right shape.
+    #[error(transparent)]
+    Source(#[from] SourceError),
     /// A value that parses but is not valid.
     #[error("{origin}{}: event[{event}].{field}: {reason}", .line.map(|l| format!(":{l}")).unwrap_or_default())]
     Invalid {
@@ -451,10 +440,7 @@ impl AttackScript {
         ts_s: f64,
         steps: u64,
     ) -> Result<Self, AttackError> {
-        let src = std::fs::read_to_string(path).map_err(|cause| AttackError::Io {
-            path: path.display().to_string(),
-            cause,
-        })?;
+        let src = source::read(path)?;
         Self::parse(&src, &path.display().to_string(), graph, ts_s, steps)
     }
 
@@ -467,10 +453,7 @@ impl AttackScript {
         ts_s: f64,
         steps: u64,
     ) -> Result<Self, AttackError> {
-        let raw: RawScript = toml::from_str(src).map_err(|e| AttackError::Parse {
-            origin: origin.into(),
-            message: e.to_string().trim_end().into(),
-        })?;
+        let raw: RawScript = source::parse_toml(src, origin)?;
         let events = raw
             .event
             .iter()
@@ -492,8 +475,7 @@ impl AttackScript {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::security::attack::AttackPlan;
-    use crate::State;
+    use crate::security::attack::{AttackPlan, PlantEffect};
 
     const TS: f64 = 0.05;
     /// The paper run's steps (20 s).
@@ -523,10 +505,29 @@ mod tests {
                 attack,
             };
             assert_eq!(e.kind(), name);
-            // And the plan takes it.
+            // And the plan carries it out: within its first 20 steps it acts, and only on
+            // its robot (the plant effects of the others stay neutral, every tampered or
+            // forged sample names it as the sender).
             let script = AttackScript { events: vec![e] };
             let mut plan = AttackPlan::new(&script, &Graph::paper(), TS);
-            let _ = plan.step(0).plant[3].sensor(State::new(1.0, 0.0));
+            let mut acted = false;
+            for u in 0..20 {
+                let a = plan.step(u);
+                let neutral = PlantEffect::default();
+                for (l, p) in a.plant.iter().enumerate() {
+                    assert!(l == 3 || *p == neutral, "{name} acts on robot {l}");
+                }
+                assert!(
+                    a.tamper.iter().all(|(from, _, _)| *from == RobotId(3)),
+                    "{name}"
+                );
+                assert!(
+                    a.forgeries.iter().all(|(from, _, _)| *from == RobotId(3)),
+                    "{name}"
+                );
+                acted |= a.plant[3] != neutral || !a.tamper.is_empty() || !a.forgeries.is_empty();
+            }
+            assert!(acted, "{name} never acts");
         }
         assert_eq!(KINDS.len(), 17);
         assert_eq!(KINDS[0], "sensor_bias");

@@ -2,11 +2,13 @@
 
 use anyhow::{Context, Result};
 
+use common::eval::assess::AttackReport;
+use common::eval::metrics::median;
 use common::eval::stats::Estimate;
 use common::io::script::KINDS;
 use common::security::attack::AttackScript;
 
-use super::{cell, csv, table, verdict, Case, Ctx, Member};
+use super::{cell, verdict, Case, Ctx, Member, Report};
 
 /// Every defence off, authentication included.
 const OFF: [&str; 4] = [
@@ -62,66 +64,83 @@ pub(super) fn attacks(ctx: &Ctx<'_>) -> Result<bool> {
         "time to detect (s)",
         "outsider samples accepted (off / on)",
     ];
-    let mut rows = Vec::new();
-    for (i, kind) in kinds.iter().enumerate() {
-        let (from, to) = windows[i];
-        let (off, on) = (&done[1 + 2 * i], &done[2 + 2 * i]);
-        // Member k against the clean member k: the same initial states.
-        let factors = |members: &[Member]| {
-            let f: Vec<f64> = members
-                .iter()
-                .zip(clean)
-                .map(|(m, c)| m.window_rms(from, to) / c.window_rms(from, to).max(1e-12))
-                .collect();
-            Estimate::of(&f)
-        };
-        let (f_off, f_on) = (factors(off), factors(on));
-        let reports: Vec<_> = on
+    let rows: Vec<Vec<String>> = kinds
+        .iter()
+        .enumerate()
+        .map(|(i, kind)| {
+            let (off, on) = (&done[1 + 2 * i], &done[2 + 2 * i]);
+            attack_row(kind, windows[i], clean, off, on)
+        })
+        .collect();
+    let mut report = Report::new(format!(
+        "Window RMSE of every robot's d1, as a factor of the same window of the same run without attack; defences off and on. Detections and false alarms: robot-steps with an alarm, with defences on (attributed as in `common/src/eval/assess.rs`). {}\n\n",
+        ctx.provenance()
+    ));
+    report.table(&header, &rows);
+    ctx.write("attacks", &report)?;
+    Ok(true)
+}
+
+/// One attack's row: the window factors with defences off and on, their verdict, and what the
+/// defences detected.
+fn attack_row(
+    kind: &str,
+    (from, to): (u64, u64),
+    clean: &[Member],
+    off: &[Member],
+    on: &[Member],
+) -> Vec<String> {
+    // Member k against the clean member k: the same initial states.
+    let factors = |members: &[Member]| {
+        let f: Vec<f64> = members
+            .iter()
+            .zip(clean)
+            .map(|(m, c)| m.window_rms(from, to) / c.window_rms(from, to).max(1e-12))
+            .collect();
+        Estimate::of(&f)
+    };
+    let (f_off, f_on) = (factors(off), factors(on));
+    let reports: Vec<&AttackReport> = on
+        .iter()
+        .filter_map(|m| m.summary.attacks.as_ref())
+        .collect();
+    let mean = |f: &dyn Fn(&AttackReport) -> u64| {
+        Estimate::of(&reports.iter().map(|a| f(a) as f64).collect::<Vec<_>>())
+    };
+    let detections =
+        mean(&|a| a.measurement.detections + a.samples.detections + a.authentication.detections);
+    let false_alarms = mean(&|a| {
+        a.measurement.false_alarms + a.samples.false_alarms + a.authentication.false_alarms
+    });
+    let outsiders = |members: &[Member]| -> u64 {
+        members
             .iter()
             .filter_map(|m| m.summary.attacks.as_ref())
-            .collect();
-        let mean = |f: &dyn Fn(&common::eval::assess::AttackReport) -> u64| {
-            Estimate::of(&reports.iter().map(|a| f(a) as f64).collect::<Vec<_>>())
-        };
-        let detections = mean(&|a| {
-            a.measurement.detections + a.samples.detections + a.authentication.detections
-        });
-        let false_alarms = mean(&|a| {
-            a.measurement.false_alarms + a.samples.false_alarms + a.authentication.false_alarms
-        });
-        let mut ttd: Vec<f64> = reports
-            .iter()
-            .filter_map(|a| a.windows.first().and_then(|w| w.time_to_detect_s))
-            .collect();
-        ttd.sort_by(f64::total_cmp);
-        let ttd = match common::eval::metrics::median(&ttd) {
-            Some(t) if ttd.len() == reports.len() => format!("{t:.2}"),
-            Some(t) => format!("{t:.2} ({} of {} detected)", ttd.len(), reports.len()),
-            None => "-".into(),
-        };
-        let outsiders = |members: &[Member]| -> u64 {
-            members
-                .iter()
-                .filter_map(|m| m.summary.attacks.as_ref())
-                .map(|a| a.outsider_accepted)
-                .sum()
-        };
-        rows.push(vec![
-            kind.clone(),
-            cell(f_off, 2),
-            cell(f_on, 2),
-            verdict(f_on, f_off, "defences", "no defence"),
-            cell(detections, 1),
-            cell(false_alarms, 1),
-            ttd,
-            format!("{} / {}", outsiders(off), outsiders(on)),
-        ]);
+            .map(|a| a.outsider_accepted)
+            .sum()
+    };
+    vec![
+        kind.to_string(),
+        cell(f_off, 2),
+        cell(f_on, 2),
+        verdict(f_on, f_off, "defences", "no defence"),
+        cell(detections, 1),
+        cell(false_alarms, 1),
+        time_to_detect(&reports),
+        format!("{} / {}", outsiders(off), outsiders(on)),
+    ]
+}
+
+/// The median time to detect the first window, and how many runs detected it at all.
+fn time_to_detect(reports: &[&AttackReport]) -> String {
+    let mut ttd: Vec<f64> = reports
+        .iter()
+        .filter_map(|a| a.windows.first().and_then(|w| w.time_to_detect_s))
+        .collect();
+    ttd.sort_by(f64::total_cmp);
+    match median(&ttd) {
+        Some(t) if ttd.len() == reports.len() => format!("{t:.2}"),
+        Some(t) => format!("{t:.2} ({} of {} detected)", ttd.len(), reports.len()),
+        None => "-".into(),
     }
-    let md = format!(
-        "Window RMSE of every robot's d1, as a factor of the same window of the same run without attack; defences off and on. Detections and false alarms: robot-steps with an alarm, with defences on (attributed as in `common/src/eval/assess.rs`). {}\n\n{}",
-        ctx.provenance(),
-        table(&header, &rows)
-    );
-    ctx.write("attacks", &md, &csv(&header, &rows))?;
-    Ok(true)
 }

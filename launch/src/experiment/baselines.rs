@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use common::io::scenario::Scenario;
 use common::{RobotId, State};
 
-use super::{cell, csv, estimate, table, verdict, Case, Ctx, Member};
+use super::{cell, estimate, verdict, Case, Ctx, Member, Report};
 
 const FEEDFORWARDS: [&str; 3] = ["learned", "nominal", "none"];
 const FEEDBACKS: [&str; 4] = ["theorem51", "standard_mpc", "lqr", "sliding_mode"];
@@ -16,8 +16,8 @@ const FORCING: [(&str, &[&str]); 2] = [("on", &[]), ("off", &["plant.forcing_amp
 /// `|d1|` below this for good counts as converged.
 const CONVERGED_TOL: f64 = 0.1;
 
-/// The factorial experiment.
-pub(super) fn baselines(ctx: &Ctx<'_>) -> Result<bool> {
+/// The cases, in the order `at` indexes them: forcing, then feed-forward, then feedback.
+fn cases() -> Vec<Case> {
     let mut cases = Vec::new();
     for (forcing, extra) in FORCING {
         for ff in FEEDFORWARDS {
@@ -35,14 +35,32 @@ pub(super) fn baselines(ctx: &Ctx<'_>) -> Result<bool> {
             }
         }
     }
-    let Some(done) = ctx.run_cases(&cases)? else {
+    cases
+}
+
+/// The members of one cell of the factorial.
+fn at(done: &[Vec<Member>], forcing: usize, ff: usize, fb: usize) -> &[Member] {
+    &done[(forcing * FEEDFORWARDS.len() + ff) * FEEDBACKS.len() + fb]
+}
+
+/// The factorial experiment.
+pub(super) fn baselines(ctx: &Ctx<'_>) -> Result<bool> {
+    let Some(done) = ctx.run_cases(&cases())? else {
         return Ok(false);
     };
-    let at = |forcing: usize, ff: usize, fb: usize| &done[(forcing * 3 + ff) * 4 + fb];
-    let mut md = format!(
+    let mut report = Report::new(format!(
         "Every feed-forward `v1` with every feedback `v2`, with the paper's forcing 62.5 cos(1.29 t) and without it. Converged: every robot's abs(d1) below {CONVERGED_TOL} from then to the end (runs that converged, and their median time). {}\n\n",
         ctx.provenance()
-    );
+    ));
+    factorial_table(&mut report, &done);
+    verdict_tables(&mut report, &done);
+    figures(ctx, &done);
+    ctx.write("baselines", &report)?;
+    Ok(true)
+}
+
+/// Every cell of the factorial: convergence, consensus error, command.
+fn factorial_table(report: &mut Report, done: &[Vec<Member>]) {
     let header = [
         "forcing",
         "feed-forward",
@@ -57,7 +75,7 @@ pub(super) fn baselines(ctx: &Ctx<'_>) -> Result<bool> {
     for (fi, (forcing, _)) in FORCING.iter().enumerate() {
         for (ffi, ff) in FEEDFORWARDS.iter().enumerate() {
             for (fbi, fb) in FEEDBACKS.iter().enumerate() {
-                let m = at(fi, ffi, fbi);
+                let m = at(done, fi, ffi, fbi);
                 rows.push(vec![
                     forcing.to_string(),
                     ff.to_string(),
@@ -71,14 +89,17 @@ pub(super) fn baselines(ctx: &Ctx<'_>) -> Result<bool> {
             }
         }
     }
-    md += &table(&header, &rows);
-    let mut out_csv = csv(&header, &rows);
+    report.table(&header, &rows);
+}
+
+/// What the learning buys (the same feedback, another feed-forward) and what the feedback buys
+/// (the same feed-forward, another feedback), on mean RMSE d1.
+fn verdict_tables(report: &mut Report, done: &[Vec<Member>]) {
     let d1 = |m: &Member| m.rmse_d(0);
-    // What the learning buys: the same feedback, another feed-forward.
     let mut learning = Vec::new();
     for (fi, (forcing, _)) in FORCING.iter().enumerate() {
         for (fbi, fb) in FEEDBACKS.iter().enumerate() {
-            let e = |ff: usize| estimate(at(fi, ff, fbi), d1);
+            let e = |ff: usize| estimate(at(done, fi, ff, fbi), d1);
             learning.push(vec![
                 forcing.to_string(),
                 fb.to_string(),
@@ -88,22 +109,21 @@ pub(super) fn baselines(ctx: &Ctx<'_>) -> Result<bool> {
             ]);
         }
     }
-    md += "\nWhat the feed-forward buys (mean RMSE d1, the same feedback):\n\n";
-    let header = [
-        "forcing",
-        "feedback",
-        "learned vs nominal",
-        "learned vs none",
-        "nominal vs none",
-    ];
-    md += &table(&header, &learning);
-    out_csv += "\n";
-    out_csv += &csv(&header, &learning);
-    // What the feedback buys: the same feed-forward, another feedback.
+    report.text("\nWhat the feed-forward buys (mean RMSE d1, the same feedback):\n\n");
+    report.table(
+        &[
+            "forcing",
+            "feedback",
+            "learned vs nominal",
+            "learned vs none",
+            "nominal vs none",
+        ],
+        &learning,
+    );
     let mut feedback = Vec::new();
     for (fi, (forcing, _)) in FORCING.iter().enumerate() {
         for (ffi, ff) in FEEDFORWARDS.iter().enumerate() {
-            let e = |fb: usize| estimate(at(fi, ffi, fb), d1);
+            let e = |fb: usize| estimate(at(done, fi, ffi, fb), d1);
             feedback.push(vec![
                 forcing.to_string(),
                 ff.to_string(),
@@ -114,21 +134,18 @@ pub(super) fn baselines(ctx: &Ctx<'_>) -> Result<bool> {
             ]);
         }
     }
-    md += "\nWhat the feedback buys (mean RMSE d1, the same feed-forward):\n\n";
-    let header = [
-        "forcing",
-        "feed-forward",
-        "theorem51 vs standard_mpc",
-        "theorem51 vs lqr",
-        "standard_mpc vs lqr",
-        "theorem51 vs sliding_mode",
-    ];
-    md += &table(&header, &feedback);
-    out_csv += "\n";
-    out_csv += &csv(&header, &feedback);
-    figures(ctx, &done);
-    ctx.write("baselines", &md, &out_csv)?;
-    Ok(true)
+    report.text("\nWhat the feedback buys (mean RMSE d1, the same feed-forward):\n\n");
+    report.table(
+        &[
+            "forcing",
+            "feed-forward",
+            "theorem51 vs standard_mpc",
+            "theorem51 vs lqr",
+            "standard_mpc vs lqr",
+            "theorem51 vs sliding_mode",
+        ],
+        &feedback,
+    );
 }
 
 /// `k/N` runs converged, and the median time of those that did.
@@ -160,7 +177,7 @@ fn figures(ctx: &Ctx<'_>, done: &[Vec<Member>]) {
     ];
     let runs: Vec<(String, PathBuf)> = presets
         .iter()
-        .map(|(name, ff, fb)| (name.to_string(), done[ff * 4 + fb][0].dir.clone()))
+        .map(|(name, ff, fb)| (name.to_string(), at(done, 0, *ff, *fb)[0].dir.clone()))
         .collect();
     let proposed = &done[0][0].dir;
     let figures = crate::plots::compare_runs(

@@ -6,7 +6,7 @@ use anyhow::Result;
 use common::eval::certificate::CertificateReport;
 use common::RobotId;
 
-use super::{cell, csv, estimate, table, verdict, Case, Ctx, Member};
+use super::{cell, estimate, Case, Ctx, Member, Report};
 
 /// Theorem 5.1 offline at each robot's initial consensus error (of each ensemble member):
 /// feasible how often, and lambda, by delay `e` and input bound `v_max`.
@@ -61,11 +61,11 @@ pub(super) fn lmi(ctx: &Ctx<'_>) -> Result<()> {
     } else {
         "feasible, and lambda (the bound on the cost)".into()
     };
-    let md = format!(
-        "Theorem 5.1 at each robot's initial consensus error: {what}, by delay e and input bound v_max.\n\n{}",
-        table(&header, &rows)
-    );
-    ctx.write("lmi", &md, &csv(&header, &rows))
+    let mut report = Report::new(format!(
+        "Theorem 5.1 at each robot's initial consensus error: {what}, by delay e and input bound v_max.\n\n"
+    ));
+    report.table(&header, &rows);
+    ctx.write("lmi", &report)
 }
 
 /// The triggered re-solve against solving every step.
@@ -97,29 +97,14 @@ pub(super) fn resolve(ctx: &Ctx<'_>) -> Result<bool> {
             ]
         })
         .collect();
-    let on = |f: &dyn Fn(&Member) -> f64| {
-        verdict(
-            estimate(&done[1], f),
-            estimate(&done[0], f),
-            "triggered",
-            "every step",
-        )
-    };
-    let comparison = vec![vec![
-        on(&|m| m.rmse_d(0)),
-        on(&|m| m.rmse_d(1)),
-        on(&Member::tail_d1),
-    ]];
-    let md = format!(
-        "The triggered re-solve (`mpc.resolve = \"triggered\"`: keep the last gain while the state stays in its certified set) against solving Theorem 5.1 every step. (What it saves in time is a benchmark's to say, not a table's: `cargo bench -p common`, and the README's performance table.) {}\n\n{}\n{}",
-        ctx.provenance(),
-        table(&header, &rows),
-        table(
-            &["mean RMSE d1", "mean RMSE d2", "tail max abs(d1)"],
-            &comparison
-        )
-    );
-    ctx.write("resolve", &md, &csv(&header, &rows))?;
+    let mut report = Report::new(format!(
+        "The triggered re-solve (`mpc.resolve = \"triggered\"`: keep the last gain while the state stays in its certified set) against solving Theorem 5.1 every step. (What it saves in time is a benchmark's to say, not a table's: `cargo bench -p common`, and the README's performance table.) {}\n\n",
+        ctx.provenance()
+    ));
+    report.table(&header, &rows);
+    report.text("\n");
+    report.headline_verdicts(&done[1], &done[0], "triggered", "every step");
+    ctx.write("resolve", &report)?;
     Ok(true)
 }
 
@@ -175,28 +160,13 @@ pub(super) fn certificate(ctx: &Ctx<'_>) -> Result<bool> {
             ]
         })
         .collect();
-    let on = |f: &dyn Fn(&Member) -> f64| {
-        verdict(
-            estimate(&done[1], f),
-            estimate(&done[0], f),
-            "certified",
-            "learned",
-        )
-    };
-    let comparison = vec![vec![
-        on(&|m| m.rmse_d(0)),
-        on(&|m| m.rmse_d(1)),
-        on(&Member::tail_d1),
-    ]];
-    let md = format!(
-        "Does Theorem 5.1's polytope hold the loop that runs (`common/src/eval/certificate.rs`)? Input gain: the true discrete gain over the number `v2` is divided by must lie in `mpc.gamma_scales` = [0.8, 1.2]. Delayed term: what the nominal model leaves unexplained must be no larger than `x_e |d(u-e)|` (necessary for coverage). The paper divides by the learned `k_hat`; `control.certify_gain` keeps the divisor in the range where every gain within the prior (+-20%) stays in the polytope. {}\n\n{}\n{}",
-        ctx.provenance(),
-        table(&header, &rows),
-        table(
-            &["mean RMSE d1", "mean RMSE d2", "tail max abs(d1)"],
-            &comparison
-        )
-    );
-    ctx.write("certificate", &md, &csv(&header, &rows))?;
+    let mut report = Report::new(format!(
+        "Does Theorem 5.1's polytope hold the loop that runs (`common/src/eval/certificate.rs`)? Input gain: the true discrete gain over the number `v2` is divided by must lie in `mpc.gamma_scales` = [0.8, 1.2]. Delayed term: what the nominal model leaves unexplained must be no larger than `x_e |d(u-e)|` (necessary for coverage). The paper divides by the learned `k_hat`; `control.certify_gain` keeps the divisor in the range where every gain within the prior (+-20%) stays in the polytope. {}\n\n",
+        ctx.provenance()
+    ));
+    report.table(&header, &rows);
+    report.text("\n");
+    report.headline_verdicts(&done[1], &done[0], "certified", "learned");
+    ctx.write("certificate", &report)?;
     Ok(true)
 }

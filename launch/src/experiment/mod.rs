@@ -206,12 +206,7 @@ impl Member {
 
 /// RMS of the values (NaN for none).
 fn rms(values: impl Iterator<Item = f64>) -> f64 {
-    let (mut sum, mut n) = (0.0, 0usize);
-    for v in values {
-        sum += v * v;
-        n += 1;
-    }
-    (sum / n as f64).sqrt()
+    common::eval::metrics::rms(values).unwrap_or(f64::NAN)
 }
 
 /// First time after which every robot's `|d1|` stays below `tol` to the end (None: never).
@@ -331,10 +326,8 @@ impl Ctx<'_> {
         Ok(Some(moved))
     }
 
-    /// Runs every member of every case, `--jobs` at a time, with a progress bar; the members
-    /// of case `i` are `result[i]`. `Ok(None)` when interrupted.
-    fn run_cases(&self, cases: &[Case]) -> Result<Option<Vec<Vec<Member>>>> {
-        let exe = std::env::current_exe().context("locating the launcher")?;
+    /// Every member of every case as a `launch run` job, in a fresh directory each.
+    fn queue(&self, cases: &[Case]) -> Result<VecDeque<Job>> {
         let mut pending = VecDeque::new();
         for (i, case) in cases.iter().enumerate() {
             for k in 0..self.n() {
@@ -365,6 +358,14 @@ impl Ctx<'_> {
                 });
             }
         }
+        Ok(pending)
+    }
+
+    /// Runs every member of every case, `--jobs` at a time, with a progress bar; the members
+    /// of case `i` are `result[i]`. `Ok(None)` when interrupted.
+    fn run_cases(&self, cases: &[Case]) -> Result<Option<Vec<Vec<Member>>>> {
+        let exe = std::env::current_exe().context("locating the launcher")?;
+        let mut pending = self.queue(cases)?;
         let total = pending.len() as u64;
         let jobs = self.args.jobs.map_or_else(
             || std::thread::available_parallelism().map_or(1, |n| n.get()),
@@ -436,13 +437,33 @@ impl Ctx<'_> {
         ))
     }
 
-    /// Writes the markdown and CSV, and prints the markdown.
-    fn write(&self, name: &str, md: &str, csv: &str) -> Result<()> {
-        std::fs::write(self.out.join(format!("{name}.md")), md)?;
-        std::fs::write(self.out.join(format!("{name}.csv")), csv)?;
-        print!("{md}");
+    /// Writes the report's markdown and CSV, and prints the markdown.
+    fn write(&self, name: &str, report: &Report) -> Result<()> {
+        std::fs::write(self.out.join(format!("{name}.md")), &report.md)?;
+        std::fs::write(self.out.join(format!("{name}.csv")), &report.csv)?;
+        print!("{}", report.md);
         println!("tables: {}", self.out.display());
         Ok(())
+    }
+
+    /// `OUT/<name>.png`: every robot's `d1` in the first run of each case, overlaid (a figure
+    /// that cannot be drawn is a warning, not a failed experiment).
+    fn d1_figure<'m>(
+        &self,
+        name: &str,
+        what: &str,
+        cases: impl Iterator<Item = (String, &'m Vec<Member>)>,
+    ) {
+        let runs: Vec<(String, PathBuf)> = cases.map(|(l, m)| (l, m[0].dir.clone())).collect();
+        if let Err(e) = crate::plots::compare_runs(
+            &self.out.join(format!("{name}.png")),
+            &format!("Consensus error d_l1 {what} (first run of each case)"),
+            "d1",
+            "d_l1 (m)",
+            &runs,
+        ) {
+            tracing::warn!("no {name}.png: {e:#}");
+        }
     }
 
     /// The line that says how the numbers were made.
@@ -510,6 +531,57 @@ fn reseeded(text: &str, k: u64) -> String {
         })
         .collect::<Vec<_>>()
         .join("\n")
+}
+
+/// An experiment's output: the markdown (prose and tables) and the CSV of its tables.
+#[derive(Debug, Default)]
+struct Report {
+    md: String,
+    csv: String,
+}
+
+impl Report {
+    /// A report that opens with `intro`.
+    fn new(intro: impl Into<String>) -> Self {
+        Self {
+            md: intro.into(),
+            csv: String::new(),
+        }
+    }
+
+    /// Prose, into the markdown only.
+    fn text(&mut self, text: &str) {
+        self.md += text;
+    }
+
+    /// A table into the markdown and the CSV (the CSV's tables apart by a blank line).
+    fn table(&mut self, header: &[&str], rows: &[Vec<String>]) {
+        if !self.csv.is_empty() {
+            self.csv.push('\n');
+        }
+        self.csv += &csv(header, rows);
+        self.md_table(header, rows);
+    }
+
+    /// A table into the markdown only (the verdicts, which the CSV leaves out).
+    fn md_table(&mut self, header: &[&str], rows: &[Vec<String>]) {
+        self.md += &table(header, rows);
+    }
+
+    /// The verdicts of case `a` against case `b` on the headline metrics, as a markdown table.
+    fn headline_verdicts(&mut self, a: &[Member], b: &[Member], a_name: &str, b_name: &str) {
+        let on =
+            |f: &dyn Fn(&Member) -> f64| verdict(estimate(a, f), estimate(b, f), a_name, b_name);
+        let row = vec![
+            on(&|m| m.rmse_d(0)),
+            on(&|m| m.rmse_d(1)),
+            on(&Member::tail_d1),
+        ];
+        self.md_table(
+            &["mean RMSE d1", "mean RMSE d2", "tail max abs(d1)"],
+            &[row],
+        );
+    }
 }
 
 /// A markdown table from a header and rows of cells.

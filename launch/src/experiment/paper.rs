@@ -1,9 +1,8 @@
 //! The paper's Tables 2 and 3: delays, and the three fuzzy systems.
 
 use anyhow::Result;
-use std::path::PathBuf;
 
-use super::{cell, csv, estimate, table, verdict, Case, Ctx, Member};
+use super::{cell, estimate, verdict, Case, Ctx, Member, Report};
 
 /// The paper's Table 2 (delay 1, 5, 10) and Table 3 (T3, T2, T1), rows a11, a12, ..., a42.
 const PAPER_TABLE2: [[f64; 3]; 8] = [
@@ -65,36 +64,23 @@ pub(super) fn delays(ctx: &Ctx<'_>) -> Result<bool> {
     let paper_cols: Vec<String> = labels.iter().map(|l| format!("paper {l}")).collect();
     header.extend(paper_cols.iter().map(String::as_str));
     let rows = state_table(&labels, &done, &PAPER_TABLE2);
-    let mut md = format!(
+    let mut report = Report::new(format!(
         "RMS of each state over the run, ours and the paper's, by delay (samples). {}\n\n",
         ctx.provenance()
-    );
-    md += &table(&header, &rows);
-    let mut out_csv = csv(&header, &rows);
-    md += "\n";
-    md += &consensus_table("delay (samples)", &labels, &done, &mut out_csv);
-    md += "\n";
-    md += &comparisons(&labels, &done, "delay");
-    let runs: Vec<(String, PathBuf)> = labels
-        .iter()
-        .zip(&done)
-        .map(|(l, m)| (format!("delay {l}"), m[0].dir.clone()))
-        .collect();
-    if let Err(e) = crate::plots::compare_runs(
-        &ctx.out.join("delays.png"),
-        "Consensus error d_l1 by delay (first run of each case)",
-        "d1",
-        "d_l1 (m)",
-        &runs,
-    ) {
-        tracing::warn!("no delays.png: {e:#}");
-    }
-    ctx.write("delays", &md, &out_csv)?;
+    ));
+    report.table(&header, &rows);
+    report.text("\n");
+    consensus_table(&mut report, "delay (samples)", &labels, &done);
+    report.text("\n");
+    comparisons(&mut report, &labels, &done, "delay");
+    let first = labels.iter().map(|l| format!("delay {l}")).zip(&done);
+    ctx.d1_figure("delays", "by delay", first);
+    ctx.write("delays", &report)?;
     Ok(true)
 }
 
 /// What the paper's tables do not show: the consensus error and how it ends, per case.
-fn consensus_table(what: &str, labels: &[&str], done: &[Vec<Member>], out: &mut String) -> String {
+fn consensus_table(report: &mut Report, what: &str, labels: &[&str], done: &[Vec<Member>]) {
     let header = [
         what,
         "mean RMSE d1",
@@ -115,13 +101,11 @@ fn consensus_table(what: &str, labels: &[&str], done: &[Vec<Member>], out: &mut 
             ]
         })
         .collect();
-    *out += "\n";
-    *out += &csv(&header, &rows);
-    table(&header, &rows)
+    report.table(&header, &rows);
 }
 
 /// Every pair of cases compared on mean RMSE d1 and d2.
-fn comparisons(labels: &[&str], done: &[Vec<Member>], what: &str) -> String {
+fn comparisons(report: &mut Report, labels: &[&str], done: &[Vec<Member>], what: &str) {
     let mut rows = Vec::new();
     for a in 0..labels.len() {
         for b in a + 1..labels.len() {
@@ -137,7 +121,7 @@ fn comparisons(labels: &[&str], done: &[Vec<Member>], what: &str) -> String {
             rows.push(vec![format!("{} vs {}", name(a), name(b)), on(0), on(1)]);
         }
     }
-    table(&["comparison", "mean RMSE d1", "mean RMSE d2"], &rows)
+    report.md_table(&["comparison", "mean RMSE d1", "mean RMSE d2"], &rows);
 }
 
 /// One condition of the fuzzy-system experiment.
@@ -205,16 +189,28 @@ pub(super) fn fls(ctx: &Ctx<'_>) -> Result<bool> {
     let mut header = vec!["state"];
     header.extend(kinds);
     header.extend(["paper T3", "paper T2", "paper T1"]);
-    let rows = state_table(&kinds, paper, &PAPER_TABLE3);
-    let mut md = format!(
+    let mut report = Report::new(format!(
         "RMS of each state over the run in the paper scenario, ours and the paper's, by fuzzy system. {}\n\n",
         ctx.provenance()
-    );
-    md += &table(&header, &rows);
-    let mut out_csv = csv(&header, &rows);
-    md += &format!(
+    ));
+    report.table(&header, &state_table(&kinds, paper, &PAPER_TABLE3));
+    report.text(&format!(
         "\nEvery condition: consensus error and the velocity model's one-step prediction error xi (RMS from {XI_FROM_S} s on).\n\n"
-    );
+    ));
+    condition_tables(&mut report, &kinds, &done);
+    report.text("\nConditions:\n");
+    for c in &CONDITIONS {
+        report.text(&format!("- `{}`: {}\n", c.label, c.what));
+    }
+    let first = kinds.iter().map(|k| format!("fuzzy {k}")).zip(paper);
+    ctx.d1_figure("fls", "by fuzzy system, paper scenario", first);
+    ctx.write("fls", &report)?;
+    Ok(true)
+}
+
+/// Every condition of the fuzzy-system experiment: each kind's consensus error and `xi`, then
+/// T3 against each of the others.
+fn condition_tables(report: &mut Report, kinds: &[&str; 3], done: &[Vec<Member>]) {
     let header = [
         "condition",
         "fuzzy",
@@ -253,11 +249,9 @@ pub(super) fn fls(ctx: &Ctx<'_>) -> Result<bool> {
             ]);
         }
     }
-    md += &table(&header, &rows);
-    out_csv += "\n";
-    out_csv += &csv(&header, &rows);
-    md += "\n";
-    md += &table(
+    report.table(&header, &rows);
+    report.text("\n");
+    report.md_table(
         &[
             "condition",
             "comparison",
@@ -267,24 +261,4 @@ pub(super) fn fls(ctx: &Ctx<'_>) -> Result<bool> {
         ],
         &verdicts,
     );
-    md += "\nConditions:\n";
-    for c in &CONDITIONS {
-        md += &format!("- `{}`: {}\n", c.label, c.what);
-    }
-    let runs: Vec<(String, PathBuf)> = kinds
-        .iter()
-        .zip(paper)
-        .map(|(k, m)| (format!("fuzzy {k}"), m[0].dir.clone()))
-        .collect();
-    if let Err(e) = crate::plots::compare_runs(
-        &ctx.out.join("fls.png"),
-        "Consensus error d_l1 by fuzzy system, paper scenario (first run of each case)",
-        "d1",
-        "d_l1 (m)",
-        &runs,
-    ) {
-        tracing::warn!("no fls.png: {e:#}");
-    }
-    ctx.write("fls", &md, &out_csv)?;
-    Ok(true)
 }
