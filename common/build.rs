@@ -39,6 +39,33 @@ fn main() {
         "cargo:rustc-env=NUMERICS_LIBM_CRATE=libm {}",
         libm_version()
     );
+    println!(
+        "cargo:rustc-env=OFFLINE_CODE_HASH={:016x}",
+        offline_code_hash()
+    );
+}
+
+/// FNV-1a over the sources that compute the offline policy's sets and the lock file (the
+/// solver's version): the offline cache's key changes whenever they do, so a cache never
+/// hands a run sets that this build would not compute.
+fn offline_code_hash() -> u64 {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let files = [
+        "src/math/lmi.rs",
+        "src/math/mpc.rs",
+        "src/math/offline.rs",
+        "src/math/numerics.rs",
+        "../Cargo.lock",
+    ];
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for f in files {
+        let path = root.join(f);
+        println!("cargo:rerun-if-changed={}", path.display());
+        for b in std::fs::read(&path).unwrap_or_default() {
+            h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    h
 }
 
 /// The installed Debian package's version, or "unknown".

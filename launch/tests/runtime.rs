@@ -56,6 +56,8 @@ impl Guard {
         ])
         .arg(self.out(run))
         .args(extra)
+        // The offline policy's sets go to this test's own cache, not the user's.
+        .env(common::io::offline::CACHE_ENV, self.out("cache"))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped());
         self.children.push(cmd.spawn().expect("spawning launch"));
@@ -184,6 +186,41 @@ fn oracle_csv_attacked(overrides: &[String], script: Option<&Path>) -> String {
 
 /// Robust deadlines for busy CI machines: failures are detected through the node list, not the deadline.
 const SLOW_OK: &str = "runtime.step_deadline_s=300";
+
+#[test]
+fn offline_mode_over_processes_is_bit_identical_to_in_process() {
+    let mut g = Guard::new("offline");
+    let sets = ["--set", SLOW_OK, "--set", "mpc.resolve=offline"];
+    let want = oracle_csv(&[SLOW_OK.to_string(), "mpc.resolve=offline".to_string()]);
+    // First run: every agent computes its robot's sets and caches them; second: they load.
+    for run in ["computed", "cached"] {
+        let i = g.launch(run, &sets);
+        let (status, err) = g.wait(i);
+        assert!(status.success(), "{run}: launch failed: {err}");
+        let got = std::fs::read_to_string(g.out(run).join("trajectory.csv")).unwrap();
+        assert_eq!(got.lines().count(), 1 + 400 * 4);
+        assert!(
+            got == want,
+            "{run}: offline trajectory differs from the in-process runner"
+        );
+        let cached = std::fs::read_dir(g.out("cache")).unwrap().count();
+        assert_eq!(cached, 4, "{run}: one cache file per robot");
+        let s = summary(&g.out(run));
+        assert_eq!(
+            s["sdp"]["solves"], 0,
+            "{run}: the offline policy never solves online"
+        );
+        let offline = s["sdp"]["offline"].as_u64().unwrap();
+        let fallback = s["sdp"]["fallback"].as_u64().unwrap();
+        assert_eq!(offline + fallback, 1600 - idle_steps(&got), "{run}");
+        assert!(offline > 1500, "{run}: {offline} steps in a set");
+    }
+}
+
+/// Steps where the MPC had nothing to do (`d = 0`).
+fn idle_steps(csv: &str) -> u64 {
+    csv.lines().filter(|l| l.contains(",idle,")).count() as u64
+}
 
 #[test]
 fn lockstep_over_processes_is_bit_identical_to_in_process() {

@@ -468,6 +468,7 @@ fn status_from_u8(v: u8) -> MpcStatus {
         2 => MpcStatus::KeptLast,
         3 => MpcStatus::Fallback,
         4 => MpcStatus::Idle,
+        6 => MpcStatus::Offline,
         _ => MpcStatus::NotMpc,
     }
 }

@@ -43,6 +43,7 @@ fn any_status() -> impl Strategy<Value = MpcStatus> {
         Just(MpcStatus::Fallback),
         Just(MpcStatus::Idle),
         Just(MpcStatus::NotMpc),
+        Just(MpcStatus::Offline),
     ]
 }
 

@@ -54,6 +54,10 @@ pub struct SdpSummary {
     pub kept_last: u64,
     /// Steps that reused the last gain (triggered policy).
     pub reused: u64,
+    /// Steps that applied an offline set's gain (offline policy; its `fallback` steps are the
+    /// ones outside every set).
+    #[serde(default)]
+    pub offline: u64,
     /// Steps with `v2` saturated.
     pub saturated: u64,
     /// Median solve time (microseconds).
@@ -82,6 +86,7 @@ pub struct SdpStream {
     fallback: u64,
     kept_last: u64,
     reused: u64,
+    offline: u64,
     saturated: u64,
     iterations: f64,
     us: std::collections::BTreeMap<u32, u64>,
@@ -99,6 +104,7 @@ impl SdpStream {
         self.fallback += (r.mpc == MpcStatus::Fallback) as u64;
         self.kept_last += (r.mpc == MpcStatus::KeptLast) as u64;
         self.reused += (r.mpc == MpcStatus::Reused) as u64;
+        self.offline += (r.mpc == MpcStatus::Offline) as u64;
         self.saturated += (r.flags & flags::SATURATED != 0) as u64;
     }
 
@@ -123,6 +129,7 @@ impl SdpStream {
             fallback: self.fallback,
             kept_last: self.kept_last,
             reused: self.reused,
+            offline: self.offline,
             saturated: self.saturated,
             // As `metrics::median`: the middle value, or the mean of the two middle ones.
             median_us: (n > 0).then(|| {

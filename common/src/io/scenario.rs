@@ -23,6 +23,7 @@ use crate::math::fuzzy::{FuzzyKind, FuzzyShape, Level};
 use crate::math::graph::{Graph, GraphError};
 use crate::math::lmi::SolverSettings;
 use crate::math::mpc::{ErrorModel, ResolvePolicy, TheoremParams};
+use crate::math::offline::{OfflineDesign, OfflineSets};
 use crate::math::plant::DuffingParams;
 use crate::sim::robot::{PlantParams, RobotParams};
 use crate::sim::runner::RunParams;
@@ -283,6 +284,8 @@ pub enum ResolveMode {
     EveryStep,
     /// Only when the Lyapunov-Krasovskii value leaves `[shrink, 1]` or the gain ages out.
     Triggered,
+    /// Never online: nested invariant sets and their gains computed before the run.
+    Offline,
 }
 
 /// Theorem 5.1's data.
@@ -316,6 +319,12 @@ pub struct MpcSection {
     pub max_age: u32,
     /// Triggered policy: steps between attempts while infeasible.
     pub retry_every: u32,
+    /// Offline policy: most nested sets.
+    pub offline_levels: u32,
+    /// Offline policy: each set is built at this fraction of the previous one's size.
+    pub offline_ratio: f64,
+    /// Offline policy: the size `|d|` the outermost set is first tried at.
+    pub offline_outer: f64,
 }
 
 impl Default for MpcSection {
@@ -333,6 +342,9 @@ impl Default for MpcSection {
             shrink: 0.5,
             max_age: 20,
             retry_every: 5,
+            offline_levels: 30,
+            offline_ratio: 0.7,
+            offline_outer: 2.0,
         }
     }
 }
@@ -743,6 +755,7 @@ impl Scenario {
             },
             theorem: self.theorem_params(),
             resolve: self.resolve_policy(),
+            offline_sets: self.offline_sets(l),
             smc: self.smc,
             k_feedback_range: self
                 .control
@@ -750,6 +763,19 @@ impl Scenario {
                 .then(|| self.certified_gain_range()),
             v_limit: self.plant.v_limit,
         }
+    }
+
+    /// The offline policy's nested sets of a robot's MPC, from the cache or computed; `None`
+    /// for the other policies and feedbacks, or when they cannot be computed (the controller
+    /// then tries again and reports why).
+    pub fn offline_sets(&self, l: RobotId) -> Option<OfflineSets> {
+        let ResolvePolicy::Offline(design) = self.resolve_policy() else {
+            return None;
+        };
+        if !self.control.parts().1.is_mpc() {
+            return None;
+        }
+        crate::io::offline::load_or_compute(&self.vertices(l), &self.theorem_params(), &design).ok()
     }
 
     /// A fresh fuzzy velocity model for a robot.
@@ -869,6 +895,12 @@ impl Scenario {
                 max_age: self.mpc.max_age,
                 retry_every: self.mpc.retry_every,
             },
+            ResolveMode::Offline => ResolvePolicy::Offline(OfflineDesign {
+                levels: self.mpc.offline_levels,
+                ratio: self.mpc.offline_ratio,
+                outer: self.mpc.offline_outer,
+                history: self.mpc_history(),
+            }),
         }
     }
 
@@ -1131,6 +1163,12 @@ impl Scenario {
         if let Some(h) = m.history {
             ensure(h <= 10_000, field("mpc.history"), "at most 10000")?;
         }
+        self.validate_resolve()
+    }
+
+    /// Checks the re-solve policies' fields of `[mpc]` (triggered and offline).
+    fn validate_resolve(&self) -> Check {
+        let m = &self.mpc;
         ensure(
             m.shrink > 0.0 && m.shrink < 1.0,
             field("mpc.shrink"),
@@ -1138,6 +1176,21 @@ impl Scenario {
         )?;
         ensure(m.max_age >= 1, field("mpc.max_age"), "must be >= 1")?;
         ensure(m.retry_every >= 1, field("mpc.retry_every"), "must be >= 1")?;
+        ensure(
+            (1..=1000).contains(&m.offline_levels),
+            field("mpc.offline_levels"),
+            format!("must be in 1..=1000, got {}", m.offline_levels),
+        )?;
+        ensure(
+            m.offline_ratio > 0.0 && m.offline_ratio < 1.0,
+            field("mpc.offline_ratio"),
+            format!("must be in (0, 1), got {}", m.offline_ratio),
+        )?;
+        ensure(
+            m.offline_outer.is_finite() && m.offline_outer > 0.0,
+            field("mpc.offline_outer"),
+            format!("must be finite and > 0, got {}", m.offline_outer),
+        )?;
         Ok(())
     }
 

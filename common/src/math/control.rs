@@ -28,6 +28,7 @@ use serde::{Deserialize, Serialize};
 use crate::math::estimator::{FuzzyModel, NominalModel};
 use crate::math::mpc::{dlqr, ErrorModel, MpcError, MpcStatus, RobustMpc, SolveRecord};
 use crate::math::mpc::{ResolvePolicy, TheoremParams};
+use crate::math::offline::OfflineSets;
 use crate::State;
 
 /// The model behind `v1`.
@@ -211,6 +212,9 @@ pub struct ControllerParams {
     pub theorem: TheoremParams,
     /// When the MPC re-solves.
     pub resolve: ResolvePolicy,
+    /// The offline policy's nested sets, when already computed (a cache's); `None` computes
+    /// them in [`Controller::new`].
+    pub offline_sets: Option<OfflineSets>,
     /// The sliding-mode gains.
     pub smc: SmcGains,
     /// Where `v2`'s divisor is kept (`control.certify_gain`), if anywhere.
@@ -249,9 +253,9 @@ impl Controller {
         } = p;
         let parts = (feedforward.kind(), feedback);
         let feedback = match feedback {
-            FeedbackKind::Theorem51 | FeedbackKind::StandardMpc => {
-                Feedback::Mpc(Box::new(RobustMpc::new(p.vertices, theorem, p.resolve)?))
-            }
+            FeedbackKind::Theorem51 | FeedbackKind::StandardMpc => Feedback::Mpc(Box::new(
+                RobustMpc::with_offline_sets(p.vertices, theorem, p.resolve, p.offline_sets)?,
+            )),
             FeedbackKind::Lqr => Feedback::Lqr {
                 gain: dlqr(&nominal.alpha, &nominal.gamma, &theorem.y_d, theorem.y_v).ok_or_else(
                     || MpcError::Param("the LQR Riccati iteration did not converge".into()),

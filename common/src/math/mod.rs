@@ -7,4 +7,5 @@ pub mod graph;
 pub mod lmi;
 pub mod mpc;
 pub mod numerics;
+pub mod offline;
 pub mod plant;

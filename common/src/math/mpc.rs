@@ -36,6 +36,7 @@ use thiserror::Error;
 use crate::math::lmi::{
     Affine, LmiError, LmiProblem, LmiSolution, LmiStatus, MatVar, ScalarVar, SolverSettings, SymVar,
 };
+use crate::math::offline::{OfflineDesign, OfflineSets};
 use crate::State;
 
 /// Errors of the MPC module (solver outcomes are statuses, not errors).
@@ -115,6 +116,8 @@ pub struct TheoremParams {
 pub enum Invariance<'a> {
     /// LMI (60) with `d(u), d(u-1), ..., d(u-e)` (index 0 = now).
     History(&'a [State]),
+    /// LMI (60) once per history: the set holds every one of them (the offline design).
+    Histories(&'a [Vec<State>]),
     /// No (60); scale fixed by `A >= I` (the fallback design).
     UnitBall,
 }
@@ -198,6 +201,18 @@ pub fn solve_theorem(
     p: &TheoremParams,
     invariance: Invariance<'_>,
 ) -> Result<Option<SolveOutcome>, MpcError> {
+    solve_theorem_within(vertices, p, invariance, None)
+}
+
+/// [`solve_theorem`] with the set inside an `outer` solution's: `A <= A_outer` and
+/// `B <= B_outer` (in the units of `d`), so that `d'A^-1 d + sum d_k'B^-1 d_k <= 1` implies the
+/// same under `outer` (Wan and Kothare's nesting, 2003, with the delayed part).
+pub fn solve_theorem_within(
+    vertices: &[ErrorModel],
+    p: &TheoremParams,
+    invariance: Invariance<'_>,
+    outer: Option<&TheoremSolution>,
+) -> Result<Option<SolveOutcome>, MpcError> {
     if vertices.is_empty() {
         return Err(MpcError::Param("the polytope has no vertices".into()));
     }
@@ -217,19 +232,28 @@ pub fn solve_theorem(
     prob.minimize_scalar(vars.lambda, 1.0);
     add_input_bound_lmi(&mut prob, &vars, v_max, p.margin)?;
     add_decrease_lmis(&mut prob, &vars, vertices, p)?;
+    let mut add_history = |h: &[State]| {
+        let d0 = h[0] / scale;
+        let s = h[1..].iter().fold(Matrix2::zeros(), |acc, d| {
+            acc + (d / scale) * (d / scale).transpose()
+        });
+        add_invariance_lmi(&mut prob, vars.a, vars.b, &d0, &s, p.margin)
+    };
     match invariance {
-        Invariance::History(h) => {
-            let d0 = h[0] / scale;
-            let s = h[1..].iter().fold(Matrix2::zeros(), |acc, d| {
-                acc + (d / scale) * (d / scale).transpose()
-            });
-            add_invariance_lmi(&mut prob, vars.a, vars.b, &d0, &s, p.margin)?;
+        Invariance::History(h) => add_history(h)?,
+        Invariance::Histories(hs) => {
+            for h in hs {
+                add_history(h)?;
+            }
         }
         Invariance::UnitBall => {
             let id = Affine::constant(DMatrix::identity(2, 2));
             prob.add_matrix_lmi(vars.a.expr().add(&id.scale(-1.0))?, 0.0)?;
             // B is otherwise free to grow; it only has to exist.
         }
+    }
+    if let Some(o) = outer {
+        add_nesting_lmis(&mut prob, &vars, o, scale)?;
     }
     let sol = prob.solve(&p.settings)?;
     let solution = if sol.usable(ACCEPT_TOL) {
@@ -253,25 +277,47 @@ struct TheoremVars {
     lambda: ScalarVar,
 }
 
+/// `A_outer / sigma^2 - A >= 0` and the same for `B`, in the scaled problem's units.
+fn add_nesting_lmis(
+    prob: &mut LmiProblem,
+    vars: &TheoremVars,
+    outer: &TheoremSolution,
+    scale: f64,
+) -> Result<(), MpcError> {
+    let s2 = scale * scale;
+    let inside = |prob: &mut LmiProblem, bound: &Matrix2<f64>, v: SymVar| {
+        let m = Affine::constant(dm2(&(bound / s2))).add(&v.expr().scale(-1.0))?;
+        prob.add_matrix_lmi(m, 0.0).map(|_| ())
+    };
+    inside(prob, &outer.a, vars.a)?;
+    if let Some(b) = vars.b {
+        inside(prob, &outer.b, b)?;
+    }
+    Ok(())
+}
+
 /// The problem's scale `sigma` and the input bound in its units: with [`Invariance::History`]
 /// `sigma = max_j |d(u-j)|` (`None` for a zero history: nothing to do), else 1.
 fn problem_scale(invariance: Invariance<'_>, v_max: f64) -> Result<Option<(f64, f64)>, MpcError> {
-    match invariance {
-        Invariance::History(h) => {
-            // hypot: `norm` squares first and loses every |d| below ~1e-162 to underflow.
-            let sigma = h.iter().map(|d| d[0].hypot(d[1])).fold(0.0, f64::max);
-            if !sigma.is_finite() {
-                return Err(MpcError::Param("non-finite consensus error history".into()));
-            }
-            if sigma == 0.0 || h.is_empty() {
-                return Ok(None);
-            }
-            // Capped: a coefficient of 1/1e171 in (58) defeats the solver once |d| is ~1e-170,
-            // and a tighter bound than needed keeps every solution sound.
-            Ok(Some((sigma, (v_max / sigma).min(MAX_SCALED_BOUND))))
-        }
-        Invariance::UnitBall => Ok(Some((1.0, v_max))),
+    // hypot: `norm` squares first and loses every |d| below ~1e-162 to underflow.
+    let largest = |h: &[State]| h.iter().map(|d| d[0].hypot(d[1])).fold(0.0, f64::max);
+    let (sigma, empty) = match invariance {
+        Invariance::History(h) => (largest(h), h.is_empty()),
+        Invariance::Histories(hs) => (
+            hs.iter().map(|h| largest(h)).fold(0.0, f64::max),
+            hs.is_empty() || hs.iter().any(|h| h.is_empty()),
+        ),
+        Invariance::UnitBall => return Ok(Some((1.0, v_max))),
+    };
+    if !sigma.is_finite() {
+        return Err(MpcError::Param("non-finite consensus error history".into()));
     }
+    if sigma == 0.0 || empty {
+        return Ok(None);
+    }
+    // Capped: a coefficient of 1/1e171 in (58) defeats the solver once |d| is ~1e-170, and a
+    // tighter bound than needed keeps every solution sound.
+    Ok(Some((sigma, (v_max / sigma).min(MAX_SCALED_BOUND))))
 }
 
 /// The input bound, eq. (58): `[[I, C / vmax], [C' / vmax, A]] >= margin`.
@@ -513,6 +559,10 @@ pub enum ResolvePolicy {
         /// Steps between attempts while no solution is usable.
         retry_every: u32,
     },
+    /// Never solve online: the nested invariant sets of [`crate::math::offline`], computed
+    /// before the run, and the gain of the innermost one that holds the history; outside them
+    /// the fallback gain.
+    Offline(OfflineDesign),
 }
 
 /// `input_use` at or above which the input bound (58) counts as active.
@@ -535,6 +585,8 @@ pub enum MpcStatus {
     Idle = 4,
     /// Not an MPC controller (LQR, sliding mode).
     NotMpc = 5,
+    /// Offline policy: the gain of the innermost precomputed set that holds the history.
+    Offline = 6,
 }
 
 /// Solver statistics of one robot's MPC.
@@ -564,6 +616,15 @@ pub struct MpcStats {
     /// outcome; kept out of `infeasible` and `failed_by_status`).
     #[serde(default)]
     pub problem_errors: u64,
+    /// Offline policy: the number of nested sets.
+    #[serde(default)]
+    pub offline_sets: u64,
+    /// Offline policy: steps inside a set (its gain applied, certified).
+    #[serde(default)]
+    pub offline_steps: u64,
+    /// Offline policy: steps outside every set (the fallback gain, not certified).
+    #[serde(default)]
+    pub outside_steps: u64,
 }
 
 impl MpcStats {
@@ -616,16 +677,40 @@ pub struct RobustMpc {
     active: Option<ActiveGain>,
     since_attempt: u32,
     stats: MpcStats,
+    offline: Option<OfflineSets>,
 }
 
 impl RobustMpc {
-    /// Builds the MPC and its fallback gain (solved here, once).
+    /// Builds the MPC and its fallback gain (solved here, once), and with the offline policy
+    /// its nested sets.
     pub fn new(
         vertices: Vec<ErrorModel>,
         params: TheoremParams,
         policy: ResolvePolicy,
     ) -> Result<Self, MpcError> {
+        Self::with_offline_sets(vertices, params, policy, None)
+    }
+
+    /// [`RobustMpc::new`] with the offline policy's sets already computed (a cache's), or
+    /// `None` to compute them here; ignored by the other policies.
+    pub fn with_offline_sets(
+        vertices: Vec<ErrorModel>,
+        params: TheoremParams,
+        policy: ResolvePolicy,
+        sets: Option<OfflineSets>,
+    ) -> Result<Self, MpcError> {
         let fallback = fallback_gain(&vertices, &params)?;
+        let offline = match (policy, sets) {
+            (ResolvePolicy::Offline(_), Some(sets)) if !sets.sets.is_empty() => Some(sets),
+            (ResolvePolicy::Offline(design), _) => {
+                Some(OfflineSets::compute(&vertices, &params, &design)?)
+            }
+            _ => None,
+        };
+        let stats = MpcStats {
+            offline_sets: offline.as_ref().map_or(0, |o| o.sets.len() as u64),
+            ..MpcStats::default()
+        };
         Ok(Self {
             vertices,
             params,
@@ -633,8 +718,14 @@ impl RobustMpc {
             fallback,
             active: None,
             since_attempt: u32::MAX,
-            stats: MpcStats::default(),
+            stats,
+            offline,
         })
+    }
+
+    /// The offline policy's nested sets, outermost first.
+    pub fn offline_sets(&self) -> Option<&OfflineSets> {
+        self.offline.as_ref()
     }
 
     /// The fallback gain.
@@ -666,6 +757,7 @@ impl RobustMpc {
     fn wants_solve(&self, history: &[State]) -> bool {
         match self.policy {
             ResolvePolicy::EveryStep => true,
+            ResolvePolicy::Offline(_) => false,
             ResolvePolicy::Triggered {
                 shrink,
                 max_age,
@@ -693,55 +785,14 @@ impl RobustMpc {
         if !history.iter().all(|h| h.iter().all(|v| v.is_finite())) || d == State::zeros() {
             return idle;
         }
-        let mut solve = None;
-        if self.wants_solve(history) {
-            self.since_attempt = 0;
-            let t0 = Instant::now();
-            let outcome = solve_theorem(&self.vertices, &self.params, Invariance::History(history));
-            let us = t0.elapsed().as_micros().min(u32::MAX as u128) as u32;
-            let (solution, status, iterations) = match outcome {
-                Ok(Some(o)) => (o.solution, Some(o.status), o.iterations),
-                // A zero history (every |d| is 0): nothing to solve, nothing failed.
-                Ok(None) => return idle,
-                Err(_) => (None, None, 0),
-            };
-            let accepted = solution;
-            self.stats.solves += 1;
-            self.stats.iterations += iterations as u64;
-            self.stats.solve_us.push(us);
-            match (accepted, status) {
-                (Some(s), _) => {
-                    self.stats.solved += 1;
-                    let input_active = s.input_use >= INPUT_ACTIVE;
-                    self.active = Some(ActiveGain {
-                        solution: s,
-                        input_active,
-                        age: 0,
-                    });
-                }
-                (None, Some(status)) => {
-                    self.stats.infeasible += 1;
-                    self.stats.count_failure(status);
-                }
-                (None, None) => self.stats.problem_errors += 1,
-            }
-            solve = Some(SolveRecord {
-                ok: accepted.is_some(),
-                us,
-                iterations,
-            });
+        let (solve, status) = if self.offline.is_some() {
+            (None, self.offline_step(history))
         } else {
-            self.since_attempt = self.since_attempt.saturating_add(1);
-        }
-        let status = match (solve, self.active.is_some()) {
-            (Some(SolveRecord { ok: true, .. }), _) => MpcStatus::Solved,
-            (Some(_), true) => MpcStatus::KeptLast,
-            (None, true) => MpcStatus::Reused,
-            (_, false) => MpcStatus::Fallback,
+            match self.online_step(history) {
+                Some(done) => done,
+                None => return idle,
+            }
         };
-        if let Some(g) = self.active.as_mut() {
-            g.age = g.age.saturating_add(1);
-        }
         match status {
             MpcStatus::Fallback => self.stats.fallback_steps += 1,
             MpcStatus::KeptLast => self.stats.kept_last_steps += 1,
@@ -760,6 +811,80 @@ impl RobustMpc {
             status,
             saturated,
         }
+    }
+
+    /// The offline policy's step: the innermost set that holds the history becomes the active
+    /// solution; outside every set there is none (the fallback gain).
+    fn offline_step(&mut self, history: &[State]) -> MpcStatus {
+        let Some(sets) = &self.offline else {
+            return MpcStatus::Fallback;
+        };
+        self.active = sets.locate(history).map(|i| ActiveGain {
+            solution: sets.sets[i].solution,
+            input_active: false,
+            age: 0,
+        });
+        if self.active.is_some() {
+            self.stats.offline_steps += 1;
+            MpcStatus::Offline
+        } else {
+            self.stats.outside_steps += 1;
+            MpcStatus::Fallback
+        }
+    }
+
+    /// The online policies' step: solve if the policy wants to, keep or drop the active
+    /// solution. `None` when there is nothing to solve (a zero history).
+    fn online_step(&mut self, history: &[State]) -> Option<(Option<SolveRecord>, MpcStatus)> {
+        let mut solve = None;
+        if self.wants_solve(history) {
+            self.since_attempt = 0;
+            let t0 = Instant::now();
+            let outcome = solve_theorem(&self.vertices, &self.params, Invariance::History(history));
+            let us = t0.elapsed().as_micros().min(u32::MAX as u128) as u32;
+            let (solution, status, iterations) = match outcome {
+                Ok(Some(o)) => (o.solution, Some(o.status), o.iterations),
+                // A zero history (every |d| is 0): nothing to solve, nothing failed.
+                Ok(None) => return None,
+                Err(_) => (None, None, 0),
+            };
+            self.stats.solves += 1;
+            self.stats.iterations += iterations as u64;
+            self.stats.solve_us.push(us);
+            match (solution, status) {
+                (Some(s), _) => {
+                    self.stats.solved += 1;
+                    let input_active = s.input_use >= INPUT_ACTIVE;
+                    self.active = Some(ActiveGain {
+                        solution: s,
+                        input_active,
+                        age: 0,
+                    });
+                }
+                (None, Some(status)) => {
+                    self.stats.infeasible += 1;
+                    self.stats.count_failure(status);
+                }
+                (None, None) => self.stats.problem_errors += 1,
+            }
+            solve = Some(SolveRecord {
+                ok: solution.is_some(),
+                us,
+                iterations,
+            });
+        } else {
+            self.since_attempt = self.since_attempt.saturating_add(1);
+        }
+        let status = match (solve, self.active.is_some()) {
+            (Some(SolveRecord { ok: true, .. }), _) => MpcStatus::Solved,
+            (Some(_), true) => MpcStatus::KeptLast,
+            (None, true) => MpcStatus::Reused,
+            (_, false) => MpcStatus::Fallback,
+        };
+        if let Some(g) = self.active.as_mut() {
+            g.age = g.age.saturating_add(1);
+        }
+        Some((solve, status))
     }
 }
 
@@ -1085,6 +1210,47 @@ mod tests {
         // The fallback gain is the unit-ball design: it is what was applied.
         let raw = (mpc.fallback_gain() * hist[0])[(0, 0)];
         assert_eq!(out.v2, raw.clamp(-1e-3, 1e-3));
+    }
+
+    #[test]
+    fn the_offline_policy_applies_the_innermost_set_and_falls_back_outside() {
+        let vs = paper_vertices(0.4);
+        let design = OfflineDesign {
+            levels: 10,
+            ratio: 0.7,
+            outer: 1.0,
+            history: 1,
+        };
+        let mut mpc =
+            RobustMpc::new(vs.clone(), params(20.0), ResolvePolicy::Offline(design)).unwrap();
+        let sets = mpc.offline_sets().unwrap().clone();
+        assert_eq!(mpc.stats().offline_sets, sets.sets.len() as u64);
+        let inner = sets.sets.last().unwrap().solution;
+        let small = vec![State::new(0.01, -0.02); 2];
+        let out = mpc.step(&small);
+        assert_eq!((out.status, out.solve), (MpcStatus::Offline, None));
+        assert_eq!(out.v2, (inner.gain * small[0])[(0, 0)]);
+        assert_eq!(mpc.certified_value(&small), Some(inner.lk_value(&small)));
+        let far = vec![State::new(50.0, 0.0); 2];
+        let out = mpc.step(&far);
+        assert_eq!(out.status, MpcStatus::Fallback);
+        assert!(out.saturated);
+        assert_eq!(
+            out.v2,
+            (mpc.fallback_gain() * far[0])[(0, 0)].clamp(-20.0, 20.0)
+        );
+        let st = mpc.stats();
+        assert_eq!((st.solves, st.offline_steps, st.outside_steps), (0, 1, 1));
+        assert_eq!(st.fallback_steps, 1);
+        // Sets handed over (a cache's) are used as they are.
+        let again = RobustMpc::with_offline_sets(
+            vs,
+            params(20.0),
+            ResolvePolicy::Offline(design),
+            Some(sets.clone()),
+        )
+        .unwrap();
+        assert_eq!(again.offline_sets(), Some(&sets));
     }
 
     #[test]
