@@ -338,8 +338,8 @@ impl Controller {
             }
         }
         // 2. Feed-forward v1, eq. (3).
-        let (h_hat, k_hat, fuzzy_fallback) = match &self.feedforward {
-            Feedforward::Fuzzy(m) => m.estimate(state),
+        let (h_hat, k_hat, fuzzy_fallback) = match &mut self.feedforward {
+            Feedforward::Fuzzy(m) => m.estimate_remembering(state),
             Feedforward::Nominal(n) | Feedforward::Off(n) => {
                 let (h, k) = n.estimate(state, self.ts_s);
                 (h, k, false)

@@ -48,6 +48,9 @@ pub struct FuzzyModel {
     k: FuzzySystem,
     input_scale: [f64; 2],
     params: LearningParams,
+    /// The last firing [`FuzzyModel::estimate_remembering`] computed, and its input: the next
+    /// step's learning is from that same state, so it need not evaluate the memberships again.
+    remembered: Option<(State, Firing)>,
 }
 
 /// Result of one learning update.
@@ -79,6 +82,7 @@ impl FuzzyModel {
             k,
             input_scale,
             params,
+            remembered: None,
         }
     }
 
@@ -102,6 +106,19 @@ impl FuzzyModel {
         )
     }
 
+    /// [`FuzzyModel::estimate`], keeping the firing for the [`FuzzyModel::learn`] that follows
+    /// from the same state (the same numbers: the memberships do not learn).
+    pub fn estimate_remembering(&mut self, a: &State) -> (f64, f64, bool) {
+        let f = self.firing(a);
+        let out = (
+            a[1] + self.h.output_from(&f),
+            self.k.output_from(&f),
+            f.fallback,
+        );
+        self.remembered = Some((*a, f));
+        out
+    }
+
     /// One-step prediction `a2_hat(u+1) = h_hat(a) + k_hat(a) v`, eq. (2).
     pub fn predict(&self, a: &State, v: f64) -> f64 {
         let (h, k, _) = self.estimate(a);
@@ -122,7 +139,15 @@ impl FuzzyModel {
     /// the velocity measured now.
     pub fn learn(&mut self, a_prev: &State, v_prev: f64, a2_now: f64) -> LearnOutcome {
         let p = self.params;
-        let f = self.firing(a_prev);
+        let same = |s: &State| {
+            s.iter()
+                .zip(a_prev.iter())
+                .all(|(x, y)| x.to_bits() == y.to_bits())
+        };
+        let f = match self.remembered.take() {
+            Some((s, f)) if same(&s) => f,
+            _ => self.firing(a_prev),
+        };
         let pred = a_prev[1] + self.h.output_from(&f) + self.k.output_from(&f) * v_prev;
         let xi = a2_now - pred;
         if !(xi.is_finite() && v_prev.is_finite()) {
