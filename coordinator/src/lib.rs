@@ -200,6 +200,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
         }
     };
+    let join_s = t0.elapsed().as_secs_f64();
     let mode = if args.realtime {
         "realtime"
     } else {
@@ -224,11 +225,12 @@ pub fn run(args: Args) -> Result<ExitCode> {
         stop: &stop,
         progress,
     };
-    let ending = if args.realtime {
+    let mut ending = if args.realtime {
         driver.realtime(live)?
     } else {
         driver.lockstep(live)?
     };
+    ending.join_s = join_s;
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
@@ -244,15 +246,18 @@ struct Ending {
     interrupted: bool,
     /// Acknowledgements that came after their step was written (real time only).
     late_acks: u64,
+    /// Seconds the participants took to join (set by the caller of the driver).
+    join_s: f64,
 }
 
 impl Ending {
-    /// The end of a lockstep run, which has no late acknowledgements.
-    fn lockstep(completed: u64, interrupted: bool) -> Self {
+    /// The driver's end (the joining time is set after).
+    fn new(completed: u64, interrupted: bool, late_acks: u64) -> Self {
         Self {
             completed,
             interrupted,
-            late_acks: 0,
+            late_acks,
+            join_s: 0.0,
         }
     }
 }
@@ -272,6 +277,7 @@ fn wind_down(
         completed,
         interrupted,
         late_acks: late,
+        join_s,
     } = ending;
     let robots = s.robots();
     if !interrupted {
@@ -293,6 +299,7 @@ fn wind_down(
         failed_robots: failed_robots(failed),
         late_acks: late,
         finished: true,
+        join_s: Some(join_s),
         ..recorder.info(completed)
     };
     recorder.finish(s, &reports, info, Some(ports.refused.get()))?;
@@ -340,7 +347,8 @@ fn collect_reports(
         let mut got = wire::drain_reports(&ports.report, &ports.run_key, robots, &mut refused)?;
         ports.refused.set(refused);
         reports.append(&mut got);
-        std::thread::sleep(Duration::from_millis(10));
+        // The reports follow the request within a few milliseconds: a short poll.
+        std::thread::sleep(Duration::from_millis(1));
     }
     reports.sort_by_key(|r| r.robot);
     reports.dedup_by_key(|r| r.robot);
@@ -609,7 +617,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
                     break;
                 }
                 if stop.load(Ordering::Relaxed) {
-                    return Ok(Ending::lockstep(u, true));
+                    return Ok(Ending::new(u, true, 0));
                 }
                 let mut lost = Vec::new();
                 if last_check.elapsed() >= Duration::from_millis(20) {
@@ -630,7 +638,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
                     lose(&mut live, failed, u, lost);
                     if must_stop(s, &live) {
                         // Step u is incomplete: the record stops at u - 1.
-                        return Ok(Ending::lockstep(u, false));
+                        return Ok(Ending::new(u, false, 0));
                     }
                 }
             }
@@ -640,7 +648,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
             recorder.checkpoint(u + 1, || failed_robots(failed))?;
             progress(u + 1);
         }
-        Ok(Ending::lockstep(steps, false))
+        Ok(Ending::new(steps, false, 0))
     }
 
     /// Real time: tick every `Ts` of wall clock, record what arrives, count what is late.
@@ -718,10 +726,6 @@ impl<P: Fn(u64)> Driver<'_, P> {
         }
         flush(recorder, &mut pending, u64::MAX, robots_in(&live), true)?;
         // Steps completed = ticks issued; what was recorded for them is in the records.
-        Ok(Ending {
-            completed: ticked,
-            interrupted,
-            late_acks: late,
-        })
+        Ok(Ending::new(ticked, interrupted, late))
     }
 }

@@ -257,17 +257,34 @@ pub fn plot_run(dir: &Path) -> Result<Vec<String>> {
     if robots.is_empty() {
         bail!("trajectory.csv has no rows");
     }
-    let mut written = Vec::new();
-    for (file, title, panels) in &RUN_FIGURES {
-        figure(&dir.join(file), title, &robots, panels)
-            .with_context(|| format!("drawing {file}"))?;
-        written.push(file.to_string());
-    }
-    if dir.join("attack.toml").exists() {
-        attack_figure(dir, &robots).context("drawing attacks.png")?;
-        written.push("attacks.png".into());
-    }
-    Ok(written)
+    // One thread per figure: most of the time is rasterising and PNG encoding, each figure's own.
+    let attacked = dir.join("attack.toml").exists();
+    let robots = &robots;
+    std::thread::scope(|scope| {
+        let mut jobs: Vec<_> = RUN_FIGURES
+            .iter()
+            .map(|(file, title, panels)| {
+                let job = scope.spawn(move || {
+                    figure(&dir.join(file), title, robots, panels)
+                        .with_context(|| format!("drawing {file}"))
+                });
+                (file.to_string(), job)
+            })
+            .collect();
+        if attacked {
+            let job = scope.spawn(|| attack_figure(dir, robots).context("drawing attacks.png"));
+            jobs.push(("attacks.png".into(), job));
+        }
+        let mut written = Vec::new();
+        for (file, job) in jobs {
+            match job.join() {
+                Ok(drawn) => drawn?,
+                Err(_) => anyhow::bail!("drawing {file} panicked"),
+            }
+            written.push(file);
+        }
+        Ok(written)
+    })
 }
 
 /// The attack script's windows as shaded spans, from the run's own scenario and script.

@@ -227,7 +227,8 @@ pub fn supervise(
                 p.signal(libc::SIGKILL);
             }
         }
-        std::thread::sleep(Duration::from_millis(10));
+        // Short enough that a fast run is not kept waiting for its exit to be noticed.
+        std::thread::sleep(Duration::from_millis(2));
     }
     let mut failed: Vec<&Proc> = procs.iter().filter(|p| p.failed()).collect();
     failed.sort_by_key(|p| p.exited_at);

@@ -556,9 +556,17 @@ pub fn quiet_logging() {
     set_log_level(LogLevel::Error);
 }
 
+/// Where iceoryx2 keeps its node and service files: on tmpfs, next to the shared memory
+/// (its default, `/tmp/iceoryx2/`, is often a disk; creating the ~12 services of each agent
+/// there made joining about 15% slower, measured end to end).
+pub const ROOT_PATH: &str = "/dev/shm/iceoryx2/";
+
 /// iceoryx2 configuration for a run prefix.
 pub fn config_for(prefix: &str) -> Result<Config, ProtocolError> {
     let mut config = Config::default();
+    let root = iceoryx2::prelude::Path::new(ROOT_PATH.as_bytes())
+        .map_err(|_| ProtocolError::Name(ROOT_PATH.to_string()))?;
+    config.global.set_root_path(&root);
     config.global.prefix =
         FileName::new(prefix.as_bytes()).map_err(|_| ProtocolError::Name(prefix.to_string()))?;
     Ok(config)

@@ -16,7 +16,7 @@ use crate::math::mpc::{ErrorModel, MpcError, TheoremParams};
 use crate::math::offline::{OfflineDesign, OfflineSet, OfflineSets, SET_LEN};
 
 /// Changes whenever the file layout or the design's meaning changes.
-pub const FORMAT: u32 = 1;
+pub const FORMAT: u32 = 2;
 
 /// The environment variable that names the cache directory (`off`: no cache).
 pub const CACHE_ENV: &str = "SECURE_CONSENSUS_CACHE";
@@ -25,6 +25,7 @@ pub const CACHE_ENV: &str = "SECURE_CONSENSUS_CACHE";
 struct CacheFile {
     key: String,
     sets: Vec<Vec<u64>>,
+    fallback: [u64; 2],
 }
 
 /// The cache directory, or `None` when turned off or no home is known.
@@ -99,7 +100,11 @@ fn read(path: &std::path::Path, key: &str) -> Option<OfflineSets> {
             Some(OfflineSet::from_array(&v.map(f64::from_bits)))
         })
         .collect::<Option<Vec<_>>>()?;
-    Some(OfflineSets { sets })
+    let [f0, f1] = file.fallback.map(f64::from_bits);
+    Some(OfflineSets {
+        sets,
+        fallback: nalgebra::RowVector2::new(f0, f1),
+    })
 }
 
 /// Written to a unique temporary name and renamed, so a reader never sees half a file.
@@ -113,6 +118,7 @@ fn write(path: &std::path::Path, key: &str, sets: &OfflineSets) -> std::io::Resu
             .iter()
             .map(|s| s.to_array().iter().map(|v| v.to_bits()).collect())
             .collect(),
+        fallback: [sets.fallback[0].to_bits(), sets.fallback[1].to_bits()],
     };
     let tmp = dir.join(format!(
         ".offline-{}-{:?}.tmp",

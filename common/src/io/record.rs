@@ -229,6 +229,10 @@ pub struct RunInfo {
     /// died: what happened (solver timing and the agents' reports are then missing).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recovered: Option<String>,
+    /// Over processes: seconds from the coordinator's header until every participant had
+    /// joined (part of `wall_s`; the rest is the steps and the end of the run).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub join_s: Option<f64>,
 }
 
 /// RMSE tables, per robot and state (the paper's Table 2 layout).
@@ -536,6 +540,7 @@ impl Recorder {
             late_acks: 0,
             finished: false,
             recovered: None,
+            join_s: None,
         }
     }
 

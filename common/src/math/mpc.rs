@@ -699,13 +699,17 @@ impl RobustMpc {
         policy: ResolvePolicy,
         sets: Option<OfflineSets>,
     ) -> Result<Self, MpcError> {
-        let fallback = fallback_gain(&vertices, &params)?;
         let offline = match (policy, sets) {
             (ResolvePolicy::Offline(_), Some(sets)) if !sets.sets.is_empty() => Some(sets),
             (ResolvePolicy::Offline(design), _) => {
                 Some(OfflineSets::compute(&vertices, &params, &design)?)
             }
             _ => None,
+        };
+        // The offline design carries its fallback gain: a cached one needs no solve.
+        let fallback = match &offline {
+            Some(o) => o.fallback,
+            None => fallback_gain(&vertices, &params)?,
         };
         let stats = MpcStats {
             offline_sets: offline.as_ref().map_or(0, |o| o.sets.len() as u64),

@@ -22,9 +22,11 @@
 
 use serde::{Deserialize, Serialize};
 
+use nalgebra::RowVector2;
+
 use crate::math::mpc::{
-    solve_theorem_within, ErrorModel, Invariance, MpcError, TheoremParams, TheoremSolution,
-    INPUT_ACTIVE,
+    fallback_gain, solve_theorem_within, ErrorModel, Invariance, MpcError, TheoremParams,
+    TheoremSolution, INPUT_ACTIVE,
 };
 use crate::State;
 
@@ -114,11 +116,14 @@ impl OfflineSet {
     }
 }
 
-/// The nested sets of one robot, outermost first.
+/// The nested sets of one robot, outermost first, and the gain for outside them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct OfflineSets {
     /// `Omega_1 > Omega_2 > ...`.
     pub sets: Vec<OfflineSet>,
+    /// The MPC's fallback gain ([`fallback_gain`]), computed with the sets so that a cached
+    /// design needs no solve at all.
+    pub fallback: RowVector2<f64>,
 }
 
 /// The constant histories of size `t` in every direction of [`DIRECTIONS`], `e + 1` long.
@@ -174,7 +179,10 @@ impl OfflineSets {
                 design.outer
             )));
         }
-        Ok(Self { sets })
+        Ok(Self {
+            sets,
+            fallback: fallback_gain(vertices, p)?,
+        })
     }
 
     /// The innermost set that holds `history` (`[d(u), d(u-1), ...]`), or `None` outside the
@@ -279,6 +287,11 @@ mod tests {
                     assert!(set.size < sets.sets[i - 1].size);
                 }
             }
+            let fallback = crate::math::mpc::fallback_gain(&s.vertices(RobotId(l)), &p).unwrap();
+            assert_eq!(
+                sets.fallback, fallback,
+                "robot {l}: the MPC's own fallback gain"
+            );
             // The innermost set is where the input bound stops binding (or the level cap).
             let last = sets.sets.last().unwrap().solution;
             assert!(last.input_use < INPUT_ACTIVE || sets.sets.len() == 30);
