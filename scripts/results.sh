@@ -5,8 +5,26 @@
 # trajectory is the same bytes on any x86-64 CPU: docs/NUMERICS.md).
 #   ./scripts/results.sh           # write docs/results/ (about an hour on 2 cores)
 #   ./scripts/results.sh --check   # regenerate into a temporary directory and compare the tables
+#   ./scripts/results.sh [--check] --resolve MODE
+#       # every experiment with mpc.resolve = MODE (every_step | triggered | offline) into
+#       # docs/results-MODE/ (docs/RESULTS.md stays the default's); cases run --jobs = all cores
 set -euo pipefail
 cd "$(dirname "$0")/.."
+check=false
+resolve=
+while [[ $# -gt 0 ]]; do
+  case "$1" in
+    --check) check=true; shift ;;
+    --resolve) resolve="${2:?--resolve needs a mode}"; shift 2 ;;
+    *) echo "usage: $0 [--check] [--resolve every_step|triggered|offline]" >&2; exit 2 ;;
+  esac
+done
+results=docs/results
+extra=()
+if [[ -n $resolve ]]; then
+  results=docs/results-$resolve
+  extra=(--resolve "$resolve")
+fi
 ./scripts/setup.sh
 cargo build --release --quiet -p launch -p coordinator -p agent -p attacker
 n=${ENSEMBLE:-20}
@@ -19,8 +37,6 @@ out = re.sub(r"^TABLE:(\w+)$", lambda m: open(f"docs/results/{m.group(1)}.md").r
 open("docs/RESULTS.md", "w").write(out)
 PY
 }
-check=false
-[[ "${1:-}" == "--check" ]] && check=true
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 experiments=(lmi delays fls baselines attacks resolve certificate)
@@ -28,17 +44,21 @@ for e in "${experiments[@]}"; do
   mode=--in-process
   [[ $e == delays ]] && mode=
   echo "results: $e ($n runs per case)" >&2
-  target/release/launch experiment "$e" --ensemble "$n" $mode --out "$work" > /dev/null
+  target/release/launch experiment "$e" --ensemble "$n" $mode "${extra[@]}" --out "$work" > /dev/null
 done
 cp "$work/cases/combined-on/0/attacks.png" "$work/attacks.png"
 if $check; then
   status=0
   for t in "${experiments[@]}"; do
-    if ! diff -u "docs/results/$t.md" "$work/$t.md"; then
-      echo "docs/results/$t.md differs from a fresh run" >&2
+    if ! diff -u "$results/$t.md" "$work/$t.md"; then
+      echo "$results/$t.md differs from a fresh run" >&2
       status=1
     fi
   done
+  if [[ -n $resolve ]]; then
+    [[ $status == 0 ]] && echo "every table of $results matches a fresh run"
+    exit $status
+  fi
   cp docs/RESULTS.md "$work/RESULTS.committed.md"
   render
   if ! diff -q docs/RESULTS.md "$work/RESULTS.committed.md" > /dev/null; then
@@ -49,7 +69,11 @@ if $check; then
   [[ $status == 0 ]] && echo "every table of docs/results and docs/RESULTS.md matches a fresh run"
   exit $status
 fi
-mkdir -p docs/results
-cp "$work"/*.md "$work"/*.csv "$work"/*.png docs/results/
+mkdir -p "$results"
+cp "$work"/*.md "$work"/*.csv "$work"/*.png "$results/"
+if [[ -n $resolve ]]; then
+  echo "wrote $results/"
+  exit 0
+fi
 render
 echo "wrote docs/results/ and docs/RESULTS.md"

@@ -1,5 +1,6 @@
 //! The launcher: the user's entry point to runs and checks.
 
+pub mod bench;
 pub mod experiment;
 pub mod plots;
 pub mod supervise;
@@ -46,6 +47,9 @@ enum Command {
     Experiment(experiment::ExperimentArgs),
     /// Measure lockstep rounds per second: coordinator and agents with no control work.
     BenchRounds(BenchArgs),
+    /// Measure the control path: one solve, one controller step and whole runs per re-solve
+    /// policy, and a swarm against four robots.
+    Bench(bench::BenchArgs),
     /// Draw (again) the plots of a run directory.
     Plot {
         /// Run directory holding trajectory.csv.
@@ -126,6 +130,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Run(a) => run_scenario(a),
         Command::CheckLmi(a) => check_lmi(a),
         Command::BenchRounds(a) => bench_rounds(a),
+        Command::Bench(a) => bench::run(a),
         Command::Experiment(a) => {
             let stop = wire::stop_on_signals()?;
             experiment::run(a, &stop)

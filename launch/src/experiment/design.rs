@@ -68,11 +68,12 @@ pub(super) fn lmi(ctx: &Ctx<'_>) -> Result<()> {
     ctx.write("lmi", &report)
 }
 
-/// The triggered re-solve against solving every step.
+/// The triggered re-solve and the offline sets against solving every step.
 pub(super) fn resolve(ctx: &Ctx<'_>) -> Result<bool> {
     let cases = [
         Case::new("every-step", &["mpc.resolve=every_step"]),
         Case::new("triggered", &["mpc.resolve=triggered"]),
+        Case::new("offline", &["mpc.resolve=offline"]),
     ];
     let Some(done) = ctx.run_cases(&cases)? else {
         return Ok(false);
@@ -80,17 +81,23 @@ pub(super) fn resolve(ctx: &Ctx<'_>) -> Result<bool> {
     let header = [
         "re-solve",
         "solves",
+        "steps outside every offline set",
         "mean RMSE d1",
         "mean RMSE d2",
         "tail max abs(d1)",
     ];
-    let rows: Vec<Vec<String>> = ["every step", "triggered"]
+    let rows: Vec<Vec<String>> = ["every step", "triggered", "offline"]
         .iter()
         .zip(&done)
         .map(|(label, m)| {
+            let outside = |m: &Member| m.summary.sdp.fallback as f64;
             vec![
                 label.to_string(),
                 cell(estimate(m, |m| m.summary.sdp.solves as f64), 0),
+                match *label {
+                    "offline" => cell(estimate(m, outside), 1),
+                    _ => "-".into(),
+                },
                 cell(estimate(m, |m| m.rmse_d(0)), 4),
                 cell(estimate(m, |m| m.rmse_d(1)), 4),
                 cell(estimate(m, Member::tail_d1), 4),
@@ -98,12 +105,14 @@ pub(super) fn resolve(ctx: &Ctx<'_>) -> Result<bool> {
         })
         .collect();
     let mut report = Report::new(format!(
-        "The triggered re-solve (`mpc.resolve = \"triggered\"`: keep the last gain while the state stays in its certified set) against solving Theorem 5.1 every step. (What it saves in time is a benchmark's to say, not a table's: `cargo bench -p common`, and the README's performance table.) {}\n\n",
+        "The triggered re-solve (`mpc.resolve = \"triggered\"`: keep the last gain while the state stays in its certified set) and the offline sets (`mpc.resolve = \"offline\"`: nested invariant sets computed before the run, the innermost one holding the history applied, the fallback gain outside them) against solving Theorem 5.1 every step. (What they save in time is a benchmark's to say, not a table's: `launch bench`, and the README's performance table.) {}\n\n",
         ctx.provenance()
     ));
     report.table(&header, &rows);
-    report.text("\n");
+    report.text("\nTriggered against every step:\n\n");
     report.headline_verdicts(&done[1], &done[0], "triggered", "every step");
+    report.text("\nOffline against every step:\n\n");
+    report.headline_verdicts(&done[2], &done[0], "offline", "every step");
     ctx.write("resolve", &report)?;
     Ok(true)
 }

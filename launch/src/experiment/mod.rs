@@ -21,7 +21,7 @@
 //!   the LMI MPC without delayed term, LQR, sliding mode), with and without the forcing;
 //! - `attacks`: every example attack with and without the defences;
 //! - `lmi`: Theorem 5.1 offline: feasibility and lambda against `e` and `v_max`;
-//! - `resolve`: the triggered re-solve against solving every step;
+//! - `resolve`: the triggered re-solve and the offline sets against solving every step;
 //! - `certificate`: how much of the loop Theorem 5.1's polytope covers, with `v2`'s divisor
 //!   learned and kept in the certified range.
 
@@ -115,6 +115,10 @@ pub struct ExperimentArgs {
     /// Where the example attack scripts are.
     #[arg(long, default_value = "attacks")]
     pub attacks_dir: PathBuf,
+    /// The MPC's re-solve policy in every case (`mpc.resolve`; a case that sets its own keeps
+    /// it, as the `resolve` experiment's do).
+    #[arg(long, value_parser = ["every_step", "triggered", "offline"])]
+    pub resolve: Option<String>,
     /// Scenario overrides applied to every case.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
@@ -608,7 +612,10 @@ fn csv(header: &[&str], rows: &[Vec<String>]) -> String {
 }
 
 /// Runs an experiment.
-pub fn run(args: ExperimentArgs, stop: &AtomicBool) -> Result<ExitCode> {
+pub fn run(mut args: ExperimentArgs, stop: &AtomicBool) -> Result<ExitCode> {
+    if let Some(mode) = &args.resolve {
+        args.overrides.insert(0, format!("mpc.resolve={mode}"));
+    }
     let name = args.name.as_str();
     let out = args
         .out

@@ -1,0 +1,285 @@
+//! `launch bench`: the control path's speed, from one sitting. Medians with p90 and p99:
+//! one Theorem 5.1 solve; one controller step per re-solve policy (`every_step`, `triggered`,
+//! `offline`), on the inputs the paper run's controllers saw; the paper scenario end to end as a
+//! user runs it (a child `launch run`, from start to exit, plots included) per policy, in-process
+//! and over processes; and a ring swarm per policy, with its cost per robot-step against four
+//! robots on the same ring. Timings are wall clock on a shared machine: read ratios measured in
+//! the same sitting, not single numbers.
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use std::hint::black_box;
+use std::ops::ControlFlow;
+use std::path::Path;
+use std::process::{Command, ExitCode, Stdio};
+use std::time::{Duration, Instant};
+
+use common::io::scenario::Scenario;
+use common::math::control::Controller;
+use common::math::mpc::{solve_theorem, Invariance};
+use common::sim::runner::run_in_process;
+use common::{RobotId, State};
+
+/// The re-solve policies measured.
+const MODES: [&str; 3] = ["every_step", "triggered", "offline"];
+
+/// `launch bench` arguments.
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// End-to-end runs per policy and runtime (the median is reported).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=100))]
+    runs: u64,
+    /// Robots of the swarm rows (ring topology, 5 s simulated).
+    #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u64).range(4..=512))]
+    swarm: u64,
+    /// Leave out the every-step rows of the end-to-end runs and the swarm (the slow ones).
+    #[arg(long)]
+    quick: bool,
+}
+
+/// Median, p90, p99 (nearest rank) of some durations.
+struct Spread {
+    p50: Duration,
+    p90: Duration,
+    p99: Duration,
+    n: usize,
+}
+
+impl Spread {
+    fn of(mut v: Vec<Duration>) -> Self {
+        v.sort();
+        let at = |q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+        Self {
+            p50: at(0.5),
+            p90: at(0.9),
+            p99: at(0.99),
+            n: v.len(),
+        }
+    }
+
+    fn print(&self, what: &str) {
+        println!(
+            "{what:<58} median {:>9}  p90 {:>9}  p99 {:>9}  (n = {})",
+            show(self.p50),
+            show(self.p90),
+            show(self.p99),
+            self.n
+        );
+    }
+}
+
+/// A duration in the unit that suits it.
+fn show(d: Duration) -> String {
+    let us = d.as_secs_f64() * 1e6;
+    match us {
+        u if u < 10.0 => format!("{u:.2} us"),
+        u if u < 10_000.0 => format!("{u:.0} us"),
+        u if u < 10_000_000.0 => format!("{:.1} ms", u / 1e3),
+        u => format!("{:.2} s", u / 1e6),
+    }
+}
+
+/// Runs the benchmark and prints its figures.
+pub fn run(a: BenchArgs) -> Result<ExitCode> {
+    let cache = std::env::temp_dir().join(format!("sc-bench-cache-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&cache);
+    println!("secure-consensus control benchmark (one sitting; wall clock)\n");
+    one_solve();
+    controller_steps();
+    let modes: Vec<&str> = MODES
+        .iter()
+        .copied()
+        .filter(|m| !(a.quick && *m == "every_step"))
+        .collect();
+    let result = end_to_end(&a, &modes, &cache).and_then(|()| swarm(&a, &modes, &cache));
+    let _ = std::fs::remove_dir_all(&cache);
+    result?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// One Theorem 5.1 solve for robot 4 of the paper, at the bench history of `cargo bench`.
+fn one_solve() {
+    let s = Scenario::paper();
+    let vs = s.vertices(RobotId(3));
+    let p = s.theorem_params();
+    let e = s.mpc_history();
+    let hist: Vec<State> = (0..=e)
+        .map(|k| State::new(0.05 - 0.002 * k as f64, -0.02 + 0.001 * k as f64))
+        .collect();
+    let mut iterations = 0;
+    let times = (0..100)
+        .map(|_| {
+            let t = Instant::now();
+            let o = solve_theorem(&vs, &p, Invariance::History(&hist));
+            let dt = t.elapsed();
+            if let Ok(Some(o)) = o {
+                iterations = o.iterations;
+            }
+            dt
+        })
+        .collect();
+    Spread::of(times).print(&format!(
+        "one MPC solve, paper robot 4, e = {e} ({iterations} iterations)"
+    ));
+}
+
+/// One controller step per policy, on the measured states and consensus errors of the paper
+/// run (every robot, every step), through fresh controllers.
+fn controller_steps() {
+    let s = Scenario::paper();
+    let Ok(params) = s.run_params() else {
+        return;
+    };
+    let Ok(out) = run_in_process(&params, None, |_| ControlFlow::Continue(())) else {
+        return;
+    };
+    for mode in MODES {
+        let Ok(sc) = Scenario::paper_with(&[format!("mpc.resolve={mode}")]) else {
+            continue;
+        };
+        let mut times = Vec::with_capacity(out.records.len());
+        for l in 0..sc.robots() as u16 {
+            // The offline sets are built (or loaded) here, before the clock starts.
+            let Ok(mut c) = Controller::new(sc.controller_params(RobotId(l))) else {
+                continue;
+            };
+            let mut hist: Vec<State> = Vec::new();
+            for r in out.records.iter().filter(|r| r.robot.0 == l) {
+                hist.insert(0, State::new(r.d[0], r.d[1]));
+                hist.truncate(sc.mpc_history() + 1);
+                let y = State::new(r.measured[0], r.measured[1]);
+                let t = Instant::now();
+                black_box(c.step(&y, &hist));
+                times.push(t.elapsed());
+            }
+        }
+        Spread::of(times).print(&format!("controller step, {mode}"));
+    }
+}
+
+/// Wall time of one child `launch run` from spawn to exit, and its summary.
+fn timed_run(args: &[String], out: &Path, cache: &Path) -> Result<(Duration, serde_json::Value)> {
+    let exe = std::env::current_exe().context("locating the launcher")?;
+    let _ = std::fs::remove_dir_all(out);
+    let t = Instant::now();
+    let o = Command::new(&exe)
+        .arg("run")
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .env(common::io::offline::CACHE_ENV, cache)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .output()
+        .context("running launch run")?;
+    let wall = t.elapsed();
+    if !o.status.success() {
+        bail!(
+            "launch run {} failed: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    let summary = serde_json::from_slice(&std::fs::read(out.join("summary.json"))?)?;
+    Ok((wall, summary))
+}
+
+/// The paper scenario end to end per policy, in-process and over processes; the offline
+/// policy also with an empty cache (its sets computed in the run).
+fn end_to_end(a: &BenchArgs, modes: &[&str], cache: &Path) -> Result<()> {
+    println!();
+    let out = cache.with_extension("run");
+    for mode in modes {
+        for in_process in [true, false] {
+            let mut args = vec!["--set".to_string(), format!("mpc.resolve={mode}")];
+            if in_process {
+                args.push("--in-process".into());
+            }
+            let runtime = if in_process {
+                "in-process"
+            } else {
+                "over processes"
+            };
+            if *mode == "offline" {
+                let cold = cache.join(format!("cold-{runtime}"));
+                let (t, _) = timed_run(&args, &out, &cold)?;
+                println!(
+                    "paper scenario end to end, offline (sets computed), {runtime:<14} {:>9}",
+                    show(t)
+                );
+            }
+            let times = (0..a.runs)
+                .map(|_| timed_run(&args, &out, cache).map(|(t, _)| t))
+                .collect::<Result<Vec<_>>>()?;
+            Spread::of(times).print(&format!("paper scenario end to end, {mode}, {runtime}"));
+        }
+    }
+    let _ = std::fs::remove_dir_all(&out);
+    Ok(())
+}
+
+/// The overrides of a ring of `n` robots for 5 s: initial states spread over [-1, 1] x
+/// [-0.5, 0.5], the paper's four `x_e` in turn.
+fn ring(n: u64) -> Vec<String> {
+    let states: Vec<String> = (0..n)
+        .map(|k| {
+            let k = k as f64;
+            format!("[{:?}, {:?}]", (1.7 * k).sin(), 0.5 * (1.3 * k).cos())
+        })
+        .collect();
+    let x_e: Vec<&str> = (0..n)
+        .map(|k| ["0.2", "0.25", "0.4", "0.6"][k as usize % 4])
+        .collect();
+    [
+        format!("run.initial_states=[{}]", states.join(", ")),
+        format!("mpc.x_e=[{}]", x_e.join(", ")),
+        "graph.topology=ring".into(),
+        "run.duration_s=5".into(),
+    ]
+    .into_iter()
+    .flat_map(|s| ["--set".to_string(), s])
+    .collect()
+}
+
+/// A ring of `--swarm` robots against a ring of four, per policy: wall time and the cost per
+/// robot-step of the steps alone (the summary's `wall_s` less its `join_s` over processes).
+fn swarm(a: &BenchArgs, modes: &[&str], cache: &Path) -> Result<()> {
+    println!();
+    let out = cache.with_extension("swarm");
+    for mode in modes {
+        for in_process in [true, false] {
+            let mut per_robot_step = Vec::new();
+            for n in [4, a.swarm] {
+                let mut args = ring(n);
+                args.extend(["--set".into(), format!("mpc.resolve={mode}")]);
+                if in_process {
+                    args.push("--in-process".into());
+                }
+                // Once to fill the cache, once measured.
+                if *mode == "offline" {
+                    timed_run(&args, &out, cache)?;
+                }
+                let (wall, summary) = timed_run(&args, &out, cache)?;
+                let steps = summary["steps"].as_f64().unwrap_or(f64::NAN);
+                let run_s = summary["wall_s"].as_f64().unwrap_or(f64::NAN)
+                    - summary["run"]["join_s"].as_f64().unwrap_or(0.0);
+                let cost = Duration::from_secs_f64((run_s / (steps * n as f64)).max(0.0));
+                per_robot_step.push(cost);
+                println!(
+                    "ring of {n:>3}, 5 s, {mode:<10} {:<14} wall {:>9}  join {:>9}  per robot-step {:>9}",
+                    if in_process { "in-process" } else { "over processes" },
+                    show(wall),
+                    show(Duration::from_secs_f64(summary["run"]["join_s"].as_f64().unwrap_or(0.0))),
+                    show(cost)
+                );
+            }
+            println!(
+                "  per robot-step, {} robots / 4 robots: {:.2}x",
+                a.swarm,
+                per_robot_step[1].as_secs_f64() / per_robot_step[0].as_secs_f64()
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&out);
+    Ok(())
+}
