@@ -89,7 +89,7 @@ pub fn load_or_compute_in(
 
 fn read(path: &std::path::Path, key: &str) -> Option<OfflineSets> {
     let file: CacheFile = serde_json::from_slice(&std::fs::read(path).ok()?).ok()?;
-    if file.key != key || file.sets.is_empty() {
+    if file.key != key {
         return None;
     }
     let sets = file

@@ -700,7 +700,7 @@ impl RobustMpc {
         sets: Option<OfflineSets>,
     ) -> Result<Self, MpcError> {
         let offline = match (policy, sets) {
-            (ResolvePolicy::Offline(_), Some(sets)) if !sets.sets.is_empty() => Some(sets),
+            (ResolvePolicy::Offline(_), Some(sets)) => Some(sets),
             (ResolvePolicy::Offline(design), _) => {
                 Some(OfflineSets::compute(&vertices, &params, &design)?)
             }

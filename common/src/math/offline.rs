@@ -18,7 +18,8 @@
 //! input bound (58) is no longer active: below that size the optimum is the same set scaled
 //! down (the LMIs are homogeneous but for (58), which only loosens), so the innermost set holds
 //! every smaller history with the same gain. Outside the outermost set no gain is certified:
-//! the MPC applies its fallback gain, saturated, and counts the step.
+//! the MPC applies its fallback gain, saturated, and counts the step. Where Theorem 5.1 is
+//! infeasible at every size tried there are no sets, and every step is outside.
 
 use serde::{Deserialize, Serialize};
 
@@ -173,12 +174,8 @@ impl OfflineSets {
             }
             t *= design.ratio;
         }
-        if sets.is_empty() {
-            return Err(MpcError::Param(format!(
-                "no offline set is feasible from |d| = {} down to {t:e}",
-                design.outer
-            )));
-        }
+        // No set at all (Theorem 5.1 infeasible at every size tried) is a design too: every
+        // step is outside, as every online solve would fail.
         Ok(Self {
             sets,
             fallback: fallback_gain(vertices, p)?,
@@ -190,7 +187,7 @@ impl OfflineSets {
     /// sets to the inner ones and a bisection finds the last one at most 1.
     pub fn locate(&self, history: &[State]) -> Option<usize> {
         let inside = |i: usize| self.sets[i].solution.lk_value(history) <= 1.0;
-        if !inside(0) {
+        if self.sets.is_empty() || !inside(0) {
             return None;
         }
         // Invariant: inside(lo); every index >= hi is outside (or past the end).
@@ -351,6 +348,29 @@ mod tests {
         assert_eq!(sets.locate(&far), None);
         let tiny = vec![State::new(1e-9, -1e-9); s.mpc_history() + 1];
         assert_eq!(sets.locate(&tiny), Some(sets.sets.len() - 1));
+    }
+
+    #[test]
+    fn a_robot_that_theorem_5_1_cannot_hold_gets_no_set_and_every_step_is_outside() {
+        // No feed-forward: robot 4's open loop with x_e = 0.6 is beyond (59) at every size.
+        let s = Scenario::paper_with(&["control.feedforward=none".into()]).unwrap();
+        let design = OfflineDesign {
+            levels: 30,
+            ratio: 0.7,
+            outer: 2.0,
+            history: s.mpc_history(),
+        };
+        let vs = s.vertices(RobotId(3));
+        let sets = OfflineSets::compute(&vs, &s.theorem_params(), &design).unwrap();
+        assert!(sets.sets.is_empty());
+        assert_eq!(sets.locate(&[State::new(1e-6, 0.0); 2]), None);
+        // The online problem agrees: infeasible at a small history too.
+        let h = vec![State::new(0.01, 0.0); s.mpc_history() + 1];
+        let online =
+            crate::math::mpc::solve_theorem(&vs, &s.theorem_params(), Invariance::History(&h))
+                .unwrap()
+                .unwrap();
+        assert!(online.solution.is_none());
     }
 
     #[test]

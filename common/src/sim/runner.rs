@@ -31,7 +31,7 @@ pub enum RunError {
     #[error(transparent)]
     Graph(#[from] GraphError),
     /// A controller could not be built.
-    #[error("{robot}: {source}")]
+    #[error("building the controller of {robot}")]
     Controller {
         /// Which robot.
         robot: RobotId,
