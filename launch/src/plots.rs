@@ -121,13 +121,55 @@ fn range(robots: &[Series], col: usize) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
-fn figure(path: &Path, title: &str, robots: &[Series], panels: &[Panel<'_>]) -> Result<()> {
-    let root = BitMapBackend::new(path, (1100, 340 * panels.len() as u32 + 40)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let root = root.titled(title, ("sans-serif", 26))?;
-    draw_panels(&root, robots, panels, &[])?;
-    root.present()?;
+/// How a figure's PNG is compressed.
+#[derive(Debug, Clone, Copy)]
+enum Png {
+    /// A run's own figures, drawn after every run: fast deflate (about 30 ms for the four of the
+    /// paper run against 40 ms with plotters' writer, files about twice as large).
+    Fast,
+    /// The experiments' figures, which are kept: best deflate (files a quarter the size of
+    /// plotters' writer's, twice the time).
+    Small,
+}
+
+/// Draws a figure of `size` in memory and writes it as a PNG (the `Sub` row filter; plotters'
+/// own writer filters every row adaptively).
+fn png_figure(
+    path: &Path,
+    size: (u32, u32),
+    encoding: Png,
+    draw: impl FnOnce(Area<'_>) -> Result<()>,
+) -> Result<()> {
+    let mut buf = vec![0u8; size.0 as usize * size.1 as usize * 3];
+    draw(BitMapBackend::with_buffer(&mut buf, size).into_drawing_area())?;
+    let file = std::io::BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+    );
+    let mut png = png::Encoder::new(file, size.0, size.1);
+    png.set_color(png::ColorType::Rgb);
+    png.set_depth(png::BitDepth::Eight);
+    png.set_compression(match encoding {
+        Png::Fast => png::Compression::Fast,
+        Png::Small => png::Compression::Default,
+    });
+    png.set_filter(png::FilterType::Sub);
+    png.write_header()?.write_image_data(&buf)?;
     Ok(())
+}
+
+fn figure(path: &Path, title: &str, robots: &[Series], panels: &[Panel<'_>]) -> Result<()> {
+    png_figure(
+        path,
+        (1100, 340 * panels.len() as u32 + 40),
+        Png::Fast,
+        |root| {
+            root.fill(&WHITE)?;
+            let root = root.titled(title, ("sans-serif", 26))?;
+            draw_panels(&root, robots, panels, &[])?;
+            root.present()?;
+            Ok(())
+        },
+    )
 }
 
 /// A shaded time window with its label.
@@ -317,22 +359,23 @@ fn attack_figure(dir: &Path, robots: &[Series]) -> Result<()> {
     let shades = attack_shades(dir, robots)?;
     let strip_h = 110 + 50 * robots.len() as u32;
     let path = dir.join("attacks.png");
-    let root = BitMapBackend::new(&path, (1100, 2 * 340 + strip_h + 40)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let root = root.titled("Under attack (shaded: attack windows)", ("sans-serif", 26))?;
-    let (top, strip) = root.split_vertically(2 * 340);
-    draw_panels(
-        &top,
-        robots,
-        &[
-            panel(0, "position a_l1", "position (m)"),
-            panel(2, "consensus error d_l1", "error (m)"),
-        ],
-        &shades,
-    )?;
-    draw_alarms(&strip, robots, &shades)?;
-    root.present()?;
-    Ok(())
+    png_figure(&path, (1100, 2 * 340 + strip_h + 40), Png::Fast, |root| {
+        root.fill(&WHITE)?;
+        let root = root.titled("Under attack (shaded: attack windows)", ("sans-serif", 26))?;
+        let (top, strip) = root.split_vertically(2 * 340);
+        draw_panels(
+            &top,
+            robots,
+            &[
+                panel(0, "position a_l1", "position (m)"),
+                panel(2, "consensus error d_l1", "error (m)"),
+            ],
+            &shades,
+        )?;
+        draw_alarms(&strip, robots, &shades)?;
+        root.present()?;
+        Ok(())
+    })
 }
 
 /// A strip with a row per robot marking the steps on which each defence raised an alarm.
@@ -407,49 +450,50 @@ pub fn compare_runs(
     if robots == 0 {
         bail!("no rows to compare");
     }
-    let root = BitMapBackend::new(out, (1100, 260 * robots as u32 + 40)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let root = root.titled(title, ("sans-serif", 26))?;
-    for (l, area) in root.split_evenly((robots, 1)).iter().enumerate() {
-        let per_robot: Vec<Series> = data.iter().filter_map(|d| d.1.get(l).cloned()).collect();
-        let (lo, hi) = range(&per_robot, c);
-        let mut chart = ChartBuilder::on(area)
-            .caption(format!("robot {}", l + 1), ("sans-serif", 18))
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(70)
-            .build_cartesian_2d(0.0..t_max(&per_robot), lo..hi)?;
-        chart
-            .configure_mesh()
-            .x_desc("time (s)")
-            .y_desc(y_label)
-            .label_style(("sans-serif", 14))
-            .draw()?;
-        for (k, (label, series)) in data.iter().enumerate() {
-            let Some(s) = series.get(l) else { continue };
-            let colour = COLOURS[k % COLOURS.len()];
-            let pts =
-                s.t.iter()
-                    .zip(&s.cols[c])
-                    .filter(|(_, v)| v.is_finite())
-                    .map(|(t, v)| (*t, *v));
+    png_figure(out, (1100, 260 * robots as u32 + 40), Png::Small, |root| {
+        root.fill(&WHITE)?;
+        let root = root.titled(title, ("sans-serif", 26))?;
+        for (l, area) in root.split_evenly((robots, 1)).iter().enumerate() {
+            let per_robot: Vec<Series> = data.iter().filter_map(|d| d.1.get(l).cloned()).collect();
+            let (lo, hi) = range(&per_robot, c);
+            let mut chart = ChartBuilder::on(area)
+                .caption(format!("robot {}", l + 1), ("sans-serif", 18))
+                .margin(10)
+                .x_label_area_size(35)
+                .y_label_area_size(70)
+                .build_cartesian_2d(0.0..t_max(&per_robot), lo..hi)?;
             chart
-                .draw_series(LineSeries::new(pts, colour.stroke_width(2)))?
-                .label(label.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
-                });
+                .configure_mesh()
+                .x_desc("time (s)")
+                .y_desc(y_label)
+                .label_style(("sans-serif", 14))
+                .draw()?;
+            for (k, (label, series)) in data.iter().enumerate() {
+                let Some(s) = series.get(l) else { continue };
+                let colour = COLOURS[k % COLOURS.len()];
+                let pts =
+                    s.t.iter()
+                        .zip(&s.cols[c])
+                        .filter(|(_, v)| v.is_finite())
+                        .map(|(t, v)| (*t, *v));
+                chart
+                    .draw_series(LineSeries::new(pts, colour.stroke_width(2)))?
+                    .label(label.clone())
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+                    });
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 13))
+                .position(SeriesLabelPosition::UpperRight)
+                .draw()?;
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 13))
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()?;
-    }
-    root.present()?;
-    Ok(())
+        root.present()?;
+        Ok(())
+    })
 }
 
 /// Phase portraits of a run: velocity against position, one line per robot (Figure 19).
@@ -458,43 +502,46 @@ pub fn phase_portrait(dir: &Path, out: &Path) -> Result<()> {
     let robots = read(dir)?;
     let (xl, xh) = range(&robots, 0);
     let (vl, vh) = range(&robots, 1);
-    let root = BitMapBackend::new(out, (900, 800)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "Phase portraits: velocity against position",
-            ("sans-serif", 24),
-        )
-        .margin(14)
-        .x_label_area_size(45)
-        .y_label_area_size(70)
-        .build_cartesian_2d(xl..xh, vl..vh)?;
-    chart
-        .configure_mesh()
-        .x_desc("position a_l1 (m)")
-        .y_desc("velocity a_l2 (m/s)")
-        .label_style(("sans-serif", 15))
-        .draw()?;
-    for (l, s) in robots.iter().enumerate() {
-        let c = COLOURS[l % COLOURS.len()];
-        let pts = s.cols[0]
-            .iter()
-            .zip(&s.cols[1])
-            .filter(|(x, v)| x.is_finite() && v.is_finite())
-            .map(|(x, v)| (*x, *v));
+    png_figure(out, (900, 800), Png::Small, |root| {
+        root.fill(&WHITE)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(
+                "Phase portraits: velocity against position",
+                ("sans-serif", 24),
+            )
+            .margin(14)
+            .x_label_area_size(45)
+            .y_label_area_size(70)
+            .build_cartesian_2d(xl..xh, vl..vh)?;
         chart
-            .draw_series(LineSeries::new(pts, c.stroke_width(1)))?
-            .label(format!("robot {}", l + 1))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .draw()?;
-    root.present()?;
-    Ok(())
+            .configure_mesh()
+            .x_desc("position a_l1 (m)")
+            .y_desc("velocity a_l2 (m/s)")
+            .label_style(("sans-serif", 15))
+            .draw()?;
+        for (l, s) in robots.iter().enumerate() {
+            let c = COLOURS[l % COLOURS.len()];
+            let pts = s.cols[0]
+                .iter()
+                .zip(&s.cols[1])
+                .filter(|(x, v)| x.is_finite() && v.is_finite())
+                .map(|(x, v)| (*x, *v));
+            chart
+                .draw_series(LineSeries::new(pts, c.stroke_width(1)))?
+                .label(format!("robot {}", l + 1))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()?;
+        root.present()?;
+        Ok(())
+    })
 }
 
 /// Lines over time, one per label, in one panel.
@@ -519,36 +566,39 @@ pub fn lines(
         bail!("nothing to plot");
     }
     let pad = ((hi - lo) * 0.05).max(1e-9);
-    let root = BitMapBackend::new(out, (1100, 500)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 22))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(70)
-        .build_cartesian_2d(0.0..t_max, (lo - pad)..(hi + pad))?;
-    chart
-        .configure_mesh()
-        .x_desc("time (s)")
-        .y_desc(y_label)
-        .label_style(("sans-serif", 15))
-        .draw()?;
-    for (k, (label, s)) in series.iter().enumerate() {
-        let c = COLOURS[k % COLOURS.len()];
+    png_figure(out, (1100, 500), Png::Small, |root| {
+        root.fill(&WHITE)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..t_max, (lo - pad)..(hi + pad))?;
         chart
-            .draw_series(LineSeries::new(
-                s.iter().copied().filter(|p| p.1.is_finite()),
-                c.stroke_width(2),
-            ))?
-            .label(label.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .draw()?;
-    root.present()?;
-    Ok(())
+            .configure_mesh()
+            .x_desc("time (s)")
+            .y_desc(y_label)
+            .label_style(("sans-serif", 15))
+            .draw()?;
+        for (k, (label, s)) in series.iter().enumerate() {
+            let c = COLOURS[k % COLOURS.len()];
+            chart
+                .draw_series(LineSeries::new(
+                    s.iter().copied().filter(|p| p.1.is_finite()),
+                    c.stroke_width(2),
+                ))?
+                .label(label.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()?;
+        root.present()?;
+        Ok(())
+    })
 }

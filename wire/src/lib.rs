@@ -993,7 +993,8 @@ pub fn await_header(
                 prefix: prefix.to_string(),
             });
         }
-        std::thread::sleep(std::time::Duration::from_millis(5));
+        // The header has no event; a 1 ms poll while the coordinator starts costs nothing.
+        std::thread::sleep(std::time::Duration::from_millis(1));
     };
     Ok(if header.protocol != PROTOCOL_VERSION {
         Joined::Refused(format!(
