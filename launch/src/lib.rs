@@ -14,7 +14,7 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use common::io::record::{write_atomic, Recorder, RunInfo, Summary};
+use common::io::record::{write_replacing, Recorder, RunInfo, Summary};
 use common::io::scenario::{FailurePolicy, Scenario};
 use common::math::mpc::check_feasibility;
 use common::security::attack::AttackScript;
@@ -267,7 +267,7 @@ pub(crate) struct Plan<'a> {
 /// Carries out a run: records, summary and plots in `p.dir`.
 pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
     let (s, dir) = (p.s, p.dir);
-    write_atomic(&dir.join("scenario.toml"), s.to_toml().as_bytes())?;
+    write_replacing(&dir.join("scenario.toml"), s.to_toml().as_bytes())?;
     let script = match p.attack {
         Some(path) => {
             let script = AttackScript::load(path, &s.graph()?, s.run.ts_s, s.steps())?;
@@ -355,7 +355,7 @@ fn run_distributed(
     }
     let bin = supervise::bin_dir()?;
     // So that `attacker --run DIR` can join this run.
-    write_atomic(&dir.join("prefix"), prefix.as_bytes())?;
+    write_replacing(&dir.join("prefix"), prefix.as_bytes())?;
     // The run's secret, for the coordinator and the agents; the attacker gets only its own
     // derived key. Neither outlives the run.
     let key_file = dir.join("run.key");
@@ -586,7 +586,7 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
     let dir = std::env::temp_dir().join(format!("sc-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let scenario = dir.join("scenario.toml");
-    write_atomic(&scenario, s.to_toml().as_bytes())?;
+    write_replacing(&scenario, s.to_toml().as_bytes())?;
     let prefix = wire::unique_prefix();
     let bin = supervise::bin_dir()?;
     // The control plane is signed in the benchmark too: its rounds/s include that cost.

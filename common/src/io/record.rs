@@ -588,6 +588,17 @@ impl Recorder {
 
 /// Writes `contents` to `path` atomically (temporary file in the same directory, then rename).
 pub fn write_atomic(path: &Path, contents: &[u8]) -> std::io::Result<()> {
+    replace(path, contents, true)
+}
+
+/// [`write_atomic`] without the `fsync`: for the copies of a run's inputs (its scenario, its
+/// prefix), which a crash of the process cannot lose (the kernel holds them) and which a power
+/// failure would take with the run anyway. The `fsync` cost 9 ms of a 130 ms run on ext4.
+pub fn write_replacing(path: &Path, contents: &[u8]) -> std::io::Result<()> {
+    replace(path, contents, false)
+}
+
+fn replace(path: &Path, contents: &[u8], durable: bool) -> std::io::Result<()> {
     // A temporary name of this process and call alone: two writers of the same file (two runs
     // given the same --out) never write through one temporary file.
     static CALLS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
@@ -598,7 +609,9 @@ pub fn write_atomic(path: &Path, contents: &[u8]) -> std::io::Result<()> {
     {
         let mut f = File::create(&tmp)?;
         f.write_all(contents)?;
-        f.sync_all()?;
+        if durable {
+            f.sync_all()?;
+        }
     }
     std::fs::rename(tmp, path)
 }
