@@ -76,8 +76,12 @@ pub fn load_or_compute_in(
 ) -> Result<OfflineSets, MpcError> {
     let key = key(vertices, p, design);
     let path = dir.map(|d| d.join(format!("offline-{:016x}.json", fnv1a(&key))));
+    // A file that reads but whose sets do not check out (damaged, or written by a defect) is a
+    // miss: the sets are computed and the file rewritten.
     if let Some(sets) = path.as_ref().and_then(|f| read(f, &key)) {
-        return Ok(sets);
+        if sets.verify(vertices, p) {
+            return Ok(sets);
+        }
     }
     let sets = OfflineSets::compute(vertices, p, design)?;
     if let Some(f) = &path {
@@ -164,6 +168,12 @@ mod tests {
         // Another problem (another robot) is another file, not a hit.
         let (v0, p0, d0) = problem(0);
         assert!(read(&path, &key(&v0, &p0, &d0)).is_none());
+        // A file whose sets do not check out (here a gain the set does not certify) is a miss.
+        let mut file: CacheFile = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        file.sets[0][12] = (f64::from_bits(file.sets[0][12]) * 1.5).to_bits();
+        std::fs::write(&path, serde_json::to_vec(&file).unwrap()).unwrap();
+        assert!(read(&path, &key(&v, &p, &d)).is_some(), "it still parses");
+        assert_eq!(load_or_compute_in(Some(&dir), &v, &p, &d).unwrap(), fresh);
         // A damaged file reads as a miss and is rewritten.
         std::fs::write(&path, b"{not json").unwrap();
         assert_eq!(load_or_compute_in(Some(&dir), &v, &p, &d).unwrap(), fresh);

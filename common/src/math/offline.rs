@@ -23,7 +23,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use nalgebra::RowVector2;
+use nalgebra::{Matrix2, Matrix2x4, Matrix4, RowVector2};
 
 use crate::math::mpc::{
     fallback_gain, solve_theorem_within, ErrorModel, Invariance, MpcError, TheoremParams,
@@ -127,6 +127,35 @@ pub struct OfflineSets {
     pub fallback: RowVector2<f64>,
 }
 
+/// The decrease condition behind (59) for a solution, on its numbers rather than through the
+/// LMI code: `diag(P - Q - Yd - F'YvF, Q) - [Acl Ae]' P [Acl Ae] >= 0`, with `P = lambda A^-1`,
+/// `Q = lambda B^-1` (from the inverses the membership test uses; scale-free) and
+/// `Acl = alpha + gamma F`. Returns its smallest eigenvalue relative to `|P|` (NaN if broken).
+pub fn decrease_margin(x: &TheoremSolution, v: &ErrorModel, p: &TheoremParams) -> f64 {
+    let lambda = x.lambda / (x.scale * x.scale);
+    let pm = x.a_inv_scaled * lambda;
+    let qm = x.b_inv_scaled * lambda;
+    let f = x.gain;
+    let acl = v.alpha + v.gamma * f;
+    let top = pm - qm - p.y_d - f.transpose() * f * p.y_v;
+    let mut m = Matrix4::zeros();
+    m.fixed_view_mut::<2, 2>(0, 0).copy_from(&top);
+    m.fixed_view_mut::<2, 2>(2, 2).copy_from(&qm);
+    let mut g = Matrix2x4::zeros();
+    g.fixed_view_mut::<2, 2>(0, 0).copy_from(&acl);
+    g.fixed_view_mut::<2, 2>(0, 2).copy_from(&v.alpha_e);
+    let m = m - g.transpose() * pm * g;
+    let m = (m + m.transpose()) * 0.5;
+    m.symmetric_eigenvalues().min() / pm.norm()
+}
+
+/// `sqrt(F A F') / vmax` in the units of `d` (`A = sigma^2 (A^-1 scaled)^-1`): the largest
+/// `|v2| / vmax` over the set; `None` if the inverse is singular.
+fn input_use(x: &TheoremSolution, v_max: f64) -> Option<f64> {
+    let a = x.a_inv_scaled.try_inverse()? * (x.scale * x.scale);
+    Some((x.gain * a * x.gain.transpose())[(0, 0)].max(0.0).sqrt() / v_max)
+}
+
 /// The constant histories of size `t` in every direction of [`DIRECTIONS`], `e + 1` long.
 fn representative_histories(t: f64, e: usize) -> Vec<Vec<State>> {
     DIRECTIONS
@@ -182,6 +211,32 @@ impl OfflineSets {
         })
     }
 
+    /// Checks the sets on their numbers, as the controller uses them (the gain, and the
+    /// inverses that define membership): every number finite, the decrease condition of (59)
+    /// at every vertex ([`decrease_margin`] >= -1e-7), the input bound (58) on the set, and each
+    /// set inside the one before. A cache's sets are used only if this holds.
+    pub fn verify(&self, vertices: &[ErrorModel], p: &TheoremParams) -> bool {
+        let finite = |set: &OfflineSet| set.to_array().iter().all(|v| v.is_finite());
+        let nested = |i: usize| {
+            let (outer, inner) = (&self.sets[i - 1].solution, &self.sets[i].solution);
+            let unscaled = |m: &Matrix2<f64>, s: f64| m / (s * s);
+            let gap = |a: Matrix2<f64>| a.symmetric_eigenvalues().min() >= -1e-7 * a.norm();
+            gap(unscaled(&inner.a_inv_scaled, inner.scale)
+                - unscaled(&outer.a_inv_scaled, outer.scale))
+                && gap(unscaled(&inner.b_inv_scaled, inner.scale)
+                    - unscaled(&outer.b_inv_scaled, outer.scale))
+        };
+        self.fallback.iter().all(|v| v.is_finite())
+            && self.sets.iter().all(|set| {
+                let x = &set.solution;
+                finite(set)
+                    && x.scale > 0.0
+                    && input_use(x, p.v_max).is_some_and(|u| u <= 1.0 + 1e-6)
+                    && vertices.iter().all(|v| decrease_margin(x, v, p) >= -1e-7)
+            })
+            && (1..self.sets.len()).all(nested)
+    }
+
     /// The innermost set that holds `history` (`[d(u), d(u-1), ...]`), or `None` outside the
     /// outermost. The sets are nested, so the Lyapunov-Krasovskii value grows from the outer
     /// sets to the inner ones and a bisection finds the last one at most 1.
@@ -209,7 +264,6 @@ mod tests {
     use super::*;
     use crate::io::scenario::Scenario;
     use crate::RobotId;
-    use nalgebra::Matrix4;
 
     fn paper_sets(l: u16) -> (Scenario, OfflineSets) {
         let s = Scenario::paper();
@@ -222,26 +276,6 @@ mod tests {
         let sets =
             OfflineSets::compute(&s.vertices(RobotId(l)), &s.theorem_params(), &design).unwrap();
         (s, sets)
-    }
-
-    /// The decrease condition behind (59), checked on the numbers, not through the LMI code:
-    /// `diag(P - Q - Yd - F'YvF, Q) - [Acl Ae]' P [Acl Ae] >= 0` with `P = lambda A^-1`,
-    /// `Q = lambda B^-1`, `Acl = alpha + gamma F`; its smallest eigenvalue relative to `|P|`.
-    fn decrease_margin(x: &TheoremSolution, v: &ErrorModel, p: &TheoremParams) -> f64 {
-        let pm = x.a.try_inverse().unwrap() * x.lambda;
-        let qm = x.b.try_inverse().unwrap() * x.lambda;
-        let f = x.gain;
-        let acl = v.alpha + v.gamma * f;
-        let top = pm - qm - p.y_d - f.transpose() * f * p.y_v;
-        let mut m = Matrix4::zeros();
-        m.fixed_view_mut::<2, 2>(0, 0).copy_from(&top);
-        m.fixed_view_mut::<2, 2>(2, 2).copy_from(&qm);
-        let mut g = nalgebra::Matrix2x4::zeros();
-        g.fixed_view_mut::<2, 2>(0, 0).copy_from(&acl);
-        g.fixed_view_mut::<2, 2>(0, 2).copy_from(&v.alpha_e);
-        let m = m - g.transpose() * pm * g;
-        let m = (m + m.transpose()) * 0.5;
-        m.symmetric_eigenvalues().min() / pm.norm()
     }
 
     #[test]
@@ -284,6 +318,7 @@ mod tests {
                     assert!(set.size < sets.sets[i - 1].size);
                 }
             }
+            assert!(sets.verify(&s.vertices(RobotId(l)), &p), "robot {l}");
             let fallback = crate::math::mpc::fallback_gain(&s.vertices(RobotId(l)), &p).unwrap();
             assert_eq!(
                 sets.fallback, fallback,
@@ -329,6 +364,27 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    #[test]
+    fn verification_refuses_a_tampered_gain_set_or_order() {
+        let (s, sets) = paper_sets(1);
+        let (vs, p) = (s.vertices(RobotId(1)), s.theorem_params());
+        assert!(sets.verify(&vs, &p));
+        let mut bad = sets.clone();
+        bad.sets[0].solution.gain *= 1.5;
+        assert!(!bad.verify(&vs, &p), "a gain the set does not certify");
+        let mut bad = sets.clone();
+        bad.sets[0].solution.a_inv_scaled *= 0.1;
+        assert!(!bad.verify(&vs, &p), "a set larger than its certificate");
+        let mut bad = sets.clone();
+        bad.sets[0].solution.lambda = f64::NAN;
+        assert!(!bad.verify(&vs, &p));
+        if sets.sets.len() > 1 {
+            let mut bad = sets.clone();
+            bad.sets.reverse();
+            assert!(!bad.verify(&vs, &p), "sets out of order");
         }
     }
 
