@@ -50,6 +50,9 @@ enum Command {
     /// Measure the control path: one solve, one controller step and whole runs per re-solve
     /// policy, and a swarm against four robots.
     Bench(bench::BenchArgs),
+    /// Print a scenario as TOML (the bundled one, a file, or a generated one with `--robots`),
+    /// with the overrides applied: `launch scenario --robots 64 --topology robust:2 > s.toml`.
+    Scenario(ScenarioArgs),
     /// Draw (again) the plots of a run directory.
     Plot {
         /// Run directory holding trajectory.csv.
@@ -76,16 +79,49 @@ struct BenchArgs {
 struct ScenarioArgs {
     /// Scenario TOML file; without it, the bundled paper scenario.
     scenario: Option<PathBuf>,
+    #[command(flatten)]
+    swarm: SwarmArgs,
     /// Override a scenario field, e.g. `--set fuzzy.kind=t1 --set delay.samples=5`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     overrides: Vec<String>,
 }
 
+/// A generated scenario: the paper's parameters with N robots (`common::io::swarm`).
+#[derive(Debug, Args)]
+pub struct SwarmArgs {
+    /// Generate a scenario of this many robots (the paper's parameters; initial states and
+    /// x_e drawn from --seed).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(2..=1000))]
+    pub robots: Option<u64>,
+    /// Topology of the generated scenario: ring, complete, circulant:K, random:P, robust:R.
+    #[arg(long, requires = "robots", default_value = "ring")]
+    pub topology: common::io::swarm::TopologySpec,
+    /// Seed of the generated scenario's initial states, x_e and random topology.
+    #[arg(long, requires = "robots", default_value_t = 1)]
+    pub seed: u64,
+}
+
+impl SwarmArgs {
+    /// The generated scenario's overrides (none without `--robots`).
+    pub fn overrides(&self) -> Vec<String> {
+        self.robots.map_or_else(Vec::new, |robots| {
+            common::io::swarm::SwarmSpec {
+                robots: robots as usize,
+                topology: self.topology,
+                seed: self.seed,
+            }
+            .overrides()
+        })
+    }
+}
+
 impl ScenarioArgs {
     fn load(&self) -> Result<Scenario> {
+        let mut overrides = self.swarm.overrides();
+        overrides.extend_from_slice(&self.overrides);
         Ok(match &self.scenario {
-            Some(p) => Scenario::load(p, &self.overrides)?,
-            None => Scenario::paper_with(&self.overrides)?,
+            Some(p) => Scenario::load(p, &overrides)?,
+            None => Scenario::paper_with(&overrides)?,
         })
     }
 }
@@ -131,6 +167,10 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::CheckLmi(a) => check_lmi(a),
         Command::BenchRounds(a) => bench_rounds(a),
         Command::Bench(a) => bench::run(a),
+        Command::Scenario(a) => {
+            print!("{}", a.load()?.to_toml());
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Experiment(a) => {
             let stop = wire::stop_on_signals()?;
             experiment::run(a, &stop)

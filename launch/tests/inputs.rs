@@ -237,3 +237,55 @@ fn a_failed_check_exits_1() {
     );
     assert_eq!(code, Some(0));
 }
+
+/// `launch scenario --robots N ...` prints a scenario that loads back as the same swarm, the same
+/// for the same seed; a topology it does not know, or one the robots cannot hold, exits 2.
+#[test]
+fn generated_scenarios_print_load_back_and_refuse_bad_topologies() {
+    let d = Scratch::new("swarm");
+    let print = |args: &[&str]| {
+        let out = Command::new(bin("launch"))
+            .arg("scenario")
+            .args(args)
+            .current_dir(&d.0)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+        )
+    };
+    let args = ["--robots", "16", "--topology", "circulant:2", "--seed", "3"];
+    let (code, text) = print(&args);
+    assert_eq!(code, Some(0));
+    assert_eq!(
+        print(&args).1,
+        text,
+        "the same seed gives the same scenario"
+    );
+    assert_ne!(
+        print(&["--robots", "16", "--topology", "circulant:2", "--seed", "4"]).1,
+        text
+    );
+    let s = common::io::scenario::Scenario::from_toml_str(&text, "printed").unwrap();
+    assert_eq!(s.robots(), 16);
+    let g = s.graph().unwrap();
+    for l in 0..16 {
+        assert_eq!(g.in_neighbours(common::RobotId::from_index(l)).len(), 4);
+    }
+    for (bad, says) in [
+        (
+            vec!["--robots", "8", "--topology", "star"],
+            "unknown topology",
+        ),
+        (
+            vec!["--robots", "6", "--topology", "circulant:3"],
+            "2K < robots",
+        ),
+        (vec!["--topology", "ring"], "--robots"),
+    ] {
+        let (code, err) = run("launch", &[&["scenario"], &bad[..]].concat(), &d.0);
+        assert_eq!(code, Some(2), "{bad:?}: {err}");
+        assert!(err.contains(says), "{bad:?}: {err}");
+    }
+}

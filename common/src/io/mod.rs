@@ -7,4 +7,5 @@ pub mod record;
 pub mod scenario;
 pub mod script;
 pub mod source;
+pub mod swarm;
 pub mod tomlspan;

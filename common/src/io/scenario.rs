@@ -105,6 +105,14 @@ pub enum Topology {
     Ring,
     /// Complete graph.
     Complete,
+    /// Each robot hears its `graph.k` nearest on each side of the ring.
+    Circulant,
+    /// Erdos-Renyi: each pair linked (both ways) with probability `graph.p`, seeded by
+    /// `graph.seed`.
+    Random,
+    /// `graph.r`-robust by construction (preferential attachment onto a complete core), seeded
+    /// by `graph.seed`.
+    Robust,
 }
 
 /// The communication graph.
@@ -115,6 +123,14 @@ pub struct GraphSection {
     pub topology: Topology,
     /// `phi[l][m] = 1` if robot `l` hears robot `m` (eq. 93 by default). Used when `custom`.
     pub adjacency: Vec<Vec<i64>>,
+    /// `circulant`: neighbours on each side.
+    pub k: usize,
+    /// `random`: probability of each link.
+    pub p: f64,
+    /// `robust`: the robustness `r` the construction guarantees.
+    pub r: usize,
+    /// `random` and `robust`: the generator's seed.
+    pub seed: u64,
 }
 
 impl Default for GraphSection {
@@ -127,6 +143,10 @@ impl Default for GraphSection {
                 vec![0, 0, 0, 1],
                 vec![0, 0, 0, 0],
             ],
+            k: 2,
+            p: 0.3,
+            r: 2,
+            seed: 1,
         }
     }
 }
@@ -662,6 +682,9 @@ impl Scenario {
             Topology::Custom => Graph::from_adjacency(&self.graph.adjacency),
             Topology::Ring => Graph::ring(w),
             Topology::Complete => Graph::complete(w),
+            Topology::Circulant => Graph::circulant(w, self.graph.k),
+            Topology::Random => Graph::random(w, self.graph.p, self.graph.seed),
+            Topology::Robust => Graph::robust(w, self.graph.r, self.graph.seed),
         }
     }
 
@@ -1014,7 +1037,9 @@ impl Scenario {
                     item("graph.adjacency", row)
                 }
                 GraphError::SelfLoop(row) => item("graph.adjacency", row),
-                GraphError::TooSmall { .. } => field("graph.topology"),
+                GraphError::TooSmall { .. } | GraphError::Parameter { .. } => {
+                    field("graph.topology")
+                }
                 GraphError::Empty => field("graph.adjacency"),
             };
             (f, e.to_string())

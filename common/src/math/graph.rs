@@ -37,6 +37,9 @@ pub enum GraphError {
         min: usize,
         got: usize,
     },
+    /// A generator's parameter out of its range.
+    #[error("{kind} topology: {reason}")]
+    Parameter { kind: &'static str, reason: String },
 }
 
 /// A directed communication graph over `w` robots.
@@ -117,6 +120,91 @@ impl Graph {
             });
         }
         let adjacency = (0..w).map(|l| (0..w).map(|m| m != l).collect()).collect();
+        Ok(Self { adjacency })
+    }
+
+    /// Circulant graph: robot `l` hears its `k` nearest robots on each side of the ring
+    /// (`l +- 1, ..., l +- k` mod `w`; `k = 1` is the ring), so every robot has `2k`
+    /// in-neighbours. Needs `1 <= k` and `2k < w`.
+    pub fn circulant(w: usize, k: usize) -> Result<Self, GraphError> {
+        if k == 0 || 2 * k >= w {
+            return Err(GraphError::Parameter {
+                kind: "circulant",
+                reason: format!("needs 1 <= K and 2K < robots, got K = {k} with {w} robots"),
+            });
+        }
+        let mut adjacency = vec![vec![false; w]; w];
+        for (l, row) in adjacency.iter_mut().enumerate() {
+            for j in 1..=k {
+                row[(l + j) % w] = true;
+                row[(l + w - j) % w] = true;
+            }
+        }
+        Ok(Self { adjacency })
+    }
+
+    /// Erdos-Renyi graph: each robot hears each other one with probability `p`, independently
+    /// and in both directions at once (an undirected edge), from a seeded generator: the same
+    /// `(w, p, seed)` gives the same graph everywhere.
+    pub fn random(w: usize, p: f64, seed: u64) -> Result<Self, GraphError> {
+        use rand::{RngExt, SeedableRng};
+        if w < 2 || !(p > 0.0 && p <= 1.0) {
+            return Err(GraphError::Parameter {
+                kind: "random",
+                reason: format!("needs 2 or more robots and 0 < P <= 1, got {w} robots, P = {p}"),
+            });
+        }
+        let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(seed);
+        let pairs = (0..w).flat_map(|l| (l + 1..w).map(move |m| (l, m)));
+        let links: Vec<(usize, usize)> = pairs.filter(|_| rng.random::<f64>() < p).collect();
+        let mut adjacency = vec![vec![false; w]; w];
+        for (l, m) in links {
+            adjacency[l][m] = true;
+            adjacency[m][l] = true;
+        }
+        Ok(Self { adjacency })
+    }
+
+    /// An `r`-robust graph by construction (LeBlanc, Zhang, Koutsoukos and Sundaram, "Resilient
+    /// asymptotic consensus in robust networks", 2013): the complete graph on `2r - 1` robots (which is `r`-robust), then each further
+    /// robot joined by undirected edges to `r` of the robots before it, chosen with probability
+    /// proportional to their degree (preferential attachment), from a seeded generator. Adding
+    /// a robot that hears `r` robots of an `r`-robust graph keeps it `r`-robust.
+    pub fn robust(w: usize, r: usize, seed: u64) -> Result<Self, GraphError> {
+        use rand::{RngExt, SeedableRng};
+        if r == 0 || w < 2 * r - 1 || w < 2 {
+            return Err(GraphError::Parameter {
+                kind: "robust",
+                reason: format!(
+                    "needs R >= 1 and at least 2R - 1 robots, got R = {r} with {w} robots"
+                ),
+            });
+        }
+        let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(seed);
+        let core = 2 * r - 1;
+        let mut adjacency: Vec<Vec<bool>> = (0..w)
+            .map(|l| (0..w).map(|m| l != m && l < core && m < core).collect())
+            .collect();
+        for l in core.max(1)..w {
+            let mut chosen: Vec<usize> = Vec::with_capacity(r);
+            while chosen.len() < r.min(l) {
+                // Degree + 1, so that robots without an edge yet can be drawn too.
+                let weight = |m: usize| adjacency[m].iter().filter(|&&e| e).count() + 1;
+                let total: usize = (0..l).filter(|m| !chosen.contains(m)).map(weight).sum();
+                let mut pick = rng.random_range(0..total);
+                for m in (0..l).filter(|m| !chosen.contains(m)) {
+                    if pick < weight(m) {
+                        chosen.push(m);
+                        break;
+                    }
+                    pick -= weight(m);
+                }
+            }
+            for m in chosen {
+                adjacency[l][m] = true;
+                adjacency[m][l] = true;
+            }
+        }
         Ok(Self { adjacency })
     }
 
@@ -305,6 +393,64 @@ pub fn disagreement(states: &[State]) -> State {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn in_degrees(g: &Graph) -> Vec<usize> {
+        (0..g.robots())
+            .map(|l| g.in_neighbours(RobotId::from_index(l)).len())
+            .collect()
+    }
+
+    #[test]
+    fn a_circulant_graph_has_2k_in_neighbours_each_and_k_1_is_the_ring() {
+        for (w, k) in [(5, 1), (8, 2), (16, 3), (64, 4)] {
+            let g = Graph::circulant(w, k).unwrap();
+            assert!(in_degrees(&g).iter().all(|&d| d == 2 * k), "{w}, {k}");
+            assert!(g.hears(RobotId(0), RobotId::from_index(w - k)));
+            assert!(!g.hears(RobotId(0), RobotId::from_index(k + 1)));
+        }
+        assert_eq!(Graph::circulant(7, 1).unwrap(), Graph::ring(7).unwrap());
+        assert!(Graph::circulant(6, 3).is_err() && Graph::circulant(6, 0).is_err());
+    }
+
+    #[test]
+    fn a_random_graph_is_the_same_for_a_seed_symmetric_and_as_dense_as_asked() {
+        let g = Graph::random(40, 0.3, 7).unwrap();
+        assert_eq!(g, Graph::random(40, 0.3, 7).unwrap());
+        assert_ne!(g, Graph::random(40, 0.3, 8).unwrap());
+        for (l, m) in g.edges() {
+            assert!(g.hears(m, l), "undirected");
+        }
+        // 40 * 39 ordered pairs with probability 0.3: 468 expected, sd about 20 (pairs come
+        // in twos).
+        let n = g.edges().len();
+        assert!((400..540).contains(&n), "{n} edges");
+        assert_eq!(
+            Graph::random(10, 1.0, 1).unwrap(),
+            Graph::complete(10).unwrap()
+        );
+        assert!(Graph::random(10, 0.0, 1).is_err() && Graph::random(10, f64::NAN, 1).is_err());
+    }
+
+    #[test]
+    fn a_graph_robust_by_construction_passes_the_exhaustive_check() {
+        for (w, r, seed) in [(5, 2, 1), (7, 2, 2), (8, 3, 3), (9, 2, 4), (9, 3, 5)] {
+            let g = Graph::robust(w, r, seed).unwrap();
+            let all: Vec<usize> = (0..w).collect();
+            assert!(
+                g.robustness_witness(&all, r).is_none(),
+                "{w} robots, r = {r}, seed {seed}: not {r}-robust"
+            );
+            // Every robot beyond the core hears at least r others.
+            assert!(in_degrees(&g).iter().all(|&d| d >= r), "{w}, {r}");
+            assert_eq!(g, Graph::robust(w, r, seed).unwrap());
+        }
+        // And the ring, which is only 1-robust, is found out by the same check.
+        let ring = Graph::ring(6).unwrap();
+        assert!(ring
+            .robustness_witness(&(0..6).collect::<Vec<_>>(), 2)
+            .is_some());
+        assert!(Graph::robust(4, 3, 1).is_err());
+    }
 
     #[test]
     fn paper_laplacian_matches_the_paper() {

@@ -119,6 +119,8 @@ pub struct ExperimentArgs {
     /// it, as the `resolve` experiment's do).
     #[arg(long, value_parser = ["every_step", "triggered", "offline"])]
     pub resolve: Option<String>,
+    #[command(flatten)]
+    pub swarm: crate::SwarmArgs,
     /// Scenario overrides applied to every case.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
@@ -616,6 +618,10 @@ pub fn run(mut args: ExperimentArgs, stop: &AtomicBool) -> Result<ExitCode> {
     if let Some(mode) = &args.resolve {
         args.overrides.insert(0, format!("mpc.resolve={mode}"));
     }
+    // A generated scenario first: the command line's own overrides win over it.
+    let mut generated = args.swarm.overrides();
+    generated.append(&mut args.overrides);
+    args.overrides = generated;
     let name = args.name.as_str();
     let out = args
         .out
