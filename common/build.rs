@@ -45,9 +45,10 @@ fn main() {
     );
 }
 
-/// FNV-1a over the sources that compute the offline policy's sets and the lock file (the
-/// solver's version): the offline cache's key changes whenever they do, so a cache never
-/// hands a run sets that this build would not compute.
+/// FNV-1a (as `common::io::fnv1a`, which a build script cannot call) over the sources that
+/// compute the offline policy's sets and the lock file (the solver's version): the offline
+/// cache's key changes whenever they do, so a cache never hands a run sets that this build
+/// would not compute.
 fn offline_code_hash() -> u64 {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let files = [

@@ -9,7 +9,6 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use common::io::scenario::Scenario;
-use common::math::control::Controller;
 use common::math::lmi::SolverSettings;
 use common::math::mpc::{solve_theorem, Invariance};
 use common::sim::runner::run_in_process;
@@ -137,39 +136,8 @@ fn main() {
         }
     }
 
-    if on("step") {
-        // Replay the paper run's measured states and consensus errors through fresh controllers:
-        // the same inputs the controllers saw, step by step.
-        let out = run_in_process(
-            &s.run_params().unwrap(),
-            None,
-            |_| ControlFlow::Continue(()),
-        )
-        .unwrap();
-        for resolve in ["every_step", "triggered"] {
-            let sc = Scenario::paper_with(&[format!("mpc.resolve={resolve}")]).unwrap();
-            let mut times = Vec::new();
-            let mut solves = 0;
-            for l in 0..4 {
-                let mut c = Controller::new(sc.controller_params(RobotId(l))).unwrap();
-                let mut hist: Vec<State> = Vec::new();
-                for r in out.records.iter().filter(|r| r.robot.0 == l) {
-                    hist.insert(0, State::new(r.d[0], r.d[1]));
-                    hist.truncate(sc.mpc_history() + 1);
-                    let y = State::new(r.measured[0], r.measured[1]);
-                    let t = Instant::now();
-                    let o = black_box(c.step(&y, &hist));
-                    times.push(t.elapsed());
-                    solves += (o.mpc == common::math::mpc::MpcStatus::Solved) as usize;
-                }
-            }
-            let n = times.len();
-            report(
-                &format!("controller step, {resolve} ({solves}/{n} solved)"),
-                &stats(times),
-            );
-        }
-    }
+    // The controller step per re-solve policy, with p99, and whole runs over processes:
+    // `launch bench`.
 
     if on("scenario") {
         for resolve in ["every_step", "triggered"] {

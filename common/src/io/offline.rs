@@ -50,13 +50,6 @@ fn key(vertices: &[ErrorModel], p: &TheoremParams, design: &OfflineDesign) -> St
     )
 }
 
-/// FNV-1a, 64 bits: a stable file name for a key.
-fn fnv1a(text: &str) -> u64 {
-    text.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
-        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
-    })
-}
-
 /// The sets of one robot's problem: from the cache when it holds them, else computed (and
 /// stored when the cache is writable).
 pub fn load_or_compute(
@@ -75,7 +68,12 @@ pub fn load_or_compute_in(
     design: &OfflineDesign,
 ) -> Result<OfflineSets, MpcError> {
     let key = key(vertices, p, design);
-    let path = dir.map(|d| d.join(format!("offline-{:016x}.json", fnv1a(&key))));
+    let path = dir.map(|d| {
+        d.join(format!(
+            "offline-{:016x}.json",
+            crate::io::fnv1a(key.as_bytes())
+        ))
+    });
     // A file that reads but whose sets do not check out (damaged, or written by a defect) is a
     // miss: the sets are computed and the file rewritten.
     if let Some(sets) = path.as_ref().and_then(|f| read(f, &key)) {
@@ -196,10 +194,14 @@ mod tests {
         let (v, p, d) = problem(0);
         let k = key(&v, &p, &d);
         let moved = OfflineDesign { ratio: 0.75, ..d };
-        assert_ne!(fnv1a(&k), fnv1a(&key(&v, &p, &moved)));
+        assert_ne!(k, key(&v, &p, &moved));
         let mut p2 = p;
         p2.v_max = 19.0;
         assert_ne!(k, key(&v, &p2, &d));
-        assert_eq!(fnv1a("a"), 0xaf63_dc4c_8601_ec8c, "FNV-1a of 'a'");
+        assert_eq!(
+            crate::io::fnv1a(b"a"),
+            0xaf63_dc4c_8601_ec8c,
+            "FNV-1a of 'a'"
+        );
     }
 }

@@ -647,11 +647,7 @@ impl Scenario {
     /// A 64-bit FNV-1a hash of the scenario's canonical TOML: processes started with different
     /// scenarios refuse to run together (a consistency check, not a security measure).
     pub fn hash(&self) -> u64 {
-        self.to_toml()
-            .bytes()
-            .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-                (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
-            })
+        crate::io::fnv1a(self.to_toml().as_bytes())
     }
 
     /// The scenario as TOML (for the run directory's copy).

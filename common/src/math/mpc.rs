@@ -619,12 +619,10 @@ pub struct MpcStats {
     /// Offline policy: the number of nested sets.
     #[serde(default)]
     pub offline_sets: u64,
-    /// Offline policy: steps inside a set (its gain applied, certified).
+    /// Offline policy: steps inside a set (its gain applied, certified); the steps outside
+    /// every set are its `fallback_steps`.
     #[serde(default)]
     pub offline_steps: u64,
-    /// Offline policy: steps outside every set (the fallback gain, not certified).
-    #[serde(default)]
-    pub outside_steps: u64,
 }
 
 impl MpcStats {
@@ -832,7 +830,6 @@ impl RobustMpc {
             self.stats.offline_steps += 1;
             MpcStatus::Offline
         } else {
-            self.stats.outside_steps += 1;
             MpcStatus::Fallback
         }
     }
@@ -1244,8 +1241,7 @@ mod tests {
             (mpc.fallback_gain() * far[0])[(0, 0)].clamp(-20.0, 20.0)
         );
         let st = mpc.stats();
-        assert_eq!((st.solves, st.offline_steps, st.outside_steps), (0, 1, 1));
-        assert_eq!(st.fallback_steps, 1);
+        assert_eq!((st.solves, st.offline_steps, st.fallback_steps), (0, 1, 1));
         // Sets handed over (a cache's) are used as they are.
         let again = RobustMpc::with_offline_sets(
             vs,
