@@ -274,6 +274,12 @@ fn wmsr_keeps_normal_robots_together_where_the_graph_allows_it() {
         err.contains("security.resilient") && err.contains("robot 3 hears only robots {4}"),
         "{err}"
     );
+    // ... unless the scenario asks to run W-MSR where it is not shown to work.
+    assert!(Scenario::paper_with(&[
+        "security.resilient=true".into(),
+        "security.require_robust=false".into()
+    ])
+    .is_ok());
     // The complete graph on 4 robots can: without any one robot the other three are 2-robust.
     // Guards off, so that only the filter stands between the insider (robot 4) and the others.
     let base = [

@@ -194,15 +194,12 @@ fn check_graph(s: &Scenario, trim: usize) -> Result<ExitCode> {
             .collect();
         println!("robot {} hears [{}]", l + 1, hears.join(", "));
     }
-    Ok(match g.resilience_check(trim) {
-        Ok(()) => {
-            println!("W-MSR with F = {trim}: the normal robots stay together whichever {trim} turn Byzantine");
-            ExitCode::SUCCESS
-        }
-        Err(why) => {
-            println!("{why}");
-            ExitCode::FAILURE
-        }
+    let answer = g.resilience(trim);
+    println!("{}", answer.explain(&g, trim));
+    Ok(if answer.is_robust() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
     })
 }
 
@@ -276,6 +273,13 @@ pub(crate) fn progress(len: u64, what: &str) -> indicatif::ProgressBar {
 
 fn run_scenario(a: RunArgs) -> Result<ExitCode> {
     let s = a.scenario.load()?;
+    if s.security.resilient && !s.security.require_robust {
+        let (g, f) = (s.graph()?, s.security.trim);
+        let answer = g.resilience(f);
+        if !answer.is_robust() {
+            tracing::warn!("security.require_robust = false: {}", answer.explain(&g, f));
+        }
+    }
     let dir = run_dir(a.out, &s.name)?;
     let stop = wire::stop_on_signals()?;
     execute(

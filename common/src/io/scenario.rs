@@ -442,10 +442,14 @@ pub struct SecuritySection {
     /// The MPC's input bound, LMI (58) with `mpc.v_max`, and the clamp of `v2` to it: the MPC's
     /// own security constraint (off: no bound on what a false measurement can make it command).
     pub input_bound: bool,
-    /// The W-MSR resilient neighbour filter; refused on graphs where it cannot work.
+    /// The W-MSR resilient neighbour filter; refused on graphs where it is not shown to work
+    /// ([`crate::math::robustness`]) unless `require_robust` is off.
     pub resilient: bool,
     /// W-MSR's `F`: values trimmed on each side.
     pub trim: usize,
+    /// Refuse `resilient` on a graph where W-MSR with `trim` is not shown to work (off: run it
+    /// anyway, to study how it fails).
+    pub require_robust: bool,
 }
 
 impl Default for SecuritySection {
@@ -465,6 +469,7 @@ impl Default for SecuritySection {
             input_bound: true,
             resilient: false,
             trim: 1,
+            require_robust: true,
         }
     }
 }
@@ -1285,6 +1290,13 @@ impl Scenario {
         )?;
         if sec.resilient {
             ensure(sec.trim >= 1, field("security.trim"), "must be >= 1")?;
+            ensure(
+                sec.trim <= 64,
+                field("security.trim"),
+                "at most 64 (W-MSR trims 2F neighbours)",
+            )?;
+        }
+        if sec.resilient && sec.require_robust {
             if let Ok(g) = self.graph() {
                 if let Err(why) = g.resilience_check(sec.trim) {
                     return Err((field("security.resilient"), why));

@@ -281,101 +281,6 @@ pub fn consensus_error<'a>(
     own - sum / w as f64
 }
 
-impl Graph {
-    /// Whether the W-MSR filter ([`crate::security::defence::wmsr`]) with parameter `f` can keep the normal
-    /// robots together whatever `f` robots turn Byzantine: for every set `B` of at most `f`
-    /// robots, the graph of the others must be `(f + 1)`-robust (LeBlanc et al., 2013, the
-    /// F-total Byzantine model). `r`-robust: of any two disjoint non-empty sets of robots, one
-    /// holds a robot with at least `r` in-neighbours outside its set. Checked exhaustively, so up
-    /// to 12 robots. The error says why, naming the robots.
-    pub fn resilience_check(&self, f: usize) -> Result<(), String> {
-        let w = self.robots();
-        if w > 12 {
-            return Err(format!("{w} robots: the exhaustive check stops at 12"));
-        }
-        if f == 0 {
-            return Ok(());
-        }
-        let names = |set: &[usize]| -> String {
-            set.iter()
-                .map(|l| (l + 1).to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
-        };
-        for mask in 0u32..(1 << w) {
-            if mask.count_ones() as usize > f {
-                continue;
-            }
-            let faulty: Vec<usize> = (0..w).filter(|l| mask & (1 << l) != 0).collect();
-            let normal: Vec<usize> = (0..w).filter(|l| mask & (1 << l) == 0).collect();
-            if let Some((s1, s2)) = self.robustness_witness(&normal, f + 1) {
-                let when = if faulty.is_empty() {
-                    "even with no robot faulty".to_string()
-                } else {
-                    format!("with robots {{{}}} faulty", names(&faulty))
-                };
-                let mut why = format!(
-                    "W-MSR with F = {f} cannot work on this graph: {when}, robots {{{}}} and \
-                     {{{}}} both have fewer than {} in-neighbours outside their own set",
-                    names(&s1),
-                    names(&s2),
-                    f + 1
-                );
-                // The usual culprit: robots that hear too few others to out-vote f liars.
-                for l in 0..w {
-                    let hears: Vec<usize> = self
-                        .in_neighbours(RobotId::from_index(l))
-                        .iter()
-                        .map(|m| m.index())
-                        .collect();
-                    if !hears.is_empty() && hears.len() < 2 * f + 1 {
-                        why += &format!(
-                            "; robot {} hears only robots {{{}}}, fewer than 2F + 1 = {}, so \
-                             {f} faulty among them cannot be out-voted",
-                            l + 1,
-                            names(&hears),
-                            2 * f + 1
-                        );
-                    }
-                }
-                return Err(why);
-            }
-        }
-        Ok(())
-    }
-
-    /// Two disjoint non-empty subsets of `nodes` that are both not `r`-reachable within
-    /// `nodes`, if any (then the subgraph is not `r`-robust).
-    fn robustness_witness(&self, nodes: &[usize], r: usize) -> Option<(Vec<usize>, Vec<usize>)> {
-        let k = nodes.len();
-        // Each node: 0 = in neither set, 1 = in S1, 2 = in S2.
-        let reachable = |set: &[usize]| {
-            set.iter().any(|&l| {
-                nodes
-                    .iter()
-                    .filter(|&&m| !set.contains(&m) && self.adjacency[l][m])
-                    .count()
-                    >= r
-            })
-        };
-        for code in 0..3usize.pow(k as u32) {
-            let (mut s1, mut s2, mut c) = (Vec::new(), Vec::new(), code);
-            for &l in nodes {
-                match c % 3 {
-                    1 => s1.push(l),
-                    2 => s2.push(l),
-                    _ => {}
-                }
-                c /= 3;
-            }
-            if !s1.is_empty() && !s2.is_empty() && !reachable(&s1) && !reachable(&s2) {
-                return Some((s1, s2));
-            }
-        }
-        None
-    }
-}
-
 /// Plain disagreement per state component: `max_{l,m} |a_l,i - a_m,i|`.
 pub fn disagreement(states: &[State]) -> State {
     let mut out = State::zeros();
@@ -393,6 +298,7 @@ pub fn disagreement(states: &[State]) -> State {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math::robustness::is_r_robust;
 
     fn in_degrees(g: &Graph) -> Vec<usize> {
         (0..g.robots())
@@ -435,9 +341,9 @@ mod tests {
     fn a_graph_robust_by_construction_passes_the_exhaustive_check() {
         for (w, r, seed) in [(5, 2, 1), (7, 2, 2), (8, 3, 3), (9, 2, 4), (9, 3, 5)] {
             let g = Graph::robust(w, r, seed).unwrap();
-            let all: Vec<usize> = (0..w).collect();
-            assert!(
-                g.robustness_witness(&all, r).is_none(),
+            assert_eq!(
+                is_r_robust(&g, r),
+                Some(true),
                 "{w} robots, r = {r}, seed {seed}: not {r}-robust"
             );
             // Every robot beyond the core hears at least r others.
@@ -446,9 +352,11 @@ mod tests {
         }
         // And the ring, which is only 1-robust, is found out by the same check.
         let ring = Graph::ring(6).unwrap();
-        assert!(ring
-            .robustness_witness(&(0..6).collect::<Vec<_>>(), 2)
-            .is_some());
+        assert_eq!(is_r_robust(&ring, 2), Some(false));
+        assert_eq!(is_r_robust(&ring, 1), Some(true));
+        // K3 is 2-robust, K2 only 1-robust.
+        assert_eq!(is_r_robust(&Graph::complete(3).unwrap(), 2), Some(true));
+        assert_eq!(is_r_robust(&Graph::complete(2).unwrap(), 2), Some(false));
         assert!(Graph::robust(4, 3, 1).is_err());
     }
 
@@ -488,25 +396,6 @@ mod tests {
         let ring = Graph::ring(4).unwrap();
         assert_eq!(ring.in_neighbours(r(0)), vec![r(1), r(3)]);
         assert_eq!(Graph::complete(4).unwrap().edges().len(), 12);
-    }
-
-    #[test]
-    fn resilience_check_by_hand() {
-        // The paper's graph: robot 3 hears only robot 4, so a faulty robot 4 cannot be out-voted.
-        let why = Graph::paper().resilience_check(1).unwrap_err();
-        assert!(why.contains("robot 3 hears only robots {4}"), "{why}");
-        // Complete graph on 4: without any one robot the other three are 2-robust.
-        assert_eq!(Graph::complete(4).unwrap().resilience_check(1), Ok(()));
-        // ... but not against 2 faulty robots (2 left cannot be 3-robust).
-        assert!(Graph::complete(4).unwrap().resilience_check(2).is_err());
-        // A ring: each robot hears 2; without one robot the rest is a path, not 2-robust.
-        assert!(Graph::ring(4).unwrap().resilience_check(1).is_err());
-        assert_eq!(Graph::paper().resilience_check(0), Ok(()));
-        // K3 is 2-robust (hand check: any robot of a set hears the 1 or 2 outside it... the
-        // witness search finds no pair), K2 is only 1-robust.
-        let k3 = Graph::complete(3).unwrap();
-        assert!(k3.robustness_witness(&[0, 1, 2], 2).is_none());
-        assert!(k3.robustness_witness(&[0, 1], 2).is_some());
     }
 
     #[test]

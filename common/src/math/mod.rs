@@ -9,3 +9,4 @@ pub mod mpc;
 pub mod numerics;
 pub mod offline;
 pub mod plant;
+pub mod robustness;
