@@ -39,7 +39,7 @@ PY
 }
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
-experiments=(lmi delays fls baselines attacks resolve certificate)
+experiments=(lmi delays fls baselines attacks resolve certificate resilience)
 for e in "${experiments[@]}"; do
   mode=--in-process
   [[ $e == delays ]] && mode=

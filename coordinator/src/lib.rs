@@ -306,9 +306,15 @@ fn wind_down(
     if args.steps.is_some() {
         // The benchmark's figures: rounds per second, and the peak resident memory, which
         // stays flat however long the run (the records are streamed, not kept).
+        // Rounds are timed from the end of the join, so that joining and rounds are apart.
+        let rounds_s = (wall_s - join_s).max(f64::MIN_POSITIVE);
         println!(
-            "{completed} rounds in {wall_s:.3} s: {:.0} rounds/s; coordinator peak memory {} kB",
-            completed as f64 / wall_s,
+            "{robots} robots joined in {join_s:.3} s; {completed} rounds in {rounds_s:.3} s: \
+             {:.0} rounds/s, {:.1} us per round, {:.2} us per robot-round; coordinator peak \
+             memory {} kB",
+            completed as f64 / rounds_s,
+            1e6 * rounds_s / completed.max(1) as f64,
+            1e6 * rounds_s / (completed.max(1) * robots as u64) as f64,
             peak_memory_kb().map_or("?".into(), |k| k.to_string())
         );
     }

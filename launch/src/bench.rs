@@ -3,7 +3,8 @@
 //! `offline`), on the inputs the paper run's controllers saw; the paper scenario end to end as a
 //! user runs it (a child `launch run`, from start to exit, plots included) per policy, in-process
 //! and over processes; and a ring swarm per policy, with its cost per robot-step against four
-//! robots on the same ring. Timings are wall clock on a shared machine: read ratios measured in
+//! robots on the same ring; and swarms on the wall clock, with their late acknowledgements.
+//! Timings are wall clock on a shared machine: read ratios measured in
 //! the same sitting, not single numbers.
 
 use anyhow::{bail, Context, Result};
@@ -91,7 +92,9 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         .copied()
         .filter(|m| !(a.quick && *m == "every_step"))
         .collect();
-    let result = end_to_end(&a, &modes, &cache).and_then(|()| swarm(&a, &modes, &cache));
+    let result = end_to_end(&a, &modes, &cache)
+        .and_then(|()| swarm(&a, &modes, &cache))
+        .and_then(|()| realtime(&a, &cache));
     let _ = std::fs::remove_dir_all(&cache);
     result?;
     Ok(ExitCode::SUCCESS)
@@ -279,6 +282,34 @@ fn swarm(a: &BenchArgs, modes: &[&str], cache: &Path) -> Result<()> {
                 per_robot_step[1].as_secs_f64() / per_robot_step[0].as_secs_f64()
             );
         }
+    }
+    let _ = std::fs::remove_dir_all(&out);
+    Ok(())
+}
+
+/// Swarms on the wall clock (`--realtime`, Ts = 0.05 s, 5 s, offline policy): late
+/// acknowledgements (an agent's step reported after the next tick) and steps recorded, for 16
+/// robots and `--swarm`.
+fn realtime(a: &BenchArgs, cache: &Path) -> Result<()> {
+    println!();
+    let out = cache.with_extension("realtime");
+    for n in [16, a.swarm] {
+        let mut args = ring(n);
+        args.extend(["--set".into(), "mpc.resolve=offline".into()]);
+        // Fill the cache in-process first: the timed run should not build sets.
+        let mut fill = args.clone();
+        fill.push("--in-process".into());
+        timed_run(&fill, &out, cache)?;
+        args.push("--realtime".into());
+        let (_, summary) = timed_run(&args, &out, cache)?;
+        let late = summary["run"]["late_acks"].as_u64().unwrap_or(u64::MAX);
+        let completed = summary["run"]["steps_completed"].as_u64().unwrap_or(0);
+        let recorded = summary["steps"].as_u64().unwrap_or(0);
+        println!(
+            "ring of {n:>3} in real time, Ts = 0.05 s, offline: {late} late acks of {}, {recorded} of {completed} steps recorded, join {}",
+            completed * n,
+            show(Duration::from_secs_f64(summary["run"]["join_s"].as_f64().unwrap_or(0.0)))
+        );
     }
     let _ = std::fs::remove_dir_all(&out);
     Ok(())

@@ -176,3 +176,50 @@ fn baselines_attacks_lmi_resolve_and_certificate_tables() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn resilience_table_and_slim_ensemble_members() {
+    let dir = out_dir("resilience");
+    let md = experiment(
+        "resilience",
+        &dir,
+        &[
+            "--robots",
+            "16",
+            "--duration-s",
+            "4",
+            "--in-process",
+            "--kinds",
+            "insider_offset",
+            "--ensemble",
+            "2",
+        ],
+    );
+    let rows: Vec<Vec<&str>> = md
+        .lines()
+        .filter(|l| l.starts_with("| 16 |"))
+        .map(|l| l.split('|').map(str::trim).filter(|c| !c.is_empty()).collect())
+        .collect();
+    // F = 1, 2, 3; each on robust:(2F+1) (seeded insiders) and robust:(F+1) (seeded, and at the
+    // check's violation); each without attack and with the offset insiders.
+    assert_eq!(rows.len(), 3 * 3 * 2, "{md}");
+    for f in 1..=3 {
+        let shown: Vec<&str> = rows
+            .iter()
+            .filter(|r| r[1] == f.to_string())
+            .map(|r| r[3])
+            .collect();
+        assert!(shown.iter().filter(|s| s.starts_with("yes")).count() == 2, "{md}");
+        assert!(shown.iter().filter(|s| **s == "no").count() == 4, "{md}");
+    }
+    // W-MSR cuts every attacked spread.
+    for r in rows.iter().filter(|r| r[5] != "none") {
+        assert!(mean(r[7]) < mean(r[6]), "{r:?}");
+    }
+    // The first member of a case keeps its records, the others only scenario and summary.
+    let case = dir.join("cases/n16-f1-robust3-seeded-insider_offset-wmsr");
+    assert!(case.join("0/trajectory.csv").exists());
+    assert!(case.join("1/summary.json").exists() && case.join("1/scenario.toml").exists());
+    assert!(!case.join("1/trajectory.csv").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}

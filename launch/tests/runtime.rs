@@ -1096,3 +1096,105 @@ fn forged_control_messages_are_refused_and_the_run_is_unchanged() {
         );
     }
 }
+
+/// Robot 5 of a 16-robot swarm, a Byzantine insider: adds 1.5 to the position it sends from 1 s.
+const INSIDER_5: &str =
+    "[[event]]\nkind = \"insider_offset\"\nrobot = 5\nfrom = \"1s\"\noffset = [1.5, 0.0]\n";
+
+/// Agreement and safety of the robots other than `insider` (1-based): the largest spread of
+/// their positions over the last 20 steps, and the largest distance of a position outside the
+/// interval of their initial positions.
+fn agreement_and_safety(csv: &str, insider: u16) -> (f64, f64) {
+    let rows = common::io::record::read_rows(csv, "trajectory.csv").unwrap();
+    let normal: Vec<_> = rows
+        .iter()
+        .filter(|r| r.robot.number() != insider as usize)
+        .collect();
+    let (lo, hi) = normal
+        .iter()
+        .filter(|r| r.step == 0)
+        .fold((f64::MAX, f64::MIN), |(lo, hi), r| {
+            (lo.min(r.state[0]), hi.max(r.state[0]))
+        });
+    let last = rows.iter().map(|r| r.step).max().unwrap();
+    let spread = (last - 20..=last)
+        .map(|u| {
+            let xs = normal.iter().filter(|r| r.step == u).map(|r| r.state[0]);
+            let (a, b) = xs.fold((f64::MAX, f64::MIN), |(a, b), x| (a.min(x), b.max(x)));
+            b - a
+        })
+        .fold(0.0, f64::max);
+    let outside = normal
+        .iter()
+        .map(|r| (lo - r.state[0]).max(r.state[0] - hi).max(0.0))
+        .fold(0.0, f64::max);
+    (spread, outside)
+}
+
+#[test]
+fn w_msr_over_processes_keeps_16_robots_together_against_an_insider() {
+    let mut g = Guard::new("wmsr16");
+    let script = g.out("insider.toml");
+    std::fs::write(&script, INSIDER_5).unwrap();
+    let script_arg = script.display().to_string();
+    // robust:3 is shown to work for F = 1; the guards are off so that only W-MSR filters.
+    let sets = [
+        "run.duration_s=6",
+        "mpc.resolve=offline",
+        "security.plausibility=false",
+        "security.consistency=false",
+        SLOW_OK,
+    ];
+    let mut results = Vec::new();
+    for (run, resilient, attacked) in [
+        ("clean", true, false),
+        ("plain", false, true),
+        ("wmsr", true, true),
+    ] {
+        let filter = format!("security.resilient={resilient}");
+        let mut args = vec!["--robots", "16", "--topology", "robust:3", "--seed", "1"];
+        for set in sets.iter().chain([&filter.as_str()]) {
+            args.extend(["--set", set]);
+        }
+        if attacked {
+            args.extend(["--attack", &script_arg]);
+        }
+        let i = g.launch(run, &args);
+        let (status, err) = g.wait(i);
+        assert!(status.success(), "{run}: launch failed: {err}");
+        let csv = std::fs::read_to_string(g.out(run).join("trajectory.csv")).unwrap();
+        assert_eq!(csv.lines().count(), 1 + 120 * 16, "{run}");
+        if run == "wmsr" {
+            // Over processes as in-process, bit for bit.
+            let mut overrides = common::io::swarm::SwarmSpec {
+                robots: 16,
+                topology: common::io::swarm::TopologySpec::Robust(3),
+                seed: 1,
+            }
+            .overrides();
+            overrides.extend(sets.iter().chain([&filter.as_str()]).map(|s| s.to_string()));
+            assert!(
+                csv == oracle_csv_attacked(&overrides, Some(&script)),
+                "the W-MSR run over processes differs from in-process"
+            );
+        }
+        results.push(agreement_and_safety(&csv, 5));
+    }
+    let [(clean, clean_out), (plain, _), (wmsr, wmsr_out)] = results[..] else {
+        unreachable!()
+    };
+    println!("spread: clean {clean:.4}, insider without filter {plain:.4}, with W-MSR {wmsr:.4}");
+    // Agreement: with W-MSR as close as without the attack (measured: 0.0265 vs 0.0284) ...
+    assert!(
+        wmsr <= 1.5 * clean + 0.005,
+        "W-MSR spread {wmsr} vs clean {clean}"
+    );
+    // ... where without it the insider pulls them apart (measured: 0.146).
+    assert!(
+        plain > 2.0 * wmsr,
+        "no filter {plain} vs W-MSR {wmsr}: the attack did nothing"
+    );
+    // Safety: the normal robots stay within their initial positions' interval.
+    assert_eq!(clean_out, 0.0);
+    assert_eq!(wmsr_out, 0.0, "a normal robot left the hull by {wmsr_out}");
+}

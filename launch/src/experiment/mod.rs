@@ -1,7 +1,8 @@
 //! `launch experiment NAME`: the paper's experiments, and the ones its claims call for, on the
 //! real system. Each run is a child `launch run` (over processes by default: lockstep, so
 //! bit-identical to in-process; or in-process on request), up to `--jobs` at a time; its
-//! records stay in `OUT/cases/<label>/`. The experiment writes `OUT/<name>.md` (tables, the
+//! records stay in `OUT/cases/<label>/` (in an ensemble, only the first member's trajectory and
+//! plots: the others keep their scenario and summary). The experiment writes `OUT/<name>.md` (tables, the
 //! paper's numbers beside ours where it has some, and every comparison's verdict),
 //! `OUT/<name>.csv` and figures, and prints the markdown.
 //!
@@ -23,12 +24,15 @@
 //! - `lmi`: Theorem 5.1 offline: feasibility and lambda against `e` and `v_max`;
 //! - `resolve`: the triggered re-solve and the offline sets against solving every step;
 //! - `certificate`: how much of the loop Theorem 5.1's polytope covers, with `v2`'s divisor
-//!   learned and kept in the certified range.
+//!   learned and kept in the certified range;
+//! - `resilience`: W-MSR with F Byzantine insiders in swarms of 16 and 64 robots, on graphs
+//!   where it is and is not shown to work.
 
 mod attacks;
 mod baselines;
 mod design;
 mod paper;
+mod resilience;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
@@ -68,6 +72,8 @@ pub enum Name {
     Resolve,
     /// Coverage of the loop by Theorem 5.1's polytope.
     Certificate,
+    /// W-MSR with F Byzantine insiders at 16 and 64 robots.
+    Resilience,
 }
 
 impl Name {
@@ -80,6 +86,7 @@ impl Name {
             Name::Lmi => "lmi",
             Name::Resolve => "resolve",
             Name::Certificate => "certificate",
+            Name::Resilience => "resilience",
         }
     }
 }
@@ -149,6 +156,7 @@ impl Case {
 struct Row {
     step: u64,
     robot: usize,
+    x: [f64; 2],
     d: [f64; 2],
     xi: f64,
 }
@@ -430,6 +438,9 @@ impl Ctx<'_> {
                 }
                 let s = self.scenario(&cases[job.case].sets)?;
                 done[job.case][job.member] = Some(read_member(&job.dir, s.run.ts_s)?);
+                if job.member > 0 {
+                    slim(&job.dir);
+                }
                 bar.inc(1);
                 bar.set_message(cases[job.case].label.clone());
             }
@@ -486,6 +497,19 @@ impl Ctx<'_> {
     }
 }
 
+/// Removes a member's trajectory and plots once it has been read (the first member of each
+/// case keeps its full records): a 64-robot run writes about 10 MB, and an ensemble of them
+/// would fill a disk. Its scenario and summary stay.
+fn slim(dir: &Path) {
+    for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if name == "trajectory.csv" || name.ends_with(".png") {
+            let _ = std::fs::remove_file(entry.path());
+        }
+    }
+}
+
 fn path_arg(p: &Path) -> Result<String> {
     p.to_str()
         .map(str::to_string)
@@ -515,6 +539,7 @@ fn read_rows(path: &Path) -> Result<Vec<Row>> {
         .map(|r| Row {
             step: r.step,
             robot: r.robot.index(),
+            x: [r.state[0], r.state[1]],
             d: r.d,
             xi: r.xi,
         })
@@ -641,6 +666,7 @@ pub fn run(mut args: ExperimentArgs, stop: &AtomicBool) -> Result<ExitCode> {
         Name::Lmi => design::lmi(&ctx).map(|()| true)?,
         Name::Resolve => design::resolve(&ctx)?,
         Name::Certificate => design::certificate(&ctx)?,
+        Name::Resilience => resilience::resilience(&ctx)?,
     };
     Ok(if finished {
         ExitCode::SUCCESS
@@ -666,6 +692,7 @@ mod tests {
         Row {
             step,
             robot: 0,
+            x: [0.0, 0.0],
             d: [d1, 0.0],
             xi: 0.0,
         }
