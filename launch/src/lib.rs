@@ -93,7 +93,8 @@ pub struct SwarmArgs {
     /// x_e drawn from --seed).
     #[arg(long, value_parser = clap::value_parser!(u64).range(2..=1000))]
     pub robots: Option<u64>,
-    /// Topology of the generated scenario: ring, complete, circulant:K, random:P, robust:R.
+    /// Topology of the generated scenario: ring, complete, circulant:K, random:P, robust:R, or custom (the
+    /// scenario file's graph.adjacency, which must then be N x N).
     #[arg(long, requires = "robots", default_value = "ring")]
     pub topology: common::io::swarm::TopologySpec,
     /// Seed of the generated scenario's initial states, x_e and random topology.

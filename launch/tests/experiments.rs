@@ -198,7 +198,12 @@ fn resilience_table_and_slim_ensemble_members() {
     let rows: Vec<Vec<&str>> = md
         .lines()
         .filter(|l| l.starts_with("| 16 |"))
-        .map(|l| l.split('|').map(str::trim).filter(|c| !c.is_empty()).collect())
+        .map(|l| {
+            l.split('|')
+                .map(str::trim)
+                .filter(|c| !c.is_empty())
+                .collect()
+        })
         .collect();
     // F = 1, 2, 3; each on robust:(2F+1) (seeded insiders) and robust:(F+1) (seeded, and at the
     // check's violation); each without attack and with the offset insiders.
@@ -209,7 +214,10 @@ fn resilience_table_and_slim_ensemble_members() {
             .filter(|r| r[1] == f.to_string())
             .map(|r| r[3])
             .collect();
-        assert!(shown.iter().filter(|s| s.starts_with("yes")).count() == 2, "{md}");
+        assert!(
+            shown.iter().filter(|s| s.starts_with("yes")).count() == 2,
+            "{md}"
+        );
         assert!(shown.iter().filter(|s| **s == "no").count() == 4, "{md}");
     }
     // W-MSR cuts every attacked spread.

@@ -238,6 +238,9 @@ fn a_failed_check_exits_1() {
     assert_eq!(code, Some(0));
 }
 
+/// A 3-robot graph: robot 1 hears 2 and 3, robot 2 hears 1, robot 3 hears 1 and 2.
+const ADJ3: &str = "graph.adjacency=[[0, 1, 1], [1, 0, 0], [1, 1, 0]]";
+
 /// `launch scenario --robots N ...` prints a scenario that loads back as the same swarm, the same
 /// for the same seed; a topology it does not know, or one the robots cannot hold, exits 2.
 #[test]
@@ -269,6 +272,13 @@ fn generated_scenarios_print_load_back_and_refuse_bad_topologies() {
     );
     let s = common::io::scenario::Scenario::from_toml_str(&text, "printed").unwrap();
     assert_eq!(s.robots(), 16);
+    // custom: the generated states with the given graph.
+    let (code, custom) = print(&["--robots", "3", "--topology", "custom", "--set", ADJ3]);
+    assert_eq!(code, Some(0));
+    let c = common::io::scenario::Scenario::from_toml_str(&custom, "printed").unwrap();
+    let r = common::RobotId::from_index;
+    assert_eq!(c.robots(), 3);
+    assert_eq!(c.graph().unwrap().in_neighbours(r(1)), vec![r(0)]);
     let g = s.graph().unwrap();
     for l in 0..16 {
         assert_eq!(g.in_neighbours(common::RobotId::from_index(l)).len(), 4);
@@ -283,6 +293,11 @@ fn generated_scenarios_print_load_back_and_refuse_bad_topologies() {
             "2K < robots",
         ),
         (vec!["--topology", "ring"], "--robots"),
+        // custom keeps the scenario's adjacency, which must then fit the robots.
+        (
+            vec!["--robots", "4", "--topology", "custom", "--set", ADJ3],
+            "graph.adjacency",
+        ),
     ] {
         let (code, err) = run("launch", &[&["scenario"], &bad[..]].concat(), &d.0);
         assert_eq!(code, Some(2), "{bad:?}: {err}");

@@ -25,6 +25,9 @@ pub enum TopologySpec {
     Random(f64),
     /// `robust:R`: `R`-robust by construction.
     Robust(usize),
+    /// `custom`: the adjacency matrix of the scenario file (`graph.adjacency`), which must
+    /// then be N x N.
+    Custom,
 }
 
 impl FromStr for TopologySpec {
@@ -44,7 +47,10 @@ impl FromStr for TopologySpec {
                 .map_err(|_| format!("`{s}`: {what} must be a whole number"))
         };
         match kind {
-            "ring" | "complete" if arg.is_some() => Err(format!("`{kind}` takes no number")),
+            "ring" | "complete" | "custom" if arg.is_some() => {
+                Err(format!("`{kind}` takes no number"))
+            }
+            "custom" => Ok(Self::Custom),
             "ring" => Ok(Self::Ring),
             "complete" => Ok(Self::Complete),
             "circulant" => Ok(Self::Circulant(whole("K")?)),
@@ -54,7 +60,8 @@ impl FromStr for TopologySpec {
                 .map(Self::Random)
                 .map_err(|_| format!("`{s}`: P must be a number")),
             _ => Err(format!(
-                "unknown topology `{s}`: ring, complete, circulant:K, random:P or robust:R"
+                "unknown topology `{s}`: ring, complete, circulant:K, random:P, robust:R or \
+                 custom"
             )),
         }
     }
@@ -68,6 +75,7 @@ impl fmt::Display for TopologySpec {
             Self::Circulant(k) => write!(f, "circulant:{k}"),
             Self::Random(p) => write!(f, "random:{p}"),
             Self::Robust(r) => write!(f, "robust:{r}"),
+            Self::Custom => write!(f, "custom"),
         }
     }
 }
@@ -105,6 +113,7 @@ impl SwarmSpec {
             TopologySpec::Circulant(k) => ("circulant", Some(format!("graph.k={k}"))),
             TopologySpec::Random(p) => ("random", Some(format!("graph.p={p:?}"))),
             TopologySpec::Robust(r) => ("robust", Some(format!("graph.r={r}"))),
+            TopologySpec::Custom => ("custom", None),
         };
         out.push(format!("graph.topology={topology}"));
         out.extend(extra);
@@ -130,7 +139,14 @@ mod tests {
 
     #[test]
     fn topologies_parse_and_print_back() {
-        for t in ["ring", "complete", "circulant:3", "random:0.25", "robust:2"] {
+        for t in [
+            "ring",
+            "complete",
+            "circulant:3",
+            "random:0.25",
+            "robust:2",
+            "custom",
+        ] {
             assert_eq!(t.parse::<TopologySpec>().unwrap().to_string(), t);
         }
         for bad in [
@@ -138,6 +154,7 @@ mod tests {
             "circulant",
             "circulant:x",
             "ring:2",
+            "custom:3",
             "random:",
             "robust:-1",
         ] {
