@@ -438,7 +438,7 @@ impl Ctx<'_> {
                 }
                 let s = self.scenario(&cases[job.case].sets)?;
                 done[job.case][job.member] = Some(read_member(&job.dir, s.run.ts_s)?);
-                if job.member > 0 {
+                if job.member > 0 && s.robots() > KEEP_ALL_UP_TO_ROBOTS {
                     slim(&job.dir);
                 }
                 bar.inc(1);
@@ -497,9 +497,13 @@ impl Ctx<'_> {
     }
 }
 
-/// Removes a member's trajectory and plots once it has been read (the first member of each
-/// case keeps its full records): a 64-robot run writes about 10 MB, and an ensemble of them
-/// would fill a disk. Its scenario and summary stay.
+/// Ensemble members of runs with at most this many robots (the paper's four) keep all their
+/// records; of larger swarms only the first member of each case does ([`slim`]).
+const KEEP_ALL_UP_TO_ROBOTS: usize = 4;
+
+/// Removes a swarm member's trajectory and plots once it has been read (the first member of
+/// each case keeps its full records): a 64-robot run writes about 10 MB, and an ensemble of
+/// them would fill a disk. Its scenario and summary stay.
 fn slim(dir: &Path) {
     for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
         let name = entry.file_name();
