@@ -83,22 +83,26 @@ pub fn run(args: Args) -> Result<ExitCode> {
         &mut refused,
         &stop,
     )?;
-    match joined {
-        Joined::Header(_) => {}
+    let header = match joined {
+        Joined::Header(h) => h,
         Joined::Interrupted => return Ok(ExitCode::from(common::io::exit::INTERRUPTED)),
         Joined::Refused(why) => {
             tracing::error!("robot {}: refused: {why}", me.number());
             return Ok(ExitCode::from(EXIT_REFUSED));
         }
-    }
+    };
 
     let tick_sub = wire::subscriber(&wire::tick_channel(&node, &limits)?, "tick", 0)?;
     let tick_listener =
         wire::listener(&wire::event_channel(&node, &limits, "tick.ev")?, "tick.ev")?;
     let mut agent = Agent::open(&node, &limits, &s, me, &key, args.echo)?;
+    // Connected before the hello, so that the run's first round does not pay for them.
+    agent.connect(&node, &limits, &stop)?;
+    wire::update_connections(&tick_sub)?;
     let _announced = wire::announce(&node, &limits, Role::Agent, me, s.hash(), &agent.key)?;
     let ticks = TickPorts {
         prefix: &args.prefix,
+        coordinator_pid: header.pid,
         ticks: &tick_sub,
         wake: &tick_listener,
         coordinator: Some(&coordinator_key),
@@ -116,9 +120,9 @@ pub fn run(args: Args) -> Result<ExitCode> {
 struct Agent {
     me: RobotId,
     graph: Graph,
-    /// Acknowledge without any plant or control work (the lockstep benchmark).
-    echo: bool,
-    robot: Robot,
+    /// The robot; none for an echo agent, which acknowledges without any plant or control
+    /// work (the lockstep benchmark, which should not pay for building controllers either).
+    robot: Option<Robot>,
     port: InjectionPort,
     /// The tamper in force on each outgoing edge.
     tamper: Vec<(RobotId, Tamper)>,
@@ -159,11 +163,16 @@ impl Agent {
             .create()
             .map_err(anyhow::Error::new)
             .context("creating the report publisher")?;
-        let robot = Robot::new(&s.robot_params(me), &s.plant_params(me), &graph, key)
-            .with_context(|| format!("building {me}"))?;
+        let robot = if echo {
+            None
+        } else {
+            Some(
+                Robot::new(&s.robot_params(me), &s.plant_params(me), &graph, key)
+                    .with_context(|| format!("building {me}"))?,
+            )
+        };
         Ok(Self {
             me,
-            echo,
             robot,
             port: InjectionPort::new(key.control_key(Signer::Attacker)),
             tamper: Vec::new(),
@@ -181,23 +190,75 @@ impl Agent {
         })
     }
 
+    /// Connects this robot's ports to their other ends: waits (at most [`PEER_WAIT`], or until a
+    /// signal) until each out-edge has its subscriber and each in-edge its publisher, that is
+    /// until its neighbours have opened their ports, then connects every port (iceoryx2 would
+    /// otherwise connect them at the first send or receive). After the wait, whatever is
+    /// missing connects lazily, as before.
+    fn connect(
+        &self,
+        node: &wire::IpcNode,
+        limits: &Limits,
+        stop: &std::sync::atomic::AtomicBool,
+    ) -> Result<()> {
+        let mut edges = Vec::new();
+        for (to, _) in &self.outgoing {
+            edges.push((wire::edge_channel(node, limits, self.me, *to)?, true));
+        }
+        for (from, _) in &self.incoming {
+            edges.push((wire::edge_channel(node, limits, *from, self.me)?, false));
+        }
+        let t0 = std::time::Instant::now();
+        let missing = || {
+            edges.iter().any(|(f, outgoing)| {
+                if *outgoing {
+                    wire::subscriber_count(f) == 0
+                } else {
+                    wire::publisher_count(f) == 0
+                }
+            })
+        };
+        while missing() {
+            if t0.elapsed() > PEER_WAIT || stop.load(std::sync::atomic::Ordering::Relaxed) {
+                tracing::debug!(
+                    "robot {}: some neighbours have not opened their edges",
+                    self.me.number()
+                );
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        for (_, p) in &self.outgoing {
+            wire::update_connections(p)?;
+        }
+        for (_, sub) in &self.incoming {
+            wire::update_connections(sub)?;
+        }
+        wire::update_connections(&self.telemetry)?;
+        wire::update_connections(&self.telemetry_ev)?;
+        Ok(())
+    }
+
     /// The robot's step `u` on the wire (the same step as in-process: [`Robot::sense`], the
-    /// exchange, [`Robot::act`]); its row is the telemetry.
+    /// exchange, [`Robot::act`]); its row is the telemetry. An echo agent only acknowledges.
     fn robot_step(&mut self, u: Step) -> Result<Telemetry> {
+        let Some(robot) = self.robot.as_mut() else {
+            return Ok(Telemetry::ack(u.0, self.me));
+        };
         // The attack-injection port: commands due by this step, in the order sent, applied
         // before the sensor reads.
         self.port.receive(wire::drain(&self.attacks)?);
         let me = self.me;
         self.port
-            .apply_due(u, me, &self.graph, &mut self.robot.plant, &mut self.tamper);
+            .apply_due(u, me, &self.graph, &mut robot.plant, &mut self.tamper);
         for (from, sub) in &self.incoming {
             for w in wire::drain(sub)? {
                 // The channel is the sender's identity; a payload claiming otherwise is refused.
                 if w.from != from.0 || w.to != me.0 {
-                    self.robot.node.refuse(Rejection::Misrouted);
+                    robot.node.refuse(Rejection::Misrouted);
                     continue;
                 }
-                self.robot.node.offer(w.to_sample());
+                robot.node.offer(w.to_sample());
             }
         }
         let tamper = &self.tamper;
@@ -207,7 +268,7 @@ impl Agent {
                 .find(|(r, _)| *r == to)
                 .map_or(Tamper::Keep, |x| x.1)
         };
-        let (measured, samples) = self.robot.sense(u, tamper_of);
+        let (measured, samples) = robot.sense(u, tamper_of);
         for (to, sample) in samples {
             let p = &self
                 .outgoing
@@ -217,7 +278,7 @@ impl Agent {
                 .1;
             wire::send(p, None, WireSample::from_sample(to, &sample))?;
         }
-        let record = self.robot.act(u, measured);
+        let record = robot.act(u, measured);
         tracing::trace!(step = u.0, v = record.v, mpc = ?record.mpc, flags = record.flags);
         Ok(Telemetry::from_record(&record))
     }
@@ -225,18 +286,24 @@ impl Agent {
 
 impl Participant for Agent {
     fn step(&mut self, u: Step) -> Result<()> {
-        let telemetry = if self.echo {
-            Telemetry::ack(u.0, self.me)
-        } else {
-            self.robot_step(u)?
-        };
+        let telemetry = self.robot_step(u)?;
         let signed = wire::sign(telemetry, &self.key);
         wire::send(&self.telemetry, Some(&self.telemetry_ev), signed)?;
         Ok(())
     }
 
     fn report(&mut self, ticks_refused: &ControlRefusals) -> Result<()> {
-        let mut report = common::sim::runner::node_report(&self.robot.node, self.port.injections);
+        let mut report = match &self.robot {
+            Some(robot) => common::sim::runner::node_report(&robot.node, self.port.injections),
+            None => common::trace::AgentReport {
+                robot: self.me.0,
+                counters: Default::default(),
+                failed_by_status: Vec::new(),
+                injections: self.port.injections,
+                injection_steps: None,
+                control: Default::default(),
+            },
+        };
         report.injection_steps = self.port.steps;
         report.control = *ticks_refused;
         report.control.forged += self.port.refused.forged;
@@ -245,6 +312,9 @@ impl Participant for Agent {
         Ok(())
     }
 }
+
+/// How long an agent waits for its neighbours' edge ports before it announces itself anyway.
+pub const PEER_WAIT: std::time::Duration = std::time::Duration::from_secs(5);
 
 /// Most attack commands an agent holds before they are due; more are refused (a flood of
 /// far-future commands cannot grow the agent's memory).

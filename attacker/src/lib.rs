@@ -250,7 +250,7 @@ fn inject(
         from,
         to,
     } = *shot;
-    let node = wire::create_node(prefix, &format!("attacker-{}", std::process::id()))?;
+    let node = wire::create_late_node(prefix, &format!("attacker-{}", std::process::id()))?;
     let limits = Limits {
         robots: s.robots(),
         delay: s.delay.samples,
@@ -448,6 +448,7 @@ fn scripted(
     );
     let tick_ports = TickPorts {
         prefix,
+        coordinator_pid: header.pid,
         ticks: &ticks,
         wake: &tick_ev,
         coordinator: None,

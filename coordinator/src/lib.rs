@@ -125,6 +125,16 @@ impl Ports {
         kept
     }
 
+    /// Connects the ports of the rounds to every participant that joined (iceoryx2 would do
+    /// it at the first tick and the first receive, in the first round).
+    fn connect(&self) -> Result<()> {
+        wire::update_connections(&self.tick)?;
+        wire::update_connections(&self.tick_ev)?;
+        wire::update_connections(&self.telemetry)?;
+        wire::update_connections(&self.report)?;
+        Ok(())
+    }
+
     /// The authentic acknowledgements waiting.
     fn telemetry(&self) -> Result<Vec<Telemetry>> {
         Ok(self.authentic(wire::drain(&self.telemetry)?, |t| t.robot))
@@ -187,20 +197,23 @@ pub fn run(args: Args) -> Result<ExitCode> {
         steps,
         scenario_hash: s.hash(),
         realtime: args.realtime as u8,
+        pid: std::process::id(),
         tag: [0; common::security::auth::TAG_LEN],
     };
     wire::send(&ports.header, None, wire::sign(header, &ports.signing))?;
 
     let t0 = Instant::now();
     let mut failed: BTreeMap<RobotId, (u64, Failure)> = BTreeMap::new();
-    let live: BTreeSet<RobotId> = match join(&args, &s, &ports, &stop)? {
-        Some(live) => live,
+    let pids = match join(&args, &s, &ports, &stop)? {
+        Some(pids) => pids,
         None => {
             let _ = ports.tick(0, TickCommand::Stop);
             return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
         }
     };
+    ports.connect()?;
     let join_s = t0.elapsed().as_secs_f64();
+    let live: BTreeSet<RobotId> = pids.keys().copied().collect();
     let mode = if args.realtime {
         "realtime"
     } else {
@@ -216,10 +229,10 @@ pub fn run(args: Args) -> Result<ExitCode> {
         }
     };
     let mut driver = Driver {
-        args: &args,
         s: &s,
         steps,
         ports: &ports,
+        pids: &pids,
         failed: &mut failed,
         recorder: &mut recorder,
         stop: &stop,
@@ -416,15 +429,15 @@ fn failed_robots(failed: &BTreeMap<RobotId, (u64, Failure)>) -> Vec<usize> {
         .collect()
 }
 
-/// Waits for every robot's hello, and the attacker's if a script is given. `None` if
-/// interrupted.
+/// Waits for every robot's hello, and the attacker's if a script is given: each participant
+/// with the pid it announced. `None` if interrupted.
 fn join(
     args: &Args,
     s: &Scenario,
     ports: &Ports,
     stop: &AtomicBool,
-) -> Result<Option<BTreeSet<RobotId>>> {
-    let mut joined = BTreeSet::new();
+) -> Result<Option<BTreeMap<RobotId, u32>>> {
+    let mut joined = BTreeMap::new();
     let expected = s.robots() + args.attack.is_some() as usize;
     let t0 = Instant::now();
     while joined.len() < expected {
@@ -443,7 +456,7 @@ fn join(
                 && args.attack.is_some();
             if (h.role == Role::Agent as u8 && ok) || attacker {
                 tracing::debug!(participant = h.robot, pid = h.pid, attacker, "joined");
-                joined.insert(RobotId(h.robot));
+                joined.insert(RobotId(h.robot), h.pid);
             } else {
                 tracing::warn!(
                     "refused a participant (pid {}): protocol or scenario mismatch",
@@ -456,10 +469,10 @@ fn join(
         }
         if t0.elapsed().as_secs_f64() > s.runtime.join_timeout_s {
             let missing: Vec<usize> = (0..s.robots())
-                .filter(|&l| !joined.contains(&RobotId::from_index(l)))
+                .filter(|&l| !joined.contains_key(&RobotId::from_index(l)))
                 .map(|l| l + 1)
                 .collect();
-            let attacker = if args.attack.is_some() && !joined.contains(&ATTACKER) {
+            let attacker = if args.attack.is_some() && !joined.contains_key(&ATTACKER) {
                 " and the attacker"
             } else {
                 ""
@@ -486,7 +499,15 @@ fn take_telemetry(
 ) -> Result<u64> {
     let mut late = 0;
     for t in ports.telemetry()? {
-        late += (t.step + 1 < ticked) as u64;
+        if t.step + 1 < ticked {
+            late += 1;
+            tracing::debug!(
+                robot = t.robot,
+                step = t.step,
+                ticked,
+                "late acknowledgement"
+            );
+        }
         if t.step >= written && t.robot != ATTACKER.0 && live.contains(&RobotId(t.robot)) {
             pending.entry(t.step).or_default().push(t.to_record(ts_s));
         }
@@ -542,17 +563,15 @@ fn must_stop(s: &Scenario, live: &BTreeSet<RobotId>) -> bool {
     s.runtime.on_failure == FailurePolicy::Stop || robots_in(live) == 0
 }
 
-/// Participants in `pending` whose node is dead or gone.
-fn dead_among(prefix: &str, pending: &BTreeSet<RobotId>) -> Result<Vec<RobotId>> {
-    let nodes = wire::list_nodes(prefix)?;
-    Ok(pending
+/// Participants in `pending` whose process has died (by the pid of their hello: microseconds
+/// per participant, where listing the run's iceoryx2 nodes reads every node's details and
+/// took tens of milliseconds at 64 robots, long enough to delay real-time ticks).
+fn dead_among(pids: &BTreeMap<RobotId, u32>, pending: &BTreeSet<RobotId>) -> Vec<RobotId> {
+    pending
         .iter()
         .copied()
-        .filter(|l| {
-            let name = wire::agent_node_name(*l);
-            !nodes.iter().any(|(n, alive)| *n == name && *alive)
-        })
-        .collect())
+        .filter(|l| !pids.get(l).is_some_and(|&pid| wire::process_alive(pid)))
+        .collect()
 }
 
 /// Writes, in order, the pending steps that are complete, or every step before `upto` when
@@ -579,10 +598,11 @@ fn flush(
 
 /// The state both run loops share.
 struct Driver<'a, P: Fn(u64)> {
-    args: &'a Args,
     s: &'a Scenario,
     steps: u64,
     ports: &'a Ports,
+    /// Each participant's pid (its liveness).
+    pids: &'a BTreeMap<RobotId, u32>,
     failed: &'a mut BTreeMap<RobotId, (u64, Failure)>,
     recorder: &'a mut Recorder,
     stop: &'a AtomicBool,
@@ -593,10 +613,10 @@ impl<P: Fn(u64)> Driver<'_, P> {
     /// Lockstep: tick, wait for every live participant's acknowledgement, record, next tick.
     fn lockstep(&mut self, mut live: BTreeSet<RobotId>) -> Result<Ending> {
         let Driver {
-            args,
             s,
             steps,
             ports,
+            pids,
             failed,
             recorder,
             stop,
@@ -629,7 +649,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
                 if last_check.elapsed() >= Duration::from_millis(20) {
                     last_check = Instant::now();
                     lost.extend(
-                        dead_among(&args.prefix, &pending)?
+                        dead_among(pids, &pending)
                             .into_iter()
                             .map(|l| (l, Failure::Died)),
                     );
@@ -660,10 +680,10 @@ impl<P: Fn(u64)> Driver<'_, P> {
     /// Real time: tick every `Ts` of wall clock, record what arrives, count what is late.
     fn realtime(&mut self, mut live: BTreeSet<RobotId>) -> Result<Ending> {
         let Driver {
-            args,
             s,
             steps,
             ports,
+            pids,
             failed,
             recorder,
             stop,
@@ -707,7 +727,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
             }
             if last_check.elapsed() >= Duration::from_millis(200) {
                 last_check = Instant::now();
-                let dead = dead_among(&args.prefix, &live)?;
+                let dead = dead_among(pids, &live);
                 lose(
                     &mut live,
                     failed,

@@ -68,6 +68,9 @@ struct BenchArgs {
     /// Robots (agents).
     #[arg(long, default_value_t = 4)]
     robots: usize,
+    /// Their topology (the edges each agent opens; echo agents send nothing on them).
+    #[arg(long, default_value = "complete")]
+    topology: common::io::swarm::TopologySpec,
     /// Record as a run does (trajectory.csv, summary), to measure the coordinator's memory
     /// over a long run (a soak); the files go to a temporary directory, removed after.
     #[arg(long)]
@@ -622,10 +625,12 @@ fn draw_plots(dir: &Path) {
 }
 
 fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
-    let mut s = Scenario::paper();
-    s.run.initial_states = vec![[0.0, 0.0]; a.robots];
-    s.graph.topology = common::io::scenario::Topology::Complete;
-    s.mpc.x_e = vec![0.2; a.robots];
+    let swarm = common::io::swarm::SwarmSpec {
+        robots: a.robots,
+        topology: a.topology,
+        seed: 1,
+    };
+    let mut s = Scenario::paper_with(&swarm.overrides())?;
     // Echo agents exchange no samples: nothing to authenticate.
     s.security.authenticate = false;
     let dir = std::env::temp_dir().join(format!("sc-bench-{}", std::process::id()));

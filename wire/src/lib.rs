@@ -49,7 +49,7 @@ use common::trace::StepRecord;
 use common::RobotId;
 
 /// Version of this protocol; processes of different versions refuse to run together.
-pub const PROTOCOL_VERSION: u32 = 4;
+pub const PROTOCOL_VERSION: u32 = 5;
 
 /// The participant id the attacker acknowledges ticks with (in the telemetry channel's `robot`).
 pub const ATTACKER: RobotId = RobotId(u16::MAX);
@@ -173,6 +173,8 @@ pub struct Header {
     pub scenario_hash: u64,
     /// 1 in real-time mode, 0 in lockstep.
     pub realtime: u8,
+    /// The coordinator's process id (its liveness, for the participants: [`process_alive`]).
+    pub pid: u32,
     /// Signed by the coordinator.
     pub tag: [u8; TAG_LEN],
 }
@@ -562,6 +564,13 @@ pub fn quiet_logging() {
 pub const ROOT_PATH: &str = "/dev/shm/iceoryx2/";
 
 /// iceoryx2 configuration for a run prefix.
+///
+/// iceoryx2's own scans for dead nodes are off: by default every node creation, every service
+/// opened and every node dropped lists the nodes (reading each one's details file), which makes
+/// joining and leaving quadratic in the number of robots (64 echo agents on a ring joined in
+/// 4.6 s). Each run has its own prefix, into which nodes join once, so there is nothing of
+/// another run to clean; the launcher removes a run's dead nodes and files after it, and those
+/// of runs whose launcher died before the next ([`remove_stale_runs`]).
 pub fn config_for(prefix: &str) -> Result<Config, ProtocolError> {
     let mut config = Config::default();
     let root = iceoryx2::prelude::Path::new(ROOT_PATH.as_bytes())
@@ -569,14 +578,30 @@ pub fn config_for(prefix: &str) -> Result<Config, ProtocolError> {
     config.global.set_root_path(&root);
     config.global.prefix =
         FileName::new(prefix.as_bytes()).map_err(|_| ProtocolError::Name(prefix.to_string()))?;
+    config.global.node.cleanup_dead_nodes_on_creation = false;
+    config.global.node.cleanup_dead_nodes_on_destruction = false;
+    config.global.service.cleanup_dead_nodes_on_open = false;
     Ok(config)
 }
 
 /// A node in the run, with iceoryx2's signal handling off (each process handles SIGINT/SIGTERM
-/// itself). Creating a node also cleans up dead nodes' leftovers.
+/// itself).
 pub fn create_node(prefix: &str, name: &str) -> Result<Node<Ipc>, ProtocolError> {
+    create_node_with(config_for(prefix)?, name)
+}
+
+/// A node that joins a run already under way (a one-shot attacker): it first removes what
+/// dead nodes of the run left (a crashed earlier joiner would otherwise hold a node slot and
+/// its ports for the rest of the run).
+pub fn create_late_node(prefix: &str, name: &str) -> Result<Node<Ipc>, ProtocolError> {
+    let mut config = config_for(prefix)?;
+    config.global.node.cleanup_dead_nodes_on_creation = true;
+    config.global.service.cleanup_dead_nodes_on_open = true;
+    create_node_with(config, name)
+}
+
+fn create_node_with(config: Config, name: &str) -> Result<Node<Ipc>, ProtocolError> {
     quiet_logging();
-    let config = config_for(prefix)?;
     let node_name = NodeName::new(name).map_err(|_| ProtocolError::Name(name.to_string()))?;
     NodeBuilder::new()
         .name(&node_name)
@@ -830,12 +855,16 @@ pub fn attack_channel(
         .map_err(|e| ipc_err(format!("opening attack.{}", robot.number()))(e))
 }
 
-/// Hands a publisher's history to subscribers that connected since it last looked (a
-/// publisher does so only when asked, so late joiners would otherwise miss the header).
-pub fn update_connections<T: std::fmt::Debug + ZeroCopySend>(
-    p: &PublisherOf<T>,
+/// Connects a port to the other ends that appeared since it last looked. iceoryx2 does so
+/// lazily, at a publisher's next send or a subscriber's next receive: a publisher hands its
+/// history to late subscribers only then (so late joiners would miss the header), and the first
+/// round of a run would pay for every connection of every robot at once (64 robots on a ring,
+/// in real time: 50 to 120 acknowledgements of the first three steps late). Participants connect
+/// their ports before they announce themselves, the coordinator before its first tick.
+pub fn update_connections(
+    p: &impl iceoryx2::port::update_connections::UpdateConnections,
 ) -> Result<(), ProtocolError> {
-    iceoryx2::port::update_connections::UpdateConnections::update_connections(p)
+    p.update_connections()
         .map_err(|e| ipc_err("updating connections")(e))
 }
 
@@ -1062,6 +1091,26 @@ pub fn coordinator_alive(prefix: &str) -> Result<bool, ProtocolError> {
         .any(|(n, alive)| n == "coordinator" && *alive))
 }
 
+/// True while process `pid` of this host runs (exists and is not a zombie waiting for its
+/// parent): a participant's liveness, from the pid its hello announced. Reading
+/// `/proc/<pid>/stat` costs microseconds; listing the run's nodes ([`list_nodes`]) reads every
+/// node's details file. A pid reused after a death reads as alive.
+pub fn process_alive(pid: u32) -> bool {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return false;
+    };
+    // `pid (comm) state ...`: the command may hold spaces and parentheses, the state follows
+    // the last `)`.
+    stat.rsplit_once(')')
+        .and_then(|(_, rest)| rest.trim_start().chars().next())
+        .is_some_and(|state| state != 'Z' && state != 'X')
+}
+
+/// How many publishers a channel has now (to wait until a sender is there).
+pub fn publisher_count<T: std::fmt::Debug + ZeroCopySend + 'static>(f: &PubSub<T>) -> usize {
+    f.dynamic_config().number_of_publishers()
+}
+
 /// How many subscribers a channel has now (to wait until a receiver listens).
 pub fn subscriber_count<T: std::fmt::Debug + ZeroCopySend + 'static>(f: &PubSub<T>) -> usize {
     f.dynamic_config().number_of_subscribers()
@@ -1155,5 +1204,30 @@ mod tests {
         for other in ["sc_abc_1_x", "sc_1_x", "iox2_1_2_x", "sc_1_2"] {
             assert_eq!(creator_of(other), None, "{other}");
         }
+    }
+
+    #[test]
+    fn a_process_is_alive_until_it_exits_even_unreaped() {
+        assert!(process_alive(std::process::id()));
+        let mut child = std::process::Command::new("sleep")
+            .arg("30")
+            .spawn()
+            .unwrap();
+        let pid = child.id();
+        assert!(process_alive(pid));
+        child.kill().unwrap();
+        // Killed but not yet waited for: a zombie, which is not alive.
+        let t0 = std::time::Instant::now();
+        while process_alive(pid) {
+            assert!(t0.elapsed().as_secs() < 30, "pid {pid} still alive");
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        assert!(
+            std::fs::metadata(format!("/proc/{pid}")).is_ok(),
+            "reaped too early"
+        );
+        child.wait().unwrap();
+        assert!(!process_alive(pid));
+        assert!(!process_alive(u32::MAX));
     }
 }

@@ -32,8 +32,10 @@ pub enum Followed {
 /// Where a participant hears the ticks.
 #[derive(Debug)]
 pub struct TickPorts<'a> {
-    /// The run's prefix (to ask whether the coordinator is alive).
+    /// The run's prefix (for messages).
     pub prefix: &'a str,
+    /// The coordinator's process id, from its header (to ask whether it is alive).
+    pub coordinator_pid: u32,
     /// The ticks.
     pub ticks: &'a SubscriberOf<Tick>,
     /// Their wake-ups.
@@ -45,8 +47,8 @@ pub struct TickPorts<'a> {
 
 /// Follows the coordinator's ticks until it says stop or `stop` is raised: every step up to
 /// each tick's, in order (real time can run ahead; the participant catches up), and the
-/// report when asked. Fails if the coordinator dies (checked through iceoryx2's node list
-/// after [`crate::LIVENESS_CHECK`] without ticks).
+/// report when asked. Fails if the coordinator dies (its process, checked after
+/// [`crate::LIVENESS_CHECK`] without ticks).
 pub fn follow_ticks(
     ports: &TickPorts<'_>,
     refused: &mut ControlRefusals,
@@ -70,7 +72,7 @@ pub fn follow_ticks(
         if ticks.is_empty() {
             if last_tick.elapsed() > crate::LIVENESS_CHECK {
                 last_tick = Instant::now();
-                if !crate::coordinator_alive(ports.prefix)? {
+                if !crate::process_alive(ports.coordinator_pid) {
                     anyhow::bail!("the coordinator is gone (prefix {})", ports.prefix);
                 }
             }

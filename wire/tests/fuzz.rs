@@ -94,13 +94,15 @@ fn control_messages_refuse_every_forgery_and_decode_without_panic() {
             steps: r.next(),
             scenario_hash: r.next(),
             realtime: r.next() as u8,
+            pid: r.next() as u32,
             tag: r.tag(),
         },
-        |r, m| match r.small(5) {
+        |r, m| match r.small(6) {
             0 => m.steps ^= 1 << r.small(64),
             1 => m.robots ^= 1 << r.small(32),
             2 => m.scenario_hash ^= 1 << r.small(64),
             3 => m.realtime ^= 1 << r.small(8),
+            4 => m.pid ^= 1 << r.small(32),
             _ => m.tag[r.small(32) as usize] ^= 1 << r.small(8),
         },
         |_| {},
