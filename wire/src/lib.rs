@@ -857,10 +857,10 @@ pub fn attack_channel(
 
 /// Connects a port to the other ends that appeared since it last looked. iceoryx2 does so
 /// lazily, at a publisher's next send or a subscriber's next receive: a publisher hands its
-/// history to late subscribers only then (so late joiners would miss the header), and the first
-/// round of a run would pay for every connection of every robot at once (64 robots on a ring,
-/// in real time: 50 to 120 acknowledgements of the first three steps late). Participants connect
-/// their ports before they announce themselves, the coordinator before its first tick.
+/// history to late subscribers only then (so late joiners would miss the header), and the
+/// first round of a run would open every connection of every robot at once. Participants
+/// connect their ports before they announce themselves, the coordinator before its first tick,
+/// so that this cost is part of joining.
 pub fn update_connections(
     p: &impl iceoryx2::port::update_connections::UpdateConnections,
 ) -> Result<(), ProtocolError> {
