@@ -18,6 +18,7 @@
 use anyhow::{Context, Result};
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
+use std::path::Path;
 
 use common::eval::stats::Estimate;
 use common::io::scenario::Scenario;
@@ -201,49 +202,7 @@ pub(super) fn resilience(ctx: &Ctx<'_>) -> Result<bool> {
     let blocks = blocks(ctx)?;
     let mut cases = Vec::new();
     for b in &blocks {
-        let name = format!(
-            "n{}-f{}-{}-{}",
-            b.robots,
-            b.f,
-            b.topology,
-            if b.placement == "seeded" {
-                "seeded"
-            } else {
-                "violation"
-            }
-        )
-        .replace(':', "");
-        let mut sets = SwarmSpec {
-            robots: b.robots,
-            topology: b.topology,
-            seed: ctx.args.swarm.seed,
-        }
-        .overrides();
-        if !resolve_given {
-            // 64 robots solving every step take minutes; the offline sets are exact too.
-            sets.push("mpc.resolve=offline".into());
-        }
-        sets.extend(GUARDS_OFF.iter().map(|s| s.to_string()));
-        sets.push(format!("security.trim={}", b.f));
-        sets.push("security.require_robust=false".into());
-        for kind in std::iter::once("clean").chain(kinds.iter().map(String::as_str)) {
-            let script = if kind == "clean" {
-                None
-            } else {
-                let path = scripts.join(format!("{name}-{kind}.toml"));
-                std::fs::write(&path, script_text(kind, &b.insiders))?;
-                Some(path)
-            };
-            for filter in [false, true] {
-                let mut sets = sets.clone();
-                sets.push(format!("security.resilient={filter}"));
-                cases.push(Case {
-                    label: format!("{name}-{kind}-{}", if filter { "wmsr" } else { "plain" }),
-                    sets,
-                    script: script.clone(),
-                });
-            }
-        }
+        cases.extend(block_cases(ctx, b, &kinds, resolve_given, &scripts)?);
     }
     let Some(done) = ctx.run_cases(&cases)? else {
         return Ok(false);
@@ -281,6 +240,62 @@ pub(super) fn resilience(ctx: &Ctx<'_>) -> Result<bool> {
     report.table(&header, &rows);
     ctx.write("resilience", &report)?;
     Ok(true)
+}
+
+/// The cases of one block: the clean run and each insider kind, each without and with W-MSR
+/// (in that order; the attack scripts are written to `scripts`).
+fn block_cases(
+    ctx: &Ctx<'_>,
+    b: &Block,
+    kinds: &[String],
+    resolve_given: bool,
+    scripts: &Path,
+) -> Result<Vec<Case>> {
+    let mut cases = Vec::new();
+    let name = format!(
+        "n{}-f{}-{}-{}",
+        b.robots,
+        b.f,
+        b.topology,
+        if b.placement == "seeded" {
+            "seeded"
+        } else {
+            "violation"
+        }
+    )
+    .replace(':', "");
+    let mut sets = SwarmSpec {
+        robots: b.robots,
+        topology: b.topology,
+        seed: ctx.args.swarm.seed,
+    }
+    .overrides();
+    if !resolve_given {
+        // 64 robots solving every step take minutes; the offline sets are exact too.
+        sets.push("mpc.resolve=offline".into());
+    }
+    sets.extend(GUARDS_OFF.iter().map(|s| s.to_string()));
+    sets.push(format!("security.trim={}", b.f));
+    sets.push("security.require_robust=false".into());
+    for kind in std::iter::once("clean").chain(kinds.iter().map(String::as_str)) {
+        let script = if kind == "clean" {
+            None
+        } else {
+            let path = scripts.join(format!("{name}-{kind}.toml"));
+            std::fs::write(&path, script_text(kind, &b.insiders))?;
+            Some(path)
+        };
+        for filter in [false, true] {
+            let mut sets = sets.clone();
+            sets.push(format!("security.resilient={filter}"));
+            cases.push(Case {
+                label: format!("{name}-{kind}-{}", if filter { "wmsr" } else { "plain" }),
+                sets,
+                script: script.clone(),
+            });
+        }
+    }
+    Ok(cases)
 }
 
 /// One row: a block and an insider kind (or none), without and with W-MSR.
