@@ -219,7 +219,9 @@ pub struct RunInfo {
     pub interrupted: bool,
     /// Robots that died or missed their deadline (1-based numbers).
     pub failed_robots: Vec<usize>,
-    /// Steps completed.
+    /// Steps completed: in lockstep, those every live robot acknowledged; in real time, the
+    /// ticks issued (a step of which no acknowledgement arrived by the end has no row, so
+    /// `steps` can be smaller when the robots fell behind the clock).
     pub steps_completed: u64,
     /// Real-time mode: acknowledgements that arrived after the next tick (deadline misses).
     pub late_acks: u64,
