@@ -97,7 +97,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         wire::listener(&wire::event_channel(&node, &limits, "tick.ev")?, "tick.ev")?;
     let mut agent = Agent::open(&node, &limits, &s, me, &key, args.echo)?;
     // Connected before the hello, so that the run's first round does not pay for them.
-    agent.connect(&node, &limits, &stop)?;
+    agent.connect(&stop)?;
     wire::update_connections(&tick_sub)?;
     let _announced = wire::announce(&node, &limits, Role::Agent, me, s.hash(), &agent.key)?;
     let ticks = TickPorts {
@@ -128,6 +128,8 @@ struct Agent {
     tamper: Vec<(RobotId, Tamper)>,
     incoming: Vec<(RobotId, wire::SubscriberOf<WireSample>)>,
     outgoing: Vec<(RobotId, wire::PublisherOf<WireSample>)>,
+    /// Each edge's service and whether it is outgoing (to see whether the other end is open).
+    edges: Vec<(wire::PubSub<WireSample>, bool)>,
     attacks: wire::SubscriberOf<AttackCommand>,
     telemetry: wire::PublisherOf<Telemetry>,
     telemetry_ev: wire::NotifierPort,
@@ -148,14 +150,17 @@ impl Agent {
     ) -> Result<Self> {
         let graph = s.graph()?;
         let mut outgoing = Vec::new();
+        let mut edges = Vec::new();
         for to in graph.out_neighbours(me) {
             let f = wire::edge_channel(node, limits, me, to)?;
             outgoing.push((to, wire::publisher(&f, "edge")?));
+            edges.push((f, true));
         }
         let mut incoming = Vec::new();
         for from in graph.in_neighbours(me) {
             let f = wire::edge_channel(node, limits, from, me)?;
             incoming.push((from, wire::subscriber(&f, "edge", 0)?));
+            edges.push((f, false));
         }
         let report = wire::report_channel(node, limits)?
             .publisher_builder()
@@ -178,6 +183,7 @@ impl Agent {
             tamper: Vec::new(),
             incoming,
             outgoing,
+            edges,
             attacks: wire::subscriber(&wire::attack_channel(node, limits, me)?, "attack", 0)?,
             telemetry: wire::publisher(&wire::telemetry_channel(node, limits)?, "telemetry")?,
             telemetry_ev: wire::notifier(
@@ -195,22 +201,10 @@ impl Agent {
     /// until its neighbours have opened their ports, then connects every port (iceoryx2 would
     /// otherwise connect them at the first send or receive). After the wait, whatever is
     /// missing connects lazily, as before.
-    fn connect(
-        &self,
-        node: &wire::IpcNode,
-        limits: &Limits,
-        stop: &std::sync::atomic::AtomicBool,
-    ) -> Result<()> {
-        let mut edges = Vec::new();
-        for (to, _) in &self.outgoing {
-            edges.push((wire::edge_channel(node, limits, self.me, *to)?, true));
-        }
-        for (from, _) in &self.incoming {
-            edges.push((wire::edge_channel(node, limits, *from, self.me)?, false));
-        }
+    fn connect(&self, stop: &std::sync::atomic::AtomicBool) -> Result<()> {
         let t0 = std::time::Instant::now();
         let missing = || {
-            edges.iter().any(|(f, outgoing)| {
+            self.edges.iter().any(|(f, outgoing)| {
                 if *outgoing {
                     wire::subscriber_count(f) == 0
                 } else {
