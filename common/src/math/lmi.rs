@@ -406,6 +406,19 @@ pub struct SolverSettings {
     pub merge_cliques: bool,
     /// Chordal decomposition of the PSD cones (clarabel's default: on).
     pub chordal: bool,
+    /// Which solver.
+    pub backend: Backend,
+}
+
+/// The solver behind [`LmiProblem::solve`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Backend {
+    /// clarabel's interior-point method (sparse, chordal decomposition).
+    #[default]
+    Clarabel,
+    /// The dense primal-dual method of [`crate::math::ipm`], for small problems.
+    Dense,
 }
 
 impl SolverSettings {
@@ -418,6 +431,7 @@ impl SolverSettings {
             equilibrate: false,
             merge_cliques: false,
             chordal: true,
+            backend: Backend::Clarabel,
         }
     }
 
@@ -429,6 +443,7 @@ impl SolverSettings {
             equilibrate: true,
             merge_cliques: true,
             chordal: true,
+            backend: Backend::Clarabel,
         }
     }
 
@@ -645,8 +660,67 @@ impl LmiProblem {
             .collect()
     }
 
-    /// Builds clarabel's data and solves.
+    /// The problem as blocks for [`crate::math::ipm`]: `F0 = M0 - margin I` and the nonzeros
+    /// of every variable's coefficient matrix, per LMI.
+    pub fn dense_data(&self) -> crate::math::ipm::LmiData {
+        let mut f0 = Vec::with_capacity(self.lmis.len());
+        let mut f = Vec::with_capacity(self.lmis.len());
+        for l in &self.lmis {
+            let n = l.m.rows;
+            f0.push(&l.m.constant - DMatrix::identity(n, n) * l.margin);
+            let mut by_var: Vec<Vec<(usize, usize, f64)>> = vec![Vec::new(); self.n_vars];
+            for t in &l.m.terms {
+                let entries = &mut by_var[t.var];
+                match entries.iter_mut().find(|e| (e.0, e.1) == (t.row, t.col)) {
+                    Some(e) => e.2 += t.coef,
+                    None => entries.push((t.row, t.col, t.coef)),
+                }
+            }
+            f.push(
+                by_var
+                    .into_iter()
+                    .enumerate()
+                    .filter(|(_, e)| e.iter().any(|x| x.2 != 0.0))
+                    .collect(),
+            );
+        }
+        crate::math::ipm::LmiData {
+            c: self.objective.clone(),
+            f0,
+            f,
+        }
+    }
+
+    /// Solves with the dense method; a converged point counts as solved only if every LMI
+    /// holds at it.
+    fn solve_dense(&self, settings: &SolverSettings) -> LmiSolution {
+        use crate::math::ipm::{solve, IpmStatus};
+        let r = solve(&self.dense_data(), settings.tolerance * 0.1, settings.max_iter);
+        let min_eigenvalues = self.min_eigenvalues(&r.x);
+        let holds = self
+            .lmis
+            .iter()
+            .zip(&min_eigenvalues)
+            .all(|(l, &e)| e >= l.margin * (1.0 - 1e-6) - 1e-12);
+        let status = match r.status {
+            IpmStatus::Solved if holds => LmiStatus::Solved,
+            IpmStatus::Solved | IpmStatus::Failed => LmiStatus::NumericalError,
+            IpmStatus::MaxIterations => LmiStatus::MaxIterations,
+        };
+        LmiSolution {
+            status,
+            objective: self.objective.iter().zip(&r.x).map(|(c, v)| c * v).sum(),
+            iterations: r.iterations,
+            min_eigenvalues,
+            x: r.x,
+        }
+    }
+
+    /// Builds the solver's data and solves.
     pub fn solve(&self, settings: &SolverSettings) -> Result<LmiSolution, LmiError> {
+        if settings.backend == Backend::Dense {
+            return Ok(self.solve_dense(settings));
+        }
         // The reference LAPACK and this process's own math functions, on every CPU.
         crate::math::numerics::ensure_linked();
         let rows: usize = self.lmis.iter().map(|l| svec_len(l.m.rows)).sum();

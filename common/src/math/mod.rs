@@ -4,6 +4,7 @@ pub mod control;
 pub mod estimator;
 pub mod fuzzy;
 pub mod graph;
+pub mod ipm;
 pub mod lmi;
 pub mod mpc;
 pub mod numerics;
