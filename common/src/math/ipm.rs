@@ -123,14 +123,13 @@ pub fn solve(d: &LmiData, tol: f64, max_iter: u32) -> IpmResult {
     let mut x = vec![0.0; nv];
     let start_s = 1.0 + d.f0.iter().map(|f| f.norm()).fold(0.0, f64::max);
     let start_z = 1.0 + d.c.iter().map(|c| c.abs()).fold(0.0, f64::max);
-    let mut iterate: Vec<(DMatrix<f64>, DMatrix<f64>)> = d
-        .f0
-        .iter()
-        .map(|f| {
-            let id = DMatrix::identity(f.nrows(), f.nrows());
-            (&id * start_s, id * start_z)
-        })
-        .collect();
+    let mut iterate: Vec<(DMatrix<f64>, DMatrix<f64>)> =
+        d.f0.iter()
+            .map(|f| {
+                let id = DMatrix::identity(f.nrows(), f.nrows());
+                (&id * start_s, id * start_z)
+            })
+            .collect();
     let scales = Scales {
         dim: d.f0.iter().map(|f| f.nrows()).sum(),
         f0: 1.0 + d.f0.iter().map(|f| f.norm_squared()).sum::<f64>().sqrt(),
@@ -141,6 +140,7 @@ pub fn solve(d: &LmiData, tol: f64, max_iter: u32) -> IpmResult {
         x,
         iterations,
     };
+    let mut last_pobj = [f64::NAN; 2];
     for it in 0..max_iter {
         let Some(blocks) = factorise(d, &x, &iterate) else {
             return end(x, it, IpmStatus::Failed);
@@ -154,13 +154,29 @@ pub fn solve(d: &LmiData, tol: f64, max_iter: u32) -> IpmResult {
         let gap: f64 = blocks.iter().map(|b| dot(&b.s, &b.z)).sum();
         let mu = gap / scales.dim as f64;
         let pobj: f64 = d.c.iter().zip(&x).map(|(c, x)| c * x).sum();
-        let pres = blocks.iter().map(|b| b.r.norm_squared()).sum::<f64>().sqrt() / scales.f0;
+        let pres = blocks
+            .iter()
+            .map(|b| b.r.norm_squared())
+            .sum::<f64>()
+            .sqrt()
+            / scales.f0;
         let dres = rd.norm() / scales.c;
         // The primal point is what the caller uses (and checks); the dual only bounds the gap,
         // and its residual stalls near 1e-7 on these problems as M grows ill-conditioned.
-        if pres <= tol && gap <= tol * (1.0 + pobj.abs()) && dres <= 1e3 * tol {
+        if std::env::var_os("IPM_TRACE").is_some() {
+            eprintln!("it {it}: pobj {pobj:.9e} pres {pres:.2e} dres {dres:.2e} gap {gap:.2e} xmax {:.2e}", x.iter().fold(0.0f64, |a, v| a.max(v.abs())));
+        }
+        // The dual residual can stall (the dual iterate grows large where the primal optimum
+        // sits on a nearly degenerate face): then a primal objective that has stopped moving
+        // over two iterations, with the gap closed, ends the solve too.
+        let settled = last_pobj
+            .iter()
+            .all(|p: &f64| (p - pobj).abs() <= tol * (1.0 + pobj.abs()));
+        let closed = pres <= tol && gap <= tol * (1.0 + pobj.abs());
+        if closed && (dres <= 1e3 * tol || (it >= 2 && settled)) {
             return end(x, it, IpmStatus::Solved);
         }
+        last_pobj = [last_pobj[1], pobj];
         if !(mu.is_finite() && mu < BLOW_UP && x.iter().all(|v| v.abs() < BLOW_UP)) {
             return end(x, it, IpmStatus::Failed);
         }
@@ -220,7 +236,7 @@ fn factorise(
 
 /// The Schur complement `M_ik = sum_j tr(F_ij S^-1 F_kj Z)`, factorised; `None` if it is not
 /// positive definite even with a tiny regularisation.
-fn schur(d: &LmiData, blocks: &[Block], nv: usize) -> Option<nalgebra::linalg::Cholesky<f64, nalgebra::Dyn>> {
+fn schur(d: &LmiData, blocks: &[Block], nv: usize) -> Option<Schur> {
     let mut m = DMatrix::<f64>::zeros(nv, nv);
     for (j, b) in blocks.iter().enumerate() {
         let vars = &d.f[j];
@@ -244,14 +260,34 @@ fn schur(d: &LmiData, blocks: &[Block], nv: usize) -> Option<nalgebra::linalg::C
     for i in 0..nv {
         m[(i, i)] += reg;
     }
-    m.cholesky()
+    let chol = m.clone().cholesky()?;
+    Some(Schur { m, chol })
+}
+
+/// The Schur complement and its Cholesky factor.
+struct Schur {
+    m: DMatrix<f64>,
+    chol: nalgebra::linalg::Cholesky<f64, nalgebra::Dyn>,
+}
+
+impl Schur {
+    /// `M^-1 b` with two steps of iterative refinement: as the iterates near the boundary `M`
+    /// grows ill-conditioned and one solve leaves the dual residual where it was.
+    fn solve(&self, b: &DVector<f64>) -> DVector<f64> {
+        let mut x = self.chol.solve(b);
+        for _ in 0..2 {
+            let r = b - &self.m * &x;
+            x += self.chol.solve(&r);
+        }
+        x
+    }
 }
 
 /// The Newton direction for the target `sigma_mu` and second-order term `second` (per block).
 fn direction(
     d: &LmiData,
     blocks: &[Block],
-    m: &nalgebra::linalg::Cholesky<f64, nalgebra::Dyn>,
+    m: &Schur,
     rd: &DVector<f64>,
     sigma_mu: f64,
     second: Option<&[DMatrix<f64>]>,
@@ -352,7 +388,11 @@ mod tests {
         };
         let r = solve(&d, 1e-9, 60);
         assert_eq!(r.status, IpmStatus::Solved);
-        assert!((r.x[0] - 1.0).abs() < 1e-6 && (r.x[1] - 1.0).abs() < 1e-6, "{:?}", r.x);
+        assert!(
+            (r.x[0] - 1.0).abs() < 1e-6 && (r.x[1] - 1.0).abs() < 1e-6,
+            "{:?}",
+            r.x
+        );
     }
 
     /// `min x` subject to `[[x, 1], [1, -1]] >= 0` has no feasible point: not solved.
@@ -387,13 +427,19 @@ mod explore {
                 p.settings.backend = Backend::Clarabel;
                 p.settings.tolerance = 1e-10;
                 let t0 = std::time::Instant::now();
-                let a = solve_theorem(&vs, &p, Invariance::History(&hist)).unwrap().unwrap();
+                let a = solve_theorem(&vs, &p, Invariance::History(&hist))
+                    .unwrap()
+                    .unwrap();
                 let ta = t0.elapsed();
                 p.settings.tolerance = 1e-7;
-                let a7 = solve_theorem(&vs, &p, Invariance::History(&hist)).unwrap().unwrap();
+                let a7 = solve_theorem(&vs, &p, Invariance::History(&hist))
+                    .unwrap()
+                    .unwrap();
                 p.settings.backend = Backend::Dense;
                 let t0 = std::time::Instant::now();
-                let b = solve_theorem(&vs, &p, Invariance::History(&hist)).unwrap().unwrap();
+                let b = solve_theorem(&vs, &p, Invariance::History(&hist))
+                    .unwrap()
+                    .unwrap();
                 let tb = t0.elapsed();
                 let la = a.solution.map(|s| s.lambda);
                 let l7 = a7.solution.map(|s| s.lambda);
@@ -405,6 +451,41 @@ mod explore {
                     la.zip(l7).map(|(x, y)| (x - y) / x.abs()),
                 );
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod speed {
+    use crate::io::scenario::Scenario;
+    use crate::math::lmi::Backend;
+    use crate::math::mpc::{solve_theorem, Invariance};
+    use crate::{RobotId, State};
+
+    #[test]
+    fn speed_dense() {
+        let s = Scenario::paper();
+        let vs = s.vertices(RobotId(3));
+        let mut p = s.theorem_params();
+        let hist = vec![State::new(0.05, -0.02), State::new(0.048, -0.019)];
+        for backend in [Backend::Dense, Backend::Clarabel] {
+            p.settings.backend = backend;
+            let mut times = Vec::new();
+            let mut it = 0;
+            for _ in 0..60 {
+                let t0 = std::time::Instant::now();
+                let o = solve_theorem(&vs, &p, Invariance::History(&hist))
+                    .unwrap()
+                    .unwrap();
+                times.push(t0.elapsed());
+                it = o.iterations;
+                if o.solution.is_none() {
+                    println!("{backend:?}: {:?} after {} it", o.status, o.iterations);
+                    break;
+                }
+            }
+            times.sort();
+            println!("{backend:?}: median {:?} ({it} it)", times[30]);
         }
     }
 }

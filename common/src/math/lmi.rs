@@ -695,7 +695,11 @@ impl LmiProblem {
     /// holds at it.
     fn solve_dense(&self, settings: &SolverSettings) -> LmiSolution {
         use crate::math::ipm::{solve, IpmStatus};
-        let r = solve(&self.dense_data(), settings.tolerance * 0.1, settings.max_iter);
+        let r = solve(
+            &self.dense_data(),
+            settings.tolerance * 0.1,
+            settings.max_iter,
+        );
         let min_eigenvalues = self.min_eigenvalues(&r.x);
         let holds = self
             .lmis
