@@ -52,6 +52,7 @@ fn main() {
 fn offline_code_hash() -> u64 {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let files = [
+        "src/math/ipm.rs",
         "src/math/lmi.rs",
         "src/math/mpc.rs",
         "src/math/offline.rs",

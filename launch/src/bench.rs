@@ -1,6 +1,6 @@
 //! `launch bench`: the control path's speed, from one sitting. Medians with p90 and p99:
-//! one Theorem 5.1 solve; one controller step per re-solve policy (`every_step`, `triggered`,
-//! `offline`), on the inputs the paper run's controllers saw; the paper scenario end to end as a
+//! one Theorem 5.1 solve with each solver (clarabel, dense); one controller step per re-solve
+//! policy (`every_step` with each solver, `triggered`, `offline`), on the inputs the paper run's controllers saw; the paper scenario end to end as a
 //! user runs it (a child `launch run`, from start to exit, plots included) per policy, in-process
 //! and over processes; and a ring swarm per policy, with its cost per robot-step against four
 //! robots on the same ring; and swarms on the wall clock, with their late acknowledgements.
@@ -21,8 +21,25 @@ use common::math::mpc::{solve_theorem, Invariance};
 use common::sim::runner::run_in_process;
 use common::{RobotId, State};
 
-/// The re-solve policies measured.
-const MODES: [&str; 3] = ["every_step", "triggered", "offline"];
+/// The re-solve policies measured, with the solver after a `/` where it is not clarabel.
+const MODES: [&str; 4] = ["every_step", "every_step/dense", "triggered", "offline"];
+
+/// The scenario overrides of a [`MODES`] entry.
+fn mode_overrides(mode: &str) -> Vec<String> {
+    let (resolve, solver) = mode.split_once('/').unwrap_or((mode, "clarabel"));
+    vec![
+        format!("mpc.resolve={resolve}"),
+        format!("mpc.solver={solver}"),
+    ]
+}
+
+/// [`mode_overrides`] as `--set` arguments.
+fn mode_args(mode: &str) -> Vec<String> {
+    mode_overrides(mode)
+        .into_iter()
+        .flat_map(|o| ["--set".to_string(), o])
+        .collect()
+}
 
 /// `launch bench` arguments.
 #[derive(Debug, Args)]
@@ -90,7 +107,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     let modes: Vec<&str> = MODES
         .iter()
         .copied()
-        .filter(|m| !(a.quick && *m == "every_step"))
+        .filter(|m| !(a.quick && m.starts_with("every_step")))
         .collect();
     let result = end_to_end(&a, &modes, &cache)
         .and_then(|()| swarm(&a, &modes, &cache))
@@ -100,30 +117,35 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// One Theorem 5.1 solve for robot 4 of the paper, at the bench history of `cargo bench`.
+/// One Theorem 5.1 solve for robot 4 of the paper, at the bench history of `cargo bench`,
+/// with each solver.
 fn one_solve() {
-    let s = Scenario::paper();
-    let vs = s.vertices(RobotId(3));
-    let p = s.theorem_params();
-    let e = s.mpc_history();
-    let hist: Vec<State> = (0..=e)
-        .map(|k| State::new(0.05 - 0.002 * k as f64, -0.02 + 0.001 * k as f64))
-        .collect();
-    let mut iterations = 0;
-    let times = (0..100)
-        .map(|_| {
-            let t = Instant::now();
-            let o = solve_theorem(&vs, &p, Invariance::History(&hist));
-            let dt = t.elapsed();
-            if let Ok(Some(o)) = o {
-                iterations = o.iterations;
-            }
-            dt
-        })
-        .collect();
-    Spread::of(times).print(&format!(
-        "one MPC solve, paper robot 4, e = {e} ({iterations} iterations)"
-    ));
+    for solver in ["clarabel", "dense"] {
+        let Ok(s) = Scenario::paper_with(&[format!("mpc.solver={solver}")]) else {
+            continue;
+        };
+        let vs = s.vertices(RobotId(3));
+        let p = s.theorem_params();
+        let e = s.mpc_history();
+        let hist: Vec<State> = (0..=e)
+            .map(|k| State::new(0.05 - 0.002 * k as f64, -0.02 + 0.001 * k as f64))
+            .collect();
+        let mut iterations = 0;
+        let times = (0..100)
+            .map(|_| {
+                let t = Instant::now();
+                let o = solve_theorem(&vs, &p, Invariance::History(&hist));
+                let dt = t.elapsed();
+                if let Ok(Some(o)) = o {
+                    iterations = o.iterations;
+                }
+                dt
+            })
+            .collect();
+        Spread::of(times).print(&format!(
+            "one MPC solve, {solver}, paper robot 4, e = {e} ({iterations} it)"
+        ));
+    }
 }
 
 /// One controller step per policy, on the measured states and consensus errors of the paper
@@ -137,7 +159,7 @@ fn controller_steps() {
         return;
     };
     for mode in MODES {
-        let Ok(sc) = Scenario::paper_with(&[format!("mpc.resolve={mode}")]) else {
+        let Ok(sc) = Scenario::paper_with(&mode_overrides(mode)) else {
             continue;
         };
         let mut times = Vec::with_capacity(out.records.len());
@@ -194,7 +216,7 @@ fn end_to_end(a: &BenchArgs, modes: &[&str], cache: &Path) -> Result<()> {
     let out = cache.with_extension("run");
     for mode in modes {
         for in_process in [true, false] {
-            let mut args = vec!["--set".to_string(), format!("mpc.resolve={mode}")];
+            let mut args = mode_args(mode);
             if in_process {
                 args.push("--in-process".into());
             }
@@ -254,7 +276,7 @@ fn swarm(a: &BenchArgs, modes: &[&str], cache: &Path) -> Result<()> {
             let mut per_robot_step = Vec::new();
             for n in [4, a.swarm] {
                 let mut args = ring(n);
-                args.extend(["--set".into(), format!("mpc.resolve={mode}")]);
+                args.extend(mode_args(mode));
                 if in_process {
                     args.push("--in-process".into());
                 }
@@ -269,7 +291,7 @@ fn swarm(a: &BenchArgs, modes: &[&str], cache: &Path) -> Result<()> {
                 let cost = Duration::from_secs_f64((run_s / (steps * n as f64)).max(0.0));
                 per_robot_step.push(cost);
                 println!(
-                    "ring of {n:>3}, 5 s, {mode:<10} {:<14} wall {:>9}  join {:>9}  per robot-step {:>9}",
+                    "ring of {n:>3}, 5 s, {mode:<16} {:<14} wall {:>9}  join {:>9}  per robot-step {:>9}",
                     if in_process { "in-process" } else { "over processes" },
                     show(wall),
                     show(Duration::from_secs_f64(summary["run"]["join_s"].as_f64().unwrap_or(0.0))),

@@ -21,7 +21,7 @@ use crate::math::control::{
 use crate::math::estimator::{FuzzyModel, LearningParams, NominalModel};
 use crate::math::fuzzy::{FuzzyKind, FuzzyShape, Level};
 use crate::math::graph::{Graph, GraphError};
-use crate::math::lmi::SolverSettings;
+use crate::math::lmi::{Backend, SolverSettings};
 use crate::math::mpc::{ErrorModel, ResolvePolicy, TheoremParams};
 use crate::math::offline::{OfflineDesign, OfflineSets};
 use crate::math::plant::DuffingParams;
@@ -333,6 +333,9 @@ pub struct MpcSection {
     pub history: Option<usize>,
     /// Re-solve policy.
     pub resolve: ResolveMode,
+    /// The solver of Theorem 5.1's problems: `clarabel` (default) or `dense`, the small
+    /// dense interior-point method of `math::ipm` (2-4x faster, no BLAS).
+    pub solver: Backend,
     /// Triggered policy: re-solve when the LK value falls below this.
     pub shrink: f64,
     /// Triggered policy: re-solve at least every this many steps.
@@ -359,6 +362,7 @@ impl Default for MpcSection {
             margin: 1e-6,
             history: None,
             resolve: ResolveMode::EveryStep,
+            solver: Backend::Clarabel,
             shrink: 0.5,
             max_age: 20,
             retry_every: 5,
@@ -836,7 +840,10 @@ impl Scenario {
                 f64::INFINITY
             },
             margin: m.margin,
-            settings: SolverSettings::tuned(),
+            settings: SolverSettings {
+                backend: m.solver,
+                ..SolverSettings::tuned()
+            },
         }
     }
 

@@ -3,24 +3,29 @@
 //! subject to `sum_j <F_ij, Z_j> = c_i`, `Z_j >= 0`.
 //!
 //! Theorem 5.1's problem has 9 variables and blocks of sizes 3, 11, 11 and 7, so the Schur
-//! complement of the Newton system is 9 x 9 and every matrix is small and dense. The method is
-//! the infeasible-start path-following one with the HKM direction and Mehrotra's
+//! complement of the Newton system is 9 x 9 and every matrix is small and dense: a general
+//! sparse conic solver spends most of its time on structure this problem does not have. The
+//! method is the infeasible-start path-following one with the HKM direction and Mehrotra's
 //! predictor-corrector (as in SDPT3: Todd, Toh and Tutuncu 1998). With `R = F(x) - S` and
-//! `r_i = c_i - sum_j <F_ij, Z_j>`, each iteration solves
-//! - `M dx = sum_j <F_ij, s mu S^-1 - Z - S^-1 R Z - S^-1 C> - r`, with
-//!   `M_ik = sum_j tr(F_ij S^-1 F_kj Z)` (symmetric positive definite), summed over the few
-//!   nonzeros of `F_ij` and `F_kj` (Fujisawa, Kojima and Nakata's formula for sparse data);
-//! - `dS = sum_i dx_i F_i + R`, `dZ = sym(s mu S^-1 - Z - S^-1 dS Z - S^-1 C)`,
+//! `r_i = c_i - sum_j <F_ij, Z_j>`, each iteration
+//! - forms `G_ij = S_j^-1 F_ij Z_j` and the Schur complement `M_ik = sum_j <F_ij, G_kj>`
+//!   (symmetric positive definite), and factorises it;
+//! - solves `M dx = sum_j <F_ij, T_j - S_j^-1 R_j Z_j> - r` for the target
+//!   `T = s mu S^-1 - Z - S^-1 C`, and sets `dS = R + sum_i dx_i F_i`,
+//!   `dZ = sym(T - S^-1 R Z - sum_i dx_i G_i)`;
 //!
 //! once with `s = 0`, `C = 0` (the predictor) and once with `s = (mu_a / mu)^3`,
 //! `C = dS_a dZ_a` (the corrector), and steps 0.95 of the way to the boundary, primal and dual
-//! apart, found by bisection on Cholesky factorisations.
+//! apart. The distance to the boundary is exact: with `X = L L'`, one over the largest
+//! eigenvalue of `-L^-1 dX L^-T`, found by Householder tridiagonalisation and Sturm bisection.
 //!
-//! It certifies nothing: it stops when the primal point is feasible and the gap small, after
-//! `max_iter` iterations, or when the iterates blow up, and the caller checks every LMI at the
-//! point it returns.
+//! It certifies nothing: it stops when the primal point is feasible and the gap small, on a
+//! dual certificate of primal infeasibility, after `max_iter` iterations, or when the iterates
+//! blow up, and the caller checks every LMI at the point it returns. Every matrix it uses is
+//! allocated once per solve; nothing depends on BLAS or LAPACK, so the answer is the same bits
+//! on every CPU for the same binary.
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DMatrix;
 
 /// One nonzero of a coefficient matrix: `(row, column, value)`, both triangles.
 pub type Entry = (usize, usize, f64);
@@ -42,10 +47,12 @@ pub struct LmiData {
 pub enum IpmStatus {
     /// The primal point is feasible and the gap below the tolerance.
     Solved,
+    /// The dual iterate is a certificate that no feasible point of 1-norm below
+    /// `1 / INFEASIBLE` exists.
+    Infeasible,
     /// The iteration limit.
     MaxIterations,
-    /// A Newton system that cannot be factorised, or iterates that blow up (an infeasible
-    /// problem usually ends here).
+    /// A Newton system that cannot be factorised, or iterates that blow up.
     Failed,
 }
 
@@ -66,51 +73,577 @@ const BLOW_UP: f64 = 1e14;
 /// Fraction of the distance to the boundary a step takes.
 const STEP: f64 = 0.95;
 
-/// `<F, X>` for a symmetric `F` given by its nonzeros.
-fn dot_sparse(f: &[Entry], x: &DMatrix<f64>) -> f64 {
-    f.iter().map(|&(r, c, v)| v * x[(r, c)]).sum()
+/// The dual certificate of infeasibility: no feasible point of 1-norm below `1 / INFEASIBLE`.
+/// Theorem 5.1's solutions have entries up to about 1e5 in the scaled problem; on its
+/// infeasible problems the certificate reaches about 1.5e-7 and stalls there (the dual
+/// residual grows with the dual iterate), so a tighter threshold would never stop them.
+const INFEASIBLE: f64 = 1e-6;
+
+/// A step of at least this far to the boundary is a full step (`STEP FULL = 1`).
+const FULL: f64 = 1.0 / STEP;
+
+/// The starting point `S = START_S (1 + max ||F0||) I`, `Z = (1 + max |c|) I`: the solutions
+/// of Theorem 5.1's problems lie far from the origin in `x` (entries of `A` and `B` in the
+/// thousands), and a large `S` takes 15-22 iterations where `S = (1 + max ||F0||) I` takes 31.
+const START_S: f64 = 1000.0;
+
+/// A square matrix, row-major.
+#[derive(Debug, Clone)]
+struct Sq {
+    n: usize,
+    a: Vec<f64>,
 }
 
-/// `<A, B>` for symmetric `A`.
-fn dot(a: &DMatrix<f64>, b: &DMatrix<f64>) -> f64 {
-    a.iter().zip(b.iter()).map(|(x, y)| x * y).sum()
-}
+impl Sq {
+    fn zeros(n: usize) -> Self {
+        Self {
+            n,
+            a: vec![0.0; n * n],
+        }
+    }
 
-fn sym(m: &DMatrix<f64>) -> DMatrix<f64> {
-    (m + m.transpose()) * 0.5
-}
+    fn identity(n: usize, v: f64) -> Self {
+        let mut m = Self::zeros(n);
+        for i in 0..n {
+            m.a[i * n + i] = v;
+        }
+        m
+    }
 
-/// The largest `alpha` in `[0, 1]` with `X + alpha dX > 0` (`X > 0`): with `X = L L'`, one over
-/// the largest eigenvalue of `-L^-1 dX L^-T`.
-fn max_step(x: &DMatrix<f64>, dx: &DMatrix<f64>) -> f64 {
-    let Some(ch) = x.clone().cholesky() else {
-        return 0.0;
-    };
-    let l = ch.l();
-    let Some(a) = l.solve_lower_triangular(dx) else {
-        return 0.0;
-    };
-    let Some(w) = l.solve_lower_triangular(&a.transpose()) else {
-        return 0.0;
-    };
-    let lo = sym(&w).symmetric_eigenvalues().min();
-    if lo >= -1.0 {
-        1.0
-    } else {
-        -1.0 / lo
+    fn copy_from(&mut self, o: &Sq) {
+        self.a.copy_from_slice(&o.a);
+    }
+
+    /// `<self, o>`.
+    fn dot(&self, o: &Sq) -> f64 {
+        self.a.iter().zip(&o.a).map(|(x, y)| x * y).sum()
+    }
+
+    fn norm_squared(&self) -> f64 {
+        self.a.iter().map(|x| x * x).sum()
+    }
+
+    /// `self = (self + self') / 2`.
+    fn symmetrise(&mut self) {
+        let n = self.n;
+        for i in 0..n {
+            for j in i + 1..n {
+                let v = 0.5 * (self.a[i * n + j] + self.a[j * n + i]);
+                self.a[i * n + j] = v;
+                self.a[j * n + i] = v;
+            }
+        }
+    }
+
+    /// `self += s o`.
+    fn axpy(&mut self, s: f64, o: &Sq) {
+        for (x, y) in self.a.iter_mut().zip(&o.a) {
+            *x += s * y;
+        }
+    }
+
+    /// `self += s F` for `F` given by its nonzeros.
+    fn add_entries(&mut self, s: f64, f: &[Entry]) {
+        for &(r, c, v) in f {
+            self.a[r * self.n + c] += s * v;
+        }
     }
 }
 
-/// One block's iterate and what the Newton system needs of it.
-struct Block {
-    s: DMatrix<f64>,
-    z: DMatrix<f64>,
-    s_inv: DMatrix<f64>,
-    /// `F0 + sum x_i F_i - S`.
-    r: DMatrix<f64>,
+/// `<F, X>` for a symmetric `F` given by its nonzeros.
+fn dot_entries(f: &[Entry], x: &Sq) -> f64 {
+    f.iter().map(|&(r, c, v)| v * x.a[r * x.n + c]).sum()
 }
 
-/// The problem's sizes and scales, for the stopping test.
+/// `out = a b`.
+fn mul(a: &Sq, b: &Sq, out: &mut Sq) {
+    let n = a.n;
+    out.a.fill(0.0);
+    for i in 0..n {
+        let row = &mut out.a[i * n..(i + 1) * n];
+        for k in 0..n {
+            let aik = a.a[i * n + k];
+            if aik != 0.0 {
+                for (o, bkj) in row.iter_mut().zip(&b.a[k * n..(k + 1) * n]) {
+                    *o += aik * bkj;
+                }
+            }
+        }
+    }
+}
+
+/// The lower Cholesky factor `L` of `a` into `l` (upper part zero); `false` unless `a` is
+/// positive definite.
+fn cholesky(a: &Sq, l: &mut Sq) -> bool {
+    let n = a.n;
+    l.a.fill(0.0);
+    for j in 0..n {
+        let (done, rest) = l.a.split_at_mut(j * n);
+        let lj = &rest[..j];
+        let d = a.a[j * n + j] - lj.iter().map(|v| v * v).sum::<f64>();
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let d = d.sqrt();
+        rest[j] = d;
+        let _ = done;
+        for i in j + 1..n {
+            let (head, tail) = l.a.split_at_mut(i * n);
+            let lj = &head[j * n..j * n + j];
+            let s = a.a[i * n + j] - tail[..j].iter().zip(lj).map(|(x, y)| x * y).sum::<f64>();
+            tail[j] = s / d;
+        }
+    }
+    true
+}
+
+/// `w = M dX M'` for lower triangular `M` and symmetric `dX` (`p` scratch): the congruence
+/// that turns `X + a dX > 0` (with `X^-1 = M'M`) into `I + a W > 0`.
+fn congruence(m: &Sq, dx: &Sq, p: &mut Sq, w: &mut Sq) {
+    let n = m.n;
+    // p = M dX, row i = sum_(k <= i) M[i][k] dX[k][:].
+    p.a.fill(0.0);
+    for i in 0..n {
+        let (row, rest) = (i * n, &dx.a);
+        for k in 0..=i {
+            let mik = m.a[i * n + k];
+            for j in 0..n {
+                p.a[row + j] += mik * rest[k * n + j];
+            }
+        }
+    }
+    // w[i][j] = sum_(k <= j) p[i][k] M[j][k], upper triangle mirrored.
+    for i in 0..n {
+        for j in i..n {
+            let s: f64 = p.a[i * n..i * n + j + 1]
+                .iter()
+                .zip(&m.a[j * n..j * n + j + 1])
+                .map(|(x, y)| x * y)
+                .sum();
+            w.a[i * n + j] = s;
+            w.a[j * n + i] = s;
+        }
+    }
+}
+
+/// `inv = (L L')^-1`, and `L^-1` into `tmp`.
+fn cholesky_inverse(l: &Sq, inv: &mut Sq, tmp: &mut Sq) {
+    let n = l.n;
+    // tmp = L^-1 (lower triangular).
+    tmp.a.fill(0.0);
+    for c in 0..n {
+        for i in c..n {
+            let mut s = if i == c { 1.0 } else { 0.0 };
+            for k in c..i {
+                s -= l.a[i * n + k] * tmp.a[k * n + c];
+            }
+            tmp.a[i * n + c] = s / l.a[i * n + i];
+        }
+    }
+    // inv = L^-T L^-1: inv[i][j] = sum_k tmp[k][i] tmp[k][j], k >= max(i, j).
+    for i in 0..n {
+        for j in i..n {
+            let s: f64 = (j..n).map(|k| tmp.a[k * n + i] * tmp.a[k * n + j]).sum();
+            inv.a[i * n + j] = s;
+            inv.a[j * n + i] = s;
+        }
+    }
+}
+
+/// Reduces the symmetric `w` (destroyed) to tridiagonal form by Householder reflections:
+/// diagonal `d`, off-diagonal `e` (`v`, `p` scratch, all of length `n`).
+fn tridiagonalise(w: &mut Sq, d: &mut [f64], e: &mut [f64], v: &mut [f64], p: &mut [f64]) {
+    let n = w.n;
+    for k in 0..n.saturating_sub(2) {
+        // v = the unit Householder vector that zeroes w[k + 2.., k].
+        let len = n - k - 1;
+        let b = k + 1;
+        d[k] = w.a[k * n + k];
+        for (i, vi) in v[..len].iter_mut().enumerate() {
+            *vi = w.a[(b + i) * n + k];
+        }
+        let norm = v[..len].iter().map(|t| t * t).sum::<f64>().sqrt();
+        let alpha = if v[0] > 0.0 { -norm } else { norm };
+        v[0] -= alpha;
+        let vn = v[..len].iter().map(|t| t * t).sum::<f64>().sqrt();
+        if vn == 0.0 {
+            // Already in the form wanted.
+            e[k] = w.a[b * n + k];
+            continue;
+        }
+        for t in v[..len].iter_mut() {
+            *t /= vn;
+        }
+        e[k] = alpha;
+        // Trailing block W' = W - v q' - q v', q = 2 p - 2 (v'p) v, p = W v.
+        for (i, pi) in p[..len].iter_mut().enumerate() {
+            let row = &w.a[(b + i) * n + b..(b + i) * n + b + len];
+            *pi = row.iter().zip(&v[..len]).map(|(x, y)| x * y).sum();
+        }
+        let vp: f64 = (0..len).map(|i| v[i] * p[i]).sum();
+        for i in 0..len {
+            p[i] = 2.0 * p[i] - 2.0 * vp * v[i];
+        }
+        for i in 0..len {
+            for j in 0..len {
+                w.a[(b + i) * n + b + j] -= v[i] * p[j] + p[i] * v[j];
+            }
+        }
+    }
+    if n >= 2 {
+        d[n - 2] = w.a[(n - 2) * n + n - 2];
+        e[n - 2] = w.a[(n - 1) * n + n - 2];
+    }
+    d[n - 1] = w.a[(n - 1) * n + n - 1];
+}
+
+/// The number of eigenvalues below `t` of the tridiagonal matrix `(d, e)` (Sturm sequence).
+fn eigenvalues_below(d: &[f64], e: &[f64], t: f64) -> usize {
+    let mut count = 0;
+    let mut q = 1.0;
+    for i in 0..d.len() {
+        let sub = if i > 0 { e[i - 1] * e[i - 1] / q } else { 0.0 };
+        q = d[i] - t - sub;
+        if q == 0.0 {
+            q = -f64::EPSILON * (1.0 + t.abs());
+        }
+        if q < 0.0 {
+            count += 1;
+        }
+    }
+    count
+}
+
+/// A lower bound on the smallest eigenvalue of the tridiagonal `(d, e)` within relative
+/// accuracy `rel` of it, or `None` if it is at least `floor`.
+fn smallest_eigenvalue_below(d: &[f64], e: &[f64], floor: f64, rel: f64) -> Option<f64> {
+    if eigenvalues_below(d, e, floor) == 0 {
+        return None;
+    }
+    let n = d.len();
+    let off = |i: usize| {
+        (if i > 0 { e[i - 1].abs() } else { 0.0 }) + (if i + 1 < n { e[i].abs() } else { 0.0 })
+    };
+    // Gershgorin: no eigenvalue lies below lo.
+    let mut lo = (0..n).map(|i| d[i] - off(i)).fold(f64::INFINITY, f64::min);
+    let mut hi = floor;
+    if !lo.is_finite() {
+        return Some(f64::NEG_INFINITY);
+    }
+    while hi - lo > rel * hi.abs() {
+        let mid = 0.5 * (lo + hi);
+        if eigenvalues_below(d, e, mid) >= 1 {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    Some(lo)
+}
+
+/// One block's data, iterate and work space.
+struct Block {
+    n: usize,
+    f0: Sq,
+    /// `(i, nonzeros of F_i)`.
+    vars: Vec<(usize, Vec<Entry>)>,
+    /// The rows in which each `F_i` has a nonzero.
+    rows: Vec<Vec<usize>>,
+    s: Sq,
+    z: Sq,
+    /// Cholesky factors of `S` and `Z`, their inverses, and `S^-1`.
+    ls: Sq,
+    lz: Sq,
+    ls_inv: Sq,
+    lz_inv: Sq,
+    s_inv: Sq,
+    /// `F(x) - S`.
+    r: Sq,
+    /// `S^-1 R Z`.
+    h: Sq,
+    /// `G_i = S^-1 F_i Z`, one per entry of `vars`.
+    g: Vec<Sq>,
+    /// Directions of the predictor and of the step.
+    ds_a: Sq,
+    dz_a: Sq,
+    ds: Sq,
+    dz: Sq,
+    /// Scratch.
+    t1: Sq,
+    t2: Sq,
+    t3: Sq,
+    vec: [Vec<f64>; 4],
+}
+
+impl Block {
+    fn new(f0: &DMatrix<f64>, vars: &[(usize, Vec<Entry>)], s0: f64, z0: f64) -> Self {
+        let n = f0.nrows();
+        let mut f = Sq::zeros(n);
+        for i in 0..n {
+            for j in 0..n {
+                f.a[i * n + j] = f0[(i, j)];
+            }
+        }
+        let z = || Sq::zeros(n);
+        Self {
+            n,
+            f0: f,
+            vars: vars.to_vec(),
+            rows: vars
+                .iter()
+                .map(|(_, f)| {
+                    let mut r: Vec<usize> = f.iter().map(|e| e.0).collect();
+                    r.sort_unstable();
+                    r.dedup();
+                    r
+                })
+                .collect(),
+            s: Sq::identity(n, s0),
+            z: Sq::identity(n, z0),
+            ls: z(),
+            lz: z(),
+            ls_inv: z(),
+            lz_inv: z(),
+            s_inv: z(),
+            r: z(),
+            h: z(),
+            g: vars.iter().map(|_| z()).collect(),
+            ds_a: z(),
+            dz_a: z(),
+            ds: z(),
+            dz: z(),
+            t1: z(),
+            t2: z(),
+            t3: z(),
+            vec: std::array::from_fn(|_| vec![0.0; n]),
+        }
+    }
+
+    /// Factorises `S` and `Z` and forms `S^-1`, `R`, `S^-1 R Z` and every `G_i`; `false` if
+    /// `S` or `Z` is not positive definite.
+    fn prepare(&mut self, x: &[f64]) -> bool {
+        if !cholesky(&self.s, &mut self.ls) || !cholesky(&self.z, &mut self.lz) {
+            return false;
+        }
+        cholesky_inverse(&self.ls, &mut self.s_inv, &mut self.ls_inv);
+        cholesky_inverse(&self.lz, &mut self.t2, &mut self.lz_inv);
+        self.r.copy_from(&self.f0);
+        self.r.axpy(-1.0, &self.s);
+        for (i, fi) in &self.vars {
+            self.r.add_entries(x[*i], fi);
+        }
+        mul(&self.s_inv, &self.r, &mut self.t1);
+        mul(&self.t1, &self.z, &mut self.h);
+        let n = self.n;
+        for (((_, fi), rows), g) in self.vars.iter().zip(&self.rows).zip(self.g.iter_mut()) {
+            // t1 = F_i Z (row r of F_i Z gathers the rows of Z its nonzeros pick; only the
+            // rows of F_i's nonzeros are not zero), g = S^-1 t1.
+            for &r in rows {
+                self.t1.a[r * n..(r + 1) * n].fill(0.0);
+            }
+            for &(r, c, v) in fi {
+                let (dst, src) = (r * n, c * n);
+                for k in 0..n {
+                    self.t1.a[dst + k] += v * self.z.a[src + k];
+                }
+            }
+            g.a.fill(0.0);
+            for i in 0..n {
+                let out = &mut g.a[i * n..(i + 1) * n];
+                for &r in rows {
+                    let sir = self.s_inv.a[i * n + r];
+                    for (o, t) in out.iter_mut().zip(&self.t1.a[r * n..(r + 1) * n]) {
+                        *o += sir * t;
+                    }
+                }
+            }
+        }
+        true
+    }
+
+    /// Adds this block's part of the Schur complement.
+    fn add_schur(&self, m: &mut [f64], nv: usize) {
+        for (a, (i, fi)) in self.vars.iter().enumerate() {
+            for (k, g) in self.vars.iter().map(|v| v.0).zip(&self.g).skip(a) {
+                let v = dot_entries(fi, g);
+                m[i * nv + k] += v;
+                if *i != k {
+                    m[k * nv + i] += v;
+                }
+            }
+        }
+    }
+
+    /// The target `T = s mu S^-1 - Z - S^-1 C` into `t2`, with `C = ds_a dz_a` if `second`,
+    /// and `T - S^-1 R Z` into `t3`.
+    fn target(&mut self, sigma_mu: f64, second: bool) {
+        self.t2.copy_from(&self.z);
+        for x in self.t2.a.iter_mut() {
+            *x = -*x;
+        }
+        self.t2.axpy(sigma_mu, &self.s_inv);
+        if second {
+            mul(&self.ds_a, &self.dz_a, &mut self.t1);
+            mul(&self.s_inv, &self.t1, &mut self.t3);
+            self.t2.axpy(-1.0, &self.t3);
+        }
+        self.t3.copy_from(&self.t2);
+        self.t3.axpy(-1.0, &self.h);
+    }
+
+    /// `dS = R + sum dx_i F_i`, `dZ = sym(T - S^-1 R Z - sum dx_i G_i)` (target in `t3`).
+    fn directions(&mut self, dx: &[f64], predictor: bool) {
+        let (ds, dz) = if predictor {
+            (&mut self.ds_a, &mut self.dz_a)
+        } else {
+            (&mut self.ds, &mut self.dz)
+        };
+        ds.copy_from(&self.r);
+        dz.copy_from(&self.t3);
+        for ((i, fi), g) in self.vars.iter().zip(&self.g) {
+            ds.add_entries(dx[*i], fi);
+            dz.axpy(-dx[*i], g);
+        }
+        dz.symmetrise();
+    }
+
+    /// The largest step `a` that keeps `X + a dX` positive definite, or [`FULL`] if it is at
+    /// least that, with `M = L^-1` for `X = L L'`: `FULL` if `X + FULL dX` has a Cholesky
+    /// factor, else one over the largest eigenvalue of `-M dX M'`.
+    fn max_step(x: &Sq, m: &Sq, dx: &Sq, t1: &mut Sq, t2: &mut Sq, vec: &mut [Vec<f64>; 4]) -> f64 {
+        t1.copy_from(x);
+        t1.axpy(FULL, dx);
+        if cholesky(t1, t2) {
+            return FULL;
+        }
+        congruence(m, dx, t1, t2);
+        let [d, e, v, p] = vec;
+        tridiagonalise(t2, d, e, v, p);
+        // The step is a fraction of 1 / -lambda_min; a relative 1e-4 of it is plenty, and the
+        // bound from below keeps the step inside.
+        match smallest_eigenvalue_below(d, e, -1.0 / FULL, 1e-4) {
+            None => FULL,
+            Some(lo) => -1.0 / lo,
+        }
+    }
+
+    /// A step `a` with `X + a dX > 0` within a factor `2^(1/16)` of the largest (or [`FULL`]),
+    /// by bisection of `log a` on Cholesky factorisations: enough for the predictor, whose
+    /// steps only set the centring.
+    fn coarse_step(x: &Sq, dx: &Sq, t1: &mut Sq, t2: &mut Sq) -> f64 {
+        let inside = |a: f64, t1: &mut Sq, t2: &mut Sq| {
+            t1.copy_from(x);
+            t1.axpy(a, dx);
+            cholesky(t1, t2)
+        };
+        if inside(FULL, t1, t2) {
+            return FULL;
+        }
+        let (mut lo, mut hi) = (FULL / 1024.0, FULL);
+        if !inside(lo, t1, t2) {
+            return 0.0;
+        }
+        for _ in 0..6 {
+            let mid = (lo * hi).sqrt();
+            if inside(mid, t1, t2) {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        lo
+    }
+
+    /// Primal and dual step bounds for the predictor (coarse) or the step (exact).
+    fn steps(&mut self, predictor: bool) -> (f64, f64) {
+        let (t1, t2, vec) = (&mut self.t1, &mut self.t2, &mut self.vec);
+        if predictor {
+            let p = Self::coarse_step(&self.s, &self.ds_a, t1, t2);
+            let d = Self::coarse_step(&self.z, &self.dz_a, t1, t2);
+            return (p, d);
+        }
+        let p = Self::max_step(&self.s, &self.ls_inv, &self.ds, t1, t2, vec);
+        let d = Self::max_step(&self.z, &self.lz_inv, &self.dz, t1, t2, vec);
+        (p, d)
+    }
+
+    /// `<S + ap dS_a, Z + ad dZ_a>`.
+    fn predicted_gap(&self, ap: f64, ad: f64) -> f64 {
+        let n2 = self.n * self.n;
+        (0..n2)
+            .map(|k| (self.s.a[k] + ap * self.ds_a.a[k]) * (self.z.a[k] + ad * self.dz_a.a[k]))
+            .sum()
+    }
+
+    fn advance(&mut self, ap: f64, ad: f64) {
+        self.s.axpy(ap, &self.ds);
+        self.z.axpy(ad, &self.dz);
+        self.s.symmetrise();
+        self.z.symmetrise();
+    }
+}
+
+/// The Schur complement, its Cholesky factor and a solve with iterative refinement.
+struct Schur {
+    nv: usize,
+    m: Vec<f64>,
+    l: Sq,
+    r: Vec<f64>,
+    y: Vec<f64>,
+}
+
+impl Schur {
+    /// Factorises `m` (with a tiny regularisation); `false` if it is not positive definite.
+    fn factorise(&mut self) -> bool {
+        let nv = self.nv;
+        let big = (0..nv)
+            .map(|i| self.m[i * nv + i].abs())
+            .fold(0.0, f64::max);
+        for i in 0..nv {
+            self.m[i * nv + i] += 1e-14 * (1.0 + big);
+        }
+        let m = Sq {
+            n: nv,
+            a: std::mem::take(&mut self.m),
+        };
+        let ok = cholesky(&m, &mut self.l);
+        self.m = m.a;
+        ok
+    }
+
+    fn solve_once(&self, b: &[f64], x: &mut [f64]) {
+        let (nv, l) = (self.nv, &self.l.a);
+        for i in 0..nv {
+            let s: f64 = b[i] - (0..i).map(|k| l[i * nv + k] * x[k]).sum::<f64>();
+            x[i] = s / l[i * nv + i];
+        }
+        for i in (0..nv).rev() {
+            let s: f64 = x[i] - (i + 1..nv).map(|k| l[k * nv + i] * x[k]).sum::<f64>();
+            x[i] = s / l[i * nv + i];
+        }
+    }
+
+    /// `x = M^-1 b`, refined twice: near the boundary `M` grows ill-conditioned.
+    fn solve(&mut self, b: &[f64], x: &mut [f64]) {
+        let nv = self.nv;
+        self.solve_once(b, x);
+        for _ in 0..2 {
+            for (i, (ri, bi)) in self.r.iter_mut().zip(b).enumerate() {
+                *ri = bi - (0..nv).map(|k| self.m[i * nv + k] * x[k]).sum::<f64>();
+            }
+            let r = std::mem::take(&mut self.r);
+            let mut y = std::mem::take(&mut self.y);
+            self.solve_once(&r, &mut y);
+            for (xi, yi) in x.iter_mut().zip(&y) {
+                *xi += yi;
+            }
+            self.r = r;
+            self.y = y;
+        }
+    }
+}
+
+/// The problem's sizes and scales, for the stopping tests.
 struct Scales {
     dim: usize,
     f0: f64,
@@ -121,20 +654,26 @@ struct Scales {
 pub fn solve(d: &LmiData, tol: f64, max_iter: u32) -> IpmResult {
     let nv = d.c.len();
     let mut x = vec![0.0; nv];
-    let start_s = 1.0 + d.f0.iter().map(|f| f.norm()).fold(0.0, f64::max);
-    let start_z = 1.0 + d.c.iter().map(|c| c.abs()).fold(0.0, f64::max);
-    let mut iterate: Vec<(DMatrix<f64>, DMatrix<f64>)> =
+    let s0 = START_S * (1.0 + d.f0.iter().map(|f| f.norm()).fold(0.0, f64::max));
+    let z0 = 1.0 + d.c.iter().map(|c| c.abs()).fold(0.0, f64::max);
+    let mut blocks: Vec<Block> =
         d.f0.iter()
-            .map(|f| {
-                let id = DMatrix::identity(f.nrows(), f.nrows());
-                (&id * start_s, id * start_z)
-            })
+            .zip(&d.f)
+            .map(|(f0, vars)| Block::new(f0, vars, s0, z0))
             .collect();
     let scales = Scales {
-        dim: d.f0.iter().map(|f| f.nrows()).sum(),
+        dim: blocks.iter().map(|b| b.n).sum(),
         f0: 1.0 + d.f0.iter().map(|f| f.norm_squared()).sum::<f64>().sqrt(),
         c: 1.0 + d.c.iter().map(|c| c * c).sum::<f64>().sqrt(),
     };
+    let mut schur = Schur {
+        nv,
+        m: vec![0.0; nv * nv],
+        l: Sq::zeros(nv),
+        r: vec![0.0; nv],
+        y: vec![0.0; nv],
+    };
+    let (mut rd, mut rhs, mut dx) = (vec![0.0; nv], vec![0.0; nv], vec![0.0; nv]);
     let end = |x: Vec<f64>, iterations: u32, status: IpmStatus| IpmResult {
         status,
         x,
@@ -142,16 +681,16 @@ pub fn solve(d: &LmiData, tol: f64, max_iter: u32) -> IpmResult {
     };
     let mut last_pobj = [f64::NAN; 2];
     for it in 0..max_iter {
-        let Some(blocks) = factorise(d, &x, &iterate) else {
+        if !blocks.iter_mut().all(|b| b.prepare(&x)) {
             return end(x, it, IpmStatus::Failed);
-        };
-        let mut rd = DVector::from_column_slice(&d.c);
-        for (j, b) in blocks.iter().enumerate() {
-            for (i, fi) in &d.f[j] {
-                rd[*i] -= dot_sparse(fi, &b.z);
+        }
+        rd.copy_from_slice(&d.c);
+        for b in &blocks {
+            for (i, fi) in &b.vars {
+                rd[*i] -= dot_entries(fi, &b.z);
             }
         }
-        let gap: f64 = blocks.iter().map(|b| dot(&b.s, &b.z)).sum();
+        let gap: f64 = blocks.iter().map(|b| b.s.dot(&b.z)).sum();
         let mu = gap / scales.dim as f64;
         let pobj: f64 = d.c.iter().zip(&x).map(|(c, x)| c * x).sum();
         let pres = blocks
@@ -160,12 +699,7 @@ pub fn solve(d: &LmiData, tol: f64, max_iter: u32) -> IpmResult {
             .sum::<f64>()
             .sqrt()
             / scales.f0;
-        let dres = rd.norm() / scales.c;
-        // The primal point is what the caller uses (and checks); the dual only bounds the gap,
-        // and its residual stalls near 1e-7 on these problems as M grows ill-conditioned.
-        if std::env::var_os("IPM_TRACE").is_some() {
-            eprintln!("it {it}: pobj {pobj:.9e} pres {pres:.2e} dres {dres:.2e} gap {gap:.2e} xmax {:.2e}", x.iter().fold(0.0f64, |a, v| a.max(v.abs())));
-        }
+        let dres = rd.iter().map(|r| r * r).sum::<f64>().sqrt() / scales.c;
         // The dual residual can stall (the dual iterate grows large where the primal optimum
         // sits on a nearly degenerate face): then a primal objective that has stopped moving
         // over two iterations, with the gap closed, ends the solve too.
@@ -176,167 +710,70 @@ pub fn solve(d: &LmiData, tol: f64, max_iter: u32) -> IpmResult {
         if closed && (dres <= 1e3 * tol || (it >= 2 && settled)) {
             return end(x, it, IpmStatus::Solved);
         }
+        if infeasibility_certified(d, &blocks) {
+            return end(x, it, IpmStatus::Infeasible);
+        }
         last_pobj = [last_pobj[1], pobj];
         if !(mu.is_finite() && mu < BLOW_UP && x.iter().all(|v| v.abs() < BLOW_UP)) {
             return end(x, it, IpmStatus::Failed);
         }
-        let Some(m) = schur(d, &blocks, nv) else {
+        schur.m.fill(0.0);
+        for b in &blocks {
+            b.add_schur(&mut schur.m, nv);
+        }
+        if !schur.factorise() {
             return end(x, it, IpmStatus::Failed);
-        };
+        }
         // Predictor (affine scaling), then the corrector with Mehrotra's centring.
-        let (_, ds_a, dz_a) = direction(d, &blocks, &m, &rd, 0.0, None);
-        let (ap, ad) = steps(&blocks, &ds_a, &dz_a);
-        let gap_a: f64 = blocks
-            .iter()
-            .enumerate()
-            .map(|(j, b)| dot(&(&b.s + &ds_a[j] * ap), &(&b.z + &dz_a[j] * ad)))
-            .sum();
+        let mut direction = |blocks: &mut [Block], sigma_mu: f64, predictor: bool| {
+            for (r, d) in rhs.iter_mut().zip(&rd) {
+                *r = -d;
+            }
+            for b in blocks.iter_mut() {
+                b.target(sigma_mu, !predictor);
+                for (i, fi) in &b.vars {
+                    rhs[*i] += dot_entries(fi, &b.t3);
+                }
+            }
+            schur.solve(&rhs, &mut dx);
+            let (mut ap, mut ad) = (FULL, FULL);
+            for b in blocks.iter_mut() {
+                b.directions(&dx, predictor);
+                let (p, q) = b.steps(predictor);
+                ap = ap.min(p);
+                ad = ad.min(q);
+            }
+            let take = |a: f64| (STEP * a).min(1.0);
+            (take(ap), take(ad))
+        };
+        let (ap, ad) = direction(&mut blocks, 0.0, true);
+        let gap_a: f64 = blocks.iter().map(|b| b.predicted_gap(ap, ad)).sum();
         let sigma = (gap_a / gap).clamp(0.0, 1.0).powi(3) * mu;
-        let second: Vec<DMatrix<f64>> = ds_a.iter().zip(&dz_a).map(|(s, z)| s * z).collect();
-        let (dx, ds, dz) = direction(d, &blocks, &m, &rd, sigma, Some(&second));
-        let (ap, ad) = steps(&blocks, &ds, &dz);
-        for (xi, dxi) in x.iter_mut().zip(dx.iter()) {
+        let (ap, ad) = direction(&mut blocks, sigma, false);
+        for (xi, dxi) in x.iter_mut().zip(&dx) {
             *xi += ap * dxi;
         }
-        for (j, (s, z)) in iterate.iter_mut().enumerate() {
-            *s = sym(&(&*s + &ds[j] * ap));
-            *z = sym(&(&*z + &dz[j] * ad));
+        for b in blocks.iter_mut() {
+            b.advance(ap, ad);
         }
     }
     end(x, max_iter, IpmStatus::MaxIterations)
 }
 
-/// Each block's `S^-1` and residual `R` at the iterate; `None` if some `S` is not positive
-/// definite.
-fn factorise(
-    d: &LmiData,
-    x: &[f64],
-    iterate: &[(DMatrix<f64>, DMatrix<f64>)],
-) -> Option<Vec<Block>> {
-    iterate
-        .iter()
-        .enumerate()
-        .map(|(j, (s, z))| {
-            let s_inv = s.clone().cholesky()?.inverse();
-            let mut r = &d.f0[j] - s;
-            for (i, fi) in &d.f[j] {
-                for &(a, b, v) in fi {
-                    r[(a, b)] += v * x[*i];
-                }
-            }
-            Some(Block {
-                s: s.clone(),
-                z: z.clone(),
-                s_inv,
-                r,
-            })
-        })
-        .collect()
-}
-
-/// The Schur complement `M_ik = sum_j tr(F_ij S^-1 F_kj Z)`, factorised; `None` if it is not
-/// positive definite even with a tiny regularisation.
-fn schur(d: &LmiData, blocks: &[Block], nv: usize) -> Option<Schur> {
-    let mut m = DMatrix::<f64>::zeros(nv, nv);
-    for (j, b) in blocks.iter().enumerate() {
-        let vars = &d.f[j];
-        for (ii, (i, fi)) in vars.iter().enumerate() {
-            for (k, fk) in &vars[ii..] {
-                // tr(F_i S^-1 F_k Z) = sum F_i[a,b] S^-1[b,c] F_k[c,e] Z[e,a].
-                let mut sum = 0.0;
-                for &(a, bb, v) in fi {
-                    for &(c, e, w) in fk {
-                        sum += v * w * b.s_inv[(bb, c)] * b.z[(e, a)];
-                    }
-                }
-                m[(*i, *k)] += sum;
-                if i != k {
-                    m[(*k, *i)] += sum;
-                }
-            }
+/// Whether the dual iterate, scaled to `<F0, Z> = -1`, has `|<F_i, Z>| <= INFEASIBLE` for
+/// every `i`: then any feasible `x` has `1 <= sum_i x_i <F_i, Z>`, so `||x||_1 >= 1 / INFEASIBLE`.
+fn infeasibility_certified(d: &LmiData, blocks: &[Block]) -> bool {
+    let dual_obj: f64 = blocks.iter().map(|b| b.f0.dot(&b.z)).sum();
+    if dual_obj.is_nan() || dual_obj >= 0.0 {
+        return false;
+    }
+    let mut a = vec![0.0; d.c.len()];
+    for b in blocks {
+        for (i, fi) in &b.vars {
+            a[*i] += dot_entries(fi, &b.z);
         }
     }
-    let reg = 1e-14 * (1.0 + m.diagonal().amax());
-    for i in 0..nv {
-        m[(i, i)] += reg;
-    }
-    let chol = m.clone().cholesky()?;
-    Some(Schur { m, chol })
-}
-
-/// The Schur complement and its Cholesky factor.
-struct Schur {
-    m: DMatrix<f64>,
-    chol: nalgebra::linalg::Cholesky<f64, nalgebra::Dyn>,
-}
-
-impl Schur {
-    /// `M^-1 b` with two steps of iterative refinement: as the iterates near the boundary `M`
-    /// grows ill-conditioned and one solve leaves the dual residual where it was.
-    fn solve(&self, b: &DVector<f64>) -> DVector<f64> {
-        let mut x = self.chol.solve(b);
-        for _ in 0..2 {
-            let r = b - &self.m * &x;
-            x += self.chol.solve(&r);
-        }
-        x
-    }
-}
-
-/// The Newton direction for the target `sigma_mu` and second-order term `second` (per block).
-fn direction(
-    d: &LmiData,
-    blocks: &[Block],
-    m: &Schur,
-    rd: &DVector<f64>,
-    sigma_mu: f64,
-    second: Option<&[DMatrix<f64>]>,
-) -> (DVector<f64>, Vec<DMatrix<f64>>, Vec<DMatrix<f64>>) {
-    // `target_j = sigma mu S^-1 - Z - S^-1 C`: dZ = sym(target - S^-1 dS Z).
-    let targets: Vec<DMatrix<f64>> = blocks
-        .iter()
-        .enumerate()
-        .map(|(j, b)| {
-            let mut t = &b.s_inv * sigma_mu - &b.z;
-            if let Some(c) = second {
-                t -= &b.s_inv * &c[j];
-            }
-            t
-        })
-        .collect();
-    let mut rhs = -rd.clone();
-    for (j, b) in blocks.iter().enumerate() {
-        let t = &targets[j] - &b.s_inv * &b.r * &b.z;
-        for (i, fi) in &d.f[j] {
-            rhs[*i] += dot_sparse(fi, &t);
-        }
-    }
-    let dx = m.solve(&rhs);
-    let mut ds = Vec::with_capacity(blocks.len());
-    let mut dz = Vec::with_capacity(blocks.len());
-    for (j, b) in blocks.iter().enumerate() {
-        let mut s = b.r.clone();
-        for (i, fi) in &d.f[j] {
-            for &(a, c, v) in fi {
-                s[(a, c)] += v * dx[*i];
-            }
-        }
-        dz.push(sym(&(&targets[j] - &b.s_inv * &s * &b.z)));
-        ds.push(s);
-    }
-    (dx, ds, dz)
-}
-
-/// Primal and dual step lengths: `STEP` of the way to the boundary, at most 1.
-fn steps(blocks: &[Block], ds: &[DMatrix<f64>], dz: &[DMatrix<f64>]) -> (f64, f64) {
-    let mut ap: f64 = 1.0;
-    let mut ad: f64 = 1.0;
-    for (j, b) in blocks.iter().enumerate() {
-        ap = ap.min(max_step(&b.s, &ds[j]));
-        ad = ad.min(max_step(&b.z, &dz[j]));
-    }
-    let take = |a: f64| if a >= 1.0 { 1.0 } else { STEP * a };
-    (take(ap), take(ad))
+    a.iter().all(|v| v.abs() <= INFEASIBLE * -dual_obj)
 }
 
 #[cfg(test)]
@@ -353,6 +790,73 @@ mod tests {
             }
         }
         out
+    }
+
+    fn sq(n: usize, v: &[f64]) -> Sq {
+        Sq { n, a: v.to_vec() }
+    }
+
+    #[test]
+    fn small_kernels_by_hand() {
+        // [[4, 2], [2, 3]] = L L' with L = [[2, 0], [1, sqrt 2]]; its inverse is
+        // [[3, -2], [-2, 4]] / 8.
+        let a = sq(2, &[4.0, 2.0, 2.0, 3.0]);
+        let mut l = Sq::zeros(2);
+        assert!(cholesky(&a, &mut l));
+        let want = [2.0, 0.0, 1.0, 2f64.sqrt()];
+        assert!(l.a.iter().zip(want).all(|(x, y)| (x - y).abs() < 1e-15));
+        let (mut inv, mut tmp) = (Sq::zeros(2), Sq::zeros(2));
+        cholesky_inverse(&l, &mut inv, &mut tmp);
+        let want = [0.375, -0.25, -0.25, 0.5];
+        assert!(inv.a.iter().zip(want).all(|(x, y)| (x - y).abs() < 1e-15));
+        let mut prod = Sq::zeros(2);
+        mul(&a, &inv, &mut prod);
+        assert!(prod
+            .a
+            .iter()
+            .zip([1.0, 0.0, 0.0, 1.0])
+            .all(|(x, y)| (x - y).abs() < 1e-15));
+        // Not positive definite.
+        assert!(!cholesky(&sq(2, &[1.0, 2.0, 2.0, 1.0]), &mut l));
+    }
+
+    #[test]
+    fn the_smallest_eigenvalue_matches_a_full_decomposition() {
+        // Seeded symmetric matrices of sizes 1 to 12 against nalgebra's eigenvalues.
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for n in 1..=12 {
+            for _ in 0..20 {
+                let mut m = DMatrix::<f64>::zeros(n, n);
+                for i in 0..n {
+                    for j in i..n {
+                        let v = 10.0 * next();
+                        m[(i, j)] = v;
+                        m[(j, i)] = v;
+                    }
+                }
+                let want = m.symmetric_eigenvalues().min();
+                let mut w = Sq::zeros(n);
+                for i in 0..n {
+                    for j in 0..n {
+                        w.a[i * n + j] = m[(i, j)];
+                    }
+                }
+                let mut buf: [Vec<f64>; 4] = std::array::from_fn(|_| vec![0.0; n]);
+                let [d, e, v, p] = &mut buf;
+                tridiagonalise(&mut w, d, e, v, p);
+                let floor = want + 0.5;
+                let got = smallest_eigenvalue_below(d, e, floor, 1e-9).unwrap();
+                assert!(got <= want + 1e-12, "n = {n}: {got} above {want}");
+                assert!(got >= want - 1e-8 * want.abs(), "n = {n}: {got} vs {want}");
+                assert_eq!(smallest_eigenvalue_below(d, e, want - 0.1, 1e-9), None);
+            }
+        }
     }
 
     /// `min x` subject to `[[x, 1], [1, x]] >= 0`: `x = 1`.
@@ -375,7 +879,9 @@ mod tests {
         let d = LmiData {
             c: vec![-1.0, -1.0],
             f0: vec![
-                DMatrix::from_diagonal(&DVector::from_column_slice(&[1.0, 1.0, 0.0, 0.0])),
+                DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(&[
+                    1.0, 1.0, 0.0, 0.0,
+                ])),
                 DMatrix::identity(2, 2),
             ],
             f: vec![
@@ -395,97 +901,15 @@ mod tests {
         );
     }
 
-    /// `min x` subject to `[[x, 1], [1, -1]] >= 0` has no feasible point: not solved.
+    /// `min x` subject to `[[x, 1], [1, -1]] >= 0` has no feasible point: certified.
     #[test]
-    fn an_infeasible_problem_is_not_solved() {
+    fn an_infeasible_problem_is_certified() {
         let d = LmiData {
             c: vec![1.0],
             f0: vec![DMatrix::from_row_slice(2, 2, &[0.0, 1.0, 1.0, -1.0])],
             f: vec![vec![(0, vec![(0, 0, 1.0)])]],
         };
         let r = solve(&d, 1e-9, 60);
-        assert_ne!(r.status, IpmStatus::Solved);
-    }
-}
-
-#[cfg(test)]
-mod explore {
-    use crate::io::scenario::Scenario;
-    use crate::math::lmi::Backend;
-    use crate::math::mpc::{solve_theorem, Invariance};
-    use crate::{RobotId, State};
-
-    #[test]
-    fn explore_theorem() {
-        let s = Scenario::paper();
-        for l in 0..4u16 {
-            let vs = s.vertices(RobotId(l));
-            let mut p = s.theorem_params();
-            for k in 0..4 {
-                let t = 0.02 * (k as f64 + 1.0).powi(3);
-                let hist = vec![State::new(t, -0.5 * t), State::new(0.9 * t, 0.2 * t)];
-                p.settings.backend = Backend::Clarabel;
-                p.settings.tolerance = 1e-10;
-                let t0 = std::time::Instant::now();
-                let a = solve_theorem(&vs, &p, Invariance::History(&hist))
-                    .unwrap()
-                    .unwrap();
-                let ta = t0.elapsed();
-                p.settings.tolerance = 1e-7;
-                let a7 = solve_theorem(&vs, &p, Invariance::History(&hist))
-                    .unwrap()
-                    .unwrap();
-                p.settings.backend = Backend::Dense;
-                let t0 = std::time::Instant::now();
-                let b = solve_theorem(&vs, &p, Invariance::History(&hist))
-                    .unwrap()
-                    .unwrap();
-                let tb = t0.elapsed();
-                let la = a.solution.map(|s| s.lambda);
-                let l7 = a7.solution.map(|s| s.lambda);
-                let lb = b.solution.map(|s| s.lambda);
-                println!(
-                    "robot {l} t {t:.3}: clarabel(1e-10) {:?} {la:?} {ta:?} | dense {:?} {} it {tb:?} | rel dense {:?} rel clarabel(1e-7) {:?}",
-                    a.status, b.status, b.iterations,
-                    la.zip(lb).map(|(x, y)| (x - y) / x.abs()),
-                    la.zip(l7).map(|(x, y)| (x - y) / x.abs()),
-                );
-            }
-        }
-    }
-}
-
-#[cfg(test)]
-mod speed {
-    use crate::io::scenario::Scenario;
-    use crate::math::lmi::Backend;
-    use crate::math::mpc::{solve_theorem, Invariance};
-    use crate::{RobotId, State};
-
-    #[test]
-    fn speed_dense() {
-        let s = Scenario::paper();
-        let vs = s.vertices(RobotId(3));
-        let mut p = s.theorem_params();
-        let hist = vec![State::new(0.05, -0.02), State::new(0.048, -0.019)];
-        for backend in [Backend::Dense, Backend::Clarabel] {
-            p.settings.backend = backend;
-            let mut times = Vec::new();
-            let mut it = 0;
-            for _ in 0..60 {
-                let t0 = std::time::Instant::now();
-                let o = solve_theorem(&vs, &p, Invariance::History(&hist))
-                    .unwrap()
-                    .unwrap();
-                times.push(t0.elapsed());
-                it = o.iterations;
-                if o.solution.is_none() {
-                    println!("{backend:?}: {:?} after {} it", o.status, o.iterations);
-                    break;
-                }
-            }
-            times.sort();
-            println!("{backend:?}: median {:?} ({it} it)", times[30]);
-        }
+        assert_eq!(r.status, IpmStatus::Infeasible, "{r:?}");
     }
 }

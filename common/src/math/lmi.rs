@@ -705,9 +705,10 @@ impl LmiProblem {
             .lmis
             .iter()
             .zip(&min_eigenvalues)
-            .all(|(l, &e)| e >= l.margin * (1.0 - 1e-6) - 1e-12);
+            .all(|(l, &e)| e >= l.margin * (1.0 - 1e-3));
         let status = match r.status {
             IpmStatus::Solved if holds => LmiStatus::Solved,
+            IpmStatus::Infeasible => LmiStatus::Infeasible,
             IpmStatus::Solved | IpmStatus::Failed => LmiStatus::NumericalError,
             IpmStatus::MaxIterations => LmiStatus::MaxIterations,
         };

@@ -1002,6 +1002,7 @@ pub fn check_feasibility(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math::lmi::Backend;
 
     fn params(v_max: f64) -> TheoremParams {
         TheoremParams {
@@ -1109,6 +1110,54 @@ mod tests {
                 (s.gain - s.c * s.a.try_inverse().unwrap()).amax() < 1e-9 * (1.0 + s.gain.amax())
             );
         }
+    }
+
+    #[test]
+    fn the_dense_solver_agrees_with_clarabel_on_the_papers_problems() {
+        // Each robot's x_e, histories from |d| = 0.02 to 1.28 (the largest infeasible for the
+        // robots with the largest delayed term) and a tiny one; clarabel at 1e-10 is the
+        // reference (at the tuned 1e-7 it differs from its own 1e-10 answer by up to 2.5e-6).
+        let mut compared = 0;
+        for x_e in [0.2, 0.25, 0.4, 0.6] {
+            let vs = paper_vertices(x_e);
+            let mut histories: Vec<Vec<State>> = (1..=4)
+                .map(|k| {
+                    let t = 0.02 * f64::from(k * k * k);
+                    vec![State::new(t, -0.5 * t), State::new(0.9 * t, 0.2 * t)]
+                })
+                .collect();
+            histories.push(vec![State::new(3e-9, 1e-9); 3]);
+            for hist in &histories {
+                let mut p = params(20.0);
+                p.settings.tolerance = 1e-10;
+                let reference = solve_theorem(&vs, &p, Invariance::History(hist))
+                    .unwrap()
+                    .unwrap();
+                let mut p = params(20.0);
+                p.settings.backend = Backend::Dense;
+                let dense = solve_theorem(&vs, &p, Invariance::History(hist))
+                    .unwrap()
+                    .unwrap();
+                let at = format!("x_e {x_e}, d {:?}", hist[0]);
+                match (reference.solution, dense.solution) {
+                    (Some(r), Some(d)) => {
+                        compared += 1;
+                        let rel = (d.lambda - r.lambda).abs() / r.lambda.abs();
+                        assert!(rel <= 1e-6, "{at}: lambda {} vs {}", d.lambda, r.lambda);
+                        let gain = (d.gain - r.gain).amax() / r.gain.amax();
+                        assert!(gain <= 1e-3, "{at}: gain {} vs {}", d.gain, r.gain);
+                        let worst = check_lmis(&vs, &p, &d, hist);
+                        assert!(worst >= -1e-7, "{at}: min eigenvalue {worst}");
+                    }
+                    (None, None) => {
+                        assert_eq!(reference.status, LmiStatus::Infeasible, "{at}");
+                        assert_ne!(dense.status, LmiStatus::Solved, "{at}");
+                    }
+                    (r, d) => panic!("{at}: clarabel {r:?}, dense {d:?}"),
+                }
+            }
+        }
+        assert!(compared >= 16, "only {compared} solved");
     }
 
     #[test]
