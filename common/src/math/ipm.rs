@@ -684,30 +684,16 @@ pub fn solve(d: &LmiData, tol: f64, max_iter: u32) -> IpmResult {
         if !blocks.iter_mut().all(|b| b.prepare(&x)) {
             return end(x, it, IpmStatus::Failed);
         }
-        rd.copy_from_slice(&d.c);
-        for b in &blocks {
-            for (i, fi) in &b.vars {
-                rd[*i] -= dot_entries(fi, &b.z);
-            }
-        }
-        let gap: f64 = blocks.iter().map(|b| b.s.dot(&b.z)).sum();
-        let mu = gap / scales.dim as f64;
-        let pobj: f64 = d.c.iter().zip(&x).map(|(c, x)| c * x).sum();
-        let pres = blocks
-            .iter()
-            .map(|b| b.r.norm_squared())
-            .sum::<f64>()
-            .sqrt()
-            / scales.f0;
-        let dres = rd.iter().map(|r| r * r).sum::<f64>().sqrt() / scales.c;
+        let at = Progress::of(d, &blocks, &x, &scales, &mut rd);
+        let (gap, mu, pobj) = (at.gap, at.gap / scales.dim as f64, at.pobj);
         // The dual residual can stall (the dual iterate grows large where the primal optimum
         // sits on a nearly degenerate face): then a primal objective that has stopped moving
         // over two iterations, with the gap closed, ends the solve too.
         let settled = last_pobj
             .iter()
             .all(|p: &f64| (p - pobj).abs() <= tol * (1.0 + pobj.abs()));
-        let closed = pres <= tol && gap <= tol * (1.0 + pobj.abs());
-        if closed && (dres <= 1e3 * tol || (it >= 2 && settled)) {
+        let closed = at.pres <= tol && gap <= tol * (1.0 + pobj.abs());
+        if closed && (at.dres <= 1e3 * tol || (it >= 2 && settled)) {
             return end(x, it, IpmStatus::Solved);
         }
         if infeasibility_certified(d, &blocks) {
@@ -726,25 +712,9 @@ pub fn solve(d: &LmiData, tol: f64, max_iter: u32) -> IpmResult {
         }
         // Predictor (affine scaling), then the corrector with Mehrotra's centring.
         let mut direction = |blocks: &mut [Block], sigma_mu: f64, predictor: bool| {
-            for (r, d) in rhs.iter_mut().zip(&rd) {
-                *r = -d;
-            }
-            for b in blocks.iter_mut() {
-                b.target(sigma_mu, !predictor);
-                for (i, fi) in &b.vars {
-                    rhs[*i] += dot_entries(fi, &b.t3);
-                }
-            }
-            schur.solve(&rhs, &mut dx);
-            let (mut ap, mut ad) = (FULL, FULL);
-            for b in blocks.iter_mut() {
-                b.directions(&dx, predictor);
-                let (p, q) = b.steps(predictor);
-                ap = ap.min(p);
-                ad = ad.min(q);
-            }
-            let take = |a: f64| (STEP * a).min(1.0);
-            (take(ap), take(ad))
+            direction(
+                blocks, &mut schur, &rd, &mut rhs, &mut dx, sigma_mu, predictor,
+            )
         };
         let (ap, ad) = direction(&mut blocks, 0.0, true);
         let gap_a: f64 = blocks.iter().map(|b| b.predicted_gap(ap, ad)).sum();
@@ -758,6 +728,70 @@ pub fn solve(d: &LmiData, tol: f64, max_iter: u32) -> IpmResult {
         }
     }
     end(x, max_iter, IpmStatus::MaxIterations)
+}
+
+/// Where an iterate stands: the gap `sum <S, Z>`, the primal objective, the primal and dual
+/// residuals (relative); the dual residual `c_i - sum_j <F_ij, Z_j>` is left in `rd`.
+struct Progress {
+    gap: f64,
+    pobj: f64,
+    pres: f64,
+    dres: f64,
+}
+
+impl Progress {
+    fn of(d: &LmiData, blocks: &[Block], x: &[f64], scales: &Scales, rd: &mut [f64]) -> Self {
+        rd.copy_from_slice(&d.c);
+        for b in blocks {
+            for (i, fi) in &b.vars {
+                rd[*i] -= dot_entries(fi, &b.z);
+            }
+        }
+        let pres = blocks
+            .iter()
+            .map(|b| b.r.norm_squared())
+            .sum::<f64>()
+            .sqrt();
+        Self {
+            gap: blocks.iter().map(|b| b.s.dot(&b.z)).sum(),
+            pobj: d.c.iter().zip(x).map(|(c, x)| c * x).sum(),
+            pres: pres / scales.f0,
+            dres: rd.iter().map(|r| r * r).sum::<f64>().sqrt() / scales.c,
+        }
+    }
+}
+
+/// One Newton direction for the target `sigma_mu` (the predictor's, or the step's with the
+/// predictor's second-order term) into every block and `dx`, and its primal and dual step
+/// lengths, `STEP` of the way to the boundary and at most 1.
+fn direction(
+    blocks: &mut [Block],
+    schur: &mut Schur,
+    rd: &[f64],
+    rhs: &mut [f64],
+    dx: &mut [f64],
+    sigma_mu: f64,
+    predictor: bool,
+) -> (f64, f64) {
+    for (r, d) in rhs.iter_mut().zip(rd) {
+        *r = -d;
+    }
+    for b in blocks.iter_mut() {
+        b.target(sigma_mu, !predictor);
+        for (i, fi) in &b.vars {
+            rhs[*i] += dot_entries(fi, &b.t3);
+        }
+    }
+    schur.solve(rhs, dx);
+    let (mut ap, mut ad) = (FULL, FULL);
+    for b in blocks.iter_mut() {
+        b.directions(dx, predictor);
+        let (p, q) = b.steps(predictor);
+        ap = ap.min(p);
+        ad = ad.min(q);
+    }
+    let take = |a: f64| (STEP * a).min(1.0);
+    (take(ap), take(ad))
 }
 
 /// Whether the dual iterate, scaled to `<F0, Z> = -1`, has `|<F_i, Z>| <= INFEASIBLE` for
