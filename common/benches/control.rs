@@ -9,7 +9,7 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use common::io::scenario::Scenario;
-use common::math::lmi::SolverSettings;
+use common::math::lmi::{Backend, SolverSettings};
 use common::math::mpc::{solve_theorem, Invariance};
 use common::sim::runner::run_in_process;
 use common::{RobotId, State};
@@ -113,6 +113,13 @@ fn main() {
         for (label, settings) in [
             ("tuned", SolverSettings::tuned()),
             ("clarabel defaults", SolverSettings::clarabel_default()),
+            (
+                "dense",
+                SolverSettings {
+                    backend: Backend::Dense,
+                    ..SolverSettings::tuned()
+                },
+            ),
         ] {
             let mut p = s.theorem_params();
             p.settings = settings;

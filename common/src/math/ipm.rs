@@ -175,23 +175,32 @@ fn mul(a: &Sq, b: &Sq, out: &mut Sq) {
 /// The lower Cholesky factor `L` of `a` into `l` (upper part zero); `false` unless `a` is
 /// positive definite.
 fn cholesky(a: &Sq, l: &mut Sq) -> bool {
+    l.copy_from(a);
+    if !factor_in_place(l) {
+        return false;
+    }
+    let n = l.n;
+    for i in 0..n {
+        l.a[i * n + i + 1..(i + 1) * n].fill(0.0);
+    }
+    true
+}
+
+/// Overwrites the lower triangle of `a` with its Cholesky factor (the upper triangle is left
+/// as it was); `false` unless `a` is positive definite.
+fn factor_in_place(a: &mut Sq) -> bool {
     let n = a.n;
-    l.a.fill(0.0);
     for j in 0..n {
-        let (done, rest) = l.a.split_at_mut(j * n);
-        let lj = &rest[..j];
-        let d = a.a[j * n + j] - lj.iter().map(|v| v * v).sum::<f64>();
+        let (row_j, below) = a.a[j * n..].split_at_mut(n);
+        let d = row_j[j] - row_j[..j].iter().map(|v| v * v).sum::<f64>();
         if !(d > 0.0 && d.is_finite()) {
             return false;
         }
         let d = d.sqrt();
-        rest[j] = d;
-        let _ = done;
-        for i in j + 1..n {
-            let (head, tail) = l.a.split_at_mut(i * n);
-            let lj = &head[j * n..j * n + j];
-            let s = a.a[i * n + j] - tail[..j].iter().zip(lj).map(|(x, y)| x * y).sum::<f64>();
-            tail[j] = s / d;
+        row_j[j] = d;
+        for row_i in below.chunks_exact_mut(n) {
+            let s: f64 = row_i[..j].iter().zip(&row_j[..j]).map(|(x, y)| x * y).sum();
+            row_i[j] = (row_i[j] - s) / d;
         }
     }
     true
@@ -513,7 +522,7 @@ impl Block {
     fn max_step(x: &Sq, m: &Sq, dx: &Sq, t1: &mut Sq, t2: &mut Sq, vec: &mut [Vec<f64>; 4]) -> f64 {
         t1.copy_from(x);
         t1.axpy(FULL, dx);
-        if cholesky(t1, t2) {
+        if factor_in_place(t1) {
             return FULL;
         }
         congruence(m, dx, t1, t2);
@@ -527,25 +536,25 @@ impl Block {
         }
     }
 
-    /// A step `a` with `X + a dX > 0` within a factor `2^(1/16)` of the largest (or [`FULL`]),
-    /// by bisection of `log a` on Cholesky factorisations: enough for the predictor, whose
-    /// steps only set the centring.
-    fn coarse_step(x: &Sq, dx: &Sq, t1: &mut Sq, t2: &mut Sq) -> f64 {
-        let inside = |a: f64, t1: &mut Sq, t2: &mut Sq| {
+    /// A step `a` with `X + a dX > 0` within 11% of the largest (or [`FULL`]), by bisection of
+    /// `log a` over `[FULL / 1024, FULL]` on Cholesky factorisations: enough for the predictor,
+    /// whose steps only set the centring.
+    fn coarse_step(x: &Sq, dx: &Sq, t1: &mut Sq) -> f64 {
+        let inside = |a: f64, t1: &mut Sq| {
             t1.copy_from(x);
             t1.axpy(a, dx);
-            cholesky(t1, t2)
+            factor_in_place(t1)
         };
-        if inside(FULL, t1, t2) {
+        if inside(FULL, t1) {
             return FULL;
         }
         let (mut lo, mut hi) = (FULL / 1024.0, FULL);
-        if !inside(lo, t1, t2) {
+        if !inside(lo, t1) {
             return 0.0;
         }
         for _ in 0..6 {
             let mid = (lo * hi).sqrt();
-            if inside(mid, t1, t2) {
+            if inside(mid, t1) {
                 lo = mid;
             } else {
                 hi = mid;
@@ -558,8 +567,8 @@ impl Block {
     fn steps(&mut self, predictor: bool) -> (f64, f64) {
         let (t1, t2, vec) = (&mut self.t1, &mut self.t2, &mut self.vec);
         if predictor {
-            let p = Self::coarse_step(&self.s, &self.ds_a, t1, t2);
-            let d = Self::coarse_step(&self.z, &self.dz_a, t1, t2);
+            let p = Self::coarse_step(&self.s, &self.ds_a, t1);
+            let d = Self::coarse_step(&self.z, &self.dz_a, t1);
             return (p, d);
         }
         let p = Self::max_step(&self.s, &self.ls_inv, &self.ds, t1, t2, vec);
