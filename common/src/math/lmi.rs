@@ -916,6 +916,56 @@ mod tests {
         assert!(s.min_eigenvalues.iter().any(|&e| e < 1.0 - 1e-6));
     }
 
+    /// `min trace P` subject to `P - A'PA >= I`, `P >= I` (feasible exactly when the spectral
+    /// radius of `A` is below 1), with the given backend.
+    fn lyapunov_by(a: &DMatrix<f64>, backend: Backend, tolerance: f64) -> LmiSolution {
+        let n = a.nrows();
+        let mut p = LmiProblem::new();
+        let pv = p.symmetric(n);
+        p.minimize_trace(pv, 1.0);
+        let at_p_a = pv.expr().lmul(&a.transpose()).unwrap().rmul(a).unwrap();
+        p.add_matrix_lmi(pv.expr().add(&at_p_a.scale(-1.0)).unwrap(), 1.0)
+            .unwrap();
+        p.add_matrix_lmi(pv.expr(), 1.0).unwrap();
+        let settings = SolverSettings {
+            backend,
+            tolerance,
+            ..SolverSettings::tuned()
+        };
+        p.solve(&settings).unwrap()
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+
+        /// The dense solver against clarabel on random Lyapunov problems of size 2 to 4:
+        /// the same optimum where the spectral radius is clearly below 1, never solved where
+        /// it is clearly above.
+        #[test]
+        fn the_dense_solver_agrees_with_clarabel_on_lyapunov_problems(
+            n in 2usize..=4,
+            entries in proptest::collection::vec(-1.0f64..1.0, 16),
+            radius in 0.2f64..1.4,
+        ) {
+            let m = DMatrix::from_fn(n, n, |i, j| entries[i * 4 + j]);
+            let rho = m.complex_eigenvalues().iter().map(|z| z.norm()).fold(0.0, f64::max);
+            proptest::prop_assume!(rho > 1e-3);
+            let a = m * (radius / rho);
+            let dense = lyapunov_by(&a, Backend::Dense, 1e-7);
+            if radius < 0.95 {
+                let reference = lyapunov_by(&a, Backend::Clarabel, 1e-10);
+                // At 1e-10 clarabel sometimes ends AlmostSolved; its point is still checked.
+                proptest::prop_assert!(reference.usable(1e-7), "{:?}", reference.status);
+                proptest::prop_assert_eq!(dense.status, LmiStatus::Solved);
+                let rel = (dense.objective - reference.objective).abs() / reference.objective;
+                proptest::prop_assert!(rel <= 1e-6, "trace {} vs {}", dense.objective, reference.objective);
+                proptest::prop_assert!(dense.min_eigenvalues.iter().all(|&e| e >= 0.999));
+            } else if radius > 1.05 {
+                proptest::prop_assert!(!dense.usable(1e-7), "{:?}", dense.status);
+            }
+        }
+    }
+
     #[test]
     fn asymmetric_block_is_rejected() {
         let mut p = LmiProblem::new();
