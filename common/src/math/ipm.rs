@@ -235,20 +235,25 @@ fn congruence(m: &Sq, dx: &Sq, p: &mut Sq, w: &mut Sq) {
     }
 }
 
-/// `inv = (L L')^-1`, and `L^-1` into `tmp`.
-fn cholesky_inverse(l: &Sq, inv: &mut Sq, tmp: &mut Sq) {
+/// `m = L^-1` (lower triangular) for lower triangular `L`.
+fn lower_inverse(l: &Sq, m: &mut Sq) {
     let n = l.n;
-    // tmp = L^-1 (lower triangular).
-    tmp.a.fill(0.0);
+    m.a.fill(0.0);
     for c in 0..n {
         for i in c..n {
             let mut s = if i == c { 1.0 } else { 0.0 };
             for k in c..i {
-                s -= l.a[i * n + k] * tmp.a[k * n + c];
+                s -= l.a[i * n + k] * m.a[k * n + c];
             }
-            tmp.a[i * n + c] = s / l.a[i * n + i];
+            m.a[i * n + c] = s / l.a[i * n + i];
         }
     }
+}
+
+/// `inv = (L L')^-1`, and `L^-1` into `tmp`.
+fn cholesky_inverse(l: &Sq, inv: &mut Sq, tmp: &mut Sq) {
+    lower_inverse(l, tmp);
+    let n = l.n;
     // inv = L^-T L^-1: inv[i][j] = sum_k tmp[k][i] tmp[k][j], k >= max(i, j).
     for i in 0..n {
         for j in i..n {
@@ -435,7 +440,7 @@ impl Block {
             return false;
         }
         cholesky_inverse(&self.ls, &mut self.s_inv, &mut self.ls_inv);
-        cholesky_inverse(&self.lz, &mut self.t2, &mut self.lz_inv);
+        lower_inverse(&self.lz, &mut self.lz_inv);
         self.r.copy_from(&self.f0);
         self.r.axpy(-1.0, &self.s);
         for (i, fi) in &self.vars {
@@ -536,9 +541,9 @@ impl Block {
         }
     }
 
-    /// A step `a` with `X + a dX > 0` within 11% of the largest (or [`FULL`]), by bisection of
-    /// `log a` over `[FULL / 1024, FULL]` on Cholesky factorisations: enough for the predictor,
-    /// whose steps only set the centring.
+    /// A step `a` with `X + a dX > 0` within 9% of the largest (or [`FULL`]; 0 below
+    /// `FULL / 1024`), by halving and then bisecting `log a` on Cholesky factorisations: enough
+    /// for the predictor, whose steps only set the centring.
     fn coarse_step(x: &Sq, dx: &Sq, t1: &mut Sq) -> f64 {
         let inside = |a: f64, t1: &mut Sq| {
             t1.copy_from(x);
@@ -548,11 +553,17 @@ impl Block {
         if inside(FULL, t1) {
             return FULL;
         }
-        let (mut lo, mut hi) = (FULL / 1024.0, FULL);
-        if !inside(lo, t1) {
-            return 0.0;
+        // Halve until inside (a bracket [a, 2a]), then bisect log a three times.
+        let mut lo = FULL;
+        while !inside(lo / 2.0, t1) {
+            lo /= 2.0;
+            if lo < FULL / 1024.0 {
+                return 0.0;
+            }
         }
-        for _ in 0..6 {
+        let mut hi = lo;
+        lo /= 2.0;
+        for _ in 0..3 {
             let mid = (lo * hi).sqrt();
             if inside(mid, t1) {
                 lo = mid;
