@@ -955,6 +955,26 @@ mod tests {
         );
     }
 
+    /// Non-finite data ends the solve as failed, without a panic and without a solved point.
+    #[test]
+    fn non_finite_data_fails_cleanly() {
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let d = LmiData {
+                c: vec![1.0],
+                f0: vec![DMatrix::from_row_slice(2, 2, &[0.0, bad, bad, 0.0])],
+                f: vec![vec![(0, dense_to_entries(&DMatrix::identity(2, 2)))]],
+            };
+            let r = solve(&d, 1e-9, 50);
+            assert_eq!(r.status, IpmStatus::Failed, "{bad}: {r:?}");
+            let d = LmiData {
+                c: vec![bad],
+                f0: vec![DMatrix::from_row_slice(2, 2, &[0.0, 1.0, 1.0, 0.0])],
+                f: vec![vec![(0, dense_to_entries(&DMatrix::identity(2, 2)))]],
+            };
+            assert_ne!(solve(&d, 1e-9, 50).status, IpmStatus::Solved, "c = {bad}");
+        }
+    }
+
     /// `min x` subject to `[[x, 1], [1, -1]] >= 0` has no feasible point: certified.
     #[test]
     fn an_infeasible_problem_is_certified() {
