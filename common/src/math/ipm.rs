@@ -605,60 +605,50 @@ impl Block {
 
 /// The Schur complement, its Cholesky factor and a solve with iterative refinement.
 struct Schur {
-    nv: usize,
-    m: Vec<f64>,
+    m: Sq,
     l: Sq,
     r: Vec<f64>,
     y: Vec<f64>,
 }
 
+/// `x = (L L')^-1 b` for lower triangular `L`.
+fn cholesky_solve(l: &Sq, b: &[f64], x: &mut [f64]) {
+    let (n, l) = (l.n, &l.a);
+    for i in 0..n {
+        let s: f64 = b[i] - (0..i).map(|k| l[i * n + k] * x[k]).sum::<f64>();
+        x[i] = s / l[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let s: f64 = x[i] - (i + 1..n).map(|k| l[k * n + i] * x[k]).sum::<f64>();
+        x[i] = s / l[i * n + i];
+    }
+}
+
 impl Schur {
     /// Factorises `m` (with a tiny regularisation); `false` if it is not positive definite.
     fn factorise(&mut self) -> bool {
-        let nv = self.nv;
+        let nv = self.m.n;
         let big = (0..nv)
-            .map(|i| self.m[i * nv + i].abs())
+            .map(|i| self.m.a[i * nv + i].abs())
             .fold(0.0, f64::max);
         for i in 0..nv {
-            self.m[i * nv + i] += 1e-14 * (1.0 + big);
+            self.m.a[i * nv + i] += 1e-14 * (1.0 + big);
         }
-        let m = Sq {
-            n: nv,
-            a: std::mem::take(&mut self.m),
-        };
-        let ok = cholesky(&m, &mut self.l);
-        self.m = m.a;
-        ok
-    }
-
-    fn solve_once(&self, b: &[f64], x: &mut [f64]) {
-        let (nv, l) = (self.nv, &self.l.a);
-        for i in 0..nv {
-            let s: f64 = b[i] - (0..i).map(|k| l[i * nv + k] * x[k]).sum::<f64>();
-            x[i] = s / l[i * nv + i];
-        }
-        for i in (0..nv).rev() {
-            let s: f64 = x[i] - (i + 1..nv).map(|k| l[k * nv + i] * x[k]).sum::<f64>();
-            x[i] = s / l[i * nv + i];
-        }
+        cholesky(&self.m, &mut self.l)
     }
 
     /// `x = M^-1 b`, refined twice: near the boundary `M` grows ill-conditioned.
     fn solve(&mut self, b: &[f64], x: &mut [f64]) {
-        let nv = self.nv;
-        self.solve_once(b, x);
+        let nv = self.m.n;
+        cholesky_solve(&self.l, b, x);
         for _ in 0..2 {
             for (i, (ri, bi)) in self.r.iter_mut().zip(b).enumerate() {
-                *ri = bi - (0..nv).map(|k| self.m[i * nv + k] * x[k]).sum::<f64>();
+                *ri = bi - (0..nv).map(|k| self.m.a[i * nv + k] * x[k]).sum::<f64>();
             }
-            let r = std::mem::take(&mut self.r);
-            let mut y = std::mem::take(&mut self.y);
-            self.solve_once(&r, &mut y);
-            for (xi, yi) in x.iter_mut().zip(&y) {
+            cholesky_solve(&self.l, &self.r, &mut self.y);
+            for (xi, yi) in x.iter_mut().zip(&self.y) {
                 *xi += yi;
             }
-            self.r = r;
-            self.y = y;
         }
     }
 }
@@ -687,8 +677,7 @@ pub fn solve(d: &LmiData, tol: f64, max_iter: u32) -> IpmResult {
         c: 1.0 + d.c.iter().map(|c| c * c).sum::<f64>().sqrt(),
     };
     let mut schur = Schur {
-        nv,
-        m: vec![0.0; nv * nv],
+        m: Sq::zeros(nv),
         l: Sq::zeros(nv),
         r: vec![0.0; nv],
         y: vec![0.0; nv],
@@ -716,16 +705,16 @@ pub fn solve(d: &LmiData, tol: f64, max_iter: u32) -> IpmResult {
         if closed && (at.dres <= 1e3 * tol || (it >= 2 && settled)) {
             return end(x, it, IpmStatus::Solved);
         }
-        if infeasibility_certified(d, &blocks) {
+        if infeasibility_certified(d, &blocks, &rd) {
             return end(x, it, IpmStatus::Infeasible);
         }
         last_pobj = [last_pobj[1], pobj];
         if !(mu.is_finite() && mu < BLOW_UP && x.iter().all(|v| v.abs() < BLOW_UP)) {
             return end(x, it, IpmStatus::Failed);
         }
-        schur.m.fill(0.0);
+        schur.m.a.fill(0.0);
         for b in &blocks {
-            b.add_schur(&mut schur.m, nv);
+            b.add_schur(&mut schur.m.a, nv);
         }
         if !schur.factorise() {
             return end(x, it, IpmStatus::Failed);
@@ -815,19 +804,16 @@ fn direction(
 }
 
 /// Whether the dual iterate, scaled to `<F0, Z> = -1`, has `|<F_i, Z>| <= INFEASIBLE` for
-/// every `i`: then any feasible `x` has `1 <= sum_i x_i <F_i, Z>`, so `||x||_1 >= 1 / INFEASIBLE`.
-fn infeasibility_certified(d: &LmiData, blocks: &[Block]) -> bool {
+/// every `i` (with `<F_i, Z> = c_i - rd_i` from the dual residual `rd`): then any feasible `x`
+/// has `1 <= sum_i x_i <F_i, Z>`, so `||x||_1 >= 1 / INFEASIBLE`.
+fn infeasibility_certified(d: &LmiData, blocks: &[Block], rd: &[f64]) -> bool {
     let dual_obj: f64 = blocks.iter().map(|b| b.f0.dot(&b.z)).sum();
     if dual_obj.is_nan() || dual_obj >= 0.0 {
         return false;
     }
-    let mut a = vec![0.0; d.c.len()];
-    for b in blocks {
-        for (i, fi) in &b.vars {
-            a[*i] += dot_entries(fi, &b.z);
-        }
-    }
-    a.iter().all(|v| v.abs() <= INFEASIBLE * -dual_obj)
+    d.c.iter()
+        .zip(rd)
+        .all(|(c, r)| (c - r).abs() <= INFEASIBLE * -dual_obj)
 }
 
 #[cfg(test)]
