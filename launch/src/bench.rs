@@ -17,7 +17,8 @@ use std::time::{Duration, Instant};
 
 use common::io::scenario::Scenario;
 use common::math::control::Controller;
-use common::math::mpc::{solve_theorem, Invariance};
+use common::math::ipm::Workspace;
+use common::math::mpc::{solve_theorem, solve_theorem_in, Invariance};
 use common::sim::runner::run_in_process;
 use common::{RobotId, State};
 
@@ -158,6 +159,7 @@ fn controller_steps() {
     let Ok(out) = run_in_process(&params, None, |_| ControlFlow::Continue(())) else {
         return;
     };
+    paper_solves(&out.records);
     for mode in MODES {
         let Ok(sc) = Scenario::paper_with(&mode_overrides(mode)) else {
             continue;
@@ -179,6 +181,49 @@ fn controller_steps() {
             }
         }
         Spread::of(times).print(&format!("controller step, {mode}"));
+    }
+}
+
+/// Every Theorem 5.1 problem of the paper run (each robot's history at each step, as its
+/// every-step controller poses it), solved by each solver: the issue's "paper scenario's
+/// problems". The dense solver runs each problem twice, interleaved: in a fresh work space and
+/// in one kept for the robot (as the controller does).
+fn paper_solves(records: &[common::trace::StepRecord]) {
+    for solver in ["clarabel", "dense"] {
+        let Ok(s) = Scenario::paper_with(&[format!("mpc.solver={solver}")]) else {
+            continue;
+        };
+        let p = s.theorem_params();
+        let dense = solver == "dense";
+        let (mut fresh, mut kept, mut iterations) = (Vec::new(), Vec::new(), 0u64);
+        for l in 0..s.robots() as u16 {
+            let vs = s.vertices(RobotId(l));
+            let mut ws = Workspace::default();
+            let mut hist: Vec<State> = Vec::new();
+            for r in records.iter().filter(|r| r.robot.0 == l) {
+                hist.insert(0, State::new(r.d[0], r.d[1]));
+                hist.truncate(s.mpc_history() + 1);
+                let t = Instant::now();
+                let o = solve_theorem(&vs, &p, Invariance::History(&hist));
+                fresh.push(t.elapsed());
+                if let Ok(Some(o)) = o {
+                    iterations += u64::from(o.iterations);
+                }
+                if dense {
+                    let t = Instant::now();
+                    let o = solve_theorem_in(&mut ws, &vs, &p, Invariance::History(&hist), None);
+                    kept.push(t.elapsed());
+                    black_box(o.ok());
+                }
+            }
+        }
+        let mean = iterations as f64 / fresh.len().max(1) as f64;
+        Spread::of(fresh).print(&format!(
+            "MPC solve, {solver}, the paper run's problems ({mean:.1} it)"
+        ));
+        if dense {
+            Spread::of(kept).print("the same, dense, in a work space kept per robot");
+        }
     }
 }
 

@@ -21,9 +21,11 @@
 //!
 //! It certifies nothing: it stops when the primal point is feasible and the gap small, on a
 //! dual certificate of primal infeasibility, after `max_iter` iterations, or when the iterates
-//! blow up, and the caller checks every LMI at the point it returns. Every matrix it uses is
-//! allocated once per solve; nothing depends on BLAS or LAPACK, so the answer is the same bits
-//! on every CPU for the same binary.
+//! blow up, and the caller checks every LMI at the point it returns. Its matrices live in a
+//! [`Workspace`] that a caller can keep between solves of problems of one shape (the MPC keeps
+//! one per robot): the data are overwritten in place, and every solve starts from the same
+//! point, so a kept work space gives the same bits as a fresh one. Nothing depends on BLAS or
+//! LAPACK, so the answer is the same bits on every CPU for the same binary.
 
 use nalgebra::DMatrix;
 
@@ -88,7 +90,7 @@ const FULL: f64 = 1.0 / STEP;
 const START_S: f64 = 1000.0;
 
 /// A square matrix, row-major.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 struct Sq {
     n: usize,
     a: Vec<f64>,
@@ -102,12 +104,12 @@ impl Sq {
         }
     }
 
-    fn identity(n: usize, v: f64) -> Self {
-        let mut m = Self::zeros(n);
-        for i in 0..n {
-            m.a[i * n + i] = v;
+    /// `self = v I`.
+    fn set_identity(&mut self, v: f64) {
+        self.a.fill(0.0);
+        for i in 0..self.n {
+            self.a[i * self.n + i] = v;
         }
-        m
     }
 
     fn copy_from(&mut self, o: &Sq) {
@@ -390,18 +392,13 @@ struct Block {
 }
 
 impl Block {
-    fn new(f0: &DMatrix<f64>, vars: &[(usize, Vec<Entry>)], s0: f64, z0: f64) -> Self {
+    /// A block of `f0`'s size for coefficient matrices of `vars`' pattern, all zero.
+    fn new(f0: &DMatrix<f64>, vars: &[(usize, Vec<Entry>)]) -> Self {
         let n = f0.nrows();
-        let mut f = Sq::zeros(n);
-        for i in 0..n {
-            for j in 0..n {
-                f.a[i * n + j] = f0[(i, j)];
-            }
-        }
         let z = || Sq::zeros(n);
         Self {
             n,
-            f0: f,
+            f0: z(),
             vars: vars.to_vec(),
             rows: vars
                 .iter()
@@ -412,8 +409,8 @@ impl Block {
                     r
                 })
                 .collect(),
-            s: Sq::identity(n, s0),
-            z: Sq::identity(n, z0),
+            s: z(),
+            z: z(),
             ls: z(),
             lz: z(),
             ls_inv: z(),
@@ -431,6 +428,39 @@ impl Block {
             t3: z(),
             vec: std::array::from_fn(|_| vec![0.0; n]),
         }
+    }
+
+    /// Whether `f0` and `vars` have this block's size and pattern (variables and positions).
+    fn fits(&self, f0: &DMatrix<f64>, vars: &[(usize, Vec<Entry>)]) -> bool {
+        let same = |a: &[Entry], b: &[Entry]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x.0, x.1) == (y.0, y.1))
+        };
+        self.n == f0.nrows()
+            && f0.ncols() == self.n
+            && self.vars.len() == vars.len()
+            && self
+                .vars
+                .iter()
+                .zip(vars)
+                .all(|((i, a), (k, b))| i == k && same(a, b))
+    }
+
+    /// Takes the data `f0`, `vars` (of this block's pattern) and the starting point
+    /// `S = s0 I`, `Z = z0 I`, overwriting what a previous solve left.
+    fn load(&mut self, f0: &DMatrix<f64>, vars: &[(usize, Vec<Entry>)], s0: f64, z0: f64) {
+        let n = self.n;
+        for i in 0..n {
+            for j in 0..n {
+                self.f0.a[i * n + j] = f0[(i, j)];
+            }
+        }
+        for ((_, mine), (_, theirs)) in self.vars.iter_mut().zip(vars) {
+            for (m, t) in mine.iter_mut().zip(theirs) {
+                m.2 = t.2;
+            }
+        }
+        self.s.set_identity(s0);
+        self.z.set_identity(z0);
     }
 
     /// Factorises `S` and `Z` and forms `S^-1`, `R`, `S^-1 R Z` and every `G_i`; `false` if
@@ -604,6 +634,7 @@ impl Block {
 }
 
 /// The Schur complement, its Cholesky factor and a solve with iterative refinement.
+#[derive(Default)]
 struct Schur {
     m: Sq,
     l: Sq,
@@ -625,6 +656,15 @@ fn cholesky_solve(l: &Sq, b: &[f64], x: &mut [f64]) {
 }
 
 impl Schur {
+    fn new(nv: usize) -> Self {
+        Self {
+            m: Sq::zeros(nv),
+            l: Sq::zeros(nv),
+            r: vec![0.0; nv],
+            y: vec![0.0; nv],
+        }
+    }
+
     /// Factorises `m` (with a tiny regularisation); `false` if it is not positive definite.
     fn factorise(&mut self) -> bool {
         let nv = self.m.n;
@@ -660,83 +700,149 @@ struct Scales {
     c: f64,
 }
 
-/// Solves the problem to relative tolerance `tol`.
+/// Solves the problem to relative tolerance `tol` in a work space of its own.
 pub fn solve(d: &LmiData, tol: f64, max_iter: u32) -> IpmResult {
-    let nv = d.c.len();
-    let mut x = vec![0.0; nv];
-    let s0 = START_S * (1.0 + d.f0.iter().map(|f| f.norm()).fold(0.0, f64::max));
-    let z0 = 1.0 + d.c.iter().map(|c| c.abs()).fold(0.0, f64::max);
-    let mut blocks: Vec<Block> =
-        d.f0.iter()
-            .zip(&d.f)
-            .map(|(f0, vars)| Block::new(f0, vars, s0, z0))
-            .collect();
-    let scales = Scales {
-        dim: blocks.iter().map(|b| b.n).sum(),
-        f0: 1.0 + d.f0.iter().map(|f| f.norm_squared()).sum::<f64>().sqrt(),
-        c: 1.0 + d.c.iter().map(|c| c * c).sum::<f64>().sqrt(),
-    };
-    let mut schur = Schur {
-        m: Sq::zeros(nv),
-        l: Sq::zeros(nv),
-        r: vec![0.0; nv],
-        y: vec![0.0; nv],
-    };
-    let (mut rd, mut rhs, mut dx) = (vec![0.0; nv], vec![0.0; nv], vec![0.0; nv]);
-    let end = |x: Vec<f64>, iterations: u32, status: IpmStatus| IpmResult {
-        status,
-        x,
-        iterations,
-    };
-    let mut last_pobj = [f64::NAN; 2];
-    for it in 0..max_iter {
-        if !blocks.iter_mut().all(|b| b.prepare(&x)) {
-            return end(x, it, IpmStatus::Failed);
+    Workspace::default().solve(d, tol, max_iter)
+}
+
+/// The matrices of a solve, kept from one solve to the next: a problem of the shape of the
+/// last one (block sizes, the pattern of every `F_ij`) overwrites their data in place, any
+/// other rebuilds them. Nothing else carries over: every solve starts from the same point.
+#[derive(Default)]
+pub struct Workspace {
+    blocks: Vec<Block>,
+    schur: Schur,
+    rd: Vec<f64>,
+    rhs: Vec<f64>,
+    dx: Vec<f64>,
+    reused: u64,
+}
+
+impl std::fmt::Debug for Workspace {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let sizes: Vec<usize> = self.blocks.iter().map(|b| b.n).collect();
+        f.debug_struct("Workspace")
+            .field("blocks", &sizes)
+            .field("reused", &self.reused)
+            .finish()
+    }
+}
+
+impl Clone for Workspace {
+    /// A clone is an empty work space: the matrices are scratch, not state.
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+impl Workspace {
+    /// Takes `d` and the starting point, reusing the matrices if they fit; returns the
+    /// problem's scales.
+    fn start(&mut self, d: &LmiData) -> Scales {
+        let nv = d.c.len();
+        let fits = self.blocks.len() == d.f0.len()
+            && self.schur.m.n == nv
+            && self
+                .blocks
+                .iter()
+                .zip(d.f0.iter().zip(&d.f))
+                .all(|(b, (f0, vars))| b.fits(f0, vars));
+        if fits {
+            self.reused += 1;
+        } else {
+            self.blocks =
+                d.f0.iter()
+                    .zip(&d.f)
+                    .map(|(f0, v)| Block::new(f0, v))
+                    .collect();
+            self.schur = Schur::new(nv);
+            self.rd = vec![0.0; nv];
+            self.rhs = vec![0.0; nv];
+            self.dx = vec![0.0; nv];
         }
-        let at = Progress::of(d, &blocks, &x, &scales, &mut rd);
-        let (gap, mu, pobj) = (at.gap, at.gap / scales.dim as f64, at.pobj);
-        // The dual residual can stall (the dual iterate grows large where the primal optimum
-        // sits on a nearly degenerate face): then a primal objective that has stopped moving
-        // over two iterations, with the gap closed, ends the solve too.
-        let settled = last_pobj
-            .iter()
-            .all(|p: &f64| (p - pobj).abs() <= tol * (1.0 + pobj.abs()));
-        let closed = at.pres <= tol && gap <= tol * (1.0 + pobj.abs());
-        if closed && (at.dres <= 1e3 * tol || (it >= 2 && settled)) {
-            return end(x, it, IpmStatus::Solved);
+        let s0 = START_S * (1.0 + d.f0.iter().map(|f| f.norm()).fold(0.0, f64::max));
+        let z0 = 1.0 + d.c.iter().map(|c| c.abs()).fold(0.0, f64::max);
+        for (b, (f0, vars)) in self.blocks.iter_mut().zip(d.f0.iter().zip(&d.f)) {
+            b.load(f0, vars, s0, z0);
         }
-        if infeasibility_certified(d, &blocks, &rd) {
-            return end(x, it, IpmStatus::Infeasible);
-        }
-        last_pobj = [last_pobj[1], pobj];
-        if !(mu.is_finite() && mu < BLOW_UP && x.iter().all(|v| v.abs() < BLOW_UP)) {
-            return end(x, it, IpmStatus::Failed);
-        }
-        schur.m.a.fill(0.0);
-        for b in &blocks {
-            b.add_schur(&mut schur.m.a, nv);
-        }
-        if !schur.factorise() {
-            return end(x, it, IpmStatus::Failed);
-        }
-        // Predictor (affine scaling), then the corrector with Mehrotra's centring.
-        let mut direction = |blocks: &mut [Block], sigma_mu: f64, predictor: bool| {
-            direction(
-                blocks, &mut schur, &rd, &mut rhs, &mut dx, sigma_mu, predictor,
-            )
-        };
-        let (ap, ad) = direction(&mut blocks, 0.0, true);
-        let gap_a: f64 = blocks.iter().map(|b| b.predicted_gap(ap, ad)).sum();
-        let sigma = (gap_a / gap).clamp(0.0, 1.0).powi(3) * mu;
-        let (ap, ad) = direction(&mut blocks, sigma, false);
-        for (xi, dxi) in x.iter_mut().zip(&dx) {
-            *xi += ap * dxi;
-        }
-        for b in blocks.iter_mut() {
-            b.advance(ap, ad);
+        Scales {
+            dim: self.blocks.iter().map(|b| b.n).sum(),
+            f0: 1.0 + d.f0.iter().map(|f| f.norm_squared()).sum::<f64>().sqrt(),
+            c: 1.0 + d.c.iter().map(|c| c * c).sum::<f64>().sqrt(),
         }
     }
-    end(x, max_iter, IpmStatus::MaxIterations)
+
+    /// How many solves reused the matrices of the one before.
+    pub fn reused(&self) -> u64 {
+        self.reused
+    }
+
+    /// Solves the problem to relative tolerance `tol`.
+    pub fn solve(&mut self, d: &LmiData, tol: f64, max_iter: u32) -> IpmResult {
+        let scales = self.start(d);
+        let Self {
+            blocks,
+            schur,
+            rd,
+            rhs,
+            dx,
+            ..
+        } = self;
+        let nv = d.c.len();
+        let mut x = vec![0.0; nv];
+        let end = |x: Vec<f64>, iterations: u32, status: IpmStatus| IpmResult {
+            status,
+            x,
+            iterations,
+        };
+        let mut last_pobj = [f64::NAN; 2];
+        for it in 0..max_iter {
+            if !blocks.iter_mut().all(|b| b.prepare(&x)) {
+                return end(x, it, IpmStatus::Failed);
+            }
+            let at = Progress::of(d, blocks, &x, &scales, rd);
+            let (gap, mu, pobj) = (at.gap, at.gap / scales.dim as f64, at.pobj);
+            // The dual residual can stall (the dual iterate grows large where the primal optimum
+            // sits on a nearly degenerate face): then a primal objective that has stopped moving
+            // over two iterations, with the gap closed, ends the solve too.
+            let settled = last_pobj
+                .iter()
+                .all(|p: &f64| (p - pobj).abs() <= tol * (1.0 + pobj.abs()));
+            let closed = at.pres <= tol && gap <= tol * (1.0 + pobj.abs());
+            if closed && (at.dres <= 1e3 * tol || (it >= 2 && settled)) {
+                return end(x, it, IpmStatus::Solved);
+            }
+            if infeasibility_certified(d, blocks, rd) {
+                return end(x, it, IpmStatus::Infeasible);
+            }
+            last_pobj = [last_pobj[1], pobj];
+            if !(mu.is_finite() && mu < BLOW_UP && x.iter().all(|v| v.abs() < BLOW_UP)) {
+                return end(x, it, IpmStatus::Failed);
+            }
+            schur.m.a.fill(0.0);
+            for b in blocks.iter() {
+                b.add_schur(&mut schur.m.a, nv);
+            }
+            if !schur.factorise() {
+                return end(x, it, IpmStatus::Failed);
+            }
+            // Predictor (affine scaling), then the corrector with Mehrotra's centring.
+            let mut direction = |blocks: &mut [Block], sigma_mu: f64, predictor: bool| {
+                direction(blocks, schur, rd, rhs, dx, sigma_mu, predictor)
+            };
+            let (ap, ad) = direction(blocks, 0.0, true);
+            let gap_a: f64 = blocks.iter().map(|b| b.predicted_gap(ap, ad)).sum();
+            let sigma = (gap_a / gap).clamp(0.0, 1.0).powi(3) * mu;
+            let (ap, ad) = direction(blocks, sigma, false);
+            for (xi, dxi) in x.iter_mut().zip(dx.iter()) {
+                *xi += ap * dxi;
+            }
+            for b in blocks.iter_mut() {
+                b.advance(ap, ad);
+            }
+        }
+        end(x, max_iter, IpmStatus::MaxIterations)
+    }
 }
 
 /// Where an iterate stands: the gap `sum <S, Z>`, the primal objective, the primal and dual

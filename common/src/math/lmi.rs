@@ -13,6 +13,7 @@
 //! Every solution carries the minimum eigenvalue of each LMI evaluated at it, so callers (and
 //! tests) can check feasibility independently of the solver's own status.
 
+use crate::math::ipm::Workspace;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
@@ -691,11 +692,11 @@ impl LmiProblem {
         }
     }
 
-    /// Solves with the dense method; a converged point counts as solved only if every LMI
-    /// holds at it.
-    fn solve_dense(&self, settings: &SolverSettings) -> LmiSolution {
-        use crate::math::ipm::{solve, IpmStatus};
-        let r = solve(
+    /// Solves with the dense method in `ws`; a converged point counts as solved only if every
+    /// LMI holds at it.
+    fn solve_dense(&self, settings: &SolverSettings, ws: &mut Workspace) -> LmiSolution {
+        use crate::math::ipm::IpmStatus;
+        let r = ws.solve(
             &self.dense_data(),
             settings.tolerance * 0.1,
             settings.max_iter,
@@ -723,8 +724,18 @@ impl LmiProblem {
 
     /// Builds the solver's data and solves.
     pub fn solve(&self, settings: &SolverSettings) -> Result<LmiSolution, LmiError> {
+        self.solve_in(settings, &mut Workspace::default())
+    }
+
+    /// [`LmiProblem::solve`], the dense method in the work space `ws` (kept between solves of
+    /// problems of one shape; clarabel builds its own every time).
+    pub fn solve_in(
+        &self,
+        settings: &SolverSettings,
+        ws: &mut Workspace,
+    ) -> Result<LmiSolution, LmiError> {
         if settings.backend == Backend::Dense {
-            return Ok(self.solve_dense(settings));
+            return Ok(self.solve_dense(settings, ws));
         }
         // The reference LAPACK and this process's own math functions, on every CPU.
         crate::math::numerics::ensure_linked();

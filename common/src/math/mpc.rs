@@ -33,6 +33,7 @@ use serde::{Deserialize, Serialize};
 use std::time::Instant;
 use thiserror::Error;
 
+use crate::math::ipm::Workspace;
 use crate::math::lmi::{
     Affine, LmiError, LmiProblem, LmiSolution, LmiStatus, MatVar, ScalarVar, SolverSettings, SymVar,
 };
@@ -213,6 +214,18 @@ pub fn solve_theorem_within(
     invariance: Invariance<'_>,
     outer: Option<&TheoremSolution>,
 ) -> Result<Option<SolveOutcome>, MpcError> {
+    solve_theorem_in(&mut Workspace::default(), vertices, p, invariance, outer)
+}
+
+/// [`solve_theorem_within`] with the dense solver's work space `ws`, kept between the solves of
+/// one robot (the problem's shape is the same from step to step; its data are overwritten).
+pub fn solve_theorem_in(
+    ws: &mut Workspace,
+    vertices: &[ErrorModel],
+    p: &TheoremParams,
+    invariance: Invariance<'_>,
+    outer: Option<&TheoremSolution>,
+) -> Result<Option<SolveOutcome>, MpcError> {
     if vertices.is_empty() {
         return Err(MpcError::Param("the polytope has no vertices".into()));
     }
@@ -255,7 +268,7 @@ pub fn solve_theorem_within(
     if let Some(o) = outer {
         add_nesting_lmis(&mut prob, &vars, o, scale)?;
     }
-    let sol = prob.solve(&p.settings)?;
+    let sol = prob.solve_in(&p.settings, ws)?;
     let solution = if sol.usable(ACCEPT_TOL) {
         theorem_solution(&sol, &vars, scale, v_max)
     } else {
@@ -676,6 +689,8 @@ pub struct RobustMpc {
     since_attempt: u32,
     stats: MpcStats,
     offline: Option<OfflineSets>,
+    /// The dense solver's matrices, reused from step to step.
+    workspace: Workspace,
 }
 
 impl RobustMpc {
@@ -722,6 +737,7 @@ impl RobustMpc {
             since_attempt: u32::MAX,
             stats,
             offline,
+            workspace: Workspace::default(),
         })
     }
 
@@ -841,7 +857,13 @@ impl RobustMpc {
         if self.wants_solve(history) {
             self.since_attempt = 0;
             let t0 = Instant::now();
-            let outcome = solve_theorem(&self.vertices, &self.params, Invariance::History(history));
+            let outcome = solve_theorem_in(
+                &mut self.workspace,
+                &self.vertices,
+                &self.params,
+                Invariance::History(history),
+                None,
+            );
             let us = t0.elapsed().as_micros().min(u32::MAX as u128) as u32;
             let (solution, status, iterations) = match outcome {
                 Ok(Some(o)) => (o.solution, Some(o.status), o.iterations),
@@ -1110,6 +1132,66 @@ mod tests {
                 (s.gain - s.c * s.a.try_inverse().unwrap()).amax() < 1e-9 * (1.0 + s.gain.amax())
             );
         }
+    }
+
+    #[test]
+    fn a_kept_workspace_solves_as_a_fresh_one() {
+        // One work space through a run-like sequence of histories, across robots and problem
+        // shapes (a rank-one delayed term drops a column of (60); an infeasible problem in
+        // between), against a fresh solve of each: the same bits, and the matrices reused.
+        let mut p = params(20.0);
+        p.settings.backend = Backend::Dense;
+        let mut ws = Workspace::default();
+        let (mut solves, mut solved, mut infeasible) = (0, 0, 0);
+        for (x_e, k) in [0.2, 0.6, 0.4]
+            .iter()
+            .flat_map(|&x| (0..8).map(move |k| (x, k)))
+        {
+            let vs = paper_vertices(x_e);
+            let d = |j: usize| {
+                let t = f64::from(k + j as u32);
+                State::new(0.05 * (0.3 * t).cos(), -0.02 * (0.5 * t).sin()) * 0.9f64.powi(k as i32)
+            };
+            let hist = match k {
+                3 => vec![d(0), d(1), d(1) * 2.0],
+                5 => vec![
+                    State::new(1.0, -0.6),
+                    State::new(1.1, 0.3),
+                    State::new(0.9, 0.4),
+                ],
+                _ => vec![d(0), d(1), d(2)],
+            };
+            let kept = solve_theorem_in(&mut ws, &vs, &p, Invariance::History(&hist), None)
+                .unwrap()
+                .unwrap();
+            let fresh = solve_theorem(&vs, &p, Invariance::History(&hist))
+                .unwrap()
+                .unwrap();
+            let at = format!("x_e {x_e}, step {k}");
+            solves += 1;
+            assert_eq!(kept.status, fresh.status, "{at}");
+            assert_eq!(kept.iterations, fresh.iterations, "{at}");
+            match (kept.solution, fresh.solution) {
+                (Some(a), Some(b)) => {
+                    solved += 1;
+                    assert_eq!(a.lambda.to_bits(), b.lambda.to_bits(), "{at}");
+                    assert_eq!(a.gain, b.gain, "{at}");
+                    assert_eq!((a.a, a.b, a.c), (b.a, b.b, b.c), "{at}");
+                }
+                (None, None) => infeasible += 1,
+                (a, b) => panic!("{at}: kept {a:?}, fresh {b:?}"),
+            }
+        }
+        assert!(
+            solved >= 18 && infeasible >= 1,
+            "{solved} solved, {infeasible} infeasible"
+        );
+        // Shape changes (the rank-one history, and back) rebuild; the rest reuse.
+        let reused = ws.reused();
+        assert!(
+            reused >= 14 && reused < solves - 1,
+            "{reused} of {solves} reused"
+        );
     }
 
     #[test]
