@@ -246,7 +246,7 @@ impl Tick {
 }
 
 /// A state sample on a graph edge.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize)]
 #[type_name("SecureConsensusSample")]
 #[repr(C)]
 pub struct WireSample {
