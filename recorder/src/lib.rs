@@ -21,12 +21,18 @@ use thiserror::Error;
 
 use common::Step;
 
+mod taps;
+pub use taps::Taps;
+
 /// Errors of the message log.
 #[derive(Debug, Error)]
 pub enum RecordError {
     /// The MCAP writer failed (the file, or a record).
     #[error("writing the MCAP file")]
     Mcap(#[from] mcap::McapError),
+    /// A service could not be read.
+    #[error("reading the run's services")]
+    Wire(#[from] wire::ProtocolError),
     /// A message did not encode as JSON.
     #[error("encoding a message of {schema} as JSON")]
     Json {
