@@ -23,8 +23,8 @@ use common::trace::StepRecord;
 use common::RobotId;
 use std::cell::Cell;
 use wire::{
-    self, ControlRefusals, Header, Limits, Role, Telemetry, Tick, TickCommand, ATTACKER,
-    PROTOCOL_VERSION,
+    self, is_robot, ControlRefusals, Header, Limits, Role, Telemetry, Tick, TickCommand, ATTACKER,
+    PROTOCOL_VERSION, RECORDER,
 };
 
 /// Drives one run.
@@ -60,6 +60,10 @@ pub struct Args {
     /// acknowledgement and report.
     #[arg(long)]
     pub key_file: PathBuf,
+    /// A message recorder records the run: wait for it to join and, in lockstep, for its
+    /// acknowledgement of every step (it acknowledges once it has the step's messages).
+    #[arg(long)]
+    pub recorder: bool,
 }
 
 /// Why a participant was dropped.
@@ -79,7 +83,7 @@ struct Ports {
     telemetry_ev: wire::ListenerPort,
     report: wire::ReportSubscriber,
     /// The run key, the coordinator's signing key, and each participant's (robots, then the
-    /// attacker) to verify theirs.
+    /// attacker, then the recorder) to verify theirs.
     run_key: RunKey,
     signing: ControlKey,
     participants: Vec<ControlKey>,
@@ -94,11 +98,13 @@ impl Ports {
         Ok(wire::send(&self.tick, Some(&self.tick_ev), t)?)
     }
 
-    /// The signing key of participant `id` (a robot index, or [`ATTACKER`]).
+    /// The signing key of participant `id` (a robot index, [`ATTACKER`] or [`RECORDER`]).
     fn key_of(&self, id: u16) -> Option<&ControlKey> {
-        let robots = self.participants.len() - 1;
+        let robots = self.participants.len() - 2;
         if id == ATTACKER.0 {
-            self.participants.last()
+            self.participants.get(robots)
+        } else if id == RECORDER.0 {
+            self.participants.get(robots + 1)
         } else {
             self.participants[..robots].get(id as usize)
         }
@@ -164,7 +170,10 @@ impl Ports {
             signing: run_key.control_key(Signer::Coordinator),
             participants: (0..robots)
                 .map(|l| run_key.control_key(Signer::Robot(RobotId::from_index(l))))
-                .chain([run_key.control_key(Signer::Attacker)])
+                .chain([
+                    run_key.control_key(Signer::Attacker),
+                    run_key.control_key(Signer::Recorder),
+                ])
                 .collect(),
             run_key,
             refused: Cell::new(ControlRefusals::default()),
@@ -393,6 +402,8 @@ fn warn_failures(failed: &BTreeMap<RobotId, (u64, Failure)>, late: u64) {
     for (l, (u, why)) in failed {
         let who = if *l == ATTACKER {
             "the attacker".to_string()
+        } else if *l == RECORDER {
+            "the recorder".to_string()
         } else {
             l.to_string()
         };
@@ -424,7 +435,7 @@ fn peak_memory_kb() -> Option<u64> {
 fn failed_robots(failed: &BTreeMap<RobotId, (u64, Failure)>) -> Vec<usize> {
     failed
         .keys()
-        .filter(|l| **l != ATTACKER)
+        .filter(|l| is_robot(**l))
         .map(|l| l.number())
         .collect()
 }
@@ -438,7 +449,7 @@ fn join(
     stop: &AtomicBool,
 ) -> Result<Option<BTreeMap<RobotId, u32>>> {
     let mut joined = BTreeMap::new();
-    let expected = s.robots() + args.attack.is_some() as usize;
+    let expected = s.robots() + args.attack.is_some() as usize + args.recorder as usize;
     let t0 = Instant::now();
     while joined.len() < expected {
         // A publisher hands its history to late subscribers only when it updates its
@@ -449,13 +460,21 @@ fn join(
             let ok = h.protocol == PROTOCOL_VERSION
                 && h.scenario_hash == s.hash()
                 && (h.robot as usize) < s.robots();
+            let same = h.protocol == PROTOCOL_VERSION && h.scenario_hash == s.hash();
             let attacker = h.role == Role::Attacker as u8
                 && h.robot == ATTACKER.0
-                && h.protocol == PROTOCOL_VERSION
-                && h.scenario_hash == s.hash()
+                && same
                 && args.attack.is_some();
-            if (h.role == Role::Agent as u8 && ok) || attacker {
-                tracing::debug!(participant = h.robot, pid = h.pid, attacker, "joined");
+            let recorder =
+                h.role == Role::Recorder as u8 && h.robot == RECORDER.0 && same && args.recorder;
+            if (h.role == Role::Agent as u8 && ok) || attacker || recorder {
+                tracing::debug!(
+                    participant = h.robot,
+                    pid = h.pid,
+                    attacker,
+                    recorder,
+                    "joined"
+                );
                 joined.insert(RobotId(h.robot), h.pid);
             } else {
                 tracing::warn!(
@@ -477,8 +496,13 @@ fn join(
             } else {
                 ""
             };
+            let recorder = if args.recorder && !joined.contains_key(&RECORDER) {
+                " and the recorder"
+            } else {
+                ""
+            };
             bail!(
-                "robots {missing:?}{attacker} did not join within {} s (prefix {})",
+                "robots {missing:?}{attacker}{recorder} did not join within {} s (prefix {})",
                 s.runtime.join_timeout_s,
                 args.prefix
             );
@@ -508,7 +532,7 @@ fn take_telemetry(
                 "late acknowledgement"
             );
         }
-        if t.step >= written && t.robot != ATTACKER.0 && live.contains(&RobotId(t.robot)) {
+        if t.step >= written && is_robot(RobotId(t.robot)) && live.contains(&RobotId(t.robot)) {
             pending.entry(t.step).or_default().push(t.to_record(ts_s));
         }
     }
@@ -517,7 +541,7 @@ fn take_telemetry(
 
 /// The robots among the live participants.
 fn robots_in(live: &BTreeSet<RobotId>) -> usize {
-    live.iter().filter(|l| **l != ATTACKER).count()
+    live.iter().filter(|l| is_robot(**l)).count()
 }
 
 /// A real-time run's grace period for the last acknowledgements (a second and two steps):
@@ -635,7 +659,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
                 // Always drain, wake-up or not: events coalesce and can be lost.
                 for t in ports.telemetry()? {
                     let l = RobotId(t.robot);
-                    if t.step == u && pending.remove(&l) && l != ATTACKER {
+                    if t.step == u && pending.remove(&l) && is_robot(l) {
                         rows.push(t.to_record(s.run.ts_s));
                     }
                 }

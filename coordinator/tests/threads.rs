@@ -59,6 +59,7 @@ impl Run {
             progress: false,
             attack: None,
             key_file: self.dir.join("run.key"),
+            recorder: false,
         }
     }
 

@@ -150,6 +150,10 @@ struct RunArgs {
     /// iceoryx2 prefix for the run's services (default: unique per run).
     #[arg(long, hide = true)]
     prefix: Option<String>,
+    /// Record every message that crosses the wire into `messages.mcap` in the run directory
+    /// (a recorder process joins the run; over processes only).
+    #[arg(long, conflicts_with = "in_process")]
+    record: bool,
 }
 
 #[derive(Debug, Args)]
@@ -294,6 +298,7 @@ fn run_scenario(a: RunArgs) -> Result<ExitCode> {
             in_process: a.in_process,
             realtime: a.realtime,
             prefix: a.prefix,
+            record: a.record,
             verbose: true,
         },
         &stop,
@@ -308,6 +313,8 @@ pub(crate) struct Plan<'a> {
     pub in_process: bool,
     pub realtime: bool,
     pub prefix: Option<String>,
+    /// Record the messages (over processes).
+    pub record: bool,
     /// Print the summary table and where the records are.
     pub verbose: bool,
 }
@@ -328,15 +335,7 @@ pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
     if !p.in_process {
         let prefix = p.prefix.clone().unwrap_or_else(wire::unique_prefix);
         let attack = script.is_some().then(|| dir.join("attack.toml"));
-        return run_distributed(
-            s,
-            dir,
-            &prefix,
-            p.realtime,
-            attack.as_deref(),
-            p.verbose,
-            stop,
-        );
+        return run_distributed(p, &prefix, attack.as_deref(), stop);
     }
     let t0 = Instant::now();
     let mut recorder = Recorder::create(Some(dir), s, script.as_ref(), "in_process", t0)
@@ -387,14 +386,12 @@ pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
 /// Spawns the coordinator, one agent per robot and, with a script, the attacker; supervises
 /// them, cleans up, reports.
 fn run_distributed(
-    s: &Scenario,
-    dir: &Path,
+    p: &Plan<'_>,
     prefix: &str,
-    realtime: bool,
     attack: Option<&Path>,
-    verbose: bool,
     stop: &AtomicBool,
 ) -> Result<ExitCode> {
+    let (s, dir, realtime, verbose) = (p.s, p.dir, p.realtime, p.verbose);
     let t0 = Instant::now();
     // What killed launchers left behind in shared memory goes first.
     let stale = wire::remove_stale_runs();
@@ -415,6 +412,7 @@ fn run_distributed(
         scenario: dir.join("scenario.toml").display().to_string(),
         key_file: key_file.display().to_string(),
         attack,
+        record: p.record,
     };
     let progress = verbose && std::io::stderr().is_terminal();
     let mut procs = vec![supervise::spawn(
@@ -471,6 +469,7 @@ struct ChildRun<'a> {
     scenario: String,
     key_file: String,
     attack: Option<&'a Path>,
+    record: bool,
 }
 
 impl ChildRun<'_> {
@@ -493,11 +492,15 @@ impl ChildRun<'_> {
         if progress {
             args.push("--progress".into());
         }
+        if self.record {
+            args.push("--recorder".into());
+        }
         args.extend(["--key-file".into(), self.key_file.clone()]);
         args
     }
 
-    /// Every agent's, then the attacker's (with a script): name, program, arguments.
+    /// Every agent's, then the attacker's (with a script) and the recorder's (when
+    /// recording): name, program, arguments.
     fn participants(&self, robots: usize, bin: &Path) -> Vec<(String, PathBuf, Vec<String>)> {
         let mut out: Vec<_> = (1..=robots)
             .map(|l| {
@@ -522,6 +525,22 @@ impl ChildRun<'_> {
                 script.display().to_string(),
             ];
             out.push(("attacker".to_string(), bin.join("attacker"), args));
+        }
+        if self.record {
+            let mut args = vec![
+                "--prefix".to_string(),
+                self.prefix.to_string(),
+                "--scenario".into(),
+                self.scenario.clone(),
+                "--out".into(),
+                self.dir.display().to_string(),
+                "--key-file".into(),
+                self.key_file.clone(),
+            ];
+            if self.attack.is_some() {
+                args.push("--attacker".into());
+            }
+            out.push(("recorder".to_string(), bin.join("recorder"), args));
         }
         out
     }

@@ -836,6 +836,118 @@ probability = 0.5
 seed = 8
 "#;
 
+/// Every message of `dir/messages.mcap`, decoded: `(topic, JSON)`, after checking that each
+/// has its channel's JSON Schema's fields, no more and no fewer.
+fn recorded_messages(dir: &Path) -> Vec<(String, serde_json::Value)> {
+    let bytes = std::fs::read(dir.join("messages.mcap")).unwrap();
+    let mut out = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        assert_eq!(m.channel.message_encoding, "json");
+        let schema = m.channel.schema.as_ref().unwrap();
+        assert_eq!(schema.encoding, "jsonschema");
+        let schema: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        let keys: Vec<&str> = v.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+        let required: Vec<&str> = schema["required"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|k| k.as_str().unwrap())
+            .collect();
+        assert_eq!(keys, required, "{}", m.channel.topic);
+        out.push((m.channel.topic.clone(), v));
+    }
+    out
+}
+
+#[test]
+fn a_recorded_attacked_run_holds_every_message_and_runs_the_same_bits() {
+    let mut g = Guard::new("record");
+    let script = g.out("mixed.toml");
+    std::fs::write(&script, MIXED_SCRIPT).unwrap();
+    let sets = [
+        "run.duration_s=3".to_string(),
+        "security.warmup_s=0.25".into(),
+        SLOW_OK.into(),
+    ];
+    let mut args: Vec<&str> = sets.iter().flat_map(|x| ["--set", x.as_str()]).collect();
+    let script_arg = script.display().to_string();
+    args.extend(["--attack", &script_arg, "--record"]);
+    let i = g.launch("run", &args);
+    let (status, err) = g.wait(i);
+    assert!(status.success(), "launch failed: {err}");
+    let dir = g.out("run");
+    let got = std::fs::read_to_string(dir.join("trajectory.csv")).unwrap();
+    assert!(
+        got == oracle_csv_attacked(&sets, Some(&script)),
+        "the recorded run differs from the in-process one"
+    );
+    assert!(pids(&dir).iter().any(|(n, _)| n == "recorder"));
+
+    let (steps, robots, delay) = (60u64, 4usize, 1u64);
+    let messages = recorded_messages(&dir);
+    let count = |f: &dyn Fn(&str, &serde_json::Value) -> bool| {
+        messages.iter().filter(|(t, v)| f(t, v)).count() as u64
+    };
+    // The clock: one step tick per step, and every participant's acknowledgement of each.
+    assert_eq!(count(&|t, v| t == "/tick" && v["command"] == 0), steps);
+    assert_eq!(count(&|t, _| t == "/header"), 1);
+    for (who, n) in [(wire::RECORDER.0, steps), (wire::ATTACKER.0, steps)]
+        .into_iter()
+        .chain((0..robots as u16).map(|l| (l, steps)))
+    {
+        assert_eq!(
+            count(&|t, v| t == "/telemetry" && v["robot"] == who),
+            n,
+            "acks of {who}"
+        );
+    }
+    // The robots' rows are the trajectory's: robot, step and state as written.
+    let row = |l: u16, u: u64| {
+        messages
+            .iter()
+            .find(|(t, v)| t == "/telemetry" && v["robot"] == l && v["step"] == u)
+            .map(|(_, v)| v["state"].clone())
+            .unwrap()
+    };
+    let line = got.lines().nth(1 + 4 * 30 + 2).unwrap();
+    let x1: f64 = line.split(',').nth(3).unwrap().parse().unwrap();
+    assert_eq!(row(2, 30)[0].as_f64().unwrap(), x1, "{line}");
+    // The edges: every edge of the graph, and what each robot took in is what reached it.
+    let s = summary(&dir);
+    let graph = Scenario::paper().graph().unwrap();
+    for (from, to) in graph.edges() {
+        let topic = format!("/edge/{}/{}", from.number(), to.number());
+        assert!(count(&|t, _| t == topic) > 0, "{topic} missing");
+    }
+    for l in 0..robots {
+        let counters = &s["agents"][l]["counters"];
+        let rejected: u64 = counters["samples_rejected"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_u64().unwrap())
+            .sum();
+        let taken = counters["samples_accepted"].as_u64().unwrap() + rejected;
+        let arrived = count(&|t, v| {
+            t.starts_with("/edge/")
+                && t.ends_with(&format!("/{}", l + 1))
+                && v["step"].as_u64().unwrap() + delay < steps
+        });
+        assert_eq!(arrived, taken, "robot {}: {counters}", l + 1);
+    }
+    // The attack commands: what the robots applied or refused.
+    let injections: u64 = (0..robots)
+        .map(|l| {
+            let i = &s["agents"][l]["injections"];
+            i[0].as_u64().unwrap() + i[1].as_u64().unwrap()
+        })
+        .sum();
+    assert!(injections > 0);
+    assert_eq!(count(&|t, _| t.starts_with("/attack/")), injections);
+}
+
 #[test]
 fn a_scripted_attack_over_processes_equals_the_in_process_run_bit_for_bit() {
     for authenticate in [true, false] {

@@ -21,8 +21,9 @@ use thiserror::Error;
 
 use common::Step;
 
+pub mod participant;
 mod taps;
-pub use taps::Taps;
+pub use taps::{Drained, Taps};
 
 /// Errors of the message log.
 #[derive(Debug, Error)]
@@ -173,10 +174,11 @@ impl<W: Write + Seek> MessageLog<W> {
         &self.counts
     }
 
-    /// Writes the summary section and the footer; returns the counts per topic.
-    pub fn finish(mut self) -> Result<BTreeMap<String, u64>, RecordError> {
+    /// Writes the summary section and the footer; returns the counts per topic and the
+    /// output (to flush or sync).
+    pub fn finish(mut self) -> Result<(BTreeMap<String, u64>, W), RecordError> {
         self.writer.finish()?;
-        Ok(self.counts)
+        Ok((self.counts, self.writer.into_inner()))
     }
 }
 
@@ -233,7 +235,7 @@ mod tests {
         }
         let counts = log.counts().clone();
         assert_eq!(counts.values().sum::<u64>(), 9);
-        assert_eq!(log.finish().unwrap(), counts);
+        assert_eq!(log.finish().unwrap().0, counts);
         let bytes = buf.into_inner();
 
         let mut seen: BTreeMap<String, u64> = BTreeMap::new();

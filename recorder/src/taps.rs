@@ -13,6 +13,15 @@ use wire::{
 
 use crate::{topic, MessageLog, RecordError};
 
+/// What one [`Taps::drain_into`] wrote.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Drained {
+    /// Messages written.
+    pub messages: u64,
+    /// `(step, participant)` of each telemetry message: the acknowledgements.
+    pub acks: Vec<(u64, common::RobotId)>,
+}
+
 /// A subscriber on every service of a run but the reports: header, hello, tick, telemetry,
 /// every edge of the graph and every robot's attack port.
 pub struct Taps {
@@ -79,12 +88,13 @@ impl Taps {
     }
 
     /// Writes every message waiting on every service into `log` as part of step `u`; returns
-    /// how many.
+    /// how many, and the `(step, participant)` of every telemetry message among them (the
+    /// acknowledgements, which say when a step's messages are all out).
     pub fn drain_into<W: Write + Seek>(
         &self,
         log: &mut MessageLog<W>,
         u: Step,
-    ) -> Result<u64, RecordError> {
+    ) -> Result<Drained, RecordError> {
         let mut n = 0;
         for m in wire::drain(&self.header)? {
             log.record("/header", "Header", &m, u)?;
@@ -110,10 +120,12 @@ impl Taps {
                 n += 1;
             }
         }
+        let mut acks = Vec::new();
         for m in wire::drain(&self.telemetry)? {
             log.record("/telemetry", "Telemetry", &m, u)?;
+            acks.push((m.step, common::RobotId(m.robot)));
             n += 1;
         }
-        Ok(n)
+        Ok(Drained { messages: n, acks })
     }
 }

@@ -54,6 +54,14 @@ pub const PROTOCOL_VERSION: u32 = 5;
 /// The participant id the attacker acknowledges ticks with (in the telemetry channel's `robot`).
 pub const ATTACKER: RobotId = RobotId(u16::MAX);
 
+/// The participant id the message recorder acknowledges ticks with.
+pub const RECORDER: RobotId = RobotId(u16::MAX - 1);
+
+/// Whether participant `id` is a robot (not the attacker or the recorder).
+pub fn is_robot(id: RobotId) -> bool {
+    id != ATTACKER && id != RECORDER
+}
+
 /// The iceoryx2 service type used everywhere (inter-process).
 pub type Ipc = ipc::Service;
 /// A process's iceoryx2 node.
@@ -153,6 +161,8 @@ pub fn verify<T: Signed>(m: &T, key: &ControlKey) -> bool {
 pub fn participant_key(run: &RunKey, robots: usize, id: u16) -> Option<ControlKey> {
     if id == ATTACKER.0 {
         Some(run.control_key(Signer::Attacker))
+    } else if id == RECORDER.0 {
+        Some(run.control_key(Signer::Recorder))
     } else {
         ((id as usize) < robots).then(|| run.control_key(Signer::Robot(RobotId(id))))
     }
@@ -187,6 +197,8 @@ pub enum Role {
     Agent = 0,
     /// The attacker.
     Attacker = 1,
+    /// The message recorder.
+    Recorder = 2,
 }
 
 /// A participant announcing itself.
@@ -949,7 +961,7 @@ pub fn open_report(bytes: &[u8], run: &RunKey, robots: usize) -> Result<AgentRep
     let tag: &[u8; TAG_LEN] = tag.try_into().map_err(|_| Refused::Malformed)?;
     let report: AgentReport = postcard::from_bytes(body).map_err(|_| Refused::Malformed)?;
     let key = participant_key(run, robots, report.robot)
-        .filter(|_| report.robot != ATTACKER.0)
+        .filter(|_| is_robot(RobotId(report.robot)))
         .ok_or(Refused::Malformed)?;
     if key.verify(b"report", body, tag) {
         Ok(report)

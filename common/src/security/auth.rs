@@ -82,6 +82,7 @@ impl RunKey {
                 mac.update(&l.0.to_le_bytes());
             }
             Signer::Attacker => mac.update(b"attacker"),
+            Signer::Recorder => mac.update(b"recorder"),
         }
         ControlKey(mac.finalize().into_bytes().into())
     }
@@ -126,6 +127,8 @@ pub enum Signer {
     Robot(RobotId),
     /// The attacker's hello, acknowledgements and attack commands.
     Attacker,
+    /// The message recorder's hello and acknowledgements.
+    Recorder,
 }
 
 /// One signer's control-plane key.
@@ -298,6 +301,7 @@ mod tests {
         assert!(!c.verify(b"tic", &[b'k', 1, 2, 3], &t), "kind boundary");
         for other in [
             Signer::Attacker,
+            Signer::Recorder,
             Signer::Robot(RobotId(0)),
             Signer::Robot(RobotId(1)),
         ] {

@@ -20,6 +20,8 @@ pub fn bin(name: &str) -> PathBuf {
                 "launch",
                 "-p",
                 "attacker",
+                "-p",
+                "recorder",
             ])
             .status()
             .expect("running cargo build");

@@ -1,0 +1,206 @@
+//! `recorder`: joins a run as a registered participant and writes every message that crosses
+//! the wire into `messages.mcap` in the run directory.
+//!
+//! It follows the ticks like any participant. Its step `u` drains every service into the log
+//! until each robot (and, with `--attacker`, the attacker) has acknowledged `u`: a robot
+//! publishes its samples before its acknowledgement, and the attacker its commands and
+//! forgeries, so by then the step's messages are all in. Then it acknowledges `u` itself, and
+//! in lockstep the coordinator waits for that before the next tick: nothing is missed, and
+//! since it only reads, the run's bytes are the same with it or without it. A participant
+//! that does not acknowledge within the step deadline is not waited for again (the
+//! coordinator drops it too). On the stop tick, a signal or an error it writes what is left
+//! and closes the file (summary section, footer, fsync).
+
+use std::collections::BTreeSet;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use clap::Parser;
+
+use common::io::scenario::Scenario;
+use common::security::auth::{ControlKey, RunKey, Signer};
+use common::{RobotId, Step};
+use wire::{Followed, Joined, Limits, Participant, Role, Telemetry, TickPorts, ATTACKER, RECORDER};
+
+use crate::{MessageLog, Taps};
+
+/// The file a recording is written to, in the run directory.
+pub const FILE: &str = "messages.mcap";
+
+/// Record a run's messages.
+#[derive(Debug, Parser)]
+#[command(version, about, after_help = common::io::exit::HELP)]
+pub struct Args {
+    /// The run's iceoryx2 prefix.
+    #[arg(long)]
+    pub prefix: String,
+    /// Scenario file (the run directory's copy).
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Run directory: the recording goes to `messages.mcap` in it.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The run's secret key (32 bytes): signs the recorder's hello and acknowledgements,
+    /// verifies the coordinator's header and ticks.
+    #[arg(long)]
+    pub key_file: PathBuf,
+    /// The run has a registered attacker: wait for its acknowledgements too.
+    #[arg(long)]
+    pub attacker: bool,
+    /// How long to wait for the coordinator's header.
+    #[arg(long, default_value_t = 30.0)]
+    pub join_timeout_s: f64,
+}
+
+/// The recorder's side of the clock.
+struct Recording<'a> {
+    taps: &'a Taps,
+    log: MessageLog<BufWriter<File>>,
+    /// Who acknowledges each step: the robots, the attacker; less those that missed a deadline.
+    expected: BTreeSet<RobotId>,
+    deadline: Duration,
+    wake: &'a wire::ListenerPort,
+    ack: wire::PublisherOf<Telemetry>,
+    ack_ev: wire::NotifierPort,
+    key: ControlKey,
+    stop: &'a AtomicBool,
+}
+
+impl Participant for Recording<'_> {
+    fn step(&mut self, u: Step) -> Result<()> {
+        let mut waiting = self.expected.clone();
+        let started = Instant::now();
+        loop {
+            let d = self.taps.drain_into(&mut self.log, u)?;
+            for (step, who) in d.acks {
+                if step == u.0 {
+                    waiting.remove(&who);
+                }
+            }
+            if waiting.is_empty() || self.stop.load(Ordering::Relaxed) {
+                break;
+            }
+            if started.elapsed() > self.deadline {
+                tracing::warn!(step = u.0, ?waiting, "no acknowledgement by the deadline");
+                self.expected.retain(|l| !waiting.contains(l));
+                break;
+            }
+            wire::wait(self.wake, Duration::from_millis(20))?;
+        }
+        let ack = wire::sign(Telemetry::ack(u.0, RECORDER), &self.key);
+        wire::send(&self.ack, Some(&self.ack_ev), ack)?;
+        Ok(())
+    }
+}
+
+/// Records the run until the coordinator says stop, a signal arrives, or the coordinator dies.
+pub fn run(args: Args) -> Result<ExitCode> {
+    let stop = wire::stop_on_signals()?;
+    let s = Scenario::load(&args.scenario, &[])?;
+    let graph = s.graph()?;
+    let node = wire::create_node(&args.prefix, "recorder")?;
+    let limits = Limits {
+        robots: s.robots(),
+        delay: s.delay.samples,
+    };
+    let run_key = RunKey::from_bytes(common::security::auth::read_key_file(&args.key_file)?);
+    let coordinator = run_key.control_key(Signer::Coordinator);
+    let mut refused = wire::ControlRefusals::default();
+    let header = match wire::await_header(
+        &node,
+        &limits,
+        &args.prefix,
+        s.hash(),
+        args.join_timeout_s,
+        Some(&coordinator),
+        &mut refused,
+        &stop,
+    )? {
+        Joined::Header(h) => h,
+        Joined::Interrupted => return Ok(ExitCode::from(common::io::exit::INTERRUPTED)),
+        Joined::Refused(why) => {
+            tracing::error!("recorder: refused: {why}");
+            return Ok(ExitCode::from(common::io::exit::BAD_INPUT));
+        }
+    };
+    let taps = Taps::open(&node, &limits, &graph)?;
+    taps.connect()?;
+    let ticks = wire::subscriber(&wire::tick_channel(&node, &limits)?, "tick", 0)?;
+    let tick_ev = wire::listener(&wire::event_channel(&node, &limits, "tick.ev")?, "tick.ev")?;
+    let wake = wire::listener(
+        &wire::event_channel(&node, &limits, "telemetry.ev")?,
+        "telemetry.ev",
+    )?;
+    let path = args.out.join(FILE);
+    let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+    let mut recording = Recording {
+        taps: &taps,
+        log: MessageLog::new(BufWriter::new(file), s.run.ts_s)?,
+        expected: (0..s.robots())
+            .map(RobotId::from_index)
+            .chain(args.attacker.then_some(ATTACKER))
+            .collect(),
+        deadline: Duration::from_secs_f64(s.runtime.step_deadline_s),
+        wake: &wake,
+        ack: wire::publisher(&wire::telemetry_channel(&node, &limits)?, "telemetry")?,
+        ack_ev: wire::notifier(
+            &wire::event_channel(&node, &limits, "telemetry.ev")?,
+            "telemetry.ev",
+        )?,
+        key: run_key.control_key(Signer::Recorder),
+        stop: &stop,
+    };
+    wire::update_connections(&ticks)?;
+    wire::update_connections(&recording.ack)?;
+    let _announced = wire::announce(
+        &node,
+        &limits,
+        Role::Recorder,
+        RECORDER,
+        s.hash(),
+        &recording.key,
+    )?;
+    let ports = TickPorts {
+        prefix: &args.prefix,
+        coordinator_pid: header.pid,
+        ticks: &ticks,
+        wake: &tick_ev,
+        coordinator: Some(&coordinator),
+    };
+    let followed = wire::follow_ticks(&ports, &mut refused, &stop, &mut recording);
+    // Whatever ended it, what is waiting goes in and the file is closed.
+    let Recording { mut log, .. } = recording;
+    let closed = taps
+        .drain_into(&mut log, Step(header.steps))
+        .map_err(anyhow::Error::from)
+        .and_then(|_| close(log, &path));
+    let followed = followed?;
+    closed?;
+    Ok(match followed {
+        Followed::Stopped => ExitCode::SUCCESS,
+        Followed::Interrupted => ExitCode::from(common::io::exit::INTERRUPTED),
+    })
+}
+
+/// Finishes the log (summary section, footer) and syncs the file.
+fn close(log: MessageLog<BufWriter<File>>, path: &std::path::Path) -> Result<()> {
+    let (counts, out) = log.finish()?;
+    let file = out
+        .into_inner()
+        .map_err(|e| e.into_error())
+        .with_context(|| format!("flushing {}", path.display()))?;
+    file.sync_all()
+        .with_context(|| format!("syncing {}", path.display()))?;
+    tracing::info!(
+        "recorded {} messages on {} channels into {}",
+        counts.values().sum::<u64>(),
+        counts.len(),
+        path.display()
+    );
+    Ok(())
+}
