@@ -71,8 +71,13 @@ struct BenchArgs {
     /// Their topology (the edges each agent opens; echo agents send nothing on them).
     #[arg(long, default_value = "complete")]
     topology: common::io::swarm::TopologySpec,
-    /// Record as a run does (trajectory.csv, summary), to measure the coordinator's memory
-    /// over a long run (a soak); the files go to a temporary directory, removed after.
+    /// Write the records as a run does (trajectory.csv, summary), to measure the
+    /// coordinator's memory over a long run (a soak); the files go to a temporary directory,
+    /// removed after.
+    #[arg(long)]
+    soak: bool,
+    /// Record every message with the message recorder (`messages.mcap`, in the same
+    /// temporary directory), a lockstep participant like the agents.
     #[arg(long)]
     record: bool,
 }
@@ -527,7 +532,7 @@ impl ChildRun<'_> {
             out.push(("attacker".to_string(), bin.join("attacker"), args));
         }
         if self.record {
-            let mut args = vec![
+            let args = vec![
                 "--prefix".to_string(),
                 self.prefix.to_string(),
                 "--scenario".into(),
@@ -537,9 +542,6 @@ impl ChildRun<'_> {
                 "--key-file".into(),
                 self.key_file.clone(),
             ];
-            if self.attack.is_some() {
-                args.push("--attacker".into());
-            }
             out.push(("recorder".to_string(), bin.join("recorder"), args));
         }
         out
@@ -677,8 +679,11 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
         "--steps".into(),
         a.rounds.to_string(),
     ];
-    if !a.record {
+    if !a.soak {
         c.push("--no-record".into());
+    }
+    if a.record {
+        c.push("--recorder".into());
     }
     common_args(&mut c);
     let mut procs = vec![supervise::spawn(
@@ -694,6 +699,11 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
             &bin.join("agent"),
             &v,
         )?);
+    }
+    if a.record {
+        let mut v = vec!["--out".to_string(), dir.display().to_string()];
+        common_args(&mut v);
+        procs.push(supervise::spawn("recorder", &bin.join("recorder"), &v)?);
     }
     let stop = AtomicBool::new(false);
     let outcome = supervise::supervise(

@@ -23,7 +23,7 @@ use common::Step;
 
 pub mod participant;
 mod taps;
-pub use taps::{Drained, Taps};
+pub use taps::Taps;
 
 /// Errors of the message log.
 #[derive(Debug, Error)]

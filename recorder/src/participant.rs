@@ -1,31 +1,28 @@
 //! `recorder`: joins a run as a registered participant and writes every message that crosses
 //! the wire into `messages.mcap` in the run directory.
 //!
-//! It follows the ticks like any participant. Its step `u` drains every service into the log
-//! until each robot (and, with `--attacker`, the attacker) has acknowledged `u`: a robot
-//! publishes its samples before its acknowledgement, and the attacker its commands and
-//! forgeries, so by then the step's messages are all in. Then it acknowledges `u` itself, and
-//! in lockstep the coordinator waits for that before the next tick: nothing is missed, and
-//! since it only reads, the run's bytes are the same with it or without it. A participant
-//! that does not acknowledge within the step deadline is not waited for again (the
-//! coordinator drops it too). On the stop tick, a signal or an error it writes what is left
-//! and closes the file (summary section, footer, fsync).
+//! It follows the ticks like any participant. At tick `u` it drains every service into the
+//! log and acknowledges `u` at once. In lockstep the coordinator ticks `u` only after every
+//! participant acknowledged `u - 1`, and each publishes a step's messages (samples, rows,
+//! attack commands, forgeries) before it acknowledges the step, so all of step `u - 1` is in
+//! the log by then: nothing is missed, and the recorder stays off the run's critical path
+//! (its acknowledgement does not wait for the agents'). Each message is logged at its own
+//! step, so a message drained a step late (real time) still lands where it belongs. Since it
+//! only reads, the run's bytes are the same with it or without it. On the stop tick, a signal
+//! or an error it drains what is left and closes the file (summary section, footer, fsync).
 
-use std::collections::BTreeSet;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Parser;
 
 use common::io::scenario::Scenario;
 use common::security::auth::{ControlKey, RunKey, Signer};
-use common::{RobotId, Step};
-use wire::{Followed, Joined, Limits, Participant, Role, Telemetry, TickPorts, ATTACKER, RECORDER};
+use common::Step;
+use wire::{Followed, Joined, Limits, Participant, Role, Telemetry, TickPorts, RECORDER};
 
 use crate::{MessageLog, Taps};
 
@@ -49,9 +46,6 @@ pub struct Args {
     /// verifies the coordinator's header and ticks.
     #[arg(long)]
     pub key_file: PathBuf,
-    /// The run has a registered attacker: wait for its acknowledgements too.
-    #[arg(long)]
-    pub attacker: bool,
     /// How long to wait for the coordinator's header.
     #[arg(long, default_value_t = 30.0)]
     pub join_timeout_s: f64,
@@ -61,37 +55,17 @@ pub struct Args {
 struct Recording<'a> {
     taps: &'a Taps,
     log: MessageLog<BufWriter<File>>,
-    /// Who acknowledges each step: the robots, the attacker; less those that missed a deadline.
-    expected: BTreeSet<RobotId>,
-    deadline: Duration,
-    wake: &'a wire::ListenerPort,
     ack: wire::PublisherOf<Telemetry>,
     ack_ev: wire::NotifierPort,
     key: ControlKey,
-    stop: &'a AtomicBool,
 }
 
 impl Participant for Recording<'_> {
     fn step(&mut self, u: Step) -> Result<()> {
-        let mut waiting = self.expected.clone();
-        let started = Instant::now();
-        loop {
-            let d = self.taps.drain_into(&mut self.log, u)?;
-            for (step, who) in d.acks {
-                if step == u.0 {
-                    waiting.remove(&who);
-                }
-            }
-            if waiting.is_empty() || self.stop.load(Ordering::Relaxed) {
-                break;
-            }
-            if started.elapsed() > self.deadline {
-                tracing::warn!(step = u.0, ?waiting, "no acknowledgement by the deadline");
-                self.expected.retain(|l| !waiting.contains(l));
-                break;
-            }
-            wire::wait(self.wake, Duration::from_millis(20))?;
-        }
+        // In lockstep tick u comes after every acknowledgement of u - 1, and each participant
+        // publishes a step's messages before it acknowledges the step: all of step u - 1 is
+        // in. Acknowledging at once keeps the recorder off the run's critical path.
+        self.taps.drain_into(&mut self.log, u)?;
         let ack = wire::sign(Telemetry::ack(u.0, RECORDER), &self.key);
         wire::send(&self.ack, Some(&self.ack_ev), ack)?;
         Ok(())
@@ -132,28 +106,17 @@ pub fn run(args: Args) -> Result<ExitCode> {
     taps.connect()?;
     let ticks = wire::subscriber(&wire::tick_channel(&node, &limits)?, "tick", 0)?;
     let tick_ev = wire::listener(&wire::event_channel(&node, &limits, "tick.ev")?, "tick.ev")?;
-    let wake = wire::listener(
-        &wire::event_channel(&node, &limits, "telemetry.ev")?,
-        "telemetry.ev",
-    )?;
     let path = args.out.join(FILE);
     let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
     let mut recording = Recording {
         taps: &taps,
         log: MessageLog::new(BufWriter::new(file), s.run.ts_s)?,
-        expected: (0..s.robots())
-            .map(RobotId::from_index)
-            .chain(args.attacker.then_some(ATTACKER))
-            .collect(),
-        deadline: Duration::from_secs_f64(s.runtime.step_deadline_s),
-        wake: &wake,
         ack: wire::publisher(&wire::telemetry_channel(&node, &limits)?, "telemetry")?,
         ack_ev: wire::notifier(
             &wire::event_channel(&node, &limits, "telemetry.ev")?,
             "telemetry.ev",
         )?,
         key: run_key.control_key(Signer::Recorder),
-        stop: &stop,
     };
     wire::update_connections(&ticks)?;
     wire::update_connections(&recording.ack)?;

@@ -13,15 +13,6 @@ use wire::{
 
 use crate::{topic, MessageLog, RecordError};
 
-/// What one [`Taps::drain_into`] wrote.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
-pub struct Drained {
-    /// Messages written.
-    pub messages: u64,
-    /// `(step, participant)` of each telemetry message: the acknowledgements.
-    pub acks: Vec<(u64, common::RobotId)>,
-}
-
 /// A subscriber on every service of a run but the reports: header, hello, tick, telemetry,
 /// every edge of the graph and every robot's attack port.
 pub struct Taps {
@@ -87,14 +78,15 @@ impl Taps {
         Ok(())
     }
 
-    /// Writes every message waiting on every service into `log` as part of step `u`; returns
-    /// how many, and the `(step, participant)` of every telemetry message among them (the
-    /// acknowledgements, which say when a step's messages are all out).
+    /// Writes every message waiting on every service into `log`, each at its own step (a
+    /// tick's, a sample's measurement step, a telemetry row's, the step an attack command
+    /// applies from); the header, hellos and commands that apply at once at `u`. Returns how
+    /// many.
     pub fn drain_into<W: Write + Seek>(
         &self,
         log: &mut MessageLog<W>,
         u: Step,
-    ) -> Result<Drained, RecordError> {
+    ) -> Result<u64, RecordError> {
         let mut n = 0;
         for m in wire::drain(&self.header)? {
             log.record("/header", "Header", &m, u)?;
@@ -105,27 +97,26 @@ impl Taps {
             n += 1;
         }
         for m in wire::drain(&self.tick)? {
-            log.record("/tick", "Tick", &m, u)?;
+            log.record("/tick", "Tick", &m, Step(m.step))?;
             n += 1;
         }
         for (topic, s) in &self.edges {
             for m in wire::drain(s)? {
-                log.record(topic, "WireSample", &m, u)?;
+                log.record(topic, "WireSample", &m, Step(m.step))?;
                 n += 1;
             }
         }
         for (topic, s) in &self.attacks {
             for m in wire::drain(s)? {
-                log.record(topic, "AttackCommand", &m, u)?;
+                let at = if m.step == 0 { u } else { Step(m.step) };
+                log.record(topic, "AttackCommand", &m, at)?;
                 n += 1;
             }
         }
-        let mut acks = Vec::new();
         for m in wire::drain(&self.telemetry)? {
-            log.record("/telemetry", "Telemetry", &m, u)?;
-            acks.push((m.step, common::RobotId(m.robot)));
+            log.record("/telemetry", "Telemetry", &m, Step(m.step))?;
             n += 1;
         }
-        Ok(Drained { messages: n, acks })
+        Ok(n)
     }
 }

@@ -85,16 +85,12 @@ fn the_taps_record_every_message_of_every_service_beside_the_runs_own_subscriber
             wire::send(&telemetry, None, t).unwrap();
             *sent.entry("/telemetry".into()).or_default() += 1;
         }
-        let d = taps.drain_into(&mut log, Step(u)).unwrap();
+        let n = taps.drain_into(&mut log, Step(u)).unwrap();
         assert_eq!(
-            d.messages,
+            n,
             1 + edges.len() as u64 + graph.robots() as u64,
             "step {u}"
         );
-        let acks: Vec<_> = (0..graph.robots())
-            .map(|l| (u, RobotId::from_index(l)))
-            .collect();
-        assert_eq!(d.acks, acks);
     }
     let (counts, _) = log.finish().unwrap();
     assert_eq!(counts, sent);
