@@ -156,9 +156,13 @@ struct RunArgs {
     #[arg(long, hide = true)]
     prefix: Option<String>,
     /// Record every message that crosses the wire into `messages.mcap` in the run directory
-    /// (a recorder process joins the run; over processes only).
+    /// (a recorder process joins the run; over processes only). On by default for attacked
+    /// runs over processes.
     #[arg(long, conflicts_with = "in_process")]
     record: bool,
+    /// Do not record, not even an attacked run.
+    #[arg(long, conflicts_with = "record")]
+    no_record: bool,
 }
 
 #[derive(Debug, Args)]
@@ -303,7 +307,8 @@ fn run_scenario(a: RunArgs) -> Result<ExitCode> {
             in_process: a.in_process,
             realtime: a.realtime,
             prefix: a.prefix,
-            record: a.record,
+            // Attacked runs are the ones whose messages matter (forgeries, replays, commands).
+            record: a.record || (a.attack.is_some() && !a.in_process && !a.no_record),
             verbose: true,
         },
         &stop,

@@ -967,10 +967,15 @@ fn a_scripted_attack_over_processes_equals_the_in_process_run_bit_for_bit() {
         let mut args: Vec<&str> = sets.iter().flat_map(|x| ["--set", x.as_str()]).collect();
         let script_arg = script.display().to_string();
         args.extend(["--attack", &script_arg]);
+        // Attacked runs are recorded unless told not to.
+        if !authenticate {
+            args.push("--no-record");
+        }
         let i = g.launch("run", &args);
         let (status, err) = g.wait(i);
         assert!(status.success(), "launch failed: {err}");
         let dir = g.out("run");
+        assert_eq!(dir.join("messages.mcap").exists(), authenticate);
         let got = std::fs::read_to_string(dir.join("trajectory.csv")).unwrap();
         let want = oracle_csv_attacked(&sets, Some(&script));
         assert_eq!(got.lines().count(), 1 + 60 * 4);

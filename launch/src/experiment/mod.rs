@@ -357,6 +357,9 @@ impl Ctx<'_> {
                 let mut args = vec!["run".to_string(), "--out".into(), path_arg(&dir)?];
                 if self.args.in_process {
                     args.push("--in-process".into());
+                } else {
+                    // An ensemble's members are read through their summaries: no recordings.
+                    args.push("--no-record".into());
                 }
                 if let Some(script) = self.member_script(case, k)? {
                     args.extend(["--attack".into(), path_arg(&script)?]);
