@@ -274,7 +274,7 @@ impl Agent {
         }
         let record = robot.act(u, measured);
         tracing::trace!(step = u.0, v = record.v, mpc = ?record.mpc, flags = record.flags);
-        Ok(Telemetry::from_record(&record))
+        Ok(Telemetry::from_record(&record).with_sensed(measured))
     }
 }
 

@@ -914,6 +914,23 @@ fn a_recorded_attacked_run_holds_every_message_and_runs_the_same_bits() {
     let line = got.lines().nth(1 + 4 * 30 + 2).unwrap();
     let x1: f64 = line.split(',').nth(3).unwrap().parse().unwrap();
     assert_eq!(row(2, 30)[0].as_f64().unwrap(), x1, "{line}");
+    // What the sensor read, before any screening: robot 2's carries the script's bias of 1.0
+    // on the position in steps 10-30, and nothing after.
+    let bias = |steps: std::ops::Range<u64>| {
+        let n = steps.end - steps.start;
+        steps
+            .map(|u| {
+                let (_, v) = messages
+                    .iter()
+                    .find(|(t, v)| t == "/telemetry" && v["robot"] == 1 && v["step"] == u)
+                    .unwrap();
+                v["sensed"][0].as_f64().unwrap() - v["state"][0].as_f64().unwrap()
+            })
+            .sum::<f64>()
+            / n as f64
+    };
+    assert!((bias(12..30) - 1.0).abs() < 0.1, "{}", bias(12..30));
+    assert!(bias(40..60).abs() < 0.1, "{}", bias(40..60));
     // The edges: every edge of the graph, and what each robot took in is what reached it.
     let s = summary(&dir);
     let graph = Scenario::paper().graph().unwrap();

@@ -49,7 +49,7 @@ use common::trace::StepRecord;
 use common::RobotId;
 
 /// Version of this protocol; processes of different versions refuse to run together.
-pub const PROTOCOL_VERSION: u32 = 5;
+pub const PROTOCOL_VERSION: u32 = 6;
 
 /// The participant id the attacker acknowledges ticks with (in the telemetry channel's `robot`).
 pub const ATTACKER: RobotId = RobotId(u16::MAX);
@@ -463,8 +463,12 @@ pub struct Telemetry {
     pub solve_iterations: u32,
     /// True state.
     pub state: [f64; 2],
-    /// Measured state.
+    /// The measurement the controller used (after the guard).
     pub measured: [f64; 2],
+    /// What the sensor read this step, before any screening (NaN when the measurement was
+    /// denied; the row's own `measured` for rows made without a sensor, and 0 in
+    /// acknowledgements): what a replay feeds the controller side.
+    pub sensed: [f64; 2],
     /// `[v1, v2, v]`.
     pub input: [f64; 3],
     /// Consensus error.
@@ -488,6 +492,14 @@ fn status_from_u8(v: u8) -> MpcStatus {
 }
 
 impl Telemetry {
+    /// The same row with what the sensor read this step (`None`: denied).
+    pub fn with_sensed(self, sensed: Option<common::State>) -> Self {
+        Self {
+            sensed: sensed.map_or([f64::NAN; 2], |y| [y[0], y[1]]),
+            ..self
+        }
+    }
+
     /// From a step record.
     pub fn from_record(r: &StepRecord) -> Self {
         let solve = r.solve.unwrap_or_default();
@@ -502,6 +514,7 @@ impl Telemetry {
             solve_iterations: solve.iterations,
             state: r.state,
             measured: r.measured,
+            sensed: r.measured,
             input: [r.v1, r.v2, r.v],
             d: r.d,
             model: [r.h_hat, r.k_hat, r.xi, r.gain_ratio],
@@ -523,6 +536,7 @@ impl Telemetry {
             solve_iterations: 0,
             state: [0.0; 2],
             measured: [0.0; 2],
+            sensed: [0.0; 2],
             input: [0.0; 3],
             d: [0.0; 2],
             model: [0.0; 4],
