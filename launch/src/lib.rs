@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod experiment;
 pub mod plots;
+pub mod replay;
 pub mod supervise;
 
 use anyhow::{Context, Result};
@@ -53,6 +54,10 @@ enum Command {
     /// Print a scenario as TOML (the bundled one, a file, or a generated one with `--robots`),
     /// with the overrides applied: `launch scenario --robots 64 --topology robust:2 > s.toml`.
     Scenario(ScenarioArgs),
+    /// Replay a recorded run's robots open loop: their recorded inputs through their
+    /// controller sides, with `--set` overrides (a defence on or off); writes what they would
+    /// have decided and says where it departs from the recording.
+    Replay(replay::ReplayArgs),
     /// Draw (again) the plots of a run directory.
     Plot {
         /// Run directory holding trajectory.csv.
@@ -184,6 +189,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::CheckLmi(a) => check_lmi(a),
         Command::BenchRounds(a) => bench_rounds(a),
         Command::Bench(a) => bench::run(a),
+        Command::Replay(a) => replay::run(a),
         Command::Scenario(a) => {
             print!("{}", a.load()?.to_toml());
             Ok(ExitCode::SUCCESS)
@@ -268,9 +274,18 @@ fn write_run_keys(run_key: &Path, attacker_key: &Path) -> Result<[RemoveOnDrop; 
 /// Removes a file when dropped (the run key, on every way out of a run).
 struct RemoveOnDrop(PathBuf);
 
+impl RemoveOnDrop {
+    /// Leaves the file where it is.
+    fn keep(mut self) {
+        self.0 = PathBuf::new();
+    }
+}
+
 impl Drop for RemoveOnDrop {
     fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
+        if !self.0.as_os_str().is_empty() {
+            let _ = std::fs::remove_file(&self.0);
+        }
     }
 }
 
@@ -415,7 +430,15 @@ fn run_distributed(
     // derived key. Neither outlives the run.
     let key_file = dir.join("run.key");
     let attacker_key = dir.join("attacker.key");
-    let _key_guards = write_run_keys(&key_file, &attacker_key)?;
+    let [run_key_guard, _attacker_key_guard] = write_run_keys(&key_file, &attacker_key)?;
+    // A recording keeps the run key beside it: replay verifies the recorded tags with it (a
+    // per-run random key, worthless once the run is over).
+    let _run_key_guard = if p.record {
+        run_key_guard.keep();
+        None
+    } else {
+        Some(run_key_guard)
+    };
     let run = ChildRun {
         prefix,
         dir,

@@ -963,6 +963,42 @@ fn a_recorded_attacked_run_holds_every_message_and_runs_the_same_bits() {
         .sum();
     assert!(injections > 0);
     assert_eq!(count(&|t, _| t.starts_with("/attack/")), injections);
+
+    // Replay: without overrides every robot decides as recorded, bit for bit. With
+    // authentication off, robot 3 takes the outsider's spoofed samples (edge 4 -> 3, steps
+    // 10-30, due a step later) and robot 2 the replayed ones (4 -> 2, steps 25-45): each departs
+    // inside its window; robots 1 and 4, whose attacks are an insider's and a jam, do not.
+    let replay = |extra: &[&str]| {
+        let o = Command::new(bin("launch"))
+            .arg("replay")
+            .arg(&dir)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8(o.stdout).unwrap()
+    };
+    let same = replay(&[]);
+    assert_eq!(
+        same.matches("the same decisions as recorded").count(),
+        robots,
+        "{same}"
+    );
+    let off = replay(&["--set", "security.authenticate=false"]);
+    let departs = |robot: usize| {
+        let line = off
+            .lines()
+            .find(|l| l.starts_with(&format!("robot {robot}:")))
+            .unwrap_or_else(|| panic!("{off}"));
+        line.split("departs from the recording at step ")
+            .nth(1)
+            .and_then(|r| r.split_whitespace().next())
+            .and_then(|n| n.parse::<u64>().ok())
+    };
+    assert!(departs(3).is_some_and(|u| (11..=31).contains(&u)), "{off}");
+    assert!(departs(2).is_some_and(|u| (26..=46).contains(&u)), "{off}");
+    assert_eq!((departs(1), departs(4)), (None, None), "{off}");
+    assert!(dir.join("replay/replay.csv").exists());
 }
 
 #[test]

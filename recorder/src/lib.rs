@@ -22,6 +22,8 @@ use thiserror::Error;
 use common::Step;
 
 pub mod participant;
+pub mod read;
+pub mod replay;
 mod taps;
 pub use taps::Taps;
 
@@ -31,6 +33,9 @@ pub enum RecordError {
     /// The MCAP writer failed (the file, or a record).
     #[error("writing the MCAP file")]
     Mcap(#[from] mcap::McapError),
+    /// A recorded message that does not decode as its type.
+    #[error("a malformed message on {0}")]
+    Malformed(String),
     /// A service could not be read.
     #[error("reading the run's services")]
     Wire(#[from] wire::ProtocolError),

@@ -1,0 +1,114 @@
+//! `launch replay RUN_DIR [--robot L] [--set KEY=VALUE]... [--out DIR]`: a recorded run's
+//! robots through their controller sides again, open loop (`recorder::replay`), from
+//! `messages.mcap`. Writes `replay.csv` (what each robot would have decided) and says, per
+//! robot, whether that is the recording bit for bit or from which step it departs.
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use common::io::exit::BadInput;
+use common::io::record::write_replacing;
+use common::io::scenario::Scenario;
+use common::security::auth::RunKey;
+use common::sim::robot::RobotNode;
+use common::RobotId;
+
+/// `launch replay` arguments.
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// The recorded run's directory (holds `messages.mcap`, `scenario.toml`, `run.key`).
+    dir: PathBuf,
+    /// Replay only this robot (1-based); default every robot.
+    #[arg(long)]
+    robot: Option<usize>,
+    /// Override a scenario field for the replay, e.g. `--set security.plausibility=false`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+    /// Where `replay.csv` goes (default: `replay/` in the run directory).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+/// Replays and reports; exit 0 whether or not the decisions differ (that is the answer).
+pub fn run(a: ReplayArgs) -> Result<ExitCode> {
+    let mcap = a.dir.join(recorder::participant::FILE);
+    let bytes = std::fs::read(&mcap).map_err(|e| {
+        BadInput(format!(
+            "{}: {e} (record a run with `launch run --record`)",
+            mcap.display()
+        ))
+    })?;
+    let s = Scenario::load(&a.dir.join("scenario.toml"), &a.overrides)?;
+    let graph = s.graph()?;
+    let robots: Vec<RobotId> = match a.robot {
+        Some(l) if l == 0 || l > s.robots() => {
+            bail!(BadInput(format!(
+                "--robot {l} is not a robot of this run (1..={})",
+                s.robots()
+            )))
+        }
+        Some(l) => vec![RobotId::from_index(l - 1)],
+        None => (0..s.robots()).map(RobotId::from_index).collect(),
+    };
+    let key = if s.security.authenticate {
+        let path = a.dir.join("run.key");
+        Some(RunKey::from_bytes(
+            common::security::auth::read_key_file(&path)
+                .map_err(|e| BadInput(format!("{e}: the recorded tags cannot be checked")))?,
+        ))
+    } else {
+        None
+    };
+    let mut csv = String::from("step,robot,v1,v2,v,d1,d2,mpc,flags\n");
+    for l in robots {
+        let rec = recorder::read::robot_recording(&bytes, l)
+            .with_context(|| format!("reading {}", mcap.display()))?;
+        let mut node = RobotNode::new(&s.robot_params(l), &graph)?.with_key(key.as_ref());
+        let outputs = recorder::replay::replay(&mut node, &rec, s.steps());
+        let mut first_difference = None;
+        for (u, o) in &outputs {
+            let c = &o.control;
+            let _ = writeln!(
+                csv,
+                "{},{},{:?},{:?},{:?},{:?},{:?},{:?},{}",
+                u.0,
+                l.number(),
+                c.v1,
+                c.v2,
+                c.v,
+                o.d[0],
+                o.d[1],
+                c.mpc,
+                o.flags
+            );
+            let row = &rec.rows[&u.0];
+            let same = [c.v1, c.v2, c.v, o.d[0], o.d[1]]
+                .iter()
+                .zip(row.input.iter().chain(&row.d))
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+                && o.flags == row.flags;
+            if !same && first_difference.is_none() {
+                first_difference = Some(u.0);
+            }
+        }
+        match first_difference {
+            None => println!(
+                "{l}: {} steps replayed, the same decisions as recorded, bit for bit",
+                outputs.len()
+            ),
+            Some(u) => println!(
+                "{l}: {} steps replayed, departs from the recording at step {u} ({:.2} s)",
+                outputs.len(),
+                u as f64 * s.run.ts_s
+            ),
+        }
+    }
+    let out = a.out.unwrap_or_else(|| a.dir.join("replay"));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    write_replacing(&out.join("replay.csv"), csv.as_bytes())?;
+    println!("decisions: {}", out.join("replay.csv").display());
+    Ok(ExitCode::SUCCESS)
+}
