@@ -1,7 +1,9 @@
 //! `launch replay RUN_DIR [--robot L] [--set KEY=VALUE]... [--out DIR]`: a recorded run's
 //! robots through their controller sides again, open loop (`recorder::replay`), from
-//! `messages.mcap`. Writes `replay.csv` (what each robot would have decided) and says, per
-//! robot, whether that is the recording bit for bit or from which step it departs.
+//! `messages.mcap`. Writes `replay.csv` (what each robot would have decided, step by step) and
+//! `summary.json` (per robot: the first departing step, the guards' counters, the MPC's
+//! statistics), and says, per robot, whether the decisions are the recording bit for bit or
+//! from which step they depart.
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -63,6 +65,7 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
         None
     };
     let mut csv = String::from("step,robot,v1,v2,v,d1,d2,mpc,flags\n");
+    let mut summary = Vec::new();
     for l in robots {
         let rec = recorder::read::robot_recording(&bytes, l)
             .with_context(|| format!("reading {}", mcap.display()))?;
@@ -94,6 +97,15 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
                 first_difference = Some(u.0);
             }
         }
+        let report = common::sim::runner::node_report(&node, [0, 0]);
+        summary.push(serde_json::json!({
+            "robot": l.number(),
+            "steps": outputs.len(),
+            "first_departure": first_difference,
+            "counters": report.counters,
+            "failed_by_status": report.failed_by_status,
+            "mpc": common::sim::runner::node_mpc_stats(&node),
+        }));
         match first_difference {
             None => println!(
                 "{l}: {} steps replayed, the same decisions as recorded, bit for bit",
@@ -109,6 +121,15 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
     let out = a.out.unwrap_or_else(|| a.dir.join("replay"));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     write_replacing(&out.join("replay.csv"), csv.as_bytes())?;
-    println!("decisions: {}", out.join("replay.csv").display());
+    let summary = serde_json::json!({ "overrides": a.overrides, "robots": summary });
+    write_replacing(
+        &out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
+    println!(
+        "decisions: {}; counters and MPC statistics: {}",
+        out.join("replay.csv").display(),
+        out.join("summary.json").display()
+    );
     Ok(ExitCode::SUCCESS)
 }

@@ -996,6 +996,21 @@ fn a_recorded_attacked_run_holds_every_message_and_runs_the_same_bits() {
             .and_then(|n| n.parse::<u64>().ok())
     };
     assert!(departs(3).is_some_and(|u| (11..=31).contains(&u)), "{off}");
+    // The replay's counters: robot 3, its tags no longer checked, refuses no bad tag and
+    // takes the spoofed samples in; the run had refused them.
+    let replayed: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("replay/summary.json")).unwrap())
+            .unwrap();
+    let r3 = &replayed["robots"][2];
+    assert_eq!(r3["robot"], 3);
+    assert_eq!(r3["first_departure"], departs(3).unwrap());
+    let bad_tag = |c: &serde_json::Value| {
+        c["samples_rejected"][common::sim::robot::Rejection::BadTag as usize]
+            .as_u64()
+            .unwrap()
+    };
+    assert_eq!(bad_tag(&r3["counters"]), 0);
+    assert!(bad_tag(&s["agents"][2]["counters"]) > 0);
     assert!(departs(2).is_some_and(|u| (26..=46).contains(&u)), "{off}");
     assert_eq!((departs(1), departs(4)), (None, None), "{off}");
     assert!(dir.join("replay/replay.csv").exists());
