@@ -271,6 +271,20 @@ fn write_run_keys(run_key: &Path, attacker_key: &Path) -> Result<[RemoveOnDrop; 
     Ok(guards)
 }
 
+/// The run's secret (`run.key`), for the coordinator, the agents and the recorder, and the
+/// attacker's own derived key (`attacker.key`), written into `dir`; the guards remove them when
+/// the run ends, except that a recorded run keeps `run.key` beside its recording (a replay
+/// checks the recorded tags with it; a per-run random key, worthless once the run is over).
+fn run_keys(dir: &Path, record: bool) -> Result<Vec<RemoveOnDrop>> {
+    let [run, attacker] = write_run_keys(&dir.join("run.key"), &dir.join("attacker.key"))?;
+    Ok(if record {
+        run.keep();
+        vec![attacker]
+    } else {
+        vec![run, attacker]
+    })
+}
+
 /// Removes a file when dropped (the run key, on every way out of a run).
 struct RemoveOnDrop(PathBuf);
 
@@ -426,19 +440,8 @@ fn run_distributed(
     let bin = supervise::bin_dir()?;
     // So that `attacker --run DIR` can join this run.
     write_replacing(&dir.join("prefix"), prefix.as_bytes())?;
-    // The run's secret, for the coordinator and the agents; the attacker gets only its own
-    // derived key. Neither outlives the run.
+    let _key_guards = run_keys(dir, p.record)?;
     let key_file = dir.join("run.key");
-    let attacker_key = dir.join("attacker.key");
-    let [run_key_guard, _attacker_key_guard] = write_run_keys(&key_file, &attacker_key)?;
-    // A recording keeps the run key beside it: replay verifies the recorded tags with it (a
-    // per-run random key, worthless once the run is over).
-    let _run_key_guard = if p.record {
-        run_key_guard.keep();
-        None
-    } else {
-        Some(run_key_guard)
-    };
     let run = ChildRun {
         prefix,
         dir,

@@ -44,7 +44,6 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
         ))
     })?;
     let s = Scenario::load(&a.dir.join("scenario.toml"), &a.overrides)?;
-    let graph = s.graph()?;
     let robots: Vec<RobotId> = match a.robot {
         Some(l) if l == 0 || l > s.robots() => {
             bail!(BadInput(format!(
@@ -69,54 +68,7 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
     for l in robots {
         let rec = recorder::read::robot_recording(&bytes, l)
             .with_context(|| format!("reading {}", mcap.display()))?;
-        let mut node = RobotNode::new(&s.robot_params(l), &graph)?.with_key(key.as_ref());
-        let outputs = recorder::replay::replay(&mut node, &rec, s.steps());
-        let mut first_difference = None;
-        for (u, o) in &outputs {
-            let c = &o.control;
-            let _ = writeln!(
-                csv,
-                "{},{},{:?},{:?},{:?},{:?},{:?},{:?},{}",
-                u.0,
-                l.number(),
-                c.v1,
-                c.v2,
-                c.v,
-                o.d[0],
-                o.d[1],
-                c.mpc,
-                o.flags
-            );
-            let row = &rec.rows[&u.0];
-            let same = [c.v1, c.v2, c.v, o.d[0], o.d[1]]
-                .iter()
-                .zip(row.input.iter().chain(&row.d))
-                .all(|(a, b)| a.to_bits() == b.to_bits())
-                && o.flags == row.flags;
-            if !same && first_difference.is_none() {
-                first_difference = Some(u.0);
-            }
-        }
-        let report = common::sim::runner::node_report(&node, [0, 0]);
-        summary.push(serde_json::json!({
-            "robot": l.number(),
-            "steps": outputs.len(),
-            "first_departure": first_difference,
-            "counters": report.counters,
-            "failed_by_status": report.failed_by_status,
-            "mpc": common::sim::runner::node_mpc_stats(&node),
-        }));
-        match first_difference {
-            None => println!(
-                "{l}: {} steps replayed, the same decisions as recorded, bit for bit",
-                outputs.len()
-            ),
-            Some(u) => println!(
-                "{l}: {} steps replayed, departs from the recording at step {u} ({:.2} s)",
-                outputs.len(),
-                u as f64 * s.run.ts_s
-            ),
-        }
+        summary.push(replay_robot(&s, l, &rec, key.as_ref(), &mut csv)?);
     }
     let out = a.out.unwrap_or_else(|| a.dir.join("replay"));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
@@ -132,4 +84,63 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
         out.join("summary.json").display()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// Replays robot `l` from `rec`, appends its decisions to `csv`, says whether they are the
+/// recording's, and returns its part of the summary.
+fn replay_robot(
+    s: &Scenario,
+    l: RobotId,
+    rec: &recorder::read::RobotRecording,
+    key: Option<&RunKey>,
+    csv: &mut String,
+) -> Result<serde_json::Value> {
+    let mut node = RobotNode::new(&s.robot_params(l), &s.graph()?)?.with_key(key);
+    let outputs = recorder::replay::replay(&mut node, rec, s.steps());
+    let mut first_difference = None;
+    for (u, o) in &outputs {
+        let c = &o.control;
+        let _ = writeln!(
+            csv,
+            "{},{},{:?},{:?},{:?},{:?},{:?},{:?},{}",
+            u.0,
+            l.number(),
+            c.v1,
+            c.v2,
+            c.v,
+            o.d[0],
+            o.d[1],
+            c.mpc,
+            o.flags
+        );
+        let row = &rec.rows[&u.0];
+        let same = [c.v1, c.v2, c.v, o.d[0], o.d[1]]
+            .iter()
+            .zip(row.input.iter().chain(&row.d))
+            .all(|(a, b)| a.to_bits() == b.to_bits())
+            && o.flags == row.flags;
+        if !same && first_difference.is_none() {
+            first_difference = Some(u.0);
+        }
+    }
+    match first_difference {
+        None => println!(
+            "{l}: {} steps replayed, the same decisions as recorded, bit for bit",
+            outputs.len()
+        ),
+        Some(u) => println!(
+            "{l}: {} steps replayed, departs from the recording at step {u} ({:.2} s)",
+            outputs.len(),
+            u as f64 * s.run.ts_s
+        ),
+    }
+    let report = common::sim::runner::node_report(&node, [0, 0]);
+    Ok(serde_json::json!({
+        "robot": l.number(),
+        "steps": outputs.len(),
+        "first_departure": first_difference,
+        "counters": report.counters,
+        "failed_by_status": report.failed_by_status,
+        "mpc": common::sim::runner::node_mpc_stats(&node),
+    }))
 }
