@@ -509,16 +509,22 @@ struct ChildRun<'a> {
 }
 
 impl ChildRun<'_> {
-    /// The coordinator's arguments.
-    fn coordinator_args(&self, realtime: bool, progress: bool) -> Vec<String> {
-        let mut args = vec![
+    /// Where the run is: its prefix, scenario and directory (the coordinator's and the
+    /// recorder's first arguments).
+    fn run_args(&self) -> Vec<String> {
+        vec![
             "--prefix".to_string(),
             self.prefix.to_string(),
             "--scenario".into(),
             self.scenario.clone(),
             "--out".into(),
             self.dir.display().to_string(),
-        ];
+        ]
+    }
+
+    /// The coordinator's arguments.
+    fn coordinator_args(&self, realtime: bool, progress: bool) -> Vec<String> {
+        let mut args = self.run_args();
         if realtime {
             args.push("--realtime".into());
         }
@@ -563,16 +569,8 @@ impl ChildRun<'_> {
             out.push(("attacker".to_string(), bin.join("attacker"), args));
         }
         if self.record {
-            let args = vec![
-                "--prefix".to_string(),
-                self.prefix.to_string(),
-                "--scenario".into(),
-                self.scenario.clone(),
-                "--out".into(),
-                self.dir.display().to_string(),
-                "--key-file".into(),
-                self.key_file.clone(),
-            ];
+            let mut args = self.run_args();
+            args.extend(["--key-file".into(), self.key_file.clone()]);
             out.push(("recorder".to_string(), bin.join("recorder"), args));
         }
         out

@@ -63,12 +63,14 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
     } else {
         None
     };
+    let graph = s.graph()?;
     let mut csv = String::from("step,robot,v1,v2,v,d1,d2,mpc,flags\n");
     let mut summary = Vec::new();
     for l in robots {
         let rec = recorder::read::robot_recording(&bytes, l)
             .with_context(|| format!("reading {}", mcap.display()))?;
-        summary.push(replay_robot(&s, l, &rec, key.as_ref(), &mut csv)?);
+        let node = RobotNode::new(&s.robot_params(l), &graph)?.with_key(key.as_ref());
+        summary.push(replay_robot(&s, node, &rec, &mut csv));
     }
     let out = a.out.unwrap_or_else(|| a.dir.join("replay"));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
@@ -86,16 +88,16 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Replays robot `l` from `rec`, appends its decisions to `csv`, says whether they are the
-/// recording's, and returns its part of the summary.
+/// Replays `node` from `rec`, appends its decisions to `csv`, says whether they are the
+/// recording's (commands, consensus error, flags, MPC status), and returns its part of the
+/// summary.
 fn replay_robot(
     s: &Scenario,
-    l: RobotId,
+    mut node: RobotNode,
     rec: &recorder::read::RobotRecording,
-    key: Option<&RunKey>,
     csv: &mut String,
-) -> Result<serde_json::Value> {
-    let mut node = RobotNode::new(&s.robot_params(l), &s.graph()?)?.with_key(key);
+) -> serde_json::Value {
+    let l = node.id();
     let outputs = recorder::replay::replay(&mut node, rec, s.steps());
     let mut first_difference = None;
     for (u, o) in &outputs {
@@ -118,7 +120,8 @@ fn replay_robot(
             .iter()
             .zip(row.input.iter().chain(&row.d))
             .all(|(a, b)| a.to_bits() == b.to_bits())
-            && o.flags == row.flags;
+            && o.flags == row.flags
+            && c.mpc as u8 == row.mpc;
         if !same && first_difference.is_none() {
             first_difference = Some(u.0);
         }
@@ -135,12 +138,12 @@ fn replay_robot(
         ),
     }
     let report = common::sim::runner::node_report(&node, [0, 0]);
-    Ok(serde_json::json!({
+    serde_json::json!({
         "robot": l.number(),
         "steps": outputs.len(),
         "first_departure": first_difference,
         "counters": report.counters,
         "failed_by_status": report.failed_by_status,
         "mpc": common::sim::runner::node_mpc_stats(&node),
-    }))
+    })
 }
