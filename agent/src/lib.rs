@@ -274,7 +274,9 @@ impl Agent {
         }
         let record = robot.act(u, measured);
         tracing::trace!(step = u.0, v = record.v, mpc = ?record.mpc, flags = record.flags);
-        Ok(Telemetry::from_record(&record).with_sensed(measured))
+        Ok(Telemetry::from_record(&record)
+            .with_sensed(measured)
+            .with_counters(&robot.node.counters()))
     }
 }
 

@@ -8,6 +8,8 @@
 //! dead at once); one that hangs, by the step deadline. Either way it is recorded, and the run
 //! stops cleanly or carries on without it, as the scenario says (`runtime.on_failure`).
 
+mod live;
+
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use std::collections::{BTreeMap, BTreeSet};
@@ -141,6 +143,24 @@ impl Ports {
         Ok(())
     }
 
+    /// Publishes the run's header (history 1: participants that start later get it too).
+    fn announce(&self, s: &Scenario, steps: u64, realtime: bool) -> Result<()> {
+        let header = Header {
+            protocol: PROTOCOL_VERSION,
+            robots: s.robots() as u32,
+            steps,
+            scenario_hash: s.hash(),
+            realtime: realtime as u8,
+            pid: std::process::id(),
+            tag: [0; common::security::auth::TAG_LEN],
+        };
+        Ok(wire::send(
+            &self.header,
+            None,
+            wire::sign(header, &self.signing),
+        )?)
+    }
+
     /// The authentic acknowledgements waiting.
     fn telemetry(&self) -> Result<Vec<Telemetry>> {
         Ok(self.authentic(wire::drain(&self.telemetry)?, |t| t.robot))
@@ -200,16 +220,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         delay: s.delay.samples,
     };
     let ports = Ports::open(&node, &limits, run_key)?;
-    let header = Header {
-        protocol: PROTOCOL_VERSION,
-        robots: robots as u32,
-        steps,
-        scenario_hash: s.hash(),
-        realtime: args.realtime as u8,
-        pid: std::process::id(),
-        tag: [0; common::security::auth::TAG_LEN],
-    };
-    wire::send(&ports.header, None, wire::sign(header, &ports.signing))?;
+    ports.announce(&s, steps, args.realtime)?;
 
     let t0 = Instant::now();
     let mut failed: BTreeMap<RobotId, (u64, Failure)> = BTreeMap::new();
@@ -231,6 +242,15 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let out = (!args.no_record).then_some(args.out.as_path());
     let mut recorder =
         Recorder::create(out, &s, script.as_ref(), mode, t0).context("creating trajectory.csv")?;
+    let mut view = live::LiveView::open(
+        &node,
+        &limits,
+        &ports.run_key,
+        (&s, script.as_ref()),
+        steps,
+        args.realtime,
+        t0,
+    )?;
     let bar = args.progress.then(|| progress_bar(steps));
     let progress = |u: u64| {
         if let Some(b) = &bar {
@@ -244,6 +264,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         pids: &pids,
         failed: &mut failed,
         recorder: &mut recorder,
+        view: &mut view,
         stop: &stop,
         progress,
     };
@@ -253,6 +274,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         driver.lockstep(live)?
     };
     ending.join_s = join_s;
+    view.finish(ending.completed, &failed)?;
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
@@ -515,9 +537,9 @@ fn join(
 /// the attacker's acknowledgements carry no row). Returns how many arrived after the next tick.
 fn take_telemetry(
     ports: &Ports,
+    view: &mut live::LiveView,
     ts_s: f64,
-    written: u64,
-    ticked: u64,
+    (written, ticked): (u64, u64),
     live: &BTreeSet<RobotId>,
     pending: &mut BTreeMap<u64, Vec<StepRecord>>,
 ) -> Result<u64> {
@@ -525,6 +547,7 @@ fn take_telemetry(
     for t in ports.telemetry()? {
         if t.step + 1 < ticked {
             late += 1;
+            view.late(t.robot);
             tracing::debug!(
                 robot = t.robot,
                 step = t.step,
@@ -533,6 +556,7 @@ fn take_telemetry(
             );
         }
         if t.step >= written && is_robot(RobotId(t.robot)) && live.contains(&RobotId(t.robot)) {
+            view.observe(&t);
             pending.entry(t.step).or_default().push(t.to_record(ts_s));
         }
     }
@@ -548,7 +572,7 @@ fn robots_in(live: &BTreeSet<RobotId>) -> usize {
 /// records the steps that complete in it; returns the acknowledgements that came late.
 fn grace_period(
     ports: &Ports,
-    recorder: &mut Recorder,
+    (recorder, view): (&mut Recorder, &mut live::LiveView),
     pending: &mut BTreeMap<u64, Vec<StepRecord>>,
     live: &BTreeSet<RobotId>,
     ts_s: f64,
@@ -559,7 +583,7 @@ fn grace_period(
     let mut late = 0;
     while Instant::now() < end && written + (pending.len() as u64) <= ticked {
         wire::wait(&ports.telemetry_ev, Duration::from_millis(10))?;
-        late += take_telemetry(ports, ts_s, written, ticked, live, pending)?;
+        late += take_telemetry(ports, view, ts_s, (written, ticked), live, pending)?;
         written += flush(recorder, pending, 0, robots_in(live), false)?;
         if written >= ticked {
             break;
@@ -580,6 +604,20 @@ fn lose(
         live.remove(&l);
         failed.entry(l).or_insert((step, why));
     }
+}
+
+/// Takes the participants whose process died out of `live` (recorded as failed at `step`);
+/// true if the run must stop for it.
+fn lose_dead(
+    s: &Scenario,
+    pids: &BTreeMap<RobotId, u32>,
+    live: &mut BTreeSet<RobotId>,
+    failed: &mut BTreeMap<RobotId, (u64, Failure)>,
+    step: u64,
+) -> bool {
+    let dead = dead_among(pids, live);
+    lose(live, failed, step, dead.iter().map(|&l| (l, Failure::Died)));
+    !failed.is_empty() && must_stop(s, live)
 }
 
 /// True if the run stops on its failures: the scenario says so, or no robot is left.
@@ -629,6 +667,7 @@ struct Driver<'a, P: Fn(u64)> {
     pids: &'a BTreeMap<RobotId, u32>,
     failed: &'a mut BTreeMap<RobotId, (u64, Failure)>,
     recorder: &'a mut Recorder,
+    view: &'a mut live::LiveView,
     stop: &'a AtomicBool,
     progress: P,
 }
@@ -643,6 +682,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
             pids,
             failed,
             recorder,
+            view,
             stop,
             progress,
         } = self;
@@ -660,6 +700,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
                 for t in ports.telemetry()? {
                     let l = RobotId(t.robot);
                     if t.step == u && pending.remove(&l) && is_robot(l) {
+                        view.observe(&t);
                         rows.push(t.to_record(s.run.ts_s));
                     }
                 }
@@ -697,6 +738,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
             tracing::trace!(step = u, "recorded");
             recorder.checkpoint(u + 1, || failed_robots(failed))?;
             progress(u + 1);
+            view.publish_if_due(u + 1, failed)?;
         }
         Ok(Ending::new(steps, false, 0))
     }
@@ -710,6 +752,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
             pids,
             failed,
             recorder,
+            view,
             stop,
             progress,
         } = self;
@@ -734,7 +777,14 @@ impl<P: Fn(u64)> Driver<'_, P> {
                     (due - now).min(Duration::from_millis(5)),
                 )?;
             }
-            late += take_telemetry(ports, s.run.ts_s, written, ticked, &live, &mut pending)?;
+            late += take_telemetry(
+                ports,
+                view,
+                s.run.ts_s,
+                (written, ticked),
+                &live,
+                &mut pending,
+            )?;
             // Steps far behind the clock are written with whatever arrived.
             written += flush(
                 recorder,
@@ -745,20 +795,14 @@ impl<P: Fn(u64)> Driver<'_, P> {
             )?;
             recorder.checkpoint(ticked, || failed_robots(failed))?;
             progress(written);
+            view.publish_if_due(written, failed)?;
             if stop.load(Ordering::Relaxed) {
                 interrupted = true;
                 break;
             }
             if last_check.elapsed() >= Duration::from_millis(200) {
                 last_check = Instant::now();
-                let dead = dead_among(pids, &live);
-                lose(
-                    &mut live,
-                    failed,
-                    ticked,
-                    dead.iter().map(|&l| (l, Failure::Died)),
-                );
-                if !failed.is_empty() && must_stop(s, &live) {
+                if lose_dead(s, pids, &mut live, failed, ticked) {
                     break;
                 }
             }
@@ -766,7 +810,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
         if !interrupted && failed.is_empty() {
             late += grace_period(
                 ports,
-                recorder,
+                (recorder, view),
                 &mut pending,
                 &live,
                 s.run.ts_s,

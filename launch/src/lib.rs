@@ -5,6 +5,7 @@ pub mod experiment;
 pub mod plots;
 pub mod replay;
 pub mod supervise;
+pub mod top;
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
@@ -58,6 +59,9 @@ enum Command {
     /// controller sides, with `--set` overrides (a defence on or off); writes what they would
     /// have decided and says where it departs from the recording.
     Replay(replay::ReplayArgs),
+    /// A live view of a running run (read-only): per robot its step, consensus error, MPC,
+    /// alarms and refused samples; for the run, progress, rounds/s and attacks active.
+    Top(top::TopArgs),
     /// Draw (again) the plots of a run directory.
     Plot {
         /// Run directory holding trajectory.csv.
@@ -85,6 +89,10 @@ struct BenchArgs {
     /// temporary directory), a lockstep participant like the agents.
     #[arg(long)]
     record: bool,
+    /// iceoryx2 prefix of the run's services (default: unique), so that `launch top --prefix`
+    /// can watch it.
+    #[arg(long)]
+    prefix: Option<String>,
 }
 
 /// Where the scenario comes from.
@@ -190,6 +198,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::BenchRounds(a) => bench_rounds(a),
         Command::Bench(a) => bench::run(a),
         Command::Replay(a) => replay::run(a),
+        Command::Top(a) => top::run(a),
         Command::Scenario(a) => {
             print!("{}", a.load()?.to_toml());
             Ok(ExitCode::SUCCESS)
@@ -687,7 +696,7 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
     std::fs::create_dir_all(&dir)?;
     let scenario = dir.join("scenario.toml");
     write_replacing(&scenario, s.to_toml().as_bytes())?;
-    let prefix = wire::unique_prefix();
+    let prefix = a.prefix.clone().unwrap_or_else(wire::unique_prefix);
     let bin = supervise::bin_dir()?;
     // The control plane is signed in the benchmark too: its rounds/s include that cost.
     let key_file = dir.join("run.key");

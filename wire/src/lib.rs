@@ -15,6 +15,7 @@
 //! | `telemetry` + `telemetry.ev` | pub/sub + event | agent -> coordinator | [`Telemetry`] (the step's ack) |
 //! | `attack.L` | pub/sub | attacker -> robot L's plant side | [`AttackCommand`] |
 //! | `report` | pub/sub of bytes | agent -> coordinator, at the end | [`AgentReport`], postcard |
+//! | `monitor` | pub/sub, lossy | coordinator -> live views | [`Monitor`], a few times a second |
 //!
 //! Every control-plane message carries a tag ([`Signed`]): HMAC-SHA256 under its signer's key
 //! ([`common::security::auth::Signer`]) over its other fields, so a process without the run's keys can
@@ -45,11 +46,12 @@ use common::math::mpc::MpcStatus;
 use common::math::mpc::SolveRecord;
 pub use common::security::auth::ControlRefusals;
 use common::security::auth::{ControlKey, RunKey, Signer, TAG_LEN};
+use common::sim::robot::Rejection;
 use common::trace::StepRecord;
 use common::RobotId;
 
 /// Version of this protocol; processes of different versions refuse to run together.
-pub const PROTOCOL_VERSION: u32 = 6;
+pub const PROTOCOL_VERSION: u32 = 7;
 
 /// The participant id the attacker acknowledges ticks with (in the telemetry channel's `robot`).
 pub const ATTACKER: RobotId = RobotId(u16::MAX);
@@ -130,6 +132,7 @@ signed!(Hello, b"hello");
 signed!(Tick, b"tick");
 signed!(Telemetry, b"telemetry");
 signed!(AttackCommand, b"attack");
+signed!(Monitor, b"monitor");
 
 /// The bytes a tag covers: the message with a zero tag, postcard-encoded (fixed-size messages,
 /// well under 512 bytes; `None` cannot happen for them).
@@ -475,6 +478,9 @@ pub struct Telemetry {
     pub d: [f64; 2],
     /// `[h_hat, k_hat, xi, gain_ratio]`.
     pub model: [f64; 4],
+    /// Neighbour samples refused so far, by reason ([`Rejection::ALL`]'s order), then those
+    /// refused on arrival as too far ahead (`samples_early`); 0 in acknowledgements.
+    pub refused: [u32; REFUSAL_REASONS],
     /// Signed by the robot (or the attacker, for its acknowledgements).
     pub tag: [u8; TAG_LEN],
 }
@@ -491,7 +497,29 @@ fn status_from_u8(v: u8) -> MpcStatus {
     }
 }
 
+/// Reasons a robot refuses a neighbour sample, as [`Telemetry::refused`] counts them.
+pub const REFUSAL_REASONS: usize = Rejection::ALL.len() + 1;
+
+/// The names of [`Telemetry::refused`]'s counters.
+pub fn refusal_names() -> [&'static str; REFUSAL_REASONS] {
+    let mut names = ["early"; REFUSAL_REASONS];
+    for (n, r) in names.iter_mut().zip(Rejection::ALL) {
+        *n = r.name();
+    }
+    names
+}
+
 impl Telemetry {
+    /// The same row with the robot's counters of refused samples so far.
+    pub fn with_counters(self, c: &common::trace::NodeCounters) -> Self {
+        let mut refused = [0u32; REFUSAL_REASONS];
+        let all = c.samples_rejected.iter().chain([&c.samples_early]);
+        for (r, &n) in refused.iter_mut().zip(all) {
+            *r = u32::try_from(n).unwrap_or(u32::MAX);
+        }
+        Self { refused, ..self }
+    }
+
     /// The same row with what the sensor read this step (`None`: denied).
     pub fn with_sensed(self, sensed: Option<common::State>) -> Self {
         Self {
@@ -518,6 +546,7 @@ impl Telemetry {
             input: [r.v1, r.v2, r.v],
             d: r.d,
             model: [r.h_hat, r.k_hat, r.xi, r.gain_ratio],
+            refused: [0; REFUSAL_REASONS],
             tag: [0; TAG_LEN],
         }
     }
@@ -540,6 +569,7 @@ impl Telemetry {
             input: [0.0; 3],
             d: [0.0; 2],
             model: [0.0; 4],
+            refused: [0; REFUSAL_REASONS],
             tag: [0; TAG_LEN],
         }
     }
@@ -568,6 +598,128 @@ impl Telemetry {
                 iterations: self.solve_iterations,
             }),
         }
+    }
+}
+
+/// One robot in the coordinator's live snapshot of the run, for a live view (`launch top`):
+/// published a few times a second on `monitor`, one message per robot, every one carrying the
+/// run's progress too. Nothing in the run reads it, and the channel drops what a slow view has
+/// not read (safe overflow), so a view can never hold the run up.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize)]
+#[type_name("SecureConsensusMonitor")]
+#[repr(C)]
+pub struct Monitor {
+    /// Snapshot number (every robot's message of one snapshot has the same).
+    pub snapshot: u64,
+    /// Steps recorded so far.
+    pub steps_done: u64,
+    /// Steps of the run.
+    pub steps: u64,
+    /// Wall time since the coordinator started (us).
+    pub elapsed_us: u64,
+    /// The robot's last recorded step (`u64::MAX`: none yet).
+    pub step: u64,
+    /// The coordinator's pid (a view stops when it is gone).
+    pub coordinator_pid: u32,
+    /// Robots in the run.
+    pub robots: u16,
+    /// Robot index.
+    pub robot: u16,
+    /// 1 in real time, 0 in lockstep.
+    pub realtime: u8,
+    /// 1 in the run's last snapshot.
+    pub ended: u8,
+    /// 0 once the robot has failed (died or missed its deadline).
+    pub live: u8,
+    /// The last row's [`MpcStatus`] as `u8`.
+    pub mpc: u8,
+    /// The last row's consensus error.
+    pub d: [f64; 2],
+    /// The last solve's wall time (us).
+    pub solve_us: u32,
+    /// The last solve's iterations.
+    pub solve_iterations: u32,
+    /// Solves attempted so far.
+    pub solves: u32,
+    /// Solves that were not usable.
+    pub solve_failures: u32,
+    /// Acknowledgements that arrived after the next tick (real time).
+    pub late_acks: u32,
+    /// Attack kinds of the script active on this robot now, one bit per
+    /// `common::io::script::KINDS` index.
+    pub attacks: u32,
+    /// Steps so far that carried each record flag bit (`common::trace::flags`, bit `i`).
+    pub flag_steps: [u32; 16],
+    /// The robot's samples refused so far, as [`Telemetry::refused`].
+    pub refused: [u32; REFUSAL_REASONS],
+    /// Signed by the coordinator.
+    pub tag: [u8; TAG_LEN],
+}
+
+/// [`Monitor::step`] of a robot with no row yet.
+pub const NO_STEP: u64 = u64::MAX;
+
+impl Monitor {
+    /// Robot `robot`'s entry before any row, in a run of `robots` robots and `steps` steps.
+    pub fn new(robot: RobotId, robots: usize, steps: u64, realtime: bool) -> Self {
+        Self {
+            snapshot: 0,
+            steps_done: 0,
+            steps,
+            elapsed_us: 0,
+            step: NO_STEP,
+            coordinator_pid: std::process::id(),
+            robots: u16::try_from(robots).unwrap_or(u16::MAX),
+            robot: robot.0,
+            realtime: realtime as u8,
+            ended: 0,
+            live: 1,
+            mpc: MpcStatus::NotMpc as u8,
+            d: [f64::NAN; 2],
+            solve_us: 0,
+            solve_iterations: 0,
+            solves: 0,
+            solve_failures: 0,
+            late_acks: 0,
+            attacks: 0,
+            flag_steps: [0; 16],
+            refused: [0; REFUSAL_REASONS],
+            tag: [0; TAG_LEN],
+        }
+    }
+
+    /// Takes the robot's acknowledgement of a step: its row becomes the last one, its flags
+    /// and solve are counted.
+    pub fn observe(&mut self, t: &Telemetry) {
+        self.step = t.step;
+        self.mpc = t.mpc;
+        self.d = t.d;
+        if t.solve_attempted != 0 {
+            self.solves = self.solves.saturating_add(1);
+            self.solve_failures = self
+                .solve_failures
+                .saturating_add(u32::from(t.solve_ok == 0));
+            self.solve_us = t.solve_us;
+            self.solve_iterations = t.solve_iterations;
+        }
+        for (i, n) in self.flag_steps.iter_mut().enumerate() {
+            *n = n.saturating_add((t.flags >> i) & 1);
+        }
+        self.refused = t.refused;
+    }
+
+    /// Steps so far that carried any bit of `flags` counted bit by bit (a step with two of
+    /// them counts twice).
+    pub fn flagged(&self, flags: u32) -> u64 {
+        (0..16)
+            .filter(|i| flags >> i & 1 == 1)
+            .map(|i| u64::from(self.flag_steps[i]))
+            .sum()
+    }
+
+    /// The last row's MPC status.
+    pub fn status(&self) -> MpcStatus {
+        status_from_u8(self.mpc)
     }
 }
 
@@ -862,6 +1014,52 @@ pub fn telemetry_channel(node: &Node<Ipc>, l: &Limits) -> Result<PubSub<Telemetr
         .max_nodes(l.nodes())
         .open_or_create()
         .map_err(|e| ipc_err("opening telemetry")(e))
+}
+
+/// Live views a run admits at once (subscribers of `monitor`).
+pub const MAX_VIEWS: usize = 4;
+
+/// The monitor channel, on the coordinator's side (it creates it).
+pub fn monitor_channel(node: &Node<Ipc>, l: &Limits) -> Result<PubSub<Monitor>, ProtocolError> {
+    node.service_builder(&service_name("monitor")?)
+        .publish_subscribe::<Monitor>()
+        .history_size(0)
+        // Two snapshots; a view that falls behind loses the oldest, the coordinator never waits.
+        .subscriber_max_buffer_size(l.robots * 2)
+        .enable_safe_overflow(true)
+        .max_publishers(1)
+        .max_subscribers(MAX_VIEWS)
+        .max_nodes(1 + MAX_VIEWS)
+        .open_or_create()
+        .map_err(|e| ipc_err("opening monitor")(e))
+}
+
+/// True if the run under `prefix` has its monitor channel (its coordinator is up). Asks
+/// without a node, so a view that waits for a run leaves nothing in shared memory.
+pub fn monitor_exists(prefix: &str) -> Result<bool, ProtocolError> {
+    use iceoryx2::service::messaging_pattern::MessagingPattern;
+    use iceoryx2::service::Service as _;
+    iceoryx2::service::ipc::Service::does_exist(
+        &service_name("monitor")?,
+        &config_for(prefix)?,
+        MessagingPattern::PublishSubscribe,
+    )
+    .map_err(|e| ipc_err("looking for the monitor channel")(e))
+}
+
+/// The monitor channel, on a view's side: opens it as the coordinator made it (a view does not
+/// know the run's size), and never creates it. `Ok(None)` while it does not exist.
+pub fn open_monitor(node: &Node<Ipc>) -> Result<Option<PubSub<Monitor>>, ProtocolError> {
+    use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as E;
+    match node
+        .service_builder(&service_name("monitor")?)
+        .publish_subscribe::<Monitor>()
+        .open()
+    {
+        Ok(f) => Ok(Some(f)),
+        Err(E::DoesNotExist) => Ok(None),
+        Err(e) => Err(ipc_err("opening monitor")(e)),
+    }
 }
 
 /// The attack-injection channel of robot `l`.
@@ -1231,6 +1429,87 @@ mod tests {
         for other in ["sc_abc_1_x", "sc_1_x", "iox2_1_2_x", "sc_1_2"] {
             assert_eq!(creator_of(other), None, "{other}");
         }
+    }
+
+    /// A robot's acknowledgement of step `u` with `flags`, a solve (ok or not) or none.
+    fn ack_of(
+        u: u64,
+        flags: u32,
+        solve: Option<(bool, u32)>,
+        refused: [u32; REFUSAL_REASONS],
+    ) -> Telemetry {
+        let mut t = Telemetry::ack(u, RobotId(2));
+        t.flags = flags;
+        t.d = [0.5, -(u as f64)];
+        t.mpc = MpcStatus::Solved as u8;
+        if let Some((ok, us)) = solve {
+            t.solve_attempted = 1;
+            t.solve_ok = ok as u8;
+            t.solve_us = us;
+            t.solve_iterations = 17;
+        }
+        Telemetry { refused, ..t }
+    }
+
+    #[test]
+    fn a_monitor_entry_counts_flags_solves_and_keeps_the_last_row() {
+        use common::trace::flags as f;
+        let mut m = Monitor::new(RobotId(2), 4, 100, false);
+        assert_eq!((m.step, m.solves, m.flagged(u32::MAX)), (NO_STEP, 0, 0));
+        let mut refused = [0; REFUSAL_REASONS];
+        m.observe(&ack_of(
+            0,
+            f::SAMPLE_FORGED | f::MISSING_SAMPLE,
+            Some((true, 900)),
+            refused,
+        ));
+        refused[Rejection::BadTag as usize] = 3;
+        m.observe(&ack_of(1, f::SAMPLE_FORGED, None, refused));
+        m.observe(&ack_of(
+            2,
+            f::MEASUREMENT_IMPLAUSIBLE | f::MEASUREMENT_INCONSISTENT,
+            Some((false, 1200)),
+            refused,
+        ));
+        // By hand: forged on steps 0 and 1, missing on 0, both measurement alarms on 2.
+        assert_eq!(m.flagged(f::SAMPLE_FORGED), 2);
+        assert_eq!(m.flagged(f::MISSING_SAMPLE), 1);
+        assert_eq!(m.flagged(f::MEASUREMENT_ALARM), 2);
+        assert_eq!(m.flagged(f::SAMPLE_ALARM), 0);
+        assert_eq!(m.flagged(u32::MAX), 5);
+        // The last row; the last solve (step 1 had none); two solves, one failed.
+        assert_eq!((m.step, m.d), (2, [0.5, -2.0]));
+        assert_eq!(
+            (m.solves, m.solve_failures, m.solve_us, m.solve_iterations),
+            (2, 1, 1200, 17)
+        );
+        assert_eq!(m.status(), MpcStatus::Solved);
+        assert_eq!(m.refused[Rejection::BadTag as usize], 3);
+        // It signs and verifies as every control message does.
+        let key = RunKey::from_bytes([7; 32]).control_key(Signer::Coordinator);
+        let signed = sign(m, &key);
+        assert!(verify(&signed, &key));
+        let altered = Monitor {
+            steps_done: 3,
+            ..signed
+        };
+        assert!(!verify(&altered, &key));
+    }
+
+    #[test]
+    fn telemetry_carries_the_refusal_counters_by_reason() {
+        let c = common::trace::NodeCounters {
+            samples_rejected: [1, 2, 3, 4, 5, 6, 7],
+            samples_early: u64::from(u32::MAX) + 9,
+            ..Default::default()
+        };
+        let t = Telemetry::ack(0, RobotId(0)).with_counters(&c);
+        assert_eq!(t.refused, [1, 2, 3, 4, 5, 6, 7, u32::MAX]);
+        let names = refusal_names();
+        assert_eq!(
+            (names[5], names[6], names[7]),
+            ("bad_tag", "replayed", "early")
+        );
     }
 
     #[test]

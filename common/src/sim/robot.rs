@@ -115,6 +115,32 @@ pub enum Rejection {
     Replayed,
 }
 
+impl Rejection {
+    /// Every reason, in the order of [`crate::trace::NodeCounters::samples_rejected`].
+    pub const ALL: [Rejection; 7] = [
+        Rejection::NotANeighbour,
+        Rejection::NonFinite,
+        Rejection::Duplicate,
+        Rejection::Stale,
+        Rejection::Misrouted,
+        Rejection::BadTag,
+        Rejection::Replayed,
+    ];
+
+    /// Its name in reports (`bad_tag`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Rejection::NotANeighbour => "not_a_neighbour",
+            Rejection::NonFinite => "non_finite",
+            Rejection::Duplicate => "duplicate",
+            Rejection::Stale => "stale",
+            Rejection::Misrouted => "misrouted",
+            Rejection::BadTag => "bad_tag",
+            Rejection::Replayed => "replayed",
+        }
+    }
+}
+
 /// How far ahead of a robot a neighbour's sample may claim to be (steps): far beyond any real
 /// lag between agents (real-time mode catches up in order), far below what memory minds.
 pub const MAX_AHEAD: u64 = 1000;
@@ -1114,6 +1140,16 @@ mod tests {
         assert!((out.d[0] - 0.5).abs() < 1e-12);
         assert_ne!(out.flags & flags::MISSING_SAMPLE, 0);
         assert_eq!(n.counters().samples_missing, 1);
+    }
+
+    #[test]
+    fn rejection_reasons_index_the_counters() {
+        for (i, r) in Rejection::ALL.iter().enumerate() {
+            assert_eq!(*r as usize, i, "{}", r.name());
+        }
+        let names: std::collections::BTreeSet<_> =
+            Rejection::ALL.iter().map(|r| r.name()).collect();
+        assert_eq!(names.len(), Rejection::ALL.len());
     }
 
     #[test]
