@@ -162,12 +162,7 @@ impl Agent {
             incoming.push((from, wire::subscriber(&f, "edge", 0)?));
             edges.push((f, false));
         }
-        let report = wire::report_channel(node, limits)?
-            .publisher_builder()
-            .initial_max_slice_len(wire::MAX_REPORT_BYTES + common::security::auth::TAG_LEN)
-            .create()
-            .map_err(anyhow::Error::new)
-            .context("creating the report publisher")?;
+        let report = wire::report_publisher(&wire::report_channel(node, limits)?)?;
         let robot = if echo {
             None
         } else {

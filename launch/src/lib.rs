@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod experiment;
+pub mod hosts;
 pub mod plots;
 pub mod replay;
 pub mod supervise;
@@ -176,6 +177,15 @@ struct RunArgs {
     /// Do not record, not even an attacked run.
     #[arg(long, conflicts_with = "record")]
     no_record: bool,
+    /// Split the robots over this many hosts (contiguous groups, host 0 also runs the
+    /// coordinator), emulated on this machine in network namespaces joined by zenoh bridges;
+    /// the scenario's `[hosts]` groups otherwise.
+    #[arg(long, conflicts_with = "in_process", value_parser = clap::value_parser!(u64).range(1..=64))]
+    hosts: Option<u64>,
+    /// The emulated link between hosts, in netem's words: `delay 20ms 5ms loss 2%` (applied
+    /// by the bridges: see `common::sim::link`).
+    #[arg(long, value_name = "SPEC")]
+    netem: Option<String>,
 }
 
 #[derive(Debug, Args)]
@@ -327,7 +337,19 @@ pub(crate) fn progress(len: u64, what: &str) -> indicatif::ProgressBar {
 }
 
 fn run_scenario(a: RunArgs) -> Result<ExitCode> {
-    let s = a.scenario.load()?;
+    let mut s = a.scenario.load()?;
+    if let Some(h) = a.hosts {
+        s.hosts = common::io::scenario::HostsSection::even(s.robots(), h as usize);
+    }
+    if let Some(spec) = &a.netem {
+        common::sim::link::LinkSpec::parse(spec)
+            .map_err(|e| common::io::exit::BadInput(e.to_string()))?;
+        if s.hosts.is_single() {
+            anyhow::bail!(common::io::exit::BadInput(
+                "--netem shapes the links between hosts: give --hosts (or [hosts] groups)".into()
+            ));
+        }
+    }
     if s.security.resilient && !s.security.require_robust {
         let (g, f) = (s.graph()?, s.security.trim);
         let answer = g.resilience(f);
@@ -348,6 +370,7 @@ fn run_scenario(a: RunArgs) -> Result<ExitCode> {
             // Attacked runs are the ones whose messages matter (forgeries, replays, commands).
             record: a.record || (a.attack.is_some() && !a.in_process && !a.no_record),
             verbose: true,
+            netem: a.netem,
         },
         &stop,
     )
@@ -365,6 +388,8 @@ pub(crate) struct Plan<'a> {
     pub record: bool,
     /// Print the summary table and where the records are.
     pub verbose: bool,
+    /// The emulated link between hosts (runs over several hosts).
+    pub netem: Option<String>,
 }
 
 /// Carries out a run: records, summary and plots in `p.dir`.
@@ -460,13 +485,25 @@ fn run_distributed(
         record: p.record,
     };
     let progress = verbose && std::io::stderr().is_terminal();
-    let mut procs = vec![supervise::spawn(
-        "coordinator",
-        &bin.join("coordinator"),
-        &run.coordinator_args(realtime, progress),
-    )?];
-    let children = run.participants(s.robots(), &bin);
-    for (name, program, args) in children {
+    // Several hosts: their network first (namespaces, or the loopback), removed on return.
+    let network = (!s.hosts.is_single()).then(|| hosts::Network::create(s.hosts.hosts()));
+    let place = |k: usize, program: PathBuf, args: Vec<String>| match &network {
+        Some(n) => n.command(k, &program, args),
+        None => (program, args),
+    };
+    let (program, args) = place(
+        0,
+        bin.join("coordinator"),
+        run.coordinator_args(realtime, progress),
+    );
+    let mut procs = vec![supervise::spawn("coordinator", &program, &args)?];
+    let mut children = Vec::new();
+    if let Some(n) = &network {
+        children.extend(run.bridges(s, &bin, n, p.netem.as_deref()));
+    }
+    children.extend(run.participants(s, &bin));
+    for (name, host, program, args) in children {
+        let (program, args) = place(host, program, args);
         match supervise::spawn(&name, &program, &args) {
             Ok(p) => procs.push(p),
             Err(e) => {
@@ -482,9 +519,13 @@ fn run_distributed(
         FailurePolicy::Continue => None,
     };
     let outcome = supervise::supervise(&mut procs, stop, Duration::from_secs(5), failure_grace);
-    // Every child has exited: release the run's iceoryx2 resources.
-    let _ = wire::cleanup_dead_nodes(prefix);
-    let _ = wire::remove_leftovers(prefix);
+    // Every child has exited: release the run's iceoryx2 resources, on every host.
+    for k in 0..s.hosts.hosts() {
+        let prefix = wire::host_prefix(prefix, k);
+        let _ = wire::cleanup_dead_nodes(&prefix);
+        let _ = wire::remove_leftovers(&prefix);
+    }
+    drop(network);
     let coordinator_ok = outcome.coordinator.is_some_and(|s| s.success());
     if !outcome.interrupted {
         report_failures(&procs, &outcome);
@@ -550,22 +591,24 @@ impl ChildRun<'_> {
         args
     }
 
-    /// Every agent's, then the attacker's (with a script) and the recorder's (when
-    /// recording): name, program, arguments.
-    fn participants(&self, robots: usize, bin: &Path) -> Vec<(String, PathBuf, Vec<String>)> {
-        let mut out: Vec<_> = (1..=robots)
+    /// Every agent's (on its host, under its host's prefix), then the attacker's (with a
+    /// script) and the recorder's (when recording), both on host 0: name, host, program,
+    /// arguments.
+    fn participants(&self, s: &Scenario, bin: &Path) -> Vec<(String, usize, PathBuf, Vec<String>)> {
+        let mut out: Vec<_> = (1..=s.robots())
             .map(|l| {
+                let host = s.hosts.host_of(RobotId::from_index(l - 1));
                 let args = vec![
                     "--id".to_string(),
                     l.to_string(),
                     "--prefix".into(),
-                    self.prefix.to_string(),
+                    wire::host_prefix(self.prefix, host),
                     "--scenario".into(),
                     self.scenario.clone(),
                     "--key-file".into(),
                     self.key_file.clone(),
                 ];
-                (format!("agent-{l}"), bin.join("agent"), args)
+                (format!("agent-{l}"), host, bin.join("agent"), args)
             })
             .collect();
         if let Some(script) = self.attack {
@@ -575,14 +618,58 @@ impl ChildRun<'_> {
                 "--script".into(),
                 script.display().to_string(),
             ];
-            out.push(("attacker".to_string(), bin.join("attacker"), args));
+            out.push(("attacker".to_string(), 0, bin.join("attacker"), args));
         }
         if self.record {
             let mut args = self.run_args();
             args.extend(["--key-file".into(), self.key_file.clone()]);
-            out.push(("recorder".to_string(), bin.join("recorder"), args));
+            out.push(("recorder".to_string(), 0, bin.join("recorder"), args));
         }
         out
+    }
+
+    /// One bridge per host: each listens on its endpoint and connects to those of the hosts
+    /// before it.
+    fn bridges(
+        &self,
+        s: &Scenario,
+        bin: &Path,
+        n: &hosts::Network,
+        netem: Option<&str>,
+    ) -> Vec<(String, usize, PathBuf, Vec<String>)> {
+        (0..s.hosts.hosts())
+            .map(|k| {
+                let mut args = vec![
+                    "--prefix".to_string(),
+                    self.prefix.to_string(),
+                    "--host".into(),
+                    k.to_string(),
+                    "--scenario".into(),
+                    self.scenario.clone(),
+                    "--listen".into(),
+                    n.endpoints[k].clone(),
+                    "--out".into(),
+                    self.dir.display().to_string(),
+                    "--join-timeout-s".into(),
+                    s.runtime.join_timeout_s.to_string(),
+                    "--seed".into(),
+                    (s.plant.noise_seed ^ k as u64).to_string(),
+                ];
+                for e in &n.endpoints[..k] {
+                    args.extend(["--connect".into(), e.clone()]);
+                }
+                if self.attack.is_some() {
+                    args.push("--attacker".into());
+                }
+                if self.record {
+                    args.push("--recorder".into());
+                }
+                if let Some(spec) = netem {
+                    args.extend(["--netem".into(), spec.to_string()]);
+                }
+                (format!("bridge-{k}"), k, bin.join("bridge"), args)
+            })
+            .collect()
     }
 }
 

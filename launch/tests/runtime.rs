@@ -47,7 +47,13 @@ impl Guard {
 
     /// Spawns `launch run` with the given extra arguments; output into `out(run)`.
     fn launch(&mut self, run: &str, extra: &[&str]) -> usize {
+        self.launch_with(run, extra, &[])
+    }
+
+    /// The same, with variables added to the launcher's environment (and so its children's).
+    fn launch_with(&mut self, run: &str, extra: &[&str], env: &[(&str, &str)]) -> usize {
         let mut cmd = Command::new(bin("launch"));
+        cmd.envs(env.iter().copied());
         cmd.args([
             "run",
             "--prefix",
@@ -1575,4 +1581,195 @@ fn the_live_view_follows_a_run_and_exits_on_q_and_at_the_run_s_end() {
         "{:?}",
         wire::leftovers(&prefix)
     );
+}
+
+/// A bridge's counts (`bridge-<k>.json`).
+fn bridge_counts(dir: &Path, k: usize) -> serde_json::Value {
+    let path = dir.join(format!("bridge-{k}.json"));
+    serde_json::from_slice(&std::fs::read(&path).expect("bridge counts")).unwrap()
+}
+
+/// The network namespaces the launcher with process id `pid` made (`sc<pid>n<run>h<k>`, the hub).
+fn namespaces_of(pid: u32) -> Vec<String> {
+    let out = Command::new("ip").args(["netns", "list"]).output();
+    out.map(|o| {
+        String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .filter_map(|l| l.split_whitespace().next())
+            .filter(|n| n.starts_with(&format!("sc{pid}n")))
+            .map(str::to_string)
+            .collect()
+    })
+    .unwrap_or_default()
+}
+
+/// Lockstep across emulated hosts, whatever the link does: two hosts in network namespaces
+/// through 1 ms +- 1 ms and 10% loss, three hosts (so that samples and ticks reach a host on
+/// different streams) under the mixed attack script with its recorder, and two hosts on the
+/// loopback fallback: every row equals the in-process run's, the crossing messages are all
+/// there, and nothing is left behind.
+#[test]
+fn lockstep_across_emulated_hosts_is_bit_identical_through_delay_and_loss() {
+    let mut g = Guard::new("hosts");
+    let script = g.out("mixed.toml");
+    std::fs::write(&script, MIXED_SCRIPT).unwrap();
+    let script_arg = script.display().to_string();
+    let sets = [
+        "run.duration_s=3".to_string(),
+        "security.warmup_s=0.25".into(),
+        SLOW_OK.into(),
+    ];
+    let mut common_args: Vec<&str> = sets.iter().flat_map(|x| ["--set", x.as_str()]).collect();
+    common_args.push("--netem");
+    let two = [
+        &common_args[..],
+        &["delay 1ms 1ms loss 10%", "--hosts", "2"],
+    ]
+    .concat();
+    let three = [
+        &common_args[..],
+        &["delay 1ms loss 5%", "--hosts", "3", "--attack", &script_arg],
+    ]
+    .concat();
+    // Without `ip` on the PATH no namespace can be made: the loopback fallback, said so.
+    let no_ip = [("PATH", "/nonexistent")];
+    for (run, args, attacked, env) in [
+        ("two", two.clone(), false, &[][..]),
+        ("three", three, true, &[][..]),
+        ("loopback", two, false, &no_ip[..]),
+    ] {
+        let i = g.launch_with(run, &args, env);
+        let launcher = g.children[i].id();
+        let (status, err) = g.wait(i);
+        assert!(status.success(), "{run}: launch failed: {err}");
+        assert_eq!(
+            err.contains("share the loopback"),
+            run == "loopback",
+            "{err}"
+        );
+        let dir = g.out(run);
+        let got = std::fs::read_to_string(dir.join("trajectory.csv")).unwrap();
+        let want = oracle_csv_attacked(&sets, attacked.then_some(script.as_path()));
+        assert_eq!(got.lines().count(), 1 + 60 * 4);
+        assert!(
+            got == want,
+            "{run}: the run across hosts differs from in-process"
+        );
+        let b1 = bridge_counts(&dir, 1);
+        if run != "three" {
+            // Robots 3 and 4 on host 1: the four edges 3 -> 1, 3 -> 2, 4 -> 1, 4 -> 2 cross
+            // (eq. 93), and their acknowledgements; losses were retransmitted, never dropped.
+            assert_eq!(b1["sent"]["edge"], 4 * 60, "{b1}");
+            assert_eq!(b1["sent"]["telemetry"], 2 * 60, "{b1}");
+            assert_eq!(bridge_counts(&dir, 0)["delivered"]["edge"], 4 * 60);
+            assert!(b1["lost"].as_u64().unwrap() > 0, "{b1}");
+        } else {
+            // Hosts 1 and 2 tell each other every tick they see.
+            assert_eq!(b1["sent"]["seen"], 60, "{b1}");
+            assert_eq!(bridge_counts(&dir, 2)["delivered"]["seen"], 60);
+            assert!(dir.join("messages.mcap").exists());
+        }
+        for (name, pid) in pids(&dir) {
+            assert!(!pid_alive(pid), "{run}: {name} survived");
+        }
+        assert!(namespaces_of(launcher).is_empty(), "{run}: namespaces left");
+        for k in 0..3 {
+            let prefix = wire::host_prefix(&format!("{}{run}_", g.prefix), k);
+            assert!(
+                wire::leftovers(&prefix).is_empty(),
+                "{run}: host {k}'s files left"
+            );
+        }
+    }
+}
+
+/// A bridge that alters every sample it carries (state + 1, tag kept: the test hook
+/// `bridge::FORGE_TEST_ENV`) changes nothing with authentication on: every altered copy is
+/// refused as a bad tag by its receiver, and every value of every row is the in-process run's
+/// (only the flags say that something was refused).
+#[test]
+fn samples_altered_on_the_network_are_refused_end_to_end() {
+    let mut g = Guard::new("altered");
+    let sets = ["run.duration_s=2".to_string(), SLOW_OK.into()];
+    let mut args: Vec<&str> = sets.iter().flat_map(|x| ["--set", x.as_str()]).collect();
+    args.extend(["--hosts", "2"]);
+    let i = g.launch_with("run", &args, &[(bridge::FORGE_TEST_ENV, "1")]);
+    let (status, err) = g.wait(i);
+    assert!(status.success(), "launch failed: {err}");
+    let dir = g.out("run");
+    let got = std::fs::read_to_string(dir.join("trajectory.csv")).unwrap();
+    assert_eq!(without_flags(&got), without_flags(&oracle_csv(&sets)));
+    let forged = bridge_counts(&dir, 1)["sent"]["forged"].as_u64().unwrap();
+    assert_eq!(forged, 4 * 40);
+    let bad_tag = common::sim::robot::Rejection::ALL
+        .iter()
+        .position(|r| r.name() == "bad_tag")
+        .unwrap();
+    let s = summary(&dir);
+    let refused: Vec<u64> = s["agents"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a["counters"]["samples_rejected"][bad_tag].as_u64().unwrap())
+        .collect();
+    // Robots 1 and 2 hear robots 3 and 4 across the link; the altered copies of the last
+    // step's samples are never taken (the run ends first).
+    assert_eq!(refused[2..], [0, 0]);
+    assert_eq!(refused[0] + refused[1], forged - 4, "{refused:?}");
+    let accepted: u64 = s["agents"][0]["counters"]["insider_accepted"]
+        .as_u64()
+        .unwrap()
+        + s["agents"][0]["counters"]["outsider_accepted"]
+            .as_u64()
+            .unwrap();
+    assert_eq!(accepted, 0);
+}
+
+/// Killing one host's bridge mid-run: the run stops, the launcher names the bridge as what
+/// failed first, and no process, namespace or shared-memory file is left.
+#[test]
+fn a_killed_bridge_stops_the_run_and_is_named() {
+    let mut g = Guard::new("bridge_kill");
+    let i = g.launch(
+        "run",
+        &[
+            "--hosts",
+            "2",
+            "--set",
+            "run.duration_s=500",
+            "--set",
+            "mpc.resolve=triggered",
+            "--set",
+            "runtime.step_deadline_s=3",
+        ],
+    );
+    let launcher = g.children[i].id();
+    let dir = g.out("run");
+    wait_rows(&dir, 4 * 30);
+    let bridge = pids(&dir)
+        .into_iter()
+        .find(|(n, _)| n == "bridge-1")
+        .unwrap()
+        .1;
+    signal(bridge as u32, 9);
+    let (status, err) = g.wait(i);
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(err.contains("bridge-1 failed first"), "{err}");
+    // The coordinator records the robots cut off whose acknowledgement it was waiting for
+    // (one of them may have sent its own before the bridge went).
+    let s = summary(&dir);
+    let failed = s["run"]["failed_robots"].as_array().unwrap().clone();
+    assert!(
+        !failed.is_empty() && failed.iter().all(|r| r == 3 || r == 4),
+        "{}",
+        s["run"]
+    );
+    for (name, pid) in pids(&dir) {
+        assert!(!pid_alive(pid), "{name} survived");
+    }
+    assert!(namespaces_of(launcher).is_empty(), "namespaces left");
+    for k in 0..2 {
+        let prefix = wire::host_prefix(&format!("{}run_", g.prefix), k);
+        assert!(wire::leftovers(&prefix).is_empty(), "host {k}'s files left");
+    }
 }

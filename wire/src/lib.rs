@@ -29,11 +29,13 @@
 //! anything (a lost wake-up was seen in iceoryx2 0.10 lockstep runs).
 
 use iceoryx2::config::Config;
+pub use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::node::{Node, NodeBuilder, NodeState, NodeView};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+pub use iceoryx2::prelude::ZeroCopySend;
 use iceoryx2::prelude::*;
 use thiserror::Error;
 
@@ -172,7 +174,7 @@ pub fn participant_key(run: &RunKey, robots: usize, id: u16) -> Option<ControlKe
 }
 
 /// The run's header, published once by the coordinator with history 1.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("SecureConsensusHeader")]
 #[repr(C)]
 pub struct Header {
@@ -205,7 +207,7 @@ pub enum Role {
 }
 
 /// A participant announcing itself.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("SecureConsensusHello")]
 #[repr(C)]
 pub struct Hello {
@@ -237,7 +239,7 @@ pub enum TickCommand {
 }
 
 /// The coordinator's clock.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("SecureConsensusTick")]
 #[repr(C)]
 pub struct Tick {
@@ -261,7 +263,7 @@ impl Tick {
 }
 
 /// A state sample on a graph edge.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("SecureConsensusSample")]
 #[repr(C)]
 pub struct WireSample {
@@ -321,7 +323,7 @@ pub enum AttackTarget {
 /// A command to a robot's attack-injection port: the plant side's effect, or the tamper on one
 /// outgoing edge (a compromised sender). It holds from step `step` until the next command for
 /// the same target; a scripted attacker sends each step's changes one step ahead.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("SecureConsensusAttack")]
 #[repr(C)]
 pub struct AttackCommand {
@@ -444,7 +446,7 @@ pub use common::trace::AgentReport;
 pub const MAX_REPORT_BYTES: usize = 4096;
 
 /// One robot's record of one step: the step's acknowledgement to the coordinator.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("SecureConsensusTelemetry")]
 #[repr(C)]
 pub struct Telemetry {
@@ -992,10 +994,10 @@ pub fn edge_channel(
     .history_size(0)
     .subscriber_max_buffer_size(l.delay + 8)
     .enable_safe_overflow(true)
-    // The robot itself, and an attacker forging samples under its identity.
+    // The robot itself, an attacker forging samples under its identity, and a host's bridge.
     .max_publishers(4)
-    // The receiver, an attacker overhearing for replays, and the recorder.
-    .max_subscribers(3)
+    // The receiver, an attacker overhearing for replays, the recorder, and a host's bridge.
+    .max_subscribers(4)
     .max_nodes(l.nodes())
     .open_or_create()
     .map_err(|e| ipc_err(format!("opening edge {from} -> {to}"))(e))
@@ -1126,14 +1128,46 @@ pub fn send_report(
     let mut bytes = encode_report(report);
     let tag = key.tag(b"report", &bytes);
     bytes.extend_from_slice(&tag);
+    send_bytes(p, &bytes)
+}
+
+/// Sends `bytes` on a channel of bytes (a report, as it was: a bridge relays them).
+pub fn send_bytes(p: &Publisher<Ipc, [u8], ()>, bytes: &[u8]) -> Result<(), ProtocolError> {
     let sample = p
         .loan_slice_uninit(bytes.len())
         .map_err(|e| ipc_err("loan report")(e))?;
-    let sample = sample.write_from_slice(&bytes);
+    let sample = sample.write_from_slice(bytes);
     sample
         .send()
         .map(|_| ())
         .map_err(|e| ipc_err("send report")(e))
+}
+
+/// Receives every waiting message of a channel of bytes, unchecked (a bridge relays them; the
+/// receiver checks).
+pub fn drain_bytes(s: &Subscriber<Ipc, [u8], ()>) -> Result<Vec<Vec<u8>>, ProtocolError> {
+    let mut out = Vec::new();
+    while let Some(sample) = s.receive().map_err(|e| ipc_err("receive report")(e))? {
+        out.push(sample.payload().to_vec());
+    }
+    Ok(out)
+}
+
+/// The publisher of a report (its largest size: [`MAX_REPORT_BYTES`] and the tag).
+pub fn report_publisher(
+    f: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u8], ()>,
+) -> Result<ReportPublisher, ProtocolError> {
+    f.publisher_builder()
+        .initial_max_slice_len(MAX_REPORT_BYTES + TAG_LEN)
+        .create()
+        .map_err(|e| ipc_err("creating the report publisher")(e))
+}
+
+/// A publisher's unique id (a bridge skips what its own publishers sent).
+pub fn publisher_id<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    p: &Publisher<Ipc, T, ()>,
+) -> UniquePublisherId {
+    p.id()
 }
 
 /// Receives every waiting report: those whose tag verifies under their robot's key (of `run`
@@ -1393,6 +1427,33 @@ pub fn drain<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
         out.push(*sample.payload());
     }
     Ok(out)
+}
+
+/// Drains every sample waiting on a subscriber, except those sent by `skip` (a bridge's own
+/// publishers, so that it never relays back what it relayed in).
+pub fn drain_except<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    s: &Subscriber<Ipc, T, ()>,
+    skip: &[UniquePublisherId],
+) -> Result<Vec<T>, ProtocolError> {
+    let mut out = Vec::new();
+    while let Some(sample) = s.receive().map_err(|e| ipc_err("receive")(e))? {
+        if !skip.contains(&sample.header().publisher_id()) {
+            out.push(*sample.payload());
+        }
+    }
+    Ok(out)
+}
+
+/// The prefix of host `host`'s services in a run split over hosts: the coordinator's host (0)
+/// keeps the run's prefix, so that `launch top --prefix` and the attacker find it; host `k`
+/// adds `h<k>_`. No service, node or shared-memory segment of one host is visible from
+/// another.
+pub fn host_prefix(prefix: &str, host: usize) -> String {
+    if host == 0 {
+        prefix.to_string()
+    } else {
+        format!("{prefix}h{host}_")
+    }
 }
 
 /// Waits up to `timeout` for a wake-up on `l` (events are consumed; the caller then drains).

@@ -39,11 +39,23 @@ pub fn init_logging(name: &'static str) -> Result<(), common::io::exit::BadInput
         _ => LevelFilter::INFO,
     };
     // Only fails if a subscriber is already set (a second call in one process): keep that one.
-    let _ = tracing_subscriber::fmt()
+    // Libraries' own info (zenoh says where it listens and its id) only from debug on.
+    let quiet = if level >= LevelFilter::DEBUG {
+        level
+    } else {
+        level.min(LevelFilter::WARN)
+    };
+    let targets = tracing_subscriber::filter::Targets::new()
+        .with_default(level)
+        .with_target("zenoh", quiet);
+    use tracing_subscriber::layer::SubscriberExt;
+    let subscriber = tracing_subscriber::fmt()
         .with_max_level(level)
         .with_writer(std::io::stderr)
         .event_format(Prefixed(name))
-        .try_init();
+        .finish()
+        .with(targets);
+    let _ = tracing::subscriber::set_global_default(subscriber);
     Ok(())
 }
 

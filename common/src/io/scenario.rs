@@ -406,6 +406,86 @@ impl Default for RuntimeSection {
     }
 }
 
+/// Which host each robot runs on, for a run over several hosts joined by a network (the
+/// bridges relay what crosses between them). Host 0 also runs the coordinator, the attacker
+/// and the recorder.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct HostsSection {
+    /// The robots (numbers, 1-based) of each host, host 0 first; empty: one host. Every robot
+    /// in exactly one group; host 0's group may be empty (the coordinator alone).
+    pub groups: Vec<Vec<usize>>,
+}
+
+impl HostsSection {
+    /// One host: no bridges.
+    pub fn is_single(&self) -> bool {
+        self.groups.len() <= 1
+    }
+
+    /// `robots` robots over `hosts` hosts in contiguous groups as even as can be (the first
+    /// hosts get the extra robots): `--hosts 2` of the paper's four is `[[1, 2], [3, 4]]`.
+    pub fn even(robots: usize, hosts: usize) -> Self {
+        let hosts = hosts.clamp(1, robots.max(1));
+        let (base, extra) = (robots / hosts, robots % hosts);
+        let mut next = 1;
+        let groups = (0..hosts)
+            .map(|k| {
+                let n = base + usize::from(k < extra);
+                let g: Vec<usize> = (next..next + n).collect();
+                next += n;
+                g
+            })
+            .collect();
+        Self { groups }
+    }
+
+    /// Number of hosts (1 without groups).
+    pub fn hosts(&self) -> usize {
+        self.groups.len().max(1)
+    }
+
+    /// The host robot `l` runs on (0 without groups).
+    pub fn host_of(&self, l: RobotId) -> usize {
+        self.groups
+            .iter()
+            .position(|g| g.contains(&l.number()))
+            .unwrap_or(0)
+    }
+
+    /// Checks the groups against `robots` robots: each robot once, no empty host but host 0.
+    fn validate(&self, robots: usize) -> Check {
+        let mut seen = vec![false; robots];
+        for (k, g) in self.groups.iter().enumerate() {
+            ensure(
+                k == 0 || !g.is_empty(),
+                item("hosts.groups", k),
+                "a host other than the coordinator's (0) needs robots",
+            )?;
+            for &r in g {
+                ensure(
+                    (1..=robots).contains(&r),
+                    item("hosts.groups", k),
+                    format!("robot {r} is not in 1..={robots}"),
+                )?;
+                ensure(
+                    !std::mem::replace(&mut seen[r - 1], true),
+                    item("hosts.groups", k),
+                    format!("robot {r} is in two groups"),
+                )?;
+            }
+        }
+        if let Some(r) = seen.iter().position(|s| !s) {
+            ensure(
+                self.groups.is_empty(),
+                field("hosts.groups"),
+                format!("robot {} is in no group", r + 1),
+            )?;
+        }
+        Ok(())
+    }
+}
+
 /// Defences that can be switched on and off.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -524,6 +604,9 @@ pub struct Scenario {
     pub runtime: RuntimeSection,
     /// Defences.
     pub security: SecuritySection,
+    /// Hosts (one unless stated).
+    #[serde(skip_serializing_if = "HostsSection::is_single")]
+    pub hosts: HostsSection,
 }
 
 /// A dotted field path with optional index, e.g. `fuzzy.levels[1]`.
@@ -945,6 +1028,7 @@ impl Scenario {
         self.validate_smc()?;
         self.validate_security()?;
         self.validate_nominal()?;
+        self.hosts.validate(self.robots())?;
         Ok(())
     }
 
@@ -1402,6 +1486,49 @@ mod tests {
         assert_eq!(s.robots(), 4);
         assert_eq!(s.steps(), 400);
         assert_eq!(s.graph().unwrap(), Graph::paper());
+    }
+
+    #[test]
+    fn hosts_split_evenly_and_their_groups_are_checked() {
+        let even = |r, h| HostsSection::even(r, h).groups;
+        assert_eq!(even(4, 2), vec![vec![1, 2], vec![3, 4]]);
+        assert_eq!(even(5, 3), vec![vec![1, 2], vec![3, 4], vec![5]]);
+        // More hosts than robots: one robot each.
+        assert_eq!(even(2, 5), vec![vec![1], vec![2]]);
+        let h = HostsSection::even(4, 2);
+        assert_eq!(h.hosts(), 2);
+        assert_eq!(
+            (0..4).map(|l| h.host_of(RobotId(l))).collect::<Vec<_>>(),
+            [0, 0, 1, 1]
+        );
+        let mut s = Scenario::paper();
+        s.hosts = h;
+        // A split scenario keeps its groups through its TOML; one host writes no section.
+        let copy = Scenario::from_toml_str(&s.to_toml(), "copy").unwrap();
+        assert_eq!(copy.hosts, s.hosts);
+        assert!(!Scenario::paper().to_toml().contains("[hosts]"));
+        for (groups, says) in [
+            (vec![vec![1, 2], vec![2, 3, 4]], "robot 2 is in two groups"),
+            (vec![vec![1, 2], vec![3]], "robot 4 is in no group"),
+            (vec![vec![1, 2, 3, 4], vec![]], "needs robots"),
+            (vec![vec![1, 2], vec![3, 9]], "robot 9 is not in 1..=4"),
+        ] {
+            let src = format!(
+                "{}\n[hosts]\ngroups = {groups:?}\n",
+                Scenario::paper().to_toml()
+            );
+            let e = Scenario::from_toml_str(&src, "s.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("hosts.groups") && e.contains(says), "{e}");
+        }
+        // The coordinator alone on host 0.
+        let src = format!(
+            "{}\n[hosts]\ngroups = [[], [1, 2, 3, 4]]\n",
+            Scenario::paper().to_toml()
+        );
+        let s = Scenario::from_toml_str(&src, "s.toml").unwrap();
+        assert_eq!(s.hosts.host_of(RobotId(0)), 1);
     }
 
     #[test]

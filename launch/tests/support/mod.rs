@@ -22,6 +22,8 @@ pub fn bin(name: &str) -> PathBuf {
                 "attacker",
                 "-p",
                 "recorder",
+                "-p",
+                "bridge",
             ])
             .status()
             .expect("running cargo build");

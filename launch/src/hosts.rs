@@ -1,0 +1,149 @@
+//! Hosts emulated on one machine: one network namespace per host, joined through a bridge
+//! device in a hub namespace (`10.77.0.<k+1>/24`, the bridges' zenoh on port 7447), each host's
+//! processes started inside its namespace by `ip netns exec`. Where namespaces cannot be made
+//! (not root, no `ip`), the hosts share the loopback, each with its own zenoh port, and the
+//! launcher says so; either way each host has its own iceoryx2 prefix
+//! ([`wire::host_prefix`]), so no shared memory crosses between hosts.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::atomic::{AtomicU32, Ordering};
+
+/// The zenoh port of a host in its own namespace.
+const PORT: u16 = 7447;
+
+/// The emulated network of one run.
+#[derive(Debug)]
+pub struct Network {
+    /// Each host's namespace (empty on the loopback fallback).
+    namespaces: Vec<String>,
+    /// The hub's namespace.
+    hub: Option<String>,
+    /// Each host's zenoh endpoint.
+    pub endpoints: Vec<String>,
+}
+
+impl Network {
+    /// A network of `hosts` hosts: namespaces if they can be made, else the loopback.
+    pub fn create(hosts: usize) -> Network {
+        static RUNS: AtomicU32 = AtomicU32::new(0);
+        let tag = format!(
+            "sc{}n{}",
+            std::process::id(),
+            RUNS.fetch_add(1, Ordering::Relaxed)
+        );
+        match Self::namespaces(hosts, &tag) {
+            Ok(n) => n,
+            Err(why) => {
+                tracing::warn!(
+                    "no network namespaces ({why}): the {hosts} hosts share the loopback, each \
+                     with its own iceoryx2 prefix and zenoh port"
+                );
+                Self::loopback(hosts)
+            }
+        }
+    }
+
+    /// True if the hosts are in namespaces of their own.
+    pub fn isolated(&self) -> bool {
+        !self.namespaces.is_empty()
+    }
+
+    fn loopback(hosts: usize) -> Network {
+        let endpoints = (0..hosts)
+            .map(|_| format!("tcp/127.0.0.1:{}", free_port()))
+            .collect();
+        Network {
+            namespaces: Vec::new(),
+            hub: None,
+            endpoints,
+        }
+    }
+
+    fn namespaces(hosts: usize, tag: &str) -> Result<Network, String> {
+        let mut n = Network {
+            namespaces: Vec::new(),
+            hub: None,
+            endpoints: Vec::new(),
+        };
+        let hub = format!("{tag}hub");
+        ip(&["netns", "add", &hub])?;
+        n.hub = Some(hub.clone());
+        ip(&["-n", &hub, "link", "add", "br0", "type", "bridge"])?;
+        ip(&["-n", &hub, "link", "set", "br0", "up"])?;
+        for k in 0..hosts {
+            let ns = format!("{tag}h{k}");
+            ip(&["netns", "add", &ns])?;
+            n.namespaces.push(ns.clone());
+            let port = format!("p{k}");
+            let addr = format!("10.77.0.{}", k + 1);
+            ip(&["-n", &ns, "link", "set", "lo", "up"])?;
+            ip(&[
+                "link", "add", "eth0", "netns", &ns, "type", "veth", "peer", "name", &port,
+                "netns", &hub,
+            ])?;
+            ip(&["-n", &hub, "link", "set", &port, "master", "br0"])?;
+            ip(&["-n", &hub, "link", "set", &port, "up"])?;
+            ip(&[
+                "-n",
+                &ns,
+                "addr",
+                "add",
+                &format!("{addr}/24"),
+                "dev",
+                "eth0",
+            ])?;
+            ip(&["-n", &ns, "link", "set", "eth0", "up"])?;
+            n.endpoints.push(format!("tcp/{addr}:{PORT}"));
+        }
+        Ok(n)
+    }
+
+    /// `program args` as started on host `k`: inside its namespace, if it has one.
+    pub fn command(&self, k: usize, program: &Path, args: Vec<String>) -> (PathBuf, Vec<String>) {
+        match self.namespaces.get(k) {
+            Some(ns) => {
+                let mut a = vec!["netns".into(), "exec".into(), ns.clone()];
+                a.push(program.display().to_string());
+                a.extend(args);
+                (PathBuf::from("ip"), a)
+            }
+            None => (program.to_path_buf(), args),
+        }
+    }
+}
+
+impl Drop for Network {
+    fn drop(&mut self) {
+        // Deleting a namespace deletes its end of each veth pair, and so the pair.
+        for ns in self.namespaces.iter().chain(self.hub.iter()) {
+            if let Err(e) = ip(&["netns", "del", ns]) {
+                tracing::warn!("removing network namespace {ns}: {e}");
+            }
+        }
+    }
+}
+
+/// Runs `ip args`; the error says what failed.
+fn ip(args: &[&str]) -> Result<(), String> {
+    let out = Command::new("ip")
+        .args(args)
+        .output()
+        .map_err(|e| format!("ip {}: {e}", args.join(" ")))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "ip {}: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr).trim()
+        ))
+    }
+}
+
+/// A TCP port free on the loopback now.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map_or(0, |a| a.port())
+}
