@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Installs the system packages the build needs, only when they are missing (idempotent).
 #   scripts/setup.sh          # to build and run: reference BLAS/LAPACK (linked statically, see
-#                             # docs/NUMERICS.md), the Fortran runtime, a font for the plots
+#                             # docs/NUMERICS.md), the Fortran runtime, a font for the plots,
+#                             # iproute2 (`ip`: network namespaces for `launch run --hosts`)
 #   scripts/setup.sh --test   # also what the tests need: qemu-user (emulated CPUs), binutils (nm),
 #                             # tmux (a pseudo-terminal for `launch top`)
 set -euo pipefail
 
-packages=(libblas-dev liblapack-dev libgfortran-12-dev fonts-dejavu-core)
+packages=(libblas-dev liblapack-dev libgfortran-12-dev fonts-dejavu-core iproute2)
 if [[ "${1:-}" == "--test" ]]; then
   packages+=(qemu-user binutils tmux)
 fi

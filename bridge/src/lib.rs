@@ -24,7 +24,7 @@ use common::io::exit::BadInput;
 use common::io::scenario::Scenario;
 use common::sim::link::{Fate, Link, LinkSpec};
 use common::RobotId;
-use route::{Layout, Relayed, Routes, TickGate};
+use route::{EdgeTraffic, Latencies, Layout, Relayed, Routes, TickGate};
 use wire::{Limits, TickCommand};
 use zenoh::Wait;
 
@@ -88,6 +88,8 @@ pub struct Counts {
     pub lost: u64,
     /// Most lockstep ticks held at once by the gate.
     pub held_max: usize,
+    /// Each edge that crosses to or from this host.
+    pub edges: Vec<EdgeTraffic>,
 }
 
 /// What the two threads share.
@@ -171,6 +173,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         uplink: &uplink,
         counts: Counts::default(),
         flags: &flags,
+        latencies: vec![Latencies::default(); routes.edges_in.len()],
     };
     for (from, bytes) in early {
         relay.deliver(from, &bytes)?;
@@ -181,6 +184,22 @@ pub fn run(args: Args) -> Result<ExitCode> {
         .join()
         .map_err(|_| anyhow!("the outbound thread panicked"))??;
     let mut counts = relay.counts;
+    counts.edges = relay
+        .ports
+        .edges
+        .iter()
+        .zip(&relay.latencies)
+        .map(|(((from, to), _), q)| EdgeTraffic {
+            from: from.number(),
+            to: to.number(),
+            host: args.host,
+            delivered: q.count(),
+            latency_median_ms: q.quantile_ms(0.5),
+            latency_p99_ms: q.quantile_ms(0.99),
+            ..Default::default()
+        })
+        .collect();
+    counts.edges.extend(uplink.edges());
     for (kind, n) in sent {
         *counts.sent.entry(kind).or_default() += n;
     }
@@ -340,6 +359,8 @@ struct UplinkState {
     epoch: Instant,
     links: Vec<(usize, Link)>,
     publishers: Publishers,
+    /// Edge samples sent and lost, per edge (forged copies of the test hook included).
+    edges: Vec<EdgeTraffic>,
     shaper: Option<mpsc::Sender<(usize, Instant, Vec<u8>)>>,
 }
 
@@ -362,8 +383,16 @@ impl Uplink {
                 links,
                 publishers,
                 shaper,
+                edges: Vec::new(),
             }),
         }
+    }
+
+    /// The edges' traffic as sent (sent and lost per edge).
+    fn edges(&self) -> Vec<EdgeTraffic> {
+        self.inner
+            .lock()
+            .map_or_else(|_| Vec::new(), |st| st.edges.clone())
     }
 
     /// Sends `m` to host `to`; `reliable` messages are never dropped by the link.
@@ -375,6 +404,27 @@ impl Uplink {
             Some((_, link)) => link.send(now, reliable),
             None => bail!("no link to host {to}"),
         };
+        if let Relayed::Edge { from, to: l, .. } = m {
+            let (from, l) = (*from as usize + 1, *l as usize + 1);
+            let i = match st
+                .edges
+                .iter()
+                .position(|e| (e.from, e.to, e.host) == (from, l, to))
+            {
+                Some(i) => i,
+                None => {
+                    st.edges.push(EdgeTraffic {
+                        from,
+                        to: l,
+                        host: to,
+                        ..Default::default()
+                    });
+                    st.edges.len() - 1
+                }
+            };
+            st.edges[i].sent += 1;
+            st.edges[i].lost += u64::from(fate == Fate::Lost);
+        }
         match (fate, &st.shaper) {
             (Fate::Lost, _) => Ok(()),
             (Fate::After(d), Some(shaper)) => shaper
@@ -518,6 +568,8 @@ struct Relay<'a> {
     uplink: &'a Uplink,
     counts: Counts,
     flags: &'a Flags,
+    /// Per inbound edge (`ports.edges`' order), the latencies of its arrivals.
+    latencies: Vec<Latencies>,
 }
 
 impl Relay<'_> {
@@ -592,20 +644,20 @@ impl Relay<'_> {
             Relayed::Edge {
                 from: m,
                 to,
+                sent_us,
                 sample,
-            } => {
-                match p
-                    .edges
-                    .iter()
-                    .find(|(e, _)| *e == (RobotId(m), RobotId(to)))
-                {
-                    Some((_, publisher)) => {
-                        wire::send(publisher, None, sample)?;
-                        true
-                    }
-                    None => false,
+            } => match p
+                .edges
+                .iter()
+                .position(|(e, _)| *e == (RobotId(m), RobotId(to)))
+            {
+                Some(i) => {
+                    wire::send(&p.edges[i].1, None, sample)?;
+                    self.latencies[i].push(route::now_us().saturating_sub(sent_us));
+                    true
                 }
-            }
+                None => false,
+            },
             Relayed::Attack { robot, command } if from == 0 => {
                 match p.attacks.iter().find(|(r, _)| *r == RobotId(robot)) {
                     Some((_, publisher)) => {
@@ -834,9 +886,11 @@ impl OutboundPorts {
     ) -> Result<()> {
         for ((e, to), sub) in self.routes.edges_out.iter().zip(&self.edges) {
             for sample in wire::drain_except(sub, skip)? {
+                let sent_us = route::now_us();
                 let edge = |sample| Relayed::Edge {
                     from: e.0 .0,
                     to: e.1 .0,
+                    sent_us,
                     sample,
                 };
                 for &h in to {

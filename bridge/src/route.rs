@@ -145,6 +145,10 @@ pub enum Relayed {
         from: u16,
         /// Receiver's index.
         to: u16,
+        /// When the sending bridge read it (microseconds of the Unix epoch, its clock): the
+        /// link's latency, measured where it arrives (one clock on one machine; across real
+        /// machines it includes their clocks' offset).
+        sent_us: u64,
         /// The sample.
         sample: WireSample,
     },
@@ -188,6 +192,72 @@ impl Relayed {
             Ok((m, [])) => Some(m),
             _ => None,
         }
+    }
+}
+
+/// Microseconds of the Unix epoch now.
+pub fn now_us() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros() as u64)
+}
+
+/// One edge's traffic as a bridge saw it: sent and lost (the sender's), delivered and the
+/// latencies of what arrived (the receiver's).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EdgeTraffic {
+    /// Sender's number (1-based).
+    pub from: usize,
+    /// Receiver's number.
+    pub to: usize,
+    /// The host it went to (the sender's entry) or arrived on (the receiver's).
+    pub host: usize,
+    /// Samples sent across.
+    pub sent: u64,
+    /// Of those, dropped by the emulated link (best effort, real time only).
+    pub lost: u64,
+    /// Samples that arrived here.
+    pub delivered: u64,
+    /// Median latency of those, ms.
+    pub latency_median_ms: Option<f64>,
+    /// Their 99th percentile, ms.
+    pub latency_p99_ms: Option<f64>,
+}
+
+/// The latencies of one edge's arrivals, kept up to [`Latencies::CAP`] (a long run's first
+/// ones; the counts go on).
+#[derive(Debug, Default, Clone)]
+pub struct Latencies {
+    us: Vec<u32>,
+    n: u64,
+}
+
+impl Latencies {
+    /// Most latencies kept per edge.
+    pub const CAP: usize = 1 << 20;
+
+    /// One arrival, `us` after it was sent.
+    pub fn push(&mut self, us: u64) {
+        self.n += 1;
+        if self.us.len() < Self::CAP {
+            self.us.push(us.min(u32::MAX as u64) as u32);
+        }
+    }
+
+    /// Arrivals counted (all of them, kept or not).
+    pub fn count(&self) -> u64 {
+        self.n
+    }
+
+    /// The `q`-quantile in ms (nearest rank), if any arrived.
+    pub fn quantile_ms(&self, q: f64) -> Option<f64> {
+        let mut v = self.us.clone();
+        v.sort_unstable();
+        let n = v.len();
+        (n > 0).then(|| {
+            let rank = ((q * n as f64).ceil() as usize).clamp(1, n);
+            v[rank - 1] as f64 / 1e3
+        })
     }
 }
 
@@ -316,6 +386,16 @@ mod tests {
             &common::security::auth::RunKey::from_seed(1)
                 .control_key(common::security::auth::Signer::Coordinator),
         );
+        let mut q = Latencies::default();
+        for us in [5000, 1000, 3000, 2000, 4000] {
+            q.push(us);
+        }
+        // Nearest rank: the median of 1..5 ms is 3 ms, the 99th percentile 5 ms.
+        assert_eq!(
+            (q.quantile_ms(0.5), q.quantile_ms(0.99)),
+            (Some(3.0), Some(5.0))
+        );
+        assert_eq!(Latencies::default().quantile_ms(0.5), None);
         for m in [
             Relayed::Tick(t),
             Relayed::Report(vec![1, 2, 3]),

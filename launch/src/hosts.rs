@@ -124,6 +124,39 @@ impl Drop for Network {
     }
 }
 
+/// Where a run's processes start: on one host as they are, or on their emulated host.
+#[derive(Debug)]
+pub struct Placement {
+    /// The hosts' network (none for one host).
+    pub network: Option<Network>,
+}
+
+impl Placement {
+    /// For the hosts of `s` (its `[hosts]`): a network only if there are several.
+    pub fn of(s: &common::io::scenario::Scenario) -> Self {
+        Self {
+            network: (!s.hosts.is_single()).then(|| Network::create(s.hosts.hosts())),
+        }
+    }
+
+    /// Spawns `program args` as process `name` on host `k`.
+    pub fn spawn(
+        &self,
+        name: &str,
+        k: usize,
+        program: &Path,
+        args: Vec<String>,
+    ) -> anyhow::Result<crate::supervise::Proc> {
+        match &self.network {
+            Some(n) => {
+                let (program, args) = n.command(k, program, args);
+                crate::supervise::spawn(name, &program, &args)
+            }
+            None => crate::supervise::spawn(name, program, &args),
+        }
+    }
+}
+
 /// Runs `ip args`; the error says what failed.
 fn ip(args: &[&str]) -> Result<(), String> {
     let out = Command::new("ip")
@@ -146,4 +179,53 @@ fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .and_then(|l| l.local_addr())
         .map_or(0, |a| a.port())
+}
+
+/// Adds to `dir/summary.json` a `network` section from the bridges' counts
+/// (`bridge-<k>.json`): per edge that crossed and host it went to, the samples sent and lost
+/// (the sender's bridge) and delivered with their latency median and 99th percentile (the
+/// receiver's). Missing files leave the section out (a bridge that died writes none).
+pub fn add_network_summary(dir: &Path, hosts: usize, netem: Option<&str>) -> anyhow::Result<()> {
+    use serde_json::{json, Value};
+    let mut counts = Vec::new();
+    for k in 0..hosts {
+        let path = dir.join(format!("bridge-{k}.json"));
+        match std::fs::read(&path) {
+            Ok(b) => counts.push(serde_json::from_slice::<Value>(&b)?),
+            Err(_) => counts.push(Value::Null),
+        }
+    }
+    let mut edges: Vec<Value> = Vec::new();
+    let key = |e: &Value| (e["from"].clone(), e["to"].clone(), e["host"].clone());
+    for (k, c) in counts.iter().enumerate() {
+        for e in c["edges"].as_array().into_iter().flatten() {
+            // The receiver's entry (delivered, latency) is the one on its own host.
+            let receiver = e["host"] == k;
+            let slot = match edges.iter().position(|x| key(x) == key(e)) {
+                Some(i) => &mut edges[i],
+                None => {
+                    edges.push(json!({"from": e["from"], "to": e["to"], "host": e["host"]}));
+                    edges.last_mut().expect("just pushed")
+                }
+            };
+            let fields: &[&str] = if receiver {
+                &["delivered", "latency_median_ms", "latency_p99_ms"]
+            } else {
+                &["sent", "lost"]
+            };
+            for f in fields {
+                slot[*f] = e[*f].clone();
+            }
+        }
+    }
+    let path = dir.join("summary.json");
+    let mut summary: Value = serde_json::from_slice(&std::fs::read(&path)?)?;
+    summary["network"] = json!({
+        "hosts": hosts,
+        "netem": netem,
+        "bridges_reported": counts.iter().filter(|c| !c.is_null()).count(),
+        "edges": edges,
+    });
+    common::io::record::write_replacing(&path, &serde_json::to_vec_pretty(&summary)?)?;
+    Ok(())
 }

@@ -94,6 +94,13 @@ struct BenchArgs {
     /// can watch it.
     #[arg(long)]
     prefix: Option<String>,
+    /// Split the agents over this many emulated hosts joined by zenoh bridges (as `launch
+    /// run --hosts`).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=64))]
+    hosts: Option<u64>,
+    /// The emulated link between hosts (as `launch run --netem`).
+    #[arg(long, value_name = "SPEC", requires = "hosts")]
+    netem: Option<String>,
 }
 
 /// Where the scenario comes from.
@@ -486,25 +493,17 @@ fn run_distributed(
     };
     let progress = verbose && std::io::stderr().is_terminal();
     // Several hosts: their network first (namespaces, or the loopback), removed on return.
-    let network = (!s.hosts.is_single()).then(|| hosts::Network::create(s.hosts.hosts()));
-    let place = |k: usize, program: PathBuf, args: Vec<String>| match &network {
-        Some(n) => n.command(k, &program, args),
-        None => (program, args),
-    };
-    let (program, args) = place(
-        0,
-        bin.join("coordinator"),
-        run.coordinator_args(realtime, progress),
-    );
-    let mut procs = vec![supervise::spawn("coordinator", &program, &args)?];
+    let placement = hosts::Placement::of(s);
+    let coordinator = run.coordinator_args(realtime, progress);
+    let mut procs =
+        vec![placement.spawn("coordinator", 0, &bin.join("coordinator"), coordinator)?];
     let mut children = Vec::new();
-    if let Some(n) = &network {
+    if let Some(n) = &placement.network {
         children.extend(run.bridges(s, &bin, n, p.netem.as_deref()));
     }
     children.extend(run.participants(s, &bin));
     for (name, host, program, args) in children {
-        let (program, args) = place(host, program, args);
-        match supervise::spawn(&name, &program, &args) {
+        match placement.spawn(&name, host, &program, args) {
             Ok(p) => procs.push(p),
             Err(e) => {
                 stop.store(true, Ordering::Relaxed);
@@ -525,12 +524,17 @@ fn run_distributed(
         let _ = wire::cleanup_dead_nodes(&prefix);
         let _ = wire::remove_leftovers(&prefix);
     }
-    drop(network);
+    drop(placement);
     let coordinator_ok = outcome.coordinator.is_some_and(|s| s.success());
     if !outcome.interrupted {
         report_failures(&procs, &outcome);
     }
     let summary = final_summary(s, dir, &outcome, realtime, attack, t0);
+    if !s.hosts.is_single() && summary.is_some() {
+        if let Err(e) = hosts::add_network_summary(dir, s.hosts.hosts(), p.netem.as_deref()) {
+            tracing::warn!("no network section in summary.json: {e:#}");
+        }
+    }
     if let (Some(summary), true) = (&summary, verbose) {
         print!("{}", summary.table());
     }
@@ -779,6 +783,9 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
     let mut s = Scenario::paper_with(&swarm.overrides())?;
     // Echo agents exchange no samples: nothing to authenticate.
     s.security.authenticate = false;
+    if let Some(h) = a.hosts {
+        s.hosts = common::io::scenario::HostsSection::even(a.robots, h as usize);
+    }
     let dir = std::env::temp_dir().join(format!("sc-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let scenario = dir.join("scenario.toml");
@@ -788,47 +795,41 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
     // The control plane is signed in the benchmark too: its rounds/s include that cost.
     let key_file = dir.join("run.key");
     let _key_guards = write_run_keys(&key_file, &dir.join("attacker.key"))?;
-    let common_args = |v: &mut Vec<String>| {
-        v.extend([
-            "--prefix".into(),
-            prefix.clone(),
-            "--scenario".into(),
-            scenario.display().to_string(),
-            "--key-file".into(),
-            key_file.display().to_string(),
-        ]);
+    let run = ChildRun {
+        prefix: &prefix,
+        dir: &dir,
+        scenario: scenario.display().to_string(),
+        key_file: key_file.display().to_string(),
+        attack: None,
+        record: a.record,
     };
-    let mut c = vec![
-        "--out".to_string(),
-        dir.display().to_string(),
-        "--steps".into(),
-        a.rounds.to_string(),
-    ];
+    let mut c = run.run_args();
+    c.extend(["--steps".into(), a.rounds.to_string()]);
+    c.extend(["--key-file".into(), run.key_file.clone()]);
     if !a.soak {
         c.push("--no-record".into());
     }
     if a.record {
         c.push("--recorder".into());
     }
-    common_args(&mut c);
-    let mut procs = vec![supervise::spawn(
-        "coordinator",
-        &bin.join("coordinator"),
-        &c,
-    )?];
-    for l in 1..=a.robots {
-        let mut v = vec!["--id".to_string(), l.to_string(), "--echo".into()];
-        common_args(&mut v);
-        procs.push(supervise::spawn(
-            &format!("agent-{l}"),
-            &bin.join("agent"),
-            &v,
-        )?);
+    let placement = hosts::Placement::of(&s);
+    let mut procs = vec![placement.spawn("coordinator", 0, &bin.join("coordinator"), c)?];
+    let mut children = Vec::new();
+    if let Some(n) = &placement.network {
+        children.extend(run.bridges(&s, &bin, n, a.netem.as_deref()));
     }
-    if a.record {
-        let mut v = vec!["--out".to_string(), dir.display().to_string()];
-        common_args(&mut v);
-        procs.push(supervise::spawn("recorder", &bin.join("recorder"), &v)?);
+    children.extend(
+        run.participants(&s, &bin)
+            .into_iter()
+            .map(|(name, k, p, mut v)| {
+                if name.starts_with("agent-") {
+                    v.push("--echo".into());
+                }
+                (name, k, p, v)
+            }),
+    );
+    for (name, k, program, args) in children {
+        procs.push(placement.spawn(&name, k, &program, args)?);
     }
     let stop = AtomicBool::new(false);
     let outcome = supervise::supervise(
@@ -837,8 +838,11 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
         Duration::from_secs(5),
         Some(Duration::from_secs(5)),
     );
-    let _ = wire::cleanup_dead_nodes(&prefix);
-    let _ = wire::remove_leftovers(&prefix);
+    for k in 0..s.hosts.hosts() {
+        let prefix = wire::host_prefix(&prefix, k);
+        let _ = wire::cleanup_dead_nodes(&prefix);
+        let _ = wire::remove_leftovers(&prefix);
+    }
     let _ = std::fs::remove_dir_all(&dir);
     Ok(if outcome.coordinator.is_some_and(|s| s.success()) {
         ExitCode::SUCCESS

@@ -1773,3 +1773,51 @@ fn a_killed_bridge_stops_the_run_and_is_named() {
         assert!(wire::leftovers(&prefix).is_empty(), "host {k}'s files left");
     }
 }
+
+/// Real time across two emulated hosts through 20 ms +- 5 ms and 5% loss: the summary's
+/// `network` section gives each crossing edge's samples sent, lost (dropped: best effort in
+/// real time) and delivered, and latencies no shorter than the link's least delay.
+#[test]
+fn realtime_across_hosts_counts_latency_and_loss_per_edge() {
+    let mut g = Guard::new("hosts_rt");
+    let i = g.launch(
+        "run",
+        &[
+            "--realtime",
+            "--hosts",
+            "2",
+            "--netem",
+            "delay 20ms 5ms loss 5%",
+            "--set",
+            "run.duration_s=2",
+            "--set",
+            SLOW_OK,
+        ],
+    );
+    let (status, err) = g.wait(i);
+    assert!(status.success(), "launch failed: {err}");
+    let net = summary(&g.out("run"))["network"].clone();
+    assert_eq!(net["hosts"], 2, "{net}");
+    let edges = net["edges"].as_array().unwrap();
+    let mut pairs: Vec<(u64, u64)> = edges
+        .iter()
+        .map(|e| (e["from"].as_u64().unwrap(), e["to"].as_u64().unwrap()))
+        .collect();
+    pairs.sort();
+    assert_eq!(pairs, [(3, 1), (3, 2), (4, 1), (4, 2)], "{net}");
+    let mut lost = 0;
+    for e in edges {
+        let n = |f: &str| e[f].as_u64().unwrap();
+        assert!(
+            n("sent") > 0 && n("delivered") + n("lost") <= n("sent"),
+            "{e}"
+        );
+        let median = e["latency_median_ms"].as_f64().unwrap();
+        assert!(
+            median >= 15.0 && e["latency_p99_ms"].as_f64().unwrap() >= median,
+            "{e}"
+        );
+        lost += n("lost");
+    }
+    assert!(lost > 0, "{net}");
+}
