@@ -146,24 +146,10 @@ pub fn run(args: Args) -> Result<ExitCode> {
         stopped: AtomicBool::new(false),
         lockstep: AtomicBool::new(true),
     });
-    let outbound = {
-        let (prefix, routes, uplink) = (prefix.clone(), routes.clone(), uplink.clone());
-        let (skip, flags) = (inbound.ids(), flags.clone());
-        let (host, hosts) = (args.host, layout.hosts);
-        let (ready, opened) = mpsc::channel();
-        let thread = std::thread::spawn(move || {
-            let ports = OutboundPorts::open(&prefix, &limits, &routes, host, hosts);
-            let _ = ready.send(ports.is_ok());
-            ports?.serve(&skip, &uplink, &flags)
-        });
-        // Its subscribers first: a hello sent as soon as the header is here must find them.
-        if opened.recv() != Ok(true) {
-            return thread
-                .join()
-                .map_err(|_| anyhow!("the outbound thread panicked"))?
-                .map(|_| ExitCode::FAILURE);
-        }
-        thread
+    let at = (args.host, layout.hosts);
+    let Some(outbound) = spawn_outbound(&prefix, limits, &routes, at, &inbound, &uplink, &flags)?
+    else {
+        return Ok(ExitCode::FAILURE);
     };
     let mut relay = Relay {
         host: args.host,
@@ -183,27 +169,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let sent = outbound
         .join()
         .map_err(|_| anyhow!("the outbound thread panicked"))??;
-    let mut counts = relay.counts;
-    counts.edges = relay
-        .ports
-        .edges
-        .iter()
-        .zip(&relay.latencies)
-        .map(|(((from, to), _), q)| EdgeTraffic {
-            from: from.number(),
-            to: to.number(),
-            host: args.host,
-            delivered: q.count(),
-            latency_median_ms: q.quantile_ms(0.5),
-            latency_p99_ms: q.quantile_ms(0.99),
-            ..Default::default()
-        })
-        .collect();
-    counts.edges.extend(uplink.edges());
-    for (kind, n) in sent {
-        *counts.sent.entry(kind).or_default() += n;
-    }
-    counts.lost = uplink.lost();
+    let counts = relay.finish(sent);
     tracing::debug!("host {}: {counts:?}", args.host);
     if let Some(dir) = &args.out {
         let path = dir.join(format!("bridge-{}.json", args.host));
@@ -211,6 +177,35 @@ pub fn run(args: Args) -> Result<ExitCode> {
         std::fs::write(&path, json).with_context(|| format!("writing {}", path.display()))?;
     }
     code
+}
+
+/// The outbound thread of host `host` of `hosts`, started once its ports are open (a hello sent as soon as the header
+/// is here must find its subscribers); `None` if they could not be opened (the error is the
+/// thread's, returned).
+fn spawn_outbound(
+    prefix: &str,
+    limits: Limits,
+    routes: &Routes,
+    (host, hosts): (usize, usize),
+    inbound: &InboundPorts,
+    uplink: &Arc<Uplink>,
+    flags: &Arc<Flags>,
+) -> Result<Option<std::thread::JoinHandle<Result<Sent>>>> {
+    let (prefix, routes, uplink) = (prefix.to_string(), routes.clone(), uplink.clone());
+    let (skip, flags) = (inbound.ids(), flags.clone());
+    let (ready, opened) = mpsc::channel();
+    let thread = std::thread::spawn(move || {
+        let ports = OutboundPorts::open(&prefix, &limits, &routes, host, hosts);
+        let _ = ready.send(ports.is_ok());
+        ports?.serve(&skip, &uplink, &flags)
+    });
+    if opened.recv() == Ok(true) {
+        return Ok(Some(thread));
+    }
+    thread
+        .join()
+        .map_err(|_| anyhow!("the outbound thread panicked"))?
+        .map(|_| None)
 }
 
 /// The zenoh side: the session, one publisher per other host, and the liveliness of the
@@ -573,6 +568,33 @@ struct Relay<'a> {
 }
 
 impl Relay<'_> {
+    /// The counts, with each edge's traffic (this side's arrivals, the uplink's sendings) and
+    /// what the outbound side sent.
+    fn finish(self, sent: Sent) -> Counts {
+        let mut counts = self.counts;
+        counts.edges = self
+            .ports
+            .edges
+            .iter()
+            .zip(&self.latencies)
+            .map(|(((from, to), _), q)| EdgeTraffic {
+                from: from.number(),
+                to: to.number(),
+                host: self.host,
+                delivered: q.count(),
+                latency_median_ms: q.quantile_ms(0.5),
+                latency_p99_ms: q.quantile_ms(0.99),
+                ..Default::default()
+            })
+            .collect();
+        counts.edges.extend(self.uplink.edges());
+        for (kind, n) in sent {
+            *counts.sent.entry(kind).or_default() += n;
+        }
+        counts.lost = self.uplink.lost();
+        counts
+    }
+
     /// Serves until the run is over (or a signal, or host 0's bridge goes): the exit code.
     fn serve(&mut self, rx: &mpsc::Receiver<Inbound>, stop: &AtomicBool) -> Result<ExitCode> {
         let mut stopped_at: Option<Instant> = None;

@@ -490,28 +490,13 @@ fn run_distributed(
         key_file: key_file.display().to_string(),
         attack,
         record: p.record,
+        echo: false,
     };
     let progress = verbose && std::io::stderr().is_terminal();
     // Several hosts: their network first (namespaces, or the loopback), removed on return.
     let placement = hosts::Placement::of(s);
     let coordinator = run.coordinator_args(realtime, progress);
-    let mut procs =
-        vec![placement.spawn("coordinator", 0, &bin.join("coordinator"), coordinator)?];
-    let mut children = Vec::new();
-    if let Some(n) = &placement.network {
-        children.extend(run.bridges(s, &bin, n, p.netem.as_deref()));
-    }
-    children.extend(run.participants(s, &bin));
-    for (name, host, program, args) in children {
-        match placement.spawn(&name, host, &program, args) {
-            Ok(p) => procs.push(p),
-            Err(e) => {
-                stop.store(true, Ordering::Relaxed);
-                supervise::supervise(&mut procs, stop, Duration::from_secs(2), None);
-                return Err(e);
-            }
-        }
-    }
+    let mut procs = run.spawn(&placement, s, &bin, coordinator, p.netem.as_deref(), stop)?;
     supervise::write_pids(&dir.join("processes.txt"), &procs)?;
     let failure_grace = match s.runtime.on_failure {
         FailurePolicy::Stop => Some(Duration::from_secs_f64(s.runtime.step_deadline_s + 5.0)),
@@ -519,11 +504,7 @@ fn run_distributed(
     };
     let outcome = supervise::supervise(&mut procs, stop, Duration::from_secs(5), failure_grace);
     // Every child has exited: release the run's iceoryx2 resources, on every host.
-    for k in 0..s.hosts.hosts() {
-        let prefix = wire::host_prefix(prefix, k);
-        let _ = wire::cleanup_dead_nodes(&prefix);
-        let _ = wire::remove_leftovers(&prefix);
-    }
+    release_hosts(s, prefix);
     drop(placement);
     let coordinator_ok = outcome.coordinator.is_some_and(|s| s.success());
     if !outcome.interrupted {
@@ -551,6 +532,15 @@ fn run_distributed(
     })
 }
 
+/// Removes what the run under `prefix` left in shared memory, on each of its hosts.
+fn release_hosts(s: &Scenario, prefix: &str) {
+    for k in 0..s.hosts.hosts() {
+        let prefix = wire::host_prefix(prefix, k);
+        let _ = wire::cleanup_dead_nodes(&prefix);
+        let _ = wire::remove_leftovers(&prefix);
+    }
+}
+
 /// What the processes of one distributed run are told: where the run is, its scenario, its
 /// key, its script.
 struct ChildRun<'a> {
@@ -560,6 +550,8 @@ struct ChildRun<'a> {
     key_file: String,
     attack: Option<&'a Path>,
     record: bool,
+    /// Agents that acknowledge without any work (`bench-rounds`).
+    echo: bool,
 }
 
 impl ChildRun<'_> {
@@ -602,7 +594,7 @@ impl ChildRun<'_> {
         let mut out: Vec<_> = (1..=s.robots())
             .map(|l| {
                 let host = s.hosts.host_of(RobotId::from_index(l - 1));
-                let args = vec![
+                let mut args = vec![
                     "--id".to_string(),
                     l.to_string(),
                     "--prefix".into(),
@@ -612,6 +604,9 @@ impl ChildRun<'_> {
                     "--key-file".into(),
                     self.key_file.clone(),
                 ];
+                if self.echo {
+                    args.push("--echo".into());
+                }
                 (format!("agent-{l}"), host, bin.join("agent"), args)
             })
             .collect();
@@ -630,6 +625,38 @@ impl ChildRun<'_> {
             out.push(("recorder".to_string(), 0, bin.join("recorder"), args));
         }
         out
+    }
+
+    /// Spawns the run's processes, each on its host: the coordinator (with `coordinator`'s
+    /// arguments) first, then the bridges, the agents, the attacker and the recorder. If one
+    /// cannot be started, those already running are stopped.
+    fn spawn(
+        &self,
+        placement: &hosts::Placement,
+        s: &Scenario,
+        bin: &Path,
+        coordinator: Vec<String>,
+        netem: Option<&str>,
+        stop: &AtomicBool,
+    ) -> Result<Vec<supervise::Proc>> {
+        let mut procs =
+            vec![placement.spawn("coordinator", 0, &bin.join("coordinator"), coordinator)?];
+        let mut children = Vec::new();
+        if let Some(n) = &placement.network {
+            children.extend(self.bridges(s, bin, n, netem));
+        }
+        children.extend(self.participants(s, bin));
+        for (name, host, program, args) in children {
+            match placement.spawn(&name, host, &program, args) {
+                Ok(p) => procs.push(p),
+                Err(e) => {
+                    stop.store(true, Ordering::Relaxed);
+                    supervise::supervise(&mut procs, stop, Duration::from_secs(2), None);
+                    return Err(e);
+                }
+            }
+        }
+        Ok(procs)
     }
 
     /// One bridge per host: each listens on its endpoint and connects to those of the hosts
@@ -802,6 +829,7 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
         key_file: key_file.display().to_string(),
         attack: None,
         record: a.record,
+        echo: true,
     };
     let mut c = run.run_args();
     c.extend(["--steps".into(), a.rounds.to_string()]);
@@ -813,36 +841,15 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
         c.push("--recorder".into());
     }
     let placement = hosts::Placement::of(&s);
-    let mut procs = vec![placement.spawn("coordinator", 0, &bin.join("coordinator"), c)?];
-    let mut children = Vec::new();
-    if let Some(n) = &placement.network {
-        children.extend(run.bridges(&s, &bin, n, a.netem.as_deref()));
-    }
-    children.extend(
-        run.participants(&s, &bin)
-            .into_iter()
-            .map(|(name, k, p, mut v)| {
-                if name.starts_with("agent-") {
-                    v.push("--echo".into());
-                }
-                (name, k, p, v)
-            }),
-    );
-    for (name, k, program, args) in children {
-        procs.push(placement.spawn(&name, k, &program, args)?);
-    }
     let stop = AtomicBool::new(false);
+    let mut procs = run.spawn(&placement, &s, &bin, c, a.netem.as_deref(), &stop)?;
     let outcome = supervise::supervise(
         &mut procs,
         &stop,
         Duration::from_secs(5),
         Some(Duration::from_secs(5)),
     );
-    for k in 0..s.hosts.hosts() {
-        let prefix = wire::host_prefix(&prefix, k);
-        let _ = wire::cleanup_dead_nodes(&prefix);
-        let _ = wire::remove_leftovers(&prefix);
-    }
+    release_hosts(&s, &prefix);
     let _ = std::fs::remove_dir_all(&dir);
     Ok(if outcome.coordinator.is_some_and(|s| s.success()) {
         ExitCode::SUCCESS
