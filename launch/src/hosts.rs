@@ -61,6 +61,10 @@ impl Network {
     }
 
     fn namespaces(hosts: usize, tag: &str) -> Result<Network, String> {
+        let stale = remove_stale_namespaces();
+        if stale > 0 {
+            tracing::info!("removed {stale} network namespaces of runs whose launcher died");
+        }
         let mut n = Network {
             namespaces: Vec::new(),
             hub: None,
@@ -150,11 +154,43 @@ impl Placement {
         match &self.network {
             Some(n) => {
                 let (program, args) = n.command(k, program, args);
-                crate::supervise::spawn(name, &program, &args)
+                Ok(crate::supervise::spawn(name, &program, &args)?.on_host(k))
             }
             None => crate::supervise::spawn(name, program, &args),
         }
     }
+}
+
+/// Removes the namespaces that launchers which have died left (`sc<pid>n<run>h<k>` and
+/// `...hub`, made by [`Network::create`]: a launcher killed with SIGKILL cannot remove its own).
+/// Returns how many it removed.
+pub fn remove_stale_namespaces() -> usize {
+    let Ok(out) = Command::new("ip").args(["netns", "list"]).output() else {
+        return 0;
+    };
+    let mut n = 0;
+    for name in String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.split_whitespace().next())
+    {
+        let Some(pid) = launcher_of(name) else {
+            continue;
+        };
+        if !Path::new(&format!("/proc/{pid}")).exists() {
+            n += usize::from(ip(&["netns", "del", name]).is_ok());
+        }
+    }
+    n
+}
+
+/// The pid of the launcher that made namespace `name`, if [`Network::create`] made it.
+fn launcher_of(name: &str) -> Option<u32> {
+    let rest = name.strip_prefix("sc")?;
+    let (pid, rest) = rest.split_once('n')?;
+    let (run, host) = rest.split_once('h')?;
+    run.parse::<u32>().ok()?;
+    (host == "ub" || host.parse::<u32>().is_ok()).then_some(())?;
+    pid.parse().ok()
 }
 
 /// Runs `ip args`; the error says what failed.
@@ -228,4 +264,25 @@ pub fn add_network_summary(dir: &Path, hosts: usize, netem: Option<&str>) -> any
     });
     common::io::record::write_replacing(&path, &serde_json::to_vec_pretty(&summary)?)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_namespaces_of_a_launcher_are_recognised_by_name() {
+        assert_eq!(launcher_of("sc123n0h1"), Some(123));
+        assert_eq!(launcher_of("sc123n4hub"), Some(123));
+        for other in [
+            "sc123n0",
+            "scxn0h1",
+            "sc123n0h",
+            "sc123nh1",
+            "sc123n0hubs",
+            "netns1",
+        ] {
+            assert_eq!(launcher_of(other), None, "{other}");
+        }
+    }
 }

@@ -414,6 +414,14 @@ pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
     };
     if !p.in_process {
         let prefix = p.prefix.clone().unwrap_or_else(wire::unique_prefix);
+        let longest = wire::host_prefix(&prefix, s.hosts.hosts() - 1);
+        if longest.len() > wire::MAX_PREFIX {
+            anyhow::bail!(common::io::exit::BadInput(format!(
+                "--prefix {prefix}: too long ({} characters with the host's part; at most {})",
+                longest.len(),
+                wire::MAX_PREFIX
+            )));
+        }
         let attack = script.is_some().then(|| dir.join("attack.toml"));
         return run_distributed(p, &prefix, attack.as_deref(), stop);
     }

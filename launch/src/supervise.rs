@@ -17,6 +17,8 @@ use std::time::{Duration, Instant};
 pub struct Proc {
     /// `coordinator`, `agent-<n>`, ...
     pub name: String,
+    /// The host it runs on (0 unless the run is over several hosts).
+    pub host: usize,
     child: Child,
     status: Option<ExitStatus>,
     /// When its exit was noticed.
@@ -40,6 +42,17 @@ impl Proc {
             self.status = self.child.wait().ok();
         }
         self.status
+    }
+
+    /// The same, on host `k`.
+    pub fn on_host(mut self, k: usize) -> Self {
+        self.host = k;
+        self
+    }
+
+    /// True if it is the bridge of a host other than the coordinator's.
+    fn is_remote_bridge(&self) -> bool {
+        self.host != 0 && self.name.starts_with("bridge-")
     }
 
     /// Process id.
@@ -125,6 +138,7 @@ fn spawn_command(name: &str, cmd: &mut Command) -> Result<Proc> {
         .with_context(|| format!("starting {}", program.display()))?;
     Ok(Proc {
         name: name.to_string(),
+        host: 0,
         child,
         status: None,
         exited_at: None,
@@ -138,6 +152,18 @@ pub fn write_pids(path: &Path, procs: &[Proc]) -> Result<()> {
         writeln!(f, "{} {}", p.name, p.pid())?;
     }
     Ok(())
+}
+
+/// Stops the processes of every host whose bridge has failed.
+fn stop_cut_off(procs: &[Proc]) {
+    for b in procs.iter().filter(|p| p.is_remote_bridge() && p.failed()) {
+        for p in procs
+            .iter()
+            .filter(|p| p.host == b.host && p.status.is_none())
+        {
+            p.terminate();
+        }
+    }
 }
 
 /// How the supervised run ended.
@@ -171,6 +197,9 @@ pub fn describe(status: ExitStatus) -> String {
 ///   failed (died, was killed), they are stopped at once: they have nobody to run with.
 /// - If another child fails, the coordinator is given `failure_grace` to notice and record it
 ///   (it normally does within milliseconds), then stopped.
+/// - If the bridge of a host other than the coordinator's fails, that host's processes are
+///   cut off: they are stopped at once (the coordinator then sees its robots die, and stops
+///   the run or carries on without them, as `runtime.on_failure` says).
 /// - On `stop` (a signal to the launcher): SIGINT to the coordinator, SIGTERM to the others.
 /// - Stopping is SIGCONT and SIGTERM (so a stopped process acts on it), then SIGKILL after
 ///   [`KILL_AFTER`]; nothing outlives the launcher's return.
@@ -203,6 +232,7 @@ pub fn supervise(
         if failed_at.is_none() && procs[1..].iter().any(Proc::failed) {
             failed_at = Some(Instant::now());
         }
+        stop_cut_off(procs);
         if procs[0].status.is_none() {
             if let (Some(t), Some(g)) = (failed_at, failure_grace) {
                 if t.elapsed() > g && stopping_since.is_none() {

@@ -1631,6 +1631,15 @@ fn lockstep_across_emulated_hosts_is_bit_identical_through_delay_and_loss() {
         &["delay 1ms loss 5%", "--hosts", "3", "--attack", &script_arg],
     ]
     .concat();
+    // What a launcher killed outright left (a hub of a dead pid) goes with the next run.
+    let mut dead = Command::new("true").spawn().unwrap();
+    let dead_pid = dead.id();
+    dead.wait().unwrap();
+    let stale = format!("sc{dead_pid}n0hub");
+    let made = Command::new("ip")
+        .args(["netns", "add", &stale])
+        .status()
+        .is_ok_and(|s| s.success());
     // Without `ip` on the PATH no namespace can be made: the loopback fallback, said so.
     let no_ip = [("PATH", "/nonexistent")];
     for (run, args, attacked, env) in [
@@ -1673,6 +1682,12 @@ fn lockstep_across_emulated_hosts_is_bit_identical_through_delay_and_loss() {
             assert!(!pid_alive(pid), "{run}: {name} survived");
         }
         assert!(namespaces_of(launcher).is_empty(), "{run}: namespaces left");
+        if made && run == "two" {
+            assert!(
+                namespaces_of(dead_pid).is_empty(),
+                "a dead launcher's namespace"
+            );
+        }
         for k in 0..3 {
             let prefix = wire::host_prefix(&format!("{}{run}_", g.prefix), k);
             assert!(
@@ -1725,52 +1740,66 @@ fn samples_altered_on_the_network_are_refused_end_to_end() {
     assert_eq!(accepted, 0);
 }
 
-/// Killing one host's bridge mid-run: the run stops, the launcher names the bridge as what
-/// failed first, and no process, namespace or shared-memory file is left.
+/// Killing one host's bridge mid-run: its host's robots are cut off and stopped at once; the
+/// run stops (`on_failure = "stop"`) or goes on to its end with the robots of host 0
+/// (`"continue"`); either way the launcher names the bridge as what failed first, and no
+/// process, namespace or shared-memory file is left.
 #[test]
-fn a_killed_bridge_stops_the_run_and_is_named() {
-    let mut g = Guard::new("bridge_kill");
-    let i = g.launch(
-        "run",
-        &[
-            "--hosts",
-            "2",
-            "--set",
-            "run.duration_s=500",
-            "--set",
-            "mpc.resolve=triggered",
-            "--set",
-            "runtime.step_deadline_s=3",
-        ],
-    );
-    let launcher = g.children[i].id();
-    let dir = g.out("run");
-    wait_rows(&dir, 4 * 30);
-    let bridge = pids(&dir)
-        .into_iter()
-        .find(|(n, _)| n == "bridge-1")
-        .unwrap()
-        .1;
-    signal(bridge as u32, 9);
-    let (status, err) = g.wait(i);
-    assert_eq!(status.code(), Some(1), "{err}");
-    assert!(err.contains("bridge-1 failed first"), "{err}");
-    // The coordinator records the robots cut off whose acknowledgement it was waiting for
-    // (one of them may have sent its own before the bridge went).
-    let s = summary(&dir);
-    let failed = s["run"]["failed_robots"].as_array().unwrap().clone();
-    assert!(
-        !failed.is_empty() && failed.iter().all(|r| r == 3 || r == 4),
-        "{}",
-        s["run"]
-    );
-    for (name, pid) in pids(&dir) {
-        assert!(!pid_alive(pid), "{name} survived");
-    }
-    assert!(namespaces_of(launcher).is_empty(), "namespaces left");
-    for k in 0..2 {
-        let prefix = wire::host_prefix(&format!("{}run_", g.prefix), k);
-        assert!(wire::leftovers(&prefix).is_empty(), "host {k}'s files left");
+fn a_killed_bridge_cuts_its_host_off_and_is_named() {
+    for policy in ["stop", "continue"] {
+        let mut g = Guard::new(&format!("bk_{policy}"));
+        let duration = if policy == "stop" { "500" } else { "8" };
+        let sets = [
+            format!("run.duration_s={duration}"),
+            format!("runtime.on_failure={policy}"),
+            "mpc.resolve=triggered".into(),
+            SLOW_OK.into(),
+        ];
+        let mut args: Vec<&str> = sets.iter().flat_map(|x| ["--set", x.as_str()]).collect();
+        args.extend(["--hosts", "2"]);
+        let i = g.launch("run", &args);
+        let launcher = g.children[i].id();
+        let dir = g.out("run");
+        wait_rows(&dir, 4 * 30);
+        let bridge = pids(&dir)
+            .into_iter()
+            .find(|(n, _)| n == "bridge-1")
+            .unwrap()
+            .1;
+        signal(bridge as u32, 9);
+        let (status, err) = g.wait(i);
+        assert_eq!(status.code(), Some(1), "{policy}: {err}");
+        assert!(err.contains("bridge-1 failed first"), "{policy}: {err}");
+        let s = summary(&dir);
+        assert_eq!(
+            s["run"]["failed_robots"],
+            serde_json::json!([3, 4]),
+            "{}",
+            s["run"]
+        );
+        if policy == "continue" {
+            assert_eq!(
+                s["run"]["steps_completed"], 160,
+                "the run went on to the end"
+            );
+            let csv = std::fs::read_to_string(dir.join("trajectory.csv")).unwrap();
+            let last: Vec<&str> = csv.lines().filter(|l| l.starts_with("159,")).collect();
+            assert_eq!(last.len(), 2, "the last step has the robots of host 0");
+        }
+        for (name, pid) in pids(&dir) {
+            assert!(!pid_alive(pid), "{policy}: {name} survived");
+        }
+        assert!(
+            namespaces_of(launcher).is_empty(),
+            "{policy}: namespaces left"
+        );
+        for k in 0..2 {
+            let prefix = wire::host_prefix(&format!("{}run_", g.prefix), k);
+            assert!(
+                wire::leftovers(&prefix).is_empty(),
+                "{policy}: host {k}'s files left"
+            );
+        }
     }
 }
 

@@ -743,6 +743,11 @@ pub fn quiet_logging() {
 /// there made joining about 15% slower, measured end to end).
 pub const ROOT_PATH: &str = "/dev/shm/iceoryx2/";
 
+/// The longest prefix a run's services can have (a host's included, [`host_prefix`]): the
+/// event channels are Unix sockets under [`ROOT_PATH`], whose paths (108 bytes at most) hold
+/// the prefix; measured: 53 characters work, 54 do not.
+pub const MAX_PREFIX: usize = 53;
+
 /// iceoryx2 configuration for a run prefix.
 ///
 /// iceoryx2's own scans for dead nodes are off: by default every node creation, every service
@@ -752,6 +757,12 @@ pub const ROOT_PATH: &str = "/dev/shm/iceoryx2/";
 /// another run to clean; the launcher removes a run's dead nodes and files after it, and those
 /// of runs whose launcher died before the next ([`remove_stale_runs`]).
 pub fn config_for(prefix: &str) -> Result<Config, ProtocolError> {
+    if prefix.len() > MAX_PREFIX {
+        return Err(ProtocolError::Name(format!(
+            "{prefix} ({} characters: at most {MAX_PREFIX}, or iceoryx2's event socket paths do not fit)",
+            prefix.len()
+        )));
+    }
     let mut config = Config::default();
     let root = iceoryx2::prelude::Path::new(ROOT_PATH.as_bytes())
         .map_err(|_| ProtocolError::Name(ROOT_PATH.to_string()))?;
@@ -1476,6 +1487,22 @@ pub fn unique_prefix() -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn prefixes_too_long_for_the_event_sockets_are_refused_by_name() {
+        let longest = format!("sc_{}_", "x".repeat(MAX_PREFIX - 4));
+        assert_eq!(longest.len(), MAX_PREFIX);
+        assert!(config_for(&longest).is_ok());
+        let e = config_for(&format!("{longest}h1_"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("56 characters") && e.contains("at most 53"),
+            "{e}"
+        );
+        assert_eq!(host_prefix("sc_1_", 0), "sc_1_");
+        assert_eq!(host_prefix("sc_1_", 2), "sc_1_h2_");
+    }
 
     #[test]
     fn stale_run_files_are_recognised_by_their_prefix() {
