@@ -1770,13 +1770,19 @@ fn a_killed_bridge_cuts_its_host_off_and_is_named() {
         let (status, err) = g.wait(i);
         assert_eq!(status.code(), Some(1), "{policy}: {err}");
         assert!(err.contains("bridge-1 failed first"), "{policy}: {err}");
+        // Stopping, the coordinator records the cut-off robots it found dead when it stopped
+        // (the launcher stops both at once; one may be seen first); carrying on, both.
         let s = summary(&dir);
-        assert_eq!(
-            s["run"]["failed_robots"],
-            serde_json::json!([3, 4]),
-            "{}",
-            s["run"]
-        );
+        let failed = s["run"]["failed_robots"].as_array().unwrap().clone();
+        if policy == "stop" {
+            assert!(
+                !failed.is_empty() && failed.iter().all(|r| r == 3 || r == 4),
+                "{}",
+                s["run"]
+            );
+        } else {
+            assert_eq!(failed, [3, 4], "{}", s["run"]);
+        }
         if policy == "continue" {
             assert_eq!(
                 s["run"]["steps_completed"], 160,
