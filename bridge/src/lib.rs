@@ -160,6 +160,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         counts: Counts::default(),
         flags: &flags,
         latencies: vec![Latencies::default(); routes.edges_in.len()],
+        seen_by: layout.gate_hosts(args.host),
     };
     for (from, bytes) in early {
         relay.deliver(from, &bytes)?;
@@ -565,6 +566,8 @@ struct Relay<'a> {
     flags: &'a Flags,
     /// Per inbound edge (`ports.edges`' order), the latencies of its arrivals.
     latencies: Vec<Latencies>,
+    /// The other robot hosts, told of every tick seen here (those that gate on this one).
+    seen_by: Vec<usize>,
 }
 
 impl Relay<'_> {
@@ -708,12 +711,7 @@ impl Relay<'_> {
     /// hosts are told it was seen.
     fn tick(&mut self, t: wire::Tick) -> Result<()> {
         if t.command == TickCommand::Step as u8 {
-            for k in self
-                .layout
-                .gate_hosts(0)
-                .into_iter()
-                .filter(|&k| k != self.host)
-            {
+            for &k in &self.seen_by {
                 self.uplink.send(k, &Relayed::Seen(t.step), true)?;
                 self.counts.sent.count("seen");
             }

@@ -1603,6 +1603,25 @@ fn namespaces_of(pid: u32) -> Vec<String> {
     .unwrap_or_default()
 }
 
+/// After a run over `hosts` hosts under `prefix` by launcher `launcher`: none of its
+/// processes alive, none of its namespaces there, no shared-memory file of any host left.
+fn nothing_left(dir: &Path, launcher: u32, prefix: &str, hosts: usize) {
+    for (name, pid) in pids(dir) {
+        assert!(!pid_alive(pid), "{prefix}: {name} survived");
+    }
+    assert!(
+        namespaces_of(launcher).is_empty(),
+        "{prefix}: namespaces left"
+    );
+    for k in 0..hosts {
+        let p = wire::host_prefix(prefix, k);
+        assert!(
+            wire::leftovers(&p).is_empty(),
+            "{prefix}: host {k}'s files left"
+        );
+    }
+}
+
 /// Lockstep across emulated hosts, whatever the link does: two hosts in network namespaces
 /// through 1 ms +- 1 ms and 10% loss, three hosts (so that samples and ticks reach a host on
 /// different streams) under the mixed attack script with its recorder, and two hosts on the
@@ -1678,21 +1697,11 @@ fn lockstep_across_emulated_hosts_is_bit_identical_through_delay_and_loss() {
             assert_eq!(bridge_counts(&dir, 2)["delivered"]["seen"], 60);
             assert!(dir.join("messages.mcap").exists());
         }
-        for (name, pid) in pids(&dir) {
-            assert!(!pid_alive(pid), "{run}: {name} survived");
-        }
-        assert!(namespaces_of(launcher).is_empty(), "{run}: namespaces left");
+        nothing_left(&dir, launcher, &format!("{}{run}_", g.prefix), 3);
         if made && run == "two" {
             assert!(
                 namespaces_of(dead_pid).is_empty(),
                 "a dead launcher's namespace"
-            );
-        }
-        for k in 0..3 {
-            let prefix = wire::host_prefix(&format!("{}{run}_", g.prefix), k);
-            assert!(
-                wire::leftovers(&prefix).is_empty(),
-                "{run}: host {k}'s files left"
             );
         }
     }
@@ -1792,20 +1801,7 @@ fn a_killed_bridge_cuts_its_host_off_and_is_named() {
             let last: Vec<&str> = csv.lines().filter(|l| l.starts_with("159,")).collect();
             assert_eq!(last.len(), 2, "the last step has the robots of host 0");
         }
-        for (name, pid) in pids(&dir) {
-            assert!(!pid_alive(pid), "{policy}: {name} survived");
-        }
-        assert!(
-            namespaces_of(launcher).is_empty(),
-            "{policy}: namespaces left"
-        );
-        for k in 0..2 {
-            let prefix = wire::host_prefix(&format!("{}run_", g.prefix), k);
-            assert!(
-                wire::leftovers(&prefix).is_empty(),
-                "{policy}: host {k}'s files left"
-            );
-        }
+        nothing_left(&dir, launcher, &format!("{}run_", g.prefix), 2);
     }
 }
 
