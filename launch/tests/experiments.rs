@@ -231,3 +231,40 @@ fn resilience_table_and_slim_ensemble_members() {
     assert!(!case.join("1/trajectory.csv").exists());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The network experiment on a short horizon: every link and every modelled delay is a row;
+/// the links' delays and losses show in what the bridges measured, and a link slower than a
+/// step leaves the receivers holding samples. In-process it is refused (bad input).
+#[test]
+fn network_table_measures_each_link() {
+    let dir = out_dir("network");
+    let md = experiment("network", &dir, &["--duration-s", "1"]);
+    let cases: Vec<&str> = md
+        .lines()
+        .filter(|l| l.starts_with("| sample-delay-") || l.starts_with("| link-"))
+        .filter(|l| !l.contains(" vs "))
+        .collect();
+    assert_eq!(cases.len(), 15, "{md}");
+    // Columns: case, RMSE d1, d2, tail, lost %, latency median, p99, missing, late.
+    let one_host = row(&md, "sample-delay-1");
+    assert_eq!(one_host.len(), 9, "{one_host:?}");
+    assert_eq!(one_host[4..7], ["-", "-", "-"], "one host: no network");
+    let ideal = row(&md, "link-0ms-0pct");
+    assert_eq!(mean(ideal[4]), 0.0, "{ideal:?}");
+    assert!(mean(ideal[5]) < 50.0, "{ideal:?}");
+    let lossy = row(&md, "link-0ms-20pct");
+    assert!(mean(lossy[4]) > 0.0, "{lossy:?}");
+    let slow = row(&md, "link-100ms-0pct");
+    assert!(mean(slow[5]) >= 100.0, "{slow:?}");
+    assert!(
+        mean(slow[7]) > 0.0,
+        "a 100 ms link leaves samples missing: {slow:?}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = Command::new(bin("launch"))
+        .args(["experiment", "network", "--in-process", "--out"])
+        .arg(out_dir("network-ip"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+}

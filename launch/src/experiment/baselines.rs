@@ -31,6 +31,7 @@ fn cases() -> Vec<Case> {
                     label: format!("forcing-{forcing}-{ff}-{fb}"),
                     sets,
                     script: None,
+                    run_args: Vec::new(),
                 });
             }
         }

@@ -26,11 +26,14 @@
 //! - `certificate`: how much of the loop Theorem 5.1's polytope covers, with `v2`'s divisor
 //!   learned and kept in the certified range;
 //! - `resilience`: W-MSR with F Byzantine insiders in swarms of 16 and 64 robots, on graphs
-//!   where it is and is not shown to work.
+//!   where it is and is not shown to work;
+//! - `network`: real time across two emulated hosts at link delays of 0, 10, 50, 100 ms and
+//!   losses of 0, 5, 20%, beside Table 2's sample delays on one host (one run at a time).
 
 mod attacks;
 mod baselines;
 mod design;
+mod network;
 mod paper;
 mod resilience;
 
@@ -74,6 +77,8 @@ pub enum Name {
     Certificate,
     /// W-MSR with F Byzantine insiders at 16 and 64 robots.
     Resilience,
+    /// Real time across two emulated hosts: link delays and losses beside Table 2's delays.
+    Network,
 }
 
 impl Name {
@@ -87,6 +92,7 @@ impl Name {
             Name::Resolve => "resolve",
             Name::Certificate => "certificate",
             Name::Resilience => "resilience",
+            Name::Network => "network",
         }
     }
 }
@@ -139,6 +145,8 @@ struct Case {
     label: String,
     sets: Vec<String>,
     script: Option<PathBuf>,
+    /// Arguments of its `launch run` beyond the common ones (`--realtime`, `--hosts 2`).
+    run_args: Vec<String>,
 }
 
 impl Case {
@@ -147,6 +155,7 @@ impl Case {
             label: label.into(),
             sets: sets.iter().map(|s| s.to_string()).collect(),
             script: None,
+            run_args: Vec::new(),
         }
     }
 }
@@ -355,6 +364,7 @@ impl Ctx<'_> {
                 std::fs::create_dir_all(&dir)
                     .with_context(|| format!("creating {}", dir.display()))?;
                 let mut args = vec!["run".to_string(), "--out".into(), path_arg(&dir)?];
+                args.extend(case.run_args.iter().cloned());
                 if self.args.in_process {
                     args.push("--in-process".into());
                 } else {
@@ -378,16 +388,26 @@ impl Ctx<'_> {
         Ok(pending)
     }
 
+    /// Runs at a time: `--jobs`, else the machine's cores, except that real-time runs keep
+    /// the machine to themselves (runs beside them would make their steps late).
+    fn jobs(&self, cases: &[Case]) -> usize {
+        let realtime = cases
+            .iter()
+            .any(|c| c.run_args.iter().any(|a| a == "--realtime"));
+        match (self.args.jobs, realtime) {
+            (Some(j), _) => j as usize,
+            (None, true) => 1,
+            (None, false) => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        }
+    }
+
     /// Runs every member of every case, `--jobs` at a time, with a progress bar; the members
     /// of case `i` are `result[i]`. `Ok(None)` when interrupted.
     fn run_cases(&self, cases: &[Case]) -> Result<Option<Vec<Vec<Member>>>> {
         let exe = std::env::current_exe().context("locating the launcher")?;
         let mut pending = self.queue(cases)?;
         let total = pending.len() as u64;
-        let jobs = self.args.jobs.map_or_else(
-            || std::thread::available_parallelism().map_or(1, |n| n.get()),
-            |j| j as usize,
-        );
+        let jobs = self.jobs(cases);
         let bar = crate::progress(
             total,
             &format!(
@@ -674,6 +694,7 @@ pub fn run(mut args: ExperimentArgs, stop: &AtomicBool) -> Result<ExitCode> {
         Name::Resolve => design::resolve(&ctx)?,
         Name::Certificate => design::certificate(&ctx)?,
         Name::Resilience => resilience::resilience(&ctx)?,
+        Name::Network => network::network(&ctx)?,
     };
     Ok(if finished {
         ExitCode::SUCCESS

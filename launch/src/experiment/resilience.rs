@@ -292,6 +292,7 @@ fn block_cases(
                 label: format!("{name}-{kind}-{}", if filter { "wmsr" } else { "plain" }),
                 sets,
                 script: script.clone(),
+                run_args: Vec::new(),
             });
         }
     }
