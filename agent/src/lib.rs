@@ -48,6 +48,11 @@ pub struct Args {
     /// Acknowledge ticks without any plant or control work (for the lockstep benchmark).
     #[arg(long, hide = true)]
     pub echo: bool,
+    /// The process that stands for the coordinator on this host, watched for its liveness
+    /// instead of the header's pid: the bridge, on a host other than the coordinator's (whose
+    /// pids mean nothing here).
+    #[arg(long, value_name = "PID")]
+    pub coordinator_pid: Option<u32>,
 }
 
 /// Runs the agent until the coordinator says stop, a signal arrives, or the coordinator dies.
@@ -102,7 +107,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let _announced = wire::announce(&node, &limits, Role::Agent, me, s.hash(), &agent.key)?;
     let ticks = TickPorts {
         prefix: &args.prefix,
-        coordinator_pid: header.pid,
+        coordinator_pid: args.coordinator_pid.unwrap_or(header.pid),
         ticks: &tick_sub,
         wake: &tick_listener,
         coordinator: Some(&coordinator_key),

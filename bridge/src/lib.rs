@@ -9,7 +9,9 @@
 //! what arrives. Bridges join by zenoh liveliness tokens (`sc/<prefix>/bridge/<k>`): none
 //! relays before all are up, and a bridge that goes is noticed by the others.
 
+pub mod job;
 pub mod route;
+mod waiting;
 
 use anyhow::{anyhow, bail, Context, Result};
 use clap::Parser;
@@ -33,14 +35,14 @@ use zenoh::Wait;
 #[command(version, about, after_help = common::io::exit::HELP)]
 pub struct Args {
     /// The run's iceoryx2 prefix (host 0's; host k's services are under `<prefix>h<k>_`).
-    #[arg(long)]
-    pub prefix: String,
+    #[arg(long, required_unless_present = "await_job")]
+    pub prefix: Option<String>,
     /// This host's number (0: the coordinator's).
-    #[arg(long)]
-    pub host: usize,
+    #[arg(long, required_unless_present = "await_job")]
+    pub host: Option<usize>,
     /// Scenario file (its `[hosts]` groups say which robots run where).
-    #[arg(long)]
-    pub scenario: PathBuf,
+    #[arg(long, required_unless_present = "await_job")]
+    pub scenario: Option<PathBuf>,
     /// The zenoh endpoint this bridge listens on, e.g. `tcp/10.77.0.1:7447`.
     #[arg(long)]
     pub listen: String,
@@ -65,6 +67,21 @@ pub struct Args {
     /// Run directory: the bridge writes `bridge-<host>.json` (its counts) there.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Wait for a job from host 0 (`launch host`) under this host name: the bridge writes the
+    /// job's scenario and run key into `--out`, prints the job as one JSON line on its
+    /// standard output, and bridges that run.
+    #[arg(long, value_name = "NAME", conflicts_with_all = ["prefix", "host", "scenario", "offer"], requires_all = ["hosts_secret", "out"])]
+    pub await_job: Option<String>,
+    /// The secret the hosts share (a 32-byte file): jobs and their answers are sealed with it.
+    #[arg(long, value_name = "FILE")]
+    pub hosts_secret: Option<PathBuf>,
+    /// Host 0: offer their parts of the run to these waiting hosts (names, for hosts 1, 2, ...
+    /// in order) before the run starts.
+    #[arg(long, value_name = "NAME", requires_all = ["hosts_secret", "nonce"])]
+    pub offer: Vec<String>,
+    /// The run's nonce (64 hex digits): the run key is derived from it and the secret.
+    #[arg(long, value_name = "HEX")]
+    pub nonce: Option<String>,
 }
 
 /// Test hook: with this variable set in its environment, a bridge behaves as a compromised
@@ -111,56 +128,70 @@ enum Inbound {
 }
 
 /// Runs the bridge until the run stops, a signal arrives, or host 0's bridge goes.
-pub fn run(args: Args) -> Result<ExitCode> {
+pub fn run(mut args: Args) -> Result<ExitCode> {
     let stop = wire::stop_on_signals()?;
-    let s = Scenario::load(&args.scenario, &[])?;
+    let session = open_session(&args.listen, &args.connect)?;
+    // Kept to the end: it answers host 0's retries of the job accepted.
+    let Some(_waiting) = take_job(&mut args, &session, &stop)? else {
+        return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
+    };
+    let (Some(prefix), Some(host), Some(scenario)) =
+        (args.prefix.clone(), args.host, args.scenario.clone())
+    else {
+        bail!(BadInput(
+            "--prefix, --host and --scenario are needed".into()
+        ));
+    };
+    let s = Scenario::load(&scenario, &[])?;
     let hosts = s.hosts.hosts();
-    if args.host >= hosts {
+    if host >= hosts {
         bail!(BadInput(format!(
-            "--host {} is not a host of this scenario (0..{hosts})",
-            args.host
+            "--host {host} is not a host of this scenario (0..{hosts})"
         )));
+    }
+    if !waiting::offer_jobs(&session, &args, (&prefix, &scenario, host, hosts), &stop)? {
+        return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
     }
     let spec = match &args.netem {
         Some(t) => LinkSpec::parse(t).map_err(|e| BadInput(e.to_string()))?,
         None => LinkSpec::default(),
     };
     let layout = Layout::of(&s, args.attacker, args.recorder)?;
-    let routes = Routes::plan(&layout, args.host);
+    let routes = Routes::plan(&layout, host);
     let limits = Limits {
         robots: s.robots(),
         delay: s.delay.samples,
     };
 
     let (tx, rx) = mpsc::channel();
-    let mut zenoh = Zenoh::open(&args, hosts, tx)?;
+    let mut zenoh = Zenoh::declare(session, &prefix, host, hosts, tx)?;
     let mut early = Vec::new();
     if !zenoh.await_peers(&rx, &mut early, args.join_timeout_s, &stop)? {
         return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
     }
-    let uplink = Arc::new(Uplink::new(&mut zenoh, args.host, hosts, spec, args.seed));
-    let prefix = wire::host_prefix(&args.prefix, args.host);
-    let inbound = InboundPorts::open(&prefix, &limits, &routes, args.host)?;
+    let uplink = Arc::new(Uplink::new(&mut zenoh, host, hosts, spec, args.seed));
+    let prefix = wire::host_prefix(&prefix, host);
+    let inbound = InboundPorts::open(&prefix, &limits, &routes, host)?;
     let flags = Arc::new(Flags {
         done: AtomicBool::new(false),
         stopped: AtomicBool::new(false),
         lockstep: AtomicBool::new(true),
     });
-    let at = (args.host, layout.hosts);
+    let at = (&layout, host);
     let Some(outbound) = spawn_outbound(&prefix, limits, &routes, at, &inbound, &uplink, &flags)?
     else {
         return Ok(ExitCode::FAILURE);
     };
     let mut relay = Relay {
-        host: args.host,
+        host,
         layout: &layout,
         ports: inbound,
-        gate: TickGate::new(&layout.gate_hosts(args.host)),
+        gate: TickGate::new(&layout.gate_hosts(host)),
         uplink: &uplink,
         counts: Counts::default(),
         flags: &flags,
         latencies: vec![Latencies::default(); routes.edges_in.len()],
-        seen_by: layout.gate_hosts(args.host),
+        seen_by: layout.gate_hosts(host),
     };
     for (from, bytes) in early {
         relay.deliver(from, &bytes)?;
@@ -171,13 +202,40 @@ pub fn run(args: Args) -> Result<ExitCode> {
         .join()
         .map_err(|_| anyhow!("the outbound thread panicked"))??;
     let counts = relay.finish(sent);
-    tracing::debug!("host {}: {counts:?}", args.host);
+    tracing::debug!("host {host}: {counts:?}");
     if let Some(dir) = &args.out {
-        let path = dir.join(format!("bridge-{}.json", args.host));
-        let json = serde_json::to_vec_pretty(&counts).expect("counts serialise");
-        std::fs::write(&path, json).with_context(|| format!("writing {}", path.display()))?;
+        write_counts(&dir.join(format!("bridge-{host}.json")), &counts)?;
     }
     code
+}
+
+/// Writes a bridge's counts (`bridge-<k>.json`).
+fn write_counts(path: &std::path::Path, counts: &Counts) -> Result<()> {
+    let json = serde_json::to_vec_pretty(counts).expect("counts serialise");
+    std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))
+}
+
+/// With `--await-job`, waits for a job and fills `args` from it: `Some(Some(_))` (the job's
+/// queryable, to keep) once taken, `None` if a signal came first; without, `Some(None)`.
+fn take_job(
+    args: &mut Args,
+    session: &zenoh::Session,
+    stop: &AtomicBool,
+) -> Result<Option<Option<waiting::Accepted>>> {
+    let Some(name) = args.await_job.clone() else {
+        return Ok(Some(None));
+    };
+    let Some((job, w)) = waiting::await_job(session, &name, args, stop)? else {
+        return Ok(None);
+    };
+    args.prefix = Some(job.prefix);
+    args.host = Some(job.host as usize);
+    args.scenario = Some(w.scenario.clone());
+    args.attacker = job.attacker;
+    args.recorder = job.recorder;
+    args.join_timeout_s = job.join_timeout_s;
+    args.seed = job.seed;
+    Ok(Some(Some(w)))
 }
 
 /// The outbound thread of host `host` of `hosts`, started once its ports are open (a hello sent as soon as the header
@@ -187,16 +245,17 @@ fn spawn_outbound(
     prefix: &str,
     limits: Limits,
     routes: &Routes,
-    (host, hosts): (usize, usize),
+    (layout, host): (&Layout, usize),
     inbound: &InboundPorts,
     uplink: &Arc<Uplink>,
     flags: &Arc<Flags>,
 ) -> Result<Option<std::thread::JoinHandle<Result<Sent>>>> {
     let (prefix, routes, uplink) = (prefix.to_string(), routes.clone(), uplink.clone());
+    let layout = layout.clone();
     let (skip, flags) = (inbound.ids(), flags.clone());
     let (ready, opened) = mpsc::channel();
     let thread = std::thread::spawn(move || {
-        let ports = OutboundPorts::open(&prefix, &limits, &routes, host, hosts);
+        let ports = OutboundPorts::open(&prefix, &limits, &routes, &layout, host);
         let _ = ready.send(ports.is_ok());
         ports?.serve(&skip, &uplink, &flags)
     });
@@ -224,25 +283,38 @@ fn zerr(what: &'static str) -> impl FnOnce(zenoh::Error) -> anyhow::Error {
     move |e| anyhow!("{what}: {e}")
 }
 
+/// Opens the zenoh session: peer mode, no multicast scouting (only the endpoints given).
+fn open_session(listen: &str, connect: &[String]) -> Result<zenoh::Session> {
+    let mut c = zenoh::Config::default();
+    let json = |v: &[String]| serde_json::to_string(v).expect("strings serialise");
+    for (key, value) in [
+        ("mode", "\"peer\"".to_string()),
+        ("listen/endpoints", json(&[listen.to_string()])),
+        ("connect/endpoints", json(connect)),
+        ("scouting/multicast/enabled", "false".into()),
+        // The bridges wait for each other by liveliness: opening need not wait for the
+        // endpoints to answer (a host that starts later is connected to when it comes).
+        ("open/return_conditions/connect_scouted", "false".into()),
+    ] {
+        c.insert_json5(key, &value)
+            .map_err(|e| BadInput(format!("zenoh configuration {key} = {value}: {e}")))?;
+    }
+    zenoh::open(c)
+        .wait()
+        .map_err(|e| anyhow!("opening zenoh (listening on {listen}): {e}"))
+}
+
 impl Zenoh {
-    /// Opens the session (peer mode, no multicast scouting: only the endpoints given) and
-    /// declares, in this order, the subscriber to this host's streams, the publishers and the
-    /// liveliness token: a peer that sees the token can send at once.
-    fn open(args: &Args, hosts: usize, tx: mpsc::Sender<Inbound>) -> Result<Self> {
-        let mut c = zenoh::Config::default();
-        let json = |v: &[String]| serde_json::to_string(v).expect("strings serialise");
-        for (key, value) in [
-            ("mode", "\"peer\"".to_string()),
-            ("listen/endpoints", json(std::slice::from_ref(&args.listen))),
-            ("connect/endpoints", json(&args.connect)),
-            ("scouting/multicast/enabled", "false".into()),
-        ] {
-            c.insert_json5(key, &value)
-                .map_err(|e| BadInput(format!("zenoh configuration {key} = {value}: {e}")))?;
-        }
-        let session = zenoh::open(c).wait().map_err(zerr("opening zenoh"))?;
-        let run = zenoh_run_key(&args.prefix);
-        let me = args.host;
+    /// Declares on `session`, in this order, the subscriber to this host's streams, the
+    /// publishers and the liveliness token: a peer that sees the token can send at once.
+    fn declare(
+        session: zenoh::Session,
+        prefix: &str,
+        me: usize,
+        hosts: usize,
+        tx: mpsc::Sender<Inbound>,
+    ) -> Result<Self> {
+        let run = zenoh_run_key(prefix);
         let data = tx.clone();
         let subscriber = session
             .declare_subscriber(format!("{run}/*/{me}"))
@@ -494,6 +566,8 @@ struct InboundPorts {
     tick_channel: Option<wire::PubSub<wire::Tick>>,
     edges: Vec<((RobotId, RobotId), wire::PublisherOf<wire::WireSample>)>,
     attacks: Vec<(RobotId, wire::PublisherOf<wire::AttackCommand>)>,
+    /// Host 0: the coordinator's notices of robots of other hosts gone.
+    gone: Option<wire::PublisherOf<wire::Gone>>,
 }
 
 impl InboundPorts {
@@ -503,8 +577,9 @@ impl InboundPorts {
             Ok(wire::notifier(&wire::event_channel(&node, l, name)?, name)?)
         };
         let (mut header, mut tick, mut tick_channel) = (None, None, None);
-        let (mut hello, mut telemetry, mut report) = (None, None, None);
+        let (mut hello, mut telemetry, mut report, mut gone) = (None, None, None, None);
         if host == 0 {
+            gone = Some(wire::publisher(&wire::gone_channel(&node, l)?, "gone")?);
             hello = Some((
                 wire::publisher(&wire::hello_channel(&node, l)?, "hello")?,
                 ev("hello.ev")?,
@@ -540,6 +615,7 @@ impl InboundPorts {
             tick_channel,
             edges,
             attacks,
+            gone,
         })
     }
 
@@ -629,6 +705,11 @@ impl Relay<'_> {
                         bail!("the bridge of host 0 (the coordinator's) is gone");
                     }
                     tracing::error!("the bridge of host {host} is gone: its robots are cut off");
+                    let cut: Vec<RobotId> = (0..self.layout.host_of.len())
+                        .filter(|&l| self.layout.host_of[l] == host)
+                        .map(RobotId::from_index)
+                        .collect();
+                    self.robots_gone(&cut)?;
                 }
                 Ok(Inbound::Peer { .. }) | Err(mpsc::RecvTimeoutError::Timeout) => {}
                 Err(mpsc::RecvTimeoutError::Disconnected) => bail!("zenoh is gone"),
@@ -697,6 +778,9 @@ impl Relay<'_> {
                 self.release()?;
                 true
             }
+            Relayed::Gone(r) if self.layout.host_of.get(r as usize) == Some(&from) => {
+                self.robots_gone(&[RobotId(r)])?
+            }
             _ => false,
         };
         if delivered {
@@ -724,6 +808,17 @@ impl Relay<'_> {
         } else {
             self.publish_tick(t)
         }
+    }
+
+    /// Tells the coordinator (host 0) that `robots` are gone; false on other hosts.
+    fn robots_gone(&self, robots: &[RobotId]) -> Result<bool> {
+        let Some(p) = &self.ports.gone else {
+            return Ok(false);
+        };
+        for r in robots {
+            wire::send(p, None, wire::Gone { robot: r.0 })?;
+        }
+        Ok(true)
     }
 
     fn release(&mut self) -> Result<()> {
@@ -771,6 +866,43 @@ impl Count for Sent {
     }
 }
 
+/// The robots of a host other than 0, watched by the pids of their hellos (this host's
+/// processes, which the coordinator on host 0 cannot see).
+#[derive(Debug, Default)]
+struct Watch {
+    robots: Vec<(u16, u32)>,
+    checked: Option<Instant>,
+}
+
+impl Watch {
+    /// Watches the agent that says `h`, if it is one of `host`'s.
+    fn hello(&mut self, h: &wire::Hello, host: usize, host_of: &[usize]) {
+        let ours =
+            h.role == wire::Role::Agent as u8 && host_of.get(h.robot as usize) == Some(&host);
+        if ours && !self.robots.iter().any(|(r, _)| *r == h.robot) {
+            self.robots.push((h.robot, h.pid));
+        }
+    }
+
+    /// The watched robots whose process has died since the last call (at most every 100 ms);
+    /// each is said once.
+    fn dead(&mut self) -> Vec<u16> {
+        if self
+            .checked
+            .is_some_and(|t| t.elapsed() < Duration::from_millis(100))
+        {
+            return Vec::new();
+        }
+        self.checked = Some(Instant::now());
+        let (dead, alive) = self
+            .robots
+            .iter()
+            .partition(|(_, pid)| !wire::process_alive(*pid));
+        self.robots = alive;
+        dead.into_iter().map(|(r, _)| r).collect()
+    }
+}
+
 /// This host's subscribers of what goes to other hosts.
 struct OutboundPorts {
     _node: wire::IpcNode,
@@ -788,10 +920,20 @@ struct OutboundPorts {
     /// One per `routes.edges_out`, in its order.
     edges: Vec<wire::SubscriberOf<wire::WireSample>>,
     attacks: Vec<(RobotId, usize, wire::SubscriberOf<wire::AttackCommand>)>,
+    /// This host, and the host of each robot (a host other than 0 watches its robots).
+    host: usize,
+    host_of: Vec<usize>,
 }
 
 impl OutboundPorts {
-    fn open(prefix: &str, l: &Limits, routes: &Routes, host: usize, hosts: usize) -> Result<Self> {
+    fn open(
+        prefix: &str,
+        l: &Limits,
+        routes: &Routes,
+        layout: &Layout,
+        host: usize,
+    ) -> Result<Self> {
+        let hosts = layout.hosts;
         let node = wire::create_node(prefix, "bridge-out")?;
         let wake_on = if host == 0 { "tick.ev" } else { "telemetry.ev" };
         let wake = wire::listener(&wire::event_channel(&node, l, wake_on)?, wake_on)?;
@@ -848,6 +990,8 @@ impl OutboundPorts {
             } else {
                 vec![0]
             },
+            host,
+            host_of: layout.host_of.clone(),
         })
     }
 
@@ -862,9 +1006,22 @@ impl OutboundPorts {
     ) -> Result<Sent> {
         let forge = std::env::var_os(FORGE_TEST_ENV).is_some();
         let mut sent = Sent::new();
+        let mut watch = Watch::default();
         while !flags.done.load(Ordering::Relaxed) {
             wire::wait(&self.wake, Duration::from_millis(5))?;
             let control = self.control()?;
+            if self.host != 0 && !flags.stopped.load(Ordering::Relaxed) {
+                for m in &control {
+                    if let Relayed::Hello(h) = m {
+                        watch.hello(h, self.host, &self.host_of);
+                    }
+                }
+                for r in watch.dead() {
+                    tracing::error!("robot {} of host {} is gone", r + 1, self.host);
+                    uplink.send(0, &Relayed::Gone(r), true)?;
+                    sent.count("gone");
+                }
+            }
             let reliable = flags.lockstep.load(Ordering::Relaxed);
             self.relay_edges(skip, uplink, reliable, forge, &mut sent)?;
             for (r, k, sub) in &self.attacks {

@@ -164,6 +164,9 @@ pub enum Relayed {
     /// The sending host has seen tick `step` (everything its robots sent at earlier steps is
     /// ahead of this on the stream).
     Seen(u64),
+    /// Robot `.0` of the sending host is gone (its process died): for the coordinator
+    /// ([`wire::Gone`]).
+    Gone(u16),
 }
 
 impl Relayed {
@@ -183,6 +186,7 @@ impl Relayed {
             Relayed::Attack { .. } => "attack",
             Relayed::Report(_) => "report",
             Relayed::Seen(_) => "seen",
+            Relayed::Gone(_) => "gone",
         }
     }
 

@@ -234,6 +234,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     ports.connect()?;
     let join_s = t0.elapsed().as_secs_f64();
     let live: BTreeSet<RobotId> = pids.keys().copied().collect();
+    let liveness = Liveness::open(&node, &limits, &s, pids)?;
     let mode = if args.realtime {
         "realtime"
     } else {
@@ -261,7 +262,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         s: &s,
         steps,
         ports: &ports,
-        pids: &pids,
+        liveness: &liveness,
         failed: &mut failed,
         recorder: &mut recorder,
         view: &mut view,
@@ -610,12 +611,12 @@ fn lose(
 /// true if the run must stop for it.
 fn lose_dead(
     s: &Scenario,
-    pids: &BTreeMap<RobotId, u32>,
+    liveness: &Liveness,
     live: &mut BTreeSet<RobotId>,
     failed: &mut BTreeMap<RobotId, (u64, Failure)>,
     step: u64,
 ) -> bool {
-    let dead = dead_among(pids, live);
+    let dead = liveness.dead_among(live);
     lose(live, failed, step, dead.iter().map(|&l| (l, Failure::Died)));
     !failed.is_empty() && must_stop(s, live)
 }
@@ -625,15 +626,70 @@ fn must_stop(s: &Scenario, live: &BTreeSet<RobotId>) -> bool {
     s.runtime.on_failure == FailurePolicy::Stop || robots_in(live) == 0
 }
 
-/// Participants in `pending` whose process has died (by the pid of their hello: microseconds
-/// per participant, where listing the run's iceoryx2 nodes reads every node's details and
-/// took tens of milliseconds at 64 robots, long enough to delay real-time ticks).
-fn dead_among(pids: &BTreeMap<RobotId, u32>, pending: &BTreeSet<RobotId>) -> Vec<RobotId> {
-    pending
-        .iter()
-        .copied()
-        .filter(|l| !pids.get(l).is_some_and(|&pid| wire::process_alive(pid)))
-        .collect()
+/// How the coordinator tells a participant is alive: by the pid of its hello on this host
+/// (microseconds per participant, where listing the run's iceoryx2 nodes reads every node's
+/// details and took tens of milliseconds at 64 robots, long enough to delay real-time ticks);
+/// for a robot of another host, whose pid means nothing here, by host 0's bridge's
+/// [`wire::Gone`] notices.
+struct Liveness {
+    pids: BTreeMap<RobotId, u32>,
+    /// Robots on other hosts.
+    remote: BTreeSet<RobotId>,
+    /// Those found gone so far.
+    gone: std::cell::RefCell<BTreeSet<RobotId>>,
+    notices: Option<wire::SubscriberOf<wire::Gone>>,
+}
+
+impl Liveness {
+    /// For the participants that joined with `pids`; the robots of `s` on other hosts are
+    /// read through the `gone` notices (subscribed when the run has several hosts).
+    fn open(
+        node: &wire::IpcNode,
+        limits: &Limits,
+        s: &Scenario,
+        pids: BTreeMap<RobotId, u32>,
+    ) -> Result<Self> {
+        let notices = match s.hosts.is_single() {
+            true => None,
+            false => Some(wire::subscriber(
+                &wire::gone_channel(node, limits)?,
+                "gone",
+                s.robots(),
+            )?),
+        };
+        let remote = (0..s.robots())
+            .map(RobotId::from_index)
+            .filter(|&l| s.hosts.host_of(l) != 0)
+            .collect();
+        Ok(Self {
+            pids,
+            remote,
+            gone: Default::default(),
+            notices,
+        })
+    }
+
+    /// Participants in `pending` that are gone.
+    fn dead_among(&self, pending: &BTreeSet<RobotId>) -> Vec<RobotId> {
+        let mut gone = self.gone.borrow_mut();
+        if let Some(n) = &self.notices {
+            match wire::drain(n) {
+                Ok(notices) => gone.extend(notices.into_iter().map(|g| RobotId(g.robot))),
+                Err(e) => tracing::warn!("reading the gone notices: {e}"),
+            }
+        }
+        pending
+            .iter()
+            .copied()
+            .filter(|l| match self.remote.contains(l) {
+                true => gone.contains(l),
+                false => !self
+                    .pids
+                    .get(l)
+                    .is_some_and(|&pid| wire::process_alive(pid)),
+            })
+            .collect()
+    }
 }
 
 /// Writes, in order, the pending steps that are complete, or every step before `upto` when
@@ -663,8 +719,8 @@ struct Driver<'a, P: Fn(u64)> {
     s: &'a Scenario,
     steps: u64,
     ports: &'a Ports,
-    /// Each participant's pid (its liveness).
-    pids: &'a BTreeMap<RobotId, u32>,
+    /// Each participant's liveness.
+    liveness: &'a Liveness,
     failed: &'a mut BTreeMap<RobotId, (u64, Failure)>,
     recorder: &'a mut Recorder,
     view: &'a mut live::LiveView,
@@ -679,7 +735,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
             s,
             steps,
             ports,
-            pids,
+            liveness,
             failed,
             recorder,
             view,
@@ -714,7 +770,8 @@ impl<P: Fn(u64)> Driver<'_, P> {
                 if last_check.elapsed() >= Duration::from_millis(20) {
                     last_check = Instant::now();
                     lost.extend(
-                        dead_among(pids, &pending)
+                        liveness
+                            .dead_among(&pending)
                             .into_iter()
                             .map(|l| (l, Failure::Died)),
                     );
@@ -749,7 +806,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
             s,
             steps,
             ports,
-            pids,
+            liveness,
             failed,
             recorder,
             view,
@@ -802,7 +859,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
             }
             if last_check.elapsed() >= Duration::from_millis(200) {
                 last_check = Instant::now();
-                if lose_dead(s, pids, &mut live, failed, ticked) {
+                if lose_dead(s, liveness, &mut live, failed, ticked) {
                     break;
                 }
             }

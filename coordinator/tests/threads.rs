@@ -71,6 +71,7 @@ impl Run {
             join_timeout_s: 600.0,
             key_file: self.dir.join("run.key"),
             echo: false,
+            coordinator_pid: None,
         }
     }
 

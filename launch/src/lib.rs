@@ -4,6 +4,7 @@ pub mod bench;
 pub mod experiment;
 pub mod hosts;
 pub mod plots;
+pub mod remote;
 pub mod replay;
 pub mod supervise;
 pub mod top;
@@ -63,6 +64,10 @@ enum Command {
     /// A live view of a running run (read-only): per robot its step, consensus error, MPC,
     /// alarms and refused samples; for the run, progress, rounds/s and attacks active.
     Top(top::TopArgs),
+    /// On a host other than the coordinator's: wait for this host's part of a run over
+    /// several machines (`launch run --hosts-file` on the coordinator's), run it, exit with
+    /// its outcome.
+    Host(remote::HostArgs),
     /// Draw (again) the plots of a run directory.
     Plot {
         /// Run directory holding trajectory.csv.
@@ -193,6 +198,10 @@ struct RunArgs {
     /// by the bridges: see `common::sim::link`).
     #[arg(long, value_name = "SPEC")]
     netem: Option<String>,
+    /// Run over real machines: which robots run where, and the hosts' secret
+    /// (`common::io::hosts`); each host other than this one runs `launch host`.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["in_process", "hosts", "netem"])]
+    hosts_file: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -216,6 +225,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Bench(a) => bench::run(a),
         Command::Replay(a) => replay::run(a),
         Command::Top(a) => top::run(a),
+        Command::Host(a) => remote::host(a),
         Command::Scenario(a) => {
             print!("{}", a.load()?.to_toml());
             Ok(ExitCode::SUCCESS)
@@ -281,10 +291,13 @@ fn run_dir(out: Option<PathBuf>, name: &str) -> Result<PathBuf> {
     anyhow::bail!("no free run directory {}/{base}-k", root.display())
 }
 
-/// Writes a fresh run key and the attacker key derived from it (mode 0600); both are removed
-/// when the returned guards drop.
-fn write_run_keys(run_key: &Path, attacker_key: &Path) -> Result<[RemoveOnDrop; 2]> {
-    let key = common::security::auth::RunKey::random().context("generating the run key")?;
+/// Writes the run key and the attacker key derived from it (mode 0600); both are removed when
+/// the returned guards drop.
+fn write_run_keys(
+    run_key: &Path,
+    attacker_key: &Path,
+    key: &common::security::auth::RunKey,
+) -> Result<[RemoveOnDrop; 2]> {
     let guards = [
         RemoveOnDrop(run_key.to_path_buf()),
         RemoveOnDrop(attacker_key.to_path_buf()),
@@ -301,8 +314,12 @@ fn write_run_keys(run_key: &Path, attacker_key: &Path) -> Result<[RemoveOnDrop; 
 /// attacker's own derived key (`attacker.key`), written into `dir`; the guards remove them when
 /// the run ends, except that a recorded run keeps `run.key` beside its recording (a replay
 /// checks the recorded tags with it; a per-run random key, worthless once the run is over).
-fn run_keys(dir: &Path, record: bool) -> Result<Vec<RemoveOnDrop>> {
-    let [run, attacker] = write_run_keys(&dir.join("run.key"), &dir.join("attacker.key"))?;
+fn run_keys(
+    dir: &Path,
+    record: bool,
+    key: &common::security::auth::RunKey,
+) -> Result<Vec<RemoveOnDrop>> {
+    let [run, attacker] = write_run_keys(&dir.join("run.key"), &dir.join("attacker.key"), key)?;
     Ok(if record {
         run.keep();
         vec![attacker]
@@ -348,6 +365,14 @@ fn run_scenario(a: RunArgs) -> Result<ExitCode> {
     if let Some(h) = a.hosts {
         s.hosts = common::io::scenario::HostsSection::even(s.robots(), h as usize);
     }
+    let remote = match &a.hosts_file {
+        Some(path) => {
+            let r = remote::Remote::load(path, s.robots())?;
+            s.hosts.groups = r.file.groups();
+            Some(r)
+        }
+        None => None,
+    };
     if let Some(spec) = &a.netem {
         common::sim::link::LinkSpec::parse(spec)
             .map_err(|e| common::io::exit::BadInput(e.to_string()))?;
@@ -378,6 +403,7 @@ fn run_scenario(a: RunArgs) -> Result<ExitCode> {
             record: a.record || (a.attack.is_some() && !a.in_process && !a.no_record),
             verbose: true,
             netem: a.netem,
+            remote: remote.as_ref(),
         },
         &stop,
     )
@@ -397,6 +423,8 @@ pub(crate) struct Plan<'a> {
     pub verbose: bool,
     /// The emulated link between hosts (runs over several hosts).
     pub netem: Option<String>,
+    /// The real machines of a run over several (`--hosts-file`).
+    pub remote: Option<&'a remote::Remote>,
 }
 
 /// Carries out a run: records, summary and plots in `p.dir`.
@@ -489,7 +517,11 @@ fn run_distributed(
     let bin = supervise::bin_dir()?;
     // So that `attacker --run DIR` can join this run.
     write_replacing(&dir.join("prefix"), prefix.as_bytes())?;
-    let _key_guards = run_keys(dir, p.record)?;
+    let key = match p.remote {
+        Some(r) => r.run_key(),
+        None => common::security::auth::RunKey::random().context("generating the run key")?,
+    };
+    let _key_guards = run_keys(dir, p.record, &key)?;
     let key_file = dir.join("run.key");
     let run = ChildRun {
         prefix,
@@ -499,10 +531,15 @@ fn run_distributed(
         attack,
         record: p.record,
         echo: false,
+        remote: p.remote,
     };
     let progress = verbose && std::io::stderr().is_terminal();
     // Several hosts: their network first (namespaces, or the loopback), removed on return.
-    let placement = hosts::Placement::of(s);
+    let placement = match p.remote {
+        // Real machines: this one is host 0, the others start their own processes.
+        Some(_) => hosts::Placement { network: None },
+        None => hosts::Placement::of(s),
+    };
     let coordinator = run.coordinator_args(realtime, progress);
     let mut procs = run.spawn(&placement, s, &bin, coordinator, p.netem.as_deref(), stop)?;
     supervise::write_pids(&dir.join("processes.txt"), &procs)?;
@@ -511,8 +548,13 @@ fn run_distributed(
         FailurePolicy::Continue => None,
     };
     let outcome = supervise::supervise(&mut procs, stop, Duration::from_secs(5), failure_grace);
-    // Every child has exited: release the run's iceoryx2 resources, on every host.
-    release_hosts(s, prefix);
+    // Every child has exited: release the run's iceoryx2 resources, on every host here.
+    let here = if p.remote.is_some() {
+        1
+    } else {
+        s.hosts.hosts()
+    };
+    release_hosts(here, prefix);
     drop(placement);
     let coordinator_ok = outcome.coordinator.is_some_and(|s| s.success());
     if !outcome.interrupted {
@@ -541,8 +583,8 @@ fn run_distributed(
 }
 
 /// Removes what the run under `prefix` left in shared memory, on each of its hosts.
-fn release_hosts(s: &Scenario, prefix: &str) {
-    for k in 0..s.hosts.hosts() {
+fn release_hosts(hosts: usize, prefix: &str) {
+    for k in 0..hosts {
         let prefix = wire::host_prefix(prefix, k);
         let _ = wire::cleanup_dead_nodes(&prefix);
         let _ = wire::remove_leftovers(&prefix);
@@ -560,6 +602,8 @@ struct ChildRun<'a> {
     record: bool,
     /// Agents that acknowledge without any work (`bench-rounds`).
     echo: bool,
+    /// Real machines: only host 0's processes start here.
+    remote: Option<&'a remote::Remote>,
 }
 
 impl ChildRun<'_> {
@@ -598,7 +642,9 @@ impl ChildRun<'_> {
     /// Every agent's (on its host, under its host's prefix), then the attacker's (with a
     /// script) and the recorder's (when recording), both on host 0: name, host, program,
     /// arguments.
-    fn participants(&self, s: &Scenario, bin: &Path) -> Vec<(String, usize, PathBuf, Vec<String>)> {
+    /// On a host other than 0, an agent watches `stand_in[host]` (its bridge's pid) for the
+    /// coordinator's liveness.
+    fn participants(&self, s: &Scenario, bin: &Path, stand_in: &[Option<u32>]) -> Vec<Child> {
         let mut out: Vec<_> = (1..=s.robots())
             .map(|l| {
                 let host = s.hosts.host_of(RobotId::from_index(l - 1));
@@ -614,6 +660,9 @@ impl ChildRun<'_> {
                 ];
                 if self.echo {
                     args.push("--echo".into());
+                }
+                if let Some(pid) = stand_in.get(host).copied().flatten().filter(|_| host > 0) {
+                    args.extend(["--coordinator-pid".into(), pid.to_string()]);
                 }
                 (format!("agent-{l}"), host, bin.join("agent"), args)
             })
@@ -649,20 +698,26 @@ impl ChildRun<'_> {
     ) -> Result<Vec<supervise::Proc>> {
         let mut procs =
             vec![placement.spawn("coordinator", 0, &bin.join("coordinator"), coordinator)?];
-        let mut children = Vec::new();
-        if let Some(n) = &placement.network {
-            children.extend(self.bridges(s, bin, n, netem));
-        }
-        children.extend(self.participants(s, bin));
-        for (name, host, program, args) in children {
-            match placement.spawn(&name, host, &program, args) {
-                Ok(p) => procs.push(p),
-                Err(e) => {
-                    stop.store(true, Ordering::Relaxed);
-                    supervise::supervise(&mut procs, stop, Duration::from_secs(2), None);
-                    return Err(e);
-                }
+        let bridges = match (&placement.network, self.remote) {
+            (Some(n), _) => self.bridges(s, bin, n, netem),
+            (None, Some(r)) => vec![self.hub_bridge(s, bin, r)],
+            (None, None) => Vec::new(),
+        };
+        let mut stand_in = vec![None; s.hosts.hosts()];
+        let started = spawn_all(placement, &mut procs, bridges, |host, pid| {
+            stand_in[host] = Some(pid);
+        })
+        .and_then(|()| {
+            let mut local = self.participants(s, bin, &stand_in);
+            if self.remote.is_some() {
+                local.retain(|(_, host, _, _)| *host == 0);
             }
+            spawn_all(placement, &mut procs, local, |_, _| {})
+        });
+        if let Err(e) = started {
+            stop.store(true, Ordering::Relaxed);
+            supervise::supervise(&mut procs, stop, Duration::from_secs(2), None);
+            return Err(e);
         }
         Ok(procs)
     }
@@ -675,33 +730,13 @@ impl ChildRun<'_> {
         bin: &Path,
         n: &hosts::Network,
         netem: Option<&str>,
-    ) -> Vec<(String, usize, PathBuf, Vec<String>)> {
+    ) -> Vec<Child> {
         (0..s.hosts.hosts())
             .map(|k| {
-                let mut args = vec![
-                    "--prefix".to_string(),
-                    self.prefix.to_string(),
-                    "--host".into(),
-                    k.to_string(),
-                    "--scenario".into(),
-                    self.scenario.clone(),
-                    "--listen".into(),
-                    n.endpoints[k].clone(),
-                    "--out".into(),
-                    self.dir.display().to_string(),
-                    "--join-timeout-s".into(),
-                    s.runtime.join_timeout_s.to_string(),
-                    "--seed".into(),
-                    (s.plant.noise_seed ^ k as u64).to_string(),
-                ];
+                let mut args = self.bridge_args(s, k);
+                args.extend(["--listen".into(), n.endpoints[k].clone()]);
                 for e in &n.endpoints[..k] {
                     args.extend(["--connect".into(), e.clone()]);
-                }
-                if self.attack.is_some() {
-                    args.push("--attacker".into());
-                }
-                if self.record {
-                    args.push("--recorder".into());
                 }
                 if let Some(spec) = netem {
                     args.extend(["--netem".into(), spec.to_string()]);
@@ -710,6 +745,57 @@ impl ChildRun<'_> {
             })
             .collect()
     }
+
+    /// Host 0's bridge of a run over real machines: it offers the other hosts their parts.
+    fn hub_bridge(&self, s: &Scenario, bin: &Path, r: &remote::Remote) -> Child {
+        let mut args = self.bridge_args(s, 0);
+        args.extend(r.bridge_args());
+        ("bridge-0".into(), 0, bin.join("bridge"), args)
+    }
+
+    /// What every bridge of the run is told: the run, its host, its timeouts and seed.
+    fn bridge_args(&self, s: &Scenario, k: usize) -> Vec<String> {
+        let mut args = vec![
+            "--prefix".to_string(),
+            self.prefix.to_string(),
+            "--host".into(),
+            k.to_string(),
+            "--scenario".into(),
+            self.scenario.clone(),
+            "--out".into(),
+            self.dir.display().to_string(),
+            "--join-timeout-s".into(),
+            s.runtime.join_timeout_s.to_string(),
+            "--seed".into(),
+            (s.plant.noise_seed ^ k as u64).to_string(),
+        ];
+        if self.attack.is_some() {
+            args.push("--attacker".into());
+        }
+        if self.record {
+            args.push("--recorder".into());
+        }
+        args
+    }
+}
+
+/// A process to start: name, host, program, arguments.
+type Child = (String, usize, PathBuf, Vec<String>);
+
+/// Spawns `children` into `procs`, each on its host, telling `started` each one's host and pid;
+/// stops at the first that cannot be started.
+fn spawn_all(
+    placement: &hosts::Placement,
+    procs: &mut Vec<supervise::Proc>,
+    children: Vec<Child>,
+    mut started: impl FnMut(usize, u32),
+) -> Result<()> {
+    for (name, host, program, args) in children {
+        let p = placement.spawn(&name, host, &program, args)?;
+        started(host, p.pid());
+        procs.push(p);
+    }
+    Ok(())
 }
 
 /// The run's final summary: the coordinator's, or, if it died before writing it, one rebuilt
@@ -732,6 +818,10 @@ fn final_summary(
         }
         _ => "the coordinator wrote no final summary".to_string(),
     };
+    if stale.is_none() && !dir.join("trajectory.csv").exists() {
+        tracing::info!("no records: the run did not start");
+        return None;
+    }
     match recover_summary(s, dir, realtime, attack, &why, t0) {
         Ok(summary) => {
             tracing::warn!(
@@ -804,6 +894,9 @@ fn recover_summary(
 
 /// Draws the plots; a failure (no font, no rows) is reported, not fatal: the records are what counts.
 fn draw_plots(dir: &Path) {
+    if !dir.join("trajectory.csv").exists() {
+        return;
+    }
     if let Err(e) = plots::plot_run(dir) {
         tracing::warn!("no plots: {e:#}");
     }
@@ -829,7 +922,8 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
     let bin = supervise::bin_dir()?;
     // The control plane is signed in the benchmark too: its rounds/s include that cost.
     let key_file = dir.join("run.key");
-    let _key_guards = write_run_keys(&key_file, &dir.join("attacker.key"))?;
+    let key = common::security::auth::RunKey::random().context("generating the run key")?;
+    let _key_guards = write_run_keys(&key_file, &dir.join("attacker.key"), &key)?;
     let run = ChildRun {
         prefix: &prefix,
         dir: &dir,
@@ -838,6 +932,7 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
         attack: None,
         record: a.record,
         echo: true,
+        remote: None,
     };
     let mut c = run.run_args();
     c.extend(["--steps".into(), a.rounds.to_string()]);
@@ -857,7 +952,7 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
         Duration::from_secs(5),
         Some(Duration::from_secs(5)),
     );
-    release_hosts(&s, &prefix);
+    release_hosts(s.hosts.hosts(), &prefix);
     let _ = std::fs::remove_dir_all(&dir);
     Ok(if outcome.coordinator.is_some_and(|s| s.success()) {
         ExitCode::SUCCESS

@@ -55,6 +55,11 @@ impl Proc {
         self.host != 0 && self.name.starts_with("bridge-")
     }
 
+    /// Its piped standard output, once.
+    pub fn take_stdout(&mut self) -> Option<std::process::ChildStdout> {
+        self.child.stdout.take()
+    }
+
     /// Process id.
     pub fn pid(&self) -> u32 {
         self.child.id()
@@ -123,7 +128,8 @@ pub fn spawn_logged(name: &str, program: &Path, args: &[String], log: &Path) -> 
     )
 }
 
-fn spawn_command(name: &str, cmd: &mut Command) -> Result<Proc> {
+/// Spawns `cmd` as child `name` (its own process group; it gets SIGTERM if the launcher dies).
+pub(crate) fn spawn_command(name: &str, cmd: &mut Command) -> Result<Proc> {
     let program = PathBuf::from(cmd.get_program());
     // SAFETY: only async-signal-safe calls between fork and exec (setpgid, prctl).
     unsafe {
@@ -199,7 +205,8 @@ pub fn describe(status: ExitStatus) -> String {
 ///   (it normally does within milliseconds), then stopped.
 /// - If the bridge of a host other than the coordinator's fails, that host's processes are
 ///   cut off: they are stopped at once (the coordinator then sees its robots die, and stops
-///   the run or carries on without them, as `runtime.on_failure` says).
+///   the run or carries on without them, as `runtime.on_failure` says). If host 0's bridge
+///   fails (a host refused or did not answer, or it broke), every process is stopped at once.
 /// - On `stop` (a signal to the launcher): SIGINT to the coordinator, SIGTERM to the others.
 /// - Stopping is SIGCONT and SIGTERM (so a stopped process acts on it), then SIGKILL after
 ///   [`KILL_AFTER`]; nothing outlives the launcher's return.
@@ -243,7 +250,14 @@ pub fn supervise(
         } else if stopping_since.is_none() {
             stopping_since = Some(Instant::now());
         }
-        let coordinator_died = procs[0].failed() && !interrupted;
+        // Without host 0's bridge no other host can take part: the run is over.
+        let hub_failed = procs
+            .iter()
+            .any(|p| p.host == 0 && p.name == "bridge-0" && p.failed());
+        let coordinator_died = (procs[0].failed() || hub_failed) && !interrupted;
+        if hub_failed && stopping_since.is_none() {
+            stopping_since = Some(Instant::now());
+        }
         if let Some(t) = stopping_since {
             if terminated_at.is_none() && (coordinator_died || t.elapsed() > grace) {
                 for p in procs.iter() {

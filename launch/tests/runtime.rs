@@ -1852,3 +1852,191 @@ fn realtime_across_hosts_counts_latency_and_loss_per_edge() {
     }
     assert!(lost > 0, "{net}");
 }
+
+/// Two network namespaces joined by a veth pair, standing for two machines (removed on drop);
+/// `None` where namespaces cannot be made (no `ip`, no privileges).
+struct TwoMachines {
+    names: [String; 2],
+}
+
+impl TwoMachines {
+    /// Machine 0 at 10.79.0.1, machine 1 at 10.79.0.2.
+    fn new() -> Option<Self> {
+        let pid = std::process::id();
+        let names = [format!("sct{pid}a"), format!("sct{pid}b")];
+        let (va, vb) = (format!("sct{pid}va"), format!("sct{pid}vb"));
+        let m = Self { names };
+        let [a, b] = [m.names[0].as_str(), m.names[1].as_str()];
+        let steps: [&[&str]; 11] = [
+            &["netns", "add", a],
+            &["netns", "add", b],
+            &["link", "add", &va, "type", "veth", "peer", "name", &vb],
+            &["link", "set", &va, "netns", a],
+            &["link", "set", &vb, "netns", b],
+            &["-n", a, "addr", "add", "10.79.0.1/24", "dev", &va],
+            &["-n", b, "addr", "add", "10.79.0.2/24", "dev", &vb],
+            &["-n", a, "link", "set", &va, "up"],
+            &["-n", b, "link", "set", &vb, "up"],
+            &["-n", a, "link", "set", "lo", "up"],
+            &["-n", b, "link", "set", "lo", "up"],
+        ];
+        let ok = steps.iter().all(|args| {
+            Command::new("ip")
+                .args(*args)
+                .stderr(Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success())
+        });
+        ok.then_some(m)
+    }
+
+    /// `program` run on machine `k`; on machine 1 also in a pid namespace of its own (as on
+    /// another computer, its pids mean nothing to machine 0; its init's death kills the rest).
+    fn command(&self, k: usize, program: &Path) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", &self.names[k]]);
+        if k == 1 {
+            c.args(["unshare", "--pid", "--fork", "--kill-child", "--mount-proc"]);
+        }
+        c.arg(program);
+        c
+    }
+}
+
+impl Drop for TwoMachines {
+    fn drop(&mut self) {
+        for n in &self.names {
+            let _ = Command::new("ip").args(["netns", "del", n]).status();
+        }
+    }
+}
+
+/// The instructions for real machines, on two namespaces standing for them (machine 1 in its
+/// own pid namespace too): `launch host` on one, `launch run --hosts-file` on the other. The
+/// run is bit-identical to in-process; a host nobody runs, a host with another secret and a
+/// host that dies mid-run each give a clear error, and nothing is left on either machine.
+#[test]
+fn real_hosts_take_their_part_and_fail_cleanly() {
+    let Some(m) = TwoMachines::new() else {
+        eprintln!("skipped: no network namespaces here (CI runs this as root)");
+        return;
+    };
+    let mut g = Guard::new("real");
+    let key = g.out("hosts.key");
+    std::fs::write(&key, [7u8; 32]).unwrap();
+    std::fs::write(g.out("other.key"), [8u8; 32]).unwrap();
+    std::fs::write(
+        g.out("hosts.toml"),
+        "secret = \"hosts.key\"\n[[host]]\nlisten = \"tcp/10.79.0.1:7447\"\nrobots = [1, 2]\n\
+         [[host]]\nname = \"b\"\nconnect = \"tcp/10.79.0.2:7447\"\nrobots = [3, 4]\n",
+    )
+    .unwrap();
+    let host = |g: &mut Guard, secret: &str, out: &str| {
+        let mut c = m.command(1, &bin("launch"));
+        c.args([
+            "host",
+            "--name",
+            "b",
+            "--listen",
+            "tcp/10.79.0.2:7447",
+            "--secret",
+        ])
+        .arg(g.out(secret))
+        .arg("--out")
+        .arg(g.out(out))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+        g.children.push(c.spawn().expect("spawning launch host"));
+        g.children.len() - 1
+    };
+    let run = |g: &mut Guard, name: &str, sets: &[&str]| {
+        let mut c = m.command(0, &bin("launch"));
+        c.args(["run", "--prefix", &format!("{}{name}_", g.prefix), "--out"])
+            .arg(g.out(name))
+            .arg("--hosts-file")
+            .arg(g.out("hosts.toml"))
+            .args(sets.iter().flat_map(|s| ["--set", s]))
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        g.children.push(c.spawn().expect("spawning launch run"));
+        g.children.len() - 1
+    };
+    let left = |g: &Guard, name: &str| {
+        let prefix = format!("{}{name}_", g.prefix);
+        for (what, pid) in pids(&g.out(name)) {
+            assert!(!pid_alive(pid), "{name}: {what} survived");
+        }
+        for k in 0..2 {
+            let p = wire::host_prefix(&prefix, k);
+            assert!(
+                wire::leftovers(&p).is_empty(),
+                "{name}: host {k}'s files left"
+            );
+        }
+    };
+
+    // The run: host b takes robots 3 and 4 and both machines end well.
+    let sets = ["run.duration_s=3".to_string(), SLOW_OK.into()];
+    let set_args: Vec<&str> = sets.iter().map(String::as_str).collect();
+    let h = host(&mut g, "hosts.key", "b-ok");
+    let r = run(&mut g, "ok", &set_args);
+    let (status, err) = g.wait(r);
+    assert!(status.success(), "launch run failed: {err}");
+    let (hs, herr) = g.wait(h);
+    assert!(hs.success(), "launch host failed: {herr}");
+    assert!(herr.contains("robots [3, 4]"), "{herr}");
+    let got = std::fs::read_to_string(g.out("ok").join("trajectory.csv")).unwrap();
+    assert!(
+        got == oracle_csv(&sets),
+        "the run over two machines differs from in-process"
+    );
+    assert!(
+        !g.out("b-ok").join("run.key").exists(),
+        "the host keeps no key"
+    );
+    left(&g, "ok");
+
+    // Nobody waits on machine 1: host 0's bridge names the host within the join timeout.
+    let r = run(&mut g, "absent", &["runtime.join_timeout_s=3"]);
+    let (status, err) = g.wait(r);
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("host 1 `b` at tcp/10.79.0.2:7447 did not answer")
+            && err.contains("launch host --name b"),
+        "{err}"
+    );
+    left(&g, "absent");
+
+    // A host with another secret refuses the job, and the launcher says why; the host waits
+    // on (a stranger's job is no reason to stop) until its machine goes.
+    let h = host(&mut g, "other.key", "b-other");
+    let r = run(&mut g, "other", &["runtime.join_timeout_s=6"]);
+    let (status, err) = g.wait(r);
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(err.contains("secrets differ"), "{err}");
+    assert!(
+        g.children[h].try_wait().unwrap().is_none(),
+        "the host waits on"
+    );
+    signal(g.children[h].id(), 9);
+    let (_, herr) = g.wait(h);
+    assert!(herr.contains("refused a job"), "{herr}");
+    left(&g, "other");
+
+    // Machine 1 dies mid-run (its pid namespace with it): its robots are found gone through
+    // host 0's bridge, and the run stops, naming them.
+    let h = host(&mut g, "hosts.key", "b-dies");
+    let r = run(&mut g, "dies", &[SLOW_OK, "run.duration_s=60"]);
+    wait_rows(&g.out("dies"), 4 * 20);
+    signal(g.children[h].id(), 9);
+    let (status, err) = g.wait(r);
+    assert_eq!(status.code(), Some(1), "{err}");
+    let s = summary(&g.out("dies"));
+    let failed = s["run"]["failed_robots"].as_array().unwrap().clone();
+    assert!(
+        !failed.is_empty() && failed.iter().all(|r| r == 3 || r == 4),
+        "{}",
+        s["run"]
+    );
+    left(&g, "dies");
+}

@@ -1029,6 +1029,32 @@ pub fn telemetry_channel(node: &Node<Ipc>, l: &Limits) -> Result<PubSub<Telemetr
         .map_err(|e| ipc_err("opening telemetry")(e))
 }
 
+/// A robot of another host found gone by its host's bridge (its process died, or that
+/// host's bridge went): published on host 0 by host 0's bridge for the coordinator, which
+/// cannot see the processes of other machines. Not signed: a bridge that lied could only cut
+/// robots off, which it can do anyway by relaying nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+#[type_name("SecureConsensusGone")]
+#[repr(C)]
+pub struct Gone {
+    /// Robot index.
+    pub robot: u16,
+}
+
+/// The channel of [`Gone`] notices (host 0 only; kept, so a late subscriber reads them).
+pub fn gone_channel(node: &Node<Ipc>, l: &Limits) -> Result<PubSub<Gone>, ProtocolError> {
+    node.service_builder(&service_name("gone")?)
+        .publish_subscribe::<Gone>()
+        .history_size(l.robots)
+        .subscriber_max_buffer_size(l.robots)
+        .enable_safe_overflow(true)
+        .max_publishers(1)
+        .max_subscribers(2)
+        .max_nodes(l.nodes())
+        .open_or_create()
+        .map_err(|e| ipc_err("opening gone")(e))
+}
+
 /// Live views a run admits at once (subscribers of `monitor`).
 pub const MAX_VIEWS: usize = 4;
 

@@ -2,6 +2,7 @@
 //! scripts, the records a run writes (trajectory CSV, summary JSON), and exit codes.
 
 pub mod exit;
+pub mod hosts;
 pub mod offline;
 pub mod record;
 pub mod scenario;

@@ -88,6 +88,13 @@ impl RunKey {
     }
 }
 
+/// The run key of a run over real hosts: derived from the secret the hosts share and the run's
+/// fresh nonce, by host 0's launcher and by each host from the job it accepts (the run key
+/// itself never crosses the network).
+pub fn hosts_run_key(secret: &ControlKey, nonce: &[u8; 32]) -> RunKey {
+    RunKey(secret.tag(b"run key", nonce))
+}
+
 /// Reads a 32-byte key file (the run key, or the attacker's control key).
 pub fn read_key_file(path: &std::path::Path) -> std::io::Result<[u8; 32]> {
     let bytes = std::fs::read(path).map_err(|e| {
