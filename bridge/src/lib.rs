@@ -292,9 +292,6 @@ fn open_session(listen: &str, connect: &[String]) -> Result<zenoh::Session> {
         ("listen/endpoints", json(&[listen.to_string()])),
         ("connect/endpoints", json(connect)),
         ("scouting/multicast/enabled", "false".into()),
-        // The bridges wait for each other by liveliness: opening need not wait for the
-        // endpoints to answer (a host that starts later is connected to when it comes).
-        ("open/return_conditions/connect_scouted", "false".into()),
     ] {
         c.insert_json5(key, &value)
             .map_err(|e| BadInput(format!("zenoh configuration {key} = {value}: {e}")))?;
@@ -678,9 +675,21 @@ impl Relay<'_> {
     fn serve(&mut self, rx: &mpsc::Receiver<Inbound>, stop: &AtomicBool) -> Result<ExitCode> {
         let mut stopped_at: Option<Instant> = None;
         let mut peers_up = self.layout.hosts - 1;
+        let mut updated = Instant::now();
         loop {
             if stop.load(Ordering::Relaxed) {
                 return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
+            }
+            // A publisher hands its history to late subscribers only when it updates its
+            // connections: an agent that starts after the header was relayed must get it.
+            if let Some(h) = self
+                .ports
+                .header
+                .as_ref()
+                .filter(|_| updated.elapsed() > Duration::from_millis(20))
+            {
+                wire::update_connections(h)?;
+                updated = Instant::now();
             }
             if self.flags.stopped.load(Ordering::Relaxed) {
                 let t = *stopped_at.get_or_insert_with(Instant::now);

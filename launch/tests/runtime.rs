@@ -135,12 +135,24 @@ fn pid_alive(pid: i32) -> bool {
 
 /// Waits until `trajectory.csv` in `dir` has at least `rows` data rows.
 fn wait_rows(dir: &Path, rows: usize) {
+    wait_rows_of(None, dir, rows);
+}
+
+/// The same, failing at once if `launcher` exits first (its error in the message).
+fn wait_rows_of(mut launcher: Option<&mut Child>, dir: &Path, rows: usize) {
     let t0 = Instant::now();
     loop {
         let n = std::fs::read_to_string(dir.join("trajectory.csv"))
             .map_or(0, |s| s.lines().count().saturating_sub(1));
         if n >= rows {
             return;
+        }
+        if let Some(c) = launcher.as_deref_mut() {
+            if let Some(status) = c.try_wait().unwrap() {
+                let mut err = String::new();
+                c.stderr.take().map(|mut e| e.read_to_string(&mut err));
+                panic!("the launcher exited ({status}) before {rows} rows: {err}");
+            }
         }
         assert!(t0.elapsed() < FAILSAFE, "the run made no progress");
         std::thread::sleep(Duration::from_millis(20));
@@ -2027,7 +2039,8 @@ fn real_hosts_take_their_part_and_fail_cleanly() {
     // host 0's bridge, and the run stops, naming them.
     let h = host(&mut g, "hosts.key", "b-dies");
     let r = run(&mut g, "dies", &[SLOW_OK, "run.duration_s=60"]);
-    wait_rows(&g.out("dies"), 4 * 20);
+    let dies = g.out("dies");
+    wait_rows_of(Some(&mut g.children[r]), &dies, 4 * 20);
     signal(g.children[h].id(), 9);
     let (status, err) = g.wait(r);
     assert_eq!(status.code(), Some(1), "{err}");
