@@ -67,6 +67,10 @@ pub struct Args {
     /// Run directory: the bridge writes `bridge-<host>.json` (its counts) there.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// The bridges' key (32 bytes, derived from the run key: `Signer::Bridges`): signs and
+    /// verifies the bridges' own messages. With `--await-job`, the job's (written to `--out`).
+    #[arg(long, required_unless_present = "await_job")]
+    pub key_file: Option<PathBuf>,
     /// Wait for a job from host 0 (`launch host`) under this host name: the bridge writes the
     /// job's scenario and run key into `--out`, prints the job as one JSON line on its
     /// standard output, and bridges that run.
@@ -86,7 +90,8 @@ pub struct Args {
 
 /// Test hook: with this variable set in its environment, a bridge behaves as a compromised
 /// one, sending ahead of every edge sample it relays an altered copy (state + 1, tag kept),
-/// which the receivers must refuse (the tests of end-to-end authentication).
+/// which the receivers must refuse, and (a host other than 0) once a gone notice for one of
+/// its robots under no key, which host 0 must refuse (the tests of end-to-end authentication).
 pub const FORGE_TEST_ENV: &str = "SC_TEST_FORGING_BRIDGE";
 
 /// What a bridge counted.
@@ -101,6 +106,8 @@ pub struct Counts {
     pub malformed: u64,
     /// Arrivals on a channel this host does not take from that host (refused).
     pub unrouted: u64,
+    /// Bridges' own messages (seen, gone) whose tag did not verify (refused).
+    pub forged: u64,
     /// Transmissions the emulated links lost (sent again, or dropped if best-effort).
     pub lost: u64,
     /// Most lockstep ticks held at once by the gate.
@@ -142,6 +149,13 @@ pub fn run(mut args: Args) -> Result<ExitCode> {
             "--prefix, --host and --scenario are needed".into()
         ));
     };
+    let key_file = args
+        .key_file
+        .clone()
+        .ok_or_else(|| BadInput("--key-file is needed".into()))?;
+    let key = common::security::auth::ControlKey::from_bytes(
+        common::security::auth::read_key_file(&key_file).map_err(|e| BadInput(e.to_string()))?,
+    );
     let s = Scenario::load(&scenario, &[])?;
     let hosts = s.hosts.hosts();
     if host >= hosts {
@@ -169,7 +183,7 @@ pub fn run(mut args: Args) -> Result<ExitCode> {
     if !zenoh.await_peers(&rx, &mut early, args.join_timeout_s, &stop)? {
         return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
     }
-    let uplink = Arc::new(Uplink::new(&mut zenoh, host, hosts, spec, args.seed));
+    let uplink = Arc::new(Uplink::new(&mut zenoh, (host, hosts), spec, args.seed, key));
     let prefix = wire::host_prefix(&prefix, host);
     let inbound = InboundPorts::open(&prefix, &limits, &routes, host)?;
     let flags = Arc::new(Flags {
@@ -231,6 +245,7 @@ fn take_job(
     args.prefix = Some(job.prefix);
     args.host = Some(job.host as usize);
     args.scenario = Some(w.scenario.clone());
+    args.key_file = Some(w.bridges_key.clone());
     args.attacker = job.attacker;
     args.recorder = job.recorder;
     args.join_timeout_s = job.join_timeout_s;
@@ -418,6 +433,8 @@ fn last_number(key: &str) -> Option<usize> {
 /// handed to a shaper thread that puts it at its release time.
 struct Uplink {
     inner: Mutex<UplinkState>,
+    /// The bridges' key: their own messages are signed and checked with it.
+    key: common::security::auth::ControlKey,
 }
 
 struct UplinkState {
@@ -430,7 +447,13 @@ struct UplinkState {
 }
 
 impl Uplink {
-    fn new(z: &mut Zenoh, me: usize, hosts: usize, spec: LinkSpec, seed: u64) -> Self {
+    fn new(
+        z: &mut Zenoh,
+        (me, hosts): (usize, usize),
+        spec: LinkSpec,
+        seed: u64,
+        key: common::security::auth::ControlKey,
+    ) -> Self {
         let links = (0..hosts)
             .filter(|&k| k != me)
             .map(|k| (k, Link::new(spec, seed ^ ((me as u64) << 32) ^ k as u64)))
@@ -450,6 +473,7 @@ impl Uplink {
                 shaper,
                 edges: Vec::new(),
             }),
+            key,
         }
     }
 
@@ -732,6 +756,10 @@ impl Relay<'_> {
             self.counts.malformed += 1;
             return Ok(());
         };
+        if !m.authentic(&self.uplink.key, from, self.host) {
+            self.counts.forged += 1;
+            return Ok(());
+        }
         let p = &self.ports;
         let kind = m.kind();
         let delivered = match m {
@@ -782,12 +810,14 @@ impl Relay<'_> {
                     None => false,
                 }
             }
-            Relayed::Seen(u) if from != 0 => {
+            Relayed::Seen { step: u, .. } if from != 0 => {
                 self.gate.seen(from, u);
                 self.release()?;
                 true
             }
-            Relayed::Gone(r) if self.layout.host_of.get(r as usize) == Some(&from) => {
+            Relayed::Gone { robot: r, .. }
+                if self.layout.host_of.get(r as usize) == Some(&from) =>
+            {
                 self.robots_gone(&[RobotId(r)])?
             }
             _ => false,
@@ -805,7 +835,8 @@ impl Relay<'_> {
     fn tick(&mut self, t: wire::Tick) -> Result<()> {
         if t.command == TickCommand::Step as u8 {
             for &k in &self.seen_by {
-                self.uplink.send(k, &Relayed::Seen(t.step), true)?;
+                let seen = Relayed::seen(&self.uplink.key, self.host, k, t.step);
+                self.uplink.send(k, &seen, true)?;
                 self.counts.sent.count("seen");
             }
         }
@@ -1016,6 +1047,22 @@ impl OutboundPorts {
         let forge = std::env::var_os(FORGE_TEST_ENV).is_some();
         let mut sent = Sent::new();
         let mut watch = Watch::default();
+        if forge && self.host != 0 {
+            // A gone notice under no key for one of this host's robots: host 0 must refuse it
+            // and keep the robot.
+            if let Some(r) = self.host_of.iter().position(|&h| h == self.host) {
+                let tag = [0; common::security::auth::TAG_LEN];
+                uplink.send(
+                    0,
+                    &Relayed::Gone {
+                        robot: r as u16,
+                        tag,
+                    },
+                    true,
+                )?;
+                sent.count("forged_gone");
+            }
+        }
         while !flags.done.load(Ordering::Relaxed) {
             wire::wait(&self.wake, Duration::from_millis(5))?;
             let control = self.control()?;
@@ -1027,7 +1074,7 @@ impl OutboundPorts {
                 }
                 for r in watch.dead() {
                     tracing::error!("robot {} of host {} is gone", r + 1, self.host);
-                    uplink.send(0, &Relayed::Gone(r), true)?;
+                    uplink.send(0, &Relayed::gone(&uplink.key, self.host, 0, r), true)?;
                     sent.count("gone");
                 }
             }

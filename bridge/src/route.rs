@@ -18,6 +18,7 @@
 //! sent on the same streams as its samples, after them): [`TickGate`].
 
 use common::io::scenario::Scenario;
+use common::security::auth::{ControlKey, TAG_LEN};
 use common::RobotId;
 use wire::{AttackCommand, Header, Hello, Telemetry, Tick, WireSample};
 
@@ -162,11 +163,30 @@ pub enum Relayed {
     /// An end-of-run report (its bytes).
     Report(Vec<u8>),
     /// The sending host has seen tick `step` (everything its robots sent at earlier steps is
-    /// ahead of this on the stream).
-    Seen(u64),
-    /// Robot `.0` of the sending host is gone (its process died): for the coordinator
-    /// ([`wire::Gone`]).
-    Gone(u16),
+    /// ahead of this on the stream). Signed with the bridges' key ([`Relayed::seen`]).
+    Seen {
+        /// The tick's step.
+        step: u64,
+        /// Over sender, receiver and step.
+        tag: [u8; TAG_LEN],
+    },
+    /// Robot `robot` of the sending host is gone (its process died): for the coordinator
+    /// ([`wire::Gone`]). Signed with the bridges' key ([`Relayed::gone`]).
+    Gone {
+        /// The robot's index.
+        robot: u16,
+        /// Over sender, receiver and robot.
+        tag: [u8; TAG_LEN],
+    },
+}
+
+/// What a bridge's own message's tag covers: its kind's value, from which host to which.
+fn envelope(from: usize, to: usize, value: u64) -> [u8; 24] {
+    let mut b = [0u8; 24];
+    b[..8].copy_from_slice(&(from as u64).to_le_bytes());
+    b[8..16].copy_from_slice(&(to as u64).to_le_bytes());
+    b[16..].copy_from_slice(&value.to_le_bytes());
+    b
 }
 
 impl Relayed {
@@ -185,8 +205,34 @@ impl Relayed {
             Relayed::Edge { .. } => "edge",
             Relayed::Attack { .. } => "attack",
             Relayed::Report(_) => "report",
-            Relayed::Seen(_) => "seen",
-            Relayed::Gone(_) => "gone",
+            Relayed::Seen { .. } => "seen",
+            Relayed::Gone { .. } => "gone",
+        }
+    }
+
+    /// Host `from` tells host `to` it has seen tick `step`, signed with the bridges' `key`.
+    pub fn seen(key: &ControlKey, from: usize, to: usize, step: u64) -> Self {
+        let tag = key.tag(b"seen", &envelope(from, to, step));
+        Relayed::Seen { step, tag }
+    }
+
+    /// Host `from` tells host `to` (0) that its robot `robot` is gone, signed.
+    pub fn gone(key: &ControlKey, from: usize, to: usize, robot: u16) -> Self {
+        let tag = key.tag(b"gone", &envelope(from, to, robot as u64));
+        Relayed::Gone { robot, tag }
+    }
+
+    /// False for a bridge's own message from host `from` to host `to` whose tag does not
+    /// verify under the bridges' `key` (forged on the network, or replayed from another run or
+    /// between other hosts); true for every other message (those carry their senders' tags,
+    /// which their receivers check).
+    pub fn authentic(&self, key: &ControlKey, from: usize, to: usize) -> bool {
+        match self {
+            Relayed::Seen { step, tag } => key.verify(b"seen", &envelope(from, to, *step), tag),
+            Relayed::Gone { robot, tag } => {
+                key.verify(b"gone", &envelope(from, to, *robot as u64), tag)
+            }
+            _ => true,
         }
     }
 
@@ -403,7 +449,7 @@ mod tests {
         for m in [
             Relayed::Tick(t),
             Relayed::Report(vec![1, 2, 3]),
-            Relayed::Seen(u64::MAX),
+            Relayed::seen(&ControlKey::from_bytes([1; 32]), 1, 2, u64::MAX),
         ] {
             assert_eq!(Relayed::decode(&m.encode()), Some(m));
         }
@@ -444,5 +490,38 @@ mod tests {
         let mut g = TickGate::new(&[]);
         g.push(step(5));
         assert_eq!(g.release(), vec![step(5)]);
+    }
+
+    #[test]
+    fn a_bridge_s_own_messages_verify_only_as_sent() {
+        let key = ControlKey::from_bytes([5; 32]);
+        let seen = Relayed::seen(&key, 1, 2, 40);
+        assert!(seen.authentic(&key, 1, 2));
+        // Another key, another pair of hosts, the other direction, another step: refused.
+        assert!(!seen.authentic(&ControlKey::from_bytes([6; 32]), 1, 2));
+        assert!(!seen.authentic(&key, 2, 1));
+        assert!(!seen.authentic(&key, 1, 3));
+        let Relayed::Seen { tag, .. } = seen else {
+            unreachable!()
+        };
+        assert!(!Relayed::Seen { step: 41, tag }.authentic(&key, 1, 2));
+        let gone = Relayed::gone(&key, 1, 0, 2);
+        assert!(gone.authentic(&key, 1, 0));
+        assert!(!gone.authentic(&key, 2, 0));
+        let Relayed::Gone { tag, .. } = gone else {
+            unreachable!()
+        };
+        assert!(!Relayed::Gone { robot: 3, tag }.authentic(&key, 1, 0));
+        // The kinds do not stand for each other.
+        assert!(!Relayed::Gone {
+            robot: 40,
+            tag: match Relayed::seen(&key, 1, 0, 40) {
+                Relayed::Seen { tag, .. } => tag,
+                _ => unreachable!(),
+            }
+        }
+        .authentic(&key, 1, 0));
+        // Messages that carry their senders' own tags are not a bridge's to judge.
+        assert!(Relayed::Report(vec![1]).authentic(&key, 1, 0));
     }
 }

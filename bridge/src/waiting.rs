@@ -38,6 +38,8 @@ fn secret(args: &Args) -> Result<ControlKey> {
 pub(crate) struct Accepted {
     /// The job's scenario, written into `--out`.
     pub scenario: PathBuf,
+    /// The bridges' key of the job's run, written into `--out`.
+    pub bridges_key: PathBuf,
     _queryable: zenoh::query::Queryable<()>,
 }
 
@@ -104,6 +106,7 @@ pub(crate) fn await_job(
                     job,
                     Accepted {
                         scenario: out.join("scenario.toml"),
+                        bridges_key: out.join("bridges.key"),
                         _queryable: queryable,
                     },
                 )));
@@ -169,9 +172,13 @@ fn take(key: &ControlKey, dir: &Path, job: &Job) -> Result<()> {
             wire::MAX_PREFIX
         );
     }
-    let path = dir.join("run.key");
-    write_key_file(&path, hosts_run_key(key, &job.nonce).bytes())
-        .with_context(|| format!("writing {}", path.display()))
+    let run = hosts_run_key(key, &job.nonce);
+    let bridges = run.control_key(common::security::auth::Signer::Bridges);
+    for (name, bytes) in [("run.key", run.bytes()), ("bridges.key", bridges.bytes())] {
+        let path = dir.join(name);
+        write_key_file(&path, bytes).with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
 }
 
 /// Host 0 (`host` of `hosts`): offers each other host its part of the run (`--offer`, in host

@@ -297,17 +297,27 @@ fn write_run_keys(
     run_key: &Path,
     attacker_key: &Path,
     key: &common::security::auth::RunKey,
-) -> Result<[RemoveOnDrop; 2]> {
+) -> Result<[RemoveOnDrop; 3]> {
+    use common::security::auth::{write_key_file, Signer};
+    let bridges_key = bridges_key_of(run_key);
     let guards = [
         RemoveOnDrop(run_key.to_path_buf()),
         RemoveOnDrop(attacker_key.to_path_buf()),
+        RemoveOnDrop(bridges_key.clone()),
     ];
-    common::security::auth::write_key_file(run_key, key.bytes())
-        .with_context(|| format!("writing {}", run_key.display()))?;
-    let attacker = key.control_key(common::security::auth::Signer::Attacker);
-    common::security::auth::write_key_file(attacker_key, attacker.bytes())
-        .with_context(|| format!("writing {}", attacker_key.display()))?;
+    for (path, bytes) in [
+        (run_key, *key.bytes()),
+        (attacker_key, *key.control_key(Signer::Attacker).bytes()),
+        (&bridges_key, *key.control_key(Signer::Bridges).bytes()),
+    ] {
+        write_key_file(path, &bytes).with_context(|| format!("writing {}", path.display()))?;
+    }
     Ok(guards)
+}
+
+/// The bridges' key file beside the run key `run_key` (`bridges.key`).
+fn bridges_key_of(run_key: &Path) -> PathBuf {
+    run_key.with_file_name("bridges.key")
 }
 
 /// The run's secret (`run.key`), for the coordinator, the agents and the recorder, and the
@@ -319,12 +329,13 @@ fn run_keys(
     record: bool,
     key: &common::security::auth::RunKey,
 ) -> Result<Vec<RemoveOnDrop>> {
-    let [run, attacker] = write_run_keys(&dir.join("run.key"), &dir.join("attacker.key"), key)?;
+    let [run, attacker, bridges] =
+        write_run_keys(&dir.join("run.key"), &dir.join("attacker.key"), key)?;
     Ok(if record {
         run.keep();
-        vec![attacker]
+        vec![attacker, bridges]
     } else {
-        vec![run, attacker]
+        vec![run, attacker, bridges]
     })
 }
 
@@ -768,6 +779,10 @@ impl ChildRun<'_> {
             s.runtime.join_timeout_s.to_string(),
             "--seed".into(),
             (s.plant.noise_seed ^ k as u64).to_string(),
+            "--key-file".into(),
+            bridges_key_of(Path::new(&self.key_file))
+                .display()
+                .to_string(),
         ];
         if self.attack.is_some() {
             args.push("--attacker".into());

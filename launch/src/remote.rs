@@ -203,6 +203,7 @@ pub fn host(a: HostArgs) -> Result<ExitCode> {
     let _ = wire::cleanup_dead_nodes(&prefix);
     let _ = wire::remove_leftovers(&prefix);
     let _ = std::fs::remove_file(&taken.key_file);
+    let _ = std::fs::remove_file(taken.key_file.with_file_name("bridges.key"));
     if !outcome.interrupted {
         crate::report_failures(&procs, &outcome);
     }

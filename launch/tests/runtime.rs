@@ -1737,6 +1737,9 @@ fn samples_altered_on_the_network_are_refused_end_to_end() {
     assert_eq!(without_flags(&got), without_flags(&oracle_csv(&sets)));
     let forged = bridge_counts(&dir, 1)["sent"]["forged"].as_u64().unwrap();
     assert_eq!(forged, 4 * 40);
+    // The gone notice forged for robot 3 is refused by host 0's bridge: no robot was lost.
+    assert_eq!(bridge_counts(&dir, 1)["sent"]["forged_gone"], 1);
+    assert_eq!(bridge_counts(&dir, 0)["forged"], 1);
     let bad_tag = common::sim::robot::Rejection::ALL
         .iter()
         .position(|r| r.name() == "bad_tag")
@@ -1759,6 +1762,7 @@ fn samples_altered_on_the_network_are_refused_end_to_end() {
             .as_u64()
             .unwrap();
     assert_eq!(accepted, 0);
+    assert_eq!(s["run"]["failed_robots"], serde_json::json!([]));
 }
 
 /// Killing one host's bridge mid-run: its host's robots are cut off and stopped at once; the
@@ -2003,7 +2007,7 @@ fn real_hosts_take_their_part_and_fail_cleanly() {
         "the run over two machines differs from in-process"
     );
     assert!(
-        !g.out("b-ok").join("run.key").exists(),
+        !g.out("b-ok").join("run.key").exists() && !g.out("b-ok").join("bridges.key").exists(),
         "the host keeps no key"
     );
     left(&g, "ok");

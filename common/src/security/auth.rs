@@ -83,6 +83,7 @@ impl RunKey {
             }
             Signer::Attacker => mac.update(b"attacker"),
             Signer::Recorder => mac.update(b"recorder"),
+            Signer::Bridges => mac.update(b"bridges"),
         }
         ControlKey(mac.finalize().into_bytes().into())
     }
@@ -136,6 +137,9 @@ pub enum Signer {
     Attacker,
     /// The message recorder's hello and acknowledgements.
     Recorder,
+    /// The hosts' bridges, for their own messages (a host has seen a tick, a robot is gone):
+    /// they hold this key, not the run key, so they cannot forge what they relay.
+    Bridges,
 }
 
 /// One signer's control-plane key.
@@ -309,6 +313,7 @@ mod tests {
         for other in [
             Signer::Attacker,
             Signer::Recorder,
+            Signer::Bridges,
             Signer::Robot(RobotId(0)),
             Signer::Robot(RobotId(1)),
         ] {
