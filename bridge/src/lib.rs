@@ -128,6 +128,17 @@ struct Flags {
     lockstep: AtomicBool,
 }
 
+impl Default for Flags {
+    /// Running, not stopped, in lockstep until the header says otherwise.
+    fn default() -> Self {
+        Self {
+            done: AtomicBool::new(false),
+            stopped: AtomicBool::new(false),
+            lockstep: AtomicBool::new(true),
+        }
+    }
+}
+
 /// What the inbound thread hears: a message from a host, or a bridge coming or going.
 enum Inbound {
     Message { from: usize, bytes: Vec<u8> },
@@ -149,13 +160,7 @@ pub fn run(mut args: Args) -> Result<ExitCode> {
             "--prefix, --host and --scenario are needed".into()
         ));
     };
-    let key_file = args
-        .key_file
-        .clone()
-        .ok_or_else(|| BadInput("--key-file is needed".into()))?;
-    let key = common::security::auth::ControlKey::from_bytes(
-        common::security::auth::read_key_file(&key_file).map_err(|e| BadInput(e.to_string()))?,
-    );
+    let key = bridges_key(&args)?;
     let s = Scenario::load(&scenario, &[])?;
     let hosts = s.hosts.hosts();
     if host >= hosts {
@@ -186,11 +191,7 @@ pub fn run(mut args: Args) -> Result<ExitCode> {
     let uplink = Arc::new(Uplink::new(&mut zenoh, (host, hosts), spec, args.seed, key));
     let prefix = wire::host_prefix(&prefix, host);
     let inbound = InboundPorts::open(&prefix, &limits, &routes, host)?;
-    let flags = Arc::new(Flags {
-        done: AtomicBool::new(false),
-        stopped: AtomicBool::new(false),
-        lockstep: AtomicBool::new(true),
-    });
+    let flags = Arc::new(Flags::default());
     let at = (&layout, host);
     let Some(outbound) = spawn_outbound(&prefix, limits, &routes, at, &inbound, &uplink, &flags)?
     else {
@@ -227,6 +228,16 @@ pub fn run(mut args: Args) -> Result<ExitCode> {
 fn write_counts(path: &std::path::Path, counts: &Counts) -> Result<()> {
     let json = serde_json::to_vec_pretty(counts).expect("counts serialise");
     std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))
+}
+
+/// The bridges' key, from `--key-file`.
+fn bridges_key(args: &Args) -> Result<common::security::auth::ControlKey> {
+    let path = args
+        .key_file
+        .as_deref()
+        .ok_or_else(|| BadInput("--key-file is needed".into()))?;
+    let bytes = common::security::auth::read_key_file(path).map_err(|e| BadInput(e.to_string()))?;
+    Ok(common::security::auth::ControlKey::from_bytes(bytes))
 }
 
 /// With `--await-job`, waits for a job and fills `args` from it: `Some(Some(_))` (the job's
