@@ -91,7 +91,6 @@ pub(crate) fn await_job(
         }
         match rx.recv_timeout(Duration::from_millis(100)) {
             Ok(job) => {
-                let job: Job = job;
                 let line = serde_json::json!({
                     "host": job.host,
                     "prefix": job.prefix,

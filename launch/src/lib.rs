@@ -659,21 +659,11 @@ impl ChildRun<'_> {
         let mut out: Vec<_> = (1..=s.robots())
             .map(|l| {
                 let host = s.hosts.host_of(RobotId::from_index(l - 1));
-                let mut args = vec![
-                    "--id".to_string(),
-                    l.to_string(),
-                    "--prefix".into(),
-                    wire::host_prefix(self.prefix, host),
-                    "--scenario".into(),
-                    self.scenario.clone(),
-                    "--key-file".into(),
-                    self.key_file.clone(),
-                ];
+                let prefix = wire::host_prefix(self.prefix, host);
+                let stand_in = stand_in.get(host).copied().flatten().filter(|_| host > 0);
+                let mut args = agent_args(l, &prefix, &self.scenario, &self.key_file, stand_in);
                 if self.echo {
                     args.push("--echo".into());
-                }
-                if let Some(pid) = stand_in.get(host).copied().flatten().filter(|_| host > 0) {
-                    args.extend(["--coordinator-pid".into(), pid.to_string()]);
                 }
                 (format!("agent-{l}"), host, bin.join("agent"), args)
             })
@@ -792,6 +782,31 @@ impl ChildRun<'_> {
         }
         args
     }
+}
+
+/// Robot `l`'s agent's arguments: its prefix (its host's), scenario and key files and, on a
+/// host other than 0, the pid that stands for the coordinator there (its bridge).
+pub(crate) fn agent_args(
+    l: usize,
+    prefix: &str,
+    scenario: &str,
+    key_file: &str,
+    stand_in: Option<u32>,
+) -> Vec<String> {
+    let mut args = vec![
+        "--id".to_string(),
+        l.to_string(),
+        "--prefix".into(),
+        prefix.to_string(),
+        "--scenario".into(),
+        scenario.to_string(),
+        "--key-file".into(),
+        key_file.to_string(),
+    ];
+    if let Some(pid) = stand_in {
+        args.extend(["--coordinator-pid".into(), pid.to_string()]);
+    }
+    args
 }
 
 /// A process to start: name, host, program, arguments.

@@ -251,20 +251,13 @@ fn wait_for_job(
 /// liveness.
 fn spawn_agents(procs: &mut Vec<Proc>, bin: &Path, taken: &Taken, robots: &[usize]) -> Result<()> {
     let prefix = wire::host_prefix(&taken.prefix, taken.host);
-    let stand_in = procs[0].pid().to_string();
-    for l in robots {
-        let args = vec![
-            "--id".to_string(),
-            l.to_string(),
-            "--prefix".into(),
-            prefix.clone(),
-            "--scenario".into(),
-            taken.scenario.display().to_string(),
-            "--key-file".into(),
-            taken.key_file.display().to_string(),
-            "--coordinator-pid".into(),
-            stand_in.clone(),
-        ];
+    let stand_in = Some(procs[0].pid());
+    let (scenario, key_file) = (
+        taken.scenario.display().to_string(),
+        taken.key_file.display().to_string(),
+    );
+    for &l in robots {
+        let args = crate::agent_args(l, &prefix, &scenario, &key_file, stand_in);
         procs.push(supervise::spawn(
             &format!("agent-{l}"),
             &bin.join("agent"),
