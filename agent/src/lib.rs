@@ -17,8 +17,8 @@ use common::security::auth::{ControlKey, RunKey, Signer};
 use common::sim::robot::{PlantSide, Rejection, Robot};
 use common::{RobotId, Step};
 use wire::{
-    self, AttackCommand, ControlRefusals, Followed, Injected, Joined, Limits, Participant, Role,
-    Telemetry, TickPorts, WireSample,
+    self, AttackCommand, ControlRefusals, Followed, Injected, Joined, Limits, Participant,
+    Refusals, Role, Telemetry, TickPorts, WireSample,
 };
 
 /// Exit code when the coordinator's header does not match (protocol or scenario): the agent was
@@ -73,7 +73,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         delay: s.delay.samples,
     };
 
-    let key = RunKey::from_bytes(common::security::auth::read_key_file(&args.key_file)?);
+    let key = RunKey::from_bytes(common::io::keys::read(&args.key_file)?);
     let coordinator_key = key.control_key(Signer::Coordinator);
     let mut refused = ControlRefusals::default();
 
@@ -282,13 +282,13 @@ impl Agent {
 
 impl Participant for Agent {
     fn step(&mut self, u: Step) -> Result<()> {
-        let telemetry = self.robot_step(u)?;
+        let telemetry = self.robot_step(u)?.with_commands(self.port.counts());
         let signed = wire::sign(telemetry, &self.key);
         wire::send(&self.telemetry, Some(&self.telemetry_ev), signed)?;
         Ok(())
     }
 
-    fn report(&mut self, ticks_refused: &ControlRefusals) -> Result<()> {
+    fn report(&mut self, refused: &ControlRefusals) -> Result<()> {
         let mut report = match &self.robot {
             Some(robot) => common::sim::runner::node_report(&robot.node, self.port.injections),
             None => common::trace::AgentReport {
@@ -301,9 +301,10 @@ impl Participant for Agent {
             },
         };
         report.injection_steps = self.port.steps;
-        report.control = *ticks_refused;
-        report.control.forged += self.port.refused.forged;
-        report.control.replayed += self.port.refused.replayed;
+        report.control = ControlRefusals {
+            attack: self.port.refused,
+            ..*refused
+        };
         wire::send_report(&self.report, &report, &self.key)?;
         Ok(())
     }
@@ -327,8 +328,8 @@ pub struct InjectionPort {
     pub injections: [u64; 2],
     /// First and last step a command was applied at.
     pub steps: Option<[u64; 2]>,
-    /// Commands refused on arrival: forged (or over the queue's limit), replayed.
-    pub refused: ControlRefusals,
+    /// Commands refused on arrival: forged, replayed, over the queue's limit (malformed).
+    pub refused: Refusals,
 }
 
 impl InjectionPort {
@@ -340,7 +341,7 @@ impl InjectionPort {
             last_seq: 0,
             injections: [0; 2],
             steps: None,
-            refused: ControlRefusals::default(),
+            refused: Refusals::default(),
         }
     }
 
@@ -358,6 +359,11 @@ impl InjectionPort {
                 self.pending.push(c);
             }
         }
+    }
+
+    /// What the port did with the commands so far, as the telemetry carries it.
+    pub fn counts(&self) -> wire::CommandCounts {
+        wire::CommandCounts::of(self.injections[0], self.injections[1], &self.refused)
     }
 
     /// The queued commands due by step `u`, in the order sent.

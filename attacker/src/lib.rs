@@ -19,7 +19,10 @@
 //! its exact step and the run is the same bit for bit as in-process with the same script. In
 //! real time it acts on the ticks as they come.
 
-use anyhow::{bail, Context, Result};
+mod answers;
+
+use answers::{Answer, Answers};
+use anyhow::{bail, Result};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -62,10 +65,11 @@ pub struct Args {
     #[arg(long)]
     pub script: Option<PathBuf>,
     /// How long to wait for the coordinator's header (scripted mode).
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, value_parser = common::limits::parse_seconds_f64)]
     pub join_timeout_s: f64,
     /// The run's attacker key (32 bytes), which the injection ports require: default
-    /// `attacker.key` in the `--run` directory (the launcher writes it, mode 0600).
+    /// `keys/attacker.key` in the `--run` directory (the launcher writes it, mode 0600, and
+    /// removes it when the run ends).
     #[arg(long)]
     pub key_file: Option<PathBuf>,
     /// A one-shot command against the live run.
@@ -125,7 +129,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     // Read when about to send (after the arguments are checked): the file goes with its run.
     let signing = || -> Result<Signing> {
         Ok(Signing::new(ControlKey::from_bytes(
-            common::security::auth::read_key_file(&key_file)?,
+            common::io::keys::read(&key_file)?,
         )))
     };
     if let Some(path) = &args.script {
@@ -142,6 +146,14 @@ pub fn run(args: Args) -> Result<ExitCode> {
         ));
     };
     let shot = Shot::of(one_shot, &s)?;
+    if !wire::coordinator_alive(&prefix)? {
+        bail!(BadInput(format!(
+            "{}: not a live run (no coordinator runs under its prefix `{prefix}`)",
+            args.run
+                .as_ref()
+                .map_or_else(|| format!("--prefix {prefix}"), |d| d.display().to_string())
+        )));
+    }
     inject(&prefix, &s, &shot, &signing()?, &stop)
 }
 
@@ -149,12 +161,22 @@ pub fn run(args: Args) -> Result<ExitCode> {
 fn target_run(args: &Args) -> Result<(String, Scenario)> {
     Ok(match (&args.run, &args.prefix, &args.scenario) {
         (Some(run), _, _) => {
-            let prefix = std::fs::read_to_string(run.join("prefix")).with_context(|| {
-                format!(
-                    "{} is not a live multi-process run directory (no prefix file)",
+            if let Some(pid) = common::io::keys::remove_stale(run)? {
+                tracing::warn!(
+                    "removed the keys left in {} by its launcher (pid {pid}), which died",
                     run.display()
-                )
+                );
+            }
+            let prefix = std::fs::read_to_string(run.join("prefix")).map_err(|e| {
+                BadInput(format!(
+                    "{}: not a run directory over processes ({}: {e})",
+                    run.display(),
+                    run.join("prefix").display()
+                ))
             })?;
+            if let Err(e) = wire::valid_prefix(&prefix) {
+                bail!(BadInput(format!("{}: {e}", run.join("prefix").display())));
+            }
             (prefix, Scenario::load(&run.join("scenario.toml"), &[])?)
         }
         (None, Some(prefix), Some(scenario)) => (prefix.clone(), Scenario::load(scenario, &[])?),
@@ -164,11 +186,11 @@ fn target_run(args: &Args) -> Result<(String, Scenario)> {
     })
 }
 
-/// The attacker key's file: `--key-file`, or the run directory's `attacker.key`.
+/// The attacker key's file: `--key-file`, or the run directory's `keys/attacker.key`.
 fn attacker_key_file(args: &Args) -> Result<PathBuf> {
     Ok(match (&args.key_file, &args.run) {
         (Some(k), _) => k.clone(),
-        (None, Some(run)) => run.join("attacker.key"),
+        (None, Some(run)) => run.join(common::io::keys::KEY_DIR).join("attacker.key"),
         (None, None) => bail!(BadInput(
             "give --key-file (the run's attacker key), or --run DIR".into()
         )),
@@ -198,6 +220,10 @@ impl Shot {
                 s.robots()
             )));
         }
+        let finite = |flag: &str, v: &[f64]| match v.iter().find(|x| !x.is_finite()) {
+            Some(x) => Err(BadInput(format!("{flag}: must be finite, got {x}"))),
+            None => Ok(()),
+        };
         let (cmd, from, to) = match one_shot {
             OneShot::Sensor {
                 bias,
@@ -205,14 +231,19 @@ impl Shot {
                 from,
                 to,
                 ..
-            } => (command(robot, *bias, *scale, 0.0), from, to),
+            } => {
+                finite("--bias", bias)?;
+                finite("--scale", &[*scale])?;
+                (command(robot, *bias, *scale, 0.0), from, to)
+            }
             OneShot::Actuator { bias, from, to, .. } => {
+                finite("--bias", &[*bias])?;
                 (command(robot, [0.0, 0.0], 1.0, *bias), from, to)
             }
             OneShot::Clear { .. } => (command(robot, [0.0, 0.0], 1.0, 0.0), &None, &None),
         };
         if cmd.decode().is_none() {
-            bail!(BadInput("attack values must be finite".into()));
+            bail!(BadInput("the attack's values do not make a command".into()));
         }
         let step_of = |t: &Option<String>| {
             t.as_deref()
@@ -289,22 +320,95 @@ fn inject(
         tracing::error!("the run ended before the attack could start");
         return Ok(ExitCode::FAILURE);
     }
+    // The robot's counts before, from the coordinator's live snapshots (which it publishes
+    // while someone listens: this attacker now).
+    let mut answers = Answers::default();
+    let before = answers.wait_for(&node, target, None, Duration::from_secs(1))?;
     wire::send(&publisher, None, signing.sign(cmd))?;
-    tracing::info!("injected into robot {robot} at step {}", step.get());
     // A publisher's samples go with it: stay until the agent has surely drained the command.
     wait_for(step.get() + 2)?;
+    let verdict = answer(
+        &mut answers,
+        &node,
+        target,
+        before,
+        step.get(),
+        "the command",
+    )?;
+    if verdict != ExitCode::SUCCESS {
+        return Ok(verdict);
+    }
     if let Some(t) = to {
         if wait_for(t)? {
+            let before = answers.of(target);
             wire::send(
                 &publisher,
                 None,
                 signing.sign(command(robot, [0.0, 0.0], 1.0, 0.0)),
             )?;
-            tracing::info!("cleared robot {robot} at step {}", step.get());
             wait_for(step.get() + 2)?;
+            return answer(
+                &mut answers,
+                &node,
+                target,
+                before,
+                step.get(),
+                "the clearing",
+            );
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Says what robot `target` did with the command just sent (`what`), from its counts
+/// `before` and after; the exit code: 0 applied, 2 refused as forged (the key is not this
+/// run's attacker key), 1 refused otherwise or not seen.
+fn answer(
+    answers: &mut Answers,
+    node: &wire::IpcNode,
+    target: RobotId,
+    before: Option<wire::CommandCounts>,
+    step: u64,
+    what: &str,
+) -> Result<ExitCode> {
+    let after = answers.wait_for(node, target, before, Duration::from_secs(2))?;
+    let Some(after) = after else {
+        tracing::warn!(
+            "sent {what} to {target} at step {step}; the run shows no live snapshot, so whether \
+             it took is not known"
+        );
+        return Ok(ExitCode::FAILURE);
+    };
+    let before = before.unwrap_or_default();
+    Ok(match Answer::between(&before, &after) {
+        Some(Answer::Applied) => {
+            tracing::info!("{target} applied {what} (sent at step {step})");
+            ExitCode::SUCCESS
+        }
+        Some(Answer::Forged) => {
+            tracing::error!(
+                "{target} refused {what}: its tag does not verify, so the key given is not this \
+                 run's attacker key"
+            );
+            ExitCode::from(common::io::exit::BAD_INPUT)
+        }
+        Some(Answer::Replayed) => {
+            tracing::error!(
+                "{target} refused {what} as a replay (its sequence number did not grow)"
+            );
+            ExitCode::FAILURE
+        }
+        Some(Answer::NotApplied) => {
+            tracing::error!("{target} refused {what}: not applicable there");
+            ExitCode::FAILURE
+        }
+        None => {
+            tracing::warn!(
+                "sent {what} to {target} at step {step}; its counts did not change within 2 s"
+            );
+            ExitCode::FAILURE
+        }
+    })
 }
 
 /// Parses `x,y` into a pair of finite numbers.
@@ -454,12 +558,21 @@ fn scripted(
         coordinator: None,
     };
     let mut refused = wire::ControlRefusals::default();
-    Ok(
-        match wire::follow_ticks(&tick_ports, &mut refused, stop, &mut attacker)? {
-            Followed::Stopped => ExitCode::SUCCESS,
-            Followed::Interrupted => ExitCode::from(common::io::exit::INTERRUPTED),
-        },
-    )
+    let followed = wire::follow_ticks(&tick_ports, &mut refused, stop, &mut attacker)?;
+    // What the robots did with the commands (not what was sent): their counts in the last
+    // snapshot seen.
+    attacker.answers.poll(&node)?;
+    match attacker.answers.summary() {
+        Some(lines) if lines.is_empty() => tracing::info!("no robot got a command"),
+        Some(lines) => lines.iter().for_each(|l| tracing::info!("{l}")),
+        None => {
+            tracing::info!("what the robots did with the commands was not seen (no live snapshot)")
+        }
+    }
+    Ok(match followed {
+        Followed::Stopped => ExitCode::SUCCESS,
+        Followed::Interrupted => ExitCode::from(common::io::exit::INTERRUPTED),
+    })
 }
 
 /// The exit code of a join that did not get the header: interrupted, or refused (bad input).
@@ -580,13 +693,16 @@ struct Scripted<'a> {
     ack_ev: wire::NotifierPort,
     ports: ScriptPorts,
     signing: &'a Signing,
+    /// What the robots did with the commands, as the live snapshots tell it.
+    answers: Answers,
+    node: &'a wire::IpcNode,
 }
 
 impl<'a> Scripted<'a> {
     /// The participant for `script` over `steps` steps, with step 0's effects already sent (so
     /// they are in place when the run starts).
     fn new(
-        node: &wire::IpcNode,
+        node: &'a wire::IpcNode,
         limits: &Limits,
         s: &Scenario,
         script: &AttackScript,
@@ -611,6 +727,8 @@ impl<'a> Scripted<'a> {
             )?,
             ports,
             signing,
+            answers: Answers::default(),
+            node,
         };
         let first = attacker.plan.step(0);
         attacker
@@ -651,6 +769,7 @@ impl Participant for Scripted<'_> {
         }
         let ack = wire::sign(Telemetry::ack(u.0, ATTACKER), &self.signing.key);
         wire::send(&self.ack, Some(&self.ack_ev), ack)?;
+        self.answers.poll(self.node)?;
         Ok(())
     }
 }

@@ -62,7 +62,7 @@ pub struct Args {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// How long to wait for the other bridges.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, value_parser = common::limits::parse_seconds_f64)]
     pub join_timeout_s: f64,
     /// Run directory: the bridge writes `bridge-<host>.json` (its counts) there.
     #[arg(long)]
@@ -236,7 +236,7 @@ fn bridges_key(args: &Args) -> Result<common::security::auth::ControlKey> {
         .key_file
         .as_deref()
         .ok_or_else(|| BadInput("--key-file is needed".into()))?;
-    let bytes = common::security::auth::read_key_file(path).map_err(|e| BadInput(e.to_string()))?;
+    let bytes = common::io::keys::read(path)?;
     Ok(common::security::auth::ControlKey::from_bytes(bytes))
 }
 

@@ -10,8 +10,9 @@ use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use common::io::exit::BadInput;
+use common::io::keys;
 use common::io::scenario::Scenario;
-use common::security::auth::{hosts_run_key, read_key_file, write_key_file, ControlKey};
+use common::security::auth::{hosts_run_key, ControlKey};
 use zenoh::Wait;
 
 use crate::job::{self, Answer, Job};
@@ -28,9 +29,7 @@ fn secret(args: &Args) -> Result<ControlKey> {
         .hosts_secret
         .as_deref()
         .ok_or_else(|| BadInput("--hosts-secret is needed".into()))?;
-    Ok(ControlKey::from_bytes(
-        read_key_file(path).map_err(|e| BadInput(e.to_string()))?,
-    ))
+    Ok(ControlKey::from_bytes(keys::read(path)?))
 }
 
 /// A job accepted: where its files are, and the queryable that keeps answering host 0's
@@ -38,9 +37,11 @@ fn secret(args: &Args) -> Result<ControlKey> {
 pub(crate) struct Accepted {
     /// The job's scenario, written into `--out`.
     pub scenario: PathBuf,
-    /// The bridges' key of the job's run, written into `--out`.
+    /// The bridges' key of the job's run, written into `--out`'s key directory.
     pub bridges_key: PathBuf,
     _queryable: zenoh::query::Queryable<()>,
+    /// The key directory, removed with its keys when the bridge ends.
+    _keys: keys::KeyDir,
 }
 
 /// What a waiting host decided on the jobs it was offered.
@@ -69,6 +70,13 @@ pub(crate) fn await_job(
         .clone()
         .ok_or_else(|| BadInput("--out is needed".into()))?;
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let (key_dir, stale) = keys::KeyDir::create(&out)?;
+    if let Some(pid) = stale {
+        tracing::info!(
+            "removed the keys left in {} by pid {pid}, which died",
+            out.display()
+        );
+    }
     let (tx, rx) = mpsc::channel();
     let desk = Arc::new(Mutex::new(Desk::default()));
     let (me, dir) = (name.to_string(), out.clone());
@@ -95,7 +103,7 @@ pub(crate) fn await_job(
                     "host": job.host,
                     "prefix": job.prefix,
                     "scenario": out.join("scenario.toml"),
-                    "key_file": out.join("run.key"),
+                    "key_file": key_dir.path().join("run.key"),
                 });
                 let mut stdout = std::io::stdout().lock();
                 writeln!(stdout, "{line}")
@@ -105,8 +113,9 @@ pub(crate) fn await_job(
                     job,
                     Accepted {
                         scenario: out.join("scenario.toml"),
-                        bridges_key: out.join("bridges.key"),
+                        bridges_key: key_dir.path().join("bridges.key"),
                         _queryable: queryable,
+                        _keys: key_dir,
                     },
                 )));
             }
@@ -173,9 +182,9 @@ fn take(key: &ControlKey, dir: &Path, job: &Job) -> Result<()> {
     }
     let run = hosts_run_key(key, &job.nonce);
     let bridges = run.control_key(common::security::auth::Signer::Bridges);
+    // Into the key directory `launch host` made for them (and removes after the run).
     for (name, bytes) in [("run.key", run.bytes()), ("bridges.key", bridges.bytes())] {
-        let path = dir.join(name);
-        write_key_file(&path, bytes).with_context(|| format!("writing {}", path.display()))?;
+        keys::create(&dir.join(keys::KEY_DIR).join(name), bytes)?;
     }
     Ok(())
 }
@@ -206,7 +215,7 @@ pub(crate) fn offer_jobs(
     // Two thirds of the join timeout: the rest is the hosts' to start their robots, and this
     // bridge's error (which names the host) comes before the coordinator's (which cannot).
     let patience = args.join_timeout_s * 2.0 / 3.0;
-    let deadline = Instant::now() + Duration::from_secs_f64(patience);
+    let deadline = Instant::now() + common::limits::validated_seconds(patience);
     for (i, name) in args.offer.iter().enumerate() {
         let k = i + 1;
         let offer = Job {
@@ -310,7 +319,7 @@ mod tests {
     #[test]
     fn a_host_takes_one_job_and_refuses_others() {
         let dir = std::env::temp_dir().join(format!("sc-desk-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::create_dir_all(dir.join(keys::KEY_DIR)).unwrap();
         let key = ControlKey::from_bytes([3; 32]);
         let mut s = Scenario::paper_with(&[]).unwrap();
         s.hosts = common::io::scenario::HostsSection::even(4, 2);
@@ -340,7 +349,7 @@ mod tests {
         };
         assert!(matches!(offer(&other).1, Answer::Refused(w) if w.contains("busy")));
         // The run key is the one host 0 derives.
-        let written = read_key_file(&dir.join("run.key")).unwrap();
+        let written = keys::read(&dir.join(keys::KEY_DIR).join("run.key")).unwrap();
         assert_eq!(&written, hosts_run_key(&key, &[9; 32]).bytes());
         // A job under another secret, or for a host the scenario does not have, is refused.
         let fresh = Mutex::new(Desk::default());

@@ -15,7 +15,9 @@
 pub mod eval;
 pub mod ids;
 pub mod io;
+pub mod limits;
 pub mod math;
+pub mod nan_null;
 pub mod pairs;
 pub mod security;
 pub mod sim;

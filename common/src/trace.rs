@@ -142,3 +142,36 @@ pub struct AgentReport {
     /// replayed attack commands.
     pub control: crate::security::auth::ControlRefusals,
 }
+
+/// The first robot whose true state went non-finite: the plant diverged (a forcing or a
+/// coefficient too large for `f64`), and the run cannot go on meaningfully.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Divergence {
+    /// The robot.
+    pub robot: RobotId,
+    /// The step whose row shows it.
+    pub step: u64,
+}
+
+impl Divergence {
+    /// The first row of `rows` whose true state is not finite.
+    pub fn find(rows: &[StepRecord]) -> Option<Self> {
+        rows.iter()
+            .find(|r| !r.state.iter().all(|x| x.is_finite()))
+            .map(|r| Self {
+                robot: r.robot,
+                step: r.step,
+            })
+    }
+}
+
+impl std::fmt::Display for Divergence {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "robot {}'s state is not finite at step {}: the plant diverged",
+            self.robot.number(),
+            self.step
+        )
+    }
+}

@@ -25,8 +25,8 @@ use common::trace::StepRecord;
 use common::RobotId;
 use std::cell::Cell;
 use wire::{
-    self, is_robot, ControlRefusals, Header, Limits, Role, Telemetry, Tick, TickCommand, ATTACKER,
-    PROTOCOL_VERSION, RECORDER,
+    self, is_robot, ControlRefusals, Header, Limits, Refusals, Role, Telemetry, Tick, TickCommand,
+    ATTACKER, PROTOCOL_VERSION, RECORDER,
 };
 
 /// Drives one run.
@@ -91,6 +91,8 @@ struct Ports {
     participants: Vec<ControlKey>,
     /// Control messages refused so far.
     refused: Cell<ControlRefusals>,
+    /// Authentic reports that came before they were asked for.
+    early_reports: std::cell::RefCell<Vec<common::trace::AgentReport>>,
 }
 
 impl Ports {
@@ -112,19 +114,25 @@ impl Ports {
         }
     }
 
-    /// Keeps the messages signed by the participant they name; counts the rest.
-    fn authentic<T: wire::Signed>(&self, got: Vec<T>, id: impl Fn(&T) -> u16) -> Vec<T> {
+    /// Keeps the messages signed by the participant they name; counts the rest in the
+    /// refusals of their kind (`kind` picks them).
+    fn authentic<T: wire::Signed>(
+        &self,
+        got: Vec<T>,
+        id: impl Fn(&T) -> u16,
+        kind: impl Fn(&mut ControlRefusals) -> &mut Refusals,
+    ) -> Vec<T> {
         let mut refused = self.refused.get();
         let kept = got
             .into_iter()
             .filter(|m| match self.key_of(id(m)) {
                 Some(k) if wire::verify(m, k) => true,
                 Some(_) => {
-                    refused.forged += 1;
+                    kind(&mut refused).forged += 1;
                     false
                 }
                 None => {
-                    refused.malformed += 1;
+                    kind(&mut refused).malformed += 1;
                     false
                 }
             })
@@ -161,9 +169,33 @@ impl Ports {
         )?)
     }
 
+    /// Counts one refused message (`which` picks the kind and reason).
+    fn count(&self, which: impl FnOnce(&mut ControlRefusals) -> &mut u64) {
+        let mut refused = self.refused.get();
+        *which(&mut refused) += 1;
+        self.refused.set(refused);
+    }
+
+    /// Hellos and reports that come while the run goes (a forger's; an agent sends its report
+    /// only when asked): the authentic ones are ignored (a hello again) or kept for the end (a
+    /// report), the rest counted, so that nothing refused goes uncounted.
+    fn strays(&self) -> Result<()> {
+        let _ = self.authentic(wire::drain(&self.hello)?, |h| h.robot, |r| &mut r.hello);
+        let mut refused = self.refused.get();
+        let robots = self.participants.len() - 2;
+        let got = wire::drain_reports(&self.report, &self.run_key, robots, &mut refused.report)?;
+        self.refused.set(refused);
+        self.early_reports.borrow_mut().extend(got);
+        Ok(())
+    }
+
     /// The authentic acknowledgements waiting.
     fn telemetry(&self) -> Result<Vec<Telemetry>> {
-        Ok(self.authentic(wire::drain(&self.telemetry)?, |t| t.robot))
+        Ok(self.authentic(
+            wire::drain(&self.telemetry)?,
+            |t| t.robot,
+            |r| &mut r.telemetry,
+        ))
     }
 }
 
@@ -197,6 +229,7 @@ impl Ports {
                 .collect(),
             run_key,
             refused: Cell::new(ControlRefusals::default()),
+            early_reports: Default::default(),
         })
     }
 }
@@ -213,7 +246,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         .transpose()?;
     let steps = args.steps.unwrap_or_else(|| s.steps());
     let robots = s.robots();
-    let run_key = RunKey::from_bytes(common::security::auth::read_key_file(&args.key_file)?);
+    let run_key = RunKey::from_bytes(common::io::keys::read(&args.key_file)?);
     let node = wire::create_node(&args.prefix, "coordinator")?;
     let limits = Limits {
         robots,
@@ -335,6 +368,7 @@ fn wind_down(
     } else {
         robots - failed_robots(failed).len()
     };
+    ports.strays()?;
     let reports = collect_reports(ports, robots, expected)?;
     warn_operator_injections(&reports, args.attack.is_some());
     let _ = ports.tick(completed, TickCommand::Stop);
@@ -347,7 +381,16 @@ fn wind_down(
         join_s: Some(join_s),
         ..recorder.info(completed)
     };
-    recorder.finish(s, &reports, info, Some(ports.refused.get()))?;
+    // The run's refusals of every kind: the coordinator's (hellos, acknowledgements, reports)
+    // and the agents' (headers, ticks, attack commands).
+    let mut control = ports.refused.get();
+    for r in &reports {
+        control.add(&r.control);
+    }
+    let summary = recorder.finish(s, &reports, info, Some(control))?;
+    if let Some(why) = &summary.run.failure {
+        tracing::error!("the run failed: {why}");
+    }
     if args.steps.is_some() {
         // The benchmark's figures: rounds per second, and the peak resident memory, which
         // stays flat however long the run (the records are streamed, not kept).
@@ -365,7 +408,7 @@ fn wind_down(
     }
     Ok(if interrupted {
         ExitCode::from(common::io::exit::INTERRUPTED)
-    } else if failed.is_empty() {
+    } else if failed.is_empty() && summary.run.failure.is_none() {
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE
@@ -391,11 +434,12 @@ fn collect_reports(
     robots: usize,
     expected: usize,
 ) -> Result<Vec<common::trace::AgentReport>> {
-    let mut reports = Vec::new();
+    let mut reports = ports.early_reports.take();
     let until = Instant::now() + Duration::from_secs(3);
     while reports.len() < expected && Instant::now() < until {
         let mut refused = ports.refused.get();
-        let mut got = wire::drain_reports(&ports.report, &ports.run_key, robots, &mut refused)?;
+        let mut got =
+            wire::drain_reports(&ports.report, &ports.run_key, robots, &mut refused.report)?;
         ports.refused.set(refused);
         reports.append(&mut got);
         // The reports follow the request within a few milliseconds: a short poll.
@@ -479,7 +523,7 @@ fn join(
         // connections: keep doing so, or agents that start after the header never see it.
         wire::update_connections(&ports.header).context("updating the header's connections")?;
         wire::wait(&ports.hello_ev, Duration::from_millis(20))?;
-        for h in ports.authentic(wire::drain(&ports.hello)?, |h| h.robot) {
+        for h in ports.authentic(wire::drain(&ports.hello)?, |h| h.robot, |r| &mut r.hello) {
             let ok = h.protocol == PROTOCOL_VERSION
                 && h.scenario_hash == s.hash()
                 && (h.robot as usize) < s.robots();
@@ -500,6 +544,7 @@ fn join(
                 );
                 joined.insert(RobotId(h.robot), h.pid);
             } else {
+                ports.count(|r| &mut r.hello.malformed);
                 tracing::warn!(
                     "refused a participant (pid {}): protocol or scenario mismatch",
                     h.pid
@@ -509,7 +554,7 @@ fn join(
         if stop.load(Ordering::Relaxed) {
             return Ok(None);
         }
-        if t0.elapsed().as_secs_f64() > s.runtime.join_timeout_s {
+        if t0.elapsed() > s.join_timeout() {
             let missing: Vec<usize> = (0..s.robots())
                 .filter(|&l| !joined.contains_key(&RobotId::from_index(l)))
                 .map(|l| l + 1)
@@ -534,65 +579,6 @@ fn join(
     Ok(Some(joined))
 }
 
-/// Real time: drains the telemetry into `pending` (steps not yet written, live robots only;
-/// the attacker's acknowledgements carry no row). Returns how many arrived after the next tick.
-fn take_telemetry(
-    ports: &Ports,
-    view: &mut live::LiveView,
-    ts_s: f64,
-    (written, ticked): (u64, u64),
-    live: &BTreeSet<RobotId>,
-    pending: &mut BTreeMap<u64, Vec<StepRecord>>,
-) -> Result<u64> {
-    let mut late = 0;
-    for t in ports.telemetry()? {
-        if t.step + 1 < ticked {
-            late += 1;
-            view.late(t.robot);
-            tracing::debug!(
-                robot = t.robot,
-                step = t.step,
-                ticked,
-                "late acknowledgement"
-            );
-        }
-        if t.step >= written && is_robot(RobotId(t.robot)) && live.contains(&RobotId(t.robot)) {
-            view.observe(&t);
-            pending.entry(t.step).or_default().push(t.to_record(ts_s));
-        }
-    }
-    Ok(late)
-}
-
-/// The robots among the live participants.
-fn robots_in(live: &BTreeSet<RobotId>) -> usize {
-    live.iter().filter(|l| is_robot(**l)).count()
-}
-
-/// A real-time run's grace period for the last acknowledgements (a second and two steps):
-/// records the steps that complete in it; returns the acknowledgements that came late.
-fn grace_period(
-    ports: &Ports,
-    (recorder, view): (&mut Recorder, &mut live::LiveView),
-    pending: &mut BTreeMap<u64, Vec<StepRecord>>,
-    live: &BTreeSet<RobotId>,
-    ts_s: f64,
-    mut written: u64,
-    ticked: u64,
-) -> Result<u64> {
-    let end = Instant::now() + Duration::from_secs(1) + Duration::from_secs_f64(2.0 * ts_s);
-    let mut late = 0;
-    while Instant::now() < end && written + (pending.len() as u64) <= ticked {
-        wire::wait(&ports.telemetry_ev, Duration::from_millis(10))?;
-        late += take_telemetry(ports, view, ts_s, (written, ticked), live, pending)?;
-        written += flush(recorder, pending, 0, robots_in(live), false)?;
-        if written >= ticked {
-            break;
-        }
-    }
-    Ok(late)
-}
-
 /// Takes the lost participants out of `live`, and records at which step and why (the first
 /// failure of each stands).
 fn lose(
@@ -607,18 +593,9 @@ fn lose(
     }
 }
 
-/// Takes the participants whose process died out of `live` (recorded as failed at `step`);
-/// true if the run must stop for it.
-fn lose_dead(
-    s: &Scenario,
-    liveness: &Liveness,
-    live: &mut BTreeSet<RobotId>,
-    failed: &mut BTreeMap<RobotId, (u64, Failure)>,
-    step: u64,
-) -> bool {
-    let dead = liveness.dead_among(live);
-    lose(live, failed, step, dead.iter().map(|&l| (l, Failure::Died)));
-    !failed.is_empty() && must_stop(s, live)
+/// The robots among the live participants.
+fn robots_in(live: &BTreeSet<RobotId>) -> usize {
+    live.iter().filter(|l| is_robot(**l)).count()
 }
 
 /// True if the run stops on its failures: the scenario says so, or no robot is left.
@@ -692,28 +669,6 @@ impl Liveness {
     }
 }
 
-/// Writes, in order, the pending steps that are complete, or every step before `upto` when
-/// `force` is set. Returns the number of steps written.
-fn flush(
-    recorder: &mut Recorder,
-    pending: &mut BTreeMap<u64, Vec<StepRecord>>,
-    upto: u64,
-    live: usize,
-    force: bool,
-) -> Result<u64> {
-    let mut n = 0;
-    while let Some((&k, rows)) = pending.first_key_value() {
-        if !(rows.len() >= live || (force && k < upto)) {
-            break;
-        }
-        let mut rows = pending.pop_first().expect("non-empty").1;
-        rows.sort_by_key(|r| r.robot);
-        recorder.step(&rows).context("writing trajectory.csv")?;
-        n += 1;
-    }
-    Ok(n)
-}
-
 /// The state both run loops share.
 struct Driver<'a, P: Fn(u64)> {
     s: &'a Scenario,
@@ -743,7 +698,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
             progress,
         } = self;
         let steps = *steps;
-        let deadline = Duration::from_secs_f64(s.runtime.step_deadline_s);
+        let deadline = s.step_deadline();
         for u in 0..steps {
             ports.tick(u, TickCommand::Step)?;
             let mut pending = live.clone();
@@ -793,6 +748,11 @@ impl<P: Fn(u64)> Driver<'_, P> {
             rows.sort_by_key(|r| r.robot);
             recorder.step(&rows).context("writing trajectory.csv")?;
             tracing::trace!(step = u, "recorded");
+            ports.strays()?;
+            if recorder.diverged().is_some() {
+                // Nothing meaningful follows a non-finite state: the run ends failed.
+                return Ok(Ending::new(u + 1, false, 0));
+            }
             recorder.checkpoint(u + 1, || failed_robots(failed))?;
             progress(u + 1);
             view.publish_if_due(u + 1, failed)?;
@@ -800,7 +760,9 @@ impl<P: Fn(u64)> Driver<'_, P> {
         Ok(Ending::new(steps, false, 0))
     }
 
-    /// Real time: tick every `Ts` of wall clock, record what arrives, count what is late.
+    /// Real time: tick every `Ts` of wall clock, record what arrives, count what is late. A
+    /// participant that has not acknowledged a step `runtime.step_deadline_s` after its tick
+    /// (a hung process) is lost, as one that died.
     fn realtime(&mut self, mut live: BTreeSet<RobotId>) -> Result<Ending> {
         let Driver {
             s,
@@ -814,69 +776,188 @@ impl<P: Fn(u64)> Driver<'_, P> {
             progress,
         } = self;
         let steps = *steps;
-        let ts = Duration::from_secs_f64(s.run.ts_s);
-        let t0 = Instant::now();
-        let mut pending: BTreeMap<u64, Vec<StepRecord>> = BTreeMap::new();
-        let mut written = 0u64;
-        let mut late = 0u64;
-        let mut ticked = 0u64;
+        let deadline = s.step_deadline();
+        let mut books = Books::new(s.sample_period(), &live);
         let mut last_check = Instant::now();
         let mut interrupted = false;
-        while ticked < steps {
-            let due = t0 + ts * ticked as u32;
+        while books.ticked < steps {
+            let due = books.due(books.ticked);
             let now = Instant::now();
             if now >= due {
-                ports.tick(ticked, TickCommand::Step)?;
-                ticked += 1;
+                ports.tick(books.ticked, TickCommand::Step)?;
+                books.ticked += 1;
             } else {
                 wire::wait(
                     &ports.telemetry_ev,
                     (due - now).min(Duration::from_millis(5)),
                 )?;
             }
-            late += take_telemetry(
-                ports,
-                view,
-                s.run.ts_s,
-                (written, ticked),
-                &live,
-                &mut pending,
-            )?;
+            books.take_telemetry(ports, view, s.run.ts_s, &live)?;
             // Steps far behind the clock are written with whatever arrived.
-            written += flush(
-                recorder,
-                &mut pending,
-                ticked.saturating_sub(100),
-                robots_in(&live),
-                true,
-            )?;
-            recorder.checkpoint(ticked, || failed_robots(failed))?;
-            progress(written);
-            view.publish_if_due(written, failed)?;
+            let behind = books.ticked.saturating_sub(100);
+            books.flush(recorder, behind, robots_in(&live), true)?;
+            recorder.checkpoint(books.ticked, || failed_robots(failed))?;
+            progress(books.written);
+            view.publish_if_due(books.written, failed)?;
             if stop.load(Ordering::Relaxed) {
                 interrupted = true;
                 break;
             }
+            if recorder.diverged().is_some() {
+                break;
+            }
             if last_check.elapsed() >= Duration::from_millis(200) {
                 last_check = Instant::now();
-                if lose_dead(s, liveness, &mut live, failed, ticked) {
-                    break;
+                ports.strays()?;
+                let dead = liveness.dead_among(&live);
+                let mut lost: Vec<(RobotId, u64, Failure)> = dead
+                    .iter()
+                    .map(|&l| (l, books.ticked, Failure::Died))
+                    .collect();
+                for (l, u) in books.overdue(last_check, deadline) {
+                    if !dead.contains(&l) {
+                        lost.push((l, u, Failure::Deadline));
+                    }
+                }
+                if !lost.is_empty() {
+                    for &(l, u, why) in &lost {
+                        books.unacked.remove(&l);
+                        lose(&mut live, failed, u, [(l, why)]);
+                    }
+                    if must_stop(s, &live) {
+                        break;
+                    }
                 }
             }
         }
-        if !interrupted && failed.is_empty() {
-            late += grace_period(
-                ports,
-                (recorder, view),
-                &mut pending,
-                &live,
-                s.run.ts_s,
-                written,
-                ticked,
-            )?;
+        if !interrupted && failed.is_empty() && recorder.diverged().is_none() {
+            books.grace_period(ports, recorder, view, &live, s.run.ts_s)?;
         }
-        flush(recorder, &mut pending, u64::MAX, robots_in(&live), true)?;
+        books.flush(recorder, u64::MAX, robots_in(&live), true)?;
         // Steps completed = ticks issued; what was recorded for them is in the records.
-        Ok(Ending::new(ticked, interrupted, late))
+        Ok(Ending::new(books.ticked, interrupted, books.late))
+    }
+}
+
+/// The real-time loop's books: the ticks issued, the steps written, the rows that arrived for
+/// steps not yet written, the acknowledgements that came late, and each live participant's
+/// first step not yet acknowledged.
+struct Books {
+    t0: Instant,
+    ts: Duration,
+    ticked: u64,
+    written: u64,
+    late: u64,
+    pending: BTreeMap<u64, Vec<StepRecord>>,
+    unacked: BTreeMap<RobotId, u64>,
+}
+
+impl Books {
+    /// Nothing ticked yet, for the participants in `live`, a tick every `ts`.
+    fn new(ts: Duration, live: &BTreeSet<RobotId>) -> Self {
+        Self {
+            t0: Instant::now(),
+            ts,
+            ticked: 0,
+            written: 0,
+            late: 0,
+            pending: BTreeMap::new(),
+            unacked: live.iter().map(|&l| (l, 0)).collect(),
+        }
+    }
+
+    /// When step `u` is due (`u` is at most `limits::MAX_STEPS`, `ts` at most a day: the
+    /// product fits a `Duration`).
+    fn due(&self, u: u64) -> Instant {
+        self.t0 + self.ts * u32::try_from(u).unwrap_or(u32::MAX)
+    }
+
+    /// The participants whose first unacknowledged step was ticked more than `deadline`
+    /// before `now`, with that step.
+    fn overdue(&self, now: Instant, deadline: Duration) -> Vec<(RobotId, u64)> {
+        self.unacked
+            .iter()
+            .filter(|&(_, &u)| u < self.ticked && now > self.due(u) + deadline)
+            .map(|(&l, &u)| (l, u))
+            .collect()
+    }
+
+    /// Drains the telemetry: each acknowledgement moves its sender's first unacknowledged
+    /// step on; the rows of live robots for steps not yet written go to `pending`; those that
+    /// came after the next tick are counted late.
+    fn take_telemetry(
+        &mut self,
+        ports: &Ports,
+        view: &mut live::LiveView,
+        ts_s: f64,
+        live: &BTreeSet<RobotId>,
+    ) -> Result<()> {
+        for t in ports.telemetry()? {
+            let l = RobotId(t.robot);
+            if t.step + 1 < self.ticked {
+                self.late += 1;
+                view.late(t.robot);
+                tracing::debug!(
+                    robot = t.robot,
+                    step = t.step,
+                    ticked = self.ticked,
+                    "late acknowledgement"
+                );
+            }
+            if let Some(u) = self.unacked.get_mut(&l) {
+                *u = (*u).max(t.step + 1);
+            }
+            if t.step >= self.written && is_robot(l) && live.contains(&l) {
+                view.observe(&t);
+                self.pending
+                    .entry(t.step)
+                    .or_default()
+                    .push(t.to_record(ts_s));
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes, in order, the pending steps that have all `live` robots' rows, or, with
+    /// `force`, every step before `upto` with what arrived.
+    fn flush(
+        &mut self,
+        recorder: &mut Recorder,
+        upto: u64,
+        live: usize,
+        force: bool,
+    ) -> Result<()> {
+        while let Some((&k, rows)) = self.pending.first_key_value() {
+            if !(rows.len() >= live || (force && k < upto)) {
+                break;
+            }
+            let mut rows = self.pending.pop_first().expect("non-empty").1;
+            rows.sort_by_key(|r| r.robot);
+            recorder.step(&rows).context("writing trajectory.csv")?;
+            self.written += 1;
+        }
+        Ok(())
+    }
+
+    /// The grace period for the last acknowledgements (a second and two steps): records the
+    /// steps that complete in it.
+    fn grace_period(
+        &mut self,
+        ports: &Ports,
+        recorder: &mut Recorder,
+        view: &mut live::LiveView,
+        live: &BTreeSet<RobotId>,
+        ts_s: f64,
+    ) -> Result<()> {
+        let end = Instant::now() + Duration::from_secs(1) + 2 * self.ts;
+        while Instant::now() < end && self.written + (self.pending.len() as u64) <= self.ticked {
+            wire::wait(&ports.telemetry_ev, Duration::from_millis(10))?;
+            self.take_telemetry(ports, view, ts_s, live)?;
+            self.flush(recorder, 0, robots_in(live), false)?;
+            if self.written >= self.ticked {
+                break;
+            }
+        }
+        Ok(())
     }
 }

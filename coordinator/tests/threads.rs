@@ -13,9 +13,10 @@ use std::sync::atomic::AtomicBool;
 use std::sync::mpsc;
 use std::time::Duration;
 
+use common::io::keys;
 use common::io::record::{csv_row, read_complete_steps};
 use common::io::scenario::Scenario;
-use common::security::auth::{write_key_file, RunKey, Signer};
+use common::security::auth::{RunKey, Signer};
 use common::sim::runner::run_in_process;
 use common::RobotId;
 use wire::{ControlRefusals, Joined, Limits, Role};
@@ -40,7 +41,7 @@ impl Run {
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(dir.join("out")).unwrap();
         std::fs::write(dir.join("scenario.toml"), scenario.to_toml()).unwrap();
-        write_key_file(&dir.join("run.key"), RunKey::from_seed(KEY_SEED).bytes()).unwrap();
+        keys::create(&dir.join("run.key"), RunKey::from_seed(KEY_SEED).bytes()).unwrap();
         Self {
             prefix,
             dir,

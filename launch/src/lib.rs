@@ -18,6 +18,7 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use common::io::exit::BadInput;
 use common::io::record::{write_replacing, Recorder, RunInfo, Summary};
 use common::io::scenario::{FailurePolicy, Scenario};
 use common::math::mpc::check_feasibility;
@@ -236,6 +237,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         }
         Command::CheckGraph { scenario, trim } => check_graph(&scenario.load()?, trim),
         Command::Plot { dir } => {
+            remove_stale_keys(&dir)?;
             let files = plots::plot_run(&dir)?;
             println!("wrote {} in {}", files.join(", "), dir.display());
             Ok(ExitCode::SUCCESS)
@@ -264,10 +266,23 @@ fn check_graph(s: &Scenario, trim: usize) -> Result<ExitCode> {
 
 /// The run directory: `out`, or a new `runs/<name>-<unix time>[-k]` that no other run has taken
 /// (each candidate is claimed with an atomic `create_dir`, so runs started in the same second,
-/// even concurrently, get different directories).
+/// even concurrently, get different directories). An `out` that is not a directory, or cannot
+/// be made one, is bad input; keys a killed launcher left in it are removed.
 fn run_dir(out: Option<PathBuf>, name: &str) -> Result<PathBuf> {
     if let Some(dir) = out {
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        if dir.exists() && !dir.is_dir() {
+            anyhow::bail!(BadInput(format!(
+                "--out {}: exists and is not a directory",
+                dir.display()
+            )));
+        }
+        std::fs::create_dir_all(&dir).map_err(|e| {
+            BadInput(format!(
+                "--out {}: cannot be created ({e}); give a directory you can write",
+                dir.display()
+            ))
+        })?;
+        remove_stale_keys(&dir)?;
         return Ok(dir);
     }
     let root = PathBuf::from("runs");
@@ -291,70 +306,89 @@ fn run_dir(out: Option<PathBuf>, name: &str) -> Result<PathBuf> {
     anyhow::bail!("no free run directory {}/{base}-k", root.display())
 }
 
-/// Writes the run key and the attacker key derived from it (mode 0600); both are removed when
-/// the returned guards drop.
-fn write_run_keys(
-    run_key: &Path,
-    attacker_key: &Path,
-    key: &common::security::auth::RunKey,
-) -> Result<[RemoveOnDrop; 3]> {
-    use common::security::auth::{write_key_file, Signer};
-    let bridges_key = bridges_key_of(run_key);
-    let guards = [
-        RemoveOnDrop(run_key.to_path_buf()),
-        RemoveOnDrop(attacker_key.to_path_buf()),
-        RemoveOnDrop(bridges_key.clone()),
-    ];
-    for (path, bytes) in [
-        (run_key, *key.bytes()),
-        (attacker_key, *key.control_key(Signer::Attacker).bytes()),
-        (&bridges_key, *key.control_key(Signer::Bridges).bytes()),
-    ] {
-        write_key_file(path, &bytes).with_context(|| format!("writing {}", path.display()))?;
+/// Removes the keys a launcher that died (SIGKILL) left in the run directory `dir`, saying so;
+/// every command that touches a run directory calls it.
+pub(crate) fn remove_stale_keys(dir: &Path) -> Result<()> {
+    if let Some(pid) = common::io::keys::remove_stale(dir)? {
+        tracing::warn!(
+            "removed the keys left in {} by a launcher (pid {pid}) that died",
+            dir.display()
+        );
     }
-    Ok(guards)
+    Ok(())
+}
+
+/// A run's keys, in a key directory of its own (`common::io::keys::KeyDir`, `keys/` in the run
+/// directory, mode 0700): the run key (`run.key`) for the coordinator, the agents and the
+/// recorder, the attacker's derived key (`attacker.key`) and the bridges' (`bridges.key`).
+/// All go when it drops, on every way out of a run, except that a recorded run keeps
+/// `run.key` beside its recording (a replay checks the recorded tags with it; a per-run
+/// random key, worthless once the run is over).
+struct RunKeys {
+    dir: common::io::keys::KeyDir,
+    run: PathBuf,
+    keep_run_key: bool,
+}
+
+impl RunKeys {
+    /// Writes `key` and the keys derived from it into a new key directory of `run_dir`.
+    fn write(
+        run_dir: &Path,
+        key: &common::security::auth::RunKey,
+        keep_run_key: bool,
+    ) -> Result<Self> {
+        use common::security::auth::Signer;
+        let (dir, stale) = common::io::keys::KeyDir::create(run_dir)?;
+        if let Some(pid) = stale {
+            tracing::warn!(
+                "removed the keys left in {} by a launcher (pid {pid}) that died",
+                run_dir.display()
+            );
+        }
+        let run = dir.write("run.key", key.bytes())?;
+        dir.write("attacker.key", key.control_key(Signer::Attacker).bytes())?;
+        dir.write("bridges.key", key.control_key(Signer::Bridges).bytes())?;
+        Ok(Self {
+            dir,
+            run,
+            keep_run_key,
+        })
+    }
+
+    /// The run key's file, for the children's `--key-file`.
+    fn run_key(&self) -> &Path {
+        &self.run
+    }
+}
+
+impl Drop for RunKeys {
+    fn drop(&mut self) {
+        if self.keep_run_key {
+            if let Some(run_dir) = self.dir.path().parent() {
+                if let Err(e) = self.dir.keep("run.key", &run_dir.join("run.key")) {
+                    tracing::warn!("the recording's run.key could not be kept: {e}");
+                }
+            }
+        }
+    }
+}
+
+/// `--hosts N`: the robots in contiguous groups over `hosts` hosts, at most one host per robot.
+fn hosts_of(robots: usize, hosts: u64) -> Result<common::io::scenario::HostsSection> {
+    if hosts as usize > robots {
+        anyhow::bail!(BadInput(format!(
+            "--hosts {hosts}: more hosts than the scenario's {robots} robots"
+        )));
+    }
+    Ok(common::io::scenario::HostsSection::even(
+        robots,
+        hosts as usize,
+    ))
 }
 
 /// The bridges' key file beside the run key `run_key` (`bridges.key`).
 fn bridges_key_of(run_key: &Path) -> PathBuf {
     run_key.with_file_name("bridges.key")
-}
-
-/// The run's secret (`run.key`), for the coordinator, the agents and the recorder, and the
-/// attacker's own derived key (`attacker.key`), written into `dir`; the guards remove them when
-/// the run ends, except that a recorded run keeps `run.key` beside its recording (a replay
-/// checks the recorded tags with it; a per-run random key, worthless once the run is over).
-fn run_keys(
-    dir: &Path,
-    record: bool,
-    key: &common::security::auth::RunKey,
-) -> Result<Vec<RemoveOnDrop>> {
-    let [run, attacker, bridges] =
-        write_run_keys(&dir.join("run.key"), &dir.join("attacker.key"), key)?;
-    Ok(if record {
-        run.keep();
-        vec![attacker, bridges]
-    } else {
-        vec![run, attacker, bridges]
-    })
-}
-
-/// Removes a file when dropped (the run key, on every way out of a run).
-struct RemoveOnDrop(PathBuf);
-
-impl RemoveOnDrop {
-    /// Leaves the file where it is.
-    fn keep(mut self) {
-        self.0 = PathBuf::new();
-    }
-}
-
-impl Drop for RemoveOnDrop {
-    fn drop(&mut self) {
-        if !self.0.as_os_str().is_empty() {
-            let _ = std::fs::remove_file(&self.0);
-        }
-    }
 }
 
 fn progress_bar(steps: u64) -> indicatif::ProgressBar {
@@ -374,7 +408,7 @@ pub(crate) fn progress(len: u64, what: &str) -> indicatif::ProgressBar {
 fn run_scenario(a: RunArgs) -> Result<ExitCode> {
     let mut s = a.scenario.load()?;
     if let Some(h) = a.hosts {
-        s.hosts = common::io::scenario::HostsSection::even(s.robots(), h as usize);
+        s.hosts = hosts_of(s.robots(), h)?;
     }
     let remote = match &a.hosts_file {
         Some(path) => {
@@ -453,6 +487,7 @@ pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
     };
     if !p.in_process {
         let prefix = p.prefix.clone().unwrap_or_else(wire::unique_prefix);
+        wire::valid_prefix(&prefix).map_err(|e| BadInput(format!("--prefix: {e}")))?;
         let longest = wire::host_prefix(&prefix, s.hosts.hosts() - 1);
         if longest.len() > wire::MAX_PREFIX {
             anyhow::bail!(common::io::exit::BadInput(format!(
@@ -463,6 +498,14 @@ pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
         }
         let attack = script.is_some().then(|| dir.join("attack.toml"));
         return run_distributed(p, &prefix, attack.as_deref(), stop);
+    }
+    let rows = s.steps().saturating_mul(s.robots() as u64);
+    if rows > common::limits::MAX_IN_PROCESS_ROWS {
+        anyhow::bail!(BadInput(format!(
+            "--in-process keeps every row in memory: {rows} rows (steps x robots) is more than \
+             {}; run it over processes, which streams them",
+            common::limits::MAX_IN_PROCESS_ROWS
+        )));
     }
     let t0 = Instant::now();
     let mut recorder = Recorder::create(Some(dir), s, script.as_ref(), "in_process", t0)
@@ -503,8 +546,13 @@ pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
         print!("{}", summary.table());
         println!("records: {}", dir.display());
     }
+    if let Some(why) = &summary.run.failure {
+        tracing::error!("the run failed: {why}");
+    }
     Ok(if out.interrupted {
         ExitCode::from(common::io::exit::INTERRUPTED)
+    } else if summary.run.failure.is_some() {
+        ExitCode::FAILURE
     } else {
         ExitCode::SUCCESS
     })
@@ -532,8 +580,8 @@ fn run_distributed(
         Some(r) => r.run_key(),
         None => common::security::auth::RunKey::random().context("generating the run key")?,
     };
-    let _key_guards = run_keys(dir, p.record, &key)?;
-    let key_file = dir.join("run.key");
+    let keys = RunKeys::write(dir, &key, p.record)?;
+    let key_file = keys.run_key();
     let run = ChildRun {
         prefix,
         dir,
@@ -555,17 +603,14 @@ fn run_distributed(
     let mut procs = run.spawn(&placement, s, &bin, coordinator, p.netem.as_deref(), stop)?;
     supervise::write_pids(&dir.join("processes.txt"), &procs)?;
     let failure_grace = match s.runtime.on_failure {
-        FailurePolicy::Stop => Some(Duration::from_secs_f64(s.runtime.step_deadline_s + 5.0)),
+        FailurePolicy::Stop => Some(s.step_deadline() + Duration::from_secs(5)),
         FailurePolicy::Continue => None,
     };
     let outcome = supervise::supervise(&mut procs, stop, Duration::from_secs(5), failure_grace);
-    // Every child has exited: release the run's iceoryx2 resources, on every host here.
-    let here = if p.remote.is_some() {
-        1
-    } else {
-        s.hosts.hosts()
-    };
-    release_hosts(here, prefix);
+    // Every child has exited: release the run's iceoryx2 resources of every host (on real
+    // machines only host 0's are here; the others' hosts release theirs, and their next
+    // `launch host` removes what a killed one left).
+    release_hosts(s.hosts.hosts(), prefix);
     drop(placement);
     let coordinator_ok = outcome.coordinator.is_some_and(|s| s.success());
     if !outcome.interrupted {
@@ -942,18 +987,19 @@ fn bench_rounds(a: BenchArgs) -> Result<ExitCode> {
     // Echo agents exchange no samples: nothing to authenticate.
     s.security.authenticate = false;
     if let Some(h) = a.hosts {
-        s.hosts = common::io::scenario::HostsSection::even(a.robots, h as usize);
+        s.hosts = hosts_of(a.robots, h)?;
     }
+    let prefix = a.prefix.clone().unwrap_or_else(wire::unique_prefix);
+    wire::valid_prefix(&prefix).map_err(|e| BadInput(format!("--prefix: {e}")))?;
     let dir = std::env::temp_dir().join(format!("sc-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let scenario = dir.join("scenario.toml");
     write_replacing(&scenario, s.to_toml().as_bytes())?;
-    let prefix = a.prefix.clone().unwrap_or_else(wire::unique_prefix);
     let bin = supervise::bin_dir()?;
     // The control plane is signed in the benchmark too: its rounds/s include that cost.
-    let key_file = dir.join("run.key");
     let key = common::security::auth::RunKey::random().context("generating the run key")?;
-    let _key_guards = write_run_keys(&key_file, &dir.join("attacker.key"), &key)?;
+    let keys = RunKeys::write(&dir, &key, false)?;
+    let key_file = keys.run_key();
     let run = ChildRun {
         prefix: &prefix,
         dir: &dir,

@@ -13,6 +13,7 @@
 //! `scripts/setup.sh`). Without it the plots are skipped with a warning, never the run.
 
 use anyhow::{bail, Context, Result};
+use common::io::exit::BadInput;
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -49,8 +50,11 @@ fn columns(r: &common::trace::StepRecord) -> [f64; COLUMNS.len()] {
 
 fn read(dir: &Path) -> Result<Vec<Series>> {
     let path = dir.join("trajectory.csv");
-    let text = std::fs::read_to_string(&path).context("reading trajectory.csv")?;
-    let rows = common::io::record::read_rows(&text, &path.display().to_string())?;
+    // What cannot be read is the input's fault: `launch plot` exits 2 for it.
+    let text =
+        std::fs::read_to_string(&path).map_err(|e| BadInput(format!("{}: {e}", path.display())))?;
+    let rows = common::io::record::read_rows(&text, &path.display().to_string())
+        .map_err(|e| BadInput(e.to_string()))?;
     let mut robots: Vec<Series> = Vec::new();
     for r in &rows {
         let l = r.robot.index();
@@ -142,10 +146,16 @@ fn png_figure(
 ) -> Result<()> {
     let mut buf = vec![0u8; size.0 as usize * size.1 as usize * 3];
     draw(BitMapBackend::with_buffer(&mut buf, size).into_drawing_area())?;
-    let file = std::io::BufWriter::new(
-        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
-    );
-    let mut png = png::Encoder::new(file, size.0, size.1);
+    // Encoded in memory and renamed into place: a full disk leaves no half-written figure.
+    let mut file = Vec::new();
+    encode_png(&mut file, size, encoding, &buf)?;
+    common::io::record::write_replacing(path, &file)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// `rgb` (`size`, 8-bit RGB) as a PNG into `out`.
+fn encode_png(out: &mut Vec<u8>, size: (u32, u32), encoding: Png, rgb: &[u8]) -> Result<()> {
+    let mut png = png::Encoder::new(out, size.0, size.1);
     png.set_color(png::ColorType::Rgb);
     png.set_depth(png::BitDepth::Eight);
     png.set_compression(match encoding {
@@ -153,7 +163,7 @@ fn png_figure(
         Png::Small => png::Compression::Default,
     });
     png.set_filter(png::FilterType::Sub);
-    png.write_header()?.write_image_data(&buf)?;
+    png.write_header()?.write_image_data(rgb)?;
     Ok(())
 }
 

@@ -21,7 +21,7 @@ use std::time::Duration;
 use common::io::exit::BadInput;
 use common::io::hosts::HostsFile;
 use common::io::scenario::{FailurePolicy, Scenario};
-use common::security::auth::{hosts_run_key, read_key_file, ControlKey, RunKey};
+use common::security::auth::{hosts_run_key, ControlKey, RunKey};
 use common::RobotId;
 
 use crate::supervise::{self, Proc};
@@ -76,11 +76,16 @@ impl Remote {
 
 /// The hosts' shared secret (a 32-byte file).
 fn read_secret(path: &Path) -> Result<ControlKey> {
-    let bytes = read_key_file(path).map_err(|e| {
-        BadInput(format!(
-            "{e} (the hosts' secret: make one with `head -c 32 /dev/urandom > {}` and copy it to every host)",
+    use common::io::keys::KeyFileError;
+    let bytes = common::io::keys::read(path).map_err(|e| match e {
+        // Missing or of the wrong length: say how to make one (not for a device or a directory,
+        // which is a wrong path rather than a missing file).
+        KeyFileError::Io { .. } | KeyFileError::Length { .. } => BadInput(format!(
+            "{e} (the hosts' secret: make one with `head -c 32 /dev/urandom > {}` and copy it \
+             to every host)",
             path.display()
-        ))
+        )),
+        other => BadInput(format!("{other} (the hosts' secret)")),
     })?;
     Ok(ControlKey::from_bytes(bytes))
 }
@@ -151,6 +156,11 @@ pub fn host(a: HostArgs) -> Result<ExitCode> {
     }
     read_secret(&a.secret)?;
     let stop = wire::stop_on_signals()?;
+    // What runs whose launcher died (this host killed mid-run) left in shared memory.
+    let stale = wire::remove_stale_runs();
+    if stale > 0 {
+        tracing::info!("removed {stale} shared-memory files of runs whose launcher died");
+    }
     let dir = crate::run_dir(a.out.clone(), &format!("host-{}", a.name))?;
     let bin = supervise::bin_dir()?;
     let mut args = vec![
@@ -196,14 +206,14 @@ pub fn host(a: HostArgs) -> Result<ExitCode> {
     supervise::write_pids(&dir.join("processes.txt"), &procs)?;
     // The bridge stands for the coordinator here: the run is over when it exits.
     let failure_grace = match s.runtime.on_failure {
-        FailurePolicy::Stop => Some(Duration::from_secs_f64(s.runtime.step_deadline_s + 5.0)),
+        FailurePolicy::Stop => Some(s.step_deadline() + Duration::from_secs(5)),
         FailurePolicy::Continue => None,
     };
     let outcome = supervise::supervise(&mut procs, &stop, Duration::from_secs(5), failure_grace);
     let _ = wire::cleanup_dead_nodes(&prefix);
     let _ = wire::remove_leftovers(&prefix);
-    let _ = std::fs::remove_file(&taken.key_file);
-    let _ = std::fs::remove_file(taken.key_file.with_file_name("bridges.key"));
+    // The bridge removed its keys as it ended; a SIGKILLed one could not.
+    crate::remove_stale_keys(&dir)?;
     if !outcome.interrupted {
         crate::report_failures(&procs, &outcome);
     }

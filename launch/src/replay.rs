@@ -14,7 +14,7 @@ use std::process::ExitCode;
 use common::io::exit::BadInput;
 use common::io::record::write_replacing;
 use common::io::scenario::Scenario;
-use common::security::auth::RunKey;
+use common::security::auth::{RunKey, Signer};
 use common::sim::robot::RobotNode;
 use common::RobotId;
 
@@ -54,22 +54,23 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
         Some(l) => vec![RobotId::from_index(l - 1)],
         None => (0..s.robots()).map(RobotId::from_index).collect(),
     };
-    let key = if s.security.authenticate {
-        let path = a.dir.join("run.key");
-        Some(RunKey::from_bytes(
-            common::security::auth::read_key_file(&path)
-                .map_err(|e| BadInput(format!("{e}: the recorded tags cannot be checked")))?,
-        ))
-    } else {
-        None
-    };
+    // The recording's key checks its telemetry always, its samples' tags when the replayed
+    // robots authenticate.
+    let path = a.dir.join("run.key");
+    let run_key = RunKey::from_bytes(
+        common::io::keys::read(&path)
+            .map_err(|e| BadInput(format!("{e}: the recorded tags cannot be checked")))?,
+    );
+    let key = s.security.authenticate.then_some(&run_key);
     let graph = s.graph()?;
     let mut csv = String::from("step,robot,v1,v2,v,d1,d2,mpc,flags\n");
     let mut summary = Vec::new();
     for l in robots {
-        let rec = recorder::read::robot_recording(&bytes, l)
+        let robot_key = run_key.control_key(Signer::Robot(l));
+        let rec = recorder::read::robot_recording(&bytes, l, &robot_key)
             .with_context(|| format!("reading {}", mcap.display()))?;
-        let node = RobotNode::new(&s.robot_params(l), &graph)?.with_key(key.as_ref());
+        check_tags(&mcap, l, &rec.tags)?;
+        let node = RobotNode::new(&s.robot_params(l), &graph)?.with_key(key);
         summary.push(replay_robot(&s, node, &rec, &mut csv));
     }
     let out = a.out.unwrap_or_else(|| a.dir.join("replay"));
@@ -86,6 +87,27 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
         out.join("summary.json").display()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// Refuses a recording whose telemetry for robot `l` was altered (a replay of it would answer
+/// for a run that never happened); warns of messages whose tags JSON cannot carry.
+fn check_tags(mcap: &std::path::Path, l: RobotId, tags: &recorder::read::TagCheck) -> Result<()> {
+    if let Some(first) = tags.refused.first() {
+        bail!(BadInput(format!(
+            "{}: {l}'s telemetry does not verify at {} step(s), the first {first}: the recording \
+             was altered after the run (its tags are under the run's key, run.key)",
+            mcap.display(),
+            tags.refused.len()
+        )));
+    }
+    if let Some(first) = tags.unverifiable.first() {
+        tracing::warn!(
+            "{l}: {} telemetry message(s) held NaN or an infinity, which JSON writes as null: \
+             their tags cannot be checked (the first at step {first})",
+            tags.unverifiable.len()
+        );
+    }
+    Ok(())
 }
 
 /// Replays `node` from `rec`, appends its decisions to `csv`, says whether they are the
@@ -141,6 +163,7 @@ fn replay_robot(
     serde_json::json!({
         "robot": l.number(),
         "steps": outputs.len(),
+        "telemetry_tags": rec.tags,
         "first_departure": first_difference,
         "counters": report.counters,
         "failed_by_status": report.failed_by_status,

@@ -28,18 +28,22 @@ use wire::{Monitor, NO_STEP};
 #[command(group(clap::ArgGroup::new("run").required(true).args(["dir", "prefix"])))]
 pub struct TopArgs {
     /// The directory of a run going on (`launch run --out DIR`): its `prefix` names the run's
-    /// services, its `run.key` (there while the run lasts) lets the view check the snapshots.
+    /// services, its `keys/run.key` (there while the run lasts) lets the view check the
+    /// snapshots.
     dir: Option<PathBuf>,
     /// The run's iceoryx2 prefix instead (`launch run --prefix P`); the snapshots are shown
-    /// unchecked.
+    /// unchecked unless `--key-file` gives the run's key.
     #[arg(long)]
     prefix: Option<String>,
+    /// The run's key (32 bytes) to check the snapshots with, instead of the run directory's.
+    #[arg(long, value_name = "FILE")]
+    key_file: Option<PathBuf>,
     /// Refresh period in milliseconds.
     #[arg(long, default_value_t = 250, value_parser = clap::value_parser!(u64).range(20..=10_000))]
     refresh_ms: u64,
-    /// How long to wait for the run to start (seconds).
-    #[arg(long, default_value_t = 30.0)]
-    wait_s: f64,
+    /// How long to wait for the run to start (seconds, at most a day).
+    #[arg(long, default_value = "30", value_parser = common::limits::parse_seconds)]
+    wait_s: Duration,
     /// Print text frames on stdout, one per new snapshot, instead of the full-screen view (the
     /// default when stdout is not a terminal).
     #[arg(long)]
@@ -55,27 +59,37 @@ struct Target {
 
 impl Target {
     fn of(a: &TopArgs) -> Result<Self> {
+        let given_key = a.key_file.as_deref().map(coordinator_key).transpose()?;
         let Some(dir) = &a.dir else {
             let prefix = a.prefix.clone().expect("clap: dir or prefix");
+            wire::valid_prefix(&prefix).map_err(|e| BadInput(format!("--prefix: {e}")))?;
             return Ok(Self {
                 label: format!("prefix {prefix}"),
                 prefix,
-                key: None,
+                key: given_key,
             });
         };
-        // A view started with (or before) its run waits for the launcher to write the prefix.
+        crate::remove_stale_keys(dir)?;
+        // A view started with (or before) its run waits for the launcher to write the prefix
+        // and the keys.
         let path = dir.join("prefix");
+        let key_path = dir.join(common::io::keys::KEY_DIR).join("run.key");
         let t0 = Instant::now();
         let prefix = loop {
             match std::fs::read_to_string(&path) {
-                Ok(p) => break p,
-                Err(e) if t0.elapsed().as_secs_f64() > a.wait_s => bail!(BadInput(format!(
+                Ok(p) if given_key.is_some() || key_path.exists() => break p,
+                Err(e) if t0.elapsed() > a.wait_s => bail!(BadInput(format!(
                     "{}: {e}: no run over processes appeared in {} within {} s",
                     path.display(),
                     dir.display(),
-                    a.wait_s
+                    a.wait_s.as_secs_f64()
                 ))),
-                Err(_) => std::thread::sleep(Duration::from_millis(20)),
+                _ if t0.elapsed() > a.wait_s => bail!(BadInput(format!(
+                    "{}: no key: the run in {} is not going on",
+                    key_path.display(),
+                    dir.display()
+                ))),
+                _ => std::thread::sleep(Duration::from_millis(20)),
             }
         };
         if finished(dir) {
@@ -84,15 +98,24 @@ impl Target {
                 dir.display()
             )));
         }
-        let key = common::security::auth::read_key_file(&dir.join("run.key"))
-            .ok()
-            .map(|k| RunKey::from_bytes(k).control_key(Signer::Coordinator));
+        let prefix = prefix.trim().to_string();
+        wire::valid_prefix(&prefix).map_err(|e| BadInput(format!("{}: {e}", path.display())))?;
+        let key = match given_key {
+            Some(k) => k,
+            None => coordinator_key(&key_path)?,
+        };
         Ok(Self {
-            prefix: prefix.trim().to_string(),
-            key,
+            prefix,
+            key: Some(key),
             label: dir.display().to_string(),
         })
     }
+}
+
+/// The coordinator's key, derived from the run key in `path`.
+fn coordinator_key(path: &Path) -> Result<ControlKey> {
+    let run = RunKey::from_bytes(common::io::keys::read(path)?);
+    Ok(run.control_key(Signer::Coordinator))
 }
 
 /// True if `dir/summary.json` is a finished run's.
@@ -114,6 +137,11 @@ pub struct RunView {
     recent: VecDeque<(u64, u64)>,
     /// Snapshots whose tag did not verify.
     refused: u64,
+    /// When the first snapshot was refused, as long as none has verified: a view whose every
+    /// snapshot is refused holds the wrong key.
+    refused_since: Option<Instant>,
+    /// A snapshot has verified.
+    verified: bool,
 }
 
 /// The span over which rounds per second are measured (us of the coordinator's clock).
@@ -128,6 +156,8 @@ impl RunView {
             robots: Vec::new(),
             recent: VecDeque::new(),
             refused: 0,
+            refused_since: None,
+            verified: false,
         }
     }
 
@@ -147,11 +177,21 @@ impl RunView {
             }
         }
         self.robots[l] = Some(m);
+        self.verified = true;
     }
 
     /// Counts a snapshot refused (its tag did not verify).
     pub fn refuse(&mut self) {
         self.refused += 1;
+        if !self.verified {
+            self.refused_since.get_or_insert_with(Instant::now);
+        }
+    }
+
+    /// True if every snapshot for `patience` (and at least one) was refused: the key is not
+    /// the run's.
+    fn wrong_key(&self, patience: Duration) -> bool {
+        !self.verified && self.refused_since.is_some_and(|t| t.elapsed() >= patience)
     }
 
     /// The newest entry of any robot (the run's progress).
@@ -425,6 +465,14 @@ impl Attached {
                 v.refuse();
             }
         }
+        // Snapshots come five times a second: a second of refusals is no accident.
+        if v.wrong_key(Duration::from_secs(1)) {
+            bail!(BadInput(format!(
+                "{}: {} snapshots, none of which verifies under the key given: it is not this \
+                 run's key",
+                v.label, v.refused
+            )));
+        }
         Ok(any)
     }
 }
@@ -447,7 +495,7 @@ pub fn run(a: TopArgs) -> Result<ExitCode> {
     let refresh = Duration::from_millis(a.refresh_ms);
     let mut v = RunView::new(&target.label, target.key.is_some());
     let prefix = target.prefix.clone();
-    let Some(at) = attach(target, Duration::from_secs_f64(a.wait_s), &stop)? else {
+    let Some(at) = attach(target, a.wait_s, &stop)? else {
         return Ok(Ending::Interrupted.code());
     };
     let ending = if a.batch || !std::io::stdout().is_terminal() {

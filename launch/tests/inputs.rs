@@ -140,7 +140,7 @@ fn the_other_binaries_exit_2_on_bad_input() {
     let d = Scratch::new("bins");
     let paper = d.file("paper.toml", PAPER);
     let key = d.0.join("run.key");
-    common::security::auth::write_key_file(&key, &[1; 32]).unwrap();
+    common::io::keys::create(&key, &[1; 32]).unwrap();
     let key = key.display().to_string();
     let (code, err) = run(
         "agent",

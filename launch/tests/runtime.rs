@@ -221,8 +221,14 @@ fn offline_mode_over_processes_is_bit_identical_to_in_process() {
             got == want,
             "{run}: offline trajectory differs from the in-process runner"
         );
-        let cached = std::fs::read_dir(g.out("cache")).unwrap().count();
-        assert_eq!(cached, 4, "{run}: one cache file per robot");
+        let cached = std::fs::read_dir(g.out("cache"))
+            .unwrap()
+            .filter(|e| !e.as_ref().unwrap().path().ends_with("cache.key"))
+            .count();
+        assert_eq!(
+            cached, 4,
+            "{run}: one cache file per robot (beside the cache's key)"
+        );
         let s = summary(&g.out(run));
         assert_eq!(
             s["sdp"]["solves"], 0,
@@ -399,14 +405,17 @@ fn a_killed_agent_is_detected_recorded_and_the_next_run_starts_cleanly() {
     }
     // A new run right after starts cleanly.
     // What a SIGKILLed launcher leaves in /dev/shm is removed by the next run; a live
-    // process's files are not.
+    // process's files are not, nor those of a prefix that extends the dead one's.
     let mut dead = Command::new("true").spawn().unwrap();
     let dead_pid = dead.id();
     dead.wait().unwrap();
-    let stale = format!("/dev/shm/sc_{dead_pid}_42_stale");
-    let live = format!("/dev/shm/sc_{}_42_live", std::process::id());
+    let data = "0354a209029e7d094a819e2d4030ea331e6caaf0_1029966501081917641273265620319.data";
+    let stale = format!("/dev/shm/sc_{dead_pid}_42_{data}");
+    let live = format!("/dev/shm/sc_{}_42_{data}", std::process::id());
+    let longer = format!("/dev/shm/sc_{dead_pid}_42_x_{data}");
     std::fs::write(&stale, b"x").unwrap();
     std::fs::write(&live, b"x").unwrap();
+    std::fs::write(&longer, b"x").unwrap();
     let j = g.launch("again", &["--set", "run.duration_s=1", "--set", SLOW_OK]);
     let (status, err) = g.wait(j);
     assert!(status.success(), "second run failed: {err}");
@@ -416,7 +425,12 @@ fn a_killed_agent_is_detected_recorded_and_the_next_run_starts_cleanly() {
         Path::new(&live).exists(),
         "a live process's file was removed"
     );
+    assert!(
+        Path::new(&longer).exists(),
+        "another prefix's file was removed"
+    );
     let _ = std::fs::remove_file(&live);
+    let _ = std::fs::remove_file(&longer);
 }
 
 #[test]
@@ -459,8 +473,8 @@ fn two_runs_at_once_do_not_interfere() {
     assert!(sb.success(), "{eb}");
     for run in ["a", "b"] {
         assert!(
-            !g.out(run).join("run.key").exists(),
-            "the run key outlived run {run}"
+            !g.out(run).join("run.key").exists() && !g.out(run).join("keys").exists(),
+            "the run's keys outlived run {run}"
         );
     }
     let base = vec!["run.duration_s=2".to_string(), SLOW_OK.to_string()];
@@ -491,7 +505,7 @@ fn a_process_with_another_scenario_is_refused() {
     .unwrap();
     let prefix = format!("{}run_", g.prefix);
     let key = dir.join("run.key");
-    common::security::auth::write_key_file(&key, &[7; 32]).unwrap();
+    common::io::keys::create(&key, &[7; 32]).unwrap();
     let mut coordinator = Command::new(bin("coordinator"))
         .args(["--prefix", &prefix, "--scenario"])
         .arg(&a)
@@ -525,7 +539,7 @@ fn the_injection_port_reaches_the_plant_side_of_a_live_agent() {
     // This test process acts as an operator holding the run's attacker key: a sensor bias of
     // +2 on robot 2.
     let attacker = common::security::auth::ControlKey::from_bytes(
-        common::security::auth::read_key_file(&dir.join("attacker.key")).unwrap(),
+        common::io::keys::read(&dir.join("keys").join("attacker.key")).unwrap(),
     );
     let prefix = format!("{}run_", g.prefix);
     let node = wire::create_node(&prefix, "test-injector").unwrap();
@@ -1164,7 +1178,7 @@ fn a_killed_coordinator_takes_the_run_down_and_its_summary_is_rebuilt() {
         steps >= 30 && (4 * steps as usize..=4 * steps as usize + 3).contains(&rows),
         "steps {steps}, rows {rows}"
     );
-    assert!(!dir.join("run.key").exists());
+    assert!(!dir.join("run.key").exists() && !dir.join("keys").exists());
 }
 
 #[test]
@@ -1302,15 +1316,17 @@ fn forged_control_messages_are_refused_and_the_run_is_unchanged() {
         "the forgeries changed the run"
     );
     let s = summary(&dir);
+    // By kind: the coordinator's refused acknowledgements, the agents' attack commands.
     assert_eq!(
-        s["control"]["forged"].as_u64().unwrap(),
+        s["control"]["telemetry"]["forged"].as_u64().unwrap(),
         forged_rows,
         "coordinator's refusals: {}",
         s["control"]
     );
+    assert_eq!(s["control"]["attack"]["forged"], 8, "{}", s["control"]);
     for (l, a) in s["agents"].as_array().unwrap().iter().enumerate() {
         // Both forged commands; nothing applied.
-        assert_eq!(a["control"]["forged"], 2, "robot {}: {a}", l + 1);
+        assert_eq!(a["control"]["attack"]["forged"], 2, "robot {}: {a}", l + 1);
         assert_eq!(
             a["injections"],
             serde_json::json!([0, 0]),
@@ -2007,7 +2023,7 @@ fn real_hosts_take_their_part_and_fail_cleanly() {
         "the run over two machines differs from in-process"
     );
     assert!(
-        !g.out("b-ok").join("run.key").exists() && !g.out("b-ok").join("bridges.key").exists(),
+        !g.out("b-ok").join("keys").exists(),
         "the host keeps no key"
     );
     left(&g, "ok");

@@ -82,7 +82,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         robots: s.robots(),
         delay: s.delay.samples,
     };
-    let run_key = RunKey::from_bytes(common::security::auth::read_key_file(&args.key_file)?);
+    let run_key = RunKey::from_bytes(common::io::keys::read(&args.key_file)?);
     let coordinator = run_key.control_key(Signer::Coordinator);
     let mut refused = wire::ControlRefusals::default();
     let header = match wire::await_header(

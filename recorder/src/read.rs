@@ -1,13 +1,19 @@
 //! Reading a recording back: one robot's inputs and decisions, from `messages.mcap`.
 //!
-//! JSON writes NaN and infinities as `null`; they come back as NaN.
+//! JSON writes NaN and infinities as `null`; they come back as NaN. A robot's telemetry is
+//! checked against its tag (under the robot's key, derived from the recording's `run.key`):
+//! a message that does not verify was altered after the run and is refused (its step is
+//! named); one that held a NaN or an infinity cannot be checked from JSON (the number's bits
+//! are lost) unless the NaN was the plain one, and is flagged instead.
 
 use std::collections::BTreeMap;
 
 use serde_json::Value;
 
+use common::security::auth::ControlKey;
 use common::sim::robot::{NeighbourSample, Origin};
 use common::{RobotId, State, Step};
+use wire::Telemetry;
 
 use crate::RecordError;
 
@@ -40,10 +46,79 @@ pub struct RecordedSample {
 /// What one robot took in and decided, step by step.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct RobotRecording {
-    /// Its telemetry rows by step.
+    /// Its telemetry rows by step (those whose tag verified, or could not be checked).
     pub rows: BTreeMap<u64, RecordedRow>,
     /// The samples on its in-edges, in the order recorded.
     pub samples: Vec<RecordedSample>,
+    /// How its telemetry checked against the tags.
+    pub tags: TagCheck,
+}
+
+/// How a robot's recorded telemetry checked against its tags.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct TagCheck {
+    /// Messages whose tag verifies.
+    pub verified: u64,
+    /// Steps whose message held a number JSON cannot write (NaN of other bits, an
+    /// infinity), so that its tag cannot be checked from the recording.
+    pub unverifiable: Vec<u64>,
+    /// Steps whose message does not verify: altered since it was recorded.
+    pub refused: Vec<u64>,
+}
+
+/// A recorded telemetry message back as the wire's struct, and whether any of its numbers
+/// was written as `null` (taken as NaN); `None` if a field is missing.
+fn telemetry(v: &Value) -> Option<(Telemetry, bool)> {
+    let nulls = std::cell::Cell::new(false);
+    let num = |x: &Value| {
+        nulls.set(nulls.get() || x.is_null());
+        f(x)
+    };
+    let floats = |k: &str, out: &mut [f64]| -> Option<()> {
+        let a = v[k].as_array().filter(|a| a.len() == out.len())?;
+        for (o, x) in out.iter_mut().zip(a) {
+            *o = num(x);
+        }
+        Some(())
+    };
+    let small = |k: &str| -> Option<u32> { int(&v[k]).and_then(|n| u32::try_from(n).ok()) };
+    let byte = |k: &str| -> Option<u8> { int(&v[k]).and_then(|n| u8::try_from(n).ok()) };
+    let mut t = Telemetry::ack(
+        int(&v["step"])?,
+        RobotId(u16::try_from(int(&v["robot"])?).ok()?),
+    );
+    t.mpc = byte("mpc")?;
+    t.solve_attempted = byte("solve_attempted")?;
+    t.solve_ok = byte("solve_ok")?;
+    t.flags = small("flags")?;
+    t.solve_us = small("solve_us")?;
+    t.solve_iterations = small("solve_iterations")?;
+    floats("state", &mut t.state)?;
+    floats("measured", &mut t.measured)?;
+    floats("sensed", &mut t.sensed)?;
+    floats("input", &mut t.input)?;
+    floats("d", &mut t.d)?;
+    floats("model", &mut t.model)?;
+    let refused = v["refused"]
+        .as_array()
+        .filter(|a| a.len() == t.refused.len())?;
+    for (o, x) in t.refused.iter_mut().zip(refused) {
+        *o = u32::try_from(int(x)?).ok()?;
+    }
+    let c = &v["commands"];
+    let count = |k: &str| int(&c[k]).and_then(|n| u32::try_from(n).ok());
+    t.commands = wire::CommandCounts {
+        applied: count("applied")?,
+        not_applied: count("not_applied")?,
+        forged: count("forged")?,
+        replayed: count("replayed")?,
+        malformed: count("malformed")?,
+    };
+    let tag = v["tag"].as_array().filter(|a| a.len() == t.tag.len())?;
+    for (o, x) in t.tag.iter_mut().zip(tag) {
+        *o = u8::try_from(int(x)?).ok()?;
+    }
+    Some((t, nulls.get()))
 }
 
 fn f(v: &Value) -> f64 {
@@ -58,9 +133,14 @@ fn int(v: &Value) -> Option<u64> {
     v.as_u64()
 }
 
-/// Robot `l`'s rows and received samples in an MCAP recording; messages of other robots and
-/// of other kinds are skipped, malformed ones are an error.
-pub fn robot_recording(bytes: &[u8], l: RobotId) -> Result<RobotRecording, RecordError> {
+/// Robot `l`'s rows and received samples in an MCAP recording, its telemetry checked under
+/// `key` (robot `l`'s control key); messages of other robots and of other kinds are skipped,
+/// malformed ones are an error.
+pub fn robot_recording(
+    bytes: &[u8],
+    l: RobotId,
+    key: &ControlKey,
+) -> Result<RobotRecording, RecordError> {
     let mut out = RobotRecording::default();
     let malformed = |topic: &str| RecordError::Malformed(topic.to_string());
     let to_suffix = format!("/{}", l.number());
@@ -71,6 +151,18 @@ pub fn robot_recording(bytes: &[u8], l: RobotId) -> Result<RobotRecording, Recor
         if topic == "/telemetry" {
             if int(&v["robot"]) != Some(u64::from(l.0)) {
                 continue;
+            }
+            let (t, nulls) = telemetry(&v).ok_or_else(|| malformed(topic))?;
+            if !wire::verify(&t, key) {
+                match nulls {
+                    true => out.tags.unverifiable.push(t.step),
+                    false => {
+                        out.tags.refused.push(t.step);
+                        continue;
+                    }
+                }
+            } else {
+                out.tags.verified += 1;
             }
             let sensed = pair(&v["sensed"]);
             let row = RecordedRow {

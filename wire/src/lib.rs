@@ -46,14 +46,14 @@ pub use process::{init_logging, main_with, stop_on_signals};
 
 use common::math::mpc::MpcStatus;
 use common::math::mpc::SolveRecord;
-pub use common::security::auth::ControlRefusals;
 use common::security::auth::{ControlKey, RunKey, Signer, TAG_LEN};
+pub use common::security::auth::{ControlRefusals, Refusals};
 use common::sim::robot::Rejection;
 use common::trace::StepRecord;
 use common::RobotId;
 
 /// Version of this protocol; processes of different versions refuse to run together.
-pub const PROTOCOL_VERSION: u32 = 7;
+pub const PROTOCOL_VERSION: u32 = 8;
 
 /// The participant id the attacker acknowledges ticks with (in the telemetry channel's `robot`).
 pub const ATTACKER: RobotId = RobotId(u16::MAX);
@@ -483,8 +483,53 @@ pub struct Telemetry {
     /// Neighbour samples refused so far, by reason ([`Rejection::ALL`]'s order), then those
     /// refused on arrival as too far ahead (`samples_early`); 0 in acknowledgements.
     pub refused: [u32; REFUSAL_REASONS],
+    /// What the robot's attack-injection port did with the commands it got so far (0 in
+    /// acknowledgements): how an attacker learns whether its commands took.
+    pub commands: CommandCounts,
     /// Signed by the robot (or the attacker, for its acknowledgements).
     pub tag: [u8; TAG_LEN],
+}
+
+/// A robot's attack-injection port's counts of the commands it got: applied, refused when due
+/// (another robot's, not applicable here, non-finite), and refused on arrival by reason.
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
+#[type_name("SecureConsensusCommandCounts")]
+#[repr(C)]
+pub struct CommandCounts {
+    /// Applied to the plant side or an outgoing edge.
+    pub applied: u32,
+    /// Authentic, but not for this robot or not applicable (refused when due).
+    pub not_applied: u32,
+    /// Tag under another key than the run's attacker key.
+    pub forged: u32,
+    /// Authentic, but its sequence number did not grow.
+    pub replayed: u32,
+    /// Authentic, but over the port's queue.
+    pub malformed: u32,
+}
+
+impl CommandCounts {
+    /// From a port's applied and refused-when-due counts and its refusals on arrival.
+    pub fn of(applied: u64, not_applied: u64, refused: &common::security::auth::Refusals) -> Self {
+        let n = |v: u64| u32::try_from(v).unwrap_or(u32::MAX);
+        Self {
+            applied: n(applied),
+            not_applied: n(not_applied),
+            forged: n(refused.forged),
+            replayed: n(refused.replayed),
+            malformed: n(refused.malformed),
+        }
+    }
+
+    /// All refused (when due or on arrival).
+    pub fn refused(&self) -> u64 {
+        [self.not_applied, self.forged, self.replayed, self.malformed]
+            .iter()
+            .map(|&n| u64::from(n))
+            .sum()
+    }
 }
 
 fn status_from_u8(v: u8) -> MpcStatus {
@@ -522,6 +567,11 @@ impl Telemetry {
         Self { refused, ..self }
     }
 
+    /// The same row with the robot's injection port's counts so far.
+    pub fn with_commands(self, commands: CommandCounts) -> Self {
+        Self { commands, ..self }
+    }
+
     /// The same row with what the sensor read this step (`None`: denied).
     pub fn with_sensed(self, sensed: Option<common::State>) -> Self {
         Self {
@@ -549,6 +599,7 @@ impl Telemetry {
             d: r.d,
             model: [r.h_hat, r.k_hat, r.xi, r.gain_ratio],
             refused: [0; REFUSAL_REASONS],
+            commands: CommandCounts::default(),
             tag: [0; TAG_LEN],
         }
     }
@@ -572,6 +623,7 @@ impl Telemetry {
             d: [0.0; 2],
             model: [0.0; 4],
             refused: [0; REFUSAL_REASONS],
+            commands: CommandCounts::default(),
             tag: [0; TAG_LEN],
         }
     }
@@ -654,6 +706,8 @@ pub struct Monitor {
     pub flag_steps: [u32; 16],
     /// The robot's samples refused so far, as [`Telemetry::refused`].
     pub refused: [u32; REFUSAL_REASONS],
+    /// The robot's injection port's counts so far, as [`Telemetry::commands`].
+    pub commands: CommandCounts,
     /// Signed by the coordinator.
     pub tag: [u8; TAG_LEN],
 }
@@ -686,6 +740,7 @@ impl Monitor {
             attacks: 0,
             flag_steps: [0; 16],
             refused: [0; REFUSAL_REASONS],
+            commands: CommandCounts::default(),
             tag: [0; TAG_LEN],
         }
     }
@@ -708,6 +763,7 @@ impl Monitor {
             *n = n.saturating_add((t.flags >> i) & 1);
         }
         self.refused = t.refused;
+        self.commands = t.commands;
     }
 
     /// Steps so far that carried any bit of `flags` counted bit by bit (a step with two of
@@ -757,12 +813,7 @@ pub const MAX_PREFIX: usize = 53;
 /// another run to clean; the launcher removes a run's dead nodes and files after it, and those
 /// of runs whose launcher died before the next ([`remove_stale_runs`]).
 pub fn config_for(prefix: &str) -> Result<Config, ProtocolError> {
-    if prefix.len() > MAX_PREFIX {
-        return Err(ProtocolError::Name(format!(
-            "{prefix} ({} characters: at most {MAX_PREFIX}, or iceoryx2's event socket paths do not fit)",
-            prefix.len()
-        )));
-    }
+    valid_prefix(prefix).map_err(ProtocolError::Name)?;
     let mut config = Config::default();
     let root = iceoryx2::prelude::Path::new(ROOT_PATH.as_bytes())
         .map_err(|_| ProtocolError::Name(ROOT_PATH.to_string()))?;
@@ -794,12 +845,14 @@ pub fn create_late_node(prefix: &str, name: &str) -> Result<Node<Ipc>, ProtocolE
 fn create_node_with(config: Config, name: &str) -> Result<Node<Ipc>, ProtocolError> {
     quiet_logging();
     let node_name = NodeName::new(name).map_err(|_| ProtocolError::Name(name.to_string()))?;
-    NodeBuilder::new()
+    let node = NodeBuilder::new()
         .name(&node_name)
         .config(&config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
-        .map_err(|e| ipc_err(format!("creating node {name}"))(e))
+        .map_err(|e| ipc_err(format!("creating node {name}"))(e))?;
+    tighten_global_segment(config.global.prefix.as_str());
+    Ok(node)
 }
 
 /// State of the named nodes of a run: `(name, alive)` for every node the listing shows.
@@ -845,16 +898,106 @@ pub fn cleanup_dead_nodes(prefix: &str) -> Result<usize, ProtocolError> {
     Ok(n)
 }
 
-/// Removes what a finished run leaves in shared memory (`/dev/shm/<prefix>*`), once no node of
-/// the run is alive. Returns the number of files removed.
+/// Checks a run's prefix: 1 to [`MAX_PREFIX`] letters, digits, `-`, `.` and `_`, ending with
+/// `_`. It names files under `/dev/shm`; the final `_` is what tells a run's own files from
+/// those of a run whose prefix extends it (see [`is_own_file`]).
+pub fn valid_prefix(prefix: &str) -> Result<(), String> {
+    let chars_ok = prefix
+        .bytes()
+        .all(|b| b.is_ascii_alphanumeric() || b"-._".contains(&b));
+    if prefix.is_empty() || !chars_ok || !prefix.ends_with('_') || prefix.len() > MAX_PREFIX {
+        return Err(format!(
+            "prefix `{prefix}` ({} characters): a run's prefix is 1 to {MAX_PREFIX} letters, \
+             digits, '-', '.' or '_', ending with '_' (it names the run's files under /dev/shm, \
+             and iceoryx2's event sockets hold at most {MAX_PREFIX})",
+            prefix.len()
+        ));
+    }
+    Ok(())
+}
+
+/// True if `name`, a file name under `/dev/shm` or [`ROOT_PATH`] (its `services` and `nodes`
+/// directories included), is one iceoryx2 0.10 makes for a node or service of exactly
+/// `prefix`: the prefix, then one of the shapes below, with a fixed number of `_` for each
+/// suffix (`H` a 40-digit hex service id, `N` a decimal id):
+///
+/// | shape | where |
+/// |---|---|
+/// | `H_N.data`, `H_N.dynamic`, `H_N.event_mgmt`, `H_N_N.connection` | `/dev/shm` |
+/// | `H_node.<version>.global_mgmt` | `/dev/shm` |
+/// | `N.event` | `ROOT_PATH` |
+/// | `H.service` | `services/` |
+/// | `N.node_monitor`, `N.node_monitor_context`, `N.node_monitor_owner_lock` | `nodes/` |
+/// | `H.service_tag`, `N.port_tag`, `node.details` | `nodes/<N>/` |
+///
+/// A run whose prefix extends `prefix` (prefixes end with `_`, [`valid_prefix`]) adds at
+/// least one `_` before any of these shapes, so none of its files is taken for this run's.
+pub fn is_own_file(prefix: &str, name: &str) -> bool {
+    let Some(rest) = name.strip_prefix(prefix) else {
+        return false;
+    };
+    if rest == "node.details" {
+        return true;
+    }
+    if let Some((service, tail)) = rest.split_once("_node.") {
+        return is_hex_id(service)
+            && tail.strip_suffix(".global_mgmt").is_some_and(|v| {
+                !v.is_empty() && v.bytes().all(|b| b.is_ascii_digit() || b == b'_')
+            });
+    }
+    let Some((head, suffix)) = rest.split_once('.') else {
+        return false;
+    };
+    let parts: Vec<&str> = head.split('_').collect();
+    let decimal = |p: &str| !p.is_empty() && p.bytes().all(|b| b.is_ascii_digit());
+    match (suffix, parts.as_slice()) {
+        ("data" | "dynamic" | "event_mgmt", [h, n]) => is_hex_id(h) && decimal(n),
+        ("connection", [h, a, b]) => is_hex_id(h) && decimal(a) && decimal(b),
+        ("service" | "service_tag", [h]) => is_hex_id(h),
+        (
+            "event"
+            | "node_monitor"
+            | "node_monitor_context"
+            | "node_monitor_owner_lock"
+            | "port_tag",
+            [n],
+        ) => decimal(n),
+        _ => false,
+    }
+}
+
+/// A 40-digit lower-case hex id (iceoryx2's service hash).
+fn is_hex_id(s: &str) -> bool {
+    s.len() == 40
+        && s.bytes()
+            .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+}
+
+/// The directories a run's files are in, below the node directories: `/dev/shm`,
+/// [`ROOT_PATH`] and its `services` directory.
+fn run_file_dirs() -> [std::path::PathBuf; 3] {
+    let root = std::path::Path::new(ROOT_PATH);
+    [
+        std::path::PathBuf::from("/dev/shm"),
+        root.to_path_buf(),
+        root.join("services"),
+    ]
+}
+
+/// Removes what a finished run of exactly `prefix` leaves in shared memory ([`is_own_file`]),
+/// once no node of the run is alive: never a file of another run, not even one whose prefix
+/// extends this one. Returns the number of files removed.
 pub fn remove_leftovers(prefix: &str) -> Result<usize, ProtocolError> {
     if list_nodes(prefix)?.iter().any(|(_, alive)| *alive) {
         return Ok(0);
     }
     let mut n = 0;
-    if let Ok(dir) = std::fs::read_dir("/dev/shm") {
-        for e in dir.flatten() {
-            if e.file_name().to_string_lossy().starts_with(prefix)
+    for dir in run_file_dirs() {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            if is_own_file(prefix, &e.file_name().to_string_lossy())
                 && std::fs::remove_file(e.path()).is_ok()
             {
                 n += 1;
@@ -864,49 +1007,96 @@ pub fn remove_leftovers(prefix: &str) -> Result<usize, ProtocolError> {
     Ok(n)
 }
 
-/// Removes what runs whose creator has died left in shared memory: every `/dev/shm` file of a
-/// prefix made by [`unique_prefix`] (`sc_<pid>_<nanos>_`) whose process no longer exists (a
-/// launcher killed with SIGKILL cannot clean up after itself). Returns the number removed.
-/// A reused pid only makes it keep files it could have removed.
+/// Removes what runs whose creator has died left in shared memory: the files of a prefix made
+/// by [`unique_prefix`] (`sc_<pid>_<nanos>_`, or one of its hosts', [`host_prefix`]) whose
+/// process no longer exists here and none of whose nodes is alive (a launcher killed with
+/// SIGKILL cannot clean up after itself; on another host of a run the launcher's pid means
+/// nothing, and the nodes tell). Returns the number removed. A reused pid only makes it keep
+/// files it could have removed.
 pub fn remove_stale_runs() -> usize {
-    let Ok(dir) = std::fs::read_dir("/dev/shm") else {
-        return 0;
-    };
-    let mut n = 0;
-    for e in dir.flatten() {
-        let name = e.file_name().to_string_lossy().into_owned();
-        let Some((pid, prefix)) = creator_of(&name) else {
+    let mut runs: std::collections::BTreeMap<String, (u32, Vec<std::path::PathBuf>)> =
+        Default::default();
+    for dir in run_file_dirs() {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
             continue;
         };
-        if std::path::Path::new(&format!("/proc/{pid}")).exists() {
+        for e in entries.flatten() {
+            if let Some((pid, prefix)) = creator_of(&e.file_name().to_string_lossy()) {
+                runs.entry(prefix)
+                    .or_insert((pid, Vec::new()))
+                    .1
+                    .push(e.path());
+            }
+        }
+    }
+    let mut n = 0;
+    for (prefix, (pid, files)) in runs {
+        let alive = std::path::Path::new(&format!("/proc/{pid}")).exists()
+            || list_nodes(&prefix).is_ok_and(|nodes| nodes.iter().any(|(_, alive)| *alive));
+        if alive {
             continue;
         }
         let _ = cleanup_dead_nodes(&prefix);
-        n += std::fs::remove_file(e.path()).is_ok() as usize;
+        n += files
+            .iter()
+            .filter(|f| std::fs::remove_file(f).is_ok())
+            .count();
     }
     n
 }
 
-/// The creating pid and prefix of a name that starts like [`unique_prefix`]'s.
+/// The creating pid and the exact prefix of a file of a [`unique_prefix`] run (or of one of
+/// its hosts' prefixes); `None` for any other file.
 fn creator_of(name: &str) -> Option<(u32, String)> {
     let rest = name.strip_prefix("sc_")?;
     let (pid, rest) = rest.split_once('_')?;
-    let (nanos, _) = rest.split_once('_')?;
+    let (nanos, rest) = rest.split_once('_')?;
     let pid: u32 = pid.parse().ok()?;
     nanos.parse::<u128>().ok()?;
-    Some((pid, format!("sc_{pid}_{nanos}_")))
+    let run = format!("sc_{pid}_{nanos}_");
+    let host = rest
+        .strip_prefix('h')
+        .and_then(|r| r.split_once('_'))
+        .filter(|(k, _)| k.parse::<usize>().is_ok())
+        .map(|(k, _)| host_prefix(&run, k.parse().unwrap_or(0)));
+    [Some(run), host]
+        .into_iter()
+        .flatten()
+        .find(|p| is_own_file(p, name))
+        .map(|p| (pid, p))
 }
 
-/// Files a run left in shared memory (`/dev/shm/<prefix>*`).
+/// Files a run of exactly `prefix` left in shared memory ([`is_own_file`]), in `/dev/shm`,
+/// [`ROOT_PATH`] and its `services` directory.
 pub fn leftovers(prefix: &str) -> Vec<String> {
-    std::fs::read_dir("/dev/shm")
-        .map(|d| {
+    run_file_dirs()
+        .iter()
+        .filter_map(|d| std::fs::read_dir(d).ok())
+        .flat_map(|d| {
             d.flatten()
                 .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with(prefix))
-                .collect()
+                .filter(|n| is_own_file(prefix, n))
+                .collect::<Vec<_>>()
         })
-        .unwrap_or_default()
+        .collect()
+}
+
+/// iceoryx2 creates a prefix's global management segment (`<prefix>H_node.<version>.global_mgmt`
+/// in `/dev/shm`) readable and writable by everyone (mode 0666): any local user could corrupt
+/// the run's node ids. This process's nodes need it only for themselves and their user, so it
+/// is made 0600 once the node exists (every process of the run does so; the same user keeps
+/// access).
+fn tighten_global_segment(prefix: &str) {
+    use std::os::unix::fs::PermissionsExt;
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.ends_with(".global_mgmt") && is_own_file(prefix, &name) {
+            let _ = std::fs::set_permissions(e.path(), std::fs::Permissions::from_mode(0o600));
+        }
+    }
 }
 
 fn service_name(s: &str) -> Result<ServiceName, ProtocolError> {
@@ -1213,7 +1403,7 @@ pub fn drain_reports(
     s: &Subscriber<Ipc, [u8], ()>,
     run: &RunKey,
     robots: usize,
-    refused: &mut ControlRefusals,
+    refused: &mut Refusals,
 ) -> Result<Vec<AgentReport>, ProtocolError> {
     let mut ok = Vec::new();
     while let Some(sample) = s.receive().map_err(|e| ipc_err("receive report")(e))? {
@@ -1287,7 +1477,7 @@ pub enum Joined {
 
 /// Waits for the coordinator's header (history 1) and checks it against this participant's
 /// protocol and scenario hash; an error after `timeout_s`. With `coordinator` (the coordinator's
-/// key), headers that do not verify are refused, counted in `refused`, and waited past.
+/// key), headers that do not verify are refused, counted in `refused.header`, and waited past.
 #[allow(clippy::too_many_arguments)]
 pub fn await_header(
     node: &Node<Ipc>,
@@ -1305,7 +1495,7 @@ pub fn await_header(
         let (good, forged): (Vec<Header>, Vec<Header>) = drain(&sub)?.into_iter().partition(|h| {
             h.protocol != PROTOCOL_VERSION || coordinator.is_none_or(|k| verify(h, k))
         });
-        refused.forged += forged.len() as u64;
+        refused.header.forged += forged.len() as u64;
         if let Some(h) = good.into_iter().next_back() {
             break h;
         }
@@ -1530,18 +1720,92 @@ mod tests {
         assert_eq!(host_prefix("sc_1_", 2), "sc_1_h2_");
     }
 
+    /// A service id as iceoryx2 writes it.
+    const H: &str = "0354a209029e7d094a819e2d4030ea331e6caaf0";
+
+    /// One file of each of iceoryx2's shapes for `prefix` (as seen in a live run).
+    fn files_of(prefix: &str) -> Vec<String> {
+        [
+            format!("{H}_1029966501081917641273265620319.data"),
+            format!("{H}_1029966501067410160183184196958.dynamic"),
+            format!("{H}_396141200986044805286985729375.event_mgmt"),
+            format!("{H}_633825688496082587358649648478_871510176053379547265847264607.connection"),
+            "9204dd183d1c4d8e1ff592a30766ffa6765aa8b5_node.0_10_0.global_mgmt".to_string(),
+            "237684875939039668657840981343.event".to_string(),
+            format!("{H}.service"),
+            "79228550951578982520402740574.node_monitor".to_string(),
+            "79228550951578982520402740574.node_monitor_owner_lock".to_string(),
+            format!("{H}.service_tag"),
+            "1029966666368314607896962795914.port_tag".to_string(),
+            "node.details".to_string(),
+        ]
+        .iter()
+        .map(|rest| format!("{prefix}{rest}"))
+        .collect()
+    }
+
     #[test]
-    fn stale_run_files_are_recognised_by_their_prefix() {
-        assert_eq!(
-            creator_of("sc_123_456789_tick"),
-            Some((123, "sc_123_456789_".to_string()))
-        );
-        assert_eq!(
-            creator_of(&format!("{}x", unique_prefix())).map(|c| c.0),
-            Some(std::process::id())
-        );
-        for other in ["sc_abc_1_x", "sc_1_x", "iox2_1_2_x", "sc_1_2"] {
-            assert_eq!(creator_of(other), None, "{other}");
+    fn a_run_owns_its_files_and_none_of_a_run_whose_prefix_extends_its_own() {
+        for own in files_of("run_") {
+            assert!(is_own_file("run_", &own), "{own}");
+        }
+        // Prefixes that extend `run_`: another run's, a host's of this run, one that adds
+        // digits or a whole service id; none of their files is `run_`'s.
+        for longer in [
+            "run_x_",
+            "run_h1_",
+            "run_123_",
+            &format!("run_{H}_"),
+            "run_7_9_",
+        ] {
+            for theirs in files_of(longer) {
+                assert!(is_own_file(longer, &theirs), "{theirs}");
+                assert!(!is_own_file("run_", &theirs), "{theirs} taken for run_'s");
+            }
+        }
+        for other in [
+            "run_tick",
+            "run_.data",
+            "run_12.data",
+            "run_abc.event",
+            "other_node.details",
+        ] {
+            assert!(!is_own_file("run_", other), "{other}");
+        }
+    }
+
+    #[test]
+    fn stale_run_files_are_recognised_by_their_exact_prefix() {
+        let run = "sc_123_456789_";
+        for f in files_of(run) {
+            assert_eq!(creator_of(&f), Some((123, run.to_string())), "{f}");
+        }
+        for f in files_of(&host_prefix(run, 2)) {
+            assert_eq!(
+                creator_of(&f),
+                Some((123, "sc_123_456789_h2_".to_string())),
+                "{f}"
+            );
+        }
+        let mine = format!("{}{H}.service", unique_prefix());
+        assert_eq!(creator_of(&mine).map(|c| c.0), Some(std::process::id()));
+        // A prefix that extends a run's (but is no host's) is not that run's.
+        for other in files_of("sc_123_456789_x_").into_iter().chain([
+            "sc_abc_1_x".to_string(),
+            "sc_1_x".into(),
+            "iox2_1_2_x".into(),
+            "sc_1_2".into(),
+        ]) {
+            assert_eq!(creator_of(&other), None, "{other}");
+        }
+    }
+
+    #[test]
+    fn prefixes_are_checked_by_name() {
+        assert!(valid_prefix("sc_1_2_").is_ok());
+        for bad in ["", "a/b_", "no_end", "sp ace_", "x\\y_"] {
+            let e = valid_prefix(bad).unwrap_err();
+            assert!(e.contains("ending with '_'"), "{bad}: {e}");
         }
     }
 

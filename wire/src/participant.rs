@@ -13,9 +13,9 @@ use crate::{ListenerPort, SubscriberOf, Tick, TickCommand};
 pub trait Participant {
     /// Runs step `u` (steps come in order, each once) and acknowledges it.
     fn step(&mut self, u: Step) -> anyhow::Result<()>;
-    /// Sends the end-of-run report (agents; the attacker has none), with the ticks refused
-    /// so far.
-    fn report(&mut self, _ticks_refused: &ControlRefusals) -> anyhow::Result<()> {
+    /// Sends the end-of-run report (agents; the attacker has none), with the control messages
+    /// refused so far (headers and ticks).
+    fn report(&mut self, _refused: &ControlRefusals) -> anyhow::Result<()> {
         Ok(())
     }
 }
@@ -67,7 +67,7 @@ pub fn follow_ticks(
         if let Some(key) = ports.coordinator {
             let before = ticks.len();
             ticks.retain(|t| crate::verify(t, key));
-            refused.forged += (before - ticks.len()) as u64;
+            refused.tick.forged += (before - ticks.len()) as u64;
         }
         if ticks.is_empty() {
             if last_tick.elapsed() > crate::LIVENESS_CHECK {

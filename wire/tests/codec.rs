@@ -5,7 +5,7 @@
 use common::math::lmi::LmiStatus;
 use common::math::mpc::{MpcStatus, SolveRecord};
 use common::security::attack::{PlantEffect, Tamper, MAX_LAG};
-use common::security::auth::{ControlRefusals, RunKey, Signer, TAG_LEN};
+use common::security::auth::{ControlRefusals, Refusals, RunKey, Signer, TAG_LEN};
 use common::sim::robot::{NeighbourSample, Origin};
 use common::trace::{AgentReport, NodeCounters, StepRecord};
 use common::{RobotId, State, Step};
@@ -189,7 +189,11 @@ proptest! {
             failed_by_status: failed.iter().zip(statuses).map(|(&n, s)| (s, n)).collect(),
             injections,
             injection_steps: steps,
-            control: ControlRefusals { forged: counts[2], replayed: counts[3], malformed: 0 },
+            control: ControlRefusals {
+                tick: Refusals { forged: counts[2], ..Default::default() },
+                attack: Refusals { forged: counts[3], replayed: counts[2], malformed: counts[1] },
+                ..Default::default()
+            },
         };
         let run = RunKey::from_seed(7);
         let key = run.control_key(Signer::Robot(RobotId(robot)));

@@ -38,10 +38,13 @@ pub struct WindowReport {
     /// Window end (s; the run's end if open).
     pub to_s: f64,
     /// RMS of the target's consensus error `[d1, d2]` over the window.
+    #[serde(deserialize_with = "crate::nan_null::pair")]
     pub rmse_target: [f64; 2],
     /// RMS over the window and every robot.
+    #[serde(deserialize_with = "crate::nan_null::pair")]
     pub rmse_all: [f64; 2],
     /// Largest `|d_l,1|` of any robot over the window.
+    #[serde(deserialize_with = "crate::nan_null::one")]
     pub max_abs_d1: f64,
     /// Alarms this event explains.
     pub detections: u64,

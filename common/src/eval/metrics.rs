@@ -155,8 +155,12 @@ pub struct Metrics {
     pub rmse_state: Vec<[f64; 2]>,
     /// RMS of each robot's consensus error `d_l` over the run.
     pub rmse_consensus: Vec<[f64; 2]>,
-    /// Largest `|d_l,i|` over the last `tail_s` seconds.
+    /// Largest `|d_l,i|` over the last `tail_s` seconds (NaN for a robot with no row there:
+    /// one that failed before).
     pub tail_max_consensus: Vec<[f64; 2]>,
+    /// Rows recorded per robot (fewer than `steps` for a robot that failed or fell behind:
+    /// its figures cover only the rows it sent).
+    pub rows: Vec<u64>,
     /// Length of that tail window in seconds.
     pub tail_s: f64,
     /// Plain disagreement `max |a_l - a_m|` per state at the last step.
@@ -262,7 +266,7 @@ impl MetricsStream {
         let robots = self.robots;
         let steps = self.tail.back().map_or(0, |t| t.0 + 1);
         let tail_from = steps.saturating_sub(self.tail_steps as u64);
-        let mut tail_d = vec![[0.0f64; 2]; robots];
+        let mut tail_d: Vec<Option<[f64; 2]>> = vec![None; robots];
         let mut tail_dis = [0.0f64; 2];
         let mut final_dis = [0.0f64; 2];
         for (step, dis, ds) in self.tail.iter().filter(|t| t.0 >= tail_from) {
@@ -271,8 +275,9 @@ impl MetricsStream {
                 final_dis = [dis[0], dis[1]];
             }
             for (l, d) in ds {
+                let most = tail_d[*l].get_or_insert([0.0; 2]);
                 for i in 0..2 {
-                    tail_d[*l][i] = tail_d[*l][i].max(d[i]);
+                    most[i] = most[i].max(d[i]);
                 }
             }
         }
@@ -292,7 +297,11 @@ impl MetricsStream {
             rmse_consensus: (0..robots)
                 .map(|l| [root(sq_d[l][0], count[l]), root(sq_d[l][1], count[l])])
                 .collect(),
-            tail_max_consensus: tail_d,
+            tail_max_consensus: tail_d
+                .into_iter()
+                .map(|d| d.unwrap_or([f64::NAN; 2]))
+                .collect(),
+            rows: count.iter().map(|&n| n as u64).collect(),
             tail_s: self.tail_s,
             final_disagreement: final_dis,
             tail_disagreement: tail_dis,

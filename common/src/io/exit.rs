@@ -1,6 +1,7 @@
 //! Exit codes, the same for every binary: 0 success, 1 a run that failed, 2 bad input or usage
 //! (arguments, a scenario, an attack script, `--set`), 130 interrupted (Ctrl-C or SIGTERM).
 
+use crate::io::keys::KeyFileError;
 use crate::io::scenario::ScenarioError;
 use crate::io::script::AttackError;
 
@@ -21,9 +22,14 @@ pub const INTERRUPTED: u8 = 130;
 #[error("{0}")]
 pub struct BadInput(pub String);
 
-/// True if `e` is bad input: a [`BadInput`], a [`ScenarioError`] or an [`AttackError`].
+/// True if `e` is bad input: a [`BadInput`], a [`ScenarioError`], an [`AttackError`] or a key
+/// file the user got wrong ([`KeyFileError::is_bad_input`]).
 pub fn is_bad_input(e: &(dyn std::error::Error + 'static)) -> bool {
-    e.is::<BadInput>() || e.is::<ScenarioError>() || e.is::<AttackError>()
+    e.is::<BadInput>()
+        || e.is::<ScenarioError>()
+        || e.is::<AttackError>()
+        || e.downcast_ref::<KeyFileError>()
+            .is_some_and(KeyFileError::is_bad_input)
 }
 
 /// The exit code of an error, from its chain of causes (e.g. `anyhow::Error::chain`): bad input

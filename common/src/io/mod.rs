@@ -2,7 +2,9 @@
 //! scripts, the records a run writes (trajectory CSV, summary JSON), and exit codes.
 
 pub mod exit;
+pub mod fields;
 pub mod hosts;
+pub mod keys;
 pub mod offline;
 pub mod record;
 pub mod scenario;

@@ -2,30 +2,78 @@
 //! the same scenario (or every agent of a run) loads them instead of solving again.
 //!
 //! The key is the whole problem as text (vertices, Theorem 5.1's parameters, the design, this
-//! crate's version, [`FORMAT`] and a hash of the sources that compute the sets); the file holds the key (a hash collision reads as a miss)
-//! and every number as its IEEE-754 bits, so a run that loads the sets is bit-identical to one
-//! that computed them. The directory is `$SECURE_CONSENSUS_CACHE`, else
-//! `$XDG_CACHE_HOME/secure-consensus`, else `$HOME/.cache/secure-consensus`;
-//! `SECURE_CONSENSUS_CACHE=off` turns the cache off. A cache that cannot be read or written is
-//! not an error: the sets are computed.
+//! crate's version, [`FORMAT`] and a hash of the sources that compute the sets); the file holds
+//! the key (a hash collision reads as a miss) and every number as its IEEE-754 bits, so a run
+//! that loads the sets is bit-identical to one that computed them. The directory is
+//! `$SECURE_CONSENSUS_CACHE`, else `$XDG_CACHE_HOME/secure-consensus`, else
+//! `$HOME/.cache/secure-consensus`; `SECURE_CONSENSUS_CACHE=off` turns the cache off. A cache
+//! that cannot be read or written is not an error: the sets are computed.
+//!
+//! Nothing read back is trusted: each file carries an HMAC-SHA256 tag under the cache's own
+//! key (`cache.key` in the directory, 32 random bytes made on first use, mode 0600,
+//! [`crate::io::keys`]), and its sets are checked on their numbers and its fallback gain
+//! computed again ([`OfflineSets::verify`]). A file that fails either is a miss: the sets are
+//! computed and the file written anew.
 
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
 use crate::math::mpc::{ErrorModel, MpcError, TheoremParams};
 use crate::math::offline::{OfflineDesign, OfflineSet, OfflineSets, SET_LEN};
+use crate::security::auth::ControlKey;
 
 /// Changes whenever the file layout or the design's meaning changes.
-pub const FORMAT: u32 = 2;
+pub const FORMAT: u32 = 3;
+
+/// The cache's key file, in the cache directory.
+pub const KEY_FILE: &str = "cache.key";
 
 /// The environment variable that names the cache directory (`off`: no cache).
 pub const CACHE_ENV: &str = "SECURE_CONSENSUS_CACHE";
 
+/// What a cache file holds, and what its tag covers.
 #[derive(Serialize, Deserialize)]
-struct CacheFile {
+struct CacheBody {
     key: String,
     sets: Vec<Vec<u64>>,
     fallback: [u64; 2],
+}
+
+/// A cache file: its body and the body's tag (hex) under the cache's key.
+#[derive(Serialize, Deserialize)]
+struct CacheFile {
+    #[serde(flatten)]
+    body: CacheBody,
+    tag: String,
+}
+
+impl CacheBody {
+    /// The tag of the body's canonical JSON under `key`, in hex.
+    fn tag(&self, key: &ControlKey) -> String {
+        let bytes = serde_json::to_vec(self).unwrap_or_default();
+        key.tag(b"offline cache", &bytes)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect()
+    }
+}
+
+/// The cache's key in `dir`, made (mode 0600) if there is none yet; `None` if it can be
+/// neither read nor made (the cache is then not used).
+fn cache_key(dir: &std::path::Path) -> Option<ControlKey> {
+    let path = dir.join(KEY_FILE);
+    if let Ok(k) = crate::io::keys::read(&path) {
+        return Some(ControlKey::from_bytes(k));
+    }
+    std::fs::create_dir_all(dir).ok()?;
+    let fresh = crate::security::auth::RunKey::random().ok()?;
+    match crate::io::keys::create(&path, fresh.bytes()) {
+        Ok(()) => Some(ControlKey::from_bytes(*fresh.bytes())),
+        // Another process made it first: use that one.
+        Err(_) => crate::io::keys::read(&path)
+            .ok()
+            .map(ControlKey::from_bytes),
+    }
 }
 
 /// The cache directory, or `None` when turned off or no home is known.
@@ -68,30 +116,35 @@ pub fn load_or_compute_in(
     design: &OfflineDesign,
 ) -> Result<OfflineSets, MpcError> {
     let key = key(vertices, p, design);
-    let path = dir.map(|d| {
+    let cache = dir.and_then(|d| Some((d, cache_key(d)?)));
+    let path = cache.as_ref().map(|(d, _)| {
         d.join(format!(
             "offline-{:016x}.json",
             crate::io::fnv1a(key.as_bytes())
         ))
     });
-    // A file that reads but whose sets do not check out (damaged, or written by a defect) is a
-    // miss: the sets are computed and the file rewritten.
-    if let Some(sets) = path.as_ref().and_then(|f| read(f, &key)) {
-        if sets.verify(vertices, p) {
-            return Ok(sets);
+    // A file whose tag or sets do not check out (damaged, tampered with, or written by a
+    // defect) is a miss: the sets are computed and the file rewritten.
+    if let (Some(f), Some((_, tag_key))) = (&path, &cache) {
+        if let Some(sets) = read(f, &key, tag_key) {
+            if sets.verify(vertices, p) {
+                return Ok(sets);
+            }
         }
     }
     let sets = OfflineSets::compute(vertices, p, design)?;
-    if let Some(f) = &path {
+    if let (Some(f), Some((_, tag_key))) = (&path, &cache) {
         // Not cached (a read-only home, a full disk): the next run computes them again.
-        let _ = write(f, &key, &sets);
+        let _ = write(f, &key, &sets, tag_key);
     }
     Ok(sets)
 }
 
-fn read(path: &std::path::Path, key: &str) -> Option<OfflineSets> {
-    let file: CacheFile = serde_json::from_slice(&std::fs::read(path).ok()?).ok()?;
-    if file.key != key {
+/// The sets of the file at `path` if it is the problem `key`'s and its tag verifies.
+fn read(path: &std::path::Path, key: &str, tag_key: &ControlKey) -> Option<OfflineSets> {
+    let bytes = std::fs::read(path).ok()?;
+    let CacheFile { body: file, tag } = serde_json::from_slice(&bytes).ok()?;
+    if file.key != key || file.tag(tag_key) != tag {
         return None;
     }
     let sets = file
@@ -109,11 +162,15 @@ fn read(path: &std::path::Path, key: &str) -> Option<OfflineSets> {
     })
 }
 
-/// Written to a unique temporary name and renamed, so a reader never sees half a file.
-fn write(path: &std::path::Path, key: &str, sets: &OfflineSets) -> std::io::Result<()> {
-    let dir = path.parent().unwrap_or(std::path::Path::new("."));
-    std::fs::create_dir_all(dir)?;
-    let file = CacheFile {
+/// Written with its tag under `tag_key`, to a temporary name and renamed, so a reader never
+/// sees half a file (and a failed write leaves no temporary).
+fn write(
+    path: &std::path::Path,
+    key: &str,
+    sets: &OfflineSets,
+    tag_key: &ControlKey,
+) -> std::io::Result<()> {
+    let body = CacheBody {
         key: key.to_string(),
         sets: sets
             .sets
@@ -122,13 +179,9 @@ fn write(path: &std::path::Path, key: &str, sets: &OfflineSets) -> std::io::Resu
             .collect(),
         fallback: [sets.fallback[0].to_bits(), sets.fallback[1].to_bits()],
     };
-    let tmp = dir.join(format!(
-        ".offline-{}-{:?}.tmp",
-        std::process::id(),
-        std::thread::current().id()
-    ));
-    std::fs::write(&tmp, serde_json::to_vec(&file)?)?;
-    std::fs::rename(&tmp, path)
+    let tag = body.tag(tag_key);
+    let file = serde_json::to_vec(&CacheFile { body, tag })?;
+    crate::io::record::write_replacing(path, &file)
 }
 
 #[cfg(test)]
@@ -151,31 +204,79 @@ mod tests {
         d
     }
 
+    /// The cache file of `dir` (not its key).
+    fn the_file(dir: &std::path::Path) -> PathBuf {
+        let files: Vec<PathBuf> = std::fs::read_dir(dir)
+            .unwrap()
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| !p.ends_with(KEY_FILE))
+            .collect();
+        assert_eq!(files.len(), 1, "one file, no temporary left: {files:?}");
+        files[0].clone()
+    }
+
+    /// Rewrites the cache file at `path` through `change`, signed again with `tag_key` if given.
+    fn tamper(
+        path: &std::path::Path,
+        tag_key: Option<&ControlKey>,
+        change: impl FnOnce(&mut CacheBody),
+    ) {
+        let mut file: CacheFile = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();
+        change(&mut file.body);
+        if let Some(k) = tag_key {
+            file.tag = file.body.tag(k);
+        }
+        std::fs::write(path, serde_json::to_vec(&file).unwrap()).unwrap();
+    }
+
     #[test]
     fn a_cached_design_loads_the_same_bits_and_a_bad_file_is_recomputed() {
+        use std::os::unix::fs::PermissionsExt;
         let dir = temp_dir("cache");
         let (v, p, d) = problem(1);
         let fresh = OfflineSets::compute(&v, &p, &d).unwrap();
         let first = load_or_compute_in(Some(&dir), &v, &p, &d).unwrap();
         assert_eq!(first, fresh);
-        let files: Vec<_> = std::fs::read_dir(&dir).unwrap().flatten().collect();
-        assert_eq!(files.len(), 1, "one file, no temporary left");
-        let path = files[0].path();
-        assert!(read(&path, &key(&v, &p, &d)).is_some());
+        let path = the_file(&dir);
+        let mode = std::fs::metadata(dir.join(KEY_FILE))
+            .unwrap()
+            .permissions()
+            .mode();
+        assert_eq!(mode & 0o777, 0o600, "the cache's key is its owner's");
+        let tag_key = cache_key(&dir).unwrap();
+        assert!(read(&path, &key(&v, &p, &d), &tag_key).is_some());
         assert_eq!(load_or_compute_in(Some(&dir), &v, &p, &d).unwrap(), fresh);
         // Another problem (another robot) is another file, not a hit.
         let (v0, p0, d0) = problem(0);
-        assert!(read(&path, &key(&v0, &p0, &d0)).is_none());
-        // A file whose sets do not check out (here a gain the set does not certify) is a miss.
-        let mut file: CacheFile = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
-        file.sets[0][12] = (f64::from_bits(file.sets[0][12]) * 1.5).to_bits();
-        std::fs::write(&path, serde_json::to_vec(&file).unwrap()).unwrap();
-        assert!(read(&path, &key(&v, &p, &d)).is_some(), "it still parses");
+        assert!(read(&path, &key(&v0, &p0, &d0), &tag_key).is_none());
+        // Altered without the key (no sets at all, or one number): the tag refuses it.
+        tamper(&path, None, |b| b.sets.clear());
+        assert!(read(&path, &key(&v, &p, &d), &tag_key).is_none());
+        assert_eq!(load_or_compute_in(Some(&dir), &v, &p, &d).unwrap(), fresh);
+        tamper(&path, None, |b| b.fallback[0] = 2.5f64.to_bits());
+        assert!(read(&path, &key(&v, &p, &d), &tag_key).is_none());
+        assert_eq!(load_or_compute_in(Some(&dir), &v, &p, &d).unwrap(), fresh);
+        // Signed, but whose sets do not check out (a gain the set does not certify), or whose
+        // fallback gain is not the MPC's own (finite, so only its value betrays it): a miss.
+        tamper(&path, Some(&tag_key), |b| {
+            b.sets[0][12] = (f64::from_bits(b.sets[0][12]) * 1.5).to_bits();
+        });
+        assert!(
+            read(&path, &key(&v, &p, &d), &tag_key).is_some(),
+            "it reads"
+        );
+        assert_eq!(load_or_compute_in(Some(&dir), &v, &p, &d).unwrap(), fresh);
+        tamper(&path, Some(&tag_key), |b| {
+            b.fallback[0] = (-3.0f64).to_bits()
+        });
+        let loaded = read(&path, &key(&v, &p, &d), &tag_key).unwrap();
+        assert!(!loaded.verify(&v, &p), "a fallback gain not the MPC's own");
         assert_eq!(load_or_compute_in(Some(&dir), &v, &p, &d).unwrap(), fresh);
         // A damaged file reads as a miss and is rewritten.
         std::fs::write(&path, b"{not json").unwrap();
         assert_eq!(load_or_compute_in(Some(&dir), &v, &p, &d).unwrap(), fresh);
-        assert!(read(&path, &key(&v, &p, &d)).is_some());
+        assert!(read(&path, &key(&v, &p, &d), &tag_key).is_some());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

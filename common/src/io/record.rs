@@ -27,7 +27,7 @@ use std::time::{Duration, Instant};
 
 use crate::eval::metrics::Metrics;
 use crate::math::mpc::MpcStatus;
-use crate::trace::{AgentReport, StepRecord};
+use crate::trace::{AgentReport, Divergence, StepRecord};
 
 /// Header of `trajectory.csv`: the fields of [`CsvRow`], in order.
 pub const CSV_HEADER: &str =
@@ -227,6 +227,10 @@ pub struct RunInfo {
     pub late_acks: u64,
     /// False for the periodic checkpoints written while the run is going.
     pub finished: bool,
+    /// Why the run failed, when it did for a reason of its own rather than a process's (a
+    /// robot's state went non-finite: the step and robot are named).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failure: Option<String>,
     /// Set when the launcher rebuilt the summary from `trajectory.csv` because the coordinator
     /// died: what happened (solver timing and the agents' reports are then missing).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -241,8 +245,10 @@ pub struct RunInfo {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RmseTables {
     /// RMS of each true state (distance to the consensus point).
+    #[serde(deserialize_with = "crate::nan_null::pairs")]
     pub state: Vec<[f64; 2]>,
     /// RMS of each consensus error.
+    #[serde(deserialize_with = "crate::nan_null::pairs")]
     pub consensus: Vec<[f64; 2]>,
 }
 
@@ -250,10 +256,13 @@ pub struct RmseTables {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FinalFigures {
     /// `max |a_l - a_m|` per state at the last step.
+    #[serde(deserialize_with = "crate::nan_null::pair")]
     pub disagreement: [f64; 2],
     /// Largest disagreement over the tail window.
+    #[serde(deserialize_with = "crate::nan_null::pair")]
     pub tail_disagreement: [f64; 2],
     /// Largest `|d_l,i|` per robot over the tail window.
+    #[serde(deserialize_with = "crate::nan_null::pairs")]
     pub tail_max_consensus: Vec<[f64; 2]>,
     /// Tail window (s).
     pub tail_s: f64,
@@ -274,6 +283,7 @@ pub struct Summary {
     #[serde(rename = "final")]
     pub final_: FinalFigures,
     /// RMS command per robot.
+    #[serde(deserialize_with = "crate::nan_null::many")]
     pub rms_input: Vec<f64>,
     /// Solver statistics.
     pub sdp: crate::eval::metrics::SdpSummary,
@@ -283,6 +293,10 @@ pub struct Summary {
     pub wall_s: f64,
     /// Rows with a NaN or infinity.
     pub non_finite_rows: u64,
+    /// Robots (1-based) with fewer rows than `steps`: they failed or fell behind, and their
+    /// figures cover only the rows they sent (a tail without rows is NaN, written null).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub incomplete: Vec<usize>,
     /// Every agent's end-of-run report (missing for agents that died).
     pub agents: Vec<AgentReport>,
     /// What the attacks did and what the defences caught (runs with an attack script).
@@ -323,6 +337,10 @@ impl Summary {
             run,
             wall_s,
             non_finite_rows: m.non_finite_rows,
+            incomplete: (0..m.robots)
+                .filter(|&l| m.rows.get(l).is_some_and(|&n| n < m.steps))
+                .map(|l| l + 1)
+                .collect(),
             agents: Vec::new(),
             attacks: None,
             numerics: Some(crate::math::numerics::describe()),
@@ -394,6 +412,15 @@ impl Summary {
         );
         if !self.run.failed_robots.is_empty() {
             s += &format!("failed robots: {:?}\n", self.run.failed_robots);
+        }
+        if !self.incomplete.is_empty() {
+            s += &format!(
+                "incomplete robots (their rows stop early; figures cover what they sent): {:?}\n",
+                self.incomplete
+            );
+        }
+        if let Some(why) = &self.run.failure {
+            s += &format!("FAILED: {why}\n");
         }
         s += &format!("wall time {:.2} s\n", self.wall_s);
         s
@@ -481,6 +508,7 @@ pub struct Recorder {
     mode: &'static str,
     t0: Instant,
     last_checkpoint: Instant,
+    diverged: Option<Divergence>,
 }
 
 impl Recorder {
@@ -520,15 +548,19 @@ impl Recorder {
             mode,
             t0,
             last_checkpoint: Instant::now(),
+            diverged: None,
         }
     }
 
-    /// Takes one step's rows, by robot.
+    /// Takes one step's rows, by robot (and notes the first that went non-finite).
     pub fn step(&mut self, rows: &[StepRecord]) -> std::io::Result<()> {
         if let Some(csv) = self.csv.as_mut() {
             csv.write_step(rows)?;
         }
         self.summary.push_step(rows);
+        if self.diverged.is_none() {
+            self.diverged = Divergence::find(rows);
+        }
         Ok(())
     }
 
@@ -541,9 +573,15 @@ impl Recorder {
             steps_completed: completed,
             late_acks: 0,
             finished: false,
+            failure: None,
             recovered: None,
             join_s: None,
         }
+    }
+
+    /// The first divergence of the rows taken so far ([`Divergence`]), if any.
+    pub fn diverged(&self) -> Option<Divergence> {
+        self.diverged
     }
 
     /// Writes a partial `summary.json` if the last one is older than [`CHECKPOINT`];
@@ -571,13 +609,17 @@ impl Recorder {
 
     /// The summary of the run, with the agents' `reports` and the control messages refused
     /// (distributed runs); written as the final `summary.json` if the recorder has a directory.
+    /// A divergence in the rows is the run's failure, unless `info` names another.
     pub fn finish(
         &self,
         s: &crate::io::scenario::Scenario,
         reports: &[AgentReport],
-        info: RunInfo,
+        mut info: RunInfo,
         control: Option<crate::security::auth::ControlRefusals>,
     ) -> std::io::Result<Summary> {
+        if info.failure.is_none() {
+            info.failure = self.diverged.map(|d| d.to_string());
+        }
         let wall_s = self.t0.elapsed().as_secs_f64();
         let mut summary = self.summary.finish(s, reports, info, wall_s);
         summary.control = control;
@@ -608,14 +650,20 @@ fn replace(path: &Path, contents: &[u8], durable: bool) -> std::io::Result<()> {
     let mut name = path.file_name().unwrap_or_default().to_os_string();
     name.push(format!(".{}.{k}.tmp", std::process::id()));
     let tmp: PathBuf = path.with_file_name(name);
-    {
-        let mut f = File::create(&tmp)?;
-        f.write_all(contents)?;
-        if durable {
-            f.sync_all()?;
-        }
+    // Created anew (a file or link planted under the temporary name is refused, not written
+    // through), and removed if anything fails: a full disk leaves no temporary behind.
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&tmp)?;
+    let written = f
+        .write_all(contents)
+        .and_then(|()| if durable { f.sync_all() } else { Ok(()) })
+        .and_then(|()| std::fs::rename(&tmp, path));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
     }
-    std::fs::rename(tmp, path)
+    written
 }
 
 /// Writes `summary.json` atomically.

@@ -14,6 +14,7 @@ use std::path::Path;
 use thiserror::Error;
 
 use crate::io::source::{self, SourceError};
+use crate::limits;
 
 use crate::math::control::{
     ControllerParams, FeedbackKind, Feedforward, FeedforwardKind, SmcGains,
@@ -704,12 +705,18 @@ impl Scenario {
                 });
             }
         }
+        for arg in overrides {
+            apply_override(&mut table, arg)?;
+        }
+        check_sizes(&table).map_err(|(f, reason)| ScenarioError::Invalid {
+            origin: origin.into(),
+            line: line_of(src, &f),
+            field: f.to_string(),
+            reason,
+        })?;
         let scenario: Scenario = if overrides.is_empty() {
             source::parse_toml(src, origin)?
         } else {
-            for arg in overrides {
-                apply_override(&mut table, arg)?;
-            }
             source::from_table(table, &format!("{origin} with --set"))?
         };
         scenario.validate().map_err(|(f, reason)| {
@@ -745,6 +752,21 @@ impl Scenario {
     /// The scenario as TOML (for the run directory's copy).
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("a scenario always serialises")
+    }
+
+    /// `Ts` as a duration: a real-time run's tick period.
+    pub fn sample_period(&self) -> std::time::Duration {
+        limits::validated_seconds(self.run.ts_s)
+    }
+
+    /// `runtime.step_deadline_s` as a duration.
+    pub fn step_deadline(&self) -> std::time::Duration {
+        limits::validated_seconds(self.runtime.step_deadline_s)
+    }
+
+    /// `runtime.join_timeout_s` as a duration.
+    pub fn join_timeout(&self) -> std::time::Duration {
+        limits::validated_seconds(self.runtime.join_timeout_s)
     }
 
     /// Number of robots `w`.
@@ -1050,27 +1072,19 @@ impl Scenario {
             ),
         )?;
         let r = &self.run;
-        positive(r.ts_s, field("run.ts_s"))?;
+        // A real-time run ticks every Ts of wall clock: it must be a duration.
+        limits::positive_seconds(r.ts_s).map_err(|e| (field("run.ts_s"), e))?;
         positive(r.duration_s, field("run.duration_s"))?;
-        ensure(
-            self.steps() >= 1,
-            field("run.duration_s"),
-            "must last at least one sample",
-        )?;
-        ensure(
-            self.steps() <= 10_000_000,
-            field("run.duration_s"),
-            "more than 1e7 steps",
-        )?;
+        limits::steps(r.duration_s, r.ts_s).map_err(|e| (field("run.duration_s"), e))?;
         ensure(
             !r.initial_states.is_empty(),
             field("run.initial_states"),
             "at least one robot is needed",
         )?;
         ensure(
-            r.initial_states.len() <= 1000,
+            r.initial_states.len() <= limits::MAX_ROBOTS,
             field("run.initial_states"),
-            "at most 1000 robots",
+            format!("at most {} robots", limits::MAX_ROBOTS),
         )?;
         for (i, s) in r.initial_states.iter().enumerate() {
             ensure(
@@ -1111,6 +1125,8 @@ impl Scenario {
 
     /// Checks `[graph]` and `[delay]`.
     fn validate_graph(&self) -> Check {
+        // Checked whatever the topology: a value given is a value meant.
+        limits::probability(self.graph.p).map_err(|e| (field("graph.p"), e))?;
         let w = self.robots();
         if self.graph.topology == Topology::Custom {
             let adj = &self.graph.adjacency;
@@ -1221,8 +1237,15 @@ impl Scenario {
 
     /// Checks `control.eta` and `[mpc]`.
     fn validate_mpc(&self) -> Check {
+        // Beyond these bounds Theorem 5.1's matrices lose the precision its solvers need (at
+        // |eta| = 1e6, or v_max = 5e-324, no controller can be built; 1e3 and 1e-6 still run,
+        // on the fallback gain).
         for (i, e) in self.control.eta.iter().enumerate() {
-            finite(*e, item("control.eta", i))?;
+            ensure(
+                e.abs() <= 1e3,
+                item("control.eta", i),
+                format!("must be in [-1000, 1000], got {e}"),
+            )?;
         }
 
         let w = self.robots();
@@ -1231,7 +1254,11 @@ impl Scenario {
             positive(*v, item("mpc.y_d", i))?;
         }
         positive(m.y_v, field("mpc.y_v"))?;
-        positive(m.v_max, field("mpc.v_max"))?;
+        ensure(
+            (1e-6..=1e8).contains(&m.v_max),
+            field("mpc.v_max"),
+            format!("must be in [1e-6, 1e8], got {}", m.v_max),
+        )?;
         ensure(
             m.x_e.len() == w,
             field("mpc.x_e"),
@@ -1332,8 +1359,10 @@ impl Scenario {
         positive(s.boundary, field("smc.boundary"))?;
 
         let rt = &self.runtime;
-        positive(rt.step_deadline_s, field("runtime.step_deadline_s"))?;
-        positive(rt.join_timeout_s, field("runtime.join_timeout_s"))?;
+        limits::positive_seconds(rt.step_deadline_s)
+            .map_err(|e| (field("runtime.step_deadline_s"), e))?;
+        limits::positive_seconds(rt.join_timeout_s)
+            .map_err(|e| (field("runtime.join_timeout_s"), e))?;
         Ok(())
     }
 
@@ -1425,6 +1454,40 @@ impl Scenario {
     }
 }
 
+/// Checks the lists whose length is the number of robots against [`limits::MAX_ROBOTS`]
+/// before the scenario is built from the table (a huge adjacency would be expanded into the
+/// graph's matrices first).
+fn check_sizes(table: &toml::Table) -> Check {
+    let list = |section: &str, key: &str| {
+        table
+            .get(section)
+            .and_then(|s| s.get(key))
+            .and_then(toml::Value::as_array)
+    };
+    let most = limits::MAX_ROBOTS;
+    for (path, section, key) in [
+        ("run.initial_states", "run", "initial_states"),
+        ("graph.adjacency", "graph", "adjacency"),
+        ("mpc.x_e", "mpc", "x_e"),
+    ] {
+        let Some(items) = list(section, key) else {
+            continue;
+        };
+        ensure(
+            items.len() <= most,
+            field(path),
+            format!("{} entries: at most {most} robots", items.len()),
+        )?;
+        if let Some(i) = items
+            .iter()
+            .position(|row| row.as_array().is_some_and(|r| r.len() > most))
+        {
+            return Err((item(path, i), format!("at most {most} robots")));
+        }
+    }
+    Ok(())
+}
+
 /// Sets `key.path = value` in a TOML table; the value is parsed as TOML, or taken as a string.
 fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ScenarioError> {
     let err = |reason: &str| ScenarioError::Override {
@@ -1446,6 +1509,7 @@ fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ScenarioErro
         .parse::<toml::Table>()
         .ok()
         .and_then(|mut t| t.remove("v"))
+        .or_else(|| special_float(raw).map(toml::Value::Float))
         .unwrap_or_else(|| toml::Value::String(raw.to_string()));
     let (last, parents) = keys.split_last().expect("split yields at least one key");
     let mut t = table;
@@ -1459,6 +1523,22 @@ fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ScenarioErro
     }
     t.insert(last.to_string(), value);
     Ok(())
+}
+
+/// NaN and the infinities as people write them (`NaN`, `Inf`, `-Infinity`; TOML itself spells
+/// only `nan` and `inf`), so that the validator can say what is wrong with the number instead
+/// of the field getting the string "NaN".
+fn special_float(raw: &str) -> Option<f64> {
+    let lower = raw.to_ascii_lowercase();
+    let (sign, word) = match lower.strip_prefix('-') {
+        Some(w) => (-1.0, w),
+        None => (1.0, lower.strip_prefix('+').unwrap_or(&lower)),
+    };
+    match word {
+        "nan" => Some(f64::NAN),
+        "inf" | "infinity" => Some(sign * f64::INFINITY),
+        _ => None,
+    }
 }
 
 /// The 1-based line of a field in the source, via toml's spans.

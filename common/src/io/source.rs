@@ -5,6 +5,8 @@ use serde::de::DeserializeOwned;
 use std::path::Path;
 use thiserror::Error;
 
+use crate::limits::MAX_SOURCE_BYTES;
+
 /// A TOML source that could not be read or parsed.
 #[derive(Debug, Error)]
 pub enum SourceError {
@@ -26,11 +28,40 @@ pub enum SourceError {
     },
 }
 
-/// The text of the file at `path`.
+/// The text of the file at `path`: at most [`MAX_SOURCE_BYTES`] of UTF-8 (a pipe is read up to
+/// one byte more than that, a directory refused), checked before anything is parsed.
 pub fn read(path: &Path) -> Result<String, SourceError> {
-    std::fs::read_to_string(path).map_err(|cause| SourceError::Io {
+    use std::io::Read;
+    let error = |cause| SourceError::Io {
         path: path.display().to_string(),
         cause,
+    };
+    let invalid = |what: String| error(std::io::Error::new(std::io::ErrorKind::InvalidData, what));
+    let too_large = || {
+        invalid(format!(
+            "larger than {} MiB, the most a scenario, script or hosts file may be",
+            MAX_SOURCE_BYTES >> 20
+        ))
+    };
+    let meta = std::fs::metadata(path).map_err(error)?;
+    if meta.is_dir() {
+        return Err(invalid("a directory, not a file".into()));
+    }
+    if meta.len() > MAX_SOURCE_BYTES {
+        return Err(too_large());
+    }
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(MAX_SOURCE_BYTES + 1).read_to_end(&mut bytes))
+        .map_err(error)?;
+    if bytes.len() as u64 > MAX_SOURCE_BYTES {
+        return Err(too_large());
+    }
+    String::from_utf8(bytes).map_err(|e| {
+        invalid(format!(
+            "not UTF-8 text (byte {} is not)",
+            e.utf8_error().valid_up_to()
+        ))
     })
 }
 
@@ -60,6 +91,28 @@ mod tests {
         let e = read(Path::new("/no/such/dir/x.toml")).unwrap_err();
         assert!(matches!(e, SourceError::Io { .. }));
         assert!(e.to_string().starts_with("/no/such/dir/x.toml: "), "{e}");
+    }
+
+    #[test]
+    fn what_is_not_a_small_text_file_is_refused_before_parsing() {
+        let e = read(Path::new("/tmp")).unwrap_err().to_string();
+        assert!(e.contains("a directory"), "{e}");
+        // An endless device is read no further than the limit.
+        let e = read(Path::new("/dev/zero")).unwrap_err().to_string();
+        assert!(e.contains("larger than 8 MiB"), "{e}");
+        let dir = std::env::temp_dir().join(format!("sc-source-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let big = dir.join("big.toml");
+        std::fs::File::create(&big)
+            .unwrap()
+            .set_len(MAX_SOURCE_BYTES + 1)
+            .unwrap();
+        assert!(read(&big).unwrap_err().to_string().contains("larger than"));
+        let latin = dir.join("latin.toml");
+        std::fs::write(&latin, b"name = \"caf\xe9\"\n").unwrap();
+        let e = read(&latin).unwrap_err().to_string();
+        assert!(e.contains("not UTF-8") && e.contains("byte 11"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

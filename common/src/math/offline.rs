@@ -213,8 +213,9 @@ impl OfflineSets {
 
     /// Checks the sets on their numbers, as the controller uses them (the gain, and the
     /// inverses that define membership): every number finite, the decrease condition of (59)
-    /// at every vertex ([`decrease_margin`] >= -1e-7), the input bound (58) on the set, and each
-    /// set inside the one before. A cache's sets are used only if this holds.
+    /// at every vertex ([`decrease_margin`] >= -1e-7), the input bound (58) on the set, each
+    /// set inside the one before, and the fallback gain the very one [`fallback_gain`] gives.
+    /// A cache's sets are used only if this holds.
     pub fn verify(&self, vertices: &[ErrorModel], p: &TheoremParams) -> bool {
         let finite = |set: &OfflineSet| set.to_array().iter().all(|v| v.is_finite());
         let nested = |i: usize| {
@@ -226,7 +227,14 @@ impl OfflineSets {
                 && gap(unscaled(&inner.b_inv_scaled, inner.scale)
                     - unscaled(&outer.b_inv_scaled, outer.scale))
         };
-        self.fallback.iter().all(|v| v.is_finite())
+        // The fallback gain is the MPC's own, computed again (one solve): a cache cannot hand
+        // the controller another.
+        let own_fallback = fallback_gain(vertices, p).is_ok_and(|f| {
+            f.iter()
+                .zip(self.fallback.iter())
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        });
+        own_fallback
             && self.sets.iter().all(|set| {
                 let x = &set.solution;
                 finite(set)

@@ -96,36 +96,6 @@ pub fn hosts_run_key(secret: &ControlKey, nonce: &[u8; 32]) -> RunKey {
     RunKey(secret.tag(b"run key", nonce))
 }
 
-/// Reads a 32-byte key file (the run key, or the attacker's control key).
-pub fn read_key_file(path: &std::path::Path) -> std::io::Result<[u8; 32]> {
-    let bytes = std::fs::read(path).map_err(|e| {
-        std::io::Error::new(e.kind(), format!("reading the key {}: {e}", path.display()))
-    })?;
-    bytes.try_into().map_err(|b: Vec<u8>| {
-        std::io::Error::new(
-            std::io::ErrorKind::InvalidData,
-            format!(
-                "{}: a key is 32 bytes, this file has {}",
-                path.display(),
-                b.len()
-            ),
-        )
-    })
-}
-
-/// Writes a key file readable by its owner only (mode 0600), replacing any.
-pub fn write_key_file(path: &std::path::Path, key: &[u8; 32]) -> std::io::Result<()> {
-    use std::io::Write;
-    use std::os::unix::fs::OpenOptionsExt;
-    let mut f = std::fs::OpenOptions::new()
-        .write(true)
-        .create(true)
-        .truncate(true)
-        .mode(0o600)
-        .open(path)?;
-    f.write_all(key)
-}
-
 /// Who signs a control-plane message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Signer {
@@ -241,21 +211,76 @@ pub fn verify(
         .is_ok()
 }
 
-/// Control messages refused by a receiver, by reason.
+/// Control messages of one kind refused by a receiver, by reason.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct ControlRefusals {
+pub struct Refusals {
     /// Tag missing or wrong: forged, altered, or signed with another run's key.
     pub forged: u64,
     /// Authentic but old (an attack command whose sequence number did not grow).
     pub replayed: u64,
-    /// Authentic but not well-formed (a field out of range).
+    /// Not well-formed (a field out of range, a sender that is no participant, a protocol or
+    /// scenario that is not the run's).
     pub malformed: u64,
 }
 
-impl ControlRefusals {
+impl Refusals {
     /// All refused.
     pub fn total(&self) -> u64 {
         self.forged + self.replayed + self.malformed
+    }
+
+    /// Adds `other`'s counts.
+    pub fn add(&mut self, other: &Refusals) {
+        self.forged += other.forged;
+        self.replayed += other.replayed;
+        self.malformed += other.malformed;
+    }
+}
+
+/// Control messages refused, by kind and reason: the coordinator counts hellos,
+/// acknowledgements (telemetry) and reports; an agent headers, ticks and attack commands.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ControlRefusals {
+    /// The coordinator's header.
+    pub header: Refusals,
+    /// Participants' hellos.
+    pub hello: Refusals,
+    /// The coordinator's ticks.
+    pub tick: Refusals,
+    /// Acknowledgements with their rows.
+    pub telemetry: Refusals,
+    /// End-of-run reports.
+    pub report: Refusals,
+    /// Attack commands at the injection ports.
+    pub attack: Refusals,
+}
+
+impl ControlRefusals {
+    /// All refused, of every kind.
+    pub fn total(&self) -> u64 {
+        self.kinds().iter().map(|(_, r)| r.total()).sum()
+    }
+
+    /// Adds `other`'s counts, kind by kind.
+    pub fn add(&mut self, other: &ControlRefusals) {
+        self.header.add(&other.header);
+        self.hello.add(&other.hello);
+        self.tick.add(&other.tick);
+        self.telemetry.add(&other.telemetry);
+        self.report.add(&other.report);
+        self.attack.add(&other.attack);
+    }
+
+    /// Each kind by its name, in the order of the fields.
+    pub fn kinds(&self) -> [(&'static str, Refusals); 6] {
+        [
+            ("header", self.header),
+            ("hello", self.hello),
+            ("tick", self.tick),
+            ("telemetry", self.telemetry),
+            ("report", self.report),
+            ("attack", self.attack),
+        ]
     }
 }
 

@@ -21,7 +21,7 @@ use crate::math::mpc::{MpcError, MpcStats};
 use crate::security::attack::{AttackPlan, AttackScript, StepAttacks};
 use crate::security::auth::RunKey;
 use crate::sim::robot::{Outsider, PlantParams, Robot, RobotNode, RobotParams};
-use crate::trace::{AgentReport, StepRecord};
+use crate::trace::{AgentReport, Divergence, StepRecord};
 use crate::{RobotId, Step};
 
 /// Errors setting a run up.
@@ -47,6 +47,8 @@ pub struct RunOutput {
     pub records: Vec<StepRecord>,
     /// True if the step callback stopped the run early.
     pub interrupted: bool,
+    /// Set if a robot's state went non-finite: the run stopped after that step.
+    pub diverged: Option<Divergence>,
     /// Metrics.
     pub metrics: Metrics,
     /// Per-robot MPC statistics (empty entries for non-MPC controllers).
@@ -125,8 +127,10 @@ pub fn run_in_process(
     let mut plan = attacks.map(|a| AttackPlan::new(a, graph, p.ts_s));
     let mut outsider = Outsider::default();
     let steps = p.steps;
-    let mut records = Vec::with_capacity(steps as usize * w);
+    // Reserved up to a bound: the rows are kept, but a long run's are not asked for at once.
+    let mut records = Vec::with_capacity((steps as usize).saturating_mul(w).min(1 << 20));
     let mut interrupted = false;
+    let mut diverged = None;
     for u in 0..steps {
         let u = Step(u);
         let step_attacks = plan
@@ -156,14 +160,15 @@ pub fn run_in_process(
             records.push(robot.act(u, y));
         }
         let rows = &records[records.len() - w..];
-        if on_step(StepProgress {
+        let stopped = on_step(StepProgress {
             done: u.0 + 1,
             steps,
             rows,
         })
-        .is_break()
-        {
-            interrupted = u.0 + 1 < steps;
+        .is_break();
+        diverged = Divergence::find(rows);
+        if stopped || diverged.is_some() {
+            interrupted = stopped && u.0 + 1 < steps;
             break;
         }
     }
@@ -176,6 +181,7 @@ pub fn run_in_process(
     Ok(RunOutput {
         records,
         interrupted,
+        diverged,
         metrics,
         mpc_stats,
         reports,
