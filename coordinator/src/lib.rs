@@ -830,10 +830,14 @@ impl<P: Fn(u64)> Driver<'_, P> {
                 }
             }
         }
-        if !interrupted && failed.is_empty() && recorder.diverged().is_none() {
+        // A run that reached its end waits a moment for the last acknowledgements and writes
+        // what came; one stopped early (a failure, a signal, a divergence) keeps its complete
+        // steps only, as in lockstep.
+        let reached_end = books.ticked == steps && !interrupted && recorder.diverged().is_none();
+        if reached_end {
             books.grace_period(ports, recorder, view, &live, s.run.ts_s)?;
         }
-        books.flush(recorder, u64::MAX, robots_in(&live), true)?;
+        books.flush(recorder, u64::MAX, robots_in(&live), reached_end)?;
         // Steps completed = ticks issued; what was recorded for them is in the records.
         Ok(Ending::new(books.ticked, interrupted, books.late))
     }

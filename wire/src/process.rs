@@ -14,11 +14,12 @@ use tracing_subscriber::registry::LookupSpan;
 
 use crate::ProtocolError;
 
-/// A flag that SIGINT and SIGTERM raise: every process polls it and winds down cleanly
-/// (records flushed, services released, exit code 130).
+/// A flag that SIGINT, SIGTERM and SIGHUP (a closed terminal) raise: every process polls it and
+/// winds down cleanly (records flushed, keys and services released, exit code 130).
 pub fn stop_on_signals() -> Result<Arc<AtomicBool>, ProtocolError> {
+    use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
     let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+    for sig in [SIGINT, SIGTERM, SIGHUP] {
         signal_hook::flag::register(sig, Arc::clone(&stop))
             .map_err(|source| ProtocolError::Signals { source })?;
     }

@@ -233,10 +233,13 @@ fn owner(dir: &Path) -> Option<u32> {
     Path::new(&format!("/proc/{pid}")).exists().then_some(pid)
 }
 
-/// Removes `run_dir/keys` if the process that made it has died (a SIGKILLed launcher cannot
-/// remove its keys); returns that process's pid. A key directory of a live process, or none,
-/// is left alone. A reused pid only keeps keys that could have gone.
+/// Removes `run_dir/keys` if the process that made it (named in its `owner` file) has died: a
+/// SIGKILLed launcher cannot remove its keys. Returns that process's pid. A key directory of a
+/// live process, of another user, or without an owner (not one this testbed made) is left
+/// alone, and [`KeyDir::create`] then refuses it. A reused pid only keeps keys that could
+/// have gone.
 pub fn remove_stale(run_dir: &Path) -> Result<Option<u32>, KeyFileError> {
+    use std::os::unix::fs::MetadataExt;
     let dir = run_dir.join(KEY_DIR);
     let Ok(meta) = std::fs::symlink_metadata(&dir) else {
         return Ok(None);
@@ -244,16 +247,20 @@ pub fn remove_stale(run_dir: &Path) -> Result<Option<u32>, KeyFileError> {
     if !meta.is_dir() {
         return Err(KeyFileError::NotAFile {
             path: dir.display().to_string(),
-            what: "not a directory",
+            what: "not a directory (a link?)",
         });
     }
+    // SAFETY: getuid(2) has no preconditions and cannot fail.
+    let me = unsafe { libc::getuid() };
+    let named: Option<u32> = std::fs::read_to_string(dir.join(OWNER))
+        .ok()
+        .and_then(|p| p.trim().parse().ok());
+    let Some(pid) = named.filter(|_| meta.uid() == me) else {
+        return Ok(None);
+    };
     if owner(&dir).is_some() {
         return Ok(None);
     }
-    let pid = std::fs::read_to_string(dir.join(OWNER))
-        .ok()
-        .and_then(|p| p.trim().parse().ok())
-        .unwrap_or(0);
     std::fs::remove_dir_all(&dir).map_err(io_error(&dir))?;
     Ok(Some(pid))
 }
