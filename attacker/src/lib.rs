@@ -10,7 +10,10 @@
 //!
 //! A one-shot command follows the coordinator's ticks to know the step, so `--from`/`--to` land
 //! on the first step the robot processes after the attacker sees that tick: within a tick, not
-//! step-exact.
+//! step-exact. It then says what the robot did with it, from the robot's injection-port counts
+//! in the coordinator's live snapshots ([`answers`]): applied (exit 0), refused as forged (the
+//! key given is not the run's attacker key: exit 2), refused otherwise or not seen (exit 1). A
+//! script's run ends with each robot's counts.
 //!
 //! With a script (`attacker --run DIR --script attacks/combined.toml`, or `launch run --attack`)
 //! it joins before the run starts as a registered participant: it sends every robot's attack

@@ -6,20 +6,9 @@
 
 use std::ops::ControlFlow;
 
-use common::io::fields::{float_fields, FloatField};
+use common::io::fields::{float_fields, FloatField, HOSTILE};
 use common::io::scenario::{Scenario, ScenarioError};
 use common::sim::runner::run_in_process;
-
-/// The values every float field is fed.
-pub const HOSTILE: [f64; 7] = [
-    f64::NAN,
-    f64::INFINITY,
-    f64::NEG_INFINITY,
-    0.0,
-    -1.0,
-    1e300,
-    5e-324,
-];
 
 /// What the validation made of one value.
 enum Verdict {

@@ -6,22 +6,11 @@
 use std::path::Path;
 use std::process::{Command, Stdio};
 
-use common::io::fields::float_fields;
+use common::io::fields::{float_fields, HOSTILE};
 use common::io::scenario::Scenario;
 
 mod support;
 use support::*;
-
-/// The values every float field is fed (as `common/tests/numeric_fields.rs`).
-const HOSTILE: [f64; 7] = [
-    f64::NAN,
-    f64::INFINITY,
-    f64::NEG_INFINITY,
-    0.0,
-    -1.0,
-    1e300,
-    5e-324,
-];
 
 /// Runs a binary to its end: exit code, standard output, standard error.
 fn exec(name: &str, args: &[&str]) -> (Option<i32>, String, String) {

@@ -5,6 +5,18 @@
 
 use crate::io::scenario::Scenario;
 
+/// The values that break programs, which the property tests feed every float field: NaN, the
+/// infinities, zero, a negative, a number near the top of `f64` and the smallest subnormal.
+pub const HOSTILE: [f64; 7] = [
+    f64::NAN,
+    f64::INFINITY,
+    f64::NEG_INFINITY,
+    0.0,
+    -1.0,
+    1e300,
+    5e-324,
+];
+
 /// One float of a scenario: the field it is in (`run.initial_states`), its place inside that
 /// field's value (`[0, 1]`: first robot, velocity) and its value.
 #[derive(Debug, Clone, PartialEq)]
