@@ -10,8 +10,9 @@
 use std::time::Duration;
 
 /// Largest scenario, attack script or hosts file read (bytes): a 1000-robot custom adjacency
-/// is about 3 MB. Larger files are refused before they are parsed.
-pub const MAX_SOURCE_BYTES: u64 = 8 << 20;
+/// is about 3 MB (3.1 MB parsed in 0.6 s and 0.24 GB, measured; a TOML table takes about 80
+/// bytes of memory per byte of numbers). Larger files are refused before they are parsed.
+pub const MAX_SOURCE_BYTES: u64 = 4 << 20;
 
 /// Most robots in a scenario (`run.initial_states`, `graph.adjacency`, `--robots`).
 pub const MAX_ROBOTS: usize = 1000;

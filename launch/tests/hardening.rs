@@ -284,7 +284,7 @@ fn inputs_a_user_got_wrong_exit_2_and_say_what_would_be_right() {
     for path in [arg(&big), "/dev/zero".into()] {
         let (code, _, err) = exec("launch", &["scenario", &path]);
         assert_eq!(code, Some(2), "{path}: {err}");
-        assert!(err.contains("larger than 8 MiB"), "{err}");
+        assert!(err.contains("larger than 4 MiB"), "{err}");
     }
 }
 

@@ -99,7 +99,7 @@ mod tests {
         assert!(e.contains("a directory"), "{e}");
         // An endless device is read no further than the limit.
         let e = read(Path::new("/dev/zero")).unwrap_err().to_string();
-        assert!(e.contains("larger than 8 MiB"), "{e}");
+        assert!(e.contains("larger than 4 MiB"), "{e}");
         let dir = std::env::temp_dir().join(format!("sc-source-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let big = dir.join("big.toml");
