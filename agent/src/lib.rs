@@ -295,6 +295,7 @@ impl Participant for Agent {
                 robot: self.me.0,
                 counters: Default::default(),
                 failed_by_status: Vec::new(),
+                dense_fallbacks: 0,
                 injections: self.port.injections,
                 injection_steps: None,
                 control: Default::default(),

@@ -133,6 +133,8 @@ pub struct AgentReport {
     pub counters: NodeCounters,
     /// Failed MPC solves by solver status.
     pub failed_by_status: Vec<(crate::math::lmi::LmiStatus, u64)>,
+    /// Solves the dense method handed to clarabel (`mpc.solver = "dense"`).
+    pub dense_fallbacks: u64,
     /// Attack commands applied and refused (malformed, or not applicable here).
     pub injections: [u64; 2],
     /// First and last step at which an attack command was applied (whoever sent it: the

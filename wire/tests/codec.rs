@@ -187,6 +187,7 @@ proptest! {
             robot,
             counters: NodeCounters { samples_accepted: counts[0], samples_missing: counts[1], ..Default::default() },
             failed_by_status: failed.iter().zip(statuses).map(|(&n, s)| (s, n)).collect(),
+            dense_fallbacks: counts[1] / 2,
             injections,
             injection_steps: steps,
             control: ControlRefusals {

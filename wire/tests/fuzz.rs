@@ -218,6 +218,7 @@ fn reports_refuse_random_and_altered_bytes() {
         robot: 2,
         counters: Default::default(),
         failed_by_status: vec![],
+        dense_fallbacks: 0,
         injections: [3, 1],
         injection_steps: Some([10, 40]),
         control: Default::default(),

@@ -4,5 +4,6 @@
 
 pub mod assess;
 pub mod certificate;
+pub mod compare;
 pub mod metrics;
 pub mod stats;

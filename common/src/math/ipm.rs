@@ -19,9 +19,12 @@
 //! apart. The distance to the boundary is exact: with `X = L L'`, one over the largest
 //! eigenvalue of `-L^-1 dX L^-T`, found by Householder tridiagonalisation and Sturm bisection.
 //!
-//! It certifies nothing: it stops when the primal point is feasible and the gap small, on a
-//! dual certificate of primal infeasibility, after `max_iter` iterations, or when the iterates
-//! blow up, and the caller checks every LMI at the point it returns. Its matrices live in a
+//! It stops as solved only when the primal point is feasible and the whole gap
+//! `c'x + <F0, Z> = <S, Z> + r'x` is small relative to the objective (as clarabel's gap), on a
+//! dual certificate of primal infeasibility, as stalled when `<S, Z>` has closed and the
+//! objective stopped moving with that gap still open, after `max_iter` iterations, or when the
+//! iterates blow up; the caller checks every LMI at the point it returns and hands anything but
+//! solved or infeasible to clarabel. Its matrices live in a
 //! [`Workspace`] that a caller can keep between solves of problems of one shape (the MPC keeps
 //! one per robot): the data are overwritten in place, and every solve starts from the same
 //! point, so a kept work space gives the same bits as a fresh one. Nothing depends on BLAS or
@@ -54,6 +57,13 @@ pub enum IpmStatus {
     Infeasible,
     /// The iteration limit.
     MaxIterations,
+    /// The primal point is feasible, `<S, Z>` closed and the objective no longer moves, but
+    /// the dual residual is not small enough for the whole gap `<S, Z> + r'x` to close: the
+    /// point may be short of the optimum. On Theorem 5.1's problems the Schur complement grows
+    /// singular to working precision near the optimum (its solve's residual equals `|r|`,
+    /// 1.5e-8 to 3e-8 relative, with 2 or 50 refinement steps alike) while `|x|` is 1e4
+    /// (`B ~ A / x_e^2`), so the whole gap stays at 1e-4 to 1e-2 relative.
+    Stalled,
     /// A Newton system that cannot be factorised, or iterates that blow up.
     Failed,
 }
@@ -808,9 +818,15 @@ impl Workspace {
             let settled = last_pobj
                 .iter()
                 .all(|p: &f64| (p - pobj).abs() <= tol * (1.0 + pobj.abs()));
-            let closed = at.pres <= tol && gap <= tol * (1.0 + pobj.abs());
-            if closed && (at.dres <= 1e3 * tol || (it >= 2 && settled)) {
+            // The gap that bounds the objective's error is <S, Z> plus what the dual residual
+            // lets through, r'x: with the primal residual closed, c'x + <F0, Z> = <S, Z> + r'x.
+            let dgap = gap + rd.iter().zip(&x).map(|(r, xi)| r * xi).sum::<f64>().abs();
+            let small = |v: f64| v <= tol * (1.0 + pobj.abs());
+            if at.pres <= tol && at.dres <= 1e3 * tol && small(dgap) {
                 return end(x, it, IpmStatus::Solved);
+            }
+            if at.pres <= tol && small(gap) && it >= 2 && settled {
+                return end(x, it, IpmStatus::Stalled);
             }
             if infeasibility_certified(d, blocks, rd) {
                 return end(x, it, IpmStatus::Infeasible);

@@ -361,6 +361,9 @@ pub struct LmiSolution {
     pub iterations: u32,
     /// `lambda_min(M_i(x))` for each LMI `i`, in the order added (without the margin).
     pub min_eigenvalues: Vec<f64>,
+    /// The dense method was asked but could not certify its point (it stalled short of a
+    /// closed gap, or stopped): clarabel solved the problem instead.
+    pub dense_fallback: bool,
 }
 
 impl LmiSolution {
@@ -694,7 +697,16 @@ impl LmiProblem {
 
     /// Solves with the dense method in `ws`; a converged point counts as solved only if every
     /// LMI holds at it.
-    fn solve_dense(&self, settings: &SolverSettings, ws: &mut Workspace) -> LmiSolution {
+    /// The dense method, trusted only where it certifies its answer: a point with the primal
+    /// residual and the whole gap closed (`<S, Z>` and what the dual residual lets through)
+    /// and every LMI holding, or a certificate of infeasibility. Anything else (a stall short
+    /// of the gap, the iteration limit, a failure) is handed to clarabel, and said so
+    /// ([`LmiSolution::dense_fallback`]): the answer is then clarabel's.
+    fn solve_dense(
+        &self,
+        settings: &SolverSettings,
+        ws: &mut Workspace,
+    ) -> Result<LmiSolution, LmiError> {
         use crate::math::ipm::IpmStatus;
         let r = ws.solve(
             &self.dense_data(),
@@ -710,16 +722,26 @@ impl LmiProblem {
         let status = match r.status {
             IpmStatus::Solved if holds => LmiStatus::Solved,
             IpmStatus::Infeasible => LmiStatus::Infeasible,
-            IpmStatus::Solved | IpmStatus::Failed => LmiStatus::NumericalError,
-            IpmStatus::MaxIterations => LmiStatus::MaxIterations,
+            _ => {
+                // At the dense method's own tolerance (a tenth of the settings').
+                let tight = SolverSettings {
+                    tolerance: settings.tolerance * 0.1,
+                    ..*settings
+                };
+                let mut sol = self.solve_clarabel(&tight)?;
+                sol.iterations += r.iterations;
+                sol.dense_fallback = true;
+                return Ok(sol);
+            }
         };
-        LmiSolution {
+        Ok(LmiSolution {
             status,
             objective: self.objective.iter().zip(&r.x).map(|(c, v)| c * v).sum(),
             iterations: r.iterations,
             min_eigenvalues,
             x: r.x,
-        }
+            dense_fallback: false,
+        })
     }
 
     /// Builds the solver's data and solves.
@@ -734,9 +756,14 @@ impl LmiProblem {
         settings: &SolverSettings,
         ws: &mut Workspace,
     ) -> Result<LmiSolution, LmiError> {
-        if settings.backend == Backend::Dense {
-            return Ok(self.solve_dense(settings, ws));
+        match settings.backend {
+            Backend::Dense => self.solve_dense(settings, ws),
+            Backend::Clarabel => self.solve_clarabel(settings),
         }
+    }
+
+    /// The problem through clarabel's PSD cones.
+    fn solve_clarabel(&self, settings: &SolverSettings) -> Result<LmiSolution, LmiError> {
         // The reference LAPACK and this process's own math functions, on every CPU.
         crate::math::numerics::ensure_linked();
         let rows: usize = self.lmis.iter().map(|l| svec_len(l.m.rows)).sum();
@@ -780,6 +807,7 @@ impl LmiProblem {
             iterations: sol.iterations,
             min_eigenvalues: self.min_eigenvalues(&x),
             x,
+            dense_fallback: false,
         })
     }
 }

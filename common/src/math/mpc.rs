@@ -177,6 +177,8 @@ pub struct SolveOutcome {
     pub solution: Option<TheoremSolution>,
     /// Interior-point iterations.
     pub iterations: u32,
+    /// The dense method could not certify its point and clarabel solved instead.
+    pub dense_fallback: bool,
 }
 
 fn dm2(m: &Matrix2<f64>) -> DMatrix<f64> {
@@ -278,6 +280,7 @@ pub fn solve_theorem_in(
         status: sol.status,
         solution,
         iterations: sol.iterations,
+        dense_fallback: sol.dense_fallback,
     }))
 }
 
@@ -636,6 +639,9 @@ pub struct MpcStats {
     /// every set are its `fallback_steps`.
     #[serde(default)]
     pub offline_steps: u64,
+    /// Solves the dense method could not certify, handed to clarabel (`mpc.solver = "dense"`).
+    #[serde(default)]
+    pub dense_fallbacks: u64,
 }
 
 impl MpcStats {
@@ -866,7 +872,10 @@ impl RobustMpc {
             );
             let us = t0.elapsed().as_micros().min(u32::MAX as u128) as u32;
             let (solution, status, iterations) = match outcome {
-                Ok(Some(o)) => (o.solution, Some(o.status), o.iterations),
+                Ok(Some(o)) => {
+                    self.stats.dense_fallbacks += o.dense_fallback as u64;
+                    (o.solution, Some(o.status), o.iterations)
+                }
                 // A zero history (every |d| is 0): nothing to solve, nothing failed.
                 Ok(None) => return None,
                 Err(_) => (None, None, 0),

@@ -63,6 +63,7 @@ pub fn node_report(node: &RobotNode, injections: [u64; 2]) -> AgentReport {
         robot: node.id().0,
         counters: node.counters(),
         failed_by_status: node_mpc_stats(node).failed_by_status,
+        dense_fallbacks: node_mpc_stats(node).dense_fallbacks,
         injections,
         injection_steps: None,
         control: Default::default(),
