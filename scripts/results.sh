@@ -50,10 +50,15 @@ cp "$work/cases/combined-on/0/attacks.png" "$work/attacks.png"
 if $check; then
   status=0
   for t in "${experiments[@]}"; do
-    if ! diff -u "$results/$t.md" "$work/$t.md"; then
-      echo "$results/$t.md differs from a fresh run" >&2
-      status=1
-    fi
+    # The tables, the verdicts as data and the per-member values they come from.
+    for f in "$t.md" "$t.verdicts.csv" "$t.members.csv"; do
+      [[ -e $work/$f || -e $results/$f ]] || continue
+      if ! diff -u "$results/$f" "$work/$f" > "$work/diff.txt"; then
+        head -40 "$work/diff.txt"
+        echo "$results/$f differs from a fresh run" >&2
+        status=1
+      fi
+    done
   done
   if [[ -n $resolve ]]; then
     [[ $status == 0 ]] && echo "every table of $results matches a fresh run"

@@ -71,22 +71,77 @@ fn delays_and_fls_tables_over_processes_and_in_process() {
     // The paper's Table 2 beside ours, verbatim.
     assert_eq!(row(&md, "a11")[4..], ["1.2651", "1.2670", "1.3021"]);
     assert!(dir.join("cases/delays-10/1/trajectory.csv").exists());
-    assert_eq!(row(&md, "delay 1 vs delay 5").len(), 3, "{md}");
+    // Each later delay against delay 1, paired: mean RMSE d1, d2 and every robot's RMS
+    // velocity, one family of 2 x 6.
+    let family: Vec<&str> = md.lines().filter(|l| l.starts_with("| - |")).collect();
+    assert_eq!(family.len(), 12, "{md}");
+    assert!(
+        family
+            .iter()
+            .any(|l| l.contains("| RMS a42 | delay 10 | delay 1 |")),
+        "{md}"
+    );
+    verdicts_are_what_their_numbers_say(&dir.join("delays.verdicts.csv"), 12);
+    // The tidy data: every member of every case, the standard figures per robot.
+    let tidy = std::fs::read_to_string(dir.join("delays.members.csv")).unwrap();
+    assert!(tidy.starts_with("case,member,seed,metric,value\n"));
+    for case in ["delays-1", "delays-5", "delays-10"] {
+        for k in 0..2 {
+            let seed = 1_000_003 + k;
+            assert!(
+                tidy.contains(&format!("{case},{k},{seed},RMSE d1 (robot 4),")),
+                "{case} member {k}"
+            );
+        }
+    }
     // Two runs of one case differ (jittered starts) but share the scenario otherwise.
     let a = std::fs::read(dir.join("cases/delays-1/0/trajectory.csv")).unwrap();
     let b = std::fs::read(dir.join("cases/delays-1/1/trajectory.csv")).unwrap();
     assert_ne!(a, b);
     let md = experiment("fls", &dir, &["--duration-s", "1", "--in-process"]);
     assert_eq!(row(&md, "a42")[4..], ["1.0738", "1.7408", "1.9052"]);
-    // Five conditions x three fuzzy systems, and two comparisons per condition.
+    // Five conditions x three fuzzy systems, and per condition T3 against T2 and T1 on three
+    // metrics (the family's rows; one run per case, so no verdict).
     for c in ["paper", "state-0.1", "state-0.3", "state-1", "noise-0.3"] {
         let rows = md
             .lines()
             .filter(|l| l.starts_with(&format!("| {c} |")))
             .count();
-        assert_eq!(rows, 5, "{c}: {md}");
+        assert_eq!(rows, 3 + 6, "{c}: {md}");
     }
+    assert!(md.contains("| no interval at 1 run |"), "{md}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every row of a verdict table says what its numbers say: "a_lower" / "b_lower" only with
+/// the Holm-adjusted p below 5% and the difference's sign, "equivalent" only with the 90%
+/// interval inside the margin, p_holm never below p; `rows` rows.
+fn verdicts_are_what_their_numbers_say(path: &Path, rows: usize) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let mut n = 0;
+    for line in lines {
+        // Names are quoted only if they hold a comma; the delays' do not.
+        let f: Vec<&str> = line.split(',').collect();
+        let num = |name: &str| f[col(name)].parse::<f64>().unwrap();
+        let (mean, p, holm) = (num("mean_difference"), num("p"), num("p_holm"));
+        assert!(holm >= p && holm <= 1.0, "{line}");
+        let bound = num("margin") * num("reference_mean").abs();
+        match f[col("verdict")] {
+            "a_lower" => assert!(holm < 0.05 && mean < 0.0, "{line}"),
+            "b_lower" => assert!(holm < 0.05 && mean > 0.0, "{line}"),
+            "equivalent" => assert!(
+                -bound < num("ci90_low") && num("ci90_high") < bound,
+                "{line}"
+            ),
+            "undecided" => assert!(holm >= 0.05, "{line}"),
+            other => panic!("verdict {other}: {line}"),
+        }
+        n += 1;
+    }
+    assert_eq!(n, rows, "{text}");
 }
 
 #[test]
@@ -174,6 +229,16 @@ fn baselines_attacks_lmi_resolve_and_certificate_tables() {
         mean(row(&md, "k_hat kept in the certified range")[1]) > 95.0,
         "{md}"
     );
+    // The bounded-disturbance certificate: a row per robot and case, none escaping its
+    // ellipsoid with the premise held.
+    let rpi: Vec<Vec<&str>> = md
+        .lines()
+        .filter(|l| l.starts_with("| k_hat"))
+        .map(|l| l.split('|').map(str::trim).collect::<Vec<_>>())
+        .filter(|r| r[2].parse::<usize>().is_ok())
+        .collect();
+    assert_eq!(rpi.len(), 8, "{md}");
+    assert!(rpi.iter().all(|r| r[9] == "0"), "{md}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -13,11 +13,24 @@
 //!   `|r(u)| <= x_e max|s| |d(u-e)|` is *necessary* for coverage (not sufficient: the polytope
 //!   only holds multiples of `d(u-e)`). Steps that fail it are certainly outside.
 //!
-//! A step is covered when both hold; the last step of a run has no `d(u+1)` and is not counted.
+//! A step passing both is counted in `steps_covered`: an upper bound on coverage ("at most").
+//! The exact figure is `exact_covered`: steps whose transition some member of the polytope
+//! reproduces, `d(u+1) - alpha d(u) = g' gamma v2(u) + s x_e d(u-e)` for some `g'` in the gain
+//! range and `s` in the delayed scales' range (to [`EXACT_TOL`] of `|d(u+1)|`).
+//!
+//! The bounded-disturbance certificate ([`crate::math::rpi`]) asks less: with the reference
+//! gain `F*` ([`RpiPremise`]), the residual `w(u) = d(u+1) - (alpha + g(u) gamma F*) d(u)`
+//! (the true `g(u)`; a controller whose gain is not `F*` has `g gamma (v2 - F* d)` in it) must
+//! lie in the box, and `g(u)` in the gain range. Where it holds at every step from one inside
+//! the certified ellipsoid on, `d` stays inside: each step that leaves it while its premise
+//! held is counted as an escape (there should be none; a nonzero count is a wrong certificate).
+//!
+//! The last step of a run has no `d(u+1)` and is not counted.
 
-use nalgebra::{Matrix2, Vector2};
+use nalgebra::{Matrix2, RowVector2, Vector2};
 use serde::{Deserialize, Serialize};
 
+use crate::math::rpi::{Disturbance, RpiCertificate};
 use crate::trace::StepRecord;
 use crate::State;
 
@@ -32,8 +45,56 @@ pub struct Polytope {
     pub gain: (f64, f64),
     /// `x_e max|s|`: the largest delayed gain the polytope allows (0 without a delayed term).
     pub delayed_gain: f64,
+    /// `x_e [min s, max s]`: the delayed term's range (`(0, 0)` without one).
+    pub delayed_range: (f64, f64),
     /// `e`.
     pub history: usize,
+    /// The bounded-disturbance certificate's premise, if it has a reference gain.
+    pub rpi: Option<RpiPremise>,
+}
+
+/// What the bounded-disturbance certificate assumes and gives for one robot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RpiPremise {
+    /// The reference gain `F*`.
+    pub gain: RowVector2<f64>,
+    /// The box of `w`.
+    pub disturbance: Disturbance,
+    /// The certified ellipsoids; `None` if none is invariant.
+    pub certificate: Option<RpiCertificate>,
+}
+
+/// Relative tolerance of the exact polytope test.
+pub const EXACT_TOL: f64 = 1e-6;
+
+/// The bounded-disturbance certificate's measurement on one robot's loop.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RobotRpi {
+    /// `F*`.
+    pub reference_gain: [f64; 2],
+    /// The box `(w_pos_max, w_vel_max)`.
+    pub disturbance: [f64; 2],
+    /// The certified ultimate bound on `(|d1|, |d2|)`; `None` if no ellipsoid is invariant.
+    pub bound: Option<[f64; 2]>,
+    /// Steps with the premise (gain in range, `w` in the box).
+    pub steps_covered: u64,
+    /// Largest `|w_pos|` and `|w_vel|` seen.
+    #[serde(deserialize_with = "crate::nan_null::pair")]
+    pub w_max: [f64; 2],
+    /// 95th percentiles of `|w_pos|` and `|w_vel|` (to 0.12%; NaN without steps).
+    #[serde(deserialize_with = "crate::nan_null::pair")]
+    pub w_q95: [f64; 2],
+    /// 99th percentiles of `|w_pos|` and `|w_vel|`.
+    #[serde(deserialize_with = "crate::nan_null::pair")]
+    pub w_q99: [f64; 2],
+    /// The first step with `d` inside the certified ellipsoids.
+    pub first_inside: Option<u64>,
+    /// Steps with `d` inside.
+    pub steps_inside: u64,
+    /// Steps inside, with the premise, whose successor is outside (a wrong certificate).
+    pub escapes: u64,
+    /// Steps inside, without the premise, whose successor is outside.
+    pub exits_outside_premise: u64,
 }
 
 /// Coverage of one robot's loop.
@@ -51,6 +112,13 @@ pub struct RobotCoverage {
     pub gain_ratio: Option<[f64; 2]>,
     /// Steps with the unmodelled part within the delayed term's bound.
     pub delayed_covered: u64,
+    /// Steps some member of the polytope reproduces (the exact coverage; `steps_covered` is
+    /// at most this much more).
+    #[serde(default)]
+    pub exact_covered: u64,
+    /// The bounded-disturbance certificate; `None` without a reference gain.
+    #[serde(default)]
+    pub rpi: Option<RobotRpi>,
     /// Median of `|r(u)| / |d(u-e)|` over the steps with `d(u-e) != 0` (compare with
     /// `x_e max|s|`), to [`BINS_PER_DECADE`]'s resolution; `None` if there were none
     /// (consensus held exactly).
@@ -62,8 +130,20 @@ pub struct RobotCoverage {
 pub struct CertificateReport {
     /// Robot-steps assessed.
     pub steps: u64,
-    /// Robot-steps inside the polytope (both premises).
+    /// Robot-steps passing both necessary tests: at most this many are inside the polytope.
     pub steps_covered: u64,
+    /// Robot-steps inside the polytope, exactly.
+    #[serde(default)]
+    pub exact_covered: u64,
+    /// Robot-steps with the bounded-disturbance certificate's premise.
+    #[serde(default)]
+    pub rpi_covered: u64,
+    /// Robot-steps assessed by the bounded-disturbance certificate.
+    #[serde(default)]
+    pub rpi_steps: u64,
+    /// Escapes from the certified ellipsoids with the premise held (should be 0).
+    #[serde(default)]
+    pub rpi_escapes: u64,
     /// Robot-steps with the input gain in the polytope.
     pub gain_covered: u64,
     /// Robot-steps with the unmodelled part within the delayed term's bound.
@@ -111,9 +191,51 @@ struct RobotStream {
     first_d: Option<State>,
     seen: usize,
     worst: Option<(f64, f64)>,
-    /// Delayed ratios: zeros, and counts per logarithmic bin.
+    /// Delayed ratios.
+    ratios: LogHistogram,
+    /// `|w_pos|`, `|w_vel|` of the bounded-disturbance premise.
+    w: [LogHistogram; 2],
+}
+
+/// Nonnegative values in logarithmic bins of `10^(1/BINS_PER_DECADE)` (and a count of
+/// zeros): quantiles to 0.12% in bounded memory.
+#[derive(Debug, Clone, Default)]
+struct LogHistogram {
     zeros: u64,
     bins: std::collections::BTreeMap<i64, u64>,
+}
+
+impl LogHistogram {
+    /// Counts `v` (negative and non-finite values are left out).
+    fn push(&mut self, v: f64) {
+        if v == 0.0 {
+            self.zeros += 1;
+        } else if v.is_finite() && v > 0.0 {
+            let bin = (v.log10() * BINS_PER_DECADE).floor() as i64;
+            *self.bins.entry(bin).or_default() += 1;
+        }
+    }
+
+    /// The value of rank `floor(q n)` (0-based, at most `n - 1`; `q = 0.5` is the upper
+    /// median), as the middle of its bin; `None` if empty.
+    fn quantile(&self, q: f64) -> Option<f64> {
+        let n = self.zeros + self.bins.values().sum::<u64>();
+        if n == 0 {
+            return None;
+        }
+        let k = ((q * n as f64).floor() as u64).min(n - 1);
+        if k < self.zeros {
+            return Some(0.0);
+        }
+        let mut seen = self.zeros;
+        for (&bin, &count) in &self.bins {
+            seen += count;
+            if seen > k {
+                return Some(10f64.powf((bin as f64 + 0.5) / BINS_PER_DECADE));
+            }
+        }
+        None
+    }
 }
 
 impl CoverageStream {
@@ -128,14 +250,20 @@ impl CoverageStream {
                         p,
                         c: RobotCoverage {
                             robot: l + 1,
+                            rpi: p.rpi.map(|r| RobotRpi {
+                                reference_gain: [r.gain[0], r.gain[1]],
+                                disturbance: [r.disturbance.pos, r.disturbance.vel],
+                                bound: r.certificate.map(|c| [c.bound()[0], c.bound()[1]]),
+                                ..Default::default()
+                            }),
                             ..Default::default()
                         },
                         ring: std::collections::VecDeque::with_capacity(p.history + 2),
                         first_d: None,
                         seen: 0,
                         worst: None,
-                        zeros: 0,
-                        bins: std::collections::BTreeMap::new(),
+                        ratios: LogHistogram::default(),
+                        w: Default::default(),
                     })
                 })
                 .collect(),
@@ -155,9 +283,20 @@ impl CoverageStream {
         let mut worst: Option<(f64, f64)> = None; // (distance outside, ratio)
         for rs in self.robots.iter().flatten() {
             let mut c = rs.c.clone();
-            c.delayed_ratio_median = rs.median();
+            c.delayed_ratio_median = rs.ratios.quantile(0.5);
+            if let Some(r) = &mut c.rpi {
+                let q = |i: usize, p: f64| rs.w[i].quantile(p).unwrap_or(f64::NAN);
+                r.w_q95 = [q(0, 0.95), q(1, 0.95)];
+                r.w_q99 = [q(0, 0.99), q(1, 0.99)];
+            }
             report.steps += c.steps;
             report.steps_covered += c.steps_covered;
+            report.exact_covered += c.exact_covered;
+            if let Some(r) = &c.rpi {
+                report.rpi_steps += c.steps;
+                report.rpi_covered += r.steps_covered;
+                report.rpi_escapes += r.escapes;
+            }
             report.gain_covered += c.gain_covered;
             report.delayed_covered += c.delayed_covered;
             report.gain_range = [rs.p.gain.0, rs.p.gain.1];
@@ -192,11 +331,26 @@ impl RobotStream {
             let r = d_next - p.alpha * d_now - p.gamma * (g * v2);
             let gain_ok = g >= p.gain.0 && g <= p.gain.1;
             let delayed_ok = r.norm() <= p.delayed_gain * past.norm();
+            let exact = reproduced(d_next - p.alpha * d_now, p.gamma * v2, past, p)
+                <= EXACT_TOL * d_next.norm();
             let c = &mut self.c;
             c.steps += 1;
             c.gain_covered += gain_ok as u64;
             c.delayed_covered += delayed_ok as u64;
             c.steps_covered += (gain_ok && delayed_ok) as u64;
+            c.exact_covered += exact as u64;
+            if let (Some(premise), Some(m)) = (&p.rpi, &mut c.rpi) {
+                let t = Transition {
+                    u: u as u64,
+                    d_now,
+                    d_next,
+                    g,
+                    gain_ok,
+                };
+                let w = m.push(premise, p, &t);
+                self.w[0].push(w[0].abs());
+                self.w[1].push(w[1].abs());
+            }
             if g.is_finite() {
                 let [lo, hi] = c.gain_ratio.unwrap_or([g, g]);
                 c.gain_ratio = Some([lo.min(g), hi.max(g)]);
@@ -205,13 +359,7 @@ impl RobotStream {
                     self.worst = Some((o, g));
                 }
             }
-            let ratio = r.norm() / past.norm();
-            if ratio == 0.0 {
-                self.zeros += 1;
-            } else if ratio.is_finite() {
-                let bin = (ratio.log10() * BINS_PER_DECADE).floor() as i64;
-                *self.bins.entry(bin).or_default() += 1;
-            }
+            self.ratios.push(r.norm() / past.norm());
         }
         self.first_d.get_or_insert(d_next);
         self.ring.push_back((d_next, next.gain_ratio, next.v2));
@@ -220,26 +368,90 @@ impl RobotStream {
         }
         self.seen += 1;
     }
+}
 
-    /// The upper median of the delayed ratios (the middle of the bin it falls in).
-    fn median(&self) -> Option<f64> {
-        let n = self.zeros + self.bins.values().sum::<u64>();
-        if n == 0 {
-            return None;
+/// One step of a robot's loop, as the certificates see it.
+struct Transition {
+    /// Step `u`.
+    u: u64,
+    /// `d(u)`.
+    d_now: State,
+    /// `d(u+1)`.
+    d_next: State,
+    /// The true input gain ratio at `u`.
+    g: f64,
+    /// `g` is in the polytope's range.
+    gain_ok: bool,
+}
+
+impl RobotRpi {
+    /// Assesses one step against the premise; returns its residual `w`.
+    fn push(&mut self, premise: &RpiPremise, p: &Polytope, t: &Transition) -> Vector2<f64> {
+        let Transition {
+            u,
+            d_now,
+            d_next,
+            g,
+            gain_ok,
+        } = *t;
+        let closed = p.alpha + p.gamma * g * premise.gain;
+        let w = d_next - closed * d_now;
+        let holds = gain_ok && premise.disturbance.contains(&w);
+        self.steps_covered += holds as u64;
+        if w.iter().all(|v| v.is_finite()) {
+            self.w_max = [self.w_max[0].max(w[0].abs()), self.w_max[1].max(w[1].abs())];
         }
-        let k = n / 2;
-        if k < self.zeros {
-            return Some(0.0);
-        }
-        let mut seen = self.zeros;
-        for (&bin, &count) in &self.bins {
-            seen += count;
-            if seen > k {
-                return Some(10f64.powf((bin as f64 + 0.5) / BINS_PER_DECADE));
+        if let Some(cert) = &premise.certificate {
+            if cert.contains(&d_now) {
+                self.first_inside.get_or_insert(u);
+                self.steps_inside += 1;
+                if !cert.contains(&d_next) {
+                    if holds {
+                        self.escapes += 1;
+                    } else {
+                        self.exits_outside_premise += 1;
+                    }
+                }
             }
         }
-        None
+        w
     }
+}
+
+/// The distance from `r` to the polytope's transitions `{g a + s b}`, `g` in the gain range
+/// and `s` in the delayed range (`a = gamma v2`, `b = d(u-e)`): a least-squares problem in two
+/// variables over a box, whose optimum is the unconstrained one if it is inside, else on an
+/// edge.
+fn reproduced(r: State, a: State, b: State, p: &Polytope) -> f64 {
+    let (g_range, s_range) = (p.gain, p.delayed_range);
+    let dist = |g: f64, s: f64| (r - a * g - b * s).norm();
+    // The best `t` in `[lo, hi]` for `|q - t v|`.
+    let along = |q: State, v: State, (lo, hi): (f64, f64)| {
+        let vv = v.norm_squared();
+        if vv > 0.0 {
+            (q.dot(&v) / vv).clamp(lo, hi)
+        } else {
+            lo
+        }
+    };
+    let (aa, bb, ab) = (a.norm_squared(), b.norm_squared(), a.dot(&b));
+    let det = aa * bb - ab * ab;
+    if det > 1e-12 * aa * bb && det.is_finite() {
+        let g = (bb * r.dot(&a) - ab * r.dot(&b)) / det;
+        let s = (aa * r.dot(&b) - ab * r.dot(&a)) / det;
+        let inside = |v: f64, (lo, hi): (f64, f64)| v >= lo && v <= hi;
+        if inside(g, g_range) && inside(s, s_range) {
+            return dist(g, s);
+        }
+    }
+    let mut best = f64::INFINITY;
+    for g in [g_range.0, g_range.1] {
+        best = best.min(dist(g, along(r - a * g, b, s_range)));
+    }
+    for s in [s_range.0, s_range.1] {
+        best = best.min(dist(along(r - b * s, a, g_range), s));
+    }
+    best
 }
 
 /// Signed distance of `g` outside `[lo, hi]` (negative inside).
@@ -296,8 +508,31 @@ mod tests {
             gamma: m.gamma,
             gain: (0.8, 1.2),
             delayed_gain: m.alpha_e[(0, 0)],
+            // As if `alpha_e_scales = [0, 1]`.
+            delayed_range: (0.0, m.alpha_e[(0, 0)]),
             history: 1,
+            rpi: None,
         }
+    }
+
+    #[test]
+    fn log_histogram_quantiles_by_hand() {
+        let mut h = LogHistogram::default();
+        assert_eq!(h.quantile(0.5), None);
+        for v in 1..=100 {
+            h.push(v as f64);
+        }
+        // Ranks 0..99 hold 1..100: rank floor(0.95 * 100) = 95 is 96, rank 99 (the cap) 100.
+        for (q, want) in [(0.95, 96.0), (0.5, 51.0), (1.0, 100.0), (0.0, 1.0)] {
+            let got = h.quantile(q).unwrap();
+            assert!((got / want - 1.0).abs() < 1.2e-3, "q {q}: {got}");
+        }
+        // Zeros come first; NaN and negatives are not counted.
+        for v in [0.0, 0.0, f64::NAN, -1.0] {
+            h.push(v);
+        }
+        assert_eq!(h.quantile(0.0), Some(0.0));
+        assert!((h.quantile(0.5).unwrap() / 50.0 - 1.0).abs() < 1.2e-3);
     }
 
     #[test]
@@ -305,7 +540,7 @@ mod tests {
         let m = ErrorModel::nominal(0.05, [0.1, 0.1], 0.4);
         let records = simulate(&m, 1.1, 0.7, 60);
         let c = coverage(&records, &[Some(polytope(&m))]).unwrap();
-        assert_eq!((c.steps, c.steps_covered), (59, 59));
+        assert_eq!((c.steps, c.steps_covered, c.exact_covered), (59, 59, 59));
         assert_eq!(c.worst_gain_ratio, Some(1.1));
         // The unmodelled part is exactly 0.7 x_e d(u-e): its ratio is 0.7 x_e = 0.28.
         // Within the histogram's resolution (0.12%).
@@ -331,9 +566,26 @@ mod tests {
         let records = simulate(&m, 1.0, 2.0, 30);
         let c = coverage(&records, &[Some(polytope(&m))]).unwrap();
         assert_eq!(
-            (c.gain_covered, c.delayed_covered, c.steps_covered),
-            (29, 0, 0)
+            (
+                c.gain_covered,
+                c.delayed_covered,
+                c.steps_covered,
+                c.exact_covered
+            ),
+            (29, 0, 0, 0)
         );
+        // A delayed term of the allowed size but turned by 90 degrees: the necessary test
+        // passes at every step, but a member of the polytope reproduces a step only where some
+        // other gain g' happens to make up the turn (the exact figure is what "at most" is
+        // measured against).
+        let turned = ErrorModel {
+            alpha_e: Matrix2::new(0.0, -1.0, 1.0, 0.0) * m.alpha_e[(0, 0)],
+            ..m
+        };
+        let records = simulate(&turned, 1.0, 0.7, 30);
+        let c = coverage(&records, &[Some(polytope(&m))]).unwrap();
+        assert_eq!(c.steps_covered, 29);
+        assert!(c.exact_covered < 29 / 2, "{}", c.exact_covered);
         // No MPC robot: nothing to assess.
         assert!(coverage(&records, &[None]).is_none());
     }

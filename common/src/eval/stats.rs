@@ -1,9 +1,8 @@
 //! Ensemble statistics: the mean of `n` runs with its standard deviation and a 95% confidence
-//! interval (Student's t), and the rule by which a difference is called: two cases differ only
-//! when their intervals do not overlap.
+//! interval (Student's t). Comparisons of two cases are not made from these intervals (members
+//! are paired across cases): [`crate::eval::compare`].
 
 use serde::{Deserialize, Serialize};
-use std::cmp::Ordering;
 
 /// Two-sided 95% quantiles `t_{0.975}(df)` of Student's t for `df = 1..=30`.
 const T975: [f64; 30] = [
@@ -80,20 +79,6 @@ impl Estimate {
         0.5 * (self.ci95[1] - self.ci95[0])
     }
 
-    /// `Less` if this interval lies wholly below `other`'s, `Greater` if wholly above, `None`
-    /// if they overlap (no difference can be called) or either has a single run.
-    pub fn compare(&self, other: &Self) -> Option<Ordering> {
-        if self.n < 2 || other.n < 2 {
-            None
-        } else if self.ci95[1] < other.ci95[0] {
-            Some(Ordering::Less)
-        } else if self.ci95[0] > other.ci95[1] {
-            Some(Ordering::Greater)
-        } else {
-            None
-        }
-    }
-
     /// `mean +- half-width` with `digits` decimals (just the mean for one run).
     pub fn show(&self, digits: usize) -> String {
         if self.n > 1 {
@@ -107,15 +92,6 @@ impl Estimate {
         } else {
             format!("{:.*}", digits, self.mean)
         }
-    }
-}
-
-/// The verdict on "is `a` lower than `b`": the words RESULTS.md uses.
-pub fn verdict(a: &Estimate, b: &Estimate, a_name: &str, b_name: &str) -> String {
-    match a.compare(b) {
-        Some(Ordering::Less) => format!("{a_name} lower"),
-        Some(Ordering::Greater) => format!("{b_name} lower"),
-        _ => format!("no difference at {} runs", a.n.min(b.n)),
     }
 }
 
@@ -153,18 +129,5 @@ mod tests {
         assert!((t975(50) - 2.009).abs() < 0.002, "{}", t975(50));
         assert!((t975(1000) - 1.962).abs() < 0.002, "{}", t975(1000));
         assert!(t975(0).is_infinite());
-    }
-
-    #[test]
-    fn differences_are_called_only_when_intervals_separate() {
-        let low = Estimate::of(&[1.0, 1.1, 0.9, 1.0]).unwrap();
-        let high = Estimate::of(&[2.0, 2.1, 1.9, 2.0]).unwrap();
-        let wide = Estimate::of(&[0.0, 3.0, 1.0, 2.0]).unwrap();
-        assert_eq!(low.compare(&high), Some(Ordering::Less));
-        assert_eq!(high.compare(&low), Some(Ordering::Greater));
-        assert_eq!(low.compare(&wide), None);
-        assert_eq!(verdict(&low, &high, "A", "B"), "A lower");
-        assert_eq!(verdict(&high, &low, "A", "B"), "B lower");
-        assert_eq!(verdict(&low, &wide, "A", "B"), "no difference at 4 runs");
     }
 }

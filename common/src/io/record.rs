@@ -443,9 +443,7 @@ impl SummaryStream {
         s: &crate::io::scenario::Scenario,
         script: Option<&crate::security::attack::AttackScript>,
     ) -> Self {
-        let polytopes: Vec<_> = (0..s.robots())
-            .map(|l| s.polytope(crate::RobotId::from_index(l)))
-            .collect();
+        let polytopes = s.polytopes();
         Self {
             metrics: crate::eval::metrics::MetricsStream::new(
                 s.robots(),

@@ -335,7 +335,8 @@ pub struct MpcSection {
     /// Re-solve policy.
     pub resolve: ResolveMode,
     /// The solver of Theorem 5.1's problems: `clarabel` (default) or `dense`, the small
-    /// dense interior-point method of `math::ipm` (2-4x faster, no BLAS).
+    /// dense interior-point method of `math::ipm` (no BLAS; what it cannot certify it hands
+    /// to clarabel, README "Solvers").
     pub solver: Backend,
     /// Triggered policy: re-solve when the LK value falls below this.
     pub shrink: f64,
@@ -349,6 +350,12 @@ pub struct MpcSection {
     pub offline_ratio: f64,
     /// Offline policy: the size `|d|` the outermost set is first tried at.
     pub offline_outer: f64,
+    /// The bounded-disturbance certificate's box `(w_pos_max, w_vel_max)` (m, m/s): what the
+    /// loop's residual `w(u) = d(u+1) - (alpha + g gamma F*) d(u)` may be at every step for
+    /// the certified ellipsoid to stay invariant (`math::rpi`, docs/CERTIFICATE.md says how the
+    /// default was calibrated).
+    #[serde(deserialize_with = "crate::pairs::pair")]
+    pub disturbance: [f64; 2],
 }
 
 impl Default for MpcSection {
@@ -370,6 +377,7 @@ impl Default for MpcSection {
             offline_levels: 30,
             offline_ratio: 0.7,
             offline_outer: 2.0,
+            disturbance: [0.02, 0.8],
         }
     }
 }
@@ -996,6 +1004,24 @@ impl Scenario {
             .vertices(&self.mpc.gamma_scales, delayed)
     }
 
+    /// Every robot's [`Scenario::polytope`], each distinct one computed once (a robot's
+    /// polytope differs from another's only through its `x_e`; a swarm has few of them, and
+    /// the bounded-disturbance certificate costs some 60 ms of LMI solves).
+    pub fn polytopes(&self) -> Vec<Option<crate::eval::certificate::Polytope>> {
+        let mut done: Vec<(u64, Option<crate::eval::certificate::Polytope>)> = Vec::new();
+        (0..self.robots())
+            .map(|l| {
+                let key = self.mpc.x_e[l].to_bits();
+                if let Some((_, p)) = done.iter().find(|(k, _)| *k == key) {
+                    return *p;
+                }
+                let p = self.polytope(RobotId::from_index(l));
+                done.push((key, p));
+                p
+            })
+            .collect()
+    }
+
     /// What robot `l`'s certificate assumes ([`crate::eval::certificate`]); `None` without an LMI MPC.
     pub fn polytope(&self, l: RobotId) -> Option<crate::eval::certificate::Polytope> {
         if !self.control.parts().1.is_mpc() {
@@ -1013,12 +1039,63 @@ impl Scenario {
                         .fold(0.0f64, |a, s| a.max(s.abs()))
             }
         };
+        let scales = &self.mpc.alpha_e_scales;
+        let delayed_range = match self.control.parts().1 {
+            FeedbackKind::StandardMpc => (0.0, 0.0),
+            _ => {
+                let x_e = self.mpc.x_e[l.index()];
+                (
+                    x_e * scales.iter().copied().fold(f64::INFINITY, f64::min),
+                    x_e * scales.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+                )
+            }
+        };
         Some(crate::eval::certificate::Polytope {
             alpha: m.alpha,
             gamma: m.gamma,
             gain: self.gamma_range(),
             delayed_gain: delayed,
+            delayed_range,
             history: self.mpc_history(),
+            rpi: self.rpi_premise(l),
+        })
+    }
+
+    /// The bounded-disturbance certificate of robot `l` ([`crate::math::rpi`]): the reference
+    /// gain `F*` is the offline design's innermost set's (the gain the offline policy uses
+    /// near consensus; the other policies' gains are measured against it, their difference
+    /// counted in the residual), the loops are `alpha + g gamma F*` at the polytope's gain
+    /// scales, the box is `mpc.disturbance`. `None` when the design has no set.
+    pub fn rpi_premise(&self, l: RobotId) -> Option<crate::eval::certificate::RpiPremise> {
+        let sets = crate::io::offline::load_or_compute(
+            &self.vertices(l),
+            &self.theorem_params(),
+            &self.offline_design(),
+        )
+        .ok()?;
+        let gain = sets.sets.last()?.solution.gain;
+        let m = self.error_model(l);
+        let loops: Vec<_> = self
+            .mpc
+            .gamma_scales
+            .iter()
+            .map(|g| m.alpha + m.gamma * *g * gain)
+            .collect();
+        let disturbance = crate::math::rpi::Disturbance {
+            pos: self.mpc.disturbance[0],
+            vel: self.mpc.disturbance[1],
+        };
+        let settings = SolverSettings {
+            tolerance: 1e-9,
+            ..SolverSettings::tuned()
+        };
+        let certificate = crate::math::rpi::certify(&loops, &disturbance, &settings)
+            .ok()
+            .flatten();
+        Some(crate::eval::certificate::RpiPremise {
+            gain,
+            disturbance,
+            certificate,
         })
     }
 
@@ -1031,12 +1108,18 @@ impl Scenario {
                 max_age: self.mpc.max_age,
                 retry_every: self.mpc.retry_every,
             },
-            ResolveMode::Offline => ResolvePolicy::Offline(OfflineDesign {
-                levels: self.mpc.offline_levels,
-                ratio: self.mpc.offline_ratio,
-                outer: self.mpc.offline_outer,
-                history: self.mpc_history(),
-            }),
+            ResolveMode::Offline => ResolvePolicy::Offline(self.offline_design()),
+        }
+    }
+
+    /// How the offline policy's nested sets are built (also what the bounded-disturbance
+    /// certificate's reference gain comes from, whatever the policy).
+    pub fn offline_design(&self) -> OfflineDesign {
+        OfflineDesign {
+            levels: self.mpc.offline_levels,
+            ratio: self.mpc.offline_ratio,
+            outer: self.mpc.offline_outer,
+            history: self.mpc_history(),
         }
     }
 
@@ -1254,6 +1337,13 @@ impl Scenario {
             positive(*v, item("mpc.y_d", i))?;
         }
         positive(m.y_v, field("mpc.y_v"))?;
+        for (i, v) in m.disturbance.iter().enumerate() {
+            ensure(
+                v.is_finite() && (1e-12..=1e8).contains(v),
+                item("mpc.disturbance", i),
+                format!("must be in [1e-12, 1e8], got {v}"),
+            )?;
+        }
         ensure(
             (1e-6..=1e8).contains(&m.v_max),
             field("mpc.v_max"),

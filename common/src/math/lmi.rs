@@ -540,6 +540,11 @@ impl LmiProblem {
         self.objective[v.0] += coef;
     }
 
+    /// Adds `coef * v[j][j]` to the objective.
+    pub fn minimize_diagonal(&mut self, v: SymVar, j: usize, coef: f64) {
+        self.objective[v.first + svec_index(j, j)] += coef;
+    }
+
     /// Adds `coef * trace(v)` to the objective.
     pub fn minimize_trace(&mut self, v: SymVar, coef: f64) {
         for j in 0..v.n {

@@ -11,3 +11,4 @@ pub mod numerics;
 pub mod offline;
 pub mod plant;
 pub mod robustness;
+pub mod rpi;

@@ -8,7 +8,9 @@ use common::eval::stats::Estimate;
 use common::io::script::KINDS;
 use common::security::attack::AttackScript;
 
-use super::{cell, verdict, Case, Ctx, Member, Report};
+use super::verdicts::{Comparison, Family, Side};
+use super::{cell, Case, Ctx, Member, Report};
+use common::eval::compare::{Method, DEFAULT_MARGIN};
 
 /// Every defence off, authentication included.
 const OFF: [&str; 4] = [
@@ -65,12 +67,28 @@ pub(super) fn attacks(ctx: &Ctx<'_>) -> Result<bool> {
         "time to detect (s)",
         "outsider samples accepted (off / on)",
     ];
+    let mut family = Family::new(
+        "attacks: defences on against off (window RMSE factor of d1)",
+        DEFAULT_MARGIN,
+    );
+    for (i, kind) in kinds.iter().enumerate() {
+        let (off, on) = (&done[1 + 2 * i], &done[2 + 2 * i]);
+        let f = |m: &[Member]| factors(m, clean, windows[i]);
+        family.push(Comparison::new(
+            kind,
+            "window RMSE factor",
+            Method::T,
+            Side::from_values("defences", on, &f(on)),
+            Side::from_values("no defence", off, &f(off)),
+        ));
+    }
+    let decided = family.decide();
     let rows: Vec<Vec<String>> = kinds
         .iter()
         .enumerate()
         .map(|(i, kind)| {
             let (off, on) = (&done[1 + 2 * i], &done[2 + 2 * i]);
-            attack_row(kind, windows[i], clean, off, on)
+            attack_row(kind, windows[i], clean, off, on, decided.words(i))
         })
         .collect();
     let mut report = Report::new(format!(
@@ -78,29 +96,35 @@ pub(super) fn attacks(ctx: &Ctx<'_>) -> Result<bool> {
         ctx.provenance()
     ));
     report.table(&header, &rows);
+    report.text("\n");
+    report.family(&decided);
+    report.members_of(&done);
     ctx.write("attacks", &report)?;
     Ok(true)
 }
 
-/// One attack's row: the window factors with defences off and on, their verdict, and what the
-/// defences detected.
+/// Each member's window RMSE of `d1` as a factor of the clean member's (member k against
+/// the clean member k: the same initial states).
+fn factors(members: &[Member], clean: &[Member], (from, to): (u64, u64)) -> Vec<f64> {
+    members
+        .iter()
+        .zip(clean)
+        .map(|(m, c)| m.window_rms(from, to) / c.window_rms(from, to).max(1e-12))
+        .collect()
+}
+
+/// One attack's row: the window factors with defences off and on, their verdict (decided
+/// with the other attacks'), and what the defences detected.
 fn attack_row(
     kind: &str,
-    (from, to): (u64, u64),
+    window: (u64, u64),
     clean: &[Member],
     off: &[Member],
     on: &[Member],
+    verdict: String,
 ) -> Vec<String> {
-    // Member k against the clean member k: the same initial states.
-    let factors = |members: &[Member]| {
-        let f: Vec<f64> = members
-            .iter()
-            .zip(clean)
-            .map(|(m, c)| m.window_rms(from, to) / c.window_rms(from, to).max(1e-12))
-            .collect();
-        Estimate::of(&f)
-    };
-    let (f_off, f_on) = (factors(off), factors(on));
+    let f_off = Estimate::of(&factors(off, clean, window));
+    let f_on = Estimate::of(&factors(on, clean, window));
     let reports: Vec<&AttackReport> = on
         .iter()
         .filter_map(|m| m.summary.attacks.as_ref())
@@ -124,7 +148,7 @@ fn attack_row(
         kind.to_string(),
         cell(f_off, 2),
         cell(f_on, 2),
-        verdict(f_on, f_off, "defences", "no defence"),
+        verdict,
         cell(detections, 1),
         cell(false_alarms, 1),
         time_to_detect(&reports),

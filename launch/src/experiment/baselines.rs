@@ -7,7 +7,9 @@ use std::path::{Path, PathBuf};
 use common::io::scenario::Scenario;
 use common::{RobotId, State};
 
-use super::{cell, estimate, verdict, Case, Ctx, Member, Report};
+use super::verdicts::{Comparison, Family, Side};
+use super::{cell, estimate, Case, Ctx, Member, Report};
+use common::eval::compare::{Method, DEFAULT_MARGIN};
 
 const FEEDFORWARDS: [&str; 3] = ["learned", "nominal", "none"];
 const FEEDBACKS: [&str; 4] = ["theorem51", "standard_mpc", "lqr", "sliding_mode"];
@@ -56,6 +58,7 @@ pub(super) fn baselines(ctx: &Ctx<'_>) -> Result<bool> {
     factorial_table(&mut report, &done);
     verdict_tables(&mut report, &done);
     figures(ctx, &done);
+    report.members_of(&done);
     ctx.write("baselines", &report)?;
     Ok(true)
 }
@@ -94,59 +97,74 @@ fn factorial_table(report: &mut Report, done: &[Vec<Member>]) {
 }
 
 /// What the learning buys (the same feedback, another feed-forward) and what the feedback buys
-/// (the same feed-forward, another feedback), on mean RMSE d1.
+/// (the same feed-forward, another feedback), on mean RMSE d1: two families, each a table of
+/// verdicts and the differences behind them.
 fn verdict_tables(report: &mut Report, done: &[Vec<Member>]) {
     let d1 = |m: &Member| m.rmse_d(0);
-    let mut learning = Vec::new();
+    let compare = |context: String, a: Side, b: Side| {
+        Comparison::new(&context, "mean RMSE d1", Method::T, a, b)
+    };
+    // Feed-forward pairs (indices into FEEDFORWARDS) and feedback pairs (into FEEDBACKS).
+    let ff_pairs = [(0, 1), (0, 2), (1, 2)];
+    let fb_pairs = [(0, 1), (0, 2), (1, 2), (0, 3)];
+    let mut learning = Family::new("baselines: what the feed-forward buys", DEFAULT_MARGIN);
     for (fi, (forcing, _)) in FORCING.iter().enumerate() {
         for (fbi, fb) in FEEDBACKS.iter().enumerate() {
-            let e = |ff: usize| estimate(at(done, fi, ff, fbi), d1);
-            learning.push(vec![
-                forcing.to_string(),
-                fb.to_string(),
-                verdict(e(0), e(1), "learned", "nominal"),
-                verdict(e(0), e(2), "learned", "none"),
-                verdict(e(1), e(2), "nominal", "none"),
-            ]);
+            for (x, y) in ff_pairs {
+                let side = |ff: usize| Side::of(FEEDFORWARDS[ff], at(done, fi, ff, fbi), d1);
+                learning.push(compare(format!("{forcing} / {fb}"), side(x), side(y)));
+            }
         }
     }
-    report.text("\nWhat the feed-forward buys (mean RMSE d1, the same feedback):\n\n");
-    report.table(
-        &[
-            "forcing",
-            "feedback",
-            "learned vs nominal",
-            "learned vs none",
-            "nominal vs none",
-        ],
-        &learning,
-    );
-    let mut feedback = Vec::new();
+    let mut feedback = Family::new("baselines: what the feedback buys", DEFAULT_MARGIN);
     for (fi, (forcing, _)) in FORCING.iter().enumerate() {
         for (ffi, ff) in FEEDFORWARDS.iter().enumerate() {
-            let e = |fb: usize| estimate(at(done, fi, ffi, fb), d1);
-            feedback.push(vec![
-                forcing.to_string(),
-                ff.to_string(),
-                verdict(e(0), e(1), "theorem51", "standard_mpc"),
-                verdict(e(0), e(2), "theorem51", "lqr"),
-                verdict(e(1), e(2), "standard_mpc", "lqr"),
-                verdict(e(0), e(3), "theorem51", "sliding_mode"),
-            ]);
+            for (x, y) in fb_pairs {
+                let side = |fb: usize| Side::of(FEEDBACKS[fb], at(done, fi, ffi, fb), d1);
+                feedback.push(compare(format!("{forcing} / {ff}"), side(x), side(y)));
+            }
         }
     }
-    report.text("\nWhat the feedback buys (mean RMSE d1, the same feed-forward):\n\n");
-    report.table(
-        &[
-            "forcing",
-            "feed-forward",
-            "theorem51 vs standard_mpc",
-            "theorem51 vs lqr",
-            "standard_mpc vs lqr",
-            "theorem51 vs sliding_mode",
-        ],
-        &feedback,
-    );
+    let (learning, feedback) = (learning.decide(), feedback.decide());
+    let rows = |d: &super::verdicts::Decided, outer: &[&str], per: usize| -> Vec<Vec<String>> {
+        d.decisions
+            .chunks(per)
+            .map(|chunk| {
+                let mut row: Vec<String> = chunk[0]
+                    .comparison
+                    .context
+                    .split(" / ")
+                    .map(String::from)
+                    .collect();
+                row.extend(chunk.iter().map(|c| c.words()));
+                debug_assert_eq!(row.len(), outer.len());
+                row
+            })
+            .collect()
+    };
+    report.text("\nWhat the feed-forward buys (mean RMSE d1, the same feedback; paired):\n\n");
+    let header = [
+        "forcing",
+        "feedback",
+        "learned vs nominal",
+        "learned vs none",
+        "nominal vs none",
+    ];
+    report.table(&header, &rows(&learning, &header, ff_pairs.len()));
+    report.text("\n");
+    report.family(&learning);
+    report.text("\nWhat the feedback buys (mean RMSE d1, the same feed-forward; paired):\n\n");
+    let header = [
+        "forcing",
+        "feed-forward",
+        "theorem51 vs standard_mpc",
+        "theorem51 vs lqr",
+        "standard_mpc vs lqr",
+        "theorem51 vs sliding_mode",
+    ];
+    report.table(&header, &rows(&feedback, &header, fb_pairs.len()));
+    report.text("\n");
+    report.family(&feedback);
 }
 
 /// `k/N` runs converged, and the median time of those that did.

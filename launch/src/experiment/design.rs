@@ -113,6 +113,7 @@ pub(super) fn resolve(ctx: &Ctx<'_>) -> Result<bool> {
     report.headline_verdicts(&done[1], &done[0], "triggered", "every step");
     report.text("\nOffline against every step:\n\n");
     report.headline_verdicts(&done[2], &done[0], "offline", "every step");
+    report.members_of(&done);
     ctx.write("resolve", &report)?;
     Ok(true)
 }
@@ -139,7 +140,8 @@ pub(super) fn certificate(ctx: &Ctx<'_>) -> Result<bool> {
         "v2 divided by",
         "gain in polytope (% of steps)",
         "delayed-term bound held (%)",
-        "both (%)",
+        "both necessary tests (at most, %)",
+        "inside the polytope (exact, %)",
         "input-gain ratio seen",
         "mean RMSE d1",
         "mean RMSE d2",
@@ -162,6 +164,7 @@ pub(super) fn certificate(ctx: &Ctx<'_>) -> Result<bool> {
                 cell(estimate(m, share(|c| c.gain_covered)), 1),
                 cell(estimate(m, share(|c| c.delayed_covered)), 1),
                 cell(estimate(m, share(|c| c.steps_covered)), 1),
+                cell(estimate(m, share(|c| c.exact_covered)), 1),
                 format!("{:.3}-{:.3}", range[0], range[1]),
                 cell(estimate(m, |m| m.rmse_d(0)), 4),
                 cell(estimate(m, |m| m.rmse_d(1)), 4),
@@ -176,6 +179,78 @@ pub(super) fn certificate(ctx: &Ctx<'_>) -> Result<bool> {
     report.table(&header, &rows);
     report.text("\n");
     report.headline_verdicts(&done[1], &done[0], "certified", "learned");
+    let base = ctx.scenario(&[])?;
+    report.text(&format!(
+        "\nThe bounded-disturbance certificate (`common/src/math/rpi.rs`): an ellipsoid robust positively invariant for `d(u+1) = (alpha + g gamma F*) d(u) + w(u)`, `g` in [0.8, 1.2], `w` in the box `mpc.disturbance` = ({}, {}) (calibrated on a run that is not evaluated: docs/CERTIFICATE.md), `F*` the offline design's innermost gain. Premise: `g` in the range and `w` in the box at the step. Escapes: steps inside the ellipsoid, with the premise, whose successor is outside (a wrong certificate if any). Tail: the last {} s. {}\n\n",
+        base.mpc.disturbance[0],
+        base.mpc.disturbance[1],
+        common::eval::metrics::TAIL_S,
+        ctx.provenance()
+    ));
+    let (header, rows) = rpi_rows(&done);
+    report.table(&header, &rows);
+    report.members_of(&done);
     ctx.write("certificate", &report)?;
     Ok(true)
+}
+
+/// The bounded-disturbance certificate per case and robot: premise, certified bounds against
+/// the observed tail.
+fn rpi_rows(done: &[Vec<Member>]) -> ([&'static str; 9], Vec<Vec<String>>) {
+    let header = [
+        "v2 divided by",
+        "robot",
+        "premise held (% of steps)",
+        "certified bound abs(d1)",
+        "tail max abs(d1)",
+        "members with the tail within the bound",
+        "certified bound abs(d2)",
+        "tail max abs(d2)",
+        "escapes",
+    ];
+    let mut rows = Vec::new();
+    for (label, m) in ["k_hat (paper)", "k_hat kept in the certified range"]
+        .iter()
+        .zip(done)
+    {
+        let robots = m
+            .first()
+            .map_or(0, |m| m.summary.final_.tail_max_consensus.len());
+        for l in 0..robots {
+            let rpi = |m: &Member| {
+                m.summary
+                    .certificate
+                    .as_ref()
+                    .and_then(|c| c.robots.get(l))
+                    .and_then(|r| r.rpi.clone().map(|x| (r.steps, x)))
+            };
+            let Some((_, first)) = m.first().and_then(rpi) else {
+                continue;
+            };
+            let bound = first.bound.unwrap_or([f64::NAN; 2]);
+            let tail = |i: usize| move |m: &Member| m.summary.final_.tail_max_consensus[l][i];
+            let within = m
+                .iter()
+                .filter(|m| (0..2).all(|i| tail(i)(m) <= bound[i]))
+                .count();
+            let premise = |m: &Member| {
+                rpi(m).map_or(f64::NAN, |(steps, r)| {
+                    100.0 * r.steps_covered as f64 / steps.max(1) as f64
+                })
+            };
+            let escapes: u64 = m.iter().filter_map(rpi).map(|(_, r)| r.escapes).sum();
+            rows.push(vec![
+                label.to_string(),
+                (l + 1).to_string(),
+                cell(estimate(m, premise), 1),
+                format!("{:.4}", bound[0]),
+                cell(estimate(m, tail(0)), 4),
+                format!("{within} of {}", m.len()),
+                format!("{:.3}", bound[1]),
+                cell(estimate(m, tail(1)), 3),
+                escapes.to_string(),
+            ]);
+        }
+    }
+    (header, rows)
 }

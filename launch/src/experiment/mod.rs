@@ -11,9 +11,15 @@
 //! position and velocity (seeded by `--ensemble-seed` and `k`, the same for every case, so
 //! cases are compared on the same starts), with the sensor-noise seed and every random
 //! attack's seed moved by `k`. Each metric is reported as the mean and the half-width of its
-//! 95% confidence interval (Student's t, [`common::eval::stats`]); a difference between two cases is
-//! called only when their intervals do not overlap, otherwise the verdict reads "no difference
-//! at N runs". Without `--ensemble` every case runs once, unperturbed.
+//! 95% confidence interval (Student's t, [`common::eval::stats`]). Two cases are compared
+//! member by member (`verdicts`): the interval of the per-member difference (t for means, a
+//! seeded bootstrap for maxima and counts), Holm's correction within the claim's named family,
+//! and one of "A lower", "B lower", "equivalent within M" (two one-sided tests against the
+//! family's margin, 5% of B unless the claim fixes one) or "undecided at N runs". Besides
+//! `<name>.md` and `<name>.csv`, an experiment with verdicts writes `<name>.verdicts.csv`
+//! (every comparison: difference, intervals, p-values, verdict) and `<name>.members.csv` (the
+//! per-member values they come from, long format). Without `--ensemble` every case runs once,
+//! unperturbed, and no verdict can be given.
 //!
 //! - `delays`: the paper's Table 2, delays of 1, 5, 10 samples;
 //! - `fls`: Table 3, T3 vs T2 vs T1, in the paper scenario and where the unknown is a function
@@ -36,6 +42,7 @@ mod design;
 mod network;
 mod paper;
 mod resilience;
+mod verdicts;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
@@ -53,6 +60,7 @@ use common::io::record::Summary;
 use common::io::scenario::Scenario;
 
 use crate::supervise::{spawn_logged, Proc};
+use verdicts::{Comparison, Decided, Family, Side};
 
 /// Half-width of the uniform jitter added to each initial position and velocity of an ensemble
 /// member (the paper's initial states lie in [-1, 1]).
@@ -174,6 +182,12 @@ struct Row {
 #[derive(Debug)]
 struct Member {
     dir: PathBuf,
+    /// The case's label.
+    case: String,
+    /// Member index `k`.
+    member: usize,
+    /// The jitter seed of member `k` (`None` without an ensemble).
+    seed: Option<u64>,
     summary: Summary,
     rows: Vec<Row>,
     ts_s: f64,
@@ -257,14 +271,6 @@ fn cell(e: Option<Estimate>, digits: usize) -> String {
     e.map_or("-".into(), |e| e.show(digits))
 }
 
-/// The verdict on two cases' estimates, or why there is none.
-fn verdict(a: Option<Estimate>, b: Option<Estimate>, a_name: &str, b_name: &str) -> String {
-    match (a, b) {
-        (Some(a), Some(b)) => common::eval::stats::verdict(&a, &b, a_name, b_name),
-        _ => "-".into(),
-    }
-}
-
 /// Everything an experiment needs: its arguments, where it writes, the stop flag.
 struct Ctx<'a> {
     args: &'a ExperimentArgs,
@@ -302,19 +308,24 @@ impl Ctx<'_> {
 
     /// The overrides of member `k` of a case: the case's, then (in an ensemble) the jittered
     /// initial states and the moved noise seed.
+    /// The seed of member `k`'s jitter, `None` without an ensemble (every case shares it).
+    fn member_seed(&self, k: usize) -> Option<u64> {
+        (self.n() > 1).then(|| {
+            self.args
+                .ensemble_seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add(k as u64)
+        })
+    }
+
     fn member_sets(&self, case: &Case, k: usize) -> Result<Vec<String>> {
         let mut sets = self.args.overrides.clone();
         if let Some(d) = self.args.duration_s {
             sets.push(format!("run.duration_s={d}"));
         }
         sets.extend_from_slice(&case.sets);
-        if self.n() > 1 {
+        if let Some(seed) = self.member_seed(k) {
             let s = self.scenario(&case.sets)?;
-            let seed = self
-                .args
-                .ensemble_seed
-                .wrapping_mul(1_000_003)
-                .wrapping_add(k as u64);
             let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
             let mut jitter = || JITTER * (2.0 * rng.random::<f64>() - 1.0);
             let states: Vec<String> = s
@@ -460,7 +471,11 @@ impl Ctx<'_> {
                     );
                 }
                 let s = self.scenario(&cases[job.case].sets)?;
-                done[job.case][job.member] = Some(read_member(&job.dir, s.run.ts_s)?);
+                let mut m = read_member(&job.dir, s.run.ts_s)?;
+                m.case = cases[job.case].label.clone();
+                m.member = job.member;
+                m.seed = self.member_seed(job.member);
+                done[job.case][job.member] = Some(m);
                 if job.member > 0 && s.robots() > KEEP_ALL_UP_TO_ROBOTS {
                     slim(&job.dir);
                 }
@@ -481,6 +496,27 @@ impl Ctx<'_> {
     fn write(&self, name: &str, report: &Report) -> Result<()> {
         std::fs::write(self.out.join(format!("{name}.md")), &report.md)?;
         std::fs::write(self.out.join(format!("{name}.csv")), &report.csv)?;
+        if !report.verdicts.is_empty() {
+            let mut v = String::from(verdicts::VERDICT_HEADER) + "\n";
+            for row in &report.verdicts {
+                v += row;
+                v.push('\n');
+            }
+            std::fs::write(self.out.join(format!("{name}.verdicts.csv")), v)?;
+        }
+        if !report.members.is_empty() {
+            let mut m = String::from(verdicts::MEMBER_HEADER) + "\n";
+            for ((case, metric, member), (seed, value)) in &report.members {
+                let seed = seed.map_or(String::new(), |s| s.to_string());
+                let _ = writeln!(
+                    m,
+                    "{},{member},{seed},{},{value:e}",
+                    verdicts::quoted(case),
+                    verdicts::quoted(metric)
+                );
+            }
+            std::fs::write(self.out.join(format!("{name}.members.csv")), m)?;
+        }
         print!("{}", report.md);
         println!("tables: {}", self.out.display());
         Ok(())
@@ -551,6 +587,9 @@ fn read_member(dir: &Path, ts_s: f64) -> Result<Member> {
     .with_context(|| format!("parsing {}/summary.json", dir.display()))?;
     Ok(Member {
         dir: dir.to_path_buf(),
+        case: String::new(),
+        member: 0,
+        seed: None,
         summary,
         rows: read_rows(&dir.join("trajectory.csv"))?,
         ts_s,
@@ -591,11 +630,15 @@ fn reseeded(text: &str, k: u64) -> String {
         .join("\n")
 }
 
-/// An experiment's output: the markdown (prose and tables) and the CSV of its tables.
+/// An experiment's output: the markdown (prose and tables), the CSV of its tables, the rows of
+/// its verdict table and the per-member values behind the verdicts.
 #[derive(Debug, Default)]
 struct Report {
     md: String,
     csv: String,
+    verdicts: Vec<String>,
+    /// `(case, metric, member) -> (seed, value)`, sorted.
+    members: std::collections::BTreeMap<(String, String, usize), (Option<u64>, f64)>,
 }
 
 impl Report {
@@ -603,7 +646,60 @@ impl Report {
     fn new(intro: impl Into<String>) -> Self {
         Self {
             md: intro.into(),
-            csv: String::new(),
+            ..Self::default()
+        }
+    }
+
+    /// Every member's standard figures into the tidy data: per robot (in runs of at most
+    /// [`KEEP_ALL_UP_TO_ROBOTS`] robots) or as the mean over robots (larger swarms), the RMSE of
+    /// `d1`, `d2`, the RMS of each state and of the command, the tail's largest `|d1|`, `|d2|`;
+    /// and the solves that failed.
+    fn members_of(&mut self, done: &[Vec<Member>]) {
+        for m in done.iter().flatten() {
+            let s = &m.summary;
+            let robots = s.rmse.consensus.len();
+            let mut put = |metric: String, value: f64| {
+                self.members
+                    .insert((m.case.clone(), metric, m.member), (m.seed, value));
+            };
+            let at = |v: &[[f64; 2]], l: usize, i: usize| v.get(l).map_or(f64::NAN, |r| r[i]);
+            let per_robot: [(&str, &dyn Fn(usize) -> f64); 7] = [
+                ("RMSE d1", &|l| at(&s.rmse.consensus, l, 0)),
+                ("RMSE d2", &|l| at(&s.rmse.consensus, l, 1)),
+                ("RMS a1", &|l| at(&s.rmse.state, l, 0)),
+                ("RMS a2", &|l| at(&s.rmse.state, l, 1)),
+                ("RMS v", &|l| {
+                    s.rms_input.get(l).copied().unwrap_or(f64::NAN)
+                }),
+                ("tail max abs(d1)", &|l| {
+                    at(&s.final_.tail_max_consensus, l, 0)
+                }),
+                ("tail max abs(d2)", &|l| {
+                    at(&s.final_.tail_max_consensus, l, 1)
+                }),
+            ];
+            for (name, f) in per_robot {
+                if robots <= KEEP_ALL_UP_TO_ROBOTS {
+                    for l in 0..robots {
+                        put(format!("{name} (robot {})", l + 1), f(l));
+                    }
+                } else {
+                    let mean = (0..robots).map(f).sum::<f64>() / robots.max(1) as f64;
+                    put(format!("{name} (mean over robots)"), mean);
+                }
+            }
+            put("solves failed".into(), s.sdp.infeasible as f64);
+        }
+    }
+
+    /// A decided family: its table into the markdown, its rows into the verdict data, its
+    /// members' values into the tidy data.
+    fn family(&mut self, d: &Decided) {
+        self.md += &d.markdown();
+        self.verdicts.extend(d.csv_rows());
+        for (case, v, metric) in d.member_values() {
+            self.members
+                .insert((case, metric, v.member), (v.seed, v.value));
         }
     }
 
@@ -626,19 +722,54 @@ impl Report {
         self.md += &table(header, rows);
     }
 
-    /// The verdicts of case `a` against case `b` on the headline metrics, as a markdown table.
+    /// Case `a` against case `b` on the headline metrics (mean RMSE d1 and d2, tail max
+    /// `|d1|`), paired, as one family of three.
     fn headline_verdicts(&mut self, a: &[Member], b: &[Member], a_name: &str, b_name: &str) {
-        let on =
-            |f: &dyn Fn(&Member) -> f64| verdict(estimate(a, f), estimate(b, f), a_name, b_name);
-        let row = vec![
-            on(&|m| m.rmse_d(0)),
-            on(&|m| m.rmse_d(1)),
-            on(&Member::tail_d1),
-        ];
-        self.md_table(
-            &["mean RMSE d1", "mean RMSE d2", "tail max abs(d1)"],
-            &[row],
+        let mut family = Family::new(
+            format!("{a_name} vs {b_name}"),
+            common::eval::compare::DEFAULT_MARGIN,
         );
+        for (metric, f) in HEADLINE {
+            family.push(Comparison::new(
+                "",
+                metric,
+                f.method,
+                Side::of(a_name, a, f.f),
+                Side::of(b_name, b, f.f),
+            ));
+        }
+        self.family(&family.decide());
+    }
+}
+
+/// The headline metrics and how each is compared.
+const HEADLINE: [(&str, Metric); 3] = [
+    ("mean RMSE d1", Metric::mean(|m| m.rmse_d(0))),
+    ("mean RMSE d2", Metric::mean(|m| m.rmse_d(1))),
+    ("tail max abs(d1)", Metric::extreme(Member::tail_d1)),
+];
+
+/// A per-member metric and its kind: a mean (Student's t on the differences) or a maximum or
+/// count (the bootstrap).
+#[derive(Clone, Copy)]
+struct Metric {
+    f: fn(&Member) -> f64,
+    method: common::eval::compare::Method,
+}
+
+impl Metric {
+    const fn mean(f: fn(&Member) -> f64) -> Self {
+        Self {
+            f,
+            method: common::eval::compare::Method::T,
+        }
+    }
+
+    const fn extreme(f: fn(&Member) -> f64) -> Self {
+        Self {
+            f,
+            method: common::eval::compare::Method::Bootstrap,
+        }
     }
 }
 

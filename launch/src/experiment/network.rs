@@ -12,7 +12,9 @@ use serde_json::Value;
 
 use common::eval::stats::Estimate;
 
-use super::{cell, estimate, verdict, Case, Ctx, Member, Report};
+use super::verdicts::{Comparison, Family, Side};
+use super::{cell, estimate, Case, Ctx, Member, Report};
+use common::eval::compare::{Method, DEFAULT_MARGIN};
 
 /// The link delays (ms) and losses (%) of the experiment.
 pub const LINK_DELAYS_MS: [u32; 4] = [0, 10, 50, 100];
@@ -169,26 +171,21 @@ pub(super) fn network(ctx: &Ctx<'_>) -> Result<bool> {
         "\nEach case against the ideal link across hosts (link-0ms-0pct), and the ideal link against one host (sample-delay-1): mean RMSE of d1 and d2.\n\n",
     );
     let ideal = 3;
-    let mut verdicts = Vec::new();
+    let mut family = Family::new(
+        "network: each case against the ideal link across hosts",
+        DEFAULT_MARGIN,
+    );
     for i in (0..cases.len()).filter(|&i| i != ideal) {
         let (a, b) = if i == 0 { (i, ideal) } else { (ideal, i) };
-        let on = |k: usize| {
-            verdict(
-                estimate(&done[a], |m| m.rmse_d(k)),
-                estimate(&done[b], |m| m.rmse_d(k)),
-                &cases[a].label,
-                &cases[b].label,
-            )
-        };
-        verdicts.push(vec![
-            format!("{} vs {}", cases[a].label, cases[b].label),
-            on(0),
-            on(1),
-        ]);
+        for (metric, k) in [("mean RMSE d1", 0), ("mean RMSE d2", 1)] {
+            let side = |c: usize| Side::of(&cases[c].label, &done[c], |m| m.rmse_d(k));
+            family.push(Comparison::new("", metric, Method::T, side(a), side(b)));
+        }
     }
-    report.md_table(&["comparison", "mean RMSE d1", "mean RMSE d2"], &verdicts);
+    report.family(&family.decide());
     let first = cases.iter().map(|c| c.label.clone()).zip(&done);
     ctx.d1_figure("network", "by network", first);
+    report.members_of(&done);
     ctx.write("network", &report)?;
     Ok(true)
 }

@@ -2,7 +2,9 @@
 
 use anyhow::Result;
 
-use super::{cell, estimate, verdict, Case, Ctx, Member, Report};
+use super::verdicts::{Comparison, Family, Side};
+use super::{cell, estimate, Case, Ctx, Member, Report};
+use common::eval::compare::{Method, DEFAULT_MARGIN};
 
 /// The paper's Table 2 (delay 1, 5, 10) and Table 3 (T3, T2, T1), rows a11, a12, ..., a42.
 const PAPER_TABLE2: [[f64; 3]; 8] = [
@@ -75,6 +77,7 @@ pub(super) fn delays(ctx: &Ctx<'_>) -> Result<bool> {
     comparisons(&mut report, &labels, &done, "delay");
     let first = labels.iter().map(|l| format!("delay {l}")).zip(&done);
     ctx.d1_figure("delays", "by delay", first);
+    report.members_of(&done);
     ctx.write("delays", &report)?;
     Ok(true)
 }
@@ -104,24 +107,33 @@ fn consensus_table(report: &mut Report, what: &str, labels: &[&str], done: &[Vec
     report.table(&header, &rows);
 }
 
-/// Every pair of cases compared on mean RMSE d1 and d2.
+/// Every later case against the first (the paper's delay 1), paired, on mean RMSE d1 and d2
+/// and each robot's RMS velocity (Table 2's own rows a_l2): one family.
 fn comparisons(report: &mut Report, labels: &[&str], done: &[Vec<Member>], what: &str) {
-    let mut rows = Vec::new();
-    for a in 0..labels.len() {
-        for b in a + 1..labels.len() {
-            let name = |i: usize| format!("{what} {}", labels[i]);
-            let on = |i: usize| {
-                verdict(
-                    estimate(&done[a], |m| m.rmse_d(i)),
-                    estimate(&done[b], |m| m.rmse_d(i)),
-                    &name(a),
-                    &name(b),
-                )
-            };
-            rows.push(vec![format!("{} vs {}", name(a), name(b)), on(0), on(1)]);
+    let mut family = Family::new(
+        format!("{what}: each against {what} {}", labels[0]),
+        DEFAULT_MARGIN,
+    );
+    let name = |i: usize| format!("{what} {}", labels[i]);
+    let robots = done[0].first().map_or(0, |m| m.summary.rmse.state.len());
+    for b in 1..labels.len() {
+        let pair = |metric: &str, f: &dyn Fn(&Member) -> f64| {
+            Comparison::new(
+                "",
+                metric,
+                Method::T,
+                Side::of(&name(b), &done[b], f),
+                Side::of(&name(0), &done[0], f),
+            )
+        };
+        family.push(pair("mean RMSE d1", &|m| m.rmse_d(0)));
+        family.push(pair("mean RMSE d2", &|m| m.rmse_d(1)));
+        for l in 0..robots {
+            let velocity = |m: &Member| m.summary.rmse.state.get(l).map_or(f64::NAN, |r| r[1]);
+            family.push(pair(&format!("RMS a{}2", l + 1), &velocity));
         }
     }
-    report.md_table(&["comparison", "mean RMSE d1", "mean RMSE d2"], &rows);
+    report.family(&family.decide());
 }
 
 /// One condition of the fuzzy-system experiment.
@@ -205,6 +217,7 @@ pub(super) fn fls(ctx: &Ctx<'_>) -> Result<bool> {
     }
     let first = kinds.iter().map(|k| format!("fuzzy {k}")).zip(paper);
     ctx.d1_figure("fls", "by fuzzy system, paper scenario", first);
+    report.members_of(&done);
     ctx.write("fls", &report)?;
     Ok(true)
 }
@@ -233,33 +246,25 @@ fn condition_tables(report: &mut Report, kinds: &[&str; 3], done: &[Vec<Member>]
             ]);
         }
         for other in [1, 2] {
-            let on = |f: &dyn Fn(&Member) -> f64| {
-                verdict(
-                    estimate(&group[0], f),
-                    estimate(&group[other], f),
-                    "T3",
-                    kinds[other],
+            let pair = |metric: &str, f: &dyn Fn(&Member) -> f64| {
+                Comparison::new(
+                    c.label,
+                    metric,
+                    Method::T,
+                    Side::of("T3", &group[0], f),
+                    Side::of(kinds[other], &group[other], f),
                 )
             };
-            verdicts.push(vec![
-                c.label.to_string(),
-                format!("T3 vs {}", kinds[other]),
-                on(&|m| m.rmse_d(0)),
-                on(&|m| m.rmse_d(1)),
-                on(&|m| m.rms_xi(XI_FROM_S)),
-            ]);
+            verdicts.push(pair("mean RMSE d1", &|m| m.rmse_d(0)));
+            verdicts.push(pair("mean RMSE d2", &|m| m.rmse_d(1)));
+            verdicts.push(pair("RMS xi", &|m| m.rms_xi(XI_FROM_S)));
         }
     }
     report.table(&header, &rows);
     report.text("\n");
-    report.md_table(
-        &[
-            "condition",
-            "comparison",
-            "mean RMSE d1",
-            "mean RMSE d2",
-            "RMS xi",
-        ],
-        &verdicts,
-    );
+    let mut family = Family::new("fuzzy systems: T3 against T2 and T1", DEFAULT_MARGIN);
+    for c in verdicts {
+        family.push(c);
+    }
+    report.family(&family.decide());
 }

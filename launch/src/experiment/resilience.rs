@@ -24,7 +24,9 @@ use common::eval::stats::Estimate;
 use common::io::scenario::Scenario;
 use common::io::swarm::{SwarmSpec, TopologySpec};
 
-use super::{cell, verdict, Case, Ctx, Member, Report};
+use super::verdicts::{Comparison, Family, Side};
+use super::{cell, Case, Ctx, Member, Report};
+use common::eval::compare::{Method, DEFAULT_MARGIN};
 
 /// The insider kinds (each an example script's kind, here with `F` robots and a long window).
 const KINDS: [&str; 3] = ["insider_offset", "insider_random", "insider_equivocate"];
@@ -208,16 +210,46 @@ pub(super) fn resilience(ctx: &Ctx<'_>) -> Result<bool> {
         return Ok(false);
     };
     let per_block = 2 * (1 + kinds.len());
-    let mut rows = Vec::new();
-    for (i, b) in blocks.iter().enumerate() {
-        for (j, kind) in std::iter::once("none")
-            .chain(kinds.iter().map(String::as_str))
-            .enumerate()
-        {
-            let plain = &done[i * per_block + 2 * j];
-            let filtered = &done[i * per_block + 2 * j + 1];
-            rows.push(row(b, kind, plain, filtered)?);
+    let mut cells = Vec::new();
+    for (i, block) in blocks.iter().enumerate() {
+        let kinds = std::iter::once("none").chain(kinds.iter().map(String::as_str));
+        for (j, kind) in kinds.enumerate() {
+            cells.push(Cell {
+                block,
+                kind,
+                plain: &done[i * per_block + 2 * j],
+                filtered: &done[i * per_block + 2 * j + 1],
+            });
         }
+    }
+    // The final spread is a maximum over the tail: the bootstrap.
+    let mut family = Family::new(
+        "resilience: W-MSR against no filter (final spread)",
+        DEFAULT_MARGIN,
+    );
+    for c in &cells {
+        let b = c.block;
+        let spreads = |members: &[Member]| -> Result<Vec<f64>> {
+            members
+                .iter()
+                .map(|m| outcome(m, &b.insiders).map(|o| o.spread))
+                .collect()
+        };
+        family.push(Comparison::new(
+            &format!(
+                "{} robots, F = {}, {}, {}",
+                b.robots, b.f, b.topology, c.kind
+            ),
+            "final spread",
+            Method::Bootstrap,
+            Side::from_values("W-MSR", c.filtered, &spreads(c.filtered)?),
+            Side::from_values("no filter", c.plain, &spreads(c.plain)?),
+        ));
+    }
+    let decided = family.decide();
+    let mut rows = Vec::new();
+    for (i, c) in cells.iter().enumerate() {
+        rows.push(row(c, decided.words(i))?);
     }
     let header = [
         "robots",
@@ -238,6 +270,9 @@ pub(super) fn resilience(ctx: &Ctx<'_>) -> Result<bool> {
         ctx.provenance()
     ));
     report.table(&header, &rows);
+    report.text("\n");
+    report.family(&decided);
+    report.members_of(&done);
     ctx.write("resilience", &report)?;
     Ok(true)
 }
@@ -299,8 +334,17 @@ fn block_cases(
     Ok(cases)
 }
 
-/// One row: a block and an insider kind (or none), without and with W-MSR.
-fn row(b: &Block, kind: &str, plain: &[Member], filtered: &[Member]) -> Result<Vec<String>> {
+/// One row of the table: a block, an insider kind (or none) and its two cases' members.
+struct Cell<'a> {
+    block: &'a Block,
+    kind: &'a str,
+    plain: &'a [Member],
+    filtered: &'a [Member],
+}
+
+/// One row: a block and an insider kind, without and with W-MSR, and the verdict on spread.
+fn row(c: &Cell<'_>, verdict: String) -> Result<Vec<String>> {
+    let (b, kind, plain, filtered) = (c.block, c.kind, c.plain, c.filtered);
     let outcomes = |members: &[Member]| -> Result<Vec<Outcome>> {
         members.iter().map(|m| outcome(m, &b.insiders)).collect()
     };
@@ -324,7 +368,7 @@ fn row(b: &Block, kind: &str, plain: &[Member], filtered: &[Member]) -> Result<V
         },
         cell(est(&p, spread), 3),
         cell(est(&w, spread), 3),
-        verdict(est(&w, spread), est(&p, spread), "W-MSR", "no filter"),
+        verdict,
         cell(est(&p, excursion), 3),
         cell(est(&w, excursion), 3),
         format!("{} / {} of {}", inside(&p), inside(&w), p.len()),
