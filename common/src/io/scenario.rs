@@ -76,7 +76,7 @@ fn location(origin: &str, line: Option<usize>) -> String {
 #[serde(deny_unknown_fields, default)]
 pub struct RunSection {
     /// Sample period `Ts` in seconds. Not given by the paper; 0.05 s leaves Theorem 5.1 more room
-    /// than 0.01 s (DESIGN.md section 9).
+    /// than 0.01 s.
     pub ts_s: f64,
     /// Run length in seconds (the paper's figures span 20 s).
     pub duration_s: f64,

@@ -397,7 +397,7 @@ impl LmiSolution {
     }
 }
 
-/// Solver settings used for every LMI solve (see DESIGN.md section 9 for the measurements).
+/// Solver settings used for every LMI solve (README "Performance" gives the measurements).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SolverSettings {
     /// Gap and feasibility tolerances.

@@ -6,7 +6,7 @@
 //! `min lambda` over `A = A^T > 0`, `B = B^T > 0`, `C`, subject to (58), (59) at every vertex and
 //! (60) built from `d(u), ..., d(u-e)`, then applies `v2 = F d(u)`, `F = C A^-1`.
 //!
-//! Corrections to the printed theorem (DESIGN.md section 6), each derived here:
+//! Corrections to the printed theorem, each derived here:
 //! - (59): from the Lyapunov-Krasovskii functional (61), `Delta rho <= -(d' Yd d + v' Yv v)` is
 //!   `diag(P - Q - Yd - F'YvF, Q) - [Acl Ae]' P [Acl Ae] >= 0` with `Acl = alpha + gamma F`. With
 //!   `P = lambda A^-1`, `Q = lambda B^-1`, a Schur complement and the congruence `diag(A, B, I)`:
@@ -63,7 +63,7 @@ pub struct ErrorModel {
 }
 
 impl ErrorModel {
-    /// The nominal model the plant really has after `v1` (DESIGN.md section 4).
+    /// The nominal model the plant really has after `v1` (derived below).
     ///
     /// `v1` imposes the second row of eq. (4), `a2(u+1) = -eta1 a1 - eta2 a2 + v2` (with
     /// `v = v1 + v2 / k_hat`, so `v2` enters with unit gain). The first row is the plant's
