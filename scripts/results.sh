@@ -8,15 +8,19 @@
 #   ./scripts/results.sh [--check] --resolve MODE
 #       # every experiment with mpc.resolve = MODE (every_step | triggered | offline) into
 #       # docs/results-MODE/ (docs/RESULTS.md stays the default's); cases run --jobs = all cores
+#   ./scripts/results.sh --work DIR   # keep the runs in DIR (not a temporary directory) and skip
+#       # the experiments DIR already holds: a stopped regeneration resumes where it stopped
 set -euo pipefail
 cd "$(dirname "$0")/.."
 check=false
 resolve=
+keep=
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --check) check=true; shift ;;
     --resolve) resolve="${2:?--resolve needs a mode}"; shift 2 ;;
-    *) echo "usage: $0 [--check] [--resolve every_step|triggered|offline]" >&2; exit 2 ;;
+    --work) keep="${2:?--work needs a directory}"; shift 2 ;;
+    *) echo "usage: $0 [--check] [--resolve every_step|triggered|offline] [--work DIR]" >&2; exit 2 ;;
   esac
 done
 results=docs/results
@@ -37,13 +41,23 @@ out = re.sub(r"^TABLE:(\w+)$", lambda m: open(f"docs/results/{m.group(1)}.md").r
 open("docs/RESULTS.md", "w").write(out)
 PY
 }
-work=$(mktemp -d)
-trap 'rm -rf "$work"' EXIT
+if [[ -n $keep ]]; then
+  mkdir -p "$keep"
+  work=$(cd "$keep" && pwd)
+else
+  work=$(mktemp -d)
+  trap 'rm -rf "$work"' EXIT
+fi
 experiments=(lmi delays fls baselines attacks resolve certificate resilience)
 for e in "${experiments[@]}"; do
+  # An experiment writes its table last: one that is there is complete.
+  if [[ -n $keep && -e $work/$e.md ]]; then
+    echo "results: $e already in $work" >&2
+    continue
+  fi
   mode=--in-process
   [[ $e == delays ]] && mode=
-  echo "results: $e ($n runs per case)" >&2
+  echo "results: $e ($n runs per case) $(date +%T)" >&2
   target/release/launch experiment "$e" --ensemble "$n" $mode "${extra[@]}" --out "$work" > /dev/null
 done
 cp "$work/cases/combined-on/0/attacks.png" "$work/attacks.png"

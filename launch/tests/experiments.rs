@@ -202,6 +202,7 @@ fn baselines_attacks_lmi_resolve_and_certificate_tables() {
         spoof[7].ends_with("/ 0") && !spoof[7].starts_with("0 "),
         "{spoof:?}"
     );
+    clean_alarms_are_the_agents_counts(&md, &dir);
     let md = experiment("lmi", &dir, &[]);
     // v_max 20, e = 1: robots 1-3 feasible at their initial error, robot 4 not (see check-lmi).
     let r = row(&md, "20");
@@ -242,6 +243,54 @@ fn baselines_attacks_lmi_resolve_and_certificate_tables() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The attacks experiment's alarms without attack: the per-run rows agree with what the
+/// agents counted, each row's total lies between its guards' parts and their sum, and a
+/// real sensor's noise raises more alarms than the noiseless one.
+fn clean_alarms_are_the_agents_counts(md: &str, dir: &Path) {
+    let first = |cell: &str| -> f64 { cell.split(' ').next().unwrap().parse().unwrap() };
+    let runs: Vec<Vec<&str>> = md
+        .lines()
+        .map(|l| {
+            l.split('|')
+                .map(str::trim)
+                .filter(|c| !c.is_empty())
+                .collect::<Vec<_>>()
+        })
+        .filter(|r| r.len() == 6 && r[0].starts_with("clean") && r[1].parse::<usize>().is_ok())
+        .collect();
+    // With sensor noise every run alarms (the guards' tolerances are set for no noise).
+    assert_eq!(
+        runs.iter().filter(|r| r[0] == "clean-sensor").count(),
+        2,
+        "{md}"
+    );
+    for r in &runs {
+        let [any, own, heard]: [u64; 3] = [2, 3, 4].map(|i| r[i].parse().unwrap());
+        assert!(any >= own.max(heard) && any <= own + heard, "{r:?}");
+        let summary: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(dir.join(format!("cases/{}/{}/summary.json", r[0], r[1]))).unwrap(),
+        )
+        .unwrap();
+        let counted = |key: &str| -> u64 {
+            summary["agents"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|a| {
+                    let c = &a["counters"][key];
+                    c[0].as_u64().unwrap() + c[1].as_u64().unwrap()
+                })
+                .sum()
+        };
+        // One measurement per robot-step; a robot-step may hold several sample alarms.
+        assert_eq!(own, counted("measurement_alarms"), "{r:?}");
+        assert!(heard <= counted("sample_alarms"), "{r:?}");
+    }
+    let (clean, noisy) = (row(md, "clean"), row(md, "clean-sensor"));
+    assert!(first(noisy[2]) > first(clean[2]), "{clean:?} {noisy:?}");
+    assert_eq!(noisy[1], "2 of 2", "{noisy:?}");
+}
+
 #[test]
 fn resilience_table_and_slim_ensemble_members() {
     let dir = out_dir("resilience");
@@ -270,7 +319,7 @@ fn resilience_table_and_slim_ensemble_members() {
                 .collect()
         })
         .collect();
-    // F = 1, 2, 3; each on robust:(2F+1) (seeded insiders) and robust:(F+1) (seeded, and at the
+    // F = 1, 2, 3; each on robust:(2F+1) (drawn insiders) and robust:(F+1) (drawn, and at the
     // check's violation); each without attack and with the offset insiders.
     assert_eq!(rows.len(), 3 * 3 * 2, "{md}");
     for f in 1..=3 {
@@ -290,10 +339,29 @@ fn resilience_table_and_slim_ensemble_members() {
         assert!(mean(r[7]) < mean(r[6]), "{r:?}");
     }
     // The first member of a case keeps its records, the others only scenario and summary.
-    let case = dir.join("cases/n16-f1-robust3-seeded-insider_offset-wmsr");
+    let case = dir.join("cases/n16-f1-robust3-drawn-insider_offset-wmsr");
     assert!(case.join("0/trajectory.csv").exists());
     assert!(case.join("1/summary.json").exists() && case.join("1/scenario.toml").exists());
     assert!(!case.join("1/trajectory.csv").exists());
+    // Each member on its own graph with its own insiders; the cases of a cell share both.
+    // (The generator's seed is the scenario's only `seed =` line: graph.seed.)
+    let seed = |case: &str, k: usize| -> String {
+        let s = std::fs::read_to_string(dir.join(format!("cases/{case}/{k}/scenario.toml")));
+        let s = s.unwrap();
+        s.lines()
+            .filter(|l| l.starts_with("seed"))
+            .collect::<Vec<_>>()
+            .join(";")
+    };
+    let cell = "n16-f3-robust4-violation-insider_offset";
+    let wmsr = format!("{cell}-wmsr");
+    assert_ne!(seed(&wmsr, 0), seed(&wmsr, 1), "members share a graph");
+    assert_eq!(seed(&wmsr, 1), seed(&format!("{cell}-plain"), 1));
+    let insiders = |k: usize| {
+        let path = format!("scripts/n16-f3-robust4-drawn-insider_offset-{k}.toml");
+        std::fs::read_to_string(dir.join(path)).unwrap()
+    };
+    assert_ne!(insiders(0), insiders(1), "members share their insiders");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -1,4 +1,6 @@
-//! Every example attack with the defences off and on, against the same run without attack.
+//! Every example attack with the defences off and on, against the same run without attack;
+//! and the alarms the defences raise where there is no attack, with the paper's noiseless
+//! sensor and with a real one ([`super::REAL_SENSOR`]).
 
 use anyhow::{Context, Result};
 
@@ -9,8 +11,9 @@ use common::io::script::KINDS;
 use common::security::attack::AttackScript;
 
 use super::verdicts::{Comparison, Family, Side};
-use super::{cell, Case, Ctx, Member, Report};
-use common::eval::compare::{Method, DEFAULT_MARGIN};
+use super::{cell, Case, Ctx, Member, Report, REAL_SENSOR};
+use common::eval::compare::{Method, Paired, DEFAULT_MARGIN};
+use common::trace::flags;
 
 /// Every defence off, authentication included.
 const OFF: [&str; 4] = [
@@ -31,7 +34,11 @@ pub(super) fn attacks(ctx: &Ctx<'_>) -> Result<bool> {
     if ctx.args.kinds.is_empty() {
         kinds.push("combined".into());
     }
-    let mut cases = vec![Case::new("clean", &[])];
+    // The attacked runs are compared with `clean`; `clean-sensor` only counts alarms.
+    let mut cases = vec![
+        Case::new("clean", &[]),
+        Case::new("clean-sensor", &[REAL_SENSOR]),
+    ];
     let mut windows = Vec::new();
     for kind in &kinds {
         let path = ctx.script(kind);
@@ -50,6 +57,7 @@ pub(super) fn attacks(ctx: &Ctx<'_>) -> Result<bool> {
                 },
                 script: Some(path.clone()),
                 run_args: Vec::new(),
+                per_member: Vec::new(),
             });
         }
     }
@@ -57,6 +65,7 @@ pub(super) fn attacks(ctx: &Ctx<'_>) -> Result<bool> {
         return Ok(false);
     };
     let clean = &done[0];
+    let first = 2;
     let header = [
         "attack",
         "no defence",
@@ -72,7 +81,7 @@ pub(super) fn attacks(ctx: &Ctx<'_>) -> Result<bool> {
         DEFAULT_MARGIN,
     );
     for (i, kind) in kinds.iter().enumerate() {
-        let (off, on) = (&done[1 + 2 * i], &done[2 + 2 * i]);
+        let (off, on) = (&done[first + 2 * i], &done[first + 1 + 2 * i]);
         let f = |m: &[Member]| factors(m, clean, windows[i]);
         family.push(Comparison::new(
             kind,
@@ -87,7 +96,7 @@ pub(super) fn attacks(ctx: &Ctx<'_>) -> Result<bool> {
         .iter()
         .enumerate()
         .map(|(i, kind)| {
-            let (off, on) = (&done[1 + 2 * i], &done[2 + 2 * i]);
+            let (off, on) = (&done[first + 2 * i], &done[first + 1 + 2 * i]);
             attack_row(kind, windows[i], clean, off, on, decided.words(i))
         })
         .collect();
@@ -98,9 +107,122 @@ pub(super) fn attacks(ctx: &Ctx<'_>) -> Result<bool> {
     report.table(&header, &rows);
     report.text("\n");
     report.family(&decided);
+    report.text(&format!(
+        "\nAlarms without attack, defences on: the paper's noiseless sensor (`clean`) and a real one (`clean-sensor`: {REAL_SENSOR}). Robot-steps with an alarm per run (mean and the 95% interval of a seeded bootstrap of the mean: counts are mostly 0), by guard, and when they fall.\n\n"
+    ));
+    report.table(
+        &ALARM_HEADER,
+        &[
+            alarm_row("clean", &done[0]),
+            alarm_row("clean-sensor", &done[1]),
+        ],
+    );
+    report.text("\nThe runs without attack that raise an alarm, one by one.\n\n");
+    let mut runs = alarm_runs("clean", &done[0]);
+    runs.extend(alarm_runs("clean-sensor", &done[1]));
+    report.table(&ALARM_RUN_HEADER, &runs);
     report.members_of(&done);
     ctx.write("attacks", &report)?;
     Ok(true)
+}
+
+/// One run's alarms without attack: robot-steps flagged by each guard, and when.
+#[derive(Debug, Clone, Copy, Default)]
+struct Alarms {
+    /// Robot-steps with a measurement-guard alarm.
+    measurement: u64,
+    /// Robot-steps with a sample-guard alarm.
+    sample: u64,
+    /// Robot-steps with either.
+    any: u64,
+    /// Time of the first and last alarmed step (s).
+    span: Option<(f64, f64)>,
+}
+
+impl Alarms {
+    fn of(m: &Member) -> Self {
+        let mut a = Alarms::default();
+        for r in &m.rows {
+            let (own, heard) = (
+                r.flags & flags::MEASUREMENT_ALARM != 0,
+                r.flags & flags::SAMPLE_ALARM != 0,
+            );
+            a.measurement += own as u64;
+            a.sample += heard as u64;
+            if own || heard {
+                a.any += 1;
+                let t = r.step as f64 * m.ts_s;
+                a.span = Some(a.span.map_or((t, t), |(lo, hi)| (lo.min(t), hi.max(t))));
+            }
+        }
+        a
+    }
+}
+
+/// Seed of the alarm counts' bootstrap.
+const ALARM_SEED: u64 = 29;
+
+const ALARM_HEADER: [&str; 6] = [
+    "case",
+    "runs with an alarm",
+    "alarm robot-steps per run",
+    "of the measurement guard",
+    "of a sample guard",
+    "first alarm (s, median of the runs with one)",
+];
+
+/// The alarms of a case's runs without attack.
+fn alarm_row(case: &str, members: &[Member]) -> Vec<String> {
+    let alarms: Vec<Alarms> = members.iter().map(Alarms::of).collect();
+    let per_run = |f: fn(&Alarms) -> u64| {
+        let v: Vec<f64> = alarms.iter().map(|a| f(a) as f64).collect();
+        // The mean's bootstrap is the paired one against a run of zeros.
+        match Paired::bootstrap(&v, &vec![0.0; v.len()], ALARM_SEED) {
+            Some(p) if v.len() > 1 => {
+                format!("{:.1} [{:.1}, {:.1}]", p.mean, p.ci95[0], p.ci95[1])
+            }
+            _ => v.first().map_or("-".into(), |x| format!("{x:.0}")),
+        }
+    };
+    let mut first: Vec<f64> = alarms.iter().filter_map(|a| a.span.map(|s| s.0)).collect();
+    first.sort_by(f64::total_cmp);
+    let robot_steps = members.first().map_or(0, |m| m.rows.len());
+    vec![
+        case.to_string(),
+        format!("{} of {}", first.len(), members.len()),
+        format!("{} (of {robot_steps})", per_run(|a| a.any)),
+        per_run(|a| a.measurement),
+        per_run(|a| a.sample),
+        median(&first).map_or("-".into(), |t| format!("{t:.2}")),
+    ]
+}
+
+const ALARM_RUN_HEADER: [&str; 6] = [
+    "case",
+    "member",
+    "alarm robot-steps",
+    "of the measurement guard",
+    "of a sample guard",
+    "alarms from - to (s)",
+];
+
+/// One row per run of the case that raised an alarm.
+fn alarm_runs(case: &str, members: &[Member]) -> Vec<Vec<String>> {
+    members
+        .iter()
+        .filter_map(|m| {
+            let a = Alarms::of(m);
+            let (lo, hi) = a.span?;
+            Some(vec![
+                case.to_string(),
+                m.member.to_string(),
+                a.any.to_string(),
+                a.measurement.to_string(),
+                a.sample.to_string(),
+                format!("{lo:.2} - {hi:.2}"),
+            ])
+        })
+        .collect()
 }
 
 /// Each member's window RMSE of `d1` as a factor of the clean member's (member k against

@@ -34,6 +34,7 @@ fn cases() -> Vec<Case> {
                     sets,
                     script: None,
                     run_args: Vec::new(),
+                    per_member: Vec::new(),
                 });
             }
         }

@@ -7,10 +7,12 @@
 //! `OUT/<name>.csv` and figures, and prints the markdown.
 //!
 //! **Ensembles** (`--ensemble N`): every case runs `N` times. Member `k` starts from the
-//! case's initial states plus a jitter drawn uniformly from `[-JITTER, JITTER]` on each
-//! position and velocity (seeded by `--ensemble-seed` and `k`, the same for every case, so
-//! cases are compared on the same starts), with the sensor-noise seed and every random
-//! attack's seed moved by `k`. Each metric is reported as the mean and the half-width of its
+//! case's initial states moved by an offset drawn uniformly from the start box
+//! `[-p, p] x [-v, v]` on each robot's position and velocity (`--start-box p,v`, default
+//! [`START_BOX`]; seeded by `--ensemble-seed` and `k`, the same for every case, so cases are
+//! compared on the same starts), with the sensor-noise seed and every random attack's seed
+//! moved by `k`; a case may also vary what its claim is about per member (the resilience
+//! experiment draws each member's graph and insiders). Each metric is reported as the mean and the half-width of its
 //! 95% confidence interval (Student's t, [`common::eval::stats`]). Two cases are compared
 //! member by member (`verdicts`): the interval of the per-member difference (t for means, a
 //! seeded bootstrap for maxima and counts), Holm's correction within the claim's named family,
@@ -62,9 +64,21 @@ use common::io::scenario::Scenario;
 use crate::supervise::{spawn_logged, Proc};
 use verdicts::{Comparison, Decided, Family, Side};
 
-/// Half-width of the uniform jitter added to each initial position and velocity of an ensemble
-/// member (the paper's initial states lie in [-1, 1]).
-pub const JITTER: f64 = 0.1;
+/// The start box: an ensemble member's offset from the case's initial position and velocity
+/// of each robot is uniform in `[-position, position] x [-velocity, velocity]` (default 0.5 m
+/// and 0.5 m/s: the paper's initial states lie in [-1, 1], so the members start anywhere in
+/// [-1.5, 1.5] m and m/s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StartBox {
+    /// Half-width on each position (m).
+    pub position: f64,
+    /// Half-width on each velocity (m/s).
+    pub velocity: f64,
+}
+
+/// The sensor noise of the experiments' claims about a real sensor: standard deviations of
+/// 0.005 m and 0.1 m/s (`plant.sensor_noise`).
+const REAL_SENSOR: &str = "plant.sensor_noise=[0.005, 0.1]";
 
 /// Which experiment.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -114,13 +128,16 @@ pub struct ExperimentArgs {
     /// Run each case in-process instead of over processes (the same numbers, bit for bit).
     #[arg(long)]
     pub in_process: bool,
-    /// Runs per case, each from jittered initial states with reseeded noise and attacks; the
-    /// tables give means with 95% confidence intervals.
+    /// Runs per case, each from initial states drawn in the start box with reseeded noise and
+    /// attacks; the tables give means with 95% confidence intervals.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=10_000))]
     pub ensemble: u64,
-    /// Seed of the ensemble's jitter.
+    /// Seed of the ensemble's start offsets.
     #[arg(long, default_value_t = 1)]
     pub ensemble_seed: u64,
+    /// Half-widths of the ensemble's start box: position (m), velocity (m/s).
+    #[arg(long, value_name = "P,V", default_value = "0.5,0.5", value_parser = start_box)]
+    pub start_box: StartBox,
     /// Runs at a time (default: the machine's cores).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=256))]
     pub jobs: Option<u64>,
@@ -147,6 +164,21 @@ pub struct ExperimentArgs {
     pub overrides: Vec<String>,
 }
 
+/// `--start-box P,V`: two finite half-widths, not negative.
+fn start_box(s: &str) -> std::result::Result<StartBox, String> {
+    let half = |v: &str| match v.trim().parse::<f64>() {
+        Ok(h) if h.is_finite() && h >= 0.0 => Ok(h),
+        _ => Err(format!("{v:?} is not a finite half-width >= 0")),
+    };
+    match s.split(',').collect::<Vec<_>>().as_slice() {
+        [p, v] => Ok(StartBox {
+            position: half(p)?,
+            velocity: half(v)?,
+        }),
+        _ => Err(format!("{s:?} is not P,V (two half-widths: m, m/s)")),
+    }
+}
+
 /// One case of an experiment: a label, its overrides and its attack script.
 #[derive(Debug, Clone)]
 struct Case {
@@ -155,6 +187,15 @@ struct Case {
     script: Option<PathBuf>,
     /// Arguments of its `launch run` beyond the common ones (`--realtime`, `--hosts 2`).
     run_args: Vec<String>,
+    /// What member `k` varies beyond its start and seeds (empty: nothing).
+    per_member: Vec<MemberVariant>,
+}
+
+/// One member's own part of a case: overrides after the case's, and its own attack script.
+#[derive(Debug, Clone, Default)]
+struct MemberVariant {
+    sets: Vec<String>,
+    script: Option<PathBuf>,
 }
 
 impl Case {
@@ -164,7 +205,17 @@ impl Case {
             sets: sets.iter().map(|s| s.to_string()).collect(),
             script: None,
             run_args: Vec::new(),
+            per_member: Vec::new(),
         }
+    }
+
+    /// The overrides of member `k`: the case's, then the member's own.
+    fn sets_of(&self, k: usize) -> Vec<String> {
+        let mut sets = self.sets.clone();
+        if let Some(v) = self.per_member.get(k) {
+            sets.extend_from_slice(&v.sets);
+        }
+        sets
     }
 }
 
@@ -176,6 +227,8 @@ struct Row {
     x: [f64; 2],
     d: [f64; 2],
     xi: f64,
+    /// The step's `trace::flags` bits.
+    flags: u32,
 }
 
 /// What one run of a case left behind.
@@ -306,9 +359,7 @@ impl Ctx<'_> {
         self.args.attacks_dir.join(format!("{kind}.toml"))
     }
 
-    /// The overrides of member `k` of a case: the case's, then (in an ensemble) the jittered
-    /// initial states and the moved noise seed.
-    /// The seed of member `k`'s jitter, `None` without an ensemble (every case shares it).
+    /// The seed of member `k`'s start offsets, `None` without an ensemble (every case shares it).
     fn member_seed(&self, k: usize) -> Option<u64> {
         (self.n() > 1).then(|| {
             self.args
@@ -318,21 +369,28 @@ impl Ctx<'_> {
         })
     }
 
+    /// The overrides of member `k` of a case: the case's and the member's own, then (in an
+    /// ensemble) the initial states moved in the start box and the moved noise seed.
     fn member_sets(&self, case: &Case, k: usize) -> Result<Vec<String>> {
         let mut sets = self.args.overrides.clone();
         if let Some(d) = self.args.duration_s {
             sets.push(format!("run.duration_s={d}"));
         }
-        sets.extend_from_slice(&case.sets);
+        let own = case.sets_of(k);
+        sets.extend_from_slice(&own);
         if let Some(seed) = self.member_seed(k) {
-            let s = self.scenario(&case.sets)?;
+            let s = self.scenario(&own)?;
             let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
-            let mut jitter = || JITTER * (2.0 * rng.random::<f64>() - 1.0);
+            let mut offset = |h: f64| h * (2.0 * rng.random::<f64>() - 1.0);
+            let StartBox {
+                position: p,
+                velocity: v,
+            } = self.args.start_box;
             let states: Vec<String> = s
                 .run
                 .initial_states
                 .iter()
-                .map(|x| format!("[{:?}, {:?}]", x[0] + jitter(), x[1] + jitter()))
+                .map(|x| format!("[{:?}, {:?}]", x[0] + offset(p), x[1] + offset(v)))
                 .collect();
             sets.push(format!("run.initial_states=[{}]", states.join(", ")));
             sets.push(format!(
@@ -343,9 +401,11 @@ impl Ctx<'_> {
         Ok(sets)
     }
 
-    /// The attack script of member `k`: the case's, with its seeds moved by `k` in an ensemble.
+    /// The attack script of member `k`: its own or the case's, with its seeds moved by `k` in
+    /// an ensemble.
     fn member_script(&self, case: &Case, k: usize) -> Result<Option<PathBuf>> {
-        let Some(path) = &case.script else {
+        let own = case.per_member.get(k).and_then(|v| v.script.as_ref());
+        let Some(path) = own.or(case.script.as_ref()) else {
             return Ok(None);
         };
         if self.n() == 1 {
@@ -470,7 +530,7 @@ impl Ctx<'_> {
                         job.dir.join("stderr.txt").display()
                     );
                 }
-                let s = self.scenario(&cases[job.case].sets)?;
+                let s = self.scenario(&cases[job.case].sets_of(job.member))?;
                 let mut m = read_member(&job.dir, s.run.ts_s)?;
                 m.case = cases[job.case].label.clone();
                 m.member = job.member;
@@ -492,9 +552,9 @@ impl Ctx<'_> {
         ))
     }
 
-    /// Writes the report's markdown and CSV, and prints the markdown.
+    /// Writes the report's CSV, verdicts and members, then its markdown (last: an experiment
+    /// whose `.md` is there is complete), and prints the markdown.
     fn write(&self, name: &str, report: &Report) -> Result<()> {
-        std::fs::write(self.out.join(format!("{name}.md")), &report.md)?;
         std::fs::write(self.out.join(format!("{name}.csv")), &report.csv)?;
         if !report.verdicts.is_empty() {
             let mut v = String::from(verdicts::VERDICT_HEADER) + "\n";
@@ -517,6 +577,7 @@ impl Ctx<'_> {
             }
             std::fs::write(self.out.join(format!("{name}.members.csv")), m)?;
         }
+        std::fs::write(self.out.join(format!("{name}.md")), &report.md)?;
         print!("{}", report.md);
         println!("tables: {}", self.out.display());
         Ok(())
@@ -546,9 +607,11 @@ impl Ctx<'_> {
     fn provenance(&self) -> String {
         if self.n() > 1 {
             format!(
-                "{} runs per case (initial states jittered by U(-{JITTER}, {JITTER}), noise and random attacks reseeded; ensemble seed {}): mean ± half-width of the 95% confidence interval.",
+                "{} runs per case (each robot's initial position and velocity moved by U(-{p}, {p}) m and U(-{v}, {v}) m/s, the same in every case; noise and random attacks reseeded; ensemble seed {}): mean ± half-width of the 95% confidence interval.",
                 self.n(),
-                self.args.ensemble_seed
+                self.args.ensemble_seed,
+                p = self.args.start_box.position,
+                v = self.args.start_box.velocity,
             )
         } else {
             "One run per case (no ensemble: no interval, no difference can be called).".into()
@@ -608,6 +671,7 @@ fn read_rows(path: &Path) -> Result<Vec<Row>> {
             x: [r.state[0], r.state[1]],
             d: r.d,
             xi: r.xi,
+            flags: r.flags,
         })
         .collect())
 }
@@ -854,7 +918,66 @@ mod tests {
             x: [0.0, 0.0],
             d: [d1, 0.0],
             xi: 0.0,
+            flags: 0,
         }
+    }
+
+    /// `launch experiment delays ARGS...` parsed as the CLI does.
+    fn args_of(extra: &[&str]) -> std::result::Result<ExperimentArgs, clap::Error> {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            args: ExperimentArgs,
+        }
+        let argv = ["experiment", "delays"].iter().chain(extra);
+        Cli::try_parse_from(argv).map(|c| c.args)
+    }
+
+    /// The initial states member `k` of `case` runs from.
+    fn starts(ctx: &Ctx<'_>, case: &Case, k: usize) -> Vec<[f64; 2]> {
+        let sets = ctx.member_sets(case, k).unwrap();
+        ctx.scenario(&sets).unwrap().run.initial_states
+    }
+
+    #[test]
+    fn members_start_in_the_box_the_same_in_every_case() {
+        let stop = AtomicBool::new(false);
+        let paper = Scenario::paper_with(&[]).unwrap().run.initial_states;
+        let a = Case::new("a", &[]);
+        let b = Case::new("b", &["delay.samples=5"]);
+        let args = args_of(&["--ensemble", "40", "--start-box", "0.5,0.25"]).unwrap();
+        let ctx = Ctx {
+            args: &args,
+            out: PathBuf::new(),
+            stop: &stop,
+        };
+        let mut widest = [0.0f64; 2];
+        for k in 0..40 {
+            let s = starts(&ctx, &a, k);
+            assert_eq!(s, starts(&ctx, &b, k), "member {k}");
+            for (x, x0) in s.iter().zip(&paper) {
+                for (i, half) in [0.5, 0.25].into_iter().enumerate() {
+                    let off = (x[i] - x0[i]).abs();
+                    assert!(off <= half, "member {k}: offset {off} outside {half}");
+                    widest[i] = widest[i].max(off);
+                }
+            }
+        }
+        // 160 uniform draws reach near the box's edges.
+        assert!(widest[0] > 0.45 && widest[1] > 0.22, "{widest:?}");
+        assert_ne!(starts(&ctx, &a, 0), starts(&ctx, &a, 1));
+        // A box of zero keeps the case's states; a negative one is bad input.
+        let args = args_of(&["--ensemble", "2", "--start-box", "0,0"]).unwrap();
+        let ctx = Ctx {
+            args: &args,
+            out: PathBuf::new(),
+            stop: &stop,
+        };
+        assert_eq!(starts(&ctx, &a, 1), paper);
+        assert!(args_of(&["--start-box", "-1,0"]).is_err());
+        assert!(args_of(&["--start-box", "0.5"]).is_err());
+        assert!(args_of(&["--start-box", "nan,0"]).is_err());
     }
 
     #[test]

@@ -170,7 +170,7 @@ const CONDITIONS: [Condition; 5] = [
         sets: &[
             "plant.forcing_amplitude=0",
             "fuzzy.rate=0.3",
-            "plant.sensor_noise=[0.005, 0.1]",
+            super::REAL_SENSOR,
             "security.consistency=false",
         ],
     },
@@ -192,6 +192,7 @@ pub(super) fn fls(ctx: &Ctx<'_>) -> Result<bool> {
                 sets,
                 script: None,
                 run_args: Vec::new(),
+                per_member: Vec::new(),
             });
         }
     }

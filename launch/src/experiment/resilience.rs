@@ -10,10 +10,12 @@
 //!
 //! Only the filter stands between the insiders and the others: the plausibility and
 //! consistency guards are off in every case (authentication stays on; insiders tag their lies
-//! correctly). The insiders are drawn once per `(N, F)` from a seeded generator and are the
-//! same in every case of that pair; on the graph where W-MSR is not shown to work they are also
-//! placed where the robustness check's violation puts them (the worst case the theory names).
-//! They lie from 2 s to the end.
+//! correctly). In an ensemble, member `k` runs on its own graph (the swarm generator's seed
+//! moved by `k`: its own edges, initial states and `x_e`) with its own insiders, drawn from a
+//! seed of `(N, F, k)`; members of the same index share both in every case of a cell, so the
+//! cases stay paired. On the graph where W-MSR is not shown to work the insiders are also
+//! placed where the robustness check's violation of the member's graph puts them (the worst
+//! case the theory names). They lie from 2 s to the end.
 
 use anyhow::{Context, Result};
 use rand::rngs::Xoshiro256PlusPlus;
@@ -25,7 +27,7 @@ use common::io::scenario::Scenario;
 use common::io::swarm::{SwarmSpec, TopologySpec};
 
 use super::verdicts::{Comparison, Family, Side};
-use super::{cell, Case, Ctx, Member, Report};
+use super::{cell, Case, Ctx, Member, MemberVariant, Report};
 use common::eval::compare::{Method, DEFAULT_MARGIN};
 
 /// The insider kinds (each an example script's kind, here with `F` robots and a long window).
@@ -41,23 +43,33 @@ const TAIL_S: f64 = 1.0;
 /// Guards off in every case: only W-MSR filters.
 const GUARDS_OFF: [&str; 2] = ["security.plausibility=false", "security.consistency=false"];
 
-/// One `(N, F, topology)` cell of the design, whose cases are the clean run and each kind,
-/// each without and with W-MSR.
+/// One `(N, F, topology, placement)` cell of the design, whose cases are the clean run and
+/// each kind, each without and with W-MSR.
 struct Block {
     robots: usize,
     f: usize,
     topology: TopologySpec,
-    insiders: Vec<usize>,
+    /// Member `k`'s graph and insiders (one entry without an ensemble).
+    members: Vec<Placement>,
     /// How the insiders were chosen.
-    placement: &'static str,
-    /// The check's answer on the block's graph, in a few words.
+    placement: String,
+    /// The check's answers on the members' graphs, in a few words.
     shown: String,
 }
 
+/// One member's graph and insiders.
+#[derive(Debug, Clone)]
+struct Placement {
+    swarm: SwarmSpec,
+    /// 0-based, sorted.
+    insiders: Vec<usize>,
+}
+
 /// `f` insiders of a swarm of `n` (0-based, sorted), none of `avoid`, drawn from a seed of
-/// `(n, f)`.
-fn insiders(n: usize, f: usize, avoid: &[usize]) -> Vec<usize> {
-    let mut rng = Xoshiro256PlusPlus::seed_from_u64(1000 * n as u64 + f as u64);
+/// `(n, f, k)` for member `k`.
+fn insiders(n: usize, f: usize, avoid: &[usize], k: usize) -> Vec<usize> {
+    let seed = (1000 * n as u64 + f as u64).wrapping_add(1_000_003 * k as u64);
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
     let mut chosen = Vec::new();
     while chosen.len() < f.min(n.saturating_sub(avoid.len())) {
         let c = rng.random_range(0..n);
@@ -139,7 +151,7 @@ fn outcome(m: &Member, insiders: &[usize]) -> Result<Outcome> {
 /// The design's blocks: every size and `F`, on the graph where W-MSR is shown to work and on
 /// the one where it is not, with the insiders drawn at random on both and, on the second, also
 /// placed where the check's violation puts them (its faulty robots, then drawn ones outside
-/// its first set).
+/// its first set), each member on its own graph.
 fn blocks(ctx: &Ctx<'_>) -> Result<Vec<Block>> {
     use common::math::robustness::Resilience;
     let sizes: Vec<usize> = match ctx.args.swarm.robots {
@@ -151,40 +163,107 @@ fn blocks(ctx: &Ctx<'_>) -> Result<Vec<Block>> {
         for f in FAULTS {
             for r in [2 * f + 1, f + 1] {
                 let topology = TopologySpec::Robust(r);
-                let spec = SwarmSpec {
-                    robots,
-                    topology,
-                    seed: ctx.args.swarm.seed,
-                };
-                let g = ctx.scenario(&spec.overrides())?.graph()?;
-                let answer = g.resilience(f);
-                let shown = match &answer {
-                    Resilience::Robust(m) => format!("yes ({})", m.name()),
-                    Resilience::NotRobust { .. } => "no".into(),
-                    Resilience::Unknown { .. } => "unknown".into(),
-                };
-                let block = |insiders: Vec<usize>, placement| Block {
+                let mut drawn = Vec::new();
+                let mut worst = Vec::new();
+                let mut answers = Answers::default();
+                for k in 0..ctx.n() {
+                    let swarm = SwarmSpec {
+                        robots,
+                        topology,
+                        seed: ctx.args.swarm.seed.wrapping_add(k as u64),
+                    };
+                    let g = ctx.scenario(&swarm.overrides())?.graph()?;
+                    let random = insiders(robots, f, &[], k);
+                    let at = match g.resilience(f) {
+                        Resilience::Robust(_) => {
+                            answers.yes += 1;
+                            None
+                        }
+                        Resilience::NotRobust { violation, .. } => {
+                            answers.no += 1;
+                            let mut at: Vec<usize> =
+                                violation.faulty.iter().map(|l| l.index()).collect();
+                            let first = violation.first.iter().map(|l| l.index());
+                            let avoid: Vec<usize> = at.iter().copied().chain(first).collect();
+                            at.extend(insiders(robots, f - at.len(), &avoid, k));
+                            at.sort_unstable();
+                            Some(at)
+                        }
+                        Resilience::Unknown { .. } => {
+                            answers.unknown += 1;
+                            None
+                        }
+                    };
+                    worst.push(at.map(|insiders| Placement { swarm, insiders }));
+                    drawn.push(Placement {
+                        swarm,
+                        insiders: random,
+                    });
+                }
+                let block = |members: Vec<Placement>, placement: String| Block {
                     robots,
                     f,
                     topology,
-                    insiders,
+                    members,
                     placement,
-                    shown: shown.clone(),
+                    shown: answers.words(),
                 };
-                out.push(block(insiders(robots, f, &[]), "seeded"));
-                if let Resilience::NotRobust { violation, .. } = answer {
-                    let mut at: Vec<usize> = violation.faulty.iter().map(|l| l.index()).collect();
-                    let first: Vec<usize> = violation.first.iter().map(|l| l.index()).collect();
-                    let avoid: Vec<usize> = at.iter().chain(&first).copied().collect();
-                    let extra = insiders(robots, f - at.len(), &avoid);
-                    at.extend(extra);
-                    at.sort_unstable();
-                    out.push(block(at, "at the violation"));
+                let at_violation = worst.iter().filter(|p| p.is_some()).count();
+                if at_violation > 0 {
+                    // A member whose graph shows no violation keeps its drawn insiders.
+                    let placement = if at_violation == worst.len() {
+                        "at the violation".to_string()
+                    } else {
+                        format!(
+                            "at the violation ({at_violation} of {}; drawn in the others)",
+                            worst.len()
+                        )
+                    };
+                    let members = worst
+                        .into_iter()
+                        .zip(&drawn)
+                        .map(|(w, d)| w.unwrap_or_else(|| d.clone()))
+                        .collect();
+                    out.push(block(drawn, "drawn".into()));
+                    out.push(block(members, placement));
+                } else {
+                    out.push(block(drawn, "drawn".into()));
                 }
             }
         }
     }
     Ok(out)
+}
+
+/// How many of a block's graphs the robustness check shows W-MSR to work on, and not.
+#[derive(Debug, Default, Clone, Copy)]
+struct Answers {
+    yes: usize,
+    no: usize,
+    unknown: usize,
+}
+
+impl Answers {
+    /// "yes", "no" or "unknown" when every graph agrees, else the counts.
+    fn words(&self) -> String {
+        let n = self.yes + self.no + self.unknown;
+        let parts: Vec<String> = [
+            ("yes", self.yes),
+            ("no", self.no),
+            ("unknown", self.unknown),
+        ]
+        .iter()
+        .filter(|(_, c)| *c > 0)
+        .map(|(w, c)| {
+            if *c == n {
+                w.to_string()
+            } else {
+                format!("{w} in {c} of {n}")
+            }
+        })
+        .collect();
+        parts.join(", ")
+    }
 }
 
 /// The resilience experiment.
@@ -204,7 +283,7 @@ pub(super) fn resilience(ctx: &Ctx<'_>) -> Result<bool> {
     let blocks = blocks(ctx)?;
     let mut cases = Vec::new();
     for b in &blocks {
-        cases.extend(block_cases(ctx, b, &kinds, resolve_given, &scripts)?);
+        cases.extend(block_cases(b, &kinds, resolve_given, &scripts)?);
     }
     let Some(done) = ctx.run_cases(&cases)? else {
         return Ok(false);
@@ -232,13 +311,13 @@ pub(super) fn resilience(ctx: &Ctx<'_>) -> Result<bool> {
         let spreads = |members: &[Member]| -> Result<Vec<f64>> {
             members
                 .iter()
-                .map(|m| outcome(m, &b.insiders).map(|o| o.spread))
+                .map(|m| outcome(m, b.insiders_of(m)).map(|o| o.spread))
                 .collect()
         };
         family.push(Comparison::new(
             &format!(
-                "{} robots, F = {}, {}, {}",
-                b.robots, b.f, b.topology, c.kind
+                "{} robots, F = {}, {}, insiders {}, {}",
+                b.robots, b.f, b.topology, b.placement, c.kind
             ),
             "final spread",
             Method::Bootstrap,
@@ -266,7 +345,7 @@ pub(super) fn resilience(ctx: &Ctx<'_>) -> Result<bool> {
         "runs inside hull (no filter / W-MSR)",
     ];
     let mut report = Report::new(format!(
-        "W-MSR with F Byzantine insiders. Spread: the largest spread of the normal robots' positions over the last {TAIL_S} s (m); outside hull: the largest distance of a normal robot's position outside the interval of the normal robots' initial positions (m). Insiders lie from {FROM_S} s on; plausibility and consistency guards off, so only the filter acts; insider kind `none` is the same case without attack. {}\n\n",
+        "W-MSR with F Byzantine insiders; each run on its own graph of the named topology (the generator's seed moved by the member) with its own insiders. Spread: the largest spread of the normal robots' positions over the last {TAIL_S} s (m); outside hull: the largest distance of a normal robot's position outside the interval of the normal robots' initial positions (m). Insiders lie from {FROM_S} s on; plausibility and consistency guards off, so only the filter acts; insider kind `none` is the same case without attack. {}\n\n",
         ctx.provenance()
     ));
     report.table(&header, &rows);
@@ -280,7 +359,6 @@ pub(super) fn resilience(ctx: &Ctx<'_>) -> Result<bool> {
 /// The cases of one block: the clean run and each insider kind, each without and with W-MSR
 /// (in that order; the attack scripts are written to `scripts`).
 fn block_cases(
-    ctx: &Ctx<'_>,
     b: &Block,
     kinds: &[String],
     resolve_given: bool,
@@ -292,19 +370,14 @@ fn block_cases(
         b.robots,
         b.f,
         b.topology,
-        if b.placement == "seeded" {
-            "seeded"
+        if b.placement == "drawn" {
+            "drawn"
         } else {
             "violation"
         }
     )
     .replace(':', "");
-    let mut sets = SwarmSpec {
-        robots: b.robots,
-        topology: b.topology,
-        seed: ctx.args.swarm.seed,
-    }
-    .overrides();
+    let mut sets = Vec::new();
     if !resolve_given {
         // 64 robots solving every step take minutes; the offline sets are exact too.
         sets.push("mpc.resolve=offline".into());
@@ -313,25 +386,40 @@ fn block_cases(
     sets.push(format!("security.trim={}", b.f));
     sets.push("security.require_robust=false".into());
     for kind in std::iter::once("clean").chain(kinds.iter().map(String::as_str)) {
-        let script = if kind == "clean" {
-            None
-        } else {
-            let path = scripts.join(format!("{name}-{kind}.toml"));
-            std::fs::write(&path, script_text(kind, &b.insiders))?;
-            Some(path)
-        };
+        let mut per_member = Vec::new();
+        for (k, p) in b.members.iter().enumerate() {
+            let script = if kind == "clean" {
+                None
+            } else {
+                let path = scripts.join(format!("{name}-{kind}-{k}.toml"));
+                std::fs::write(&path, script_text(kind, &p.insiders))?;
+                Some(path)
+            };
+            per_member.push(MemberVariant {
+                sets: p.swarm.overrides(),
+                script,
+            });
+        }
         for filter in [false, true] {
             let mut sets = sets.clone();
             sets.push(format!("security.resilient={filter}"));
             cases.push(Case {
                 label: format!("{name}-{kind}-{}", if filter { "wmsr" } else { "plain" }),
                 sets,
-                script: script.clone(),
+                script: None,
                 run_args: Vec::new(),
+                per_member: per_member.clone(),
             });
         }
     }
     Ok(cases)
+}
+
+impl Block {
+    /// The insiders of the member `m` ran with.
+    fn insiders_of(&self, m: &Member) -> &[usize] {
+        &self.members[m.member].insiders
+    }
 }
 
 /// One row of the table: a block, an insider kind (or none) and its two cases' members.
@@ -346,7 +434,10 @@ struct Cell<'a> {
 fn row(c: &Cell<'_>, verdict: String) -> Result<Vec<String>> {
     let (b, kind, plain, filtered) = (c.block, c.kind, c.plain, c.filtered);
     let outcomes = |members: &[Member]| -> Result<Vec<Outcome>> {
-        members.iter().map(|m| outcome(m, &b.insiders)).collect()
+        members
+            .iter()
+            .map(|m| outcome(m, b.insiders_of(m)))
+            .collect()
     };
     let (p, w) = (outcomes(plain)?, outcomes(filtered)?);
     let est =
@@ -354,18 +445,21 @@ fn row(c: &Cell<'_>, verdict: String) -> Result<Vec<String>> {
     let spread = |o: &Outcome| o.spread;
     let excursion = |o: &Outcome| o.excursion;
     let inside = |o: &[Outcome]| o.iter().filter(|o| o.excursion == 0.0).count();
-    let numbers: Vec<String> = b.insiders.iter().map(|l| (l + 1).to_string()).collect();
+    // One run names its insiders; an ensemble draws them per member.
+    let named = match b.members.as_slice() {
+        [one] => {
+            let numbers: Vec<String> = one.insiders.iter().map(|l| (l + 1).to_string()).collect();
+            format!("{kind} ({})", numbers.join(" "))
+        }
+        _ => format!("{kind} (per run)"),
+    };
     Ok(vec![
         b.robots.to_string(),
         b.f.to_string(),
         b.topology.to_string(),
         b.shown.clone(),
-        b.placement.to_string(),
-        if kind == "none" {
-            "none".into()
-        } else {
-            format!("{kind} ({})", numbers.join(" "))
-        },
+        b.placement.clone(),
+        if kind == "none" { "none".into() } else { named },
         cell(est(&p, spread), 3),
         cell(est(&w, spread), 3),
         verdict,
@@ -382,11 +476,11 @@ mod tests {
     #[test]
     fn insiders_are_seeded_distinct_and_in_range() {
         for (n, f) in [(16, 1), (16, 3), (64, 2)] {
-            let a = insiders(n, f, &[]);
-            assert_eq!(a, insiders(n, f, &[]));
+            let a = insiders(n, f, &[], 0);
+            assert_eq!(a, insiders(n, f, &[], 0));
             assert_eq!(a.len(), f);
             assert!(a.windows(2).all(|w| w[0] < w[1]) && a.iter().all(|&l| l < n));
-            let b = insiders(n, f, &a);
+            let b = insiders(n, f, &a, 0);
             assert!(b.len() == f && b.iter().all(|l| !a.contains(l)));
         }
     }
@@ -403,7 +497,7 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         for kind in KINDS {
             let path = dir.join(format!("{kind}.toml"));
-            std::fs::write(&path, script_text(kind, &insiders(16, 3, &[]))).unwrap();
+            std::fs::write(&path, script_text(kind, &insiders(16, 3, &[], 0))).unwrap();
             let script = common::security::attack::AttackScript::load(
                 &path,
                 &s.graph().unwrap(),
