@@ -241,7 +241,8 @@ fn attacks_with_and_without_defences() {
 
 #[test]
 fn the_small_slow_actuator_sinusoid_is_learned_away() {
-    // 5 sin(3t) on robot 1: the fuzzy adaptation absorbs it (DESIGN.md section 9), so it is not
+    // 5 sin(3t) on robot 1: the fuzzy adaptation absorbs it as part of the unknown dynamics (its
+    // one-step change is small against the forcing's), so it is not
     // among the attacks a reader can see. Checked with every defence off.
     let s = scenario(&OFF);
     let clean = run(&s, None);

@@ -94,7 +94,7 @@ fn delays_and_fls_tables_over_processes_and_in_process() {
             );
         }
     }
-    // Two runs of one case differ (jittered starts) but share the scenario otherwise.
+    // Two runs of one case differ (starts drawn in the box) but share the scenario otherwise.
     let a = std::fs::read(dir.join("cases/delays-1/0/trajectory.csv")).unwrap();
     let b = std::fs::read(dir.join("cases/delays-1/1/trajectory.csv")).unwrap();
     assert_ne!(a, b);

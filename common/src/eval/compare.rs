@@ -1,6 +1,6 @@
 //! Comparisons of two cases of an ensemble, member by member.
 //!
-//! Member `k` of every case of an experiment starts from the same jittered state with the same
+//! Member `k` of every case of an experiment starts from the same drawn state with the same
 //! seeds (common random numbers), so members correlate strongly across cases (0.82-0.999 in
 //! the paper scenario's experiments) and a comparison is the interval of the per-member
 //! difference `d_k = a_k - b_k`, not the overlap of two separate intervals: the paired

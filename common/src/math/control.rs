@@ -5,7 +5,8 @@
 //!   imposes the second row of `alpha_l` (eq. 4; `eta = 0.1, 0.1` in eq. 96);
 //! - the feedback `v2` acts on the local consensus error `d` and is designed to enter the velocity
 //!   with unit gain, eq. (5). The plant's discrete input gain is `k ~ Ts`, so `v2` is divided by
-//!   `k = k_hat` (DESIGN.md section 9: otherwise the designed gain is 20-100 times too weak), or,
+//!   `k = k_hat` (otherwise the designed gain reaches the velocity scaled by `k`, of order `Ts`,
+//!   and is 20-100 times too weak), or,
 //!   with `control.certify_gain`, by `k_hat` kept in the range where Theorem 5.1's polytope holds
 //!   the true gain (`Scenario::certified_gain_range`).
 //!

@@ -5,7 +5,7 @@
 //! [`NominalModel`] is what the baselines know: the linear part of eq. (94) without the cubic,
 //! the delayed terms and the forcing.
 //!
-//! Learning law, departing from eqs. (30)-(33) where they fail (DESIGN.md sections 3 and 9):
+//! Learning law, departing from eqs. (30)-(33) where they fail (each point says how):
 //! - the gradient of `I = xi^2 / 2` (eq. 29) is the exact one of eq. (26): for each consequent it
 //!   is `-xi` times that consequent's normalised weight summed over all levels ([`Firing`]); the
 //!   printed update drops the sum over levels (they agree for one level). For `k_hat` it carries

@@ -27,7 +27,8 @@
 //!    physical bounds, whatever the other tests say, and starts again from it.
 //!
 //! Step 3 is the way back: an estimate that drifted cannot lock out true values for good (what a
-//! simple innovation test did, DESIGN.md section 9). Its price is stated plainly: an offset that
+//! simple innovation test did: after one false alarm its estimate drifted away and every true
+//! value after it failed the test). Its price is stated plainly: an offset that
 //! outlasts the budgets is let in at re-synchronisation, because one stream alone cannot tell a
 //! constant offset from the truth once the jump that revealed it is in the past.
 

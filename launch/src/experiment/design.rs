@@ -57,7 +57,7 @@ pub(super) fn lmi(ctx: &Ctx<'_>) -> Result<()> {
         }
     }
     let what = if n > 1 {
-        format!("feasible in how many of {n} initial errors (jittered as the ensembles' are), and lambda (the bound on the cost) over the feasible ones")
+        format!("feasible in how many of {n} initial errors (the ensembles' starts, drawn in the start box), and lambda (the bound on the cost) over the feasible ones")
     } else {
         "feasible, and lambda (the bound on the cost)".into()
     };

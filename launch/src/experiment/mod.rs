@@ -239,7 +239,7 @@ struct Member {
     case: String,
     /// Member index `k`.
     member: usize,
-    /// The jitter seed of member `k` (`None` without an ensemble).
+    /// The start-offset seed of member `k` (`None` without an ensemble).
     seed: Option<u64>,
     summary: Summary,
     rows: Vec<Row>,

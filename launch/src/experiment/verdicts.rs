@@ -26,7 +26,7 @@ pub(super) struct Side {
 pub(super) struct MemberValue {
     /// Member index `k`.
     pub member: usize,
-    /// The member's jitter seed (`None` without an ensemble).
+    /// The member's start-offset seed (`None` without an ensemble).
     pub seed: Option<u64>,
     /// The metric's value.
     pub value: f64,
