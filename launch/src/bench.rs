@@ -21,6 +21,14 @@ use common::math::ipm::Workspace;
 use common::math::mpc::{solve_theorem, solve_theorem_in, Invariance};
 use common::sim::runner::run_in_process;
 use common::{RobotId, State};
+use std::sync::atomic::AtomicBool;
+
+use crate::cli::BenchRoundsArgs;
+use crate::distributed::{release_hosts, ChildRun};
+use crate::rundir::{hosts_of, RunKeys};
+use crate::{hosts, supervise};
+use common::io::exit::BadInput;
+use common::io::record::write_replacing;
 
 /// The re-solve policies measured, with the solver after a `/` where it is not clarabel.
 const MODES: [&str; 4] = ["every_step", "every_step/dense", "triggered", "offline"];
@@ -380,4 +388,64 @@ fn realtime(a: &BenchArgs, cache: &Path) -> Result<()> {
     }
     let _ = std::fs::remove_dir_all(&out);
     Ok(())
+}
+
+pub(crate) fn bench_rounds(a: BenchRoundsArgs) -> Result<ExitCode> {
+    let swarm = common::io::swarm::SwarmSpec {
+        robots: a.robots,
+        topology: a.topology,
+        seed: 1,
+    };
+    let mut s = Scenario::paper_with(&swarm.overrides())?;
+    // Echo agents exchange no samples: nothing to authenticate.
+    s.security.authenticate = false;
+    if let Some(h) = a.hosts {
+        s.hosts = hosts_of(a.robots, h)?;
+    }
+    let prefix = a.prefix.clone().unwrap_or_else(wire::unique_prefix);
+    wire::valid_prefix(&prefix).map_err(|e| BadInput(format!("--prefix: {e}")))?;
+    let dir = std::env::temp_dir().join(format!("sc-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let scenario = dir.join("scenario.toml");
+    write_replacing(&scenario, s.to_toml().as_bytes())?;
+    let bin = supervise::bin_dir()?;
+    // The control plane is signed in the benchmark too: its rounds/s include that cost.
+    let key = common::security::auth::RunKey::random().context("generating the run key")?;
+    let keys = RunKeys::write(&dir, &key, false)?;
+    let key_file = keys.run_key();
+    let run = ChildRun {
+        prefix: &prefix,
+        dir: &dir,
+        scenario: scenario.display().to_string(),
+        key_file: key_file.display().to_string(),
+        attack: None,
+        record: a.record,
+        echo: true,
+        remote: None,
+    };
+    let mut c = run.run_args();
+    c.extend(["--steps".into(), a.rounds.to_string()]);
+    c.extend(["--key-file".into(), run.key_file.clone()]);
+    if !a.soak {
+        c.push("--no-record".into());
+    }
+    if a.record {
+        c.push("--recorder".into());
+    }
+    let placement = hosts::Placement::of(&s);
+    let stop = AtomicBool::new(false);
+    let mut procs = run.spawn(&placement, &s, &bin, c, a.netem.as_deref(), &stop)?;
+    let outcome = supervise::supervise(
+        &mut procs,
+        &stop,
+        Duration::from_secs(5),
+        Some(Duration::from_secs(5)),
+    );
+    release_hosts(s.hosts.hosts(), &prefix);
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(if outcome.coordinator.is_some_and(|s| s.success()) {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
 }

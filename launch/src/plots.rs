@@ -612,3 +612,13 @@ pub fn lines(
         Ok(())
     })
 }
+
+/// Draws the plots; a failure (no font, no rows) is reported, not fatal: the records are what counts.
+pub(crate) fn draw_plots(dir: &Path) {
+    if !dir.join("trajectory.csv").exists() {
+        return;
+    }
+    if let Err(e) = plot_run(dir) {
+        tracing::warn!("no plots: {e:#}");
+    }
+}

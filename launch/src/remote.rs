@@ -161,7 +161,7 @@ pub fn host(a: HostArgs) -> Result<ExitCode> {
     if stale > 0 {
         tracing::info!("removed {stale} shared-memory files of runs whose launcher died");
     }
-    let dir = crate::run_dir(a.out.clone(), &format!("host-{}", a.name))?;
+    let dir = crate::rundir::run_dir(a.out.clone(), &format!("host-{}", a.name))?;
     let bin = supervise::bin_dir()?;
     let mut args = vec![
         "--await-job".to_string(),
@@ -213,9 +213,9 @@ pub fn host(a: HostArgs) -> Result<ExitCode> {
     let _ = wire::cleanup_dead_nodes(&prefix);
     let _ = wire::remove_leftovers(&prefix);
     // The bridge removed its keys as it ended; a SIGKILLed one could not.
-    crate::remove_stale_keys(&dir)?;
+    crate::rundir::remove_stale_keys(&dir)?;
     if !outcome.interrupted {
-        crate::report_failures(&procs, &outcome);
+        crate::distributed::report_failures(&procs, &outcome);
     }
     let ok = outcome.coordinator.is_some_and(|s| s.success()) && outcome.failed.is_empty();
     eprintln!(
@@ -267,7 +267,7 @@ fn spawn_agents(procs: &mut Vec<Proc>, bin: &Path, taken: &Taken, robots: &[usiz
         taken.key_file.display().to_string(),
     );
     for &l in robots {
-        let args = crate::agent_args(l, &prefix, &scenario, &key_file, stand_in);
+        let args = crate::distributed::agent_args(l, &prefix, &scenario, &key_file, stand_in);
         procs.push(supervise::spawn(
             &format!("agent-{l}"),
             &bin.join("agent"),

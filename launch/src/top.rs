@@ -69,7 +69,7 @@ impl Target {
                 key: given_key,
             });
         };
-        crate::remove_stale_keys(dir)?;
+        crate::rundir::remove_stale_keys(dir)?;
         // A view started with (or before) its run waits for the launcher to write the prefix
         // and the keys.
         let path = dir.join("prefix");

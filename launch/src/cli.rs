@@ -1,0 +1,199 @@
+//! The launcher's command line: every subcommand and its arguments.
+
+use anyhow::Result;
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+
+use crate::{bench, experiment, remote, replay, top};
+use common::io::scenario::Scenario;
+
+/// Secure consensus of delayed multi-robot networks: runs and checks.
+#[derive(Debug, Parser)]
+#[command(version, about, after_help = common::io::exit::HELP)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub(crate) command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub(crate) enum Command {
+    /// Run a scenario and write its records (default: the bundled paper scenario).
+    Run(RunArgs),
+    /// Offline feasibility check of Theorem 5.1 for every robot (Remark 5.3).
+    CheckLmi(CheckArgs),
+    /// Can the W-MSR resilient filter work on the scenario's graph? (r-robustness check)
+    CheckGraph {
+        #[command(flatten)]
+        scenario: ScenarioArgs,
+        /// Byzantine robots to tolerate (W-MSR's F).
+        #[arg(long, default_value_t = 1)]
+        trim: usize,
+    },
+    /// Run one of the paper's experiments and write its table (see `experiment`).
+    Experiment(experiment::ExperimentArgs),
+    /// Measure lockstep rounds per second: coordinator and agents with no control work.
+    BenchRounds(BenchRoundsArgs),
+    /// Measure the control path: one solve, one controller step and whole runs per re-solve
+    /// policy, and a swarm against four robots.
+    Bench(bench::BenchArgs),
+    /// Print a scenario as TOML (the bundled one, a file, or a generated one with `--robots`),
+    /// with the overrides applied: `launch scenario --robots 64 --topology robust:2 > s.toml`.
+    Scenario(ScenarioArgs),
+    /// Replay a recorded run's robots open loop: their recorded inputs through their
+    /// controller sides, with `--set` overrides (a defence on or off); writes what they would
+    /// have decided and says where it departs from the recording.
+    Replay(replay::ReplayArgs),
+    /// A live view of a running run (read-only): per robot its step, consensus error, MPC,
+    /// alarms and refused samples; for the run, progress, rounds/s and attacks active.
+    Top(top::TopArgs),
+    /// On a host other than the coordinator's: wait for this host's part of a run over
+    /// several machines (`launch run --hosts-file` on the coordinator's), run it, exit with
+    /// its outcome.
+    Host(remote::HostArgs),
+    /// Draw (again) the plots of a run directory.
+    Plot {
+        /// Run directory holding trajectory.csv.
+        dir: PathBuf,
+    },
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct BenchRoundsArgs {
+    /// Rounds to run.
+    #[arg(long, default_value_t = 20_000)]
+    pub rounds: u64,
+    /// Robots (agents).
+    #[arg(long, default_value_t = 4)]
+    pub robots: usize,
+    /// Their topology (the edges each agent opens; echo agents send nothing on them).
+    #[arg(long, default_value = "complete")]
+    pub topology: common::io::swarm::TopologySpec,
+    /// Write the records as a run does (trajectory.csv, summary), to measure the
+    /// coordinator's memory over a long run (a soak); the files go to a temporary directory,
+    /// removed after.
+    #[arg(long)]
+    pub soak: bool,
+    /// Record every message with the message recorder (`messages.mcap`, in the same
+    /// temporary directory), a lockstep participant like the agents.
+    #[arg(long)]
+    pub record: bool,
+    /// iceoryx2 prefix of the run's services (default: unique), so that `launch top --prefix`
+    /// can watch it.
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// Split the agents over this many emulated hosts joined by zenoh bridges (as `launch
+    /// run --hosts`).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=64))]
+    pub hosts: Option<u64>,
+    /// The emulated link between hosts (as `launch run --netem`).
+    #[arg(long, value_name = "SPEC", requires = "hosts")]
+    pub netem: Option<String>,
+}
+
+/// Where the scenario comes from.
+#[derive(Debug, Args)]
+pub(crate) struct ScenarioArgs {
+    /// Scenario TOML file; without it, the bundled paper scenario.
+    pub scenario: Option<PathBuf>,
+    #[command(flatten)]
+    pub swarm: SwarmArgs,
+    /// Override a scenario field, e.g. `--set fuzzy.kind=t1 --set delay.samples=5`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+}
+
+/// A generated scenario: the paper's parameters with N robots (`common::io::swarm`).
+#[derive(Debug, Args)]
+pub struct SwarmArgs {
+    /// Generate a scenario of this many robots (the paper's parameters; initial states and
+    /// x_e drawn from --seed).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(2..=1000))]
+    pub robots: Option<u64>,
+    /// Topology of the generated scenario: ring, complete, circulant:K, random:P, robust:R, or custom (the
+    /// scenario file's graph.adjacency, which must then be N x N).
+    #[arg(long, requires = "robots", default_value = "ring")]
+    pub topology: common::io::swarm::TopologySpec,
+    /// Seed of the generated scenario's initial states, x_e and random topology.
+    #[arg(long, requires = "robots", default_value_t = 1)]
+    pub seed: u64,
+}
+
+impl SwarmArgs {
+    /// The generated scenario's overrides (none without `--robots`).
+    pub fn overrides(&self) -> Vec<String> {
+        self.robots.map_or_else(Vec::new, |robots| {
+            common::io::swarm::SwarmSpec {
+                robots: robots as usize,
+                topology: self.topology,
+                seed: self.seed,
+            }
+            .overrides()
+        })
+    }
+}
+
+impl ScenarioArgs {
+    pub(crate) fn load(&self) -> Result<Scenario> {
+        let mut overrides = self.swarm.overrides();
+        overrides.extend_from_slice(&self.overrides);
+        Ok(match &self.scenario {
+            Some(p) => Scenario::load(p, &overrides)?,
+            None => Scenario::paper_with(&overrides)?,
+        })
+    }
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct RunArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Run directory (default: runs/<scenario>-<unix time>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Run the whole scenario in this process (the deterministic oracle).
+    #[arg(long, conflicts_with = "realtime")]
+    pub in_process: bool,
+    /// Tick every Ts of wall clock instead of lockstep.
+    #[arg(long)]
+    pub realtime: bool,
+    /// Attack script (TOML `[[event]]`s): over processes the attacker process runs it as a
+    /// registered participant; in-process the runner applies it.
+    #[arg(long, value_name = "SCRIPT")]
+    pub attack: Option<PathBuf>,
+    /// iceoryx2 prefix for the run's services (default: unique per run).
+    #[arg(long, hide = true)]
+    pub prefix: Option<String>,
+    /// Record every message that crosses the wire into `messages.mcap` in the run directory
+    /// (a recorder process joins the run; over processes only). On by default for attacked
+    /// runs over processes.
+    #[arg(long, conflicts_with = "in_process")]
+    pub record: bool,
+    /// Do not record, not even an attacked run.
+    #[arg(long, conflicts_with = "record")]
+    pub no_record: bool,
+    /// Split the robots over this many hosts (contiguous groups, host 0 also runs the
+    /// coordinator), emulated on this machine in network namespaces joined by zenoh bridges;
+    /// the scenario's `[hosts]` groups otherwise.
+    #[arg(long, conflicts_with = "in_process", value_parser = clap::value_parser!(u64).range(1..=64))]
+    pub hosts: Option<u64>,
+    /// The emulated link between hosts, in netem's words: `delay 20ms 5ms loss 2%` (applied
+    /// by the bridges: see `common::sim::link`).
+    #[arg(long, value_name = "SPEC")]
+    pub netem: Option<String>,
+    /// Run over real machines: which robots run where, and the hosts' secret
+    /// (`common::io::hosts`); each host other than this one runs `launch host`.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["in_process", "hosts", "netem"])]
+    pub hosts_file: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct CheckArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Largest delay searched for the delay margin.
+    #[arg(long, default_value_t = 200)]
+    pub e_max: usize,
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}

@@ -1,0 +1,426 @@
+//! A run over processes: spawning the coordinator, agents, attacker, recorder and bridges, supervising them, and the summary (recovered from the records if the coordinator died).
+
+use anyhow::{Context, Result};
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use crate::plots::draw_plots;
+use crate::run::Plan;
+use crate::rundir::{bridges_key_of, RunKeys};
+use crate::{hosts, remote, supervise};
+use common::io::record::{write_replacing, Recorder, RunInfo, Summary};
+use common::io::scenario::{FailurePolicy, Scenario};
+use common::security::attack::AttackScript;
+use common::RobotId;
+
+/// Spawns the coordinator, one agent per robot and, with a script, the attacker; supervises
+/// them, cleans up, reports.
+pub(crate) fn run_distributed(
+    p: &Plan<'_>,
+    prefix: &str,
+    attack: Option<&Path>,
+    stop: &AtomicBool,
+) -> Result<ExitCode> {
+    let (s, dir, realtime, verbose) = (p.s, p.dir, p.realtime, p.verbose);
+    let t0 = Instant::now();
+    // What killed launchers left behind in shared memory goes first.
+    let stale = wire::remove_stale_runs();
+    if stale > 0 && verbose {
+        tracing::info!("removed {stale} shared-memory files of runs whose launcher died");
+    }
+    let bin = supervise::bin_dir()?;
+    // So that `attacker --run DIR` can join this run.
+    write_replacing(&dir.join("prefix"), prefix.as_bytes())?;
+    let key = match p.remote {
+        Some(r) => r.run_key(),
+        None => common::security::auth::RunKey::random().context("generating the run key")?,
+    };
+    let keys = RunKeys::write(dir, &key, p.record)?;
+    let key_file = keys.run_key();
+    let run = ChildRun {
+        prefix,
+        dir,
+        scenario: dir.join("scenario.toml").display().to_string(),
+        key_file: key_file.display().to_string(),
+        attack,
+        record: p.record,
+        echo: false,
+        remote: p.remote,
+    };
+    let progress = verbose && std::io::stderr().is_terminal();
+    // Several hosts: their network first (namespaces, or the loopback), removed on return.
+    let placement = match p.remote {
+        // Real machines: this one is host 0, the others start their own processes.
+        Some(_) => hosts::Placement { network: None },
+        None => hosts::Placement::of(s),
+    };
+    let coordinator = run.coordinator_args(realtime, progress);
+    let mut procs = run.spawn(&placement, s, &bin, coordinator, p.netem.as_deref(), stop)?;
+    supervise::write_pids(&dir.join("processes.txt"), &procs)?;
+    let failure_grace = match s.runtime.on_failure {
+        FailurePolicy::Stop => Some(s.step_deadline() + Duration::from_secs(5)),
+        FailurePolicy::Continue => None,
+    };
+    let outcome = supervise::supervise(&mut procs, stop, Duration::from_secs(5), failure_grace);
+    // Every child has exited: release the run's iceoryx2 resources of every host (on real
+    // machines only host 0's are here; the others' hosts release theirs, and their next
+    // `launch host` removes what a killed one left).
+    release_hosts(s.hosts.hosts(), prefix);
+    drop(placement);
+    let coordinator_ok = outcome.coordinator.is_some_and(|s| s.success());
+    if !outcome.interrupted {
+        report_failures(&procs, &outcome);
+    }
+    let summary = final_summary(s, dir, &outcome, realtime, attack, t0);
+    if !s.hosts.is_single() && summary.is_some() {
+        if let Err(e) = hosts::add_network_summary(dir, s.hosts.hosts(), p.netem.as_deref()) {
+            tracing::warn!("no network section in summary.json: {e:#}");
+        }
+    }
+    if let (Some(summary), true) = (&summary, verbose) {
+        print!("{}", summary.table());
+    }
+    draw_plots(dir);
+    if verbose {
+        println!("records: {}", dir.display());
+    }
+    Ok(if outcome.interrupted {
+        ExitCode::from(common::io::exit::INTERRUPTED)
+    } else if coordinator_ok && outcome.failed.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
+
+/// Removes what the run under `prefix` left in shared memory, on each of its hosts.
+pub(crate) fn release_hosts(hosts: usize, prefix: &str) {
+    for k in 0..hosts {
+        let prefix = wire::host_prefix(prefix, k);
+        let _ = wire::cleanup_dead_nodes(&prefix);
+        let _ = wire::remove_leftovers(&prefix);
+    }
+}
+
+/// What the processes of one distributed run are told: where the run is, its scenario, its
+/// key, its script.
+pub(crate) struct ChildRun<'a> {
+    pub(crate) prefix: &'a str,
+    pub(crate) dir: &'a Path,
+    pub(crate) scenario: String,
+    pub(crate) key_file: String,
+    pub(crate) attack: Option<&'a Path>,
+    pub(crate) record: bool,
+    /// Agents that acknowledge without any work (`bench-rounds`).
+    pub(crate) echo: bool,
+    /// Real machines: only host 0's processes start here.
+    pub(crate) remote: Option<&'a remote::Remote>,
+}
+
+impl ChildRun<'_> {
+    /// Where the run is: its prefix, scenario and directory (the coordinator's and the
+    /// recorder's first arguments).
+    pub(crate) fn run_args(&self) -> Vec<String> {
+        vec![
+            "--prefix".to_string(),
+            self.prefix.to_string(),
+            "--scenario".into(),
+            self.scenario.clone(),
+            "--out".into(),
+            self.dir.display().to_string(),
+        ]
+    }
+
+    /// The coordinator's arguments.
+    fn coordinator_args(&self, realtime: bool, progress: bool) -> Vec<String> {
+        let mut args = self.run_args();
+        if realtime {
+            args.push("--realtime".into());
+        }
+        if let Some(script) = self.attack {
+            args.extend(["--attack".into(), script.display().to_string()]);
+        }
+        if progress {
+            args.push("--progress".into());
+        }
+        if self.record {
+            args.push("--recorder".into());
+        }
+        args.extend(["--key-file".into(), self.key_file.clone()]);
+        args
+    }
+
+    /// Every agent's (on its host, under its host's prefix), then the attacker's (with a
+    /// script) and the recorder's (when recording), both on host 0: name, host, program,
+    /// arguments.
+    /// On a host other than 0, an agent watches `stand_in[host]` (its bridge's pid) for the
+    /// coordinator's liveness.
+    fn participants(&self, s: &Scenario, bin: &Path, stand_in: &[Option<u32>]) -> Vec<Child> {
+        let mut out: Vec<_> = (1..=s.robots())
+            .map(|l| {
+                let host = s.hosts.host_of(RobotId::from_index(l - 1));
+                let prefix = wire::host_prefix(self.prefix, host);
+                let stand_in = stand_in.get(host).copied().flatten().filter(|_| host > 0);
+                let mut args = agent_args(l, &prefix, &self.scenario, &self.key_file, stand_in);
+                if self.echo {
+                    args.push("--echo".into());
+                }
+                (format!("agent-{l}"), host, bin.join("agent"), args)
+            })
+            .collect();
+        if let Some(script) = self.attack {
+            let args = vec![
+                "--run".to_string(),
+                self.dir.display().to_string(),
+                "--script".into(),
+                script.display().to_string(),
+            ];
+            out.push(("attacker".to_string(), 0, bin.join("attacker"), args));
+        }
+        if self.record {
+            let mut args = self.run_args();
+            args.extend(["--key-file".into(), self.key_file.clone()]);
+            out.push(("recorder".to_string(), 0, bin.join("recorder"), args));
+        }
+        out
+    }
+
+    /// Spawns the run's processes, each on its host: the coordinator (with `coordinator`'s
+    /// arguments) first, then the bridges, the agents, the attacker and the recorder. If one
+    /// cannot be started, those already running are stopped.
+    pub(crate) fn spawn(
+        &self,
+        placement: &hosts::Placement,
+        s: &Scenario,
+        bin: &Path,
+        coordinator: Vec<String>,
+        netem: Option<&str>,
+        stop: &AtomicBool,
+    ) -> Result<Vec<supervise::Proc>> {
+        let mut procs =
+            vec![placement.spawn("coordinator", 0, &bin.join("coordinator"), coordinator)?];
+        let bridges = match (&placement.network, self.remote) {
+            (Some(n), _) => self.bridges(s, bin, n, netem),
+            (None, Some(r)) => vec![self.hub_bridge(s, bin, r)],
+            (None, None) => Vec::new(),
+        };
+        let mut stand_in = vec![None; s.hosts.hosts()];
+        let started = spawn_all(placement, &mut procs, bridges, |host, pid| {
+            stand_in[host] = Some(pid);
+        })
+        .and_then(|()| {
+            let mut local = self.participants(s, bin, &stand_in);
+            if self.remote.is_some() {
+                local.retain(|(_, host, _, _)| *host == 0);
+            }
+            spawn_all(placement, &mut procs, local, |_, _| {})
+        });
+        if let Err(e) = started {
+            stop.store(true, Ordering::Relaxed);
+            supervise::supervise(&mut procs, stop, Duration::from_secs(2), None);
+            return Err(e);
+        }
+        Ok(procs)
+    }
+
+    /// One bridge per host: each listens on its endpoint and connects to those of the hosts
+    /// before it.
+    pub(crate) fn bridges(
+        &self,
+        s: &Scenario,
+        bin: &Path,
+        n: &hosts::Network,
+        netem: Option<&str>,
+    ) -> Vec<Child> {
+        (0..s.hosts.hosts())
+            .map(|k| {
+                let mut args = self.bridge_args(s, k);
+                args.extend(["--listen".into(), n.endpoints[k].clone()]);
+                for e in &n.endpoints[..k] {
+                    args.extend(["--connect".into(), e.clone()]);
+                }
+                if let Some(spec) = netem {
+                    args.extend(["--netem".into(), spec.to_string()]);
+                }
+                (format!("bridge-{k}"), k, bin.join("bridge"), args)
+            })
+            .collect()
+    }
+
+    /// Host 0's bridge of a run over real machines: it offers the other hosts their parts.
+    fn hub_bridge(&self, s: &Scenario, bin: &Path, r: &remote::Remote) -> Child {
+        let mut args = self.bridge_args(s, 0);
+        args.extend(r.bridge_args());
+        ("bridge-0".into(), 0, bin.join("bridge"), args)
+    }
+
+    /// What every bridge of the run is told: the run, its host, its timeouts and seed.
+    pub(crate) fn bridge_args(&self, s: &Scenario, k: usize) -> Vec<String> {
+        let mut args = vec![
+            "--prefix".to_string(),
+            self.prefix.to_string(),
+            "--host".into(),
+            k.to_string(),
+            "--scenario".into(),
+            self.scenario.clone(),
+            "--out".into(),
+            self.dir.display().to_string(),
+            "--join-timeout-s".into(),
+            s.runtime.join_timeout_s.to_string(),
+            "--seed".into(),
+            (s.plant.noise_seed ^ k as u64).to_string(),
+            "--key-file".into(),
+            bridges_key_of(Path::new(&self.key_file))
+                .display()
+                .to_string(),
+        ];
+        if self.attack.is_some() {
+            args.push("--attacker".into());
+        }
+        if self.record {
+            args.push("--recorder".into());
+        }
+        args
+    }
+}
+
+/// Robot `l`'s agent's arguments: its prefix (its host's), scenario and key files and, on a
+/// host other than 0, the pid that stands for the coordinator there (its bridge).
+pub(crate) fn agent_args(
+    l: usize,
+    prefix: &str,
+    scenario: &str,
+    key_file: &str,
+    stand_in: Option<u32>,
+) -> Vec<String> {
+    let mut args = vec![
+        "--id".to_string(),
+        l.to_string(),
+        "--prefix".into(),
+        prefix.to_string(),
+        "--scenario".into(),
+        scenario.to_string(),
+        "--key-file".into(),
+        key_file.to_string(),
+    ];
+    if let Some(pid) = stand_in {
+        args.extend(["--coordinator-pid".into(), pid.to_string()]);
+    }
+    args
+}
+
+/// A process to start: name, host, program, arguments.
+pub(crate) type Child = (String, usize, PathBuf, Vec<String>);
+
+/// Spawns `children` into `procs`, each on its host, telling `started` each one's host and pid;
+/// stops at the first that cannot be started.
+fn spawn_all(
+    placement: &hosts::Placement,
+    procs: &mut Vec<supervise::Proc>,
+    children: Vec<Child>,
+    mut started: impl FnMut(usize, u32),
+) -> Result<()> {
+    for (name, host, program, args) in children {
+        let p = placement.spawn(&name, host, &program, args)?;
+        started(host, p.pid());
+        procs.push(p);
+    }
+    Ok(())
+}
+
+/// The run's final summary: the coordinator's, or, if it died before writing it, one rebuilt
+/// from the records (said on standard error).
+fn final_summary(
+    s: &Scenario,
+    dir: &Path,
+    outcome: &supervise::Outcome,
+    realtime: bool,
+    attack: Option<&Path>,
+    t0: Instant,
+) -> Option<Summary> {
+    let stale = match read_summary(dir) {
+        Some(summary) if summary.run.finished => return Some(summary),
+        stale => stale,
+    };
+    let why = match outcome.coordinator {
+        Some(st) if !st.success() => {
+            format!("the coordinator failed ({})", supervise::describe(st))
+        }
+        _ => "the coordinator wrote no final summary".to_string(),
+    };
+    if stale.is_none() && !dir.join("trajectory.csv").exists() {
+        tracing::info!("no records: the run did not start");
+        return None;
+    }
+    match recover_summary(s, dir, realtime, attack, &why, t0) {
+        Ok(summary) => {
+            tracing::warn!(
+                "{why}; summary.json rebuilt from the {} complete steps of trajectory.csv",
+                summary.steps
+            );
+            Some(summary)
+        }
+        Err(e) => {
+            tracing::error!("{why}, and no summary could be rebuilt: {e:#}");
+            stale
+        }
+    }
+}
+
+/// Says which child broke the run first, and which stopped after it.
+pub(crate) fn report_failures(procs: &[supervise::Proc], outcome: &supervise::Outcome) {
+    let Some((first, rest)) = outcome.failed.split_first() else {
+        return;
+    };
+    let status = procs
+        .iter()
+        .find(|p| &p.name == first)
+        .and_then(supervise::Proc::status)
+        .map(supervise::describe)
+        .unwrap_or_default();
+    tracing::error!("{first} failed first ({status})");
+    if !rest.is_empty() {
+        tracing::error!("then stopped: {}", rest.join(", "));
+    }
+}
+
+fn read_summary(dir: &Path) -> Option<Summary> {
+    let bytes = std::fs::read(dir.join("summary.json")).ok()?;
+    serde_json::from_slice(&bytes).ok()
+}
+
+/// The summary of a run whose coordinator died, from the complete steps of `trajectory.csv`
+/// (no solver timing, no agents' reports), written in place of a missing or stale checkpoint.
+fn recover_summary(
+    s: &Scenario,
+    dir: &Path,
+    realtime: bool,
+    attack: Option<&Path>,
+    why: &str,
+    t0: Instant,
+) -> Result<Summary> {
+    let records = common::io::record::read_complete_steps(&dir.join("trajectory.csv"))
+        .context("reading trajectory.csv")?;
+    let script = attack
+        .map(|p| {
+            AttackScript::load(p, &s.graph()?, s.run.ts_s, s.steps()).map_err(anyhow::Error::from)
+        })
+        .transpose()?;
+    let steps_completed = records.last().map_or(0, |r| r.step + 1);
+    let mode = if realtime { "realtime" } else { "lockstep" };
+    let mut recorder = Recorder::summary_only(dir, s, script.as_ref(), mode, t0);
+    for step in records.chunk_by(|a, b| a.step == b.step) {
+        recorder.step(step)?;
+    }
+    let info = RunInfo {
+        finished: true,
+        recovered: Some(format!(
+            "{why}: rebuilt by the launcher from trajectory.csv (no solver timing, no agents' reports)"
+        )),
+        ..recorder.info(steps_completed)
+    };
+    Ok(recorder.finish(s, &[], info, None)?)
+}

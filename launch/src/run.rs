@@ -1,0 +1,114 @@
+//! One run: the plan, its checks, and the hand-over to the run in process (`inprocess`) or
+//! over processes (`distributed`).
+
+use anyhow::{Context, Result};
+use std::path::Path;
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+
+use crate::cli::RunArgs;
+use crate::distributed::run_distributed;
+use crate::inprocess::run_here;
+use crate::remote;
+use crate::rundir::{hosts_of, run_dir};
+use common::io::exit::BadInput;
+use common::io::record::write_replacing;
+use common::io::scenario::Scenario;
+use common::security::attack::AttackScript;
+
+pub(crate) fn run_scenario(a: RunArgs) -> Result<ExitCode> {
+    let mut s = a.scenario.load()?;
+    if let Some(h) = a.hosts {
+        s.hosts = hosts_of(s.robots(), h)?;
+    }
+    let remote = match &a.hosts_file {
+        Some(path) => {
+            let r = remote::Remote::load(path, s.robots())?;
+            s.hosts.groups = r.file.groups();
+            Some(r)
+        }
+        None => None,
+    };
+    if let Some(spec) = &a.netem {
+        common::sim::link::LinkSpec::parse(spec)
+            .map_err(|e| common::io::exit::BadInput(e.to_string()))?;
+        if s.hosts.is_single() {
+            anyhow::bail!(common::io::exit::BadInput(
+                "--netem shapes the links between hosts: give --hosts (or [hosts] groups)".into()
+            ));
+        }
+    }
+    if s.security.resilient && !s.security.require_robust {
+        let (g, f) = (s.graph()?, s.security.trim);
+        let answer = g.resilience(f);
+        if !answer.is_robust() {
+            tracing::warn!("security.require_robust = false: {}", answer.explain(&g, f));
+        }
+    }
+    let dir = run_dir(a.out, &s.name)?;
+    let stop = wire::stop_on_signals()?;
+    execute(
+        &Plan {
+            s: &s,
+            dir: &dir,
+            attack: a.attack.as_deref(),
+            in_process: a.in_process,
+            realtime: a.realtime,
+            prefix: a.prefix,
+            // Attacked runs are the ones whose messages matter (forgeries, replays, commands).
+            record: a.record || (a.attack.is_some() && !a.in_process && !a.no_record),
+            verbose: true,
+            netem: a.netem,
+            remote: remote.as_ref(),
+        },
+        &stop,
+    )
+}
+
+/// One run to carry out into a directory.
+pub(crate) struct Plan<'a> {
+    pub s: &'a Scenario,
+    pub dir: &'a Path,
+    pub attack: Option<&'a Path>,
+    pub in_process: bool,
+    pub realtime: bool,
+    pub prefix: Option<String>,
+    /// Record the messages (over processes).
+    pub record: bool,
+    /// Print the summary table and where the records are.
+    pub verbose: bool,
+    /// The emulated link between hosts (runs over several hosts).
+    pub netem: Option<String>,
+    /// The real machines of a run over several (`--hosts-file`).
+    pub remote: Option<&'a remote::Remote>,
+}
+
+/// Carries out a run: records, summary and plots in `p.dir`.
+pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
+    let (s, dir) = (p.s, p.dir);
+    write_replacing(&dir.join("scenario.toml"), s.to_toml().as_bytes())?;
+    let script = match p.attack {
+        Some(path) => {
+            let script = AttackScript::load(path, &s.graph()?, s.run.ts_s, s.steps())?;
+            std::fs::copy(path, dir.join("attack.toml"))
+                .with_context(|| format!("copying {}", path.display()))?;
+            Some(script)
+        }
+        None => None,
+    };
+    if !p.in_process {
+        let prefix = p.prefix.clone().unwrap_or_else(wire::unique_prefix);
+        wire::valid_prefix(&prefix).map_err(|e| BadInput(format!("--prefix: {e}")))?;
+        let longest = wire::host_prefix(&prefix, s.hosts.hosts() - 1);
+        if longest.len() > wire::MAX_PREFIX {
+            anyhow::bail!(common::io::exit::BadInput(format!(
+                "--prefix {prefix}: too long ({} characters with the host's part; at most {})",
+                longest.len(),
+                wire::MAX_PREFIX
+            )));
+        }
+        let attack = script.is_some().then(|| dir.join("attack.toml"));
+        return run_distributed(p, &prefix, attack.as_deref(), stop);
+    }
+    run_here(p, script.as_ref(), stop)
+}
