@@ -31,6 +31,9 @@ pub const DEFAULT_MARGIN: f64 = 0.05;
 /// Bootstrap resamples (seeded, so a table is the same bytes every time it is made).
 pub const RESAMPLES: usize = 10_000;
 
+/// The smallest `|mean B| / |mean A|` at which a difference is also given relative to B.
+pub const RELATIVE_FLOOR: f64 = 1e-3;
+
 /// How a paired interval was made.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -137,10 +140,13 @@ impl Paired {
     }
 
     /// The difference relative to B's mean: `[mean, low, high]` of the 95% interval, as
-    /// fractions (NaN when B's mean is 0).
+    /// fractions; NaN when B's mean is below [`RELATIVE_FLOOR`] of A's (a share of a value that
+    /// small says nothing: a model whose error is 1e-10 against one whose error is 1e-4).
     pub fn relative(&self) -> [f64; 3] {
         let r = self.reference.abs();
-        let f = |v: f64| if r > 0.0 { v / r } else { f64::NAN };
+        let a = (self.reference + self.mean).abs();
+        let shown = r > 0.0 && r >= RELATIVE_FLOOR * a;
+        let f = |v: f64| if shown { v / r } else { f64::NAN };
         [f(self.mean), f(self.ci95[0]), f(self.ci95[1])]
     }
 
@@ -245,6 +251,11 @@ mod tests {
         let r = p.relative();
         assert!((r[0] - 0.625 / 1.875).abs() < 1e-12);
         assert!((r[1] - p.ci95[0] / 1.875).abs() < 1e-12);
+        // Against a B that is 0, or below 0.1% of A, no relative form.
+        let tiny = Paired::t(&[1.0, 1.1, 0.9], &[1e-5, 2e-5, 0.0]).unwrap();
+        assert!(tiny.relative().iter().all(|v| v.is_nan()));
+        let small = Paired::t(&[1.0, 1.1, 0.9], &[2e-3, 2e-3, 2e-3]).unwrap();
+        assert!((small.relative()[0] - (1.0 - 2e-3) / 2e-3).abs() < 1e-9);
         // The separate intervals of A and B overlap; the paired one excludes 0.
         let (ea, eb) = (Estimate::of(&a).unwrap(), Estimate::of(&b).unwrap());
         assert!(ea.ci95[0] < eb.ci95[1]);

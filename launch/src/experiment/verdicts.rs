@@ -231,12 +231,16 @@ impl Decided {
                     let r = p.relative();
                     (
                         format!("{} [{}, {}]", num(p.mean), num(p.ci95[0]), num(p.ci95[1])),
-                        format!(
-                            "{:+.1}% [{:+.1}, {:+.1}]",
-                            100.0 * r[0],
-                            100.0 * r[1],
-                            100.0 * r[2]
-                        ),
+                        if r[0].is_nan() {
+                            "- (B near 0)".to_string()
+                        } else {
+                            format!(
+                                "{:+.1}% [{:+.1}, {:+.1}]",
+                                100.0 * r[0],
+                                100.0 * r[1],
+                                100.0 * r[2]
+                            )
+                        },
                         format!("{} ({})", pval(p.p), pval(d.adjusted)),
                     )
                 }
