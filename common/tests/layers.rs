@@ -1,0 +1,193 @@
+//! The layer rule of ARCHITECTURE.md, "The layers of `common`": each layer uses only the
+//! layers above it (math, security, trace, eval, sim, io, in that order; the root's shared
+//! vocabulary is open to all), and no two modules import each other, directly or through
+//! others. Read from the source: every `crate::` path of every module's non-test code.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+/// The layers, top first.
+const LAYERS: [&str; 6] = ["math", "security", "trace", "eval", "sim", "io"];
+
+/// A module of `common`: its path (`math::mpc`) and its non-test source.
+struct Module {
+    path: String,
+    code: String,
+}
+
+fn modules() -> Vec<Module> {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    collect(&src, &mut files);
+    files
+        .into_iter()
+        .map(|file| {
+            let rel = file.strip_prefix(&src).unwrap().with_extension("");
+            let mut parts: Vec<String> = rel.iter().map(|p| p.to_string_lossy().into()).collect();
+            if parts.last().is_some_and(|p| p == "mod" || p == "lib") {
+                parts.pop();
+            }
+            let text = std::fs::read_to_string(&file).unwrap();
+            // Tests may use any layer: only the code before the first test module counts.
+            // Comments (doc links among them) name modules without using them.
+            let code = text
+                .split("#[cfg(test)]")
+                .next()
+                .unwrap()
+                .lines()
+                .map(|l| l.split("//").next().unwrap())
+                .collect::<Vec<_>>()
+                .join("\n");
+            Module {
+                path: parts.join("::"),
+                code,
+            }
+        })
+        .collect()
+}
+
+fn collect(dir: &Path, out: &mut Vec<PathBuf>) {
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let p = entry.unwrap().path();
+        if p.is_dir() {
+            collect(&p, out);
+        } else if p.extension().is_some_and(|e| e == "rs") {
+            out.push(p);
+        }
+    }
+}
+
+/// The modules of the crate that `code` names through `crate::` (`crate::math::mpc::X` and
+/// `use crate::math::{mpc, lmi}` alike), as far as they are known modules.
+fn imports(code: &str, known: &BTreeSet<String>) -> BTreeSet<String> {
+    let mut out = BTreeSet::new();
+    let mut rest = code;
+    while let Some(i) = rest.find("crate::") {
+        rest = &rest[i + "crate::".len()..];
+        // The path up to the first character that cannot continue it, braces expanded one level.
+        let end = rest
+            .find(|c: char| !(c.is_alphanumeric() || c == '_' || c == ':'))
+            .unwrap_or(rest.len());
+        let head = rest[..end].trim_end_matches(':');
+        let mut paths = vec![head.to_string()];
+        if rest[end..].starts_with('{') {
+            let close = rest[end..].find('}').map_or(rest.len(), |j| end + j);
+            paths = rest[end + 1..close]
+                .split(',')
+                .map(|p| format!("{head}::{}", p.trim().split("::").next().unwrap_or("")))
+                .collect();
+        }
+        for p in paths {
+            // The longest known module the path starts with.
+            let segs: Vec<&str> = p.split("::").collect();
+            if let Some(m) = (1..=segs.len())
+                .rev()
+                .map(|n| segs[..n].join("::"))
+                .find(|m| known.contains(m))
+            {
+                out.insert(m);
+            }
+        }
+    }
+    out
+}
+
+/// The layer of a module (`None` for the root's shared vocabulary).
+fn layer(path: &str) -> Option<usize> {
+    let top = path.split("::").next().unwrap();
+    LAYERS.iter().position(|l| *l == top)
+}
+
+fn graph() -> BTreeMap<String, BTreeSet<String>> {
+    let mods = modules();
+    let known: BTreeSet<String> = mods.iter().map(|m| m.path.clone()).collect();
+    mods.iter()
+        .map(|m| {
+            // `super::x` in `a::b` is `crate::a::x`.
+            let parent = m.path.rsplit_once("::").map_or("", |(p, _)| p);
+            let sup = if parent.is_empty() {
+                "crate::".to_string()
+            } else {
+                format!("crate::{parent}::")
+            };
+            let mut deps = imports(&m.code.replace("super::", &sup), &known);
+            deps.remove(&m.path);
+            // A layer's mod.rs declares its modules; that is not a use.
+            if LAYERS.contains(&m.path.as_str()) || m.path.is_empty() {
+                deps.clear();
+            }
+            (m.path.clone(), deps)
+        })
+        .collect()
+}
+
+#[test]
+fn no_module_imports_a_layer_below_its_own() {
+    let g = graph();
+    assert!(
+        g.contains_key("math::mpc") && g.contains_key("io::scenario"),
+        "{g:?}"
+    );
+    let mut wrong = Vec::new();
+    for (m, deps) in &g {
+        for d in deps {
+            if let (Some(a), Some(b)) = (layer(m), layer(d)) {
+                if b > a {
+                    wrong.push(format!(
+                        "{m} imports {d} ({} is below {})",
+                        LAYERS[b], LAYERS[a]
+                    ));
+                }
+            }
+        }
+    }
+    assert!(wrong.is_empty(), "{}", wrong.join("\n"));
+}
+
+#[test]
+#[ignore = "two circles remain (issue 26): math::mpc <-> math::offline, and io::scenario -> io::offline -> io::record -> io::scenario"]
+fn no_two_modules_import_each_other() {
+    let g = graph();
+    // Depth-first search for a back edge; each circle is reported by its members.
+    fn visit<'a>(
+        m: &'a str,
+        g: &'a BTreeMap<String, BTreeSet<String>>,
+        stack: &mut Vec<&'a str>,
+        done: &mut BTreeSet<&'a str>,
+        circles: &mut Vec<String>,
+    ) {
+        if let Some(i) = stack.iter().position(|s| *s == m) {
+            circles.push(stack[i..].join(" -> ") + " -> " + m);
+            return;
+        }
+        if !done.insert(m) {
+            return;
+        }
+        stack.push(m);
+        for d in g.get(m).into_iter().flatten() {
+            visit(d, g, stack, done, circles);
+        }
+        stack.pop();
+    }
+    let mut circles = Vec::new();
+    let mut done = BTreeSet::new();
+    for m in g.keys() {
+        visit(m, &g, &mut Vec::new(), &mut done, &mut circles);
+    }
+    assert!(circles.is_empty(), "{}", circles.join("\n"));
+}
+
+#[test]
+fn the_reader_finds_what_a_module_names() {
+    let known: BTreeSet<String> = ["math", "math::mpc", "math::lmi", "io", "io::scenario"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    let code = "use crate::math::{mpc::Theorem, lmi};\nfn f() { crate::io::scenario::load(); }";
+    let got = imports(code, &known);
+    let want: BTreeSet<String> = ["math::mpc", "math::lmi", "io::scenario"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    assert_eq!(got, want);
+}
