@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use common::io::scenario::Scenario;
 use common::math::lmi::{Backend, SolverSettings};
-use common::math::mpc::{solve_theorem, Invariance};
+use common::math::theorem::{solve_theorem, Invariance};
 use common::sim::runner::run_in_process;
 use common::{RobotId, State};
 

@@ -7,7 +7,7 @@
 
 use common::io::scenario::Scenario;
 use common::math::lmi::{Backend, SolverSettings};
-use common::math::mpc::{solve_theorem, Invariance, TheoremParams};
+use common::math::theorem::{solve_theorem, Invariance, TheoremParams};
 use common::{RobotId, State};
 
 /// One problem of the grid.

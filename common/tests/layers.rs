@@ -145,7 +145,6 @@ fn no_module_imports_a_layer_below_its_own() {
 }
 
 #[test]
-#[ignore = "two circles remain (issue 26): math::mpc <-> math::offline, and io::scenario -> io::offline -> io::record -> io::scenario"]
 fn no_two_modules_import_each_other() {
     let g = graph();
     // Depth-first search for a back edge; each circle is reported by its members.

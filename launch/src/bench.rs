@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 use common::io::scenario::Scenario;
 use common::math::control::Controller;
 use common::math::ipm::Workspace;
-use common::math::mpc::{solve_theorem, solve_theorem_in, Invariance};
+use common::math::theorem::{solve_theorem, solve_theorem_in, Invariance};
 use common::sim::runner::run_in_process;
 use common::{RobotId, State};
 use std::sync::atomic::AtomicBool;
@@ -27,8 +27,8 @@ use crate::cli::BenchRoundsArgs;
 use crate::distributed::{release_hosts, ChildRun};
 use crate::rundir::{hosts_of, RunKeys};
 use crate::{hosts, supervise};
+use common::io::atomic::write_replacing;
 use common::io::exit::BadInput;
-use common::io::record::write_replacing;
 
 /// The re-solve policies measured, with the solver after a `/` where it is not clarabel.
 const MODES: [&str; 4] = ["every_step", "every_step/dense", "triggered", "offline"];

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use crate::cli::CheckArgs;
 use common::io::scenario::Scenario;
-use common::math::mpc::check_feasibility;
+use common::math::theorem::check_feasibility;
 use common::RobotId;
 
 pub(crate) fn check_graph(s: &Scenario, trim: usize) -> Result<ExitCode> {
@@ -60,7 +60,7 @@ pub(crate) fn check_lmi(a: CheckArgs) -> Result<ExitCode> {
 fn print_check(
     s: &Scenario,
     e: usize,
-    reports: &[(RobotId, common::State, common::math::mpc::Feasibility)],
+    reports: &[(RobotId, common::State, common::math::theorem::Feasibility)],
 ) {
     let what = match s.control.parts().1 {
         common::math::control::FeedbackKind::StandardMpc => "The LMI MPC without delayed term",

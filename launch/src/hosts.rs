@@ -262,7 +262,7 @@ pub fn add_network_summary(dir: &Path, hosts: usize, netem: Option<&str>) -> any
         "bridges_reported": counts.iter().filter(|c| !c.is_null()).count(),
         "edges": edges,
     });
-    common::io::record::write_replacing(&path, &serde_json::to_vec_pretty(&summary)?)?;
+    common::io::atomic::write_replacing(&path, &serde_json::to_vec_pretty(&summary)?)?;
     Ok(())
 }
 

@@ -149,7 +149,7 @@ fn png_figure(
     // Encoded in memory and renamed into place: a full disk leaves no half-written figure.
     let mut file = Vec::new();
     encode_png(&mut file, size, encoding, &buf)?;
-    common::io::record::write_replacing(path, &file)
+    common::io::atomic::write_replacing(path, &file)
         .with_context(|| format!("writing {}", path.display()))
 }
 

@@ -11,8 +11,8 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use common::io::atomic::write_replacing;
 use common::io::exit::BadInput;
-use common::io::record::write_replacing;
 use common::io::scenario::Scenario;
 use common::security::auth::{RunKey, Signer};
 use common::sim::robot::RobotNode;

@@ -11,8 +11,8 @@ use crate::distributed::run_distributed;
 use crate::inprocess::run_here;
 use crate::remote;
 use crate::rundir::{hosts_of, run_dir};
+use common::io::atomic::write_replacing;
 use common::io::exit::BadInput;
-use common::io::record::write_replacing;
 use common::io::scenario::Scenario;
 use common::security::attack::AttackScript;
 

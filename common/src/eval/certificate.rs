@@ -462,7 +462,8 @@ fn outside(g: f64, (lo, hi): (f64, f64)) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::math::mpc::{ErrorModel, MpcStatus};
+    use crate::math::mpc::MpcStatus;
+    use crate::math::theorem::ErrorModel;
     use crate::RobotId;
 
     fn row(step: u64, d: State, v2: f64, g: f64) -> StepRecord {

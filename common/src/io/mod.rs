@@ -1,6 +1,7 @@
 //! The edges of the library: the scenario file (TOML, with file and line in every error), attack
 //! scripts, the records a run writes (trajectory CSV, summary JSON), and exit codes.
 
+pub mod atomic;
 pub mod exit;
 pub mod fields;
 pub mod hosts;

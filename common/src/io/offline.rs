@@ -18,8 +18,8 @@
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
-use crate::math::mpc::{ErrorModel, MpcError, TheoremParams};
 use crate::math::offline::{OfflineDesign, OfflineSet, OfflineSets, SET_LEN};
+use crate::math::theorem::{ErrorModel, MpcError, TheoremParams};
 use crate::security::auth::ControlKey;
 
 /// Changes whenever the file layout or the design's meaning changes.
@@ -181,7 +181,7 @@ fn write(
     };
     let tag = body.tag(tag_key);
     let file = serde_json::to_vec(&CacheFile { body, tag })?;
-    crate::io::record::write_replacing(path, &file)
+    crate::io::atomic::write_replacing(path, &file)
 }
 
 #[cfg(test)]

@@ -27,9 +27,11 @@ use nalgebra::RowVector2;
 use serde::{Deserialize, Serialize};
 
 use crate::math::estimator::{FuzzyModel, NominalModel};
-use crate::math::mpc::{dlqr, ErrorModel, MpcError, MpcStatus, RobustMpc, SolveRecord};
-use crate::math::mpc::{ResolvePolicy, TheoremParams};
+use crate::math::mpc::ResolvePolicy;
+use crate::math::mpc::{MpcStatus, RobustMpc, SolveRecord};
 use crate::math::offline::OfflineSets;
+use crate::math::theorem::TheoremParams;
+use crate::math::theorem::{dlqr, ErrorModel, MpcError};
 use crate::State;
 
 /// The model behind `v1`.

@@ -12,3 +12,4 @@ pub mod offline;
 pub mod plant;
 pub mod robustness;
 pub mod rpi;
+pub mod theorem;

@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 
 use nalgebra::{Matrix2, Matrix2x4, Matrix4, RowVector2};
 
-use crate::math::mpc::{
+use crate::math::theorem::{
     fallback_gain, solve_theorem_within, ErrorModel, Invariance, MpcError, TheoremParams,
     TheoremSolution, INPUT_ACTIVE,
 };
@@ -327,7 +327,8 @@ mod tests {
                 }
             }
             assert!(sets.verify(&s.vertices(RobotId(l)), &p), "robot {l}");
-            let fallback = crate::math::mpc::fallback_gain(&s.vertices(RobotId(l)), &p).unwrap();
+            let fallback =
+                crate::math::theorem::fallback_gain(&s.vertices(RobotId(l)), &p).unwrap();
             assert_eq!(
                 sets.fallback, fallback,
                 "robot {l}: the MPC's own fallback gain"
@@ -431,7 +432,7 @@ mod tests {
         // The online problem agrees: infeasible at a small history too.
         let h = vec![State::new(0.01, 0.0); s.mpc_history() + 1];
         let online =
-            crate::math::mpc::solve_theorem(&vs, &s.theorem_params(), Invariance::History(&h))
+            crate::math::theorem::solve_theorem(&vs, &s.theorem_params(), Invariance::History(&h))
                 .unwrap()
                 .unwrap();
         assert!(online.solution.is_none());

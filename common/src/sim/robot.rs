@@ -25,8 +25,8 @@ use std::collections::VecDeque;
 
 use crate::math::control::{Control, Controller, ControllerParams, Feedback};
 use crate::math::graph::{consensus_error, Graph};
-use crate::math::mpc::MpcError;
 use crate::math::plant::{DuffingParams, DuffingPlant};
+use crate::math::theorem::MpcError;
 use crate::security::attack::{gaussian, Forgery, PlantEffect, Tamper, MAX_LAG};
 use crate::security::auth::{self, EdgeKey, RunKey};
 use crate::security::defence::{wmsr, Guard, GuardParams, Screened, Source};
@@ -1082,7 +1082,8 @@ mod tests {
         // Before the start the error is held at d(0), so the first step's solve is check-lmi's
         // (a constant history of e + 1 entries): robot 4 is infeasible at e = 1 in both.
         use crate::math::control::Feedback;
-        use crate::math::mpc::{check_feasibility, MpcStatus};
+        use crate::math::mpc::MpcStatus;
+        use crate::math::theorem::check_feasibility;
         for e in [1, 5] {
             let mut s = Scenario::paper();
             s.delay.samples = e;

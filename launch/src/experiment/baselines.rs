@@ -220,7 +220,7 @@ fn figures(ctx: &Ctx<'_>, done: &[Vec<Member>]) {
 /// step. Inside the certified set `V <= 1`; its decrease shows the certificate at work. Drawn as
 /// log10 V.
 fn lyapunov_figure(dir: &Path, out: &Path) -> Result<()> {
-    use common::math::mpc::{solve_theorem, Invariance};
+    use common::math::theorem::{solve_theorem, Invariance};
     let s = Scenario::load(&dir.join("scenario.toml"), &[])?;
     let rows = super::read_rows(&dir.join("trajectory.csv"))?;
     let e = s.mpc_history();

@@ -32,7 +32,7 @@ pub(super) fn lmi(ctx: &Ctx<'_>) -> Result<()> {
             for l in (0..base.robots()).map(RobotId::from_index) {
                 let mut lambdas = Vec::new();
                 for s in &members {
-                    let f = common::math::mpc::check_feasibility(
+                    let f = common::math::theorem::check_feasibility(
                         &s.vertices(l),
                         &s.theorem_params(),
                         s.initial_state(l),
