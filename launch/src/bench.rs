@@ -245,7 +245,7 @@ fn timed_run(args: &[String], out: &Path, cache: &Path) -> Result<(Duration, ser
         .args(args)
         .arg("--out")
         .arg(out)
-        .env(common::io::offline::CACHE_ENV, cache)
+        .env(common::io::offline_cache::CACHE_ENV, cache)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .output()

@@ -16,7 +16,7 @@ use support::*;
 fn exec(name: &str, args: &[&str]) -> (Option<i32>, String, String) {
     let out = Command::new(bin(name))
         .args(args)
-        .env(common::io::offline::CACHE_ENV, "off")
+        .env(common::io::offline_cache::CACHE_ENV, "off")
         .output()
         .unwrap();
     (

@@ -6,7 +6,7 @@ pub mod exit;
 pub mod fields;
 pub mod hosts;
 pub mod keys;
-pub mod offline;
+pub mod offline_cache;
 pub mod record;
 pub mod scenario;
 pub mod script;

@@ -917,7 +917,12 @@ impl Scenario {
         if !self.control.parts().1.is_mpc() {
             return None;
         }
-        crate::io::offline::load_or_compute(&self.vertices(l), &self.theorem_params(), &design).ok()
+        crate::io::offline_cache::load_or_compute(
+            &self.vertices(l),
+            &self.theorem_params(),
+            &design,
+        )
+        .ok()
     }
 
     /// A fresh fuzzy velocity model for a robot.
@@ -1068,7 +1073,7 @@ impl Scenario {
     /// counted in the residual), the loops are `alpha + g gamma F*` at the polytope's gain
     /// scales, the box is `mpc.disturbance`. `None` when the design has no set.
     pub fn rpi_premise(&self, l: RobotId) -> Option<crate::eval::certificate::RpiPremise> {
-        let sets = crate::io::offline::load_or_compute(
+        let sets = crate::io::offline_cache::load_or_compute(
             &self.vertices(l),
             &self.theorem_params(),
             &self.offline_design(),

@@ -98,7 +98,7 @@ impl Guard {
         .arg(self.out(run))
         .args(extra)
         // The offline policy's sets go to this test's own cache, not the user's.
-        .env(common::io::offline::CACHE_ENV, self.out("cache"))
+        .env(common::io::offline_cache::CACHE_ENV, self.out("cache"))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped());
         self.children.push(cmd.spawn().expect("spawning launch"));
