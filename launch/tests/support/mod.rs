@@ -22,26 +22,15 @@ use common::io::scenario::Scenario;
 use common::sim::runner::run_in_process;
 
 /// The path of a workspace binary, built once per test process (the binaries of other packages
-/// are not built for a test target).
+/// are not built for a test target). Built as `cargo test --workspace` builds (every package's
+/// binaries and tests, so the dev-dependencies' features are on): the same feature set, so the
+/// binaries reuse the test build's dependencies instead of compiling zenoh and the rest again
+/// with other features (a `cargo build -p ...` of the binaries alone did, for minutes).
 pub fn bin(name: &str) -> PathBuf {
     static BUILD: Once = Once::new();
     BUILD.call_once(|| {
         let status = Command::new(env!("CARGO"))
-            .args([
-                "build",
-                "-p",
-                "agent",
-                "-p",
-                "coordinator",
-                "-p",
-                "launch",
-                "-p",
-                "attacker",
-                "-p",
-                "recorder",
-                "-p",
-                "bridge",
-            ])
+            .args(["build", "--workspace", "--bins", "--tests"])
             .status()
             .expect("running cargo build");
         assert!(status.success(), "building the binaries failed");
