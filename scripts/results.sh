@@ -9,7 +9,8 @@
 #       # every experiment with mpc.resolve = MODE (every_step | triggered | offline) into
 #       # docs/results-MODE/ (docs/RESULTS.md stays the default's); cases run --jobs = all cores
 #   ./scripts/results.sh --work DIR   # keep the runs in DIR (not a temporary directory) and skip
-#       # the experiments DIR already holds: a stopped regeneration resumes where it stopped
+#       # the experiments and members DIR already holds: a stopped regeneration resumes where it
+#       # stopped
 set -euo pipefail
 cd "$(dirname "$0")/.."
 check=false
@@ -41,9 +42,12 @@ out = re.sub(r"^TABLE:(\w+)$", lambda m: open(f"docs/results/{m.group(1)}.md").r
 open("docs/RESULTS.md", "w").write(out)
 PY
 }
+resume=()
 if [[ -n $keep ]]; then
   mkdir -p "$keep"
   work=$(cd "$keep" && pwd)
+  # Members a stopped run finished are kept (same command, scenario and script).
+  resume=(--resume)
 else
   work=$(mktemp -d)
   trap 'rm -rf "$work"' EXIT
@@ -58,7 +62,7 @@ for e in "${experiments[@]}"; do
   mode=--in-process
   [[ $e == delays ]] && mode=
   echo "results: $e ($n runs per case) $(date +%T)" >&2
-  target/release/launch experiment "$e" --ensemble "$n" $mode "${extra[@]}" --out "$work" > /dev/null
+  target/release/launch experiment "$e" --ensemble "$n" $mode "${extra[@]}" "${resume[@]}" --out "$work" > /dev/null
 done
 cp "$work/cases/combined-on/0/attacks.png" "$work/attacks.png"
 if $check; then

@@ -362,7 +362,59 @@ fn resilience_table_and_slim_ensemble_members() {
         std::fs::read_to_string(dir.join(path)).unwrap()
     };
     assert_ne!(insiders(0), insiders(1), "members share their insiders");
+    resuming_keeps_what_finished(&dir, &md);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `--resume` into the directory of the resilience run above: the members that finished are
+/// read back (a slimmed one from its rows), not run again; a member whose run was cut (no
+/// summary) or whose summary is a checkpoint runs again; the table is the same bytes.
+fn resuming_keeps_what_finished(dir: &Path, md: &str) {
+    let member = |case: &str, k: usize| dir.join(format!("cases/n16-f{case}/{k}"));
+    let kept = [
+        member("1-robust3-drawn-insider_offset-wmsr", 0),
+        member("2-robust5-drawn-clean-plain", 1),
+    ];
+    for m in &kept {
+        std::fs::write(m.join("marker"), "kept").unwrap();
+    }
+    let cut = member("3-robust4-violation-insider_offset-plain", 1);
+    std::fs::remove_file(cut.join("summary.json")).unwrap();
+    let checkpoint = member("1-robust2-drawn-insider_offset-wmsr", 0);
+    let summary = std::fs::read_to_string(checkpoint.join("summary.json")).unwrap();
+    assert!(summary.contains("\"finished\": true"), "{summary}");
+    let summary = summary.replace("\"finished\": true", "\"finished\": false");
+    std::fs::write(checkpoint.join("summary.json"), summary).unwrap();
+    std::fs::write(checkpoint.join("marker"), "stale").unwrap();
+    let again = experiment(
+        "resilience",
+        dir,
+        &[
+            "--robots",
+            "16",
+            "--duration-s",
+            "4",
+            "--in-process",
+            "--kinds",
+            "insider_offset",
+            "--ensemble",
+            "2",
+            "--resume",
+        ],
+    );
+    assert_eq!(again, md);
+    for m in &kept {
+        assert!(m.join("marker").exists(), "{} ran again", m.display());
+    }
+    assert!(kept[1].join("rows.postcard").exists() && !kept[1].join("trajectory.csv").exists());
+    assert!(
+        cut.join("summary.json").exists(),
+        "the cut member did not run again"
+    );
+    assert!(
+        !checkpoint.join("marker").exists(),
+        "the checkpoint was kept"
+    );
 }
 
 /// The network experiment on a short horizon: every link and every modelled delay is a row;

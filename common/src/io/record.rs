@@ -242,6 +242,18 @@ pub struct RunInfo {
     pub join_s: Option<f64>,
 }
 
+impl RunInfo {
+    /// The run went to its end by itself: its final summary, not interrupted, no robot lost, no
+    /// failure, not rebuilt after a crash (what a launcher exits 0 on).
+    pub fn succeeded(&self) -> bool {
+        self.finished
+            && !self.interrupted
+            && self.failed_robots.is_empty()
+            && self.failure.is_none()
+            && self.recovered.is_none()
+    }
+}
+
 /// RMSE tables, per robot and state (the paper's Table 2 layout).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RmseTables {

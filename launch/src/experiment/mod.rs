@@ -144,6 +144,10 @@ pub struct ExperimentArgs {
     /// Output directory (default: experiments/<name>).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Keep the members an earlier, stopped run of this experiment into the same `--out`
+    /// finished with the very command, scenario and attack script (run only the others).
+    #[arg(long)]
+    pub resume: bool,
     /// Shorter runs (seconds), for smoke tests; the attack windows need at least 12 s.
     #[arg(long)]
     pub duration_s: Option<f64>,
@@ -220,7 +224,7 @@ impl Case {
 }
 
 /// One row of a run's trajectory, as the experiments read it.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 struct Row {
     step: u64,
     robot: usize,
@@ -337,6 +341,52 @@ struct Job {
     member: usize,
     dir: PathBuf,
     args: Vec<String>,
+    /// An earlier run of the experiment left this member finished (`--resume`).
+    finished: bool,
+}
+
+/// A member's `launch run` command, one argument per line, written before it starts: what
+/// `--resume` compares.
+const COMMAND_FILE: &str = "command.txt";
+
+/// A slimmed member's trajectory rows as the experiments read them (postcard), in place of its
+/// `trajectory.csv` ([`slim`]).
+const ROWS_FILE: &str = "rows.postcard";
+
+impl Job {
+    fn command(&self) -> String {
+        self.args.join("\n")
+    }
+
+    /// Whether an earlier run left this job finished: its directory holds the summary of a
+    /// run that succeeded and the same command, and the scenario and attack script it ran are
+    /// the ones it would run now (the command names them; their contents may have changed).
+    fn finished_before(&self, s: &Scenario, script: Option<&Path>) -> Result<bool> {
+        let holds = |file: &str, want: &[u8]| {
+            std::fs::read(self.dir.join(file)).is_ok_and(|have| have == want)
+        };
+        let same_script = match script {
+            Some(p) => holds("attack.toml", &std::fs::read(p)?),
+            None => !self.dir.join("attack.toml").exists(),
+        };
+        let succeeded = std::fs::read(self.dir.join("summary.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<Summary>(&b).ok())
+            .is_some_and(|s| s.run.succeeded());
+        Ok(succeeded
+            && holds(COMMAND_FILE, self.command().as_bytes())
+            && holds("scenario.toml", s.to_toml().as_bytes())
+            && same_script)
+    }
+
+    /// A fresh directory for the job, holding only its command.
+    fn clear(&self) -> Result<()> {
+        let _ = std::fs::remove_dir_all(&self.dir);
+        std::fs::create_dir_all(&self.dir)
+            .with_context(|| format!("creating {}", self.dir.display()))?;
+        std::fs::write(self.dir.join(COMMAND_FILE), self.command())
+            .with_context(|| format!("writing {}/{COMMAND_FILE}", self.dir.display()))
+    }
 }
 
 impl Ctx<'_> {
@@ -431,9 +481,6 @@ impl Ctx<'_> {
                     case.label.clone()
                 };
                 let dir = self.out.join("cases").join(&label);
-                let _ = std::fs::remove_dir_all(&dir);
-                std::fs::create_dir_all(&dir)
-                    .with_context(|| format!("creating {}", dir.display()))?;
                 let mut args = vec!["run".to_string(), "--out".into(), path_arg(&dir)?];
                 args.extend(case.run_args.iter().cloned());
                 if self.args.in_process {
@@ -442,18 +489,27 @@ impl Ctx<'_> {
                     // An ensemble's members are read through their summaries: no recordings.
                     args.push("--no-record".into());
                 }
-                if let Some(script) = self.member_script(case, k)? {
-                    args.extend(["--attack".into(), path_arg(&script)?]);
+                let script = self.member_script(case, k)?;
+                if let Some(script) = &script {
+                    args.extend(["--attack".into(), path_arg(script)?]);
                 }
-                for set in self.member_sets(case, k)? {
-                    args.extend(["--set".into(), set]);
+                let sets = self.member_sets(case, k)?;
+                for set in &sets {
+                    args.extend(["--set".into(), set.clone()]);
                 }
-                pending.push_back(Job {
+                let mut job = Job {
                     case: i,
                     member: k,
                     dir,
                     args,
-                });
+                    finished: false,
+                };
+                job.finished = self.args.resume
+                    && job.finished_before(&Scenario::paper_with(&sets)?, script.as_deref())?;
+                if !job.finished {
+                    job.clear()?;
+                }
+                pending.push_back(job);
             }
         }
         Ok(pending)
@@ -491,6 +547,25 @@ impl Ctx<'_> {
             .map(|_| (0..self.n()).map(|_| None).collect())
             .collect();
         let mut running: Vec<(Job, Proc)> = Vec::new();
+        let mut again = VecDeque::new();
+        for job in std::mem::take(&mut pending) {
+            if !job.finished {
+                again.push_back(job);
+                continue;
+            }
+            match self.member_of(cases, &job) {
+                Ok(m) => {
+                    done[job.case][job.member] = Some(m);
+                    bar.inc(1);
+                }
+                Err(e) => {
+                    tracing::warn!("{} runs again: {e:#}", job.dir.display());
+                    job.clear()?;
+                    again.push_back(job);
+                }
+            }
+        }
+        pending = again;
         loop {
             if self.stop.load(Ordering::Relaxed) {
                 for (_, p) in &running {
@@ -530,15 +605,7 @@ impl Ctx<'_> {
                         job.dir.join("stderr.txt").display()
                     );
                 }
-                let s = self.scenario(&cases[job.case].sets_of(job.member))?;
-                let mut m = read_member(&job.dir, s.run.ts_s)?;
-                m.case = cases[job.case].label.clone();
-                m.member = job.member;
-                m.seed = self.member_seed(job.member);
-                done[job.case][job.member] = Some(m);
-                if job.member > 0 && s.robots() > KEEP_ALL_UP_TO_ROBOTS {
-                    slim(&job.dir);
-                }
+                done[job.case][job.member] = Some(self.member_of(cases, &job)?);
                 bar.inc(1);
                 bar.set_message(cases[job.case].label.clone());
             }
@@ -550,6 +617,19 @@ impl Ctx<'_> {
                 .map(|c| c.into_iter().map(|m| m.expect("every job ran")).collect())
                 .collect(),
         ))
+    }
+
+    /// What the finished `job` left behind; a swarm's members after the first are slimmed.
+    fn member_of(&self, cases: &[Case], job: &Job) -> Result<Member> {
+        let s = self.scenario(&cases[job.case].sets_of(job.member))?;
+        let mut m = read_member(&job.dir, s.run.ts_s)?;
+        m.case = cases[job.case].label.clone();
+        m.member = job.member;
+        m.seed = self.member_seed(job.member);
+        if job.member > 0 && s.robots() > KEEP_ALL_UP_TO_ROBOTS {
+            slim(&job.dir, &m.rows)?;
+        }
+        Ok(m)
     }
 
     /// Writes the report's CSV, verdicts and members, then its markdown (last: an experiment
@@ -623,10 +703,13 @@ impl Ctx<'_> {
 /// records; of larger swarms only the first member of each case does ([`slim`]).
 const KEEP_ALL_UP_TO_ROBOTS: usize = 4;
 
-/// Removes a swarm member's trajectory and plots once it has been read (the first member of
-/// each case keeps its full records): a 64-robot run writes about 10 MB, and an ensemble of
-/// them would fill a disk. Its scenario and summary stay.
-fn slim(dir: &Path) {
+/// Replaces a swarm member's trajectory by the rows the experiments read ([`ROWS_FILE`], about
+/// a ninth of its size) and removes its plots once it has been read (the first member of each
+/// case keeps its full records): a 64-robot run writes about 10 MB, and an ensemble of them
+/// would fill a disk. Its command, scenario and summary stay.
+fn slim(dir: &Path, rows: &[Row]) -> Result<()> {
+    let bytes = postcard::to_stdvec(rows).context("encoding the rows")?;
+    common::io::atomic::write_atomic(&dir.join(ROWS_FILE), &bytes)?;
     for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
         let name = entry.file_name();
         let name = name.to_string_lossy();
@@ -634,6 +717,7 @@ fn slim(dir: &Path) {
             let _ = std::fs::remove_file(entry.path());
         }
     }
+    Ok(())
 }
 
 fn path_arg(p: &Path) -> Result<String> {
@@ -654,7 +738,11 @@ fn read_member(dir: &Path, ts_s: f64) -> Result<Member> {
         member: 0,
         seed: None,
         summary,
-        rows: read_rows(&dir.join("trajectory.csv"))?,
+        rows: match std::fs::read(dir.join(ROWS_FILE)) {
+            Ok(bytes) => postcard::from_bytes(&bytes)
+                .with_context(|| format!("decoding {}/{ROWS_FILE}", dir.display()))?,
+            Err(_) => read_rows(&dir.join("trajectory.csv"))?,
+        },
         ts_s,
     })
 }
