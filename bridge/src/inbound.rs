@@ -276,7 +276,7 @@ impl Relay<'_> {
     /// A tick from host 0: through the gate in lockstep, at once in real time; the other robot
     /// hosts are told it was seen.
     pub(crate) fn tick(&mut self, t: wire::Tick) -> Result<()> {
-        if t.command == TickCommand::Step as u8 {
+        if matches!(TickCommand::try_from(t.command), Ok(TickCommand::Step)) {
             for &k in &self.seen_by {
                 let seen = Relayed::seen(&self.uplink.key, self.host, k, t.step);
                 self.uplink.send(k, &seen, true)?;
@@ -315,7 +315,7 @@ impl Relay<'_> {
         if let Some((p, n)) = &self.ports.tick {
             wire::send(p, Some(n), t)?;
         }
-        if t.command == TickCommand::Stop as u8 {
+        if matches!(TickCommand::try_from(t.command), Ok(TickCommand::Stop)) {
             self.flags.stopped.store(true, Ordering::Relaxed);
         }
         Ok(())

@@ -71,8 +71,8 @@ struct Watch {
 impl Watch {
     /// Watches the agent that says `h`, if it is one of `host`'s.
     pub(crate) fn hello(&mut self, h: &wire::Hello, host: usize, host_of: &[usize]) {
-        let ours =
-            h.role == wire::Role::Agent as u8 && host_of.get(h.robot as usize) == Some(&host);
+        let ours = matches!(wire::Role::try_from(h.role), Ok(wire::Role::Agent))
+            && host_of.get(h.robot as usize) == Some(&host);
         if ours && !self.robots.iter().any(|(r, _)| *r == h.robot) {
             self.robots.push((h.robot, h.pid));
         }
@@ -246,7 +246,9 @@ impl OutboundPorts {
             }
             for m in control {
                 match &m {
-                    Relayed::Tick(t) if t.command == TickCommand::Stop as u8 => {
+                    Relayed::Tick(t)
+                        if matches!(TickCommand::try_from(t.command), Ok(TickCommand::Stop)) =>
+                    {
                         flags.stopped.store(true, Ordering::Relaxed)
                     }
                     Relayed::Header(h) => flags.lockstep.store(h.realtime == 0, Ordering::Relaxed),

@@ -348,7 +348,10 @@ impl TickGate {
     pub fn release(&mut self) -> Vec<Tick> {
         let mut out = Vec::new();
         while let Some(t) = self.held.front() {
-            let is_step = t.command == wire::TickCommand::Step as u8;
+            let is_step = matches!(
+                wire::TickCommand::try_from(t.command),
+                Ok(wire::TickCommand::Step)
+            );
             let ready = !is_step
                 || t.step == 0
                 || self

@@ -18,7 +18,7 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use common::io::record::{Recorder, RunInfo};
+use common::io::record::{RunInfo, RunLog, RunMode};
 use common::io::scenario::{FailurePolicy, Scenario};
 use common::security::auth::{ControlKey, RunKey, Signer};
 use common::trace::StepRecord;
@@ -268,14 +268,10 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let join_s = t0.elapsed().as_secs_f64();
     let live: BTreeSet<RobotId> = pids.keys().copied().collect();
     let liveness = Liveness::open(&node, &limits, &s, pids)?;
-    let mode = if args.realtime {
-        "realtime"
-    } else {
-        "lockstep"
-    };
+    let mode = RunMode::over_processes(args.realtime);
     let out = (!args.no_record).then_some(args.out.as_path());
-    let mut recorder =
-        Recorder::create(out, &s, script.as_ref(), mode, t0).context("creating trajectory.csv")?;
+    let mut run_log =
+        RunLog::create(out, &s, script.as_ref(), mode, t0).context("creating trajectory.csv")?;
     let mut view = live::LiveView::open(
         &node,
         &limits,
@@ -297,7 +293,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         ports: &ports,
         liveness: &liveness,
         failed: &mut failed,
-        recorder: &mut recorder,
+        run_log: &mut run_log,
         view: &mut view,
         stop: &stop,
         progress,
@@ -312,7 +308,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    wind_down(&args, &s, &ports, &recorder, &failed, ending, t0)
+    wind_down(&args, &s, &ports, &run_log, &failed, ending, t0)
 }
 
 /// How the driving of a run ended.
@@ -346,7 +342,7 @@ fn wind_down(
     args: &Args,
     s: &Scenario,
     ports: &Ports,
-    recorder: &Recorder,
+    run_log: &RunLog,
     failed: &BTreeMap<RobotId, (u64, Failure)>,
     ending: Ending,
     t0: Instant,
@@ -379,7 +375,7 @@ fn wind_down(
         late_acks: late,
         finished: true,
         join_s: Some(join_s),
-        ..recorder.info(completed)
+        ..run_log.info(completed)
     };
     // The run's refusals of every kind: the coordinator's (hellos, acknowledgements, reports)
     // and the agents' (headers, ticks, attack commands).
@@ -387,7 +383,7 @@ fn wind_down(
     for r in &reports {
         control.add(&r.control);
     }
-    let summary = recorder.finish(s, &reports, info, Some(control))?;
+    let summary = run_log.finish(s, &reports, info, Some(control))?;
     if let Some(why) = &summary.run.failure {
         tracing::error!("the run failed: {why}");
     }
@@ -528,13 +524,15 @@ fn join(
                 && h.scenario_hash == s.hash()
                 && (h.robot as usize) < s.robots();
             let same = h.protocol == PROTOCOL_VERSION && h.scenario_hash == s.hash();
-            let attacker = h.role == Role::Attacker as u8
+            let attacker = matches!(Role::try_from(h.role), Ok(Role::Attacker))
                 && h.robot == ATTACKER.0
                 && same
                 && args.attack.is_some();
-            let recorder =
-                h.role == Role::Recorder as u8 && h.robot == RECORDER.0 && same && args.recorder;
-            if (h.role == Role::Agent as u8 && ok) || attacker || recorder {
+            let recorder = matches!(Role::try_from(h.role), Ok(Role::Recorder))
+                && h.robot == RECORDER.0
+                && same
+                && args.recorder;
+            if (matches!(Role::try_from(h.role), Ok(Role::Agent)) && ok) || attacker || recorder {
                 tracing::debug!(
                     participant = h.robot,
                     pid = h.pid,
@@ -677,7 +675,7 @@ struct Driver<'a, P: Fn(u64)> {
     /// Each participant's liveness.
     liveness: &'a Liveness,
     failed: &'a mut BTreeMap<RobotId, (u64, Failure)>,
-    recorder: &'a mut Recorder,
+    run_log: &'a mut RunLog,
     view: &'a mut live::LiveView,
     stop: &'a AtomicBool,
     progress: P,
@@ -692,7 +690,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
             ports,
             liveness,
             failed,
-            recorder,
+            run_log,
             view,
             stop,
             progress,
@@ -746,14 +744,14 @@ impl<P: Fn(u64)> Driver<'_, P> {
                 }
             }
             rows.sort_by_key(|r| r.robot);
-            recorder.step(&rows).context("writing trajectory.csv")?;
+            run_log.step(&rows).context("writing trajectory.csv")?;
             tracing::trace!(step = u, "recorded");
             ports.strays()?;
-            if recorder.diverged().is_some() {
+            if run_log.diverged().is_some() {
                 // Nothing meaningful follows a non-finite state: the run ends failed.
                 return Ok(Ending::new(u + 1, false, 0));
             }
-            recorder.checkpoint(u + 1, || failed_robots(failed))?;
+            run_log.checkpoint(u + 1, || failed_robots(failed))?;
             progress(u + 1);
             view.publish_if_due(u + 1, failed)?;
         }
@@ -770,7 +768,7 @@ impl<P: Fn(u64)> Driver<'_, P> {
             ports,
             liveness,
             failed,
-            recorder,
+            run_log,
             view,
             stop,
             progress,
@@ -795,15 +793,15 @@ impl<P: Fn(u64)> Driver<'_, P> {
             books.take_telemetry(ports, view, s.run.ts_s, &live)?;
             // Steps far behind the clock are written with whatever arrived.
             let behind = books.ticked.saturating_sub(100);
-            books.flush(recorder, behind, robots_in(&live), true)?;
-            recorder.checkpoint(books.ticked, || failed_robots(failed))?;
+            books.flush(run_log, behind, robots_in(&live), true)?;
+            run_log.checkpoint(books.ticked, || failed_robots(failed))?;
             progress(books.written);
             view.publish_if_due(books.written, failed)?;
             if stop.load(Ordering::Relaxed) {
                 interrupted = true;
                 break;
             }
-            if recorder.diverged().is_some() {
+            if run_log.diverged().is_some() {
                 break;
             }
             if last_check.elapsed() >= Duration::from_millis(200) {
@@ -833,11 +831,11 @@ impl<P: Fn(u64)> Driver<'_, P> {
         // A run that reached its end waits a moment for the last acknowledgements and writes
         // what came; one stopped early (a failure, a signal, a divergence) keeps its complete
         // steps only, as in lockstep.
-        let reached_end = books.ticked == steps && !interrupted && recorder.diverged().is_none();
+        let reached_end = books.ticked == steps && !interrupted && run_log.diverged().is_none();
         if reached_end {
-            books.grace_period(ports, recorder, view, &live, s.run.ts_s)?;
+            books.grace_period(ports, run_log, view, &live, s.run.ts_s)?;
         }
-        books.flush(recorder, u64::MAX, robots_in(&live), reached_end)?;
+        books.flush(run_log, u64::MAX, robots_in(&live), reached_end)?;
         // Steps completed = ticks issued; what was recorded for them is in the records.
         Ok(Ending::new(books.ticked, interrupted, books.late))
     }
@@ -924,20 +922,14 @@ impl Books {
 
     /// Writes, in order, the pending steps that have all `live` robots' rows, or, with
     /// `force`, every step before `upto` with what arrived.
-    fn flush(
-        &mut self,
-        recorder: &mut Recorder,
-        upto: u64,
-        live: usize,
-        force: bool,
-    ) -> Result<()> {
+    fn flush(&mut self, run_log: &mut RunLog, upto: u64, live: usize, force: bool) -> Result<()> {
         while let Some((&k, rows)) = self.pending.first_key_value() {
             if !(rows.len() >= live || (force && k < upto)) {
                 break;
             }
             let mut rows = self.pending.pop_first().expect("non-empty").1;
             rows.sort_by_key(|r| r.robot);
-            recorder.step(&rows).context("writing trajectory.csv")?;
+            run_log.step(&rows).context("writing trajectory.csv")?;
             self.written += 1;
         }
         Ok(())
@@ -948,7 +940,7 @@ impl Books {
     fn grace_period(
         &mut self,
         ports: &Ports,
-        recorder: &mut Recorder,
+        run_log: &mut RunLog,
         view: &mut live::LiveView,
         live: &BTreeSet<RobotId>,
         ts_s: f64,
@@ -957,7 +949,7 @@ impl Books {
         while Instant::now() < end && self.written + (self.pending.len() as u64) <= self.ticked {
             wire::wait(&ports.telemetry_ev, Duration::from_millis(10))?;
             self.take_telemetry(ports, view, ts_s, live)?;
-            self.flush(recorder, 0, robots_in(live), false)?;
+            self.flush(run_log, 0, robots_in(live), false)?;
             if self.written >= self.ticked {
                 break;
             }

@@ -26,7 +26,7 @@ use std::sync::atomic::AtomicBool;
 use crate::cli::BenchRoundsArgs;
 use crate::distributed::{release_hosts, ChildRun};
 use crate::rundir::{hosts_of, RunKeys};
-use crate::{hosts, supervise};
+use crate::{emulated_hosts, supervise};
 use common::io::atomic::write_replacing;
 use common::io::exit::BadInput;
 
@@ -432,7 +432,7 @@ pub(crate) fn bench_rounds(a: BenchRoundsArgs) -> Result<ExitCode> {
     if a.record {
         c.push("--recorder".into());
     }
-    let placement = hosts::Placement::of(&s);
+    let placement = emulated_hosts::Placement::of(&s);
     let stop = AtomicBool::new(false);
     let mut procs = run.spawn(&placement, &s, &bin, c, a.netem.as_deref(), &stop)?;
     let outcome = supervise::supervise(

@@ -10,9 +10,9 @@ use std::time::{Duration, Instant};
 use crate::plots::draw_plots;
 use crate::run::Plan;
 use crate::rundir::{bridges_key_of, RunKeys};
-use crate::{hosts, remote, supervise};
+use crate::{emulated_hosts, remote, supervise};
 use common::io::atomic::write_replacing;
-use common::io::record::{Recorder, RunInfo, Summary};
+use common::io::record::{RunInfo, RunLog, RunMode, Summary};
 use common::io::scenario::{FailurePolicy, Scenario};
 use common::security::attack::AttackScript;
 use common::RobotId;
@@ -55,8 +55,8 @@ pub(crate) fn run_distributed(
     // Several hosts: their network first (namespaces, or the loopback), removed on return.
     let placement = match p.remote {
         // Real machines: this one is host 0, the others start their own processes.
-        Some(_) => hosts::Placement { network: None },
-        None => hosts::Placement::of(s),
+        Some(_) => emulated_hosts::Placement { network: None },
+        None => emulated_hosts::Placement::of(s),
     };
     let coordinator = run.coordinator_args(realtime, progress);
     let mut procs = run.spawn(&placement, s, &bin, coordinator, p.netem.as_deref(), stop)?;
@@ -77,7 +77,9 @@ pub(crate) fn run_distributed(
     }
     let summary = final_summary(s, dir, &outcome, realtime, attack, t0);
     if !s.hosts.is_single() && summary.is_some() {
-        if let Err(e) = hosts::add_network_summary(dir, s.hosts.hosts(), p.netem.as_deref()) {
+        if let Err(e) =
+            emulated_hosts::add_network_summary(dir, s.hosts.hosts(), p.netem.as_deref())
+        {
             tracing::warn!("no network section in summary.json: {e:#}");
         }
     }
@@ -194,7 +196,7 @@ impl ChildRun<'_> {
     /// cannot be started, those already running are stopped.
     pub(crate) fn spawn(
         &self,
-        placement: &hosts::Placement,
+        placement: &emulated_hosts::Placement,
         s: &Scenario,
         bin: &Path,
         coordinator: Vec<String>,
@@ -233,7 +235,7 @@ impl ChildRun<'_> {
         &self,
         s: &Scenario,
         bin: &Path,
-        n: &hosts::Network,
+        n: &emulated_hosts::Network,
         netem: Option<&str>,
     ) -> Vec<Child> {
         (0..s.hosts.hosts())
@@ -319,7 +321,7 @@ pub(crate) type Child = (String, usize, PathBuf, Vec<String>);
 /// Spawns `children` into `procs`, each on its host, telling `started` each one's host and pid;
 /// stops at the first that cannot be started.
 fn spawn_all(
-    placement: &hosts::Placement,
+    placement: &emulated_hosts::Placement,
     procs: &mut Vec<supervise::Proc>,
     children: Vec<Child>,
     mut started: impl FnMut(usize, u32),
@@ -411,17 +413,17 @@ fn recover_summary(
         })
         .transpose()?;
     let steps_completed = records.last().map_or(0, |r| r.step + 1);
-    let mode = if realtime { "realtime" } else { "lockstep" };
-    let mut recorder = Recorder::summary_only(dir, s, script.as_ref(), mode, t0);
+    let mode = RunMode::over_processes(realtime);
+    let mut run_log = RunLog::summary_only(dir, s, script.as_ref(), mode, t0);
     for step in records.chunk_by(|a, b| a.step == b.step) {
-        recorder.step(step)?;
+        run_log.step(step)?;
     }
     let info = RunInfo {
         finished: true,
         recovered: Some(format!(
             "{why}: rebuilt by the launcher from trajectory.csv (no solver timing, no agents' reports)"
         )),
-        ..recorder.info(steps_completed)
+        ..run_log.info(steps_completed)
     };
-    Ok(recorder.finish(s, &[], info, None)?)
+    Ok(run_log.finish(s, &[], info, None)?)
 }

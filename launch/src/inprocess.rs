@@ -11,7 +11,7 @@ use crate::plots::draw_plots;
 use crate::progress_bar;
 use crate::run::Plan;
 use common::io::exit::BadInput;
-use common::io::record::{Recorder, RunInfo};
+use common::io::record::{RunInfo, RunLog, RunMode};
 use common::security::attack::AttackScript;
 use common::sim::runner::run_in_process;
 
@@ -31,7 +31,7 @@ pub(crate) fn run_here(
         )));
     }
     let t0 = Instant::now();
-    let mut recorder = Recorder::create(Some(dir), s, script, "in_process", t0)
+    let mut run_log = RunLog::create(Some(dir), s, script, RunMode::InProcess, t0)
         .context("creating trajectory.csv")?;
     let bar = if p.verbose {
         progress_bar(s.steps())
@@ -40,9 +40,9 @@ pub(crate) fn run_here(
     };
     let mut io_error = None;
     let out = run_in_process(&s.run_params()?, script, |p| {
-        let recorded = recorder
+        let recorded = run_log
             .step(p.rows)
-            .and_then(|()| recorder.checkpoint(p.done, Vec::new));
+            .and_then(|()| run_log.checkpoint(p.done, Vec::new));
         if let Err(e) = recorded {
             io_error = Some(e);
             return ControlFlow::Break(());
@@ -61,9 +61,9 @@ pub(crate) fn run_here(
     let info = RunInfo {
         interrupted: out.interrupted,
         finished: true,
-        ..recorder.info(out.metrics.steps)
+        ..run_log.info(out.metrics.steps)
     };
-    let summary = recorder.finish(s, &out.reports, info, None)?;
+    let summary = run_log.finish(s, &out.reports, info, None)?;
     draw_plots(dir);
     if p.verbose {
         print!("{}", summary.table());

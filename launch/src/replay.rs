@@ -1,5 +1,5 @@
 //! `launch replay RUN_DIR [--robot L] [--set KEY=VALUE]... [--out DIR]`: a recorded run's
-//! robots through their controller sides again, open loop (`recorder::replay`), from
+//! robots through their controller sides again, open loop (`recorder::counterfactual`), from
 //! `messages.mcap`. Writes `replay.csv` (what each robot would have decided, step by step) and
 //! `summary.json` (per robot: the first departing step, the guards' counters, the MPC's
 //! statistics), and says, per robot, whether the decisions are the recording bit for bit or
@@ -36,7 +36,7 @@ pub struct ReplayArgs {
 
 /// Replays and reports; exit 0 whether or not the decisions differ (that is the answer).
 pub fn run(a: ReplayArgs) -> Result<ExitCode> {
-    let mcap = a.dir.join(recorder::participant::FILE);
+    let mcap = a.dir.join(recorder::capture::FILE);
     let bytes = std::fs::read(&mcap).map_err(|e| {
         BadInput(format!(
             "{}: {e} (record a run with `launch run --record`)",
@@ -120,7 +120,7 @@ fn replay_robot(
     csv: &mut String,
 ) -> serde_json::Value {
     let l = node.id();
-    let outputs = recorder::replay::replay(&mut node, rec, s.steps());
+    let outputs = recorder::counterfactual::replay(&mut node, rec, s.steps());
     let mut first_difference = None;
     for (u, o) in &outputs {
         let c = &o.control;

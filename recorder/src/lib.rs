@@ -21,9 +21,9 @@ use thiserror::Error;
 
 use common::Step;
 
-pub mod participant;
+pub mod capture;
+pub mod counterfactual;
 pub mod read;
-pub mod replay;
 mod taps;
 pub use taps::Taps;
 

@@ -5,6 +5,6 @@ use std::process::ExitCode;
 
 fn main() -> ExitCode {
     wire::main_with("recorder", || {
-        recorder::participant::run(recorder::participant::Args::parse())
+        recorder::capture::run(recorder::capture::Args::parse())
     })
 }

@@ -19,6 +19,14 @@ pub enum ProtocolError {
         /// The run's prefix.
         prefix: String,
     },
+    /// A byte that names no variant of the enum it stands for.
+    #[error("{byte} is no {what}")]
+    UnknownByte {
+        /// The enum.
+        what: &'static str,
+        /// The byte.
+        byte: u8,
+    },
     /// A prefix or name that iceoryx2 does not accept.
     #[error("invalid name `{0}`")]
     Name(String),

@@ -45,20 +45,20 @@ mod error;
 mod join;
 mod message;
 mod node;
-mod participant;
 mod process;
 mod report;
 mod sign;
+mod ticks;
 
 pub use channel::*;
 pub use error::*;
 pub use join::*;
 pub use message::*;
 pub use node::*;
-pub use participant::{follow_ticks, Followed, Participant, TickPorts};
 pub use process::{init_logging, main_with, stop_on_signals};
 pub use report::*;
 pub use sign::*;
+pub use ticks::{follow_ticks, Followed, Participant, TickPorts};
 
 // What the wire's users name through it.
 pub use common::security::auth::{ControlRefusals, Refusals};

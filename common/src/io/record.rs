@@ -211,11 +211,44 @@ pub struct RunOutcome<'a> {
     pub script: Option<&'a crate::security::attack::AttackScript>,
 }
 
+/// How a run's steps were driven (in `summary.json`: `in_process`, `lockstep`, `realtime`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunMode {
+    /// Every robot in the launcher's process, one step after another.
+    InProcess,
+    /// Over processes, each step when every participant acknowledged the last.
+    Lockstep,
+    /// Over processes, a step every `Ts` of wall clock.
+    Realtime,
+}
+
+impl RunMode {
+    /// Over processes: real time or lockstep.
+    pub fn over_processes(realtime: bool) -> Self {
+        if realtime {
+            Self::Realtime
+        } else {
+            Self::Lockstep
+        }
+    }
+}
+
+impl std::fmt::Display for RunMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::InProcess => "in_process",
+            Self::Lockstep => "lockstep",
+            Self::Realtime => "realtime",
+        })
+    }
+}
+
 /// How a run went.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunInfo {
-    /// `in_process`, `lockstep` or `realtime`.
-    pub mode: String,
+    /// How its steps were driven.
+    pub mode: RunMode,
     /// Stopped by Ctrl-C or SIGTERM.
     pub interrupted: bool,
     /// Robots that died or missed their deadline (1-based numbers).
@@ -502,7 +535,7 @@ impl SummaryStream {
     }
 }
 
-/// How often [`Recorder::checkpoint`] writes a partial summary while the run goes.
+/// How often [`RunLog::checkpoint`] writes a partial summary while the run goes.
 pub const CHECKPOINT: Duration = Duration::from_secs(2);
 
 /// Records one run as it goes: the rows streamed to `trajectory.csv`, the summary accumulated
@@ -510,26 +543,26 @@ pub const CHECKPOINT: Duration = Duration::from_secs(2);
 /// [`CHECKPOINT`] and the final one at the end. The coordinator, the in-process launcher and
 /// the launcher's recovery of a dead coordinator's run all record through it.
 #[derive(Debug)]
-pub struct Recorder {
+pub struct RunLog {
     csv: Option<TrajectoryWriter>,
     summary: SummaryStream,
     /// The run directory (`None`: nothing is written).
     dir: Option<PathBuf>,
     name: String,
-    mode: &'static str,
+    mode: RunMode,
     t0: Instant,
     last_checkpoint: Instant,
     diverged: Option<Divergence>,
 }
 
-impl Recorder {
-    /// A recorder of a run of `s` (under `script`, if any) in `mode` (`in_process`, `lockstep`,
-    /// `realtime`) that started at `t0`, writing into `dir` (creating `trajectory.csv`) if given.
+impl RunLog {
+    /// The log of a run of `s` (under `script`, if any) in `mode` that started at `t0`,
+    /// writing into `dir` (creating `trajectory.csv`) if given.
     pub fn create(
         dir: Option<&Path>,
         s: &crate::io::scenario::Scenario,
         script: Option<&crate::security::attack::AttackScript>,
-        mode: &'static str,
+        mode: RunMode,
         t0: Instant,
     ) -> std::io::Result<Self> {
         let csv = dir
@@ -548,7 +581,7 @@ impl Recorder {
         dir: &Path,
         s: &crate::io::scenario::Scenario,
         script: Option<&crate::security::attack::AttackScript>,
-        mode: &'static str,
+        mode: RunMode,
         t0: Instant,
     ) -> Self {
         Self {
@@ -578,7 +611,7 @@ impl Recorder {
     /// What the run is so far, `completed` steps in: change what differs at the end.
     pub fn info(&self, completed: u64) -> RunInfo {
         RunInfo {
-            mode: self.mode.into(),
+            mode: self.mode,
             interrupted: false,
             failed_robots: Vec::new(),
             steps_completed: completed,

@@ -13,6 +13,7 @@ pub enum AttackTarget {
     /// The robot's outgoing samples on the edge to `receiver` ([`common::security::attack::Tamper`]).
     Edge = 1,
 }
+byte_enum!(AttackTarget { Plant, Edge });
 
 /// A command to a robot's attack-injection port: the plant side's effect, or the tamper on one
 /// outgoing edge (a compromised sender). It holds from step `step` until the next command for
@@ -108,8 +109,8 @@ impl AttackCommand {
     pub fn decode(&self) -> Option<Injected> {
         use common::security::attack::{PlantEffect, Tamper};
         let value = common::State::new(self.value[0], self.value[1]);
-        match self.target {
-            0 if self.mode <= 1 => {
+        match AttackTarget::try_from(self.target).ok()? {
+            AttackTarget::Plant if self.mode <= 1 => {
                 let e = PlantEffect {
                     sensor_scale: self.sensor_scale,
                     sensor_bias: value,
@@ -118,7 +119,7 @@ impl AttackCommand {
                 };
                 e.is_finite().then_some(Injected::Plant(e))
             }
-            1 => {
+            AttackTarget::Edge => {
                 let t = match self.mode {
                     0 => Tamper::Keep,
                     1 => Tamper::Jam,
@@ -129,7 +130,7 @@ impl AttackCommand {
                 };
                 Some(Injected::Edge(RobotId(self.receiver), t))
             }
-            _ => None,
+            AttackTarget::Plant => None,
         }
     }
 }

@@ -35,6 +35,11 @@ pub enum Role {
     /// The message recorder.
     Recorder = 2,
 }
+byte_enum!(Role {
+    Agent,
+    Attacker,
+    Recorder
+});
 
 /// A participant announcing itself.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
@@ -67,6 +72,7 @@ pub enum TickCommand {
     /// with its process, so the agent stays alive until the coordinator has read them).
     Report = 2,
 }
+byte_enum!(TickCommand { Step, Stop, Report });
 
 /// The coordinator's clock.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, serde::Serialize, serde::Deserialize)]

@@ -80,16 +80,17 @@ pub fn follow_ticks(
         }
         last_tick = Instant::now();
         for t in ticks {
-            match t.command {
-                c if c == TickCommand::Stop as u8 => return Ok(Followed::Stopped),
-                c if c == TickCommand::Report as u8 => p.report(refused)?,
-                c if c == TickCommand::Step as u8 => {
+            // A signed tick with a command this version does not know is ignored.
+            match TickCommand::try_from(t.command) {
+                Ok(TickCommand::Stop) => return Ok(Followed::Stopped),
+                Ok(TickCommand::Report) => p.report(refused)?,
+                Ok(TickCommand::Step) => {
                     while next <= t.step {
                         p.step(Step(next))?;
                         next += 1;
                     }
                 }
-                _ => {}
+                Err(_) => {}
             }
         }
     }
