@@ -14,7 +14,9 @@ use common::io::scenario::Scenario;
 use common::math::graph::Graph;
 use common::security::attack::Tamper;
 use common::security::auth::{ControlKey, RunKey, Signer};
-use common::sim::robot::{PlantSide, Rejection, Robot};
+use common::security::sample::Rejection;
+use common::sim::robot::{PlantSide, Robot};
+use common::trace::Injections;
 use common::{RobotId, Step};
 use wire::{
     self, AttackCommand, ControlRefusals, Followed, Injected, Joined, Limits, Participant,
@@ -326,7 +328,7 @@ pub struct InjectionPort {
     pending: Vec<AttackCommand>,
     last_seq: u64,
     /// Commands applied and refused at application (malformed, or not for this robot).
-    pub injections: [u64; 2],
+    pub injections: Injections,
     /// First and last step a command was applied at.
     pub steps: Option<[u64; 2]>,
     /// Commands refused on arrival: forged, replayed, over the queue's limit (malformed).
@@ -340,7 +342,7 @@ impl InjectionPort {
             key: attacker,
             pending: Vec::new(),
             last_seq: 0,
-            injections: [0; 2],
+            injections: Injections::default(),
             steps: None,
             refused: Refusals::default(),
         }
@@ -364,7 +366,7 @@ impl InjectionPort {
 
     /// What the port did with the commands so far, as the telemetry carries it.
     pub fn counts(&self) -> wire::CommandCounts {
-        wire::CommandCounts::of(self.injections[0], self.injections[1], &self.refused)
+        wire::CommandCounts::of(self.injections, &self.refused)
     }
 
     /// The queued commands due by step `u`, in the order sent.
@@ -402,7 +404,7 @@ impl InjectionPort {
 
     /// Counts a due command as applied (`ok`) or refused at step `u`.
     fn applied(&mut self, u: Step, ok: bool) {
-        self.injections[!ok as usize] += 1;
+        self.injections.count(ok);
         if ok {
             let [first, _] = self.steps.unwrap_or([u.0, u.0]);
             self.steps = Some([first, u.0]);
@@ -470,7 +472,7 @@ mod tests {
         assert_eq!(port.refused.forged, 500_000, "{:?}", port.refused);
         assert!(port.refused.replayed > 0);
         assert!(
-            port.injections[0] > 0 && port.injections[1] > 0,
+            port.injections.applied > 0 && port.injections.refused > 0,
             "{:?}",
             port.injections
         );

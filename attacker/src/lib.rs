@@ -36,11 +36,12 @@ use common::io::exit::BadInput;
 use common::io::scenario::Scenario;
 use common::io::script::parse_time;
 use common::math::graph::Graph;
+use common::security::attack::Outsider;
 use common::security::attack::{
     AttackPlan, AttackScript, Forgery, PlantEffect, StepAttacks, Tamper,
 };
 use common::security::auth::ControlKey;
-use common::sim::robot::{Origin, Outsider};
+use common::security::sample::Origin;
 use common::{RobotId, Step};
 use wire::{
     self, AttackCommand, Followed, Joined, Limits, Participant, Role, Telemetry, TickCommand,

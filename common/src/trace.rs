@@ -90,23 +90,22 @@ pub struct StepRecord {
 pub struct NodeCounters {
     /// Samples accepted.
     pub samples_accepted: u64,
-    /// Samples refused, by reason: not a neighbour, non-finite, duplicate, stale, misrouted,
-    /// bad tag, replayed.
-    pub samples_rejected: [u64; 7],
+    /// Samples refused, by reason.
+    pub samples_rejected: crate::security::sample::RejectionCounts,
     /// Neighbour terms that used a held sample.
     pub samples_missing: u64,
     /// Measurements rejected as non-finite.
     pub measurements_rejected: u64,
     /// Steps without a measurement (denied).
     pub measurements_missing: u64,
-    /// Measurement alarms: implausible, inconsistent.
-    pub measurement_alarms: [u64; 2],
+    /// Measurement alarms.
+    pub measurement_alarms: crate::security::defence::GuardAlarms,
     /// Steps that used the prediction instead of the measurement.
     pub measurements_predicted: u64,
     /// Re-synchronisations of the measurement guard.
     pub measurement_resyncs: u64,
-    /// Sample alarms: implausible, inconsistent.
-    pub sample_alarms: [u64; 2],
+    /// Sample alarms.
+    pub sample_alarms: crate::security::defence::GuardAlarms,
     /// Neighbour terms that used a prediction.
     pub samples_predicted: u64,
     /// Re-synchronisations of sample guards.
@@ -136,13 +135,47 @@ pub struct AgentReport {
     /// Solves the dense method handed to clarabel (`mpc.solver = "dense"`).
     pub dense_fallbacks: u64,
     /// Attack commands applied and refused (malformed, or not applicable here).
-    pub injections: [u64; 2],
+    pub injections: Injections,
     /// First and last step at which an attack command was applied (whoever sent it: the
     /// registered attacker, or an operator's `attacker --run DIR`).
     pub injection_steps: Option<[u64; 2]>,
     /// Control messages this agent refused: forged headers, ticks and attack commands,
     /// replayed attack commands.
     pub control: crate::security::auth::ControlRefusals,
+}
+
+/// What a robot's attack-injection port did with the commands that came due (serialized as
+/// `[applied, refused]`, as reports and `summary.json` carry it).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(from = "[u64; 2]", into = "[u64; 2]")]
+pub struct Injections {
+    /// Applied.
+    pub applied: u64,
+    /// Refused when due: malformed, or not applicable to this robot.
+    pub refused: u64,
+}
+
+impl Injections {
+    /// Counts one due command, applied or refused.
+    pub fn count(&mut self, applied: bool) {
+        if applied {
+            self.applied += 1;
+        } else {
+            self.refused += 1;
+        }
+    }
+}
+
+impl From<[u64; 2]> for Injections {
+    fn from([applied, refused]: [u64; 2]) -> Self {
+        Self { applied, refused }
+    }
+}
+
+impl From<Injections> for [u64; 2] {
+    fn from(i: Injections) -> Self {
+        [i.applied, i.refused]
+    }
 }
 
 /// The first robot whose true state went non-finite: the plant diverged (a forcing or a

@@ -17,6 +17,7 @@ use std::path::Path;
 use common::eval::assess::{assess, AttackReport};
 use common::io::scenario::Scenario;
 use common::security::attack::AttackScript;
+use common::security::sample::Rejection;
 use common::sim::runner::{run_in_process, RunOutput};
 
 /// 14 s covers the scripts' window (8-12 s) and 2 s after; triggered re-solves keep it quick.
@@ -235,7 +236,10 @@ fn attacks_with_and_without_defences() {
     // Authentication is what stops the outsiders: without it they get through.
     for name in ["spoof", "replay"] {
         assert!(without[name].report.outsider_accepted > 0, "{name}");
-        assert!(with[name].report.rejected.bad_tag > 0, "{name}");
+        assert!(
+            with[name].report.rejected.0[Rejection::BadTag] > 0,
+            "{name}"
+        );
     }
 }
 

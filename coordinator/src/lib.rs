@@ -454,7 +454,7 @@ fn warn_operator_injections(reports: &[common::trace::AgentReport], scripted: bo
             tracing::warn!(
                 "robot {} applied {} attack command(s) at steps {first}-{last} from an operator holding the run's attacker key (summary.json agents[].injections)",
                 r.robot as usize + 1,
-                r.injections[0]
+                r.injections.applied
             );
         }
     }

@@ -159,7 +159,7 @@ fn replay_robot(
             u as f64 * s.run.ts_s
         ),
     }
-    let report = common::sim::runner::node_report(&node, [0, 0]);
+    let report = common::sim::runner::node_report(&node, Default::default());
     serde_json::json!({
         "robot": l.number(),
         "steps": outputs.len(),

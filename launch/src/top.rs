@@ -625,7 +625,7 @@ mod tests {
         s2[0].step = 39;
         s2[0].d = [0.25, -1.5];
         s2[1].attacks = 1 << bias;
-        s2[2].refused[common::sim::robot::Rejection::BadTag as usize] = 3;
+        s2[2].refused[common::security::sample::Rejection::BadTag as usize] = 3;
         s2[2].flag_steps[flags::SAMPLE_IMPLAUSIBLE.trailing_zeros() as usize] = 2;
         s2[3].live = 0;
         for m in s2 {

@@ -532,7 +532,7 @@ fn forge_sample_4_to_3(prefix: &str, dir: &Path, step: u64) {
         step,
         state: [5.0, 0.0],
         tag: [0; 32],
-        origin: common::sim::robot::Origin::Outsider as u8,
+        origin: common::security::sample::Origin::Outsider as u8,
     };
     wire::send(&publisher, None, forged).unwrap();
     // Stay until the run is past that step: the sample must not vanish with this publisher.
@@ -865,7 +865,7 @@ fn a_recorded_attacked_run_holds_every_message_and_runs_the_same_bits() {
     assert_eq!(r3["robot"], 3);
     assert_eq!(r3["first_departure"], departs(3).unwrap());
     let bad_tag = |c: &serde_json::Value| {
-        c["samples_rejected"][common::sim::robot::Rejection::BadTag as usize]
+        c["samples_rejected"][common::security::sample::Rejection::BadTag as usize]
             .as_u64()
             .unwrap()
     };
@@ -1564,7 +1564,7 @@ fn samples_altered_on_the_network_are_refused_end_to_end() {
     // The gone notice forged for robot 3 is refused by host 0's bridge: no robot was lost.
     assert_eq!(bridge_counts(&dir, 1)["sent"]["forged_gone"], 1);
     assert_eq!(bridge_counts(&dir, 0)["forged"], 1);
-    let bad_tag = common::sim::robot::Rejection::ALL
+    let bad_tag = common::security::sample::Rejection::ALL
         .iter()
         .position(|r| r.name() == "bad_tag")
         .unwrap();

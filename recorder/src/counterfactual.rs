@@ -8,7 +8,8 @@
 //! or off) it says what they would have decided against the same inputs. Open loop: the
 //! robot's own commands do not change what its sensor reads next.
 
-use common::sim::robot::{NodeOutput, Rejection, RobotNode};
+use common::security::sample::Rejection;
+use common::sim::robot::{NodeOutput, RobotNode};
 use common::Step;
 
 use crate::read::RobotRecording;

@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use serde_json::Value;
 
 use common::security::auth::ControlKey;
-use common::sim::robot::{NeighbourSample, Origin};
+use common::security::sample::{NeighbourSample, Origin};
 use common::{RobotId, State, Step};
 use wire::Telemetry;
 

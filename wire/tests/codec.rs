@@ -6,7 +6,7 @@ use common::math::lmi::LmiStatus;
 use common::math::mpc::{MpcStatus, SolveRecord};
 use common::security::attack::{PlantEffect, Tamper, MAX_LAG};
 use common::security::auth::{ControlRefusals, Refusals, RunKey, Signer, TAG_LEN};
-use common::sim::robot::{NeighbourSample, Origin};
+use common::security::sample::{NeighbourSample, Origin};
 use common::trace::{AgentReport, NodeCounters, StepRecord};
 use common::{RobotId, State, Step};
 use proptest::prelude::*;
@@ -188,7 +188,7 @@ proptest! {
             counters: NodeCounters { samples_accepted: counts[0], samples_missing: counts[1], ..Default::default() },
             failed_by_status: failed.iter().zip(statuses).map(|(&n, s)| (s, n)).collect(),
             dense_fallbacks: counts[1] / 2,
-            injections,
+            injections: injections.into(),
             injection_steps: steps,
             control: ControlRefusals {
                 tick: Refusals { forged: counts[2], ..Default::default() },

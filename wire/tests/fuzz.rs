@@ -219,7 +219,7 @@ fn reports_refuse_random_and_altered_bytes() {
         counters: Default::default(),
         failed_by_status: vec![],
         dense_fallbacks: 0,
-        injections: [3, 1],
+        injections: [3, 1].into(),
         injection_steps: Some([10, 40]),
         control: Default::default(),
     };
@@ -285,7 +285,7 @@ fn a_robot_takes_in_random_samples_without_panic_and_accepts_no_forgery() {
     let c = node.counters();
     assert_eq!(c.samples_accepted, 0, "{c:?}");
     assert!(
-        c.samples_early > 0 && c.samples_rejected.iter().sum::<u64>() > 0,
+        c.samples_early > 0 && c.samples_rejected.total() > 0,
         "{c:?}"
     );
 }

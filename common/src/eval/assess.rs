@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::eval::metrics::root_mean_square;
 use crate::math::graph::Graph;
 use crate::security::attack::{Attack, AttackScript};
+use crate::security::sample::{RejectionCounts, RejectionsByName};
 use crate::trace::flags;
 use crate::trace::AgentReport;
 use crate::trace::StepRecord;
@@ -77,7 +78,7 @@ pub struct AttackReport {
     /// Authentication (steps at which a sample failed its tag or sequence check).
     pub authentication: DetectorReport,
     /// Samples refused, summed over robots, by reason.
-    pub rejected: Rejected,
+    pub rejected: RejectionsByName,
     /// Spoofed or replayed samples accepted (made by an outsider): authentication's misses.
     pub outsider_accepted: u64,
     /// Samples corrupted by a compromised sender and accepted.
@@ -88,25 +89,6 @@ pub struct AttackReport {
     pub resyncs: [u64; 2],
     /// Neighbour values removed by W-MSR.
     pub trimmed: u64,
-}
-
-/// Samples refused by reason (see [`crate::sim::robot::Rejection`]).
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-pub struct Rejected {
-    /// Not an in-neighbour.
-    pub not_a_neighbour: u64,
-    /// NaN or infinite.
-    pub non_finite: u64,
-    /// A second sample for the same step.
-    pub duplicate: u64,
-    /// Too old.
-    pub stale: u64,
-    /// On the wrong channel.
-    pub misrouted: u64,
-    /// Tag does not verify.
-    pub bad_tag: u64,
-    /// Sequence number not newer.
-    pub replayed: u64,
 }
 
 /// Assesses a run: `records` step-major, `reports` the agents' end-of-run reports.
@@ -272,21 +254,16 @@ impl AssessStream {
             })
             .collect();
         let sum = |f: &dyn Fn(&AgentReport) -> u64| reports.iter().map(f).sum::<u64>();
-        let rej = |i: usize| sum(&|a| a.counters.samples_rejected[i]);
+        let mut rejected = RejectionCounts::default();
+        for a in reports {
+            rejected += a.counters.samples_rejected;
+        }
         AttackReport {
             windows,
             measurement,
             samples,
             authentication,
-            rejected: Rejected {
-                not_a_neighbour: rej(0),
-                non_finite: rej(1),
-                duplicate: rej(2),
-                stale: rej(3),
-                misrouted: rej(4),
-                bad_tag: rej(5),
-                replayed: rej(6),
-            },
+            rejected: RejectionsByName(rejected),
             outsider_accepted: sum(&|a| a.counters.outsider_accepted),
             insider_accepted: sum(&|a| a.counters.insider_accepted),
             predicted: [

@@ -12,7 +12,10 @@ use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::math::graph::Graph;
-use crate::{RobotId, State};
+use crate::security::auth;
+use crate::security::sample::{NeighbourSample, Origin};
+use crate::{RobotId, State, Step};
+use std::collections::VecDeque;
 
 /// When an attack is active: steps `from <= u < to`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -453,6 +456,68 @@ pub struct AttackScript {
 
 /// Longest replay lag a script may ask for (steps).
 pub const MAX_LAG: u32 = 100;
+
+/// The outsider of the attack models: it overhears the edges and forges samples on them
+/// ([`Forgery`]), with no key. The in-process runner and the attacker process both use it.
+#[derive(Debug, Clone, Default)]
+pub struct Outsider {
+    heard: Vec<(RobotId, RobotId, VecDeque<NeighbourSample>)>,
+}
+
+impl Outsider {
+    /// Remembers a sample seen on edge `from -> to` (the last [`MAX_LAG`] + 1 per edge).
+    pub fn overhear(&mut self, to: RobotId, x: NeighbourSample) {
+        let q = match self
+            .heard
+            .iter_mut()
+            .position(|(f, t, _)| *f == x.from && *t == to)
+        {
+            Some(i) => &mut self.heard[i].2,
+            None => {
+                self.heard.push((x.from, to, VecDeque::new()));
+                &mut self.heard.last_mut().expect("just pushed").2
+            }
+        };
+        q.push_front(x);
+        q.truncate(MAX_LAG as usize + 1);
+    }
+
+    /// The sample it puts on edge `from -> to` at step `u`, claiming step `u + 1`; `None` for a
+    /// replay of something it never heard.
+    pub fn forge(
+        &self,
+        from: RobotId,
+        to: RobotId,
+        u: Step,
+        f: Forgery,
+    ) -> Option<NeighbourSample> {
+        let claim = Step(u.0 + 1);
+        match f {
+            Forgery::Spoof(state) => Some(NeighbourSample {
+                from,
+                step: claim,
+                state,
+                seq: 0,
+                tag: [0; auth::TAG_LEN],
+                origin: Origin::Outsider,
+            }),
+            Forgery::Replay(lag) => {
+                let want = claim.0.checked_sub(lag as u64)?;
+                let (_, _, q) = self.heard.iter().find(|(f, t, _)| *f == from && *t == to)?;
+                // The newest sample it heard of a step no later than the one it wants.
+                let old = q
+                    .iter()
+                    .filter(|x| x.step.0 <= want)
+                    .max_by_key(|x| x.step)?;
+                Some(NeighbourSample {
+                    step: claim,
+                    origin: Origin::Outsider,
+                    ..*old
+                })
+            }
+        }
+    }
+}
 
 #[cfg(test)]
 mod tests {

@@ -27,119 +27,12 @@ use crate::math::control::{Control, Controller, ControllerParams, Feedback};
 use crate::math::graph::{consensus_error, Graph};
 use crate::math::plant::{DuffingParams, DuffingPlant};
 use crate::math::theorem::MpcError;
-use crate::security::attack::{gaussian, Forgery, PlantEffect, Tamper, MAX_LAG};
+use crate::security::attack::{gaussian, PlantEffect, Tamper, MAX_LAG};
 use crate::security::auth::{self, EdgeKey, RunKey};
 use crate::security::defence::{wmsr, Guard, GuardParams, Screened, Source};
+use crate::security::sample::{NeighbourSample, Origin, Rejection};
 use crate::trace::{flags, NodeCounters, StepRecord};
 use crate::{RobotId, State, Step};
-
-/// Who made a sample: ground truth for the testbed's counters, set by whoever builds the sample
-/// and never read by any decision of the controller side.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[repr(u8)]
-pub enum Origin {
-    /// The sender, honest.
-    #[default]
-    Genuine = 0,
-    /// The sender, compromised (a Byzantine insider: correctly tagged, wrong content).
-    Insider = 1,
-    /// Someone else under the sender's identity (forged or replayed).
-    Outsider = 2,
-}
-
-impl Origin {
-    /// From its wire value (unknown values read as outsider).
-    pub fn from_u8(v: u8) -> Self {
-        match v {
-            0 => Origin::Genuine,
-            1 => Origin::Insider,
-            _ => Origin::Outsider,
-        }
-    }
-}
-
-/// A state sample from a neighbour, as the controller side receives it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct NeighbourSample {
-    /// Sender.
-    pub from: RobotId,
-    /// Step at which the sender measured it.
-    pub step: Step,
-    /// The sender's measured state.
-    pub state: State,
-    /// Sequence number on its edge (starts at 1).
-    pub seq: u64,
-    /// Authentication tag ([`crate::security::auth`]); zero when authentication is off.
-    pub tag: [u8; crate::security::auth::TAG_LEN],
-    /// Ground truth for the counters only.
-    pub origin: Origin,
-}
-
-impl NeighbourSample {
-    /// The order in which samples are taken in (nothing in it is ground truth).
-    fn order_key(
-        &self,
-    ) -> (
-        u16,
-        u64,
-        u64,
-        [u8; crate::security::auth::TAG_LEN],
-        [u64; 2],
-    ) {
-        (
-            self.from.0,
-            self.step.0,
-            self.seq,
-            self.tag,
-            [self.state[0].to_bits(), self.state[1].to_bits()],
-        )
-    }
-}
-
-/// Why a neighbour sample was refused.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Rejection {
-    /// The sender is not an in-neighbour.
-    NotANeighbour,
-    /// NaN or infinite values.
-    NonFinite,
-    /// A sample for this step from this sender is already held.
-    Duplicate,
-    /// Older than every sample still needed.
-    Stale,
-    /// Its payload names another sender or receiver than the channel it came on.
-    Misrouted,
-    /// Its authentication tag does not verify (forged or altered).
-    BadTag,
-    /// Its sequence number is not newer than one already accepted (a replay).
-    Replayed,
-}
-
-impl Rejection {
-    /// Every reason, in the order of [`crate::trace::NodeCounters::samples_rejected`].
-    pub const ALL: [Rejection; 7] = [
-        Rejection::NotANeighbour,
-        Rejection::NonFinite,
-        Rejection::Duplicate,
-        Rejection::Stale,
-        Rejection::Misrouted,
-        Rejection::BadTag,
-        Rejection::Replayed,
-    ];
-
-    /// Its name in reports (`bad_tag`).
-    pub fn name(self) -> &'static str {
-        match self {
-            Rejection::NotANeighbour => "not_a_neighbour",
-            Rejection::NonFinite => "non_finite",
-            Rejection::Duplicate => "duplicate",
-            Rejection::Stale => "stale",
-            Rejection::Misrouted => "misrouted",
-            Rejection::BadTag => "bad_tag",
-            Rejection::Replayed => "replayed",
-        }
-    }
-}
 
 /// How far ahead of a robot a neighbour's sample may claim to be (steps): far beyond any real
 /// lag between agents (real-time mode catches up in order), far below what memory minds.
@@ -402,7 +295,7 @@ impl RobotNode {
 
     /// Counts a sample refused before it could be offered (e.g. misrouted on the wire).
     pub fn refuse(&mut self, r: Rejection) {
-        self.counters.samples_rejected[r as usize] += 1;
+        self.counters.samples_rejected[r] += 1;
     }
 
     /// Offers a neighbour sample as it arrives: it is taken in (and accepted or refused) at the
@@ -427,7 +320,7 @@ impl RobotNode {
         for x in due {
             match self.receive(x) {
                 Err(Rejection::NonFinite) => {
-                    self.counters.sample_alarms[0] += 1;
+                    self.counters.sample_alarms.implausible += 1;
                     f |= flags::SAMPLE_IMPLAUSIBLE;
                 }
                 Err(Rejection::BadTag | Rejection::Replayed) => f |= flags::SAMPLE_FORGED,
@@ -449,7 +342,7 @@ impl RobotNode {
                     Origin::Outsider => self.counters.outsider_accepted += 1,
                 }
             }
-            Err(r) => self.counters.samples_rejected[r as usize] += 1,
+            Err(r) => self.counters.samples_rejected[r] += 1,
         }
         result
     }
@@ -609,7 +502,7 @@ impl RobotNode {
             }
             Some(m) if !m.iter().all(|v| v.is_finite()) => {
                 self.counters.measurements_rejected += 1;
-                self.counters.measurement_alarms[0] += 1;
+                self.counters.measurement_alarms.implausible += 1;
                 flags::MEASUREMENT_REJECTED | flags::MEASUREMENT_IMPLAUSIBLE
             }
             Some(_) => 0,
@@ -649,11 +542,11 @@ impl RobotNode {
         };
         let mut f = 0;
         if sc.implausible {
-            alarms[0] += 1;
+            alarms.implausible += 1;
             f |= implausible;
         }
         if sc.inconsistent {
-            alarms[1] += 1;
+            alarms.inconsistent += 1;
             f |= inconsistent;
         }
         match sc.source {
@@ -764,68 +657,6 @@ impl Sender {
     }
 }
 
-/// The outsider of the attack models: it overhears the edges and forges samples on them
-/// ([`Forgery`]), with no key. The in-process runner and the attacker process both use it.
-#[derive(Debug, Clone, Default)]
-pub struct Outsider {
-    heard: Vec<(RobotId, RobotId, VecDeque<NeighbourSample>)>,
-}
-
-impl Outsider {
-    /// Remembers a sample seen on edge `from -> to` (the last [`MAX_LAG`] + 1 per edge).
-    pub fn overhear(&mut self, to: RobotId, x: NeighbourSample) {
-        let q = match self
-            .heard
-            .iter_mut()
-            .position(|(f, t, _)| *f == x.from && *t == to)
-        {
-            Some(i) => &mut self.heard[i].2,
-            None => {
-                self.heard.push((x.from, to, VecDeque::new()));
-                &mut self.heard.last_mut().expect("just pushed").2
-            }
-        };
-        q.push_front(x);
-        q.truncate(MAX_LAG as usize + 1);
-    }
-
-    /// The sample it puts on edge `from -> to` at step `u`, claiming step `u + 1`; `None` for a
-    /// replay of something it never heard.
-    pub fn forge(
-        &self,
-        from: RobotId,
-        to: RobotId,
-        u: Step,
-        f: Forgery,
-    ) -> Option<NeighbourSample> {
-        let claim = Step(u.0 + 1);
-        match f {
-            Forgery::Spoof(state) => Some(NeighbourSample {
-                from,
-                step: claim,
-                state,
-                seq: 0,
-                tag: [0; auth::TAG_LEN],
-                origin: Origin::Outsider,
-            }),
-            Forgery::Replay(lag) => {
-                let want = claim.0.checked_sub(lag as u64)?;
-                let (_, _, q) = self.heard.iter().find(|(f, t, _)| *f == from && *t == to)?;
-                // The newest sample it heard of a step no later than the one it wants.
-                let old = q
-                    .iter()
-                    .filter(|x| x.step.0 <= want)
-                    .max_by_key(|x| x.step)?;
-                Some(NeighbourSample {
-                    step: claim,
-                    origin: Origin::Outsider,
-                    ..*old
-                })
-            }
-        }
-    }
-}
-
 /// The plant side of one robot: true dynamics, sensor and actuator, with the attack-injection
 /// port: the [`PlantEffect`] in force, set by the attacker (a live command or a script's step).
 /// The controller side never sees it, only its effect on the measurement.
@@ -913,6 +744,8 @@ impl PlantSide {
 mod tests {
     use super::*;
     use crate::io::scenario::Scenario;
+    use crate::security::attack::{Forgery, Outsider};
+    use crate::security::sample::RejectionCounts;
 
     /// Robot 3 with the delay rules alone (no screening of values).
     fn node(delay: usize) -> RobotNode {
@@ -972,8 +805,8 @@ mod tests {
         assert_eq!(
             (
                 c.samples_accepted,
-                c.samples_rejected[5],
-                c.samples_rejected[6]
+                c.samples_rejected[Rejection::BadTag],
+                c.samples_rejected[Rejection::Replayed]
             ),
             (2, 2, 1)
         );
@@ -1069,10 +902,19 @@ mod tests {
             let c = n.counters();
             if authenticate {
                 // Refused (bad tag); the genuine sample is used.
-                assert_eq!((c.samples_rejected[5], c.outsider_accepted), (1, 0));
+                assert_eq!(
+                    (c.samples_rejected[Rejection::BadTag], c.outsider_accepted),
+                    (1, 0)
+                );
             } else {
                 // Sequence 0 sorts first: the forgery wins, the genuine one is a duplicate.
-                assert_eq!((c.samples_rejected[2], c.outsider_accepted), (1, 1));
+                assert_eq!(
+                    (
+                        c.samples_rejected[Rejection::Duplicate],
+                        c.outsider_accepted
+                    ),
+                    (1, 1)
+                );
             }
         }
     }
@@ -1161,9 +1003,12 @@ mod tests {
         n.receive(sample(3, 5, 1.0)).unwrap();
         assert_eq!(n.receive(sample(3, 5, 1.0)), Err(Rejection::Duplicate));
         assert_eq!(n.receive(sample(3, 1, 1.0)), Err(Rejection::Stale));
-        assert_eq!(n.counters().samples_rejected, [1, 1, 1, 1, 0, 0, 0]);
+        assert_eq!(
+            n.counters().samples_rejected,
+            RejectionCounts::from([1, 1, 1, 1, 0, 0, 0])
+        );
         n.refuse(Rejection::Misrouted);
-        assert_eq!(n.counters().samples_rejected[4], 1);
+        assert_eq!(n.counters().samples_rejected[Rejection::Misrouted], 1);
     }
 
     #[test]

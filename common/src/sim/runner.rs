@@ -19,10 +19,11 @@ use crate::math::control::Feedback;
 use crate::math::graph::{Graph, GraphError};
 use crate::math::mpc::MpcStats;
 use crate::math::theorem::MpcError;
+use crate::security::attack::Outsider;
 use crate::security::attack::{AttackPlan, AttackScript, StepAttacks};
 use crate::security::auth::RunKey;
-use crate::sim::robot::{Outsider, PlantParams, Robot, RobotNode, RobotParams};
-use crate::trace::{AgentReport, Divergence, StepRecord};
+use crate::sim::robot::{PlantParams, Robot, RobotNode, RobotParams};
+use crate::trace::{AgentReport, Divergence, Injections, StepRecord};
 use crate::{RobotId, Step};
 
 /// Errors setting a run up.
@@ -59,7 +60,7 @@ pub struct RunOutput {
 }
 
 /// The end-of-run report of a node (the agent sends the same over IPC).
-pub fn node_report(node: &RobotNode, injections: [u64; 2]) -> AgentReport {
+pub fn node_report(node: &RobotNode, injections: Injections) -> AgentReport {
     AgentReport {
         robot: node.id().0,
         counters: node.counters(),
@@ -177,7 +178,7 @@ pub fn run_in_process(
     let mpc_stats: Vec<MpcStats> = robots.iter().map(|r| node_mpc_stats(&r.node)).collect();
     let reports = robots
         .iter()
-        .map(|r| node_report(&r.node, [0, 0]))
+        .map(|r| node_report(&r.node, Injections::default()))
         .collect();
     let metrics = Metrics::compute(&records, w, p.ts_s, TAIL_S);
     Ok(RunOutput {

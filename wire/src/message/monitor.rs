@@ -140,7 +140,7 @@ mod tests {
     use super::*;
     use crate::{sign, verify};
     use common::security::auth::{RunKey, Signer};
-    use common::sim::robot::Rejection;
+    use common::security::sample::Rejection;
 
     /// A robot's acknowledgement of step `u` with `flags`, a solve (ok or not) or none.
     fn ack_of(

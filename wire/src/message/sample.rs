@@ -20,13 +20,13 @@ pub struct WireSample {
     pub state: [f64; 2],
     /// Authentication tag (zero when authentication is off).
     pub tag: [u8; 32],
-    /// [`common::sim::robot::Origin`] as `u8`: ground truth for the counters, never for decisions.
+    /// [`common::security::sample::Origin`] as `u8`: ground truth for the counters, never for decisions.
     pub origin: u8,
 }
 
 impl WireSample {
     /// From a sample on edge `from -> to`.
-    pub fn from_sample(to: RobotId, x: &common::sim::robot::NeighbourSample) -> Self {
+    pub fn from_sample(to: RobotId, x: &common::security::sample::NeighbourSample) -> Self {
         Self {
             from: x.from.0,
             to: to.0,
@@ -39,14 +39,14 @@ impl WireSample {
     }
 
     /// Back to a sample (the caller checks that the channel matches `from` and `to`).
-    pub fn to_sample(&self) -> common::sim::robot::NeighbourSample {
-        common::sim::robot::NeighbourSample {
+    pub fn to_sample(&self) -> common::security::sample::NeighbourSample {
+        common::security::sample::NeighbourSample {
             from: RobotId(self.from),
             step: common::Step(self.step),
             state: common::State::new(self.state[0], self.state[1]),
             seq: self.seq,
             tag: self.tag,
-            origin: common::sim::robot::Origin::from_u8(self.origin),
+            origin: common::security::sample::Origin::from_u8(self.origin),
         }
     }
 }

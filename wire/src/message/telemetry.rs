@@ -3,7 +3,7 @@
 use common::math::mpc::MpcStatus;
 use common::math::mpc::SolveRecord;
 use common::security::auth::TAG_LEN;
-use common::sim::robot::Rejection;
+use common::security::sample::Rejection;
 use common::trace::StepRecord;
 use common::RobotId;
 use iceoryx2::prelude::ZeroCopySend;
@@ -75,11 +75,11 @@ pub struct CommandCounts {
 
 impl CommandCounts {
     /// From a port's applied and refused-when-due counts and its refusals on arrival.
-    pub fn of(applied: u64, not_applied: u64, refused: &common::security::auth::Refusals) -> Self {
+    pub fn of(due: common::trace::Injections, refused: &common::security::auth::Refusals) -> Self {
         let n = |v: u64| u32::try_from(v).unwrap_or(u32::MAX);
         Self {
-            applied: n(applied),
-            not_applied: n(not_applied),
+            applied: n(due.applied),
+            not_applied: n(due.refused),
             forged: n(refused.forged),
             replayed: n(refused.replayed),
             malformed: n(refused.malformed),
@@ -123,8 +123,12 @@ impl Telemetry {
     /// The same row with the robot's counters of refused samples so far.
     pub fn with_counters(self, c: &common::trace::NodeCounters) -> Self {
         let mut refused = [0u32; REFUSAL_REASONS];
-        let all = c.samples_rejected.iter().chain([&c.samples_early]);
-        for (r, &n) in refused.iter_mut().zip(all) {
+        let all = c
+            .samples_rejected
+            .iter()
+            .map(|(_, n)| n)
+            .chain([c.samples_early]);
+        for (r, n) in refused.iter_mut().zip(all) {
             *r = u32::try_from(n).unwrap_or(u32::MAX);
         }
         Self { refused, ..self }
@@ -225,7 +229,7 @@ mod tests {
     #[test]
     fn telemetry_carries_the_refusal_counters_by_reason() {
         let c = common::trace::NodeCounters {
-            samples_rejected: [1, 2, 3, 4, 5, 6, 7],
+            samples_rejected: [1, 2, 3, 4, 5, 6, 7].into(),
             samples_early: u64::from(u32::MAX) + 9,
             ..Default::default()
         };
