@@ -28,7 +28,7 @@ use wire::{
 pub const EXIT_REFUSED: u8 = common::io::exit::BAD_INPUT;
 
 /// One robot of a run.
-#[derive(Debug, Parser)]
+#[derive(Debug, Clone, PartialEq, Parser)]
 #[command(version, about, after_help = common::io::exit::HELP)]
 pub struct Args {
     /// Robot number, 1-based as in the paper.
@@ -58,6 +58,21 @@ pub struct Args {
 }
 
 /// Runs the agent until the coordinator says stop, a signal arrives, or the coordinator dies.
+impl Args {
+    /// Its command line: what [`Args::parse_from`] reads back into the same value.
+    pub fn to_args(&self) -> Vec<String> {
+        wire::ArgList::new()
+            .value("--id", self.id)
+            .value("--prefix", &self.prefix)
+            .path("--scenario", &self.scenario)
+            .value("--join-timeout-s", self.join_timeout_s)
+            .path("--key-file", &self.key_file)
+            .switch("--echo", self.echo)
+            .option("--coordinator-pid", self.coordinator_pid)
+            .into_vec()
+    }
+}
+
 pub fn run(args: Args) -> Result<ExitCode> {
     let stop = wire::stop_on_signals()?;
     let s = Scenario::load(&args.scenario, &[])?;
@@ -415,6 +430,24 @@ impl InjectionPort {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn args_round_trip_through_the_command_line() {
+        let mut a = Args {
+            id: 3,
+            prefix: "sc_run_7".into(),
+            scenario: "runs/a b/scenario.toml".into(),
+            join_timeout_s: 12.5,
+            key_file: "runs/a b/keys/run.key".into(),
+            echo: false,
+            coordinator_pid: None,
+        };
+        let back = |a: &Args| Args::parse_from(std::iter::once("agent".into()).chain(a.to_args()));
+        assert_eq!(back(&a), a);
+        a.echo = true;
+        a.coordinator_pid = Some(4242);
+        assert_eq!(back(&a), a);
+    }
     use common::security::attack::PlantEffect;
 
     /// splitmix64.

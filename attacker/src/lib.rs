@@ -53,7 +53,7 @@ use wire::{
 pub const EXIT_REFUSED: u8 = common::io::exit::BAD_INPUT;
 
 /// Attack a live run.
-#[derive(Debug, Parser)]
+#[derive(Debug, Clone, PartialEq, Parser)]
 #[command(version, about, after_help = common::io::exit::HELP)]
 pub struct Args {
     /// The run directory (holds `prefix` and `scenario.toml`).
@@ -82,7 +82,7 @@ pub struct Args {
 }
 
 /// One-shot commands.
-#[derive(Debug, Subcommand)]
+#[derive(Debug, Clone, PartialEq, Subcommand)]
 pub enum OneShot {
     /// Sensor false data (eq. 14): `y = scale * a + bias`.
     Sensor {
@@ -126,6 +126,71 @@ pub enum OneShot {
 }
 
 /// Runs a one-shot command to its end (or until the run ends), or a script.
+impl Args {
+    /// The registered participant of a run in `run_dir` that plays `script` (what the
+    /// launcher starts), with the defaults for the rest.
+    pub fn scripted(run_dir: PathBuf, script: PathBuf) -> Self {
+        Self {
+            run: Some(run_dir),
+            prefix: None,
+            scenario: None,
+            script: Some(script),
+            join_timeout_s: 30.0,
+            key_file: None,
+            command: None,
+        }
+    }
+
+    /// Its command line: what [`Args::parse_from`] reads back into the same value.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut args = wire::ArgList::new()
+            .path_option("--run", self.run.as_deref())
+            .option("--prefix", self.prefix.as_ref())
+            .path_option("--scenario", self.scenario.as_deref())
+            .path_option("--script", self.script.as_deref())
+            .value("--join-timeout-s", self.join_timeout_s)
+            .path_option("--key-file", self.key_file.as_deref())
+            .into_vec();
+        args.extend(self.command.iter().flat_map(OneShot::to_args));
+        args
+    }
+}
+
+impl OneShot {
+    /// Its subcommand and arguments.
+    fn to_args(&self) -> Vec<String> {
+        let a = wire::ArgList::new();
+        match self {
+            OneShot::Sensor {
+                robot,
+                bias,
+                scale,
+                from,
+                to,
+            } => a
+                .word("sensor")
+                .value("--robot", robot)
+                .value("--bias", format!("{},{}", bias[0], bias[1]))
+                .value("--scale", scale)
+                .option("--from", from.as_ref())
+                .option("--to", to.as_ref()),
+            OneShot::Actuator {
+                robot,
+                bias,
+                from,
+                to,
+            } => a
+                .word("actuator")
+                .value("--robot", robot)
+                .value("--bias", bias)
+                .option("--from", from.as_ref())
+                .option("--to", to.as_ref()),
+            OneShot::Clear { robot } => a.word("clear").value("--robot", robot),
+        }
+        .into_vec()
+    }
+}
+
 pub fn run(args: Args) -> Result<ExitCode> {
     let stop = wire::stop_on_signals()?;
     let (prefix, s) = target_run(&args)?;
@@ -811,6 +876,42 @@ impl Signing {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn args_round_trip_through_the_command_line() {
+        let back =
+            |a: &Args| Args::parse_from(std::iter::once("attacker".into()).chain(a.to_args()));
+        let scripted = Args::scripted("runs/a b".into(), "attacks/spoof.toml".into());
+        assert_eq!(back(&scripted), scripted);
+        let commands = [
+            OneShot::Sensor {
+                robot: 2,
+                bias: [-0.5, 1.25],
+                scale: 0.9,
+                from: Some("8s".into()),
+                to: Some("160".into()),
+            },
+            OneShot::Actuator {
+                robot: 4,
+                bias: -3.0,
+                from: None,
+                to: Some("12s".into()),
+            },
+            OneShot::Clear { robot: 1 },
+        ];
+        for c in commands {
+            let a = Args {
+                run: None,
+                prefix: Some("sc_run_7".into()),
+                scenario: Some("runs/a b/scenario.toml".into()),
+                script: None,
+                join_timeout_s: 5.0,
+                key_file: Some("k.key".into()),
+                command: Some(c),
+            };
+            assert_eq!(back(&a), a);
+        }
+    }
 
     #[test]
     fn the_command_line_is_well_formed() {

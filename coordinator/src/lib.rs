@@ -30,7 +30,7 @@ use wire::{
 };
 
 /// Drives one run.
-#[derive(Debug, Parser)]
+#[derive(Debug, Clone, PartialEq, Parser)]
 #[command(version, about, after_help = common::io::exit::HELP)]
 pub struct Args {
     /// The run's iceoryx2 prefix.
@@ -235,6 +235,24 @@ impl Ports {
 }
 
 /// Runs the coordinator to the end of the run, a failure, or a signal.
+impl Args {
+    /// Its command line: what [`Args::parse_from`] reads back into the same value.
+    pub fn to_args(&self) -> Vec<String> {
+        wire::ArgList::new()
+            .value("--prefix", &self.prefix)
+            .path("--scenario", &self.scenario)
+            .path("--out", &self.out)
+            .switch("--realtime", self.realtime)
+            .option("--steps", self.steps)
+            .switch("--no-record", self.no_record)
+            .switch("--progress", self.progress)
+            .path_option("--attack", self.attack.as_deref())
+            .path("--key-file", &self.key_file)
+            .switch("--recorder", self.recorder)
+            .into_vec()
+    }
+}
+
 pub fn run(args: Args) -> Result<ExitCode> {
     let stop = wire::stop_on_signals()?;
     let s = Scenario::load(&args.scenario, &[])?;
@@ -955,5 +973,36 @@ impl Books {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn args_round_trip_through_the_command_line() {
+        let mut a = Args {
+            prefix: "sc_run_7".into(),
+            scenario: "runs/a b/scenario.toml".into(),
+            out: "runs/a b".into(),
+            realtime: false,
+            steps: None,
+            no_record: false,
+            progress: false,
+            attack: None,
+            key_file: "runs/a b/keys/run.key".into(),
+            recorder: false,
+        };
+        let back =
+            |a: &Args| Args::parse_from(std::iter::once("coordinator".into()).chain(a.to_args()));
+        assert_eq!(back(&a), a);
+        a.realtime = true;
+        a.steps = Some(40);
+        a.no_record = true;
+        a.progress = true;
+        a.attack = Some("attacks/spoof.toml".into());
+        a.recorder = true;
+        assert_eq!(back(&a), a);
     }
 }

@@ -416,25 +416,21 @@ pub(crate) fn bench_rounds(a: BenchRoundsArgs) -> Result<ExitCode> {
     let run = ChildRun {
         prefix: &prefix,
         dir: &dir,
-        scenario: scenario.display().to_string(),
-        key_file: key_file.display().to_string(),
+        scenario: scenario.clone(),
+        key_file: key_file.to_path_buf(),
         attack: None,
         record: a.record,
         echo: true,
         remote: None,
     };
-    let mut c = run.run_args();
-    c.extend(["--steps".into(), a.rounds.to_string()]);
-    c.extend(["--key-file".into(), run.key_file.clone()]);
-    if !a.soak {
-        c.push("--no-record".into());
-    }
-    if a.record {
-        c.push("--recorder".into());
-    }
+    let c = coordinator::Args {
+        steps: Some(a.rounds),
+        no_record: !a.soak,
+        ..run.coordinator()
+    };
     let placement = emulated_hosts::Placement::of(&s);
     let stop = AtomicBool::new(false);
-    let mut procs = run.spawn(&placement, &s, &bin, c, a.netem.as_deref(), &stop)?;
+    let mut procs = run.spawn(&placement, &s, &bin, &c, a.netem.as_deref(), &stop)?;
     let outcome = supervise::supervise(
         &mut procs,
         &stop,

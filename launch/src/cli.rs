@@ -91,7 +91,7 @@ pub(crate) struct BenchRoundsArgs {
 }
 
 /// Where the scenario comes from.
-#[derive(Debug, Args)]
+#[derive(Debug, Clone, PartialEq, Args)]
 pub(crate) struct ScenarioArgs {
     /// Scenario TOML file; without it, the bundled paper scenario.
     pub scenario: Option<PathBuf>,
@@ -103,7 +103,7 @@ pub(crate) struct ScenarioArgs {
 }
 
 /// A generated scenario: the paper's parameters with N robots (`common::io::swarm`).
-#[derive(Debug, Args)]
+#[derive(Debug, Clone, PartialEq, Args)]
 pub struct SwarmArgs {
     /// Generate a scenario of this many robots (the paper's parameters; initial states and
     /// x_e drawn from --seed).
@@ -119,6 +119,30 @@ pub struct SwarmArgs {
 }
 
 impl SwarmArgs {
+    /// No generated scenario (clap's defaults for the rest).
+    pub fn none() -> Self {
+        Self {
+            robots: None,
+            topology: common::io::swarm::TopologySpec::Ring,
+            seed: 1,
+        }
+    }
+
+    /// Its command-line arguments (none without `--robots`: the others require it).
+    pub fn to_args(&self) -> Vec<String> {
+        match self.robots {
+            Some(robots) => vec![
+                "--robots".into(),
+                robots.to_string(),
+                "--topology".into(),
+                self.topology.to_string(),
+                "--seed".into(),
+                self.seed.to_string(),
+            ],
+            None => Vec::new(),
+        }
+    }
+
     /// The generated scenario's overrides (none without `--robots`).
     pub fn overrides(&self) -> Vec<String> {
         self.robots.map_or_else(Vec::new, |robots| {
@@ -133,6 +157,16 @@ impl SwarmArgs {
 }
 
 impl ScenarioArgs {
+    /// Its command-line arguments.
+    pub(crate) fn to_args(&self) -> Vec<String> {
+        let mut args: Vec<String> = self.scenario.iter().map(|p| path_arg(p)).collect();
+        args.extend(self.swarm.to_args());
+        for set in &self.overrides {
+            args.extend(["--set".into(), set.clone()]);
+        }
+        args
+    }
+
     pub(crate) fn load(&self) -> Result<Scenario> {
         let mut overrides = self.swarm.overrides();
         overrides.extend_from_slice(&self.overrides);
@@ -143,7 +177,8 @@ impl ScenarioArgs {
     }
 }
 
-#[derive(Debug, Args)]
+/// `launch run`: one run, in-process or over processes (the experiments' members are these).
+#[derive(Debug, Clone, PartialEq, Args)]
 pub(crate) struct RunArgs {
     #[command(flatten)]
     pub scenario: ScenarioArgs,
@@ -186,6 +221,63 @@ pub(crate) struct RunArgs {
     pub hosts_file: Option<PathBuf>,
 }
 
+impl RunArgs {
+    /// A run of the bundled paper scenario with `overrides`, into `out`, over processes in
+    /// lockstep, with the defaults for everything else.
+    pub(crate) fn paper(out: PathBuf, overrides: Vec<String>) -> Self {
+        Self {
+            scenario: ScenarioArgs {
+                scenario: None,
+                swarm: SwarmArgs::none(),
+                overrides,
+            },
+            out: Some(out),
+            in_process: false,
+            realtime: false,
+            attack: None,
+            prefix: None,
+            record: false,
+            no_record: false,
+            hosts: None,
+            netem: None,
+            hosts_file: None,
+        }
+    }
+
+    /// Its command-line arguments after `run`: what [`Cli`] parses back into the same value.
+    pub(crate) fn to_args(&self) -> Vec<String> {
+        let mut args = self.scenario.to_args();
+        let mut value = |flag: &str, v: Option<String>| {
+            if let Some(v) = v {
+                args.extend([flag.to_string(), v]);
+            }
+        };
+        value("--out", self.out.as_deref().map(path_arg));
+        value("--attack", self.attack.as_deref().map(path_arg));
+        value("--prefix", self.prefix.clone());
+        value("--hosts", self.hosts.map(|h| h.to_string()));
+        value("--netem", self.netem.clone());
+        value("--hosts-file", self.hosts_file.as_deref().map(path_arg));
+        for (flag, on) in [
+            ("--in-process", self.in_process),
+            ("--realtime", self.realtime),
+            ("--record", self.record),
+            ("--no-record", self.no_record),
+        ] {
+            if on {
+                args.push(flag.into());
+            }
+        }
+        args
+    }
+}
+
+/// A path as an argument (a path that is not UTF-8 is passed lossily: the run then fails on
+/// a path that does not exist, with its name).
+fn path_arg(p: &std::path::Path) -> String {
+    p.to_string_lossy().into_owned()
+}
+
 #[derive(Debug, Args)]
 pub(crate) struct CheckArgs {
     #[command(flatten)]
@@ -196,4 +288,67 @@ pub(crate) struct CheckArgs {
     /// Print JSON instead of the table.
     #[arg(long)]
     pub json: bool,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parsed(args: &[String]) -> RunArgs {
+        let cli = Cli::try_parse_from(["launch".to_string(), "run".into()].iter().chain(args))
+            .unwrap_or_else(|e| panic!("{args:?}: {e}"));
+        match cli.command {
+            Command::Run(a) => a,
+            _ => panic!("not a run"),
+        }
+    }
+
+    #[test]
+    fn run_args_round_trip_through_the_command_line() {
+        let plain = RunArgs::paper("runs/a b".into(), vec!["delay.samples=5".into()]);
+        assert_eq!(parsed(&plain.to_args()), plain);
+        assert_eq!(
+            parsed(&[
+                "--out".into(),
+                "runs/a b".into(),
+                "--set".into(),
+                "delay.samples=5".into()
+            ]),
+            plain
+        );
+        let every = RunArgs {
+            scenario: ScenarioArgs {
+                scenario: Some("scenarios/paper.toml".into()),
+                swarm: SwarmArgs {
+                    robots: Some(16),
+                    topology: common::io::swarm::TopologySpec::Random(0.25),
+                    seed: 9,
+                },
+                overrides: vec!["run.duration_s=2".into(), "plant.noise_seed=3".into()],
+            },
+            out: Some("/tmp/x".into()),
+            in_process: false,
+            realtime: true,
+            attack: Some("attacks/spoof.toml".into()),
+            prefix: Some("sc_test".into()),
+            record: false,
+            no_record: true,
+            hosts: Some(2),
+            netem: Some("delay 20ms 5ms loss 2%".into()),
+            hosts_file: None,
+        };
+        assert_eq!(parsed(&every.to_args()), every);
+        let local = RunArgs {
+            in_process: true,
+            hosts_file: None,
+            ..RunArgs::paper("o".into(), Vec::new())
+        };
+        assert_eq!(parsed(&local.to_args()), local);
+        let hosts_file = RunArgs {
+            hosts_file: Some("hosts.toml".into()),
+            record: true,
+            ..RunArgs::paper("o".into(), Vec::new())
+        };
+        assert_eq!(parsed(&hosts_file.to_args()), hosts_file);
+    }
 }

@@ -44,8 +44,8 @@ pub(crate) fn run_distributed(
     let run = ChildRun {
         prefix,
         dir,
-        scenario: dir.join("scenario.toml").display().to_string(),
-        key_file: key_file.display().to_string(),
+        scenario: dir.join("scenario.toml"),
+        key_file: key_file.to_path_buf(),
         attack,
         record: p.record,
         echo: false,
@@ -58,8 +58,12 @@ pub(crate) fn run_distributed(
         Some(_) => emulated_hosts::Placement { network: None },
         None => emulated_hosts::Placement::of(s),
     };
-    let coordinator = run.coordinator_args(realtime, progress);
-    let mut procs = run.spawn(&placement, s, &bin, coordinator, p.netem.as_deref(), stop)?;
+    let coordinator = coordinator::Args {
+        realtime,
+        progress,
+        ..run.coordinator()
+    };
+    let mut procs = run.spawn(&placement, s, &bin, &coordinator, p.netem.as_deref(), stop)?;
     supervise::write_pids(&dir.join("processes.txt"), &procs)?;
     let failure_grace = match s.runtime.on_failure {
         FailurePolicy::Stop => Some(s.step_deadline() + Duration::from_secs(5)),
@@ -113,8 +117,8 @@ pub(crate) fn release_hosts(hosts: usize, prefix: &str) {
 pub(crate) struct ChildRun<'a> {
     pub(crate) prefix: &'a str,
     pub(crate) dir: &'a Path,
-    pub(crate) scenario: String,
-    pub(crate) key_file: String,
+    pub(crate) scenario: PathBuf,
+    pub(crate) key_file: PathBuf,
     pub(crate) attack: Option<&'a Path>,
     pub(crate) record: bool,
     /// Agents that acknowledge without any work (`bench-rounds`).
@@ -124,41 +128,25 @@ pub(crate) struct ChildRun<'a> {
 }
 
 impl ChildRun<'_> {
-    /// Where the run is: its prefix, scenario and directory (the coordinator's and the
-    /// recorder's first arguments).
-    pub(crate) fn run_args(&self) -> Vec<String> {
-        vec![
-            "--prefix".to_string(),
-            self.prefix.to_string(),
-            "--scenario".into(),
-            self.scenario.clone(),
-            "--out".into(),
-            self.dir.display().to_string(),
-        ]
+    /// The coordinator of the run, in lockstep, recording, without progress (the callers
+    /// change what differs).
+    pub(crate) fn coordinator(&self) -> coordinator::Args {
+        coordinator::Args {
+            prefix: self.prefix.to_string(),
+            scenario: self.scenario.clone(),
+            out: self.dir.to_path_buf(),
+            realtime: false,
+            steps: None,
+            no_record: false,
+            progress: false,
+            attack: self.attack.map(Path::to_path_buf),
+            key_file: self.key_file.clone(),
+            recorder: self.record,
+        }
     }
 
-    /// The coordinator's arguments.
-    fn coordinator_args(&self, realtime: bool, progress: bool) -> Vec<String> {
-        let mut args = self.run_args();
-        if realtime {
-            args.push("--realtime".into());
-        }
-        if let Some(script) = self.attack {
-            args.extend(["--attack".into(), script.display().to_string()]);
-        }
-        if progress {
-            args.push("--progress".into());
-        }
-        if self.record {
-            args.push("--recorder".into());
-        }
-        args.extend(["--key-file".into(), self.key_file.clone()]);
-        args
-    }
-
-    /// Every agent's (on its host, under its host's prefix), then the attacker's (with a
-    /// script) and the recorder's (when recording), both on host 0: name, host, program,
-    /// arguments.
+    /// Every agent (on its host, under its host's prefix), then the attacker (with a script)
+    /// and the recorder (when recording), both on host 0.
     /// On a host other than 0, an agent watches `stand_in[host]` (its bridge's pid) for the
     /// coordinator's liveness.
     fn participants(&self, s: &Scenario, bin: &Path, stand_in: &[Option<u32>]) -> Vec<Child> {
@@ -167,44 +155,62 @@ impl ChildRun<'_> {
                 let host = s.hosts.host_of(RobotId::from_index(l - 1));
                 let prefix = wire::host_prefix(self.prefix, host);
                 let stand_in = stand_in.get(host).copied().flatten().filter(|_| host > 0);
-                let mut args = agent_args(l, &prefix, &self.scenario, &self.key_file, stand_in);
-                if self.echo {
-                    args.push("--echo".into());
+                let a = agent::Args {
+                    echo: self.echo,
+                    ..agent_of(l, prefix, &self.scenario, &self.key_file, stand_in)
+                };
+                Child {
+                    name: format!("agent-{l}"),
+                    host,
+                    program: bin.join("agent"),
+                    args: a.to_args(),
                 }
-                (format!("agent-{l}"), host, bin.join("agent"), args)
             })
             .collect();
         if let Some(script) = self.attack {
-            let args = vec![
-                "--run".to_string(),
-                self.dir.display().to_string(),
-                "--script".into(),
-                script.display().to_string(),
-            ];
-            out.push(("attacker".to_string(), 0, bin.join("attacker"), args));
+            let a = attacker::Args::scripted(self.dir.to_path_buf(), script.to_path_buf());
+            out.push(Child {
+                name: "attacker".into(),
+                host: 0,
+                program: bin.join("attacker"),
+                args: a.to_args(),
+            });
         }
         if self.record {
-            let mut args = self.run_args();
-            args.extend(["--key-file".into(), self.key_file.clone()]);
-            out.push(("recorder".to_string(), 0, bin.join("recorder"), args));
+            let a = recorder::capture::Args {
+                prefix: self.prefix.to_string(),
+                scenario: self.scenario.clone(),
+                out: self.dir.to_path_buf(),
+                key_file: self.key_file.clone(),
+                join_timeout_s: 30.0,
+            };
+            out.push(Child {
+                name: "recorder".into(),
+                host: 0,
+                program: bin.join("recorder"),
+                args: a.to_args(),
+            });
         }
         out
     }
 
-    /// Spawns the run's processes, each on its host: the coordinator (with `coordinator`'s
-    /// arguments) first, then the bridges, the agents, the attacker and the recorder. If one
+    /// Spawns the run's processes, each on its host: the `coordinator` first, then the bridges, the agents, the attacker and the recorder. If one
     /// cannot be started, those already running are stopped.
     pub(crate) fn spawn(
         &self,
         placement: &emulated_hosts::Placement,
         s: &Scenario,
         bin: &Path,
-        coordinator: Vec<String>,
+        coordinator: &coordinator::Args,
         netem: Option<&str>,
         stop: &AtomicBool,
     ) -> Result<Vec<supervise::Proc>> {
-        let mut procs =
-            vec![placement.spawn("coordinator", 0, &bin.join("coordinator"), coordinator)?];
+        let mut procs = vec![placement.spawn(
+            "coordinator",
+            0,
+            &bin.join("coordinator"),
+            coordinator.to_args(),
+        )?];
         let bridges = match (&placement.network, self.remote) {
             (Some(n), _) => self.bridges(s, bin, n, netem),
             (None, Some(r)) => vec![self.hub_bridge(s, bin, r)],
@@ -217,7 +223,7 @@ impl ChildRun<'_> {
         .and_then(|()| {
             let mut local = self.participants(s, bin, &stand_in);
             if self.remote.is_some() {
-                local.retain(|(_, host, _, _)| *host == 0);
+                local.retain(|c| c.host == 0);
             }
             spawn_all(placement, &mut procs, local, |_, _| {})
         });
@@ -248,7 +254,12 @@ impl ChildRun<'_> {
                 if let Some(spec) = netem {
                     args.extend(["--netem".into(), spec.to_string()]);
                 }
-                (format!("bridge-{k}"), k, bin.join("bridge"), args)
+                Child {
+                    name: format!("bridge-{k}"),
+                    host: k,
+                    program: bin.join("bridge"),
+                    args,
+                }
             })
             .collect()
     }
@@ -257,7 +268,12 @@ impl ChildRun<'_> {
     fn hub_bridge(&self, s: &Scenario, bin: &Path, r: &remote::Remote) -> Child {
         let mut args = self.bridge_args(s, 0);
         args.extend(r.bridge_args());
-        ("bridge-0".into(), 0, bin.join("bridge"), args)
+        Child {
+            name: "bridge-0".into(),
+            host: 0,
+            program: bin.join("bridge"),
+            args,
+        }
     }
 
     /// What every bridge of the run is told: the run, its host, its timeouts and seed.
@@ -268,7 +284,7 @@ impl ChildRun<'_> {
             "--host".into(),
             k.to_string(),
             "--scenario".into(),
-            self.scenario.clone(),
+            self.scenario.display().to_string(),
             "--out".into(),
             self.dir.display().to_string(),
             "--join-timeout-s".into(),
@@ -276,9 +292,7 @@ impl ChildRun<'_> {
             "--seed".into(),
             (s.plant.noise_seed ^ k as u64).to_string(),
             "--key-file".into(),
-            bridges_key_of(Path::new(&self.key_file))
-                .display()
-                .to_string(),
+            bridges_key_of(&self.key_file).display().to_string(),
         ];
         if self.attack.is_some() {
             args.push("--attacker".into());
@@ -290,33 +304,37 @@ impl ChildRun<'_> {
     }
 }
 
-/// Robot `l`'s agent's arguments: its prefix (its host's), scenario and key files and, on a
-/// host other than 0, the pid that stands for the coordinator there (its bridge).
-pub(crate) fn agent_args(
+/// Robot `l`'s agent: its prefix (its host's), scenario and key files and, on a host other
+/// than 0, the pid that stands for the coordinator there (its bridge).
+pub(crate) fn agent_of(
     l: usize,
-    prefix: &str,
-    scenario: &str,
-    key_file: &str,
+    prefix: String,
+    scenario: &Path,
+    key_file: &Path,
     stand_in: Option<u32>,
-) -> Vec<String> {
-    let mut args = vec![
-        "--id".to_string(),
-        l.to_string(),
-        "--prefix".into(),
-        prefix.to_string(),
-        "--scenario".into(),
-        scenario.to_string(),
-        "--key-file".into(),
-        key_file.to_string(),
-    ];
-    if let Some(pid) = stand_in {
-        args.extend(["--coordinator-pid".into(), pid.to_string()]);
+) -> agent::Args {
+    agent::Args {
+        id: l,
+        prefix,
+        scenario: scenario.to_path_buf(),
+        join_timeout_s: 30.0,
+        key_file: key_file.to_path_buf(),
+        echo: false,
+        coordinator_pid: stand_in,
     }
-    args
 }
 
-/// A process to start: name, host, program, arguments.
-pub(crate) type Child = (String, usize, PathBuf, Vec<String>);
+/// A process to start.
+pub(crate) struct Child {
+    /// Its name in logs and `processes.txt` (`agent-3`).
+    name: String,
+    /// The host it runs on.
+    host: usize,
+    /// The binary.
+    program: PathBuf,
+    /// Its command line.
+    args: Vec<String>,
+}
 
 /// Spawns `children` into `procs`, each on its host, telling `started` each one's host and pid;
 /// stops at the first that cannot be started.
@@ -326,9 +344,9 @@ fn spawn_all(
     children: Vec<Child>,
     mut started: impl FnMut(usize, u32),
 ) -> Result<()> {
-    for (name, host, program, args) in children {
-        let p = placement.spawn(&name, host, &program, args)?;
-        started(host, p.pid());
+    for c in children {
+        let p = placement.spawn(&c.name, c.host, &c.program, c.args)?;
+        started(c.host, p.pid());
         procs.push(p);
     }
     Ok(())

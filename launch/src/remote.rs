@@ -262,16 +262,18 @@ fn wait_for_job(
 fn spawn_agents(procs: &mut Vec<Proc>, bin: &Path, taken: &Taken, robots: &[usize]) -> Result<()> {
     let prefix = wire::host_prefix(&taken.prefix, taken.host);
     let stand_in = Some(procs[0].pid());
-    let (scenario, key_file) = (
-        taken.scenario.display().to_string(),
-        taken.key_file.display().to_string(),
-    );
     for &l in robots {
-        let args = crate::distributed::agent_args(l, &prefix, &scenario, &key_file, stand_in);
+        let a = crate::distributed::agent_of(
+            l,
+            prefix.clone(),
+            &taken.scenario,
+            &taken.key_file,
+            stand_in,
+        );
         procs.push(supervise::spawn(
             &format!("agent-{l}"),
             &bin.join("agent"),
-            &args,
+            &a.to_args(),
         )?);
     }
     Ok(())

@@ -30,7 +30,7 @@ use crate::{MessageLog, Taps};
 pub const FILE: &str = "messages.mcap";
 
 /// Record a run's messages.
-#[derive(Debug, Parser)]
+#[derive(Debug, Clone, PartialEq, Parser)]
 #[command(version, about, after_help = common::io::exit::HELP)]
 pub struct Args {
     /// The run's iceoryx2 prefix.
@@ -73,6 +73,19 @@ impl Participant for Recording<'_> {
 }
 
 /// Records the run until the coordinator says stop, a signal arrives, or the coordinator dies.
+impl Args {
+    /// Its command line: what [`Args::parse_from`] reads back into the same value.
+    pub fn to_args(&self) -> Vec<String> {
+        wire::ArgList::new()
+            .value("--prefix", &self.prefix)
+            .path("--scenario", &self.scenario)
+            .path("--out", &self.out)
+            .path("--key-file", &self.key_file)
+            .value("--join-timeout-s", self.join_timeout_s)
+            .into_vec()
+    }
+}
+
 pub fn run(args: Args) -> Result<ExitCode> {
     let stop = wire::stop_on_signals()?;
     let s = Scenario::load(&args.scenario, &[])?;
@@ -166,4 +179,22 @@ fn close(log: MessageLog<BufWriter<File>>, path: &std::path::Path) -> Result<()>
         path.display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn args_round_trip_through_the_command_line() {
+        let a = Args {
+            prefix: "sc_run_7".into(),
+            scenario: "runs/a b/scenario.toml".into(),
+            out: "runs/a b".into(),
+            key_file: "runs/a b/keys/recorder.key".into(),
+            join_timeout_s: 7.25,
+        };
+        let back = Args::parse_from(std::iter::once("recorder".into()).chain(a.to_args()));
+        assert_eq!(back, a);
+    }
 }

@@ -55,7 +55,7 @@ pub use error::*;
 pub use join::*;
 pub use message::*;
 pub use node::*;
-pub use process::{init_logging, main_with, stop_on_signals};
+pub use process::{init_logging, main_with, stop_on_signals, ArgList};
 pub use report::*;
 pub use sign::*;
 pub use ticks::{follow_ticks, Followed, Participant, TickPorts};

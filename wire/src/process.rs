@@ -104,3 +104,62 @@ where
         writeln!(w)
     }
 }
+
+/// A child process's command line, built from its typed arguments: what each binary's
+/// `Args::to_args` returns, so that the launcher never types another binary's flags.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct ArgList(Vec<String>);
+
+impl ArgList {
+    /// An empty command line.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// `flag value`.
+    pub fn value(mut self, flag: &str, value: impl ToString) -> Self {
+        self.0.extend([flag.to_string(), value.to_string()]);
+        self
+    }
+
+    /// `flag value` if there is a value.
+    pub fn option(self, flag: &str, value: Option<impl ToString>) -> Self {
+        match value {
+            Some(v) => self.value(flag, v),
+            None => self,
+        }
+    }
+
+    /// `flag path` (a path that is not UTF-8 passes lossily: the child then fails on a file
+    /// that does not exist, and names it).
+    pub fn path(self, flag: &str, path: &std::path::Path) -> Self {
+        self.value(flag, path.to_string_lossy())
+    }
+
+    /// `flag path` if there is a path.
+    pub fn path_option(self, flag: &str, path: Option<&std::path::Path>) -> Self {
+        match path {
+            Some(p) => self.path(flag, p),
+            None => self,
+        }
+    }
+
+    /// A word of its own (a subcommand).
+    pub fn word(mut self, word: &str) -> Self {
+        self.0.push(word.to_string());
+        self
+    }
+
+    /// `flag` if it is on.
+    pub fn switch(mut self, flag: &str, on: bool) -> Self {
+        if on {
+            self.0.push(flag.to_string());
+        }
+        self
+    }
+
+    /// The arguments.
+    pub fn into_vec(self) -> Vec<String> {
+        self.0
+    }
+}

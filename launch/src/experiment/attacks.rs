@@ -56,7 +56,7 @@ pub(super) fn attacks(ctx: &Ctx<'_>) -> Result<bool> {
                     OFF.iter().map(|s| s.to_string()).collect()
                 },
                 script: Some(path.clone()),
-                run_args: Vec::new(),
+                runtime: Default::default(),
                 per_member: Vec::new(),
             });
         }

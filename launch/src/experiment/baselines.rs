@@ -33,7 +33,7 @@ fn cases() -> Vec<Case> {
                     label: format!("forcing-{forcing}-{ff}-{fb}"),
                     sets,
                     script: None,
-                    run_args: Vec::new(),
+                    runtime: Default::default(),
                     per_member: Vec::new(),
                 });
             }

@@ -62,6 +62,7 @@ use common::io::record::Summary;
 use common::io::scenario::Scenario;
 
 use crate::supervise::{spawn_logged, Proc};
+use crate::RunArgs;
 use verdicts::{Comparison, Decided, Family, Side};
 
 /// The start box: an ensemble member's offset from the case's initial position and velocity
@@ -189,10 +190,21 @@ struct Case {
     label: String,
     sets: Vec<String>,
     script: Option<PathBuf>,
-    /// Arguments of its `launch run` beyond the common ones (`--realtime`, `--hosts 2`).
-    run_args: Vec<String>,
+    /// How its members run beyond the experiment's common settings.
+    runtime: Runtime,
     /// What member `k` varies beyond its start and seeds (empty: nothing).
     per_member: Vec<MemberVariant>,
+}
+
+/// How a case's members run beyond the experiment's common settings (`launch run`'s flags).
+#[derive(Debug, Clone, Default, PartialEq)]
+struct Runtime {
+    /// A step every `Ts` of wall clock (such runs keep the machine to themselves).
+    realtime: bool,
+    /// Over this many emulated hosts.
+    hosts: Option<u64>,
+    /// The emulated link between the hosts, in netem's words.
+    netem: Option<String>,
 }
 
 /// One member's own part of a case: overrides after the case's, and its own attack script.
@@ -208,7 +220,7 @@ impl Case {
             label: label.into(),
             sets: sets.iter().map(|s| s.to_string()).collect(),
             script: None,
-            run_args: Vec::new(),
+            runtime: Runtime::default(),
             per_member: Vec::new(),
         }
     }
@@ -340,7 +352,7 @@ struct Job {
     case: usize,
     member: usize,
     dir: PathBuf,
-    args: Vec<String>,
+    run: RunArgs,
     /// An earlier run of the experiment left this member finished (`--resume`).
     finished: bool,
 }
@@ -354,8 +366,32 @@ const COMMAND_FILE: &str = "command.txt";
 const ROWS_FILE: &str = "rows.postcard";
 
 impl Job {
+    /// Its `launch` command line.
+    fn args(&self) -> Vec<String> {
+        let mut args = vec!["run".to_string()];
+        args.extend(self.run.to_args());
+        args
+    }
+
+    /// Its command as [`COMMAND_FILE`] holds it.
     fn command(&self) -> String {
-        self.args.join("\n")
+        self.args().join("\n")
+    }
+
+    /// Whether [`COMMAND_FILE`] in its directory is its command: the same run, whatever the
+    /// order of the arguments.
+    fn ran_as_recorded(&self) -> bool {
+        let Ok(text) = std::fs::read_to_string(self.dir.join(COMMAND_FILE)) else {
+            return false;
+        };
+        let argv = std::iter::once("launch").chain(text.lines());
+        match <crate::Cli as clap::Parser>::try_parse_from(argv) {
+            Ok(crate::Cli {
+                command: crate::Command::Run(run),
+                ..
+            }) => run == self.run,
+            _ => false,
+        }
     }
 
     /// Whether an earlier run left this job finished: its directory holds the summary of a
@@ -374,7 +410,7 @@ impl Job {
             .and_then(|b| serde_json::from_slice::<Summary>(&b).ok())
             .is_some_and(|s| s.run.succeeded());
         Ok(succeeded
-            && holds(COMMAND_FILE, self.command().as_bytes())
+            && self.ran_as_recorded()
             && holds("scenario.toml", s.to_toml().as_bytes())
             && same_script)
     }
@@ -481,31 +517,37 @@ impl Ctx<'_> {
                     case.label.clone()
                 };
                 let dir = self.out.join("cases").join(&label);
-                let mut args = vec!["run".to_string(), "--out".into(), path_arg(&dir)?];
-                args.extend(case.run_args.iter().cloned());
-                if self.args.in_process {
-                    args.push("--in-process".into());
-                } else {
-                    // An ensemble's members are read through their summaries: no recordings.
-                    args.push("--no-record".into());
-                }
+                utf8(&dir)?;
+                let sets = self.member_sets(case, k)?;
                 let script = self.member_script(case, k)?;
                 if let Some(script) = &script {
-                    args.extend(["--attack".into(), path_arg(script)?]);
+                    utf8(script)?;
                 }
-                let sets = self.member_sets(case, k)?;
-                for set in &sets {
-                    args.extend(["--set".into(), set.clone()]);
-                }
+                let scenario = Scenario::paper_with(&sets)?;
+                let Runtime {
+                    realtime,
+                    hosts,
+                    netem,
+                } = case.runtime.clone();
+                let run = RunArgs {
+                    in_process: self.args.in_process,
+                    // An ensemble's members are read through their summaries: no recordings.
+                    no_record: !self.args.in_process,
+                    realtime,
+                    hosts,
+                    netem,
+                    attack: script.clone(),
+                    ..RunArgs::paper(dir.clone(), sets)
+                };
                 let mut job = Job {
                     case: i,
                     member: k,
                     dir,
-                    args,
+                    run,
                     finished: false,
                 };
-                job.finished = self.args.resume
-                    && job.finished_before(&Scenario::paper_with(&sets)?, script.as_deref())?;
+                job.finished =
+                    self.args.resume && job.finished_before(&scenario, script.as_deref())?;
                 if !job.finished {
                     job.clear()?;
                 }
@@ -518,9 +560,7 @@ impl Ctx<'_> {
     /// Runs at a time: `--jobs`, else the machine's cores, except that real-time runs keep
     /// the machine to themselves (runs beside them would make their steps late).
     fn jobs(&self, cases: &[Case]) -> usize {
-        let realtime = cases
-            .iter()
-            .any(|c| c.run_args.iter().any(|a| a == "--realtime"));
+        let realtime = cases.iter().any(|c| c.runtime.realtime);
         match (self.args.jobs, realtime) {
             (Some(j), _) => j as usize,
             (None, true) => 1,
@@ -582,7 +622,7 @@ impl Ctx<'_> {
                     break;
                 };
                 let log = job.dir.join("stderr.txt");
-                let p = spawn_logged(&job.dir.display().to_string(), &exe, &job.args, &log)?;
+                let p = spawn_logged(&job.dir.display().to_string(), &exe, &job.args(), &log)?;
                 running.push((job, p));
             }
             if running.is_empty() {
@@ -720,9 +760,9 @@ fn slim(dir: &Path, rows: &[Row]) -> Result<()> {
     Ok(())
 }
 
-fn path_arg(p: &Path) -> Result<String> {
+/// Refuses a path that is not UTF-8 (a member's command names it).
+fn utf8(p: &Path) -> Result<&str> {
     p.to_str()
-        .map(str::to_string)
         .with_context(|| format!("{} is not UTF-8", p.display()))
 }
 

@@ -13,7 +13,7 @@ use serde_json::Value;
 use common::eval::stats::Estimate;
 
 use super::verdicts::{Comparison, Family, Side};
-use super::{cell, estimate, Case, Ctx, Member, Report};
+use super::{cell, estimate, Case, Ctx, Member, Report, Runtime};
 use common::eval::compare::{Method, DEFAULT_MARGIN};
 
 /// The link delays (ms) and losses (%) of the experiment.
@@ -37,17 +37,18 @@ fn cases() -> Vec<Case> {
                 format!("sample-delay-{d}"),
                 &[&format!("delay.samples={d}")],
             );
-            c.run_args = vec!["--realtime".into()];
+            c.runtime.realtime = true;
             c
         })
         .collect();
     for d in LINK_DELAYS_MS {
         for p in LINK_LOSSES_PCT {
             let mut c = Case::new(format!("link-{d}ms-{p}pct"), &[]);
-            c.run_args = vec!["--realtime".into(), "--hosts".into(), "2".into()];
-            if let Some(spec) = netem(d, p) {
-                c.run_args.extend(["--netem".into(), spec]);
-            }
+            c.runtime = Runtime {
+                realtime: true,
+                hosts: Some(2),
+                netem: netem(d, p),
+            };
             cases.push(c);
         }
     }
@@ -225,21 +226,19 @@ mod tests {
         let c = cases();
         assert_eq!(c.len(), 3 + 4 * 3);
         assert_eq!(c[0].sets, ["delay.samples=1"]);
-        assert_eq!(c[0].run_args, ["--realtime"]);
+        assert!(c[0].runtime.realtime && c[0].runtime.hosts.is_none());
         assert_eq!(c[3].label, "link-0ms-0pct");
-        assert_eq!(c[3].run_args, ["--realtime", "--hosts", "2"]);
-        assert_eq!(c[14].label, "link-100ms-20pct");
         assert_eq!(
-            c[14].run_args,
-            [
-                "--realtime",
-                "--hosts",
-                "2",
-                "--netem",
-                "delay 100ms loss 20%"
-            ]
+            c[3].runtime,
+            Runtime {
+                realtime: true,
+                hosts: Some(2),
+                netem: None
+            }
         );
-        for spec in c.iter().filter_map(|c| c.run_args.get(4)) {
+        assert_eq!(c[14].label, "link-100ms-20pct");
+        assert_eq!(c[14].runtime.netem.as_deref(), Some("delay 100ms loss 20%"));
+        for spec in c.iter().filter_map(|c| c.runtime.netem.as_ref()) {
             common::sim::link::LinkSpec::parse(spec).expect("netem words parse");
         }
     }

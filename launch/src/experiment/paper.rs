@@ -191,7 +191,7 @@ pub(super) fn fls(ctx: &Ctx<'_>) -> Result<bool> {
                 label: format!("fls-{}-{k}", c.label),
                 sets,
                 script: None,
-                run_args: Vec::new(),
+                runtime: Default::default(),
                 per_member: Vec::new(),
             });
         }

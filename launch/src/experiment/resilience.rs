@@ -407,7 +407,7 @@ fn block_cases(
                 label: format!("{name}-{kind}-{}", if filter { "wmsr" } else { "plain" }),
                 sets,
                 script: None,
-                run_args: Vec::new(),
+                runtime: Default::default(),
                 per_member: per_member.clone(),
             });
         }
