@@ -32,7 +32,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use clap::Parser;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::mpsc;
 use std::sync::Arc;
 
@@ -107,22 +107,73 @@ pub struct Args {
     pub nonce: Option<String>,
 }
 
+/// The part of a run one bridge carries: from its flags, or from the job host 0 offered a
+/// waiting host (`--await-job`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Part {
+    /// The run's iceoryx2 prefix (host 0's).
+    pub prefix: String,
+    /// This host's number.
+    pub host: usize,
+    /// The scenario file.
+    pub scenario: PathBuf,
+    /// The bridges' key file.
+    pub key_file: PathBuf,
+    /// The run has an attacker (on host 0).
+    pub attacker: bool,
+    /// The run has a recorder (on host 0).
+    pub recorder: bool,
+    /// How long to wait for the other bridges (s).
+    pub join_timeout_s: f64,
+    /// Seed of the emulated link's randomness.
+    pub seed: u64,
+}
+
+impl Part {
+    /// From the flags of a bridge that does not wait for a job.
+    fn of_flags(args: &Args) -> Result<Self> {
+        let (Some(prefix), Some(host), Some(scenario), Some(key_file)) = (
+            args.prefix.clone(),
+            args.host,
+            args.scenario.clone(),
+            args.key_file.clone(),
+        ) else {
+            bail!(BadInput(
+                "--prefix, --host, --scenario and --key-file are needed".into()
+            ));
+        };
+        Ok(Self {
+            prefix,
+            host,
+            scenario,
+            key_file,
+            attacker: args.attacker,
+            recorder: args.recorder,
+            join_timeout_s: args.join_timeout_s,
+            seed: args.seed,
+        })
+    }
+}
+
 /// Runs the bridge until the run stops, a signal arrives, or host 0's bridge goes.
-pub fn run(mut args: Args) -> Result<ExitCode> {
+pub fn run(args: Args) -> Result<ExitCode> {
     let stop = wire::stop_on_signals()?;
     let session = open_session(&args.listen, &args.connect)?;
-    // Kept to the end: it answers host 0's retries of the job accepted.
-    let Some(_waiting) = take_job(&mut args, &session, &stop)? else {
-        return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
+    // The waiting host's job is kept to the end: it answers host 0's retries of the job taken.
+    let (part, _job) = match &args.await_job {
+        None => (Part::of_flags(&args)?, None),
+        Some(name) => match waiting::await_job(&session, name, &args, &stop)? {
+            Some((part, job)) => (part, Some(job)),
+            None => return Ok(ExitCode::from(common::io::exit::INTERRUPTED)),
+        },
     };
-    let (Some(prefix), Some(host), Some(scenario)) =
-        (args.prefix.clone(), args.host, args.scenario.clone())
-    else {
-        bail!(BadInput(
-            "--prefix, --host and --scenario are needed".into()
-        ));
-    };
-    let key = bridges_key(&args)?;
+    let Part {
+        prefix,
+        host,
+        scenario,
+        ..
+    } = part.clone();
+    let key = bridges_key(&part.key_file)?;
     let s = Scenario::load(&scenario, &[])?;
     let hosts = s.hosts.hosts();
     if host >= hosts {
@@ -130,14 +181,14 @@ pub fn run(mut args: Args) -> Result<ExitCode> {
             "--host {host} is not a host of this scenario (0..{hosts})"
         )));
     }
-    if !waiting::offer_jobs(&session, &args, (&prefix, &scenario, host, hosts), &stop)? {
+    if !waiting::offer_jobs(&session, &args, &part, hosts, &stop)? {
         return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
     }
     let spec = match &args.netem {
         Some(t) => LinkSpec::parse(t).map_err(|e| BadInput(e.to_string()))?,
         None => LinkSpec::default(),
     };
-    let layout = Layout::of(&s, args.attacker, args.recorder)?;
+    let layout = Layout::of(&s, part.attacker, part.recorder)?;
     let routes = Routes::plan(&layout, host);
     let limits = Limits {
         robots: s.robots(),
@@ -147,10 +198,10 @@ pub fn run(mut args: Args) -> Result<ExitCode> {
     let (tx, rx) = mpsc::channel();
     let mut zenoh = Zenoh::declare(session, &prefix, host, hosts, tx)?;
     let mut early = Vec::new();
-    if !zenoh.await_peers(&rx, &mut early, args.join_timeout_s, &stop)? {
+    if !zenoh.await_peers(&rx, &mut early, part.join_timeout_s, &stop)? {
         return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
     }
-    let uplink = Arc::new(Uplink::new(&mut zenoh, (host, hosts), spec, args.seed, key));
+    let uplink = Arc::new(Uplink::new(&mut zenoh, (host, hosts), spec, part.seed, key));
     let prefix = wire::host_prefix(&prefix, host);
     let inbound = InboundPorts::open(&prefix, &limits, &routes, host)?;
     let flags = Arc::new(Flags::default());
@@ -197,36 +248,8 @@ fn write_counts(path: &std::path::Path, counts: &Counts) -> Result<()> {
     std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))
 }
 
-/// The bridges' key, from `--key-file`.
-fn bridges_key(args: &Args) -> Result<common::security::auth::ControlKey> {
-    let path = args
-        .key_file
-        .as_deref()
-        .ok_or_else(|| BadInput("--key-file is needed".into()))?;
+/// The bridges' key, from its file.
+fn bridges_key(path: &std::path::Path) -> Result<common::security::auth::ControlKey> {
     let bytes = common::io::keys::read(path)?;
     Ok(common::security::auth::ControlKey::from_bytes(bytes))
-}
-
-/// With `--await-job`, waits for a job and fills `args` from it: `Some(Some(_))` (the job's
-/// queryable, to keep) once taken, `None` if a signal came first; without, `Some(None)`.
-fn take_job(
-    args: &mut Args,
-    session: &zenoh::Session,
-    stop: &AtomicBool,
-) -> Result<Option<Option<waiting::Accepted>>> {
-    let Some(name) = args.await_job.clone() else {
-        return Ok(Some(None));
-    };
-    let Some((job, w)) = waiting::await_job(session, &name, args, stop)? else {
-        return Ok(None);
-    };
-    args.prefix = Some(job.prefix);
-    args.host = Some(job.host as usize);
-    args.scenario = Some(w.scenario.clone());
-    args.key_file = Some(w.bridges_key.clone());
-    args.attacker = job.attacker;
-    args.recorder = job.recorder;
-    args.join_timeout_s = job.join_timeout_s;
-    args.seed = job.seed;
-    Ok(Some(Some(w)))
 }

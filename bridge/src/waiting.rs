@@ -4,7 +4,7 @@
 
 use anyhow::{anyhow, bail, Context, Result};
 use std::io::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -16,7 +16,7 @@ use common::security::auth::{hosts_run_key, ControlKey};
 use zenoh::Wait;
 
 use crate::job::{self, Answer, Job};
-use crate::Args;
+use crate::{Args, Part};
 
 /// The key a host named `name` answers jobs on.
 fn job_key(name: &str) -> String {
@@ -32,13 +32,9 @@ fn secret(args: &Args) -> Result<ControlKey> {
     Ok(ControlKey::from_bytes(keys::read(path)?))
 }
 
-/// A job accepted: where its files are, and the queryable that keeps answering host 0's
-/// retries of it (and refusing other jobs) until the run is over.
+/// A job accepted: the queryable that keeps answering host 0's retries of it (and refusing
+/// other jobs) until the run is over, and the key directory of its files.
 pub(crate) struct Accepted {
-    /// The job's scenario, written into `--out`.
-    pub scenario: PathBuf,
-    /// The bridges' key of the job's run, written into `--out`'s key directory.
-    pub bridges_key: PathBuf,
     _queryable: zenoh::query::Queryable<()>,
     /// The key directory, removed with its keys when the bridge ends.
     _keys: keys::KeyDir,
@@ -52,13 +48,14 @@ struct Desk {
 }
 
 /// Waits for a job for host `name`; writes its scenario and run key into `--out`, prints it as
-/// one JSON line on standard output, and returns it. `None` if a signal came first.
+/// one JSON line on standard output, and returns the part of the run it gives this host's
+/// bridge (and the job, to keep). `None` if a signal came first.
 pub(crate) fn await_job(
     session: &zenoh::Session,
     name: &str,
     args: &Args,
     stop: &AtomicBool,
-) -> Result<Option<(Job, Accepted)>> {
+) -> Result<Option<(Part, Accepted)>> {
     if !common::io::hosts::valid_name(name) {
         bail!(BadInput(format!(
             "--await-job `{name}`: a host name is letters, digits, - and _"
@@ -109,11 +106,19 @@ pub(crate) fn await_job(
                 writeln!(stdout, "{line}")
                     .and_then(|()| stdout.flush())
                     .context("printing the job")?;
+                let part = Part {
+                    prefix: job.prefix,
+                    host: job.host as usize,
+                    scenario: out.join("scenario.toml"),
+                    key_file: key_dir.path().join("bridges.key"),
+                    attacker: job.attacker,
+                    recorder: job.recorder,
+                    join_timeout_s: job.join_timeout_s,
+                    seed: job.seed,
+                };
                 return Ok(Some((
-                    job,
+                    part,
                     Accepted {
-                        scenario: out.join("scenario.toml"),
-                        bridges_key: key_dir.path().join("bridges.key"),
                         _queryable: queryable,
                         _keys: key_dir,
                     },
@@ -189,15 +194,17 @@ fn take(key: &ControlKey, dir: &Path, job: &Job) -> Result<()> {
     Ok(())
 }
 
-/// Host 0 (`host` of `hosts`): offers each other host its part of the run (`--offer`, in host
-/// order), retrying until it answers or two thirds of the join timeout have passed. Without
-/// `--offer`, nothing. `Ok(false)` if a signal came first.
+/// Host 0 (`part.host` of `hosts`): offers each other host its part of the run (`--offer`, in
+/// host order), retrying until it answers or two thirds of the join timeout have passed.
+/// Without `--offer`, nothing. `Ok(false)` if a signal came first.
 pub(crate) fn offer_jobs(
     session: &zenoh::Session,
     args: &Args,
-    (prefix, scenario, host, hosts): (&str, &Path, usize, usize),
+    part: &Part,
+    hosts: usize,
     stop: &AtomicBool,
 ) -> Result<bool> {
+    let (prefix, scenario, host) = (&part.prefix, &part.scenario, part.host);
     if args.offer.is_empty() {
         return Ok(true);
     }
@@ -214,7 +221,7 @@ pub(crate) fn offer_jobs(
     let groups = Scenario::load(scenario, &[])?.hosts.groups;
     // Two thirds of the join timeout: the rest is the hosts' to start their robots, and this
     // bridge's error (which names the host) comes before the coordinator's (which cannot).
-    let patience = args.join_timeout_s * 2.0 / 3.0;
+    let patience = part.join_timeout_s * 2.0 / 3.0;
     let deadline = Instant::now() + common::limits::validated_seconds(patience);
     for (i, name) in args.offer.iter().enumerate() {
         let k = i + 1;
@@ -225,10 +232,10 @@ pub(crate) fn offer_jobs(
             scenario: text.clone(),
             nonce,
             issued_unix_s: job::unix_now_s(),
-            attacker: args.attacker,
-            recorder: args.recorder,
-            join_timeout_s: args.join_timeout_s,
-            seed: args.seed ^ k as u64,
+            attacker: part.attacker,
+            recorder: part.recorder,
+            join_timeout_s: part.join_timeout_s,
+            seed: part.seed ^ k as u64,
         };
         let sealed = job::seal_job(&key, &offer);
         let whom = match args.connect.get(i) {
