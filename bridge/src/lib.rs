@@ -50,7 +50,7 @@ use shared::Flags;
 use wire::Limits;
 
 /// One host's bridge of a run over several hosts.
-#[derive(Debug, Parser)]
+#[derive(Debug, Clone, PartialEq, Parser)]
 #[command(version, about, after_help = common::io::exit::HELP)]
 pub struct Args {
     /// The run's iceoryx2 prefix (host 0's; host k's services are under `<prefix>h<k>_`).
@@ -105,6 +105,56 @@ pub struct Args {
     /// The run's nonce (64 hex digits): the run key is derived from it and the secret.
     #[arg(long, value_name = "HEX")]
     pub nonce: Option<String>,
+}
+
+impl Args {
+    /// A bridge listening on `listen`, with the defaults for everything else.
+    pub fn listening(listen: String) -> Self {
+        Self {
+            prefix: None,
+            host: None,
+            scenario: None,
+            listen,
+            connect: Vec::new(),
+            attacker: false,
+            recorder: false,
+            netem: None,
+            seed: 1,
+            join_timeout_s: 30.0,
+            out: None,
+            key_file: None,
+            await_job: None,
+            hosts_secret: None,
+            offer: Vec::new(),
+            nonce: None,
+        }
+    }
+
+    /// Its command line: what [`Args::parse_from`] reads back into the same value.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut a = wire::ArgList::new()
+            .option("--prefix", self.prefix.as_ref())
+            .option("--host", self.host)
+            .path_option("--scenario", self.scenario.as_deref())
+            .value("--listen", &self.listen);
+        for e in &self.connect {
+            a = a.value("--connect", e);
+        }
+        a = a
+            .switch("--attacker", self.attacker)
+            .switch("--recorder", self.recorder)
+            .option("--netem", self.netem.as_ref())
+            .value("--seed", self.seed)
+            .value("--join-timeout-s", self.join_timeout_s)
+            .path_option("--out", self.out.as_deref())
+            .path_option("--key-file", self.key_file.as_deref())
+            .option("--await-job", self.await_job.as_ref())
+            .path_option("--hosts-secret", self.hosts_secret.as_deref());
+        for name in &self.offer {
+            a = a.value("--offer", name);
+        }
+        a.option("--nonce", self.nonce.as_ref()).into_vec()
+    }
 }
 
 /// The part of a run one bridge carries: from its flags, or from the job host 0 offered a
@@ -252,4 +302,40 @@ fn write_counts(path: &std::path::Path, counts: &Counts) -> Result<()> {
 fn bridges_key(path: &std::path::Path) -> Result<common::security::auth::ControlKey> {
     let bytes = common::io::keys::read(path)?;
     Ok(common::security::auth::ControlKey::from_bytes(bytes))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn args_round_trip_through_the_command_line() {
+        let back = |a: &Args| Args::parse_from(std::iter::once("bridge".into()).chain(a.to_args()));
+        let hub = Args {
+            prefix: Some("sc_run_7".into()),
+            host: Some(0),
+            scenario: Some("runs/a b/scenario.toml".into()),
+            connect: vec!["tcp/10.0.0.2:7447".into(), "tcp/10.0.0.3:7447".into()],
+            attacker: true,
+            recorder: true,
+            netem: Some("delay 20ms 5ms loss 2%".into()),
+            seed: 9,
+            join_timeout_s: 12.5,
+            out: Some("runs/a b".into()),
+            key_file: Some("runs/a b/keys/bridges.key".into()),
+            hosts_secret: Some("hosts.key".into()),
+            offer: vec!["b".into(), "c".into()],
+            nonce: Some("ab".repeat(32)),
+            ..Args::listening("tcp/0.0.0.0:7447".into())
+        };
+        assert_eq!(back(&hub), hub);
+        let waiting = Args {
+            await_job: Some("b".into()),
+            hosts_secret: Some("hosts.key".into()),
+            out: Some("runs/host-b".into()),
+            connect: vec!["tcp/10.0.0.1:7447".into()],
+            ..Args::listening("tcp/0.0.0.0:7447".into())
+        };
+        assert_eq!(back(&waiting), waiting);
+    }
 }

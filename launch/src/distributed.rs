@@ -246,19 +246,17 @@ impl ChildRun<'_> {
     ) -> Vec<Child> {
         (0..s.hosts.hosts())
             .map(|k| {
-                let mut args = self.bridge_args(s, k);
-                args.extend(["--listen".into(), n.endpoints[k].clone()]);
-                for e in &n.endpoints[..k] {
-                    args.extend(["--connect".into(), e.clone()]);
-                }
-                if let Some(spec) = netem {
-                    args.extend(["--netem".into(), spec.to_string()]);
-                }
+                let a = bridge::Args {
+                    listen: n.endpoints[k].clone(),
+                    connect: n.endpoints[..k].to_vec(),
+                    netem: netem.map(str::to_string),
+                    ..self.bridge(s, k)
+                };
                 Child {
                     name: format!("bridge-{k}"),
                     host: k,
                     program: bin.join("bridge"),
-                    args,
+                    args: a.to_args(),
                 }
             })
             .collect()
@@ -266,41 +264,29 @@ impl ChildRun<'_> {
 
     /// Host 0's bridge of a run over real machines: it offers the other hosts their parts.
     fn hub_bridge(&self, s: &Scenario, bin: &Path, r: &remote::Remote) -> Child {
-        let mut args = self.bridge_args(s, 0);
-        args.extend(r.bridge_args());
         Child {
             name: "bridge-0".into(),
             host: 0,
             program: bin.join("bridge"),
-            args,
+            args: r.hub(self.bridge(s, 0)).to_args(),
         }
     }
 
-    /// What every bridge of the run is told: the run, its host, its timeouts and seed.
-    pub(crate) fn bridge_args(&self, s: &Scenario, k: usize) -> Vec<String> {
-        let mut args = vec![
-            "--prefix".to_string(),
-            self.prefix.to_string(),
-            "--host".into(),
-            k.to_string(),
-            "--scenario".into(),
-            self.scenario.display().to_string(),
-            "--out".into(),
-            self.dir.display().to_string(),
-            "--join-timeout-s".into(),
-            s.runtime.join_timeout_s.to_string(),
-            "--seed".into(),
-            (s.plant.noise_seed ^ k as u64).to_string(),
-            "--key-file".into(),
-            bridges_key_of(&self.key_file).display().to_string(),
-        ];
-        if self.attack.is_some() {
-            args.push("--attacker".into());
+    /// What every bridge of the run is told: the run, its host, its timeouts and seed (the
+    /// callers add where it listens and whom it reaches).
+    pub(crate) fn bridge(&self, s: &Scenario, k: usize) -> bridge::Args {
+        bridge::Args {
+            prefix: Some(self.prefix.to_string()),
+            host: Some(k),
+            scenario: Some(self.scenario.clone()),
+            out: Some(self.dir.to_path_buf()),
+            join_timeout_s: s.runtime.join_timeout_s,
+            seed: s.plant.noise_seed ^ k as u64,
+            key_file: Some(bridges_key_of(&self.key_file)),
+            attacker: self.attack.is_some(),
+            recorder: self.record,
+            ..bridge::Args::listening(String::new())
         }
-        if self.record {
-            args.push("--recorder".into());
-        }
-        args
     }
 }
 

@@ -54,23 +54,24 @@ impl Remote {
         hosts_run_key(&self.secret, &self.nonce)
     }
 
-    /// Host 0's bridge's arguments beyond the run's own: where it listens, the hosts it
-    /// connects to and offers their parts.
-    pub fn bridge_args(&self) -> Vec<String> {
+    /// Host 0's bridge: `base` (the run's own), listening where the hosts file says, with the
+    /// hosts it connects to and offers their parts.
+    pub fn hub(&self, base: bridge::Args) -> bridge::Args {
         let hosts = &self.file.hosts;
-        let mut args = vec![
-            "--listen".to_string(),
-            hosts[0].listen.clone().unwrap_or_default(),
-            "--hosts-secret".into(),
-            self.file.secret.display().to_string(),
-            "--nonce".into(),
-            hex(&self.nonce),
-        ];
-        for h in &hosts[1..] {
-            args.extend(["--connect".into(), h.connect.clone().unwrap_or_default()]);
-            args.extend(["--offer".into(), h.name.clone().unwrap_or_default()]);
+        bridge::Args {
+            listen: hosts[0].listen.clone().unwrap_or_default(),
+            hosts_secret: Some(self.file.secret.clone()),
+            nonce: Some(hex(&self.nonce)),
+            connect: hosts[1..]
+                .iter()
+                .map(|h| h.connect.clone().unwrap_or_default())
+                .collect(),
+            offer: hosts[1..]
+                .iter()
+                .map(|h| h.name.clone().unwrap_or_default())
+                .collect(),
+            ..base
         }
-        args
     }
 }
 
@@ -163,20 +164,14 @@ pub fn host(a: HostArgs) -> Result<ExitCode> {
     }
     let dir = crate::rundir::run_dir(a.out.clone(), &format!("host-{}", a.name))?;
     let bin = supervise::bin_dir()?;
-    let mut args = vec![
-        "--await-job".to_string(),
-        a.name.clone(),
-        "--listen".into(),
-        a.listen.clone(),
-        "--hosts-secret".into(),
-        a.secret.display().to_string(),
-        "--out".into(),
-        dir.display().to_string(),
-    ];
-    for e in &a.connect {
-        args.extend(["--connect".into(), e.clone()]);
-    }
-    let (bridge, lines) = spawn_reading(&bin.join("bridge"), &args)?;
+    let waiting = bridge::Args {
+        await_job: Some(a.name.clone()),
+        hosts_secret: Some(a.secret.clone()),
+        out: Some(dir.clone()),
+        connect: a.connect.clone(),
+        ..bridge::Args::listening(a.listen.clone())
+    };
+    let (bridge, lines) = spawn_reading(&bin.join("bridge"), &waiting.to_args())?;
     let mut procs = vec![bridge];
     eprintln!(
         "host `{}`: waiting on {} for a run (records in {})",
