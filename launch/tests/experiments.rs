@@ -291,24 +291,23 @@ fn clean_alarms_are_the_agents_counts(md: &str, dir: &Path) {
     assert_eq!(noisy[1], "2 of 2", "{noisy:?}");
 }
 
+/// The resilience experiment's smoke: 16 robots, 4 s, one insider kind, two members.
+const RESILIENCE: [&str; 9] = [
+    "--robots",
+    "16",
+    "--duration-s",
+    "4",
+    "--in-process",
+    "--kinds",
+    "insider_offset",
+    "--ensemble",
+    "2",
+];
+
 #[test]
 fn resilience_table_and_slim_ensemble_members() {
     let dir = out_dir("resilience");
-    let md = experiment(
-        "resilience",
-        &dir,
-        &[
-            "--robots",
-            "16",
-            "--duration-s",
-            "4",
-            "--in-process",
-            "--kinds",
-            "insider_offset",
-            "--ensemble",
-            "2",
-        ],
-    );
+    let md = experiment("resilience", &dir, &RESILIENCE);
     let rows: Vec<Vec<&str>> = md
         .lines()
         .filter(|l| l.starts_with("| 16 |"))
@@ -389,18 +388,7 @@ fn resuming_keeps_what_finished(dir: &Path, md: &str) {
     let again = experiment(
         "resilience",
         dir,
-        &[
-            "--robots",
-            "16",
-            "--duration-s",
-            "4",
-            "--in-process",
-            "--kinds",
-            "insider_offset",
-            "--ensemble",
-            "2",
-            "--resume",
-        ],
+        &[&RESILIENCE[..], &["--resume"]].concat(),
     );
     assert_eq!(again, md);
     for m in &kept {

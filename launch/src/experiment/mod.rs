@@ -666,7 +666,9 @@ impl Ctx<'_> {
         m.case = cases[job.case].label.clone();
         m.member = job.member;
         m.seed = self.member_seed(job.member);
-        if job.member > 0 && s.robots() > KEEP_ALL_UP_TO_ROBOTS {
+        // A resumed member may have been slimmed already (its rows read from ROWS_FILE).
+        let slimmed = !job.dir.join("trajectory.csv").exists();
+        if job.member > 0 && s.robots() > KEEP_ALL_UP_TO_ROBOTS && !slimmed {
             slim(&job.dir, &m.rows)?;
         }
         Ok(m)
