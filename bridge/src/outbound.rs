@@ -161,12 +161,7 @@ impl OutboundPorts {
                 "telemetry",
                 0,
             )?);
-            report = Some(
-                wire::report_channel(&node, l)?
-                    .subscriber_builder()
-                    .create()
-                    .map_err(|e| anyhow!("subscriber on report: {e}"))?,
-            );
+            report = Some(wire::report_subscriber(&wire::report_channel(&node, l)?)?);
         }
         Ok(Self {
             _node: node,

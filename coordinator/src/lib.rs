@@ -214,11 +214,7 @@ impl Ports {
                 &wire::event_channel(node, limits, "telemetry.ev")?,
                 "telemetry.ev",
             )?,
-            report: wire::report_channel(node, limits)?
-                .subscriber_builder()
-                .create()
-                .map_err(anyhow::Error::new)
-                .context("creating the report subscriber")?,
+            report: wire::report_subscriber(&wire::report_channel(node, limits)?)?,
             signing: run_key.control_key(Signer::Coordinator),
             participants: (0..robots)
                 .map(|l| run_key.control_key(Signer::Robot(RobotId::from_index(l))))

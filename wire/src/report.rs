@@ -1,14 +1,13 @@
 //! The agents' end-of-run reports: a postcard codec over a byte channel, signed and checked.
 
 use crate::{
-    ipc_err, is_robot, participant_key, service_name, Ipc, Limits, ProtocolError, ReportPublisher,
+    ipc_err, is_robot, participant_key, service_name, Ipc, Limits, ProtocolError, PubSub,
+    ReportPublisher, ReportSubscriber,
 };
 use common::security::auth::Refusals;
 use common::security::auth::{ControlKey, RunKey, TAG_LEN};
 use common::RobotId;
 use iceoryx2::node::Node;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
 
 pub use common::trace::AgentReport;
 
@@ -16,13 +15,7 @@ pub use common::trace::AgentReport;
 pub const MAX_REPORT_BYTES: usize = 4096;
 
 /// The end-of-run report channel (bytes).
-pub fn report_channel(
-    node: &Node<Ipc>,
-    l: &Limits,
-) -> Result<
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u8], ()>,
-    ProtocolError,
-> {
+pub fn report_channel(node: &Node<Ipc>, l: &Limits) -> Result<PubSub<[u8]>, ProtocolError> {
     node.service_builder(&service_name("report")?)
         .publish_subscribe::<[u8]>()
         .history_size(0)
@@ -41,7 +34,7 @@ pub fn encode_report(report: &AgentReport) -> Vec<u8> {
 
 /// Sends a report as postcard bytes followed by their tag under the robot's `key`.
 pub fn send_report(
-    p: &Publisher<Ipc, [u8], ()>,
+    p: &ReportPublisher,
     report: &AgentReport,
     key: &ControlKey,
 ) -> Result<(), ProtocolError> {
@@ -52,7 +45,7 @@ pub fn send_report(
 }
 
 /// Sends `bytes` on a channel of bytes (a report, as it was: a bridge relays them).
-pub fn send_bytes(p: &Publisher<Ipc, [u8], ()>, bytes: &[u8]) -> Result<(), ProtocolError> {
+pub fn send_bytes(p: &ReportPublisher, bytes: &[u8]) -> Result<(), ProtocolError> {
     let sample = p
         .loan_slice_uninit(bytes.len())
         .map_err(|e| ipc_err("loan report")(e))?;
@@ -65,7 +58,7 @@ pub fn send_bytes(p: &Publisher<Ipc, [u8], ()>, bytes: &[u8]) -> Result<(), Prot
 
 /// Receives every waiting message of a channel of bytes, unchecked (a bridge relays them; the
 /// receiver checks).
-pub fn drain_bytes(s: &Subscriber<Ipc, [u8], ()>) -> Result<Vec<Vec<u8>>, ProtocolError> {
+pub fn drain_bytes(s: &ReportSubscriber) -> Result<Vec<Vec<u8>>, ProtocolError> {
     let mut out = Vec::new();
     while let Some(sample) = s.receive().map_err(|e| ipc_err("receive report")(e))? {
         out.push(sample.payload().to_vec());
@@ -74,19 +67,24 @@ pub fn drain_bytes(s: &Subscriber<Ipc, [u8], ()>) -> Result<Vec<Vec<u8>>, Protoc
 }
 
 /// The publisher of a report (its largest size: [`MAX_REPORT_BYTES`] and the tag).
-pub fn report_publisher(
-    f: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u8], ()>,
-) -> Result<ReportPublisher, ProtocolError> {
+pub fn report_publisher(f: &PubSub<[u8]>) -> Result<ReportPublisher, ProtocolError> {
     f.publisher_builder()
         .initial_max_slice_len(MAX_REPORT_BYTES + TAG_LEN)
         .create()
         .map_err(|e| ipc_err("creating the report publisher")(e))
 }
 
+/// The subscriber of the reports: the coordinator's, or a bridge's that relays them as bytes.
+pub fn report_subscriber(f: &PubSub<[u8]>) -> Result<ReportSubscriber, ProtocolError> {
+    f.subscriber_builder()
+        .create()
+        .map_err(|e| ipc_err("creating the report subscriber")(e))
+}
+
 /// Receives every waiting report: those whose tag verifies under their robot's key (of `run`
 /// with `robots` robots); the others are counted in `refused`.
 pub fn drain_reports(
-    s: &Subscriber<Ipc, [u8], ()>,
+    s: &ReportSubscriber,
     run: &RunKey,
     robots: usize,
     refused: &mut Refusals,
