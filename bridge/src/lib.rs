@@ -49,159 +49,143 @@ pub use shared::Counts;
 use shared::Flags;
 use wire::Limits;
 
-/// One host's bridge of a run over several hosts.
+/// One host's bridge of a run over several hosts: where it listens and whom it reaches, then
+/// where its part of the run comes from (`relay`: the flags; `await-job`: host 0).
 #[derive(Debug, Clone, PartialEq, Parser)]
 #[command(version, about, after_help = common::io::exit::HELP)]
 pub struct Args {
-    /// The run's iceoryx2 prefix (host 0's; host k's services are under `<prefix>h<k>_`).
-    #[arg(long, required_unless_present = "await_job")]
-    pub prefix: Option<String>,
-    /// This host's number (0: the coordinator's).
-    #[arg(long, required_unless_present = "await_job")]
-    pub host: Option<usize>,
-    /// Scenario file (its `[hosts]` groups say which robots run where).
-    #[arg(long, required_unless_present = "await_job")]
-    pub scenario: Option<PathBuf>,
     /// The zenoh endpoint this bridge listens on, e.g. `tcp/10.77.0.1:7447`.
     #[arg(long)]
     pub listen: String,
     /// Endpoints of the other hosts' bridges to connect to (repeatable).
     #[arg(long)]
     pub connect: Vec<String>,
-    /// The run has an attacker (on host 0).
-    #[arg(long)]
-    pub attacker: bool,
-    /// The run has a recorder (on host 0).
-    #[arg(long)]
-    pub recorder: bool,
     /// Emulated link from this host to each other one, netem's words: `delay 20ms 5ms loss 2%`.
     #[arg(long)]
     pub netem: Option<String>,
-    /// Seed of the emulated link's randomness.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// How long to wait for the other bridges.
-    #[arg(long, default_value_t = 30.0, value_parser = common::limits::parse_seconds_f64)]
-    pub join_timeout_s: f64,
-    /// Run directory: the bridge writes `bridge-<host>.json` (its counts) there.
+    /// Run directory: the bridge writes `bridge-<host>.json` (its counts) there; a waiting
+    /// host also the job's scenario and keys.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// The bridges' key (32 bytes, derived from the run key: `Signer::Bridges`): signs and
-    /// verifies the bridges' own messages. With `--await-job`, the job's (written to `--out`).
-    #[arg(long, required_unless_present = "await_job")]
-    pub key_file: Option<PathBuf>,
-    /// Wait for a job from host 0 (`launch host`) under this host name: the bridge writes the
-    /// job's scenario and run key into `--out`, prints the job as one JSON line on its
-    /// standard output, and bridges that run.
-    #[arg(long, value_name = "NAME", conflicts_with_all = ["prefix", "host", "scenario", "offer"], requires_all = ["hosts_secret", "out"])]
-    pub await_job: Option<String>,
+    /// Where this bridge's part of the run comes from.
+    #[command(subcommand)]
+    pub source: Source,
+}
+
+/// Where a bridge's part of the run comes from.
+#[derive(Debug, Clone, PartialEq, clap::Subcommand)]
+pub enum Source {
+    /// Bridge the part of the run the flags give; host 0 may first offer the other hosts theirs.
+    Relay(Given),
+    /// Wait for a part from host 0 (`launch host`): write the job's scenario and run key into
+    /// `--out`, print the job as one JSON line on standard output, and bridge that run.
+    AwaitJob(Waiting),
+}
+
+/// `bridge relay`: the part of the run given on the command line, and the offers host 0 makes.
+#[derive(Debug, Clone, PartialEq, clap::Args)]
+pub struct Given {
+    /// The part of the run this host carries.
+    #[command(flatten)]
+    pub part: Part,
+    /// Host 0's offers of their parts to waiting hosts.
+    #[command(flatten)]
+    pub offers: Offers,
+}
+
+/// Host 0's offers to the hosts that wait for a job (none: every host was started with its
+/// part).
+#[derive(Debug, Clone, PartialEq, Default, clap::Args)]
+pub struct Offers {
+    /// Offer their parts of the run to these waiting hosts (names, for hosts 1, 2, ... in
+    /// order) before the run starts.
+    #[arg(long, value_name = "NAME", requires_all = ["hosts_secret", "nonce"])]
+    pub offer: Vec<String>,
     /// The secret the hosts share (a 32-byte file): jobs and their answers are sealed with it.
     #[arg(long, value_name = "FILE")]
     pub hosts_secret: Option<PathBuf>,
-    /// Host 0: offer their parts of the run to these waiting hosts (names, for hosts 1, 2, ...
-    /// in order) before the run starts.
-    #[arg(long, value_name = "NAME", requires_all = ["hosts_secret", "nonce"])]
-    pub offer: Vec<String>,
     /// The run's nonce (64 hex digits): the run key is derived from it and the secret.
     #[arg(long, value_name = "HEX")]
     pub nonce: Option<String>,
 }
 
-impl Args {
-    /// A bridge listening on `listen`, with the defaults for everything else.
-    pub fn listening(listen: String) -> Self {
-        Self {
-            prefix: None,
-            host: None,
-            scenario: None,
-            listen,
-            connect: Vec::new(),
-            attacker: false,
-            recorder: false,
-            netem: None,
-            seed: 1,
-            join_timeout_s: 30.0,
-            out: None,
-            key_file: None,
-            await_job: None,
-            hosts_secret: None,
-            offer: Vec::new(),
-            nonce: None,
-        }
-    }
+/// `bridge await-job`: the host's name and the secret its jobs are sealed with.
+#[derive(Debug, Clone, PartialEq, clap::Args)]
+pub struct Waiting {
+    /// This host's name: it answers jobs offered to this name.
+    #[arg(value_name = "NAME")]
+    pub name: String,
+    /// The secret the hosts share (a 32-byte file): jobs and their answers are sealed with it.
+    #[arg(long, value_name = "FILE")]
+    pub hosts_secret: PathBuf,
+}
 
+/// The part of a run one bridge carries: from `bridge relay`'s flags, or from the job host 0
+/// offered a waiting host (`bridge await-job`).
+#[derive(Debug, Clone, PartialEq, clap::Args)]
+pub struct Part {
+    /// The run's iceoryx2 prefix (host 0's; host k's services are under `<prefix>h<k>_`).
+    #[arg(long)]
+    pub prefix: String,
+    /// This host's number (0: the coordinator's).
+    #[arg(long)]
+    pub host: usize,
+    /// Scenario file (its `[hosts]` groups say which robots run where).
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// The bridges' key (32 bytes, derived from the run key: `Signer::Bridges`): signs and
+    /// verifies the bridges' own messages.
+    #[arg(long)]
+    pub key_file: PathBuf,
+    /// The run has an attacker (on host 0).
+    #[arg(long)]
+    pub attacker: bool,
+    /// The run has a recorder (on host 0).
+    #[arg(long)]
+    pub recorder: bool,
+    /// How long to wait for the other bridges (s).
+    #[arg(long, default_value_t = 30.0, value_parser = common::limits::parse_seconds_f64)]
+    pub join_timeout_s: f64,
+    /// Seed of the emulated link's randomness.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+impl Args {
     /// Its command line: what [`Args::parse_from`] reads back into the same value.
     pub fn to_args(&self) -> Vec<String> {
-        let mut a = wire::ArgList::new()
-            .option("--prefix", self.prefix.as_ref())
-            .option("--host", self.host)
-            .path_option("--scenario", self.scenario.as_deref())
-            .value("--listen", &self.listen);
+        let mut a = wire::ArgList::new().value("--listen", &self.listen);
         for e in &self.connect {
             a = a.value("--connect", e);
         }
         a = a
-            .switch("--attacker", self.attacker)
-            .switch("--recorder", self.recorder)
             .option("--netem", self.netem.as_ref())
-            .value("--seed", self.seed)
-            .value("--join-timeout-s", self.join_timeout_s)
-            .path_option("--out", self.out.as_deref())
-            .path_option("--key-file", self.key_file.as_deref())
-            .option("--await-job", self.await_job.as_ref())
-            .path_option("--hosts-secret", self.hosts_secret.as_deref());
-        for name in &self.offer {
-            a = a.value("--offer", name);
+            .path_option("--out", self.out.as_deref());
+        match &self.source {
+            Source::Relay(Given { part, offers }) => {
+                a = a
+                    .word("relay")
+                    .value("--prefix", &part.prefix)
+                    .value("--host", part.host)
+                    .path("--scenario", &part.scenario)
+                    .path("--key-file", &part.key_file)
+                    .switch("--attacker", part.attacker)
+                    .switch("--recorder", part.recorder)
+                    .value("--join-timeout-s", part.join_timeout_s)
+                    .value("--seed", part.seed);
+                for name in &offers.offer {
+                    a = a.value("--offer", name);
+                }
+                a.path_option("--hosts-secret", offers.hosts_secret.as_deref())
+                    .option("--nonce", offers.nonce.as_ref())
+                    .into_vec()
+            }
+            Source::AwaitJob(w) => a
+                .word("await-job")
+                .word(&w.name)
+                .path("--hosts-secret", &w.hosts_secret)
+                .into_vec(),
         }
-        a.option("--nonce", self.nonce.as_ref()).into_vec()
-    }
-}
-
-/// The part of a run one bridge carries: from its flags, or from the job host 0 offered a
-/// waiting host (`--await-job`).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Part {
-    /// The run's iceoryx2 prefix (host 0's).
-    pub prefix: String,
-    /// This host's number.
-    pub host: usize,
-    /// The scenario file.
-    pub scenario: PathBuf,
-    /// The bridges' key file.
-    pub key_file: PathBuf,
-    /// The run has an attacker (on host 0).
-    pub attacker: bool,
-    /// The run has a recorder (on host 0).
-    pub recorder: bool,
-    /// How long to wait for the other bridges (s).
-    pub join_timeout_s: f64,
-    /// Seed of the emulated link's randomness.
-    pub seed: u64,
-}
-
-impl Part {
-    /// From the flags of a bridge that does not wait for a job.
-    fn of_flags(args: &Args) -> Result<Self> {
-        let (Some(prefix), Some(host), Some(scenario), Some(key_file)) = (
-            args.prefix.clone(),
-            args.host,
-            args.scenario.clone(),
-            args.key_file.clone(),
-        ) else {
-            bail!(BadInput(
-                "--prefix, --host, --scenario and --key-file are needed".into()
-            ));
-        };
-        Ok(Self {
-            prefix,
-            host,
-            scenario,
-            key_file,
-            attacker: args.attacker,
-            recorder: args.recorder,
-            join_timeout_s: args.join_timeout_s,
-            seed: args.seed,
-        })
     }
 }
 
@@ -210,10 +194,10 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let stop = wire::stop_on_signals()?;
     let session = open_session(&args.listen, &args.connect)?;
     // The waiting host's job is kept to the end: it answers host 0's retries of the job taken.
-    let (part, _job) = match &args.await_job {
-        None => (Part::of_flags(&args)?, None),
-        Some(name) => match waiting::await_job(&session, name, &args, &stop)? {
-            Some((part, job)) => (part, Some(job)),
+    let (part, offers, _job) = match &args.source {
+        Source::Relay(r) => (r.part.clone(), r.offers.clone(), None),
+        Source::AwaitJob(w) => match waiting::await_job(&session, w, args.out.as_deref(), &stop)? {
+            Some((part, job)) => (part, Offers::default(), Some(job)),
             None => return Ok(ExitCode::from(common::io::exit::INTERRUPTED)),
         },
     };
@@ -231,7 +215,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             "--host {host} is not a host of this scenario (0..{hosts})"
         )));
     }
-    if !waiting::offer_jobs(&session, &args, &part, hosts, &stop)? {
+    if !waiting::offer_jobs(&session, &offers, &args.connect, &part, hosts, &stop)? {
         return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
     }
     let spec = match &args.netem {
@@ -312,30 +296,59 @@ mod tests {
     fn args_round_trip_through_the_command_line() {
         let back = |a: &Args| Args::parse_from(std::iter::once("bridge".into()).chain(a.to_args()));
         let hub = Args {
-            prefix: Some("sc_run_7".into()),
-            host: Some(0),
-            scenario: Some("runs/a b/scenario.toml".into()),
+            listen: "tcp/0.0.0.0:7447".into(),
             connect: vec!["tcp/10.0.0.2:7447".into(), "tcp/10.0.0.3:7447".into()],
-            attacker: true,
-            recorder: true,
             netem: Some("delay 20ms 5ms loss 2%".into()),
-            seed: 9,
-            join_timeout_s: 12.5,
             out: Some("runs/a b".into()),
-            key_file: Some("runs/a b/keys/bridges.key".into()),
-            hosts_secret: Some("hosts.key".into()),
-            offer: vec!["b".into(), "c".into()],
-            nonce: Some("ab".repeat(32)),
-            ..Args::listening("tcp/0.0.0.0:7447".into())
+            source: Source::Relay(Given {
+                part: Part {
+                    prefix: "sc_run_7".into(),
+                    host: 0,
+                    scenario: "runs/a b/scenario.toml".into(),
+                    key_file: "runs/a b/keys/bridges.key".into(),
+                    attacker: true,
+                    recorder: true,
+                    join_timeout_s: 12.5,
+                    seed: 9,
+                },
+                offers: Offers {
+                    offer: vec!["b".into(), "c".into()],
+                    hosts_secret: Some("hosts.key".into()),
+                    nonce: Some("ab".repeat(32)),
+                },
+            }),
         };
         assert_eq!(back(&hub), hub);
         let waiting = Args {
-            await_job: Some("b".into()),
-            hosts_secret: Some("hosts.key".into()),
-            out: Some("runs/host-b".into()),
+            listen: "tcp/0.0.0.0:7447".into(),
             connect: vec!["tcp/10.0.0.1:7447".into()],
-            ..Args::listening("tcp/0.0.0.0:7447".into())
+            netem: None,
+            out: Some("runs/host-b".into()),
+            source: Source::AwaitJob(Waiting {
+                name: "b".into(),
+                hosts_secret: "hosts.key".into(),
+            }),
         };
         assert_eq!(back(&waiting), waiting);
+    }
+
+    #[test]
+    fn an_offer_needs_the_secret_and_the_nonce() {
+        let cmd = [
+            "bridge",
+            "--listen",
+            "tcp/0.0.0.0:7447",
+            "relay",
+            "--prefix",
+            "p",
+            "--host",
+            "0",
+        ];
+        let rest = ["--scenario", "s.toml", "--key-file", "k", "--offer", "b"];
+        let refused = Args::try_parse_from(cmd.iter().chain(&rest)).unwrap_err();
+        assert_eq!(
+            refused.kind(),
+            clap::error::ErrorKind::MissingRequiredArgument
+        );
     }
 }

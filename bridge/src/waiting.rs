@@ -16,19 +16,15 @@ use common::security::auth::{hosts_run_key, ControlKey};
 use zenoh::Wait;
 
 use crate::job::{self, Answer, Job};
-use crate::{Args, Part};
+use crate::{Offers, Part, Waiting};
 
 /// The key a host named `name` answers jobs on.
 fn job_key(name: &str) -> String {
     format!("sc/host/{name}/job")
 }
 
-/// The hosts' shared secret from `--hosts-secret`.
-fn secret(args: &Args) -> Result<ControlKey> {
-    let path = args
-        .hosts_secret
-        .as_deref()
-        .ok_or_else(|| BadInput("--hosts-secret is needed".into()))?;
+/// The hosts' shared secret from its file (`--hosts-secret`).
+fn secret(path: &Path) -> Result<ControlKey> {
     Ok(ControlKey::from_bytes(keys::read(path)?))
 }
 
@@ -47,25 +43,25 @@ struct Desk {
     taken: Option<[u8; 32]>,
 }
 
-/// Waits for a job for host `name`; writes its scenario and run key into `--out`, prints it as
-/// one JSON line on standard output, and returns the part of the run it gives this host's
-/// bridge (and the job, to keep). `None` if a signal came first.
+/// Waits for a job for the host `waiting` names; writes its scenario and run key into `out`,
+/// prints it as one JSON line on standard output, and returns the part of the run it gives
+/// this host's bridge (and the job, to keep). `None` if a signal came first.
 pub(crate) fn await_job(
     session: &zenoh::Session,
-    name: &str,
-    args: &Args,
+    waiting: &Waiting,
+    out: Option<&Path>,
     stop: &AtomicBool,
 ) -> Result<Option<(Part, Accepted)>> {
+    let name = waiting.name.as_str();
     if !common::io::hosts::valid_name(name) {
         bail!(BadInput(format!(
-            "--await-job `{name}`: a host name is letters, digits, - and _"
+            "await-job `{name}`: a host name is letters, digits, - and _"
         )));
     }
-    let key = secret(args)?;
-    let out = args
-        .out
-        .clone()
-        .ok_or_else(|| BadInput("--out is needed".into()))?;
+    let key = secret(&waiting.hosts_secret)?;
+    let out = out
+        .map(Path::to_path_buf)
+        .ok_or_else(|| BadInput("await-job needs --out".into()))?;
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let (key_dir, stale) = keys::KeyDir::create(&out)?;
     if let Some(pid) = stale {
@@ -195,27 +191,33 @@ fn take(key: &ControlKey, dir: &Path, job: &Job) -> Result<()> {
 }
 
 /// Host 0 (`part.host` of `hosts`): offers each other host its part of the run (`--offer`, in
-/// host order), retrying until it answers or two thirds of the join timeout have passed.
-/// Without `--offer`, nothing. `Ok(false)` if a signal came first.
+/// host order; `connect[i]` is where host `i + 1` listens), retrying until it answers or two
+/// thirds of the join timeout have passed. Without offers, nothing. `Ok(false)` if a signal
+/// came first.
 pub(crate) fn offer_jobs(
     session: &zenoh::Session,
-    args: &Args,
+    offers: &Offers,
+    connect: &[String],
     part: &Part,
     hosts: usize,
     stop: &AtomicBool,
 ) -> Result<bool> {
     let (prefix, scenario, host) = (&part.prefix, &part.scenario, part.host);
-    if args.offer.is_empty() {
+    if offers.offer.is_empty() {
         return Ok(true);
     }
-    if host != 0 || args.offer.len() + 1 != hosts {
+    if host != 0 || offers.offer.len() + 1 != hosts {
         bail!(BadInput(format!(
             "--offer: host 0 offers one job to each of the {} other hosts",
             hosts - 1
         )));
     }
-    let key = secret(args)?;
-    let nonce = parse_nonce(args.nonce.as_deref().unwrap_or_default())?;
+    let secret_file = offers
+        .hosts_secret
+        .as_deref()
+        .ok_or_else(|| BadInput("--offer needs --hosts-secret".into()))?;
+    let key = secret(secret_file)?;
+    let nonce = parse_nonce(offers.nonce.as_deref().unwrap_or_default())?;
     let text = std::fs::read_to_string(scenario)
         .with_context(|| format!("reading {}", scenario.display()))?;
     let groups = Scenario::load(scenario, &[])?.hosts.groups;
@@ -223,7 +225,7 @@ pub(crate) fn offer_jobs(
     // bridge's error (which names the host) comes before the coordinator's (which cannot).
     let patience = part.join_timeout_s * 2.0 / 3.0;
     let deadline = Instant::now() + common::limits::validated_seconds(patience);
-    for (i, name) in args.offer.iter().enumerate() {
+    for (i, name) in offers.offer.iter().enumerate() {
         let k = i + 1;
         let offer = Job {
             name: name.clone(),
@@ -238,7 +240,7 @@ pub(crate) fn offer_jobs(
             seed: part.seed ^ k as u64,
         };
         let sealed = job::seal_job(&key, &offer);
-        let whom = match args.connect.get(i) {
+        let whom = match connect.get(i) {
             Some(e) => format!("host {k} `{name}` at {e}"),
             None => format!("host {k} `{name}`"),
         };

@@ -250,7 +250,11 @@ impl ChildRun<'_> {
                     listen: n.endpoints[k].clone(),
                     connect: n.endpoints[..k].to_vec(),
                     netem: netem.map(str::to_string),
-                    ..self.bridge(s, k)
+                    out: Some(self.dir.to_path_buf()),
+                    source: bridge::Source::Relay(bridge::Given {
+                        part: self.bridge_part(s, k),
+                        offers: bridge::Offers::default(),
+                    }),
                 };
                 Child {
                     name: format!("bridge-{k}"),
@@ -268,24 +272,22 @@ impl ChildRun<'_> {
             name: "bridge-0".into(),
             host: 0,
             program: bin.join("bridge"),
-            args: r.hub(self.bridge(s, 0)).to_args(),
+            args: r.hub(self.bridge_part(s, 0), self.dir).to_args(),
         }
     }
 
-    /// What every bridge of the run is told: the run, its host, its timeouts and seed (the
-    /// callers add where it listens and whom it reaches).
-    pub(crate) fn bridge(&self, s: &Scenario, k: usize) -> bridge::Args {
-        bridge::Args {
-            prefix: Some(self.prefix.to_string()),
-            host: Some(k),
-            scenario: Some(self.scenario.clone()),
-            out: Some(self.dir.to_path_buf()),
-            join_timeout_s: s.runtime.join_timeout_s,
-            seed: s.plant.noise_seed ^ k as u64,
-            key_file: Some(bridges_key_of(&self.key_file)),
+    /// Host `k`'s part of the run: the run, its host, its timeouts and seed (the callers add
+    /// where its bridge listens and whom it reaches).
+    pub(crate) fn bridge_part(&self, s: &Scenario, k: usize) -> bridge::Part {
+        bridge::Part {
+            prefix: self.prefix.to_string(),
+            host: k,
+            scenario: self.scenario.clone(),
+            key_file: bridges_key_of(&self.key_file),
             attacker: self.attack.is_some(),
             recorder: self.record,
-            ..bridge::Args::listening(String::new())
+            join_timeout_s: s.runtime.join_timeout_s,
+            seed: s.plant.noise_seed ^ k as u64,
         }
     }
 }

@@ -54,23 +54,29 @@ impl Remote {
         hosts_run_key(&self.secret, &self.nonce)
     }
 
-    /// Host 0's bridge: `base` (the run's own), listening where the hosts file says, with the
-    /// hosts it connects to and offers their parts.
-    pub fn hub(&self, base: bridge::Args) -> bridge::Args {
+    /// Host 0's bridge: its `part` of the run (counts into `out`), listening where the hosts
+    /// file says, with the hosts it connects to and offers their parts.
+    pub fn hub(&self, part: bridge::Part, out: &Path) -> bridge::Args {
         let hosts = &self.file.hosts;
         bridge::Args {
             listen: hosts[0].listen.clone().unwrap_or_default(),
-            hosts_secret: Some(self.file.secret.clone()),
-            nonce: Some(hex(&self.nonce)),
             connect: hosts[1..]
                 .iter()
                 .map(|h| h.connect.clone().unwrap_or_default())
                 .collect(),
-            offer: hosts[1..]
-                .iter()
-                .map(|h| h.name.clone().unwrap_or_default())
-                .collect(),
-            ..base
+            netem: None,
+            out: Some(out.to_path_buf()),
+            source: bridge::Source::Relay(bridge::Given {
+                part,
+                offers: bridge::Offers {
+                    offer: hosts[1..]
+                        .iter()
+                        .map(|h| h.name.clone().unwrap_or_default())
+                        .collect(),
+                    hosts_secret: Some(self.file.secret.clone()),
+                    nonce: Some(hex(&self.nonce)),
+                },
+            }),
         }
     }
 }
@@ -165,11 +171,14 @@ pub fn host(a: HostArgs) -> Result<ExitCode> {
     let dir = crate::rundir::run_dir(a.out.clone(), &format!("host-{}", a.name))?;
     let bin = supervise::bin_dir()?;
     let waiting = bridge::Args {
-        await_job: Some(a.name.clone()),
-        hosts_secret: Some(a.secret.clone()),
-        out: Some(dir.clone()),
+        listen: a.listen.clone(),
         connect: a.connect.clone(),
-        ..bridge::Args::listening(a.listen.clone())
+        netem: None,
+        out: Some(dir.clone()),
+        source: bridge::Source::AwaitJob(bridge::Waiting {
+            name: a.name.clone(),
+            hosts_secret: a.secret.clone(),
+        }),
     };
     let (bridge, lines) = spawn_reading(&bin.join("bridge"), &waiting.to_args())?;
     let mut procs = vec![bridge];
