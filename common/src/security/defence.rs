@@ -96,17 +96,88 @@ pub struct Guard {
     start: State,
     /// The raw value of the previous step, if it had one (the stream test needs two in a row).
     prev_raw: Option<State>,
-    /// A value failed a test and the stream has not come back to the estimate since.
-    lying: bool,
+    /// Which consistency test the next value faces.
+    trust: Trust,
     /// Consecutive steps not taken as they came (predicted, reconstructed or held).
     since: u32,
-    /// Sign of the last failing stream residual, and whether each of the last 16 flipped it.
+    /// Whether the stream's failures look like noise rather than a lie.
+    noise: NoiseWatch,
+}
+
+/// What a guard makes of its stream, which decides the consistency test of the next value.
+///
+/// | from | event | to |
+/// |---|---|---|
+/// | any | a value is taken (accepted, noisy, re-synchronised) | `Trusted` |
+/// | any | a value fails a test and is not taken | `Suspected` |
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+enum Trust {
+    /// Two consecutive raw values must obey kinematics.
+    #[default]
+    Trusted,
+    /// A value failed a test and the stream has not come back since: a value must come back
+    /// to the estimate.
+    Suspected,
+}
+
+/// Whether a stream is noisy: zero-mean noise fails the stream test with random signs, an
+/// offset or a drift with one sign.
+///
+/// | from | event | to |
+/// |---|---|---|
+/// | `Quiet` | a failure, with [`NOISY_FLIPS`] sign flips among the last 10 failing residuals | `Noisy` |
+/// | `Noisy` | [`CALM_STEPS`] consecutive passes of the stream test | `Quiet` |
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+enum Noise {
+    /// Failures are treated as lies.
+    #[default]
+    Quiet,
+    /// Values are used as they come, still with the alarm (reconstructing from the velocity
+    /// would integrate the noise).
+    Noisy,
+}
+
+/// The evidence for [`Noise`]: the failing residuals' signs and the passes since a failure.
+#[derive(Debug, Clone, Copy, Default)]
+struct NoiseWatch {
+    /// Sign of the last failing stream residual.
     last_sign: Option<bool>,
+    /// Whether each of the last 16 failing residuals flipped the sign.
     flips: u16,
-    /// The stream is noisy: its values are used as they come, with the alarm.
-    noisy: bool,
     /// Consecutive passes of the stream test.
     calm: u32,
+    state: Noise,
+}
+
+impl NoiseWatch {
+    /// A value's stream test: [`CALM_STEPS`] passes in a row end a noisy spell.
+    fn stream_test(&mut self, passed: bool) {
+        self.calm = if passed { self.calm + 1 } else { 0 };
+        if self.calm >= CALM_STEPS {
+            self.state = Noise::Quiet;
+        }
+    }
+
+    /// A value failed: notes the sign of its kinematic residual beyond `tol` (if it has one);
+    /// [`NOISY_FLIPS`] recent sign flips make the stream noisy.
+    fn failed(&mut self, residual: Option<f64>, tol: f64) {
+        if let Some(r) = residual.filter(|r| r.abs() > tol) {
+            let sign = r > 0.0;
+            let flipped = self.last_sign.is_some_and(|s| s != sign);
+            self.flips = (self.flips << 1) | flipped as u16;
+            self.last_sign = Some(sign);
+        }
+        if (self.flips & 0x3ff).count_ones() >= NOISY_FLIPS {
+            self.state = Noise::Noisy;
+        }
+    }
+}
+
+/// Alarms of one screened value.
+#[derive(Debug, Clone, Copy, Default)]
+struct Alarms {
+    implausible: bool,
+    inconsistent: bool,
 }
 
 /// Sign flips among the last 10 failing stream residuals that make a stream noisy rather than
@@ -124,12 +195,9 @@ impl Guard {
             last: None,
             start,
             prev_raw: None,
-            lying: false,
+            trust: Trust::Trusted,
             since: 0,
-            last_sign: None,
-            flips: 0,
-            noisy: false,
-            calm: 0,
+            noise: NoiseWatch::default(),
         }
     }
 
@@ -137,14 +205,8 @@ impl Guard {
     pub fn from_last(last: State) -> Self {
         Self {
             last: Some(last),
-            start: last,
             prev_raw: Some(last),
-            lying: false,
-            since: 0,
-            last_sign: None,
-            flips: 0,
-            noisy: false,
-            calm: 0,
+            ..Self::new(last)
         }
     }
 
@@ -177,67 +239,65 @@ impl Guard {
         let Some(last) = self.last else {
             // Nothing to compare with: the first value in bounds starts the stream.
             return match value {
-                Some(y) if in_bounds(&y) => self.take(y, Source::Accepted, false, false),
+                Some(y) if in_bounds(&y) => self.take(y, Source::Accepted, Alarms::default()),
                 other => self.held_at_start(other.is_some()),
             };
         };
         let k = self.since;
         let v = v_hat.filter(|v| v.is_finite()).unwrap_or(last[1]);
         let kinematic = |a: &State, b: &State| b[0] - a[0] - p.ts_s / 2.0 * (a[1] + b[1]);
-        let (mut implausible, mut inconsistent) = (false, false);
+        let mut alarms = Alarms::default();
         if let Some(y) = value {
             // Rates over the steps since the estimate was last a measurement.
             let rate_ok = |i: usize| {
                 !p.plausibility || (y[i] - last[i]).abs() <= p.rate_bound[i] * (1 + k) as f64
             };
-            implausible = !in_bounds(&y) || !rate_ok(0) || !rate_ok(1);
+            alarms.implausible = !in_bounds(&y) || !rate_ok(0) || !rate_ok(1);
             let velocity_ok = !p.consistency || (y[1] - v).abs() <= p.velocity_tol;
             let stream_ok = prev_raw.is_none_or(|a| kinematic(&a, &y).abs() <= p.kinematic_tol);
-            self.calm = if stream_ok { self.calm + 1 } else { 0 };
-            if self.calm >= CALM_STEPS {
-                self.noisy = false;
-            }
-            let consistent = if !p.consistency {
-                true
-            } else if !self.lying {
-                // Trusting the stream: two consecutive raw values must obey kinematics (after a
-                // gap there is nothing to compare: a denial is not a lie).
-                stream_ok
-            } else {
-                // Suspecting it: the value must come back to the estimate, whose drift the gate
-                // allows for (10% of the tolerance per step).
-                kinematic(&last, &y).abs() <= p.kinematic_tol * (1.0 + 0.1 * k as f64)
-            };
+            self.noise.stream_test(stream_ok);
+            let consistent = !p.consistency
+                || match self.trust {
+                    // Two consecutive raw values must obey kinematics (after a gap there is
+                    // nothing to compare: a denial is not a lie).
+                    Trust::Trusted => stream_ok,
+                    // The value must come back to the estimate, whose drift the gate allows
+                    // for (10% of the tolerance per step).
+                    Trust::Suspected => {
+                        kinematic(&last, &y).abs() <= p.kinematic_tol * (1.0 + 0.1 * k as f64)
+                    }
+                };
             let mut extra = false;
-            if !implausible && consistent {
+            if !alarms.implausible && consistent {
                 // Physically consistent. A velocity off its prediction is an alarm but not a
                 // reason to replace it: an actuator attack or a model error looks the same,
                 // and hiding a real disturbance from the controller is worse than the lie.
                 extra = p.consistency && extra_inconsistent(&y);
                 if !extra {
-                    return self.take(y, Source::Accepted, false, !velocity_ok);
+                    let velocity_alarm = Alarms {
+                        implausible: false,
+                        inconsistent: !velocity_ok,
+                    };
+                    return self.take(y, Source::Accepted, velocity_alarm);
                 }
             }
-            inconsistent = p.consistency && !implausible;
-            self.lying = true;
-            // Zero-mean noise fails the stream test with random signs, an offset or a drift with
-            // one sign: a noisy stream is used as it comes (reconstructing from its velocity
-            // would integrate the noise), still with the alarm.
-            self.track_signs(prev_raw.map(|a| kinematic(&a, &y)), p.kinematic_tol);
-            if p.consistency && !implausible && self.noisy {
-                let mut sc = self.take(y, Source::Accepted, false, true);
-                sc.inconsistent = true;
-                return sc;
+            alarms.inconsistent = p.consistency && !alarms.implausible;
+            self.trust = Trust::Suspected;
+            self.noise
+                .failed(prev_raw.map(|a| kinematic(&a, &y)), p.kinematic_tol);
+            if alarms.inconsistent && self.noise.state == Noise::Noisy {
+                return self.take(y, Source::Accepted, alarms);
             }
             // A position lie: the velocity is physical and where the model expects it.
             let position_only = in_bounds(&y) && rate_ok(1) && velocity_ok && !extra;
             if p.consistency && position_only && k < p.reconstruct_max {
                 let state = State::new(last[0] + p.ts_s / 2.0 * (last[1] + y[1]), y[1]);
-                return self.keep(state, Source::Reconstructed, implausible, inconsistent);
+                return self.keep(state, Source::Reconstructed, alarms);
             }
         }
-        let resync = value.filter(|y| (implausible || inconsistent) && in_bounds(y));
-        self.stand_in(p, v, resync, (implausible, inconsistent))
+        let failed = alarms.implausible || alarms.inconsistent;
+        let resync = value.filter(|y| failed && in_bounds(y));
+        self.stand_in(p, v, resync, alarms)
     }
 
     /// Before any value was let through: the start, held (`implausible` if a value came).
@@ -250,18 +310,6 @@ impl Guard {
         }
     }
 
-    /// Notes the sign of a kinematic residual beyond `tol`; ten recent sign flips make the
-    /// stream noisy.
-    fn track_signs(&mut self, residual: Option<f64>, tol: f64) {
-        if let Some(r) = residual.filter(|r| r.abs() > tol) {
-            let sign = r > 0.0;
-            let flipped = self.last_sign.is_some_and(|s| s != sign);
-            self.flips = (self.flips << 1) | flipped as u16;
-            self.last_sign = Some(sign);
-        }
-        self.noisy |= (self.flips & 0x3ff).count_ones() >= NOISY_FLIPS;
-    }
-
     /// What stands in for a value that was not accepted: the prediction (within its budget),
     /// else the value itself if it may re-synchronise (`resync`: within the physical bounds),
     /// else the last value, held.
@@ -270,62 +318,47 @@ impl Guard {
         p: &GuardParams,
         v: f64,
         resync: Option<State>,
-        (implausible, inconsistent): (bool, bool),
+        alarms: Alarms,
     ) -> Screened {
         if self.since < p.predict_max {
             if let Some(pred) = self.prediction(p, Some(v)) {
-                return self.keep(pred, Source::Predicted, implausible, inconsistent);
+                return self.keep(pred, Source::Predicted, alarms);
             }
         }
         match (resync, self.last) {
             // The way back: past the budgets (at once, if they are 0), a value within the
             // physical bounds is taken even though it failed a test.
-            (Some(y), _) => self.take(y, Source::Resynced, implausible, inconsistent),
+            (Some(y), _) => self.take(y, Source::Resynced, alarms),
             (None, last) => {
                 self.since += 1;
-                Screened {
-                    state: last.unwrap_or(self.start),
-                    source: Source::Held,
-                    implausible,
-                    inconsistent,
-                }
+                screened(last.unwrap_or(self.start), Source::Held, alarms)
             }
         }
     }
 
-    fn keep(
-        &mut self,
-        state: State,
-        source: Source,
-        implausible: bool,
-        inconsistent: bool,
-    ) -> Screened {
+    /// Lets `state` through in the value's place: the estimate moves, the stream is still
+    /// suspected.
+    fn keep(&mut self, state: State, source: Source, alarms: Alarms) -> Screened {
         self.since += 1;
         self.last = Some(state);
-        Screened {
-            state,
-            source,
-            implausible,
-            inconsistent,
-        }
+        screened(state, source, alarms)
     }
 
-    fn take(
-        &mut self,
-        y: State,
-        source: Source,
-        implausible: bool,
-        inconsistent: bool,
-    ) -> Screened {
+    /// Lets the value `y` through: the stream is trusted again.
+    fn take(&mut self, y: State, source: Source, alarms: Alarms) -> Screened {
         self.last = Some(y);
-        self.lying = false;
+        self.trust = Trust::Trusted;
         self.since = 0;
-        Screened {
-            state: y,
-            source,
-            implausible,
-            inconsistent,
-        }
+        screened(y, source, alarms)
+    }
+}
+
+fn screened(state: State, source: Source, alarms: Alarms) -> Screened {
+    Screened {
+        state,
+        source,
+        implausible: alarms.implausible,
+        inconsistent: alarms.inconsistent,
     }
 }
 
@@ -454,6 +487,40 @@ mod tests {
         let s = g.screen(&P, Some(truth(4)), Some(1.0), ok);
         assert_eq!(s.source, Source::Accepted);
         assert!(!s.inconsistent);
+    }
+
+    #[test]
+    fn a_noisy_stream_is_used_as_it_comes_with_the_alarm() {
+        // Position noise of +-0.02 (twice the kinematic tolerance), alternating: the stream
+        // residuals alternate in sign. Suspected from the first failure, the values are
+        // reconstructed until the fourth sign flip (step 5) makes the stream noisy.
+        let noise = |k: u32| if k % 2 == 1 { 0.02 } else { -0.02 };
+        let noisy = |k: u32| truth(k) + State::new(noise(k), 0.0);
+        let mut g = Guard::from_last(truth(0));
+        for k in 1..=4 {
+            let s = g.screen(&P, Some(noisy(k)), Some(1.0), ok);
+            assert_eq!(s.source, Source::Reconstructed, "step {k}");
+        }
+        for k in 5..=10 {
+            let s = g.screen(&P, Some(noisy(k)), Some(1.0), ok);
+            assert_eq!(
+                (s.source, s.state),
+                (Source::Accepted, noisy(k)),
+                "step {k}"
+            );
+            assert!(s.inconsistent && !s.implausible, "step {k}");
+        }
+        // The noise stops: the first clean value still jumps (a failure, taken as noise), the
+        // next ones pass without an alarm.
+        let s = g.screen(&P, Some(truth(11)), Some(1.0), ok);
+        assert_eq!((s.source, s.inconsistent), (Source::Accepted, true));
+        for k in 12..=20 {
+            let s = g.screen(&P, Some(truth(k)), Some(1.0), ok);
+            assert_eq!(s.source, Source::Accepted, "step {k}");
+            assert!(!s.inconsistent, "step {k}");
+        }
+        assert_eq!(g.noise.state, Noise::Quiet);
+        assert_eq!(g.trust, Trust::Trusted);
     }
 
     #[test]
