@@ -12,15 +12,15 @@ use std::process::ExitCode;
 use common::io::exit::BadInput;
 use common::io::scenario::Scenario;
 use common::math::graph::Graph;
-use common::security::attack::Tamper;
+use common::security::attack::InForce;
 use common::security::auth::{ControlKey, RunKey, Signer};
 use common::security::sample::Rejection;
-use common::sim::robot::{PlantSide, Robot};
+use common::sim::robot::Robot;
 use common::trace::Injections;
 use common::{RobotId, Step};
 use wire::{
-    self, AttackCommand, ControlRefusals, Followed, Injected, Joined, Limits, Participant,
-    Refusals, Role, Telemetry, TickPorts, WireSample,
+    self, AttackCommand, ControlRefusals, Followed, Joined, Limits, Participant, Refusals, Role,
+    Telemetry, TickPorts, WireSample,
 };
 
 /// Exit code when the coordinator's header does not match (protocol or scenario): the agent was
@@ -146,8 +146,6 @@ struct Agent {
     /// work (the lockstep benchmark, which should not pay for building controllers either).
     robot: Option<Robot>,
     port: InjectionPort,
-    /// The tamper in force on each outgoing edge.
-    tamper: Vec<(RobotId, Tamper)>,
     incoming: Vec<(RobotId, wire::SubscriberOf<WireSample>)>,
     outgoing: Vec<(RobotId, wire::PublisherOf<WireSample>)>,
     /// Each edge's service and whether it is outgoing (to see whether the other end is open).
@@ -197,7 +195,6 @@ impl Agent {
             me,
             robot,
             port: InjectionPort::new(key.control_key(Signer::Attacker)),
-            tamper: Vec::new(),
             incoming,
             outgoing,
             edges,
@@ -260,8 +257,7 @@ impl Agent {
         // before the sensor reads.
         self.port.receive(wire::drain(&self.attacks)?);
         let me = self.me;
-        self.port
-            .apply_due(u, me, &self.graph, &mut robot.plant, &mut self.tamper);
+        self.port.apply_due(u, me, &self.graph, &mut robot.attacks);
         for (from, sub) in &self.incoming {
             for w in wire::drain(sub)? {
                 // The channel is the sender's identity; a payload claiming otherwise is refused.
@@ -272,14 +268,7 @@ impl Agent {
                 robot.node.offer(w.to_sample());
             }
         }
-        let tamper = &self.tamper;
-        let tamper_of = |to| {
-            tamper
-                .iter()
-                .find(|(r, _)| *r == to)
-                .map_or(Tamper::Keep, |x| x.1)
-        };
-        let (measured, samples) = robot.sense(u, tamper_of);
+        let (measured, samples) = robot.sense(u);
         for (to, sample) in samples {
             let p = &self
                 .outgoing
@@ -391,28 +380,21 @@ impl InjectionPort {
         due
     }
 
-    /// Applies robot `me`'s commands due by step `u`, in the order sent: a plant effect to its
-    /// plant side, an edge tamper to `tamper` (only on edges of `graph` it sends on); anything
-    /// else (another robot's, malformed, non-finite) is refused and counted.
+    /// Applies robot `me`'s commands due by step `u`, in the order sent, to what is in force
+    /// on it ([`InForce::apply`]: a finite plant effect, a tamper on an edge of `graph` it
+    /// sends on); anything else (another robot's, malformed, non-finite) is refused and counted.
     pub fn apply_due(
         &mut self,
         u: Step,
         me: RobotId,
         graph: &common::math::graph::Graph,
-        plant: &mut PlantSide,
-        tamper: &mut Vec<(RobotId, Tamper)>,
+        attacks: &mut InForce,
     ) {
         for cmd in self.due(u) {
             let ok = cmd.robot == me.0
-                && match cmd.decode() {
-                    Some(Injected::Plant(e)) => plant.inject(e),
-                    Some(Injected::Edge(to, t)) if graph.hears(to, me) => {
-                        tamper.retain(|(r, _)| *r != to);
-                        tamper.push((to, t));
-                        true
-                    }
-                    _ => false,
-                };
+                && cmd
+                    .decode()
+                    .is_some_and(|change| attacks.apply(me, graph, change));
             self.applied(u, ok);
         }
     }
@@ -430,6 +412,7 @@ impl InjectionPort {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use common::security::attack::Tamper;
 
     #[test]
     fn args_round_trip_through_the_command_line() {
@@ -485,8 +468,7 @@ mod tests {
         let attacker = run.control_key(Signer::Attacker);
         let me = RobotId(3);
         let mut port = InjectionPort::new(attacker.clone());
-        let mut plant = PlantSide::new(&s.plant_params(me));
-        let mut tamper: Vec<(RobotId, Tamper)> = Vec::new();
+        let mut attacks = InForce::default();
         let mut r = 11u64;
         let mut seq = 0u64;
         for k in 0..1_000_000u64 {
@@ -498,8 +480,8 @@ mod tests {
                 c = wire::sign(c, &attacker);
             }
             port.receive([c]);
-            port.apply_due(Step(k / 20), me, &graph, &mut plant, &mut tamper);
-            assert!(plant.injection().is_finite());
+            port.apply_due(Step(k / 20), me, &graph, &mut attacks);
+            assert!(attacks.plant().is_finite());
         }
         // Every unsigned one refused as forged; the replays as replayed.
         assert_eq!(port.refused.forged, 500_000, "{:?}", port.refused);
@@ -509,7 +491,8 @@ mod tests {
             "{:?}",
             port.injections
         );
-        // Robot 4 sends to robots 1, 2, 3 only (graph 93).
-        assert!(tamper.iter().all(|(to, _)| to.0 < 3));
+        // Robot 4 sends to robots 1, 2, 3 only (graph 93): it hears nobody, so no change can
+        // have set a tamper towards itself.
+        assert_eq!(attacks.tamper(me), Tamper::Keep);
     }
 }

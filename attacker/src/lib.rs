@@ -38,7 +38,7 @@ use common::io::script::parse_time;
 use common::math::graph::Graph;
 use common::security::attack::Outsider;
 use common::security::attack::{
-    AttackPlan, AttackScript, Forgery, PlantEffect, StepAttacks, Tamper,
+    AttackPlan, AttackScript, Forgery, InForce, Injected, PlantEffect, StepAttacks,
 };
 use common::security::auth::ControlKey;
 use common::security::sample::Origin;
@@ -509,14 +509,15 @@ fn command(
     AttackCommand::plant(RobotId::from_index(robot - 1), 0, &effect)
 }
 
-/// What the scripted attacker last told each robot.
+/// What the scripted attacker told each robot, as the robot keeps it (by robot index).
 struct Sent {
-    plant: Vec<PlantEffect>,
-    tamper: Vec<(RobotId, RobotId, Tamper)>,
+    in_force: Vec<InForce>,
+    graph: Graph,
 }
 
 impl Sent {
-    /// Sends the effects of `sa` that differ from what is in force, for step `step`.
+    /// Sends, for step `step`, the changes that make what is in force on each robot what `sa`
+    /// asks for ([`InForce::changes_to`]), and keeps them as the robot does.
     fn send(
         &mut self,
         sa: &StepAttacks,
@@ -524,41 +525,15 @@ impl Sent {
         ports: &[wire::PublisherOf<AttackCommand>],
         signing: &Signing,
     ) -> Result<()> {
-        for (l, e) in sa.plant.iter().enumerate() {
-            if *e != self.plant[l] {
-                let to = RobotId::from_index(l);
-                wire::send(
-                    &ports[l],
-                    None,
-                    signing.sign(AttackCommand::plant(to, step, e)),
-                )?;
-                self.plant[l] = *e;
-            }
-        }
-        // Every edge tampered before or now: send the new tamper where it changed.
-        let mut edges: Vec<(RobotId, RobotId)> = self
-            .tamper
-            .iter()
-            .map(|(f, t, _)| (*f, *t))
-            .chain(sa.tamper.iter().map(|(f, t, _)| (*f, *t)))
-            .collect();
-        edges.sort();
-        edges.dedup();
-        for (from, to) in edges {
-            let now = sa.tamper(from, to);
-            let before = self
-                .tamper
-                .iter()
-                .find(|(f, t, _)| *f == from && *t == to)
-                .map_or(Tamper::Keep, |x| x.2);
-            // NaN never equals itself: a NaN tamper is resent each step, which is harmless.
-            if now != before {
-                let cmd = AttackCommand::edge(from, to, step, now);
-                wire::send(&ports[from.index()], None, signing.sign(cmd))?;
-                self.tamper.retain(|(f, t, _)| !(*f == from && *t == to));
-                if now != Tamper::Keep {
-                    self.tamper.push((from, to, now));
-                }
+        for (l, in_force) in self.in_force.iter_mut().enumerate() {
+            let me = RobotId::from_index(l);
+            for change in in_force.changes_to(me, sa) {
+                let cmd = match change {
+                    Injected::Plant(e) => AttackCommand::plant(me, step, &e),
+                    Injected::Edge(to, t) => AttackCommand::edge(me, to, step, t),
+                };
+                wire::send(&ports[l], None, signing.sign(cmd))?;
+                in_force.apply(me, &self.graph, change);
             }
         }
         Ok(())
@@ -783,8 +758,8 @@ impl<'a> Scripted<'a> {
         let mut attacker = Scripted {
             plan: AttackPlan::new(script, &graph, s.run.ts_s),
             sent: Sent {
-                plant: vec![PlantEffect::default(); s.robots()],
-                tamper: Vec::new(),
+                in_force: vec![InForce::default(); s.robots()],
+                graph: graph.clone(),
             },
             forgeries: Vec::new(),
             outsider: Outsider::default(),

@@ -330,6 +330,85 @@ impl StepAttacks {
     }
 }
 
+/// One change to what is in force on a robot: what an attack command asks for, decoded.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Injected {
+    /// Set the plant side's effect.
+    Plant(PlantEffect),
+    /// Set the tamper on the edge to this receiver.
+    Edge(RobotId, Tamper),
+}
+
+/// What is in force on one robot: its plant side's effect and the tamper on each edge it sends
+/// on. Every runtime changes it through [`InForce::apply`] (the agent's injection port, the
+/// in-process runner) and finds the changes a step asks for with [`InForce::changes_to`] (the
+/// in-process runner, the attacker process), so what a robot suffers is decided by one code.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct InForce {
+    plant: PlantEffect,
+    /// `(receiver, tamper)`, at most one per receiver; [`Tamper::Keep`] where absent.
+    tamper: Vec<(RobotId, Tamper)>,
+}
+
+impl InForce {
+    /// The plant side's effect.
+    pub fn plant(&self) -> PlantEffect {
+        self.plant
+    }
+
+    /// The tamper on the edge to `to`.
+    pub fn tamper(&self, to: RobotId) -> Tamper {
+        self.tamper
+            .iter()
+            .find(|(r, _)| *r == to)
+            .map_or(Tamper::Keep, |x| x.1)
+    }
+
+    /// Applies one change to robot `me` on `graph`; `false` (nothing changes) for a plant
+    /// effect that is not finite (NaN would corrupt the true plant) or a tamper on an edge
+    /// `me` does not send on.
+    pub fn apply(&mut self, me: RobotId, graph: &Graph, change: Injected) -> bool {
+        match change {
+            Injected::Plant(e) if e.is_finite() => self.plant = e,
+            Injected::Edge(to, t) if graph.hears(to, me) => {
+                self.tamper.retain(|(r, _)| *r != to);
+                if t != Tamper::Keep {
+                    self.tamper.push((to, t));
+                }
+            }
+            _ => return false,
+        }
+        true
+    }
+
+    /// The changes that make what is in force on robot `me` what `step` asks for: the plant
+    /// effect if it differs, then each edge whose tamper differs (every edge tampered before
+    /// or now, by receiver). A NaN tamper never equals itself: it is asked for again each
+    /// step, which is harmless.
+    pub fn changes_to(&self, me: RobotId, step: &StepAttacks) -> Vec<Injected> {
+        let mut changes = Vec::new();
+        let plant = step.plant[me.index()];
+        if plant != self.plant {
+            changes.push(Injected::Plant(plant));
+        }
+        let mut receivers: Vec<RobotId> = self
+            .tamper
+            .iter()
+            .map(|(to, _)| *to)
+            .chain(step.tamper.iter().filter(|(f, ..)| *f == me).map(|x| x.1))
+            .collect();
+        receivers.sort();
+        receivers.dedup();
+        for to in receivers {
+            let now = step.tamper(me, to);
+            if now != self.tamper(to) {
+                changes.push(Injected::Edge(to, now));
+            }
+        }
+        changes
+    }
+}
+
 /// A standard normal draw (Box-Muller on two uniforms in (0, 1]).
 pub fn gaussian(rng: &mut Xoshiro256PlusPlus) -> f64 {
     let u1: f64 = 1.0 - rng.random::<f64>();

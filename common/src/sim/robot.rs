@@ -27,7 +27,7 @@ use crate::math::control::{Control, Controller, ControllerParams, Feedback};
 use crate::math::graph::{consensus_error, Graph};
 use crate::math::plant::{DuffingParams, DuffingPlant};
 use crate::math::theorem::MpcError;
-use crate::security::attack::{gaussian, PlantEffect, Tamper, MAX_LAG};
+use crate::security::attack::{gaussian, InForce, PlantEffect, Tamper, MAX_LAG};
 use crate::security::auth::{self, EdgeKey, RunKey};
 use crate::security::defence::{wmsr, Guard, GuardParams, Screened, Source};
 use crate::security::sample::{NeighbourSample, Origin, Rejection};
@@ -148,8 +148,10 @@ pub struct PlantParams {
 /// both the in-process runner and the agent process run.
 #[derive(Debug, Clone)]
 pub struct Robot {
-    /// The plant side (true dynamics, sensor, actuator, attack-injection port).
+    /// The plant side (true dynamics, sensor, actuator).
     pub plant: PlantSide,
+    /// The attacks in force on it: its plant side's effect, its outgoing edges' tampers.
+    pub attacks: InForce,
     /// The controller side.
     pub node: RobotNode,
     /// The outgoing edges.
@@ -168,6 +170,7 @@ impl Robot {
         let key = p.authenticate.then_some(key);
         Ok(Self {
             plant: PlantSide::new(plant),
+            attacks: InForce::default(),
             node: RobotNode::new(p, graph)?.with_key(key),
             sender: Sender::new(graph, p.id, key),
             ts_s: plant.ts_s,
@@ -179,17 +182,14 @@ impl Robot {
         self.node.id()
     }
 
-    /// The first half of step `u`: the sensor measures `y_l(u)` (eq. 14; `None` when denied)
-    /// and, if it did, the samples for every out-neighbour, tampered as `tamper` says for each
-    /// edge. A denied measurement is neither used nor sent.
-    pub fn sense(
-        &mut self,
-        u: Step,
-        tamper: impl Fn(RobotId) -> Tamper,
-    ) -> (Option<State>, Vec<(RobotId, NeighbourSample)>) {
-        let measured = self.plant.measure();
+    /// The first half of step `u`: the sensor measures `y_l(u)` (eq. 14, under the attacks in
+    /// force; `None` when denied) and, if it did, the samples for every out-neighbour, each
+    /// tampered as its edge's attack says. A denied measurement is neither used nor sent.
+    pub fn sense(&mut self, u: Step) -> (Option<State>, Vec<(RobotId, NeighbourSample)>) {
+        let measured = self.plant.measure(&self.attacks.plant());
+        let attacks = &self.attacks;
         let samples = match measured {
-            Some(state) => self.sender.samples(u, state, tamper),
+            Some(state) => self.sender.samples(u, state, |to| attacks.tamper(to)),
             None => Vec::new(),
         };
         (measured, samples)
@@ -201,7 +201,8 @@ impl Robot {
     pub fn act(&mut self, u: Step, measured: Option<State>) -> StepRecord {
         let out = self.node.step(u, measured);
         let id = self.node.id();
-        self.plant.close_loop(u, id, self.ts_s, &out)
+        let effect = self.attacks.plant();
+        self.plant.close_loop(u, id, self.ts_s, &out, &effect)
     }
 }
 
@@ -657,13 +658,12 @@ impl Sender {
     }
 }
 
-/// The plant side of one robot: true dynamics, sensor and actuator, with the attack-injection
-/// port: the [`PlantEffect`] in force, set by the attacker (a live command or a script's step).
-/// The controller side never sees it, only its effect on the measurement.
+/// The plant side of one robot: true dynamics, sensor and actuator, under the [`PlantEffect`]
+/// in force (the attacker's, [`InForce::plant`]). The controller side never sees the effect,
+/// only what it does to the measurement.
 #[derive(Debug, Clone)]
 pub struct PlantSide {
     plant: DuffingPlant,
-    injection: PlantEffect,
     /// The sensor's own noise (`plant.sensor_noise`), with its generator.
     noise: Option<([f64; 2], Xoshiro256PlusPlus)>,
 }
@@ -675,11 +675,7 @@ impl PlantSide {
         let std = p.dynamics.sensor_noise;
         let noise =
             (std != [0.0, 0.0]).then(|| (std, Xoshiro256PlusPlus::seed_from_u64(p.noise_seed)));
-        Self {
-            plant,
-            injection: PlantEffect::default(),
-            noise,
-        }
+        Self { plant, noise }
     }
 
     /// The true state.
@@ -687,55 +683,47 @@ impl PlantSide {
         self.plant.state()
     }
 
-    /// Sets what is injected from now on. Non-finite values are refused: a port that accepted
-    /// NaN would let a malformed command corrupt the true plant.
-    pub fn inject(&mut self, i: PlantEffect) -> bool {
-        let ok = i.is_finite();
-        if ok {
-            self.injection = i;
-        }
-        ok
-    }
-
-    /// What is injected now.
-    pub fn injection(&self) -> PlantEffect {
-        self.injection
-    }
-
-    /// What the sensor reports this step (eq. 14); `None` if the sample is denied.
-    pub fn measure(&mut self) -> Option<State> {
+    /// What the sensor reports this step under `effect` (eq. 14); `None` if it is denied.
+    pub fn measure(&mut self, effect: &PlantEffect) -> Option<State> {
         let mut y = self.plant.state();
         if let Some((std, rng)) = &mut self.noise {
             y += State::new(std[0] * gaussian(rng), std[1] * gaussian(rng));
         }
-        self.injection.sensor(y)
+        effect.sensor(y)
     }
 
-    /// Applies the command through the actuator for one sample (eq. 15).
-    pub fn actuate(&mut self, v: f64) -> State {
-        self.plant.advance(self.injection.actuator(v))
+    /// Applies the command through the actuator under `effect` for one sample (eq. 15).
+    pub fn actuate(&mut self, v: f64, effect: &PlantEffect) -> State {
+        self.plant.advance(effect.actuator(v))
     }
 
     /// The true discrete input gain at this step, `d a2(u+1) / d v` at the command `v`
     /// (central difference through the actuator and the plant; 0 where the actuator
     /// saturates). Ground truth for the certificate's coverage, never seen by the controller.
-    pub fn input_gain(&self, v: f64) -> f64 {
+    pub fn input_gain(&self, v: f64, effect: &PlantEffect) -> f64 {
         let h = 1e-4 * (1.0 + v.abs());
-        let next = |w: f64| self.plant.clone().advance(self.injection.actuator(w))[1];
+        let next = |w: f64| self.plant.clone().advance(effect.actuator(w))[1];
         (next(v + h) - next(v - h)) / (2.0 * h)
     }
 
-    /// Closes the loop for one step: records it (with the true state and input gain before
-    /// the command acts) and applies the command.
-    pub fn close_loop(&mut self, u: Step, l: RobotId, ts_s: f64, out: &NodeOutput) -> StepRecord {
+    /// Closes the loop for one step under `effect`: records it (with the true state and input
+    /// gain before the command acts) and applies the command.
+    pub fn close_loop(
+        &mut self,
+        u: Step,
+        l: RobotId,
+        ts_s: f64,
+        out: &NodeOutput,
+        effect: &PlantEffect,
+    ) -> StepRecord {
         let record = out.record(
             u,
             l,
             ts_s,
             self.true_state(),
-            self.input_gain(out.control.v),
+            self.input_gain(out.control.v, effect),
         );
-        self.actuate(out.control.v);
+        self.actuate(out.control.v, effect);
         record
     }
 }
@@ -744,7 +732,7 @@ impl PlantSide {
 mod tests {
     use super::*;
     use crate::io::scenario::Scenario;
-    use crate::security::attack::{Forgery, Outsider};
+    use crate::security::attack::{Forgery, Injected, Outsider, StepAttacks};
     use crate::security::sample::RejectionCounts;
 
     /// Robot 3 with the delay rules alone (no screening of values).
@@ -1012,31 +1000,70 @@ mod tests {
     }
 
     #[test]
-    fn injection_port_corrupts_sensor_and_actuator_only() {
+    fn an_attack_in_force_corrupts_sensor_and_actuator_only() {
         let s = Scenario::paper();
         let mut a = PlantSide::new(&s.plant_params(RobotId(0)));
         let mut b = a.clone();
-        assert!(a.inject(PlantEffect {
+        let clean = PlantEffect::default();
+        let bias = PlantEffect {
             sensor_bias: State::new(2.0, 0.0),
             ..PlantEffect::default()
-        }));
+        };
         // Sensor false data: the report moves by the bias, the truth does not.
         assert_eq!(
-            a.measure().unwrap(),
-            b.measure().unwrap() + State::new(2.0, 0.0)
+            a.measure(&bias).unwrap(),
+            b.measure(&clean).unwrap() + State::new(2.0, 0.0)
         );
         assert_eq!(a.true_state(), b.true_state());
-        assert!(a.inject(PlantEffect {
+        // Actuator perturbation: applying v with bias 5 is applying v + 5.
+        let push = PlantEffect {
             actuator_bias: 5.0,
             ..PlantEffect::default()
-        }));
-        // Actuator perturbation: applying v with bias 5 is applying v + 5.
-        assert_eq!(a.actuate(1.0), b.actuate(6.0));
-        assert!(!a.inject(PlantEffect {
+        };
+        assert_eq!(a.actuate(1.0, &push), b.actuate(6.0, &clean));
+    }
+
+    #[test]
+    fn what_is_in_force_changes_only_through_accepted_changes() {
+        let s = Scenario::paper();
+        let graph = s.graph().unwrap();
+        let me = RobotId(2); // robot 3 sends to robots 1 and 2, not to 4
+        let mut f = InForce::default();
+        let push = PlantEffect {
+            actuator_bias: 5.0,
+            ..PlantEffect::default()
+        };
+        assert!(f.apply(me, &graph, Injected::Plant(push)));
+        let nan = PlantEffect {
             actuator_bias: f64::NAN,
             ..PlantEffect::default()
-        }));
-        assert_eq!(a.injection().actuator_bias, 5.0);
+        };
+        assert!(!f.apply(me, &graph, Injected::Plant(nan)));
+        assert_eq!(f.plant(), push);
+        assert!(f.apply(me, &graph, Injected::Edge(RobotId(0), Tamper::Jam)));
+        assert!(!f.apply(me, &graph, Injected::Edge(RobotId(3), Tamper::Jam)));
+        assert_eq!(
+            (f.tamper(RobotId(0)), f.tamper(RobotId(3))),
+            (Tamper::Jam, Tamper::Keep)
+        );
+        // A step that asks for nothing undoes both, in two changes.
+        let none = StepAttacks {
+            plant: vec![PlantEffect::default(); 4],
+            ..StepAttacks::default()
+        };
+        let changes = f.changes_to(me, &none);
+        assert_eq!(
+            changes,
+            [
+                Injected::Plant(PlantEffect::default()),
+                Injected::Edge(RobotId(0), Tamper::Keep)
+            ]
+        );
+        for c in changes {
+            assert!(f.apply(me, &graph, c));
+        }
+        assert_eq!(f, InForce::default());
+        assert!(f.changes_to(me, &none).is_empty());
     }
 
     #[test]

@@ -139,13 +139,18 @@ pub fn run_in_process(
         let step_attacks = plan
             .as_mut()
             .map_or_else(StepAttacks::default, |p| p.step(u.0));
-        for (robot, effect) in robots.iter_mut().zip(&step_attacks.plant) {
-            robot.plant.inject(*effect);
+        if plan.is_some() {
+            // What the attacker process would send and the agent's injection port accept.
+            for robot in robots.iter_mut() {
+                let me = robot.id();
+                for change in robot.attacks.changes_to(me, &step_attacks) {
+                    robot.attacks.apply(me, graph, change);
+                }
+            }
         }
         let mut measured = Vec::with_capacity(w);
         for l in 0..w {
-            let from = robots[l].id();
-            let (y, samples) = robots[l].sense(u, |to| step_attacks.tamper(from, to));
+            let (y, samples) = robots[l].sense(u);
             measured.push(y);
             for (to, sample) in samples {
                 if plan.is_some() {

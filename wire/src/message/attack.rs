@@ -47,14 +47,8 @@ pub struct AttackCommand {
     pub tag: [u8; TAG_LEN],
 }
 
-/// What an agent does with a command.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Injected {
-    /// Set the plant side's effect.
-    Plant(common::security::attack::PlantEffect),
-    /// Set the tamper on the edge to this receiver.
-    Edge(RobotId, common::security::attack::Tamper),
-}
+/// What a command asks for, decoded (applied by [`common::security::attack::InForce::apply`]).
+pub use common::security::attack::Injected;
 
 impl AttackCommand {
     /// A plant command.
