@@ -1,0 +1,428 @@
+//! Runs over processes and the in-process run are the same bits: lockstep, offline, a
+//! scripted attack, a recorded attacked run; real time ticks on the wall clock.
+
+use std::ops::ControlFlow;
+use std::path::Path;
+use std::process::Command;
+
+use common::io::scenario::Scenario;
+use common::sim::runner::run_in_process;
+
+use crate::support::*;
+use crate::MIXED_SCRIPT;
+
+#[test]
+fn offline_mode_over_processes_is_bit_identical_to_in_process() {
+    let mut g = Guard::new("offline");
+    let sets = ["--set", SLOW_OK, "--set", "mpc.resolve=offline"];
+    let want = oracle_csv(&[SLOW_OK.to_string(), "mpc.resolve=offline".to_string()]);
+    // First run: every agent computes its robot's sets and caches them; second: they load.
+    for run in ["computed", "cached"] {
+        let i = g.launch(run, &sets);
+        let (status, err) = g.wait(i);
+        assert!(status.success(), "{run}: launch failed: {err}");
+        let got = std::fs::read_to_string(g.out(run).join("trajectory.csv")).unwrap();
+        assert_eq!(got.lines().count(), 1 + 400 * 4);
+        assert!(
+            got == want,
+            "{run}: offline trajectory differs from the in-process runner"
+        );
+        let cached = std::fs::read_dir(g.out("cache"))
+            .unwrap()
+            .filter(|e| !e.as_ref().unwrap().path().ends_with("cache.key"))
+            .count();
+        assert_eq!(
+            cached, 4,
+            "{run}: one cache file per robot (beside the cache's key)"
+        );
+        let s = summary(&g.out(run));
+        assert_eq!(
+            s["sdp"]["solves"], 0,
+            "{run}: the offline policy never solves online"
+        );
+        let offline = s["sdp"]["offline"].as_u64().unwrap();
+        let fallback = s["sdp"]["fallback"].as_u64().unwrap();
+        assert_eq!(offline + fallback, 1600 - idle_steps(&got), "{run}");
+        assert!(offline > 1500, "{run}: {offline} steps in a set");
+    }
+}
+
+/// Steps where the MPC had nothing to do (`d = 0`).
+fn idle_steps(csv: &str) -> u64 {
+    csv.lines().filter(|l| l.contains(",idle,")).count() as u64
+}
+
+#[test]
+fn lockstep_over_processes_is_bit_identical_to_in_process() {
+    let mut g = Guard::new("equiv");
+    let i = g.launch("run", &["--set", SLOW_OK]);
+    let (status, err) = g.wait(i);
+    assert!(status.success(), "launch failed: {err}");
+    let got = std::fs::read_to_string(g.out("run").join("trajectory.csv")).unwrap();
+    let want = oracle_csv(&[SLOW_OK.to_string()]);
+    assert_eq!(got.lines().count(), 1 + 400 * 4);
+    // Every state of every robot at every step, bit for bit (floats are written round-trip exact).
+    assert!(
+        got == want,
+        "lockstep trajectory differs from the in-process runner"
+    );
+    let s = summary(&g.out("run"));
+    // The coordinator's summary, accumulated step by step, is the in-process one.
+    let sc = Scenario::paper_with(&[SLOW_OK.to_string()]).unwrap();
+    let out = run_in_process(&sc.run_params().unwrap(), None, |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    let info: common::io::record::RunInfo = serde_json::from_value(s["run"].clone()).unwrap();
+    let run = common::io::record::RunOutcome {
+        records: &out.records,
+        reports: &out.reports,
+        script: None,
+    };
+    let want =
+        serde_json::to_value(common::io::record::Summary::of_run(&sc, run, info, 0.0)).unwrap();
+    for k in [
+        "steps",
+        "rmse",
+        "final",
+        "rms_input",
+        "certificate",
+        "non_finite_rows",
+    ] {
+        assert_eq!(s[k], want[k], "{k}");
+    }
+    assert_eq!(s["sdp"]["solves"], want["sdp"]["solves"]);
+    assert_eq!(s["run"]["mode"], "lockstep");
+    assert_eq!(s["run"]["interrupted"], false);
+    assert_eq!(s["run"]["finished"], true);
+    assert_eq!(s["steps"], 400);
+    // Every agent sent its end-of-run report (postcard over the report channel).
+    let agents = s["agents"].as_array().unwrap();
+    assert_eq!(agents.len(), 4);
+    for (l, a) in agents.iter().enumerate() {
+        assert_eq!(a["robot"], l as u64);
+        assert_eq!(
+            a["counters"]["samples_rejected"],
+            serde_json::json!([0, 0, 0, 0, 0, 0, 0])
+        );
+        assert_eq!(a["counters"]["samples_missing"], 0);
+        assert_eq!(a["counters"]["measurements_rejected"], 0);
+    }
+    assert!(
+        wire::leftovers(&format!("{}run_", g.prefix)).is_empty(),
+        "shared memory left behind"
+    );
+    // The plots (Figures 4-9) were drawn from the records: real PNG files.
+    if Path::new(launch::plots::FONT_PATH).exists() {
+        for f in [
+            "states.png",
+            "consensus.png",
+            "inputs.png",
+            "approximation.png",
+        ] {
+            let bytes =
+                std::fs::read(g.out("run").join(f)).unwrap_or_else(|_| panic!("{f} missing"));
+            assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{f} is not a PNG");
+        }
+    }
+}
+
+#[test]
+fn realtime_mode_ticks_on_the_wall_clock_and_records() {
+    let mut g = Guard::new("rt");
+    // With a scripted attacker acting on the ticks as they come: a bias on robot 2 from step 5.
+    let script = g.out("bias.toml");
+    std::fs::write(
+        &script,
+        "[[event]]\nkind = \"sensor_bias\"\nrobot = 2\nfrom = 5\nbias = [0.5, 0.0]\n",
+    )
+    .unwrap();
+    let script = script.display().to_string();
+    let i = g.launch(
+        "run",
+        &[
+            "--realtime",
+            "--set",
+            "run.duration_s=2",
+            "--set",
+            SLOW_OK,
+            "--attack",
+            &script,
+        ],
+    );
+    let (status, err) = g.wait(i);
+    assert!(status.success(), "{err}");
+    let s = summary(&g.out("run"));
+    // The attacker's one command reached robot 2's plant side (on whichever step it arrived).
+    assert_eq!(s["agents"][1]["injections"], serde_json::json!([1, 0]));
+    assert_eq!(s["attacks"]["windows"][0]["kind"], "sensor_bias");
+    assert_eq!(s["run"]["mode"], "realtime");
+    assert_eq!(s["run"]["interrupted"], false);
+    // Every tick went out; what arrived was recorded in step order (late or not).
+    assert_eq!(s["run"]["steps_completed"], 40);
+    let csv = std::fs::read_to_string(g.out("run").join("trajectory.csv")).unwrap();
+    let steps: Vec<u64> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert!(!steps.is_empty() && steps.len() <= 160);
+    assert!(steps.windows(2).all(|w| w[0] <= w[1]) && steps.iter().all(|&u| u < 40));
+}
+
+/// Every message of `dir/messages.mcap`, decoded: `(topic, JSON)`, after checking that each
+/// has its channel's JSON Schema's fields, no more and no fewer.
+fn recorded_messages(dir: &Path) -> Vec<(String, serde_json::Value)> {
+    let bytes = std::fs::read(dir.join("messages.mcap")).unwrap();
+    let mut out = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        assert_eq!(m.channel.message_encoding, "json");
+        let schema = m.channel.schema.as_ref().unwrap();
+        assert_eq!(schema.encoding, "jsonschema");
+        let schema: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        let keys: Vec<&str> = v.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+        let required: Vec<&str> = schema["required"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|k| k.as_str().unwrap())
+            .collect();
+        assert_eq!(keys, required, "{}", m.channel.topic);
+        out.push((m.channel.topic.clone(), v));
+    }
+    out
+}
+
+#[test]
+fn a_recorded_attacked_run_holds_every_message_and_runs_the_same_bits() {
+    let mut g = Guard::new("record");
+    let script = g.out("mixed.toml");
+    std::fs::write(&script, MIXED_SCRIPT).unwrap();
+    let sets = [
+        "run.duration_s=3".to_string(),
+        "security.warmup_s=0.25".into(),
+        SLOW_OK.into(),
+    ];
+    let mut args: Vec<&str> = sets.iter().flat_map(|x| ["--set", x.as_str()]).collect();
+    let script_arg = script.display().to_string();
+    args.extend(["--attack", &script_arg, "--record"]);
+    let i = g.launch("run", &args);
+    let (status, err) = g.wait(i);
+    assert!(status.success(), "launch failed: {err}");
+    let dir = g.out("run");
+    let got = std::fs::read_to_string(dir.join("trajectory.csv")).unwrap();
+    assert!(
+        got == oracle_csv_attacked(&sets, Some(&script)),
+        "the recorded run differs from the in-process one"
+    );
+    assert!(pids(&dir).iter().any(|(n, _)| n == "recorder"));
+
+    let (steps, robots, delay) = (60u64, 4usize, 1u64);
+    let messages = recorded_messages(&dir);
+    let count = |f: &dyn Fn(&str, &serde_json::Value) -> bool| {
+        messages.iter().filter(|(t, v)| f(t, v)).count() as u64
+    };
+    // The clock: one step tick per step, and every participant's acknowledgement of each.
+    assert_eq!(count(&|t, v| t == "/tick" && v["command"] == 0), steps);
+    assert_eq!(count(&|t, _| t == "/header"), 1);
+    for (who, n) in [(wire::RECORDER.0, steps), (wire::ATTACKER.0, steps)]
+        .into_iter()
+        .chain((0..robots as u16).map(|l| (l, steps)))
+    {
+        assert_eq!(
+            count(&|t, v| t == "/telemetry" && v["robot"] == who),
+            n,
+            "acks of {who}"
+        );
+    }
+    // The robots' rows are the trajectory's: robot, step and state as written.
+    let row = |l: u16, u: u64| {
+        messages
+            .iter()
+            .find(|(t, v)| t == "/telemetry" && v["robot"] == l && v["step"] == u)
+            .map(|(_, v)| v["state"].clone())
+            .unwrap()
+    };
+    let line = got.lines().nth(1 + 4 * 30 + 2).unwrap();
+    let x1: f64 = line.split(',').nth(3).unwrap().parse().unwrap();
+    assert_eq!(row(2, 30)[0].as_f64().unwrap(), x1, "{line}");
+    // What the sensor read, before any screening: robot 2's carries the script's bias of 1.0
+    // on the position in steps 10-30, and nothing after.
+    let bias = |steps: std::ops::Range<u64>| {
+        let n = steps.end - steps.start;
+        steps
+            .map(|u| {
+                let (_, v) = messages
+                    .iter()
+                    .find(|(t, v)| t == "/telemetry" && v["robot"] == 1 && v["step"] == u)
+                    .unwrap();
+                v["sensed"][0].as_f64().unwrap() - v["state"][0].as_f64().unwrap()
+            })
+            .sum::<f64>()
+            / n as f64
+    };
+    assert!((bias(12..30) - 1.0).abs() < 0.1, "{}", bias(12..30));
+    assert!(bias(40..60).abs() < 0.1, "{}", bias(40..60));
+    // The edges: every edge of the graph, and what each robot took in is what reached it.
+    let s = summary(&dir);
+    let graph = Scenario::paper().graph().unwrap();
+    for (from, to) in graph.edges() {
+        let topic = format!("/edge/{}/{}", from.number(), to.number());
+        assert!(count(&|t, _| t == topic) > 0, "{topic} missing");
+    }
+    for l in 0..robots {
+        let counters = &s["agents"][l]["counters"];
+        let rejected: u64 = counters["samples_rejected"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_u64().unwrap())
+            .sum();
+        let taken = counters["samples_accepted"].as_u64().unwrap() + rejected;
+        let arrived = count(&|t, v| {
+            t.starts_with("/edge/")
+                && t.ends_with(&format!("/{}", l + 1))
+                && v["step"].as_u64().unwrap() + delay < steps
+        });
+        assert_eq!(arrived, taken, "robot {}: {counters}", l + 1);
+        // The last acknowledgement carries the refusals the robot reported at the end, by
+        // reason (what `launch top` shows while the run goes on).
+        let (_, last) = messages
+            .iter()
+            .rfind(|(t, v)| t == "/telemetry" && v["robot"] == l as u16)
+            .unwrap();
+        let mut reported = counters["samples_rejected"].as_array().unwrap().clone();
+        reported.push(counters["samples_early"].clone());
+        assert_eq!(
+            last["refused"].as_array().unwrap(),
+            &reported,
+            "robot {}",
+            l + 1
+        );
+    }
+    let refused = |l: usize| s["agents"][l]["counters"]["samples_rejected"].to_string();
+    assert_ne!(
+        refused(2),
+        "[0,0,0,0,0,0,0]",
+        "robot 3 refused the outsider's samples"
+    );
+    // The attack commands: what the robots applied or refused.
+    let injections: u64 = (0..robots)
+        .map(|l| {
+            let i = &s["agents"][l]["injections"];
+            i[0].as_u64().unwrap() + i[1].as_u64().unwrap()
+        })
+        .sum();
+    assert!(injections > 0);
+    assert_eq!(count(&|t, _| t.starts_with("/attack/")), injections);
+
+    // Replay: without overrides every robot decides as recorded, bit for bit. With
+    // authentication off, robot 3 takes the outsider's spoofed samples (edge 4 -> 3, steps
+    // 10-30, due a step later) and robot 2 the replayed ones (4 -> 2, steps 25-45): each departs
+    // inside its window; robots 1 and 4, whose attacks are an insider's and a jam, do not.
+    let replay = |extra: &[&str]| {
+        let o = Command::new(bin("launch"))
+            .arg("replay")
+            .arg(&dir)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8(o.stdout).unwrap()
+    };
+    let same = replay(&[]);
+    assert_eq!(
+        same.matches("the same decisions as recorded").count(),
+        robots,
+        "{same}"
+    );
+    let off = replay(&["--set", "security.authenticate=false"]);
+    let departs = |robot: usize| {
+        let line = off
+            .lines()
+            .find(|l| l.starts_with(&format!("robot {robot}:")))
+            .unwrap_or_else(|| panic!("{off}"));
+        line.split("departs from the recording at step ")
+            .nth(1)
+            .and_then(|r| r.split_whitespace().next())
+            .and_then(|n| n.parse::<u64>().ok())
+    };
+    assert!(departs(3).is_some_and(|u| (11..=31).contains(&u)), "{off}");
+    // The replay's counters: robot 3, its tags no longer checked, refuses no bad tag and
+    // takes the spoofed samples in; the run had refused them.
+    let replayed: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("replay/summary.json")).unwrap())
+            .unwrap();
+    let r3 = &replayed["robots"][2];
+    assert_eq!(r3["robot"], 3);
+    assert_eq!(r3["first_departure"], departs(3).unwrap());
+    let bad_tag = |c: &serde_json::Value| {
+        c["samples_rejected"][common::security::sample::Rejection::BadTag as usize]
+            .as_u64()
+            .unwrap()
+    };
+    assert_eq!(bad_tag(&r3["counters"]), 0);
+    assert!(bad_tag(&s["agents"][2]["counters"]) > 0);
+    assert!(departs(2).is_some_and(|u| (26..=46).contains(&u)), "{off}");
+    assert_eq!((departs(1), departs(4)), (None, None), "{off}");
+    assert!(dir.join("replay/replay.csv").exists());
+}
+
+#[test]
+fn a_scripted_attack_over_processes_equals_the_in_process_run_bit_for_bit() {
+    for authenticate in [true, false] {
+        let mut g = Guard::new(if authenticate {
+            "script_on"
+        } else {
+            "script_off"
+        });
+        let script = g.out("mixed.toml");
+        std::fs::write(&script, MIXED_SCRIPT).unwrap();
+        let sets = [
+            "run.duration_s=3".to_string(),
+            "security.warmup_s=0.25".into(),
+            format!("security.authenticate={authenticate}"),
+            SLOW_OK.into(),
+        ];
+        let mut args: Vec<&str> = sets.iter().flat_map(|x| ["--set", x.as_str()]).collect();
+        let script_arg = script.display().to_string();
+        args.extend(["--attack", &script_arg]);
+        // Attacked runs are recorded unless told not to.
+        if !authenticate {
+            args.push("--no-record");
+        }
+        let i = g.launch("run", &args);
+        let (status, err) = g.wait(i);
+        assert!(status.success(), "launch failed: {err}");
+        let dir = g.out("run");
+        assert_eq!(dir.join("messages.mcap").exists(), authenticate);
+        let got = std::fs::read_to_string(dir.join("trajectory.csv")).unwrap();
+        let want = oracle_csv_attacked(&sets, Some(&script));
+        assert_eq!(got.lines().count(), 1 + 60 * 4);
+        assert!(
+            got == want,
+            "the attacked run over processes differs from in-process (authenticate {authenticate})"
+        );
+        let s = summary(&dir);
+        let attacks = &s["attacks"];
+        assert_eq!(attacks["windows"].as_array().unwrap().len(), 7, "{attacks}");
+        let outsiders = attacks["outsider_accepted"].as_u64().unwrap();
+        if authenticate {
+            assert_eq!(outsiders, 0, "{attacks}");
+            assert!(
+                attacks["rejected"]["bad_tag"].as_u64().unwrap() > 0,
+                "{attacks}"
+            );
+        } else {
+            assert!(outsiders > 0, "{attacks}");
+        }
+        // The attacker took part: it appears in the process list and exited cleanly.
+        assert!(pids(&dir).iter().any(|(n, _)| n == "attacker"));
+        assert!(
+            wire::leftovers(&format!("{}run_", g.prefix)).is_empty(),
+            "shared memory left behind"
+        );
+    }
+}
