@@ -235,7 +235,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     if !zenoh.await_peers(&rx, &mut early, part.join_timeout_s, &stop)? {
         return Ok(ExitCode::from(common::io::exit::INTERRUPTED));
     }
-    let uplink = Arc::new(Uplink::new(&mut zenoh, (host, hosts), spec, part.seed, key));
+    let uplink = Arc::new(Uplink::new(&mut zenoh, host, hosts, spec, part.seed, key));
     let prefix = wire::host_prefix(&prefix, host);
     let inbound = InboundPorts::open(&prefix, &limits, &routes, host)?;
     let flags = Arc::new(Flags::default());

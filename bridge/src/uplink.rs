@@ -31,7 +31,8 @@ struct UplinkState {
 impl Uplink {
     pub(crate) fn new(
         z: &mut Zenoh,
-        (me, hosts): (usize, usize),
+        me: usize,
+        hosts: usize,
         spec: LinkSpec,
         seed: u64,
         key: common::security::auth::ControlKey,

@@ -290,7 +290,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         &node,
         &limits,
         &ports.run_key,
-        (&s, script.as_ref()),
+        script.as_ref(),
         steps,
         args.realtime,
         t0,

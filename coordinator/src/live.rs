@@ -7,7 +7,6 @@ use anyhow::Result;
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use common::io::scenario::Scenario;
 use common::security::attack::{AttackScript, Window};
 use common::security::auth::{ControlKey, RunKey, Signer};
 use common::RobotId;
@@ -40,13 +39,13 @@ impl std::fmt::Debug for LiveView {
 }
 
 impl LiveView {
-    /// Opens the channel for a run of `s` (`steps` steps, under `script`) signed under
-    /// `run_key`'s coordinator key; `t0` is when the coordinator started.
+    /// Opens the channel for a run of `limits.robots` robots (`steps` steps, under `script`)
+    /// signed under `run_key`'s coordinator key; `t0` is when the coordinator started.
     pub fn open(
         node: &wire::IpcNode,
         limits: &Limits,
         run_key: &RunKey,
-        (s, script): (&Scenario, Option<&AttackScript>),
+        script: Option<&AttackScript>,
         steps: u64,
         realtime: bool,
         t0: Instant,
@@ -70,8 +69,8 @@ impl LiveView {
             channel,
             port,
             signing: run_key.control_key(Signer::Coordinator),
-            robots: (0..s.robots())
-                .map(|l| Monitor::new(RobotId::from_index(l), s.robots(), steps, realtime))
+            robots: (0..limits.robots)
+                .map(|l| Monitor::new(RobotId::from_index(l), limits.robots, steps, realtime))
                 .collect(),
             events,
             t0,
