@@ -3,5 +3,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
-cargo build --release --quiet -p launch -p coordinator -p agent -p attacker
+# Every binary a README command starts: the run's processes, the recorder and the bridges.
+cargo build --release --quiet -p launch -p coordinator -p agent -p attacker -p recorder -p bridge
 exec target/release/launch run "$@"

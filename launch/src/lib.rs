@@ -15,6 +15,7 @@
 //! | `experiment` | `experiment NAME` |
 //! | `plots`, `replay`, `top` | figures, replaying recordings, the live view |
 
+mod attack_source;
 pub mod bench;
 mod checks;
 mod cli;
@@ -60,6 +61,12 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         }
         Command::CheckGraph { scenario, trim } => check_graph(&scenario.load()?, trim),
         Command::Plot { dir } => {
+            if !dir.is_dir() {
+                anyhow::bail!(common::io::exit::BadInput(format!(
+                    "{}: no such run directory (one holds trajectory.csv)",
+                    dir.display()
+                )));
+            }
             remove_stale_keys(&dir)?;
             let files = plots::plot_run(&dir)?;
             println!("wrote {} in {}", files.join(", "), dir.display());

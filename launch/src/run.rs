@@ -1,11 +1,12 @@
 //! One run: the plan, its checks, and the hand-over to the run in process (`inprocess`) or
 //! over processes (`distributed`).
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use std::path::Path;
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 
+use crate::attack_source::{self, AttackText};
 use crate::cli::RunArgs;
 use crate::distributed::run_distributed;
 use crate::inprocess::run_here;
@@ -45,16 +46,29 @@ pub(crate) fn run_scenario(a: RunArgs) -> Result<ExitCode> {
             tracing::warn!("security.require_robust = false: {}", answer.explain(&g, f));
         }
     }
+    // Everything the user gave is checked before the run directory exists.
+    let attack = match &a.attack {
+        Some(given) => {
+            let text = attack_source::find(given, a.scenario.scenario.as_deref())?;
+            AttackScript::parse(&text.text, &text.origin, &s.graph()?, s.run.ts_s, s.steps())?;
+            Some(text)
+        }
+        None => None,
+    };
+    let prefix = match a.in_process {
+        true => None,
+        false => Some(checked_prefix(a.prefix, s.hosts.hosts())?),
+    };
+    let fresh = a.out.as_ref().is_none_or(|d| !d.exists());
     let dir = run_dir(a.out, &s.name)?;
     let stop = wire::stop_on_signals()?;
-    execute(
+    let outcome = execute(
         &Plan {
             s: &s,
             dir: &dir,
-            attack: a.attack.as_deref(),
-            in_process: a.in_process,
+            attack: attack.as_ref(),
             realtime: a.realtime,
-            prefix: a.prefix,
+            prefix,
             // Attacked runs are the ones whose messages matter (forgeries, replays, commands).
             record: a.record || (a.attack.is_some() && !a.in_process && !a.no_record),
             verbose: true,
@@ -62,16 +76,39 @@ pub(crate) fn run_scenario(a: RunArgs) -> Result<ExitCode> {
             remote: remote.as_ref(),
         },
         &stop,
-    )
+    );
+    // A run refused as bad input leaves nothing behind (a directory it did not make stays).
+    if let Err(e) = &outcome {
+        if fresh && common::io::exit::code_of(e.chain()) == common::io::exit::BAD_INPUT {
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+    }
+    outcome
+}
+
+/// The run's iceoryx2 prefix (`given`, or a unique one), checked for `hosts` hosts.
+fn checked_prefix(given: Option<String>, hosts: usize) -> Result<String> {
+    let prefix = given.unwrap_or_else(wire::unique_prefix);
+    wire::valid_prefix(&prefix).map_err(|e| BadInput(format!("--prefix: {e}")))?;
+    let longest = wire::host_prefix(&prefix, hosts - 1);
+    if longest.len() > wire::MAX_PREFIX {
+        anyhow::bail!(BadInput(format!(
+            "--prefix {prefix}: too long ({} characters with the host's part; at most {})",
+            longest.len(),
+            wire::MAX_PREFIX
+        )));
+    }
+    Ok(prefix)
 }
 
 /// One run to carry out into a directory.
 pub(crate) struct Plan<'a> {
     pub s: &'a Scenario,
     pub dir: &'a Path,
-    pub attack: Option<&'a Path>,
-    pub in_process: bool,
+    /// The attack script, found and checked.
+    pub attack: Option<&'a AttackText>,
     pub realtime: bool,
+    /// The run's checked iceoryx2 prefix over processes; none: in this process.
     pub prefix: Option<String>,
     /// Record the messages (over processes).
     pub record: bool,
@@ -88,27 +125,17 @@ pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
     let (s, dir) = (p.s, p.dir);
     write_replacing(&dir.join("scenario.toml"), s.to_toml().as_bytes())?;
     let script = match p.attack {
-        Some(path) => {
-            let script = AttackScript::load(path, &s.graph()?, s.run.ts_s, s.steps())?;
-            std::fs::copy(path, dir.join("attack.toml"))
-                .with_context(|| format!("copying {}", path.display()))?;
+        Some(a) => {
+            let script =
+                AttackScript::parse(&a.text, &a.origin, &s.graph()?, s.run.ts_s, s.steps())?;
+            write_replacing(&dir.join("attack.toml"), a.text.as_bytes())?;
             Some(script)
         }
         None => None,
     };
-    if !p.in_process {
-        let prefix = p.prefix.clone().unwrap_or_else(wire::unique_prefix);
-        wire::valid_prefix(&prefix).map_err(|e| BadInput(format!("--prefix: {e}")))?;
-        let longest = wire::host_prefix(&prefix, s.hosts.hosts() - 1);
-        if longest.len() > wire::MAX_PREFIX {
-            anyhow::bail!(common::io::exit::BadInput(format!(
-                "--prefix {prefix}: too long ({} characters with the host's part; at most {})",
-                longest.len(),
-                wire::MAX_PREFIX
-            )));
-        }
+    if let Some(prefix) = &p.prefix {
         let attack = script.is_some().then(|| dir.join("attack.toml"));
-        return run_distributed(p, &prefix, attack.as_deref(), stop);
+        return run_distributed(p, prefix, attack.as_deref(), stop);
     }
     run_here(p, script.as_ref(), stop)
 }

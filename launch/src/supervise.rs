@@ -131,6 +131,9 @@ pub fn spawn_logged(name: &str, program: &Path, args: &[String], log: &Path) -> 
 /// Spawns `cmd` as child `name` (its own process group; it gets SIGTERM if the launcher dies).
 pub(crate) fn spawn_command(name: &str, cmd: &mut Command) -> Result<Proc> {
     let program = PathBuf::from(cmd.get_program());
+    if program.is_absolute() && !program.exists() {
+        anyhow::bail!("{}", missing_binary(&program));
+    }
     // SAFETY: only async-signal-safe calls between fork and exec (setpgid, prctl).
     unsafe {
         cmd.pre_exec(|| {
@@ -149,6 +152,24 @@ pub(crate) fn spawn_command(name: &str, cmd: &mut Command) -> Result<Proc> {
         status: None,
         exited_at: None,
     })
+}
+
+/// What to say of a sibling binary that is not built: the command that builds it (in the
+/// profile of the directory it was looked for in), or the script that builds them all.
+fn missing_binary(program: &Path) -> String {
+    let crate_name = program
+        .file_name()
+        .map_or("?".into(), |n| n.to_string_lossy());
+    let release = program
+        .parent()
+        .and_then(Path::file_name)
+        .is_some_and(|d| d == "release");
+    let profile = if release { " --release" } else { "" };
+    format!(
+        "{} is not built: `cargo build{profile} -p {crate_name}` builds it \
+         (`scripts/run.sh` builds every binary the README uses)",
+        program.display()
+    )
 }
 
 /// Writes `name pid` lines for the run's processes.

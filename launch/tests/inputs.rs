@@ -133,6 +133,35 @@ fn bad_attack_scripts_exit_2_naming_event_and_field() {
             "{text}: {err}"
         );
     }
+    // A script that is nowhere: exit 2, naming the bundled ones.
+    let (code, err) = run(
+        "launch",
+        &["run", "--in-process", "--attack", "missing.toml"],
+        &d.0,
+    );
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("bundled: actuator_bias"), "{err}");
+    // Refused runs leave no run directory behind.
+    assert!(!d.0.join("runs").exists(), "a refused run left runs/");
+    // The bundled examples by name or by their path in the repository, from any directory.
+    let out = d.0.join("bundled");
+    let (code, err) = run(
+        "launch",
+        &[
+            "run",
+            "--in-process",
+            "--attack",
+            "attacks/spoof.toml",
+            "--out",
+        ]
+        .into_iter()
+        .chain([out.to_str().unwrap()])
+        .collect::<Vec<_>>(),
+        &d.0,
+    );
+    assert_eq!(code, Some(0), "{err}");
+    let copied = std::fs::read_to_string(out.join("attack.toml")).unwrap();
+    assert_eq!(copied, common::io::script::bundled("spoof").unwrap());
 }
 
 #[test]

@@ -472,6 +472,83 @@ impl AttackScript {
     }
 }
 
+/// The example scripts of `attacks/`, built in as the paper scenario is (`launch run --attack
+/// NAME` finds one by name from any directory): `(name, text)`, by name.
+pub const BUNDLED: [(&str, &str); 19] = [
+    (
+        "actuator_bias",
+        include_str!("../../../attacks/actuator_bias.toml"),
+    ),
+    (
+        "actuator_noise",
+        include_str!("../../../attacks/actuator_noise.toml"),
+    ),
+    (
+        "actuator_sine",
+        include_str!("../../../attacks/actuator_sine.toml"),
+    ),
+    (
+        "actuator_sine_slow",
+        include_str!("../../../attacks/actuator_sine_slow.toml"),
+    ),
+    ("combined", include_str!("../../../attacks/combined.toml")),
+    (
+        "insider_equivocate",
+        include_str!("../../../attacks/insider_equivocate.toml"),
+    ),
+    (
+        "insider_inf",
+        include_str!("../../../attacks/insider_inf.toml"),
+    ),
+    (
+        "insider_nan",
+        include_str!("../../../attacks/insider_nan.toml"),
+    ),
+    (
+        "insider_offset",
+        include_str!("../../../attacks/insider_offset.toml"),
+    ),
+    (
+        "insider_random",
+        include_str!("../../../attacks/insider_random.toml"),
+    ),
+    (
+        "insider_replay",
+        include_str!("../../../attacks/insider_replay.toml"),
+    ),
+    ("link_dos", include_str!("../../../attacks/link_dos.toml")),
+    ("replay", include_str!("../../../attacks/replay.toml")),
+    (
+        "sensor_bias",
+        include_str!("../../../attacks/sensor_bias.toml"),
+    ),
+    (
+        "sensor_dos",
+        include_str!("../../../attacks/sensor_dos.toml"),
+    ),
+    (
+        "sensor_noise",
+        include_str!("../../../attacks/sensor_noise.toml"),
+    ),
+    (
+        "sensor_ramp",
+        include_str!("../../../attacks/sensor_ramp.toml"),
+    ),
+    (
+        "sensor_scale",
+        include_str!("../../../attacks/sensor_scale.toml"),
+    ),
+    ("spoof", include_str!("../../../attacks/spoof.toml")),
+];
+
+/// The bundled script called `name` (the file name without `.toml`).
+pub fn bundled(name: &str) -> Option<&'static str> {
+    BUNDLED
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, text)| *text)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -724,5 +801,23 @@ seed = 9
             .unwrap_err()
             .to_string();
         assert!(e.contains("line 1"), "{e}");
+    }
+
+    #[test]
+    fn every_example_script_is_bundled_as_it_is() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../attacks");
+        let mut files: Vec<String> = std::fs::read_dir(&dir)
+            .unwrap()
+            .filter_map(|e| e.ok()?.file_name().into_string().ok())
+            .filter_map(|f| f.strip_suffix(".toml").map(str::to_string))
+            .collect();
+        files.sort();
+        let names: Vec<&str> = BUNDLED.iter().map(|(n, _)| *n).collect();
+        assert_eq!(names, files);
+        for (name, text) in BUNDLED {
+            let on_disk = std::fs::read_to_string(dir.join(format!("{name}.toml"))).unwrap();
+            assert_eq!(text, on_disk, "{name}");
+        }
+        assert!(bundled("combined").is_some() && bundled("nothing").is_none());
     }
 }
