@@ -52,7 +52,9 @@ else
   work=$(mktemp -d)
   trap 'rm -rf "$work"' EXIT
 fi
-experiments=(lmi delays fls baselines attacks resolve certificate resilience)
+# Resilience runs once per swarm size (its own tables: resilience_16, resilience_64), so that
+# each fits in a sitting: 16 robots take about 25 minutes on 2 cores, 64 robots about 100.
+experiments=(lmi delays fls baselines attacks resolve certificate resilience_16 resilience_64)
 for e in "${experiments[@]}"; do
   # An experiment writes its table last: one that is there is complete.
   if [[ -n $keep && -e $work/$e.md ]]; then
@@ -62,7 +64,16 @@ for e in "${experiments[@]}"; do
   mode=--in-process
   [[ $e == delays ]] && mode=
   echo "results: $e ($n runs per case) $(date +%T)" >&2
-  target/release/launch experiment "$e" --ensemble "$n" $mode "${extra[@]}" "${resume[@]}" --out "$work" > /dev/null
+  if [[ $e == resilience_* ]]; then
+    out="$work/$e"
+    target/release/launch experiment resilience --robots "${e#resilience_}" --ensemble "$n" $mode \
+      "${extra[@]}" "${resume[@]}" --out "$out" > /dev/null
+    for f in resilience.csv resilience.verdicts.csv resilience.members.csv resilience.md; do
+      cp "$out/$f" "$work/$e${f#resilience}"
+    done
+  else
+    target/release/launch experiment "$e" --ensemble "$n" $mode "${extra[@]}" "${resume[@]}" --out "$work" > /dev/null
+  fi
 done
 cp "$work/cases/combined-on/0/attacks.png" "$work/attacks.png"
 if $check; then
