@@ -23,7 +23,6 @@ use common::sim::runner::run_in_process;
 use common::{RobotId, State};
 use std::sync::atomic::AtomicBool;
 
-use crate::cli::BenchRoundsArgs;
 use crate::distributed::{release_hosts, ChildRun};
 use crate::rundir::{hosts_of, RunKeys};
 use crate::{emulated_hosts, supervise};
@@ -388,6 +387,40 @@ fn realtime(a: &BenchArgs, cache: &Path) -> Result<()> {
     }
     let _ = std::fs::remove_dir_all(&out);
     Ok(())
+}
+
+/// `launch bench-rounds`: the lockstep runtime's rounds per second with echo agents.
+#[derive(Debug, clap::Args)]
+pub(crate) struct BenchRoundsArgs {
+    /// Rounds to run.
+    #[arg(long, default_value_t = 20_000)]
+    pub rounds: u64,
+    /// Robots (agents).
+    #[arg(long, default_value_t = 4)]
+    pub robots: usize,
+    /// Their topology (the edges each agent opens; echo agents send nothing on them).
+    #[arg(long, default_value = "complete")]
+    pub topology: common::io::swarm::TopologySpec,
+    /// Write the records as a run does (trajectory.csv, summary), to measure the
+    /// coordinator's memory over a long run (a soak); the files go to a temporary directory,
+    /// removed after.
+    #[arg(long)]
+    pub soak: bool,
+    /// Record every message with the message recorder (`messages.mcap`, in the same
+    /// temporary directory), a lockstep participant like the agents.
+    #[arg(long)]
+    pub record: bool,
+    /// iceoryx2 prefix of the run's services (default: unique), so that `launch top --prefix`
+    /// can watch it.
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// Split the agents over this many emulated hosts joined by zenoh bridges (as `launch
+    /// run --hosts`).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=64))]
+    pub hosts: Option<u64>,
+    /// The emulated link between hosts (as `launch run --netem`).
+    #[arg(long, value_name = "SPEC", requires = "hosts")]
+    pub netem: Option<String>,
 }
 
 pub(crate) fn bench_rounds(a: BenchRoundsArgs) -> Result<ExitCode> {

@@ -7,8 +7,8 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use crate::plan::Plan;
 use crate::plots::draw_plots;
-use crate::run::Plan;
 use crate::rundir::{bridges_key_of, RunKeys};
 use crate::{emulated_hosts, remote, supervise};
 use common::io::atomic::write_replacing;
@@ -77,7 +77,7 @@ pub(crate) fn run_distributed(
     drop(placement);
     let coordinator_ok = outcome.coordinator.is_some_and(|s| s.success());
     if !outcome.interrupted {
-        report_failures(&procs, &outcome);
+        supervise::report_failures(&procs, &outcome);
     }
     let summary = final_summary(s, dir, &outcome, realtime, attack, t0);
     if !s.hosts.is_single() && summary.is_some() {
@@ -157,7 +157,7 @@ impl ChildRun<'_> {
                 let stand_in = stand_in.get(host).copied().flatten().filter(|_| host > 0);
                 let a = agent::Args {
                     echo: self.echo,
-                    ..agent_of(l, prefix, &self.scenario, &self.key_file, stand_in)
+                    ..supervise::agent_of(l, prefix, &self.scenario, &self.key_file, stand_in)
                 };
                 Child {
                     name: format!("agent-{l}"),
@@ -292,26 +292,6 @@ impl ChildRun<'_> {
     }
 }
 
-/// Robot `l`'s agent: its prefix (its host's), scenario and key files and, on a host other
-/// than 0, the pid that stands for the coordinator there (its bridge).
-pub(crate) fn agent_of(
-    l: usize,
-    prefix: String,
-    scenario: &Path,
-    key_file: &Path,
-    stand_in: Option<u32>,
-) -> agent::Args {
-    agent::Args {
-        id: l,
-        prefix,
-        scenario: scenario.to_path_buf(),
-        join_timeout_s: 30.0,
-        key_file: key_file.to_path_buf(),
-        echo: false,
-        coordinator_pid: stand_in,
-    }
-}
-
 /// A process to start.
 pub(crate) struct Child {
     /// Its name in logs and `processes.txt` (`agent-3`).
@@ -376,23 +356,6 @@ fn final_summary(
             tracing::error!("{why}, and no summary could be rebuilt: {e:#}");
             stale
         }
-    }
-}
-
-/// Says which child broke the run first, and which stopped after it.
-pub(crate) fn report_failures(procs: &[supervise::Proc], outcome: &supervise::Outcome) {
-    let Some((first, rest)) = outcome.failed.split_first() else {
-        return;
-    };
-    let status = procs
-        .iter()
-        .find(|p| &p.name == first)
-        .and_then(supervise::Proc::status)
-        .map(supervise::describe)
-        .unwrap_or_default();
-    tracing::error!("{first} failed first ({status})");
-    if !rest.is_empty() {
-        tracing::error!("then stopped: {}", rest.join(", "));
     }
 }
 

@@ -7,9 +7,9 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
+use crate::plan::Plan;
 use crate::plots::draw_plots;
 use crate::progress_bar;
-use crate::run::Plan;
 use common::io::exit::BadInput;
 use common::io::record::{RunInfo, RunLog, RunMode};
 use common::security::attack::AttackScript;

@@ -219,7 +219,7 @@ pub fn host(a: HostArgs) -> Result<ExitCode> {
     // The bridge removed its keys as it ended; a SIGKILLed one could not.
     crate::rundir::remove_stale_keys(&dir)?;
     if !outcome.interrupted {
-        crate::distributed::report_failures(&procs, &outcome);
+        supervise::report_failures(&procs, &outcome);
     }
     let ok = outcome.coordinator.is_some_and(|s| s.success()) && outcome.failed.is_empty();
     eprintln!(
@@ -267,7 +267,7 @@ fn spawn_agents(procs: &mut Vec<Proc>, bin: &Path, taken: &Taken, robots: &[usiz
     let prefix = wire::host_prefix(&taken.prefix, taken.host);
     let stand_in = Some(procs[0].pid());
     for &l in robots {
-        let a = crate::distributed::agent_of(
+        let a = supervise::agent_of(
             l,
             prefix.clone(),
             &taken.scenario,

@@ -2,19 +2,18 @@
 //! over processes (`distributed`).
 
 use anyhow::Result;
-use std::path::Path;
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 
-use crate::attack_source::{self, AttackText};
+use crate::attack_source;
 use crate::cli::RunArgs;
 use crate::distributed::run_distributed;
 use crate::inprocess::run_here;
+use crate::plan::Plan;
 use crate::remote;
 use crate::rundir::{hosts_of, run_dir};
 use common::io::atomic::write_replacing;
 use common::io::exit::BadInput;
-use common::io::scenario::Scenario;
 use common::security::attack::AttackScript;
 
 pub(crate) fn run_scenario(a: RunArgs) -> Result<ExitCode> {
@@ -99,25 +98,6 @@ fn checked_prefix(given: Option<String>, hosts: usize) -> Result<String> {
         )));
     }
     Ok(prefix)
-}
-
-/// One run to carry out into a directory.
-pub(crate) struct Plan<'a> {
-    pub s: &'a Scenario,
-    pub dir: &'a Path,
-    /// The attack script, found and checked.
-    pub attack: Option<&'a AttackText>,
-    pub realtime: bool,
-    /// The run's checked iceoryx2 prefix over processes; none: in this process.
-    pub prefix: Option<String>,
-    /// Record the messages (over processes).
-    pub record: bool,
-    /// Print the summary table and where the records are.
-    pub verbose: bool,
-    /// The emulated link between hosts (runs over several hosts).
-    pub netem: Option<String>,
-    /// The real machines of a run over several (`--hosts-file`).
-    pub remote: Option<&'a remote::Remote>,
 }
 
 /// Carries out a run: records, summary and plots in `p.dir`.

@@ -303,3 +303,40 @@ pub fn supervise(
         failed: failed.iter().map(|p| p.name.clone()).collect(),
     }
 }
+
+/// Robot `l`'s agent: its prefix (its host's), scenario and key files and, on a host other
+/// than 0, the pid that stands for the coordinator there (its bridge).
+pub(crate) fn agent_of(
+    l: usize,
+    prefix: String,
+    scenario: &Path,
+    key_file: &Path,
+    stand_in: Option<u32>,
+) -> agent::Args {
+    agent::Args {
+        id: l,
+        prefix,
+        scenario: scenario.to_path_buf(),
+        join_timeout_s: 30.0,
+        key_file: key_file.to_path_buf(),
+        echo: false,
+        coordinator_pid: stand_in,
+    }
+}
+
+/// Says which child broke the run first, and which stopped after it.
+pub(crate) fn report_failures(procs: &[Proc], outcome: &Outcome) {
+    let Some((first, rest)) = outcome.failed.split_first() else {
+        return;
+    };
+    let status = procs
+        .iter()
+        .find(|p| &p.name == first)
+        .and_then(Proc::status)
+        .map(describe)
+        .unwrap_or_default();
+    tracing::error!("{first} failed first ({status})");
+    if !rest.is_empty() {
+        tracing::error!("then stopped: {}", rest.join(", "));
+    }
+}
