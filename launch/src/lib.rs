@@ -2,14 +2,17 @@
 //!
 //! | module | holds |
 //! |---|---|
-//! | `cli` | the command line: every subcommand and its arguments |
+//! | `cli` | the command line: the subcommands (each room declares its own arguments) |
+//! | `run_args` | the arguments of one run, shared by `launch run` and the experiments' members |
 //! | this file | the dispatch from a subcommand to its room, and the progress bars |
-//! | `run` | one run's plan and checks, handed to `inprocess` or `distributed` |
+//! | `run` | checks what the user gave (before a run directory exists) and makes the plan |
+//! | `plan` | one run to carry out, as `inprocess` and `distributed` read it |
+//! | `attack_source` | where `--attack` is found: beside the scenario, here, or bundled |
 //! | `inprocess` | a run in this process |
 //! | `distributed` | a run over processes: spawn the children, supervise, the summary |
 //! | `rundir` | run directories and their key files |
-//! | `supervise` | child processes: spawn with logs, wait, stop on every exit path |
-//! | `hosts`, `remote` | emulated hosts (network namespaces) and real machines |
+//! | `supervise` | child processes: spawn with logs, wait, stop on every exit path, say who failed |
+//! | `emulated_hosts`, `remote` | emulated hosts (network namespaces) and real machines |
 //! | `checks` | `check-graph`, `check-lmi` |
 //! | `bench` | `bench` and `bench-rounds` |
 //! | `experiment` | `experiment NAME` |
