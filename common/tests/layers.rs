@@ -1,7 +1,9 @@
 //! The layer rule of ARCHITECTURE.md, "The layers of `common`": each layer uses only the
 //! layers above it (math, security, trace, eval, sim, io, in that order; the root's shared
 //! vocabulary is open to all), and no two modules import each other, directly or through
-//! others. Read from the source: every `crate::` path of every module's non-test code.
+//! others; nor in the distributed wing's crates (wire, bridge, launch). Read from the source:
+//! every `crate::` and `super::` path of every module's non-test code, a name the crate's root
+//! re-exports taken to the module that defines it.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -16,13 +18,18 @@ struct Module {
 }
 
 fn modules() -> Vec<Module> {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    modules_of(&Path::new(env!("CARGO_MANIFEST_DIR")).join("src"))
+}
+
+/// The modules of the library whose sources are in `src` (a binary's `main.rs` is no module).
+fn modules_of(src: &Path) -> Vec<Module> {
     let mut files = Vec::new();
-    collect(&src, &mut files);
+    collect(src, &mut files);
     files
         .into_iter()
+        .filter(|f| !f.ends_with("main.rs"))
         .map(|file| {
-            let rel = file.strip_prefix(&src).unwrap().with_extension("");
+            let rel = file.strip_prefix(src).unwrap().with_extension("");
             let mut parts: Vec<String> = rel.iter().map(|p| p.to_string_lossy().into()).collect();
             if parts.last().is_some_and(|p| p == "mod" || p == "lib") {
                 parts.pop();
@@ -60,6 +67,16 @@ fn collect(dir: &Path, out: &mut Vec<PathBuf>) {
 /// The modules of the crate that `code` names through `crate::` (`crate::math::mpc::X` and
 /// `use crate::math::{mpc, lmi}` alike), as far as they are known modules.
 fn imports(code: &str, known: &BTreeSet<String>) -> BTreeSet<String> {
+    imports_resolving(code, known, &BTreeMap::new())
+}
+
+/// The same, with `items`: the module that defines each name a path may start with (a name the
+/// crate's root re-exports, `crate::Limits`, is a use of its module).
+fn imports_resolving(
+    code: &str,
+    known: &BTreeSet<String>,
+    items: &BTreeMap<String, String>,
+) -> BTreeSet<String> {
     let mut out = BTreeSet::new();
     let mut rest = code;
     while let Some(i) = rest.find("crate::") {
@@ -74,7 +91,14 @@ fn imports(code: &str, known: &BTreeSet<String>) -> BTreeSet<String> {
             let close = rest[end..].find('}').map_or(rest.len(), |j| end + j);
             paths = rest[end + 1..close]
                 .split(',')
-                .map(|p| format!("{head}::{}", p.trim().split("::").next().unwrap_or("")))
+                .map(|p| {
+                    let first = p.trim().split("::").next().unwrap_or("");
+                    if head.is_empty() {
+                        first.to_string()
+                    } else {
+                        format!("{head}::{first}")
+                    }
+                })
                 .collect();
         }
         for p in paths {
@@ -84,6 +108,7 @@ fn imports(code: &str, known: &BTreeSet<String>) -> BTreeSet<String> {
                 .rev()
                 .map(|n| segs[..n].join("::"))
                 .find(|m| known.contains(m))
+                .or_else(|| items.get(segs[0]).cloned())
             {
                 out.insert(m);
             }
@@ -146,17 +171,50 @@ fn no_module_imports_a_layer_below_its_own() {
 
 #[test]
 fn no_two_modules_import_each_other() {
-    let g = graph();
-    // Depth-first search for a back edge; each circle is reported by its members.
+    let found = circles(&graph());
+    assert!(found.is_empty(), "{}", found.join("\n"));
+}
+
+/// The names each module defines (`pub`, `pub(crate)`, `pub(super)` items), by name.
+fn items_of(mods: &[Module]) -> BTreeMap<String, String> {
+    let mut items = BTreeMap::new();
+    for m in mods {
+        for line in m.code.lines() {
+            let words: Vec<&str> = line.split_whitespace().collect();
+            let Some(k) = words.iter().position(|w| {
+                matches!(
+                    *w,
+                    "fn" | "struct" | "enum" | "const" | "type" | "static" | "trait"
+                )
+            }) else {
+                continue;
+            };
+            if !words.first().is_some_and(|w| w.starts_with("pub")) {
+                continue;
+            }
+            if let Some(name) = words.get(k + 1) {
+                let name: String = name
+                    .chars()
+                    .take_while(|c| c.is_alphanumeric() || *c == '_')
+                    .collect();
+                items.entry(name).or_insert_with(|| m.path.clone());
+            }
+        }
+    }
+    items
+}
+
+/// The circles of a module graph, each by its members.
+fn circles(g: &BTreeMap<String, BTreeSet<String>>) -> Vec<String> {
     fn visit<'a>(
         m: &'a str,
         g: &'a BTreeMap<String, BTreeSet<String>>,
         stack: &mut Vec<&'a str>,
         done: &mut BTreeSet<&'a str>,
-        circles: &mut Vec<String>,
+        out: &mut Vec<String>,
     ) {
         if let Some(i) = stack.iter().position(|s| *s == m) {
-            circles.push(stack[i..].join(" -> ") + " -> " + m);
+            out.push(stack[i..].join(" -> ") + " -> " + m);
             return;
         }
         if !done.insert(m) {
@@ -164,16 +222,50 @@ fn no_two_modules_import_each_other() {
         }
         stack.push(m);
         for d in g.get(m).into_iter().flatten() {
-            visit(d, g, stack, done, circles);
+            visit(d, g, stack, done, out);
         }
         stack.pop();
     }
-    let mut circles = Vec::new();
+    let mut out = Vec::new();
     let mut done = BTreeSet::new();
     for m in g.keys() {
-        visit(m, &g, &mut Vec::new(), &mut done, &mut circles);
+        visit(m, g, &mut Vec::new(), &mut done, &mut out);
     }
-    assert!(circles.is_empty(), "{}", circles.join("\n"));
+    out
+}
+
+#[test]
+fn no_two_modules_of_the_distributed_wing_import_each_other() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    for krate in ["wire", "bridge", "launch"] {
+        let mods = modules_of(&root.join(krate).join("src"));
+        let known: BTreeSet<String> = mods.iter().map(|m| m.path.clone()).collect();
+        let items = items_of(&mods);
+        let g: BTreeMap<String, BTreeSet<String>> = mods
+            .iter()
+            .filter(|m| !m.path.is_empty())
+            .map(|m| {
+                let parent = m.path.rsplit_once("::").map_or("", |(p, _)| p);
+                let sup = if parent.is_empty() {
+                    "crate::".to_string()
+                } else {
+                    format!("crate::{parent}::")
+                };
+                let mut deps = imports_resolving(&m.code.replace("super::", &sup), &known, &items);
+                // A module's own parent declares it (and its `mod.rs` its children): not a use.
+                deps.retain(|d| {
+                    !d.is_empty() && d != &m.path && !m.path.starts_with(&format!("{d}::"))
+                });
+                (m.path.clone(), deps)
+            })
+            .collect();
+        assert!(
+            g.len() >= 8 && g.values().map(BTreeSet::len).sum::<usize>() >= 10,
+            "{krate}: {g:?}"
+        );
+        let found = circles(&g);
+        assert!(found.is_empty(), "{krate}: {}", found.join("\n"));
+    }
 }
 
 #[test]
