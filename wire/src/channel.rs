@@ -329,11 +329,50 @@ pub fn drain_except<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
     Ok(out)
 }
 
+/// The shortest wait [`wait`] asks the socket for.
+const MIN_WAIT: std::time::Duration = std::time::Duration::from_micros(1);
+
 /// Waits up to `timeout` for a wake-up on `l` (events are consumed; the caller then drains).
 /// A signal arriving during the wait is a wake-up too: the caller checks its stop flag next.
+///
+/// A timeout under a microsecond is waited as one microsecond: iceoryx2 0.10 hands the timeout
+/// to the socket as a `timeval` of whole microseconds, and a zero `SO_RCVTIMEO` means "no
+/// timeout", so a wait of a few hundred nanoseconds (the real-time loop's rest of a period)
+/// blocked until the next event, which in a run whose ticks come from the waiter is never.
 pub fn wait(l: &Listener<Ipc>, timeout: std::time::Duration) -> Result<(), ProtocolError> {
+    let timeout = timeout.max(MIN_WAIT);
     match l.timed_wait(|_| {}, timeout) {
         Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
         Err(e) => Err(ipc_err("wait")(e)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A wait shorter than a microsecond returns (it blocked until the next event, which here
+    /// never comes); the failsafe only turns a hang into a failure.
+    #[test]
+    fn a_sub_microsecond_wait_returns() {
+        let prefix = format!("{}waitns_", crate::unique_prefix());
+        let (tx, rx) = std::sync::mpsc::channel();
+        let p = prefix.clone();
+        std::thread::spawn(move || {
+            let node = crate::create_node(&p, "waiter").unwrap();
+            let limits = Limits {
+                robots: 1,
+                delay: 1,
+            };
+            let ev = event_channel(&node, &limits, "wait.ev").unwrap();
+            let l = listener(&ev, "wait.ev").unwrap();
+            for ns in [0, 1, 300, 999] {
+                wait(&l, std::time::Duration::from_nanos(ns)).unwrap();
+            }
+            let _ = tx.send(());
+        });
+        let returned = rx.recv_timeout(std::time::Duration::from_secs(120)).is_ok();
+        let _ = crate::remove_leftovers(&prefix);
+        assert!(returned, "a wait of under a microsecond did not return");
     }
 }
