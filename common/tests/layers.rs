@@ -17,6 +17,19 @@ struct Module {
     code: String,
 }
 
+impl Module {
+    /// Its code with `super::` written out: `super::x` in `a::b` is `crate::a::x`.
+    fn absolute_code(&self) -> String {
+        let parent = self.path.rsplit_once("::").map_or("", |(p, _)| p);
+        let sup = if parent.is_empty() {
+            "crate::".to_string()
+        } else {
+            format!("crate::{parent}::")
+        };
+        self.code.replace("super::", &sup)
+    }
+}
+
 fn modules() -> Vec<Module> {
     modules_of(&Path::new(env!("CARGO_MANIFEST_DIR")).join("src"))
 }
@@ -128,14 +141,7 @@ fn graph() -> BTreeMap<String, BTreeSet<String>> {
     let known: BTreeSet<String> = mods.iter().map(|m| m.path.clone()).collect();
     mods.iter()
         .map(|m| {
-            // `super::x` in `a::b` is `crate::a::x`.
-            let parent = m.path.rsplit_once("::").map_or("", |(p, _)| p);
-            let sup = if parent.is_empty() {
-                "crate::".to_string()
-            } else {
-                format!("crate::{parent}::")
-            };
-            let mut deps = imports(&m.code.replace("super::", &sup), &known);
+            let mut deps = imports(&m.absolute_code(), &known);
             deps.remove(&m.path);
             // A layer's mod.rs declares its modules; that is not a use.
             if LAYERS.contains(&m.path.as_str()) || m.path.is_empty() {
@@ -245,13 +251,7 @@ fn no_two_modules_of_the_distributed_wing_import_each_other() {
             .iter()
             .filter(|m| !m.path.is_empty())
             .map(|m| {
-                let parent = m.path.rsplit_once("::").map_or("", |(p, _)| p);
-                let sup = if parent.is_empty() {
-                    "crate::".to_string()
-                } else {
-                    format!("crate::{parent}::")
-                };
-                let mut deps = imports_resolving(&m.code.replace("super::", &sup), &known, &items);
+                let mut deps = imports_resolving(&m.absolute_code(), &known, &items);
                 // A module's own parent declares it (and its `mod.rs` its children): not a use.
                 deps.retain(|d| {
                     !d.is_empty() && d != &m.path && !m.path.starts_with(&format!("{d}::"))
