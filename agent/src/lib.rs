@@ -121,13 +121,14 @@ pub fn run(args: Args) -> Result<ExitCode> {
     // Connected before the hello, so that the run's first round does not pay for them.
     agent.connect(&stop)?;
     wire::update_connections(&tick_sub)?;
-    let _announced = wire::announce(&node, &limits, Role::Agent, me, s.hash(), &agent.key)?;
+    let announced = wire::announce(&node, &limits, Role::Agent, me, s.hash(), &agent.key)?;
     let ticks = TickPorts {
         prefix: &args.prefix,
         coordinator_pid: args.coordinator_pid.unwrap_or(header.pid),
         ticks: &tick_sub,
         wake: &tick_listener,
         coordinator: Some(&coordinator_key),
+        announced: &announced,
     };
     Ok(
         match wire::follow_ticks(&ticks, &mut refused, &stop, &mut agent)? {

@@ -581,7 +581,7 @@ fn scripted(
     let ticks = wire::subscriber(&wire::tick_channel(&node, &limits)?, "tick", 0)?;
     let tick_ev = wire::listener(&wire::event_channel(&node, &limits, "tick.ev")?, "tick.ev")?;
     let mut attacker = Scripted::new(&node, &limits, s, &script, header.steps, ports, signing)?;
-    let _announced = wire::announce(
+    let announced = wire::announce(
         &node,
         &limits,
         Role::Attacker,
@@ -600,6 +600,7 @@ fn scripted(
         ticks: &ticks,
         wake: &tick_ev,
         coordinator: None,
+        announced: &announced,
     };
     let mut refused = wire::ControlRefusals::default();
     let followed = wire::follow_ticks(&tick_ports, &mut refused, stop, &mut attacker)?;

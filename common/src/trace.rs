@@ -41,6 +41,26 @@ pub mod flags {
     pub const SAMPLE_RESYNCED: u32 = 1 << 14;
     /// A sample failed authentication (bad tag or replayed sequence number).
     pub const SAMPLE_FORGED: u32 = 1 << 15;
+    /// Every flag by its name in outputs, in the order of its bit.
+    pub const NAMES: [(&str, u32); 16] = [
+        ("missing_sample", MISSING_SAMPLE),
+        ("measurement_rejected", MEASUREMENT_REJECTED),
+        ("saturated", SATURATED),
+        ("fuzzy_fallback", FUZZY_FALLBACK),
+        ("learning_skipped", LEARNING_SKIPPED),
+        ("measurement_missing", MEASUREMENT_MISSING),
+        ("measurement_implausible", MEASUREMENT_IMPLAUSIBLE),
+        ("measurement_inconsistent", MEASUREMENT_INCONSISTENT),
+        ("measurement_predicted", MEASUREMENT_PREDICTED),
+        ("measurement_resynced", MEASUREMENT_RESYNCED),
+        ("sample_implausible", SAMPLE_IMPLAUSIBLE),
+        ("sample_inconsistent", SAMPLE_INCONSISTENT),
+        ("sample_predicted", SAMPLE_PREDICTED),
+        ("sample_trimmed", SAMPLE_TRIMMED),
+        ("sample_resynced", SAMPLE_RESYNCED),
+        ("sample_forged", SAMPLE_FORGED),
+    ];
+
     /// Any alarm of the measurement guard.
     pub const MEASUREMENT_ALARM: u32 = MEASUREMENT_IMPLAUSIBLE | MEASUREMENT_INCONSISTENT;
     /// Any alarm of a sample guard.
@@ -208,5 +228,24 @@ impl std::fmt::Display for Divergence {
             self.robot.number(),
             self.step
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::flags;
+
+    #[test]
+    fn the_flag_names_cover_each_bit_once_in_order() {
+        for (i, (name, bit)) in flags::NAMES.iter().enumerate() {
+            assert_eq!(*bit, 1 << i, "{name}");
+        }
+        let names: std::collections::BTreeSet<&str> =
+            flags::NAMES.iter().map(|(n, _)| *n).collect();
+        assert_eq!(names.len(), flags::NAMES.len());
+        // The alarms are unions of named bits, not bits of their own.
+        let all = flags::NAMES.iter().fold(0, |a, (_, b)| a | b);
+        assert_eq!(all & flags::MEASUREMENT_ALARM, flags::MEASUREMENT_ALARM);
+        assert_eq!(all & flags::SAMPLE_ALARM, flags::SAMPLE_ALARM);
     }
 }

@@ -11,6 +11,7 @@
 //! | `inprocess` | a run in this process |
 //! | `distributed` | a run over processes: spawn the children, supervise, the summary |
 //! | `rundir` | run directories and their key files |
+//! | `provenance` | the run directory's `provenance.json`: build, command line, host, start |
 //! | `supervise` | child processes: spawn with logs, wait, stop on every exit path, say who failed |
 //! | `emulated_hosts`, `remote` | emulated hosts (network namespaces) and real machines |
 //! | `checks` | `check-graph`, `check-lmi` |
@@ -28,6 +29,7 @@ pub mod experiment;
 mod inprocess;
 mod plan;
 pub mod plots;
+mod provenance;
 pub mod remote;
 pub mod replay;
 mod run;

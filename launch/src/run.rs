@@ -104,6 +104,7 @@ fn checked_prefix(given: Option<String>, hosts: usize) -> Result<String> {
 pub(crate) fn execute(p: &Plan<'_>, stop: &AtomicBool) -> Result<ExitCode> {
     let (s, dir) = (p.s, p.dir);
     write_replacing(&dir.join("scenario.toml"), s.to_toml().as_bytes())?;
+    crate::provenance::write(dir)?;
     let script = match p.attack {
         Some(a) => {
             let script =

@@ -497,37 +497,26 @@ fn a_diverging_plant_ends_the_run_failed_with_its_summary() {
     assert!(!err.contains("wrote no final summary"), "{err}");
 }
 
-/// Rewrites `mcap` with robot `robot`'s (0-based) telemetry of `step` changed by `edit`.
-fn alter_telemetry(
-    mcap: &Path,
-    robot: u64,
-    step: u64,
-    ts_s: f64,
-    edit: impl Fn(&mut serde_json::Value),
-) {
+/// Rewrites `mcap` with robot `robot`'s telemetry of `step` changed by `edit`, every other
+/// record as it was (an MCAP writer of its own: what someone altering a file would do).
+fn alter_telemetry(mcap: &Path, robot: usize, step: u64, edit: impl Fn(&mut serde_json::Value)) {
     let bytes = std::fs::read(mcap).unwrap();
     let mut out = std::io::Cursor::new(Vec::new());
-    let mut log = recorder::MessageLog::new(&mut out, ts_s).unwrap();
+    let mut w = mcap::Writer::new(&mut out).unwrap();
+    let topic = format!("/robot/{robot}/telemetry");
     for m in mcap::MessageStream::new(&bytes).unwrap() {
-        let m = m.unwrap();
-        let mut v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-        if m.channel.topic == "/telemetry" && v["robot"] == robot && v["step"] == step {
-            edit(&mut v);
+        let mut m = m.unwrap();
+        if m.channel.topic == topic {
+            let mut v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            if v["step"] == step {
+                edit(&mut v);
+                m.data = serde_json::to_vec(&v).unwrap().into();
+            }
         }
-        let schema: &'static str = Box::leak(
-            m.channel
-                .schema
-                .as_ref()
-                .unwrap()
-                .name
-                .clone()
-                .into_boxed_str(),
-        );
-        let u = (m.log_time as f64 / (ts_s * 1e9)).round() as u64;
-        log.record(&m.channel.topic, schema, &v, common::Step(u))
-            .unwrap();
+        w.write(&m).unwrap();
     }
-    log.finish().unwrap();
+    w.finish().unwrap();
+    drop(w);
     std::fs::write(mcap, out.into_inner()).unwrap();
 }
 
@@ -550,8 +539,8 @@ fn altered_recordings_and_wrong_keys_are_refused() {
     assert_eq!(s["robots"][2]["telemetry_tags"]["verified"], 20, "{s}");
     // What robot 3's sensor read at step 10, edited: the replay would answer for a run that
     // never happened.
-    alter_telemetry(&dir.join("messages.mcap"), 2, 10, 0.05, |v| {
-        v["sensed"][0] = 0.5.into()
+    alter_telemetry(&dir.join("messages.mcap"), 3, 10, |v| {
+        v["sensed"]["position"] = 0.5.into()
     });
     let (code, _, err) = exec("launch", &["replay", &arg(&dir)]);
     assert_eq!(code, Some(2), "{err}");

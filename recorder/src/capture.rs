@@ -11,6 +11,7 @@
 //! only reads, the run's bytes are the same with it or without it. On the stop tick, a signal
 //! or an error it drains what is left and closes the file (summary section, footer, fsync).
 
+use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::PathBuf;
@@ -19,11 +20,13 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::Parser;
 
+use common::io::provenance::Provenance;
 use common::io::scenario::Scenario;
 use common::security::auth::{ControlKey, RunKey, Signer};
 use common::Step;
 use wire::{Followed, Joined, Limits, Participant, Role, Telemetry, TickPorts, RECORDER};
 
+use crate::view::HeaderView;
 use crate::{MessageLog, Taps};
 
 /// The file a recording is written to, in the run directory.
@@ -121,9 +124,13 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let tick_ev = wire::listener(&wire::event_channel(&node, &limits, "tick.ev")?, "tick.ev")?;
     let path = args.out.join(FILE);
     let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+    let mut log = MessageLog::new(BufWriter::new(file), s.run.ts_s)?;
+    log.metadata("run", run_metadata(&args, s.hash())?)?;
+    // The header it verified: the coordinator sent it once, before the recorder's tap existed.
+    log.record("/header", &HeaderView::of(&header), Step(0))?;
     let mut recording = Recording {
         taps: &taps,
-        log: MessageLog::new(BufWriter::new(file), s.run.ts_s)?,
+        log,
         ack: wire::publisher(&wire::telemetry_channel(&node, &limits)?, "telemetry")?,
         ack_ev: wire::notifier(
             &wire::event_channel(&node, &limits, "telemetry.ev")?,
@@ -133,7 +140,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     };
     wire::update_connections(&ticks)?;
     wire::update_connections(&recording.ack)?;
-    let _announced = wire::announce(
+    let announced = wire::announce(
         &node,
         &limits,
         Role::Recorder,
@@ -147,6 +154,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         ticks: &ticks,
         wake: &tick_ev,
         coordinator: Some(&coordinator),
+        announced: &announced,
     };
     let followed = wire::follow_ticks(&ports, &mut refused, &stop, &mut recording);
     // Whatever ended it, what is waiting goes in and the file is closed.
@@ -161,6 +169,28 @@ pub fn run(args: Args) -> Result<ExitCode> {
         Followed::Stopped => ExitCode::SUCCESS,
         Followed::Interrupted => ExitCode::from(common::io::exit::INTERRUPTED),
     })
+}
+
+/// The recording's `run` metadata: the scenario (the run directory's copy, as TOML) and its
+/// hash, the recorder's version, and the run's provenance (commit, dirty flag, command line,
+/// host, start) from the run directory, or this process's command line if it has none.
+fn run_metadata(args: &Args, scenario_hash: u64) -> Result<BTreeMap<String, String>> {
+    let scenario = std::fs::read_to_string(&args.scenario)
+        .with_context(|| format!("reading {}", args.scenario.display()))?;
+    let mut m = BTreeMap::from([
+        ("scenario".to_string(), scenario),
+        ("scenario_hash".into(), format!("{scenario_hash:016x}")),
+        ("recorder_version".into(), env!("CARGO_PKG_VERSION").into()),
+    ]);
+    match Provenance::read(&args.out) {
+        Some(p) => m.extend(p.entries()),
+        None => {
+            let words: Vec<String> = std::env::args().collect();
+            m.insert("commit".into(), "unknown".into());
+            m.insert("command_line".into(), serde_json::to_string(&words)?);
+        }
+    }
+    Ok(m)
 }
 
 /// Finishes the log (summary section, footer) and syncs the file.

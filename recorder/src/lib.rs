@@ -1,20 +1,25 @@
 //! The message recorder's file: every message of a run, as it crossed the wire, in MCAP
 //! (<https://mcap.dev>), the format Foxglove, PlotJuggler and rosbag2 open.
 //!
-//! One MCAP channel per iceoryx2 service ([`topic`]: `/tick`, `/telemetry`, `/edge/M/L`,
-//! `/attack/L`, ...). Messages are JSON (message encoding `json`), each channel with a JSON
-//! Schema (schema encoding `jsonschema`), the simplest pair a generic reader decodes and
-//! Foxglove plots directly. A message's JSON is its wire struct's fields by name, tags
-//! included, as serde writes them; its schema is derived from the first message of its type
-//! ([`json_schema`]), so schema and messages cannot drift apart. Log time is the simulated time
-//! of the step the message belongs to (`step * Ts`), publish time the wall clock when the
-//! recorder read it. Chunks are not compressed (no C compression library to build); a
-//! reader that wants them smaller can recompress (`mcap compress`).
+//! One MCAP channel per iceoryx2 service and sender ([`topic`]: `/tick`, `/robot/L/telemetry`,
+//! `/edge/M/L`, `/attack/L`, ...; the attacker's and the recorder's acknowledgements on
+//! `/attacker/ack` and `/recorder/ack`). Messages are JSON (message encoding `json`), each
+//! channel with the JSON Schema of its recorded form (schema encoding `jsonschema`, from
+//! [`view`]'s types: descriptions, units, enum names), the pair Foxglove decodes and plots
+//! directly. Robots are numbered 1 to N in topics and payloads alike. Log time and publish time
+//! are both the simulated time of the step the message belongs to (`step * Ts`, from 0; every
+//! payload also carries it as `time_s`), but never later than the tick it was read at (a
+//! forged claim of a later step is logged when it came; attack commands when they came, the
+//! step they apply from in the payload) and never earlier than the latest on its channel (a
+//! replayed sample of an older step is logged at that latest time, its own step in its
+//! payload). Chunks are zstd-compressed. A metadata
+//! record `run` holds the scenario, the command line, the commit and the crate version.
 
 use std::collections::{BTreeMap, HashMap};
 use std::io::{Seek, Write};
-use std::time::{SystemTime, UNIX_EPOCH};
 
+use schemars::generate::SchemaSettings;
+use schemars::JsonSchema;
 use serde::Serialize;
 use serde_json::{json, Value};
 use thiserror::Error;
@@ -25,6 +30,7 @@ pub mod capture;
 pub mod counterfactual;
 pub mod read;
 mod taps;
+pub mod view;
 pub use taps::Taps;
 
 /// Errors of the message log.
@@ -43,7 +49,7 @@ pub enum RecordError {
     #[error("encoding a message of {schema} as JSON")]
     Json {
         /// The message's type.
-        schema: &'static str,
+        schema: String,
         /// Cause.
         source: serde_json::Error,
     },
@@ -54,37 +60,15 @@ pub fn topic(service: &str) -> String {
     format!("/{}", service.replace('.', "/"))
 }
 
-/// A JSON Schema (draft 2020-12) of the values shaped like `example`: objects by their keys,
-/// arrays by their first item, numbers as `integer` where serde wrote an integer.
-pub fn json_schema(example: &Value) -> Value {
-    match example {
-        Value::Null => json!({ "type": "null" }),
-        Value::Bool(_) => json!({ "type": "boolean" }),
-        Value::Number(n) if n.is_f64() => json!({ "type": "number" }),
-        Value::Number(_) => json!({ "type": "integer" }),
-        Value::String(_) => json!({ "type": "string" }),
-        Value::Array(items) => match items.first() {
-            Some(first) => json!({
-                "type": "array",
-                "items": json_schema(first),
-                "minItems": items.len(),
-                "maxItems": items.len(),
-            }),
-            None => json!({ "type": "array" }),
-        },
-        Value::Object(fields) => {
-            let properties: serde_json::Map<String, Value> = fields
-                .iter()
-                .map(|(k, v)| (k.clone(), json_schema(v)))
-                .collect();
-            let required: Vec<&String> = fields.keys().collect();
-            json!({
-                "type": "object",
-                "properties": properties,
-                "required": required,
-            })
-        }
-    }
+/// The JSON Schema (draft 2020-12) of `V`'s recorded form, everything inline (one document per
+/// channel), titled with the type's name.
+pub fn schema_of<V: JsonSchema>() -> Value {
+    let generator = SchemaSettings::draft2020_12()
+        .with(|s| s.inline_subschemas = true)
+        .into_generator();
+    let mut schema = generator.into_root_schema_for::<V>().to_value();
+    schema["title"] = json!(V::schema_name());
+    schema
 }
 
 /// An MCAP file being written: channels opened as their first message comes, messages counted
@@ -92,8 +76,9 @@ pub fn json_schema(example: &Value) -> Value {
 pub struct MessageLog<W: Write + Seek> {
     writer: mcap::Writer<W>,
     ts_s: f64,
-    schemas: HashMap<&'static str, u16>,
-    channels: HashMap<String, u16>,
+    schemas: HashMap<String, u16>,
+    /// Per topic: its channel and the latest log time on it.
+    channels: HashMap<String, (u16, u64)>,
     counts: BTreeMap<String, u64>,
 }
 
@@ -107,10 +92,19 @@ impl<W: Write + Seek> std::fmt::Debug for MessageLog<W> {
 }
 
 impl<W: Write + Seek> MessageLog<W> {
-    /// A log on `out` for a run of sampling time `ts_s`.
+    /// A log on `out` for a run of sampling time `ts_s` (zstd chunks, compressed on this
+    /// thread).
     pub fn new(out: W, ts_s: f64) -> Result<Self, RecordError> {
+        let writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_threads(0)
+            .library(format!(
+                "secure-consensus recorder {}",
+                env!("CARGO_PKG_VERSION")
+            ))
+            .create(out)?;
         Ok(Self {
-            writer: mcap::Writer::new(out)?,
+            writer,
             ts_s,
             schemas: HashMap::new(),
             channels: HashMap::new(),
@@ -118,60 +112,77 @@ impl<W: Write + Seek> MessageLog<W> {
         })
     }
 
-    /// Writes `message` (of type `schema`, say `Tick`) on `topic` as part of step `step`.
-    pub fn record<T: Serialize>(
+    /// The run's sampling time (s).
+    pub fn ts_s(&self) -> f64 {
+        self.ts_s
+    }
+
+    /// Writes `message` on `topic` as part of step `step`.
+    pub fn record<V: Serialize + JsonSchema>(
         &mut self,
         topic: &str,
-        schema: &'static str,
-        message: &T,
+        message: &V,
         step: Step,
     ) -> Result<(), RecordError> {
-        let value =
-            serde_json::to_value(message).map_err(|source| RecordError::Json { schema, source })?;
-        let channel_id = self.channel(topic, schema, &value)?;
-        let data =
-            serde_json::to_vec(&value).map_err(|source| RecordError::Json { schema, source })?;
+        let data = serde_json::to_vec(message).map_err(|source| RecordError::Json {
+            schema: V::schema_name().into_owned(),
+            source,
+        })?;
+        let channel = self.channel::<V>(topic)?;
+        let time = self.log_time(topic, step);
         let count = self.counts.entry(topic.to_string()).or_insert(0);
         *count += 1;
-        let wall = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64);
         let header = mcap::records::MessageHeader {
-            channel_id,
+            channel_id: channel,
             sequence: *count as u32,
-            log_time: (step.0 as f64 * self.ts_s * 1e9).round() as u64,
-            publish_time: wall,
+            log_time: time,
+            publish_time: time,
         };
         self.writer.write_to_known_channel(&header, &data)?;
         Ok(())
     }
 
-    /// The channel of `topic`, opened (with its type's schema, from `example`) if new.
-    fn channel(
-        &mut self,
-        topic: &str,
-        schema: &'static str,
-        example: &Value,
-    ) -> Result<u16, RecordError> {
-        if let Some(&id) = self.channels.get(topic) {
+    /// Step `step`'s time in ns, or `topic`'s latest log time if that is later (kept).
+    fn log_time(&mut self, topic: &str, step: Step) -> u64 {
+        let own = (step.0 as f64 * self.ts_s * 1e9).round() as u64;
+        let latest = &mut self.channels.get_mut(topic).expect("opened before").1;
+        *latest = (*latest).max(own);
+        *latest
+    }
+
+    /// The channel of `topic`, opened (with `V`'s schema) if new.
+    fn channel<V: JsonSchema>(&mut self, topic: &str) -> Result<u16, RecordError> {
+        if let Some(&(id, _)) = self.channels.get(topic) {
             return Ok(id);
         }
-        let schema_id = match self.schemas.get(schema) {
+        let name = V::schema_name().into_owned();
+        let schema_id = match self.schemas.get(&name) {
             Some(&id) => id,
             None => {
-                let mut s = json_schema(example);
-                s["title"] = json!(schema);
-                let bytes = serde_json::to_vec(&s).expect("a JSON value always encodes");
-                let id = self.writer.add_schema(schema, "jsonschema", &bytes)?;
-                self.schemas.insert(schema, id);
+                let bytes = serde_json::to_vec(&schema_of::<V>()).expect("a JSON value encodes");
+                let id = self.writer.add_schema(&name, "jsonschema", &bytes)?;
+                self.schemas.insert(name, id);
                 id
             }
         };
         let id = self
             .writer
             .add_channel(schema_id, topic, "json", &BTreeMap::new())?;
-        self.channels.insert(topic.to_string(), id);
+        self.channels.insert(topic.to_string(), (id, 0));
         Ok(id)
+    }
+
+    /// Writes a metadata record `name` (strings by key).
+    pub fn metadata(
+        &mut self,
+        name: &str,
+        entries: BTreeMap<String, String>,
+    ) -> Result<(), RecordError> {
+        self.writer.write_metadata(&mcap::records::Metadata {
+            name: name.to_string(),
+            metadata: entries,
+        })?;
+        Ok(())
     }
 
     /// Messages written so far, per topic.
@@ -190,6 +201,7 @@ impl<W: Write + Seek> MessageLog<W> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::view::{SampleView, TelemetryView, TickView};
     use common::security::auth::TAG_LEN;
     use std::io::Cursor;
     use wire::{Telemetry, Tick, TickCommand, WireSample};
@@ -214,70 +226,115 @@ mod tests {
     }
 
     #[test]
-    fn a_schema_describes_its_example() {
-        let s = json_schema(&json!({"step": 3, "state": [0.5, 1.0], "ok": true}));
-        assert_eq!(s["type"], "object");
-        assert_eq!(s["properties"]["step"]["type"], "integer");
-        assert_eq!(s["properties"]["state"]["type"], "array");
-        assert_eq!(s["properties"]["state"]["items"]["type"], "number");
-        assert_eq!(s["properties"]["state"]["minItems"], 2);
-        assert_eq!(s["properties"]["ok"]["type"], "boolean");
-        assert_eq!(s["required"], json!(["ok", "state", "step"]));
+    fn a_schema_describes_the_recorded_form() {
+        let s = schema_of::<TelemetryView>();
+        assert_eq!(s["title"], "Telemetry");
+        assert!(!s.to_string().contains("$ref"), "{s}");
+        let p = &s["properties"];
+        // Enum codes by name, each with its meaning.
+        let offline = p["mpc"]["oneOf"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|v| v["const"] == "offline")
+            .expect("offline is a status");
+        assert!(offline["description"].as_str().unwrap().contains("offline"));
+        let position = &p["state"]["properties"]["position"];
+        assert_eq!(position["type"], json!(["number", "null"]));
+        assert!(position["description"].as_str().unwrap().contains("(m)"));
+        let flags = p["flags"]["description"].as_str().unwrap();
+        for (name, bit) in common::trace::flags::NAMES {
+            assert!(flags.contains(&format!("{bit} {name}")), "{flags}");
+        }
+        assert!(p["robot"]["description"]
+            .as_str()
+            .unwrap()
+            .contains("1 to N"));
+        assert_eq!(p["robot"]["minimum"], 1);
+        let required: Vec<&str> = s["required"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|k| k.as_str().unwrap())
+            .collect();
+        assert!(required.contains(&"d") && required.contains(&"tag"));
     }
 
     #[test]
     fn an_mcap_reader_decodes_what_the_log_wrote() {
         let mut buf = Cursor::new(Vec::new());
         let mut log = MessageLog::new(&mut buf, 0.05).unwrap();
+        log.metadata("run", [("commit".to_string(), "abc".to_string())].into())
+            .unwrap();
         for u in 0..3u64 {
-            log.record("/tick", "Tick", &Tick::new(u, TickCommand::Step), Step(u))
-                .unwrap();
-            log.record("/edge/1/2", "WireSample", &sample(u), Step(u))
+            let tick = TickView::of(&Tick::new(u, TickCommand::Step), 0.05);
+            log.record("/tick", &tick, Step(u)).unwrap();
+            log.record("/edge/1/2", &SampleView::of(&sample(u), 0.05), Step(u))
                 .unwrap();
             let mut t = Telemetry::ack(u, common::RobotId(1));
             t.d = [0.125, -0.5];
-            log.record("/telemetry", "Telemetry", &t, Step(u)).unwrap();
+            log.record("/robot/2/telemetry", &TelemetryView::of(&t, 0.05), Step(u))
+                .unwrap();
         }
+        // A replayed sample of step 0 after step 2's: logged at its channel's latest time.
+        log.record("/edge/1/2", &SampleView::of(&sample(0), 0.05), Step(0))
+            .unwrap();
         let counts = log.counts().clone();
-        assert_eq!(counts.values().sum::<u64>(), 9);
+        assert_eq!(counts.values().sum::<u64>(), 10);
         assert_eq!(log.finish().unwrap().0, counts);
         let bytes = buf.into_inner();
 
         let mut seen: BTreeMap<String, u64> = BTreeMap::new();
+        let mut latest: BTreeMap<String, u64> = BTreeMap::new();
         for m in mcap::MessageStream::new(&bytes).unwrap() {
             let m = m.unwrap();
-            *seen.entry(m.channel.topic.clone()).or_insert(0) += 1;
+            let topic = m.channel.topic.clone();
+            *seen.entry(topic.clone()).or_insert(0) += 1;
             assert_eq!(m.channel.message_encoding, "json");
-            let schema = m
-                .channel
-                .schema
-                .as_ref()
-                .expect("every channel has a schema");
+            let schema = m.channel.schema.as_ref().expect("a schema");
             assert_eq!(schema.encoding, "jsonschema");
             let schema: Value = serde_json::from_slice(&schema.data).unwrap();
             let v: Value = serde_json::from_slice(&m.data).unwrap();
-            // Every field the schema requires is there, and nothing else.
-            let keys: Vec<&String> = v.as_object().unwrap().keys().collect();
-            let required: Vec<&str> = schema["required"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|k| k.as_str().unwrap())
-                .collect();
-            assert_eq!(keys, required, "{}", m.channel.topic);
+            // Every field is one the schema names.
+            for k in v.as_object().unwrap().keys() {
+                assert!(schema["properties"].get(k).is_some(), "{topic}: {k}");
+            }
+            assert_eq!(m.publish_time, m.log_time);
+            let previous = latest.insert(topic.clone(), m.log_time).unwrap_or(0);
+            assert!(m.log_time >= previous, "{topic}");
             let step = v["step"].as_u64().unwrap();
-            assert_eq!(m.log_time, (step as f64 * 0.05 * 1e9).round() as u64);
-            match m.channel.topic.as_str() {
+            let own = (step as f64 * 0.05 * 1e9).round() as u64;
+            assert_eq!(m.log_time, own.max(previous));
+            match topic.as_str() {
                 "/edge/1/2" => {
-                    assert_eq!(schema["title"], "WireSample");
-                    assert_eq!(v["state"], json!([0.25 * step as f64, -1.5]));
-                    assert_eq!(v["tag"].as_array().unwrap().len(), TAG_LEN);
+                    assert_eq!(schema["title"], "Sample");
+                    assert_eq!(v["state"]["position"], json!(0.25 * step as f64));
+                    assert_eq!(v["from"], 1);
                 }
-                "/telemetry" => assert_eq!(v["d"], json!([0.125, -0.5])),
-                "/tick" => assert_eq!(v["command"], TickCommand::Step as u8),
+                "/robot/2/telemetry" => {
+                    assert_eq!(v["d"]["position"], 0.125);
+                    assert_eq!(v["robot"], 2);
+                }
+                "/tick" => assert_eq!(v["command"], "step"),
                 other => panic!("unexpected topic {other}"),
             }
         }
         assert_eq!(seen, counts);
+        let mut chunks = 0;
+        let mut metadata = Vec::new();
+        for r in mcap::read::LinearReader::new(&bytes).unwrap() {
+            match r.unwrap() {
+                mcap::records::Record::Chunk { header, .. } => {
+                    assert_eq!(header.compression, "zstd");
+                    chunks += 1;
+                }
+                mcap::records::Record::Metadata(m) => metadata.push(m),
+                _ => {}
+            }
+        }
+        assert!(chunks > 0);
+        assert_eq!(metadata.len(), 1);
+        assert_eq!(metadata[0].name, "run");
+        assert_eq!(metadata[0].metadata["commit"], "abc");
     }
 }

@@ -1,5 +1,6 @@
 //! Reading a recording back: one robot's inputs and decisions, from `messages.mcap`.
 //!
+//! Messages are read as their recorded forms ([`crate::view`]) and taken back to the wire's.
 //! JSON writes NaN and infinities as `null`; they come back as NaN. A robot's telemetry is
 //! checked against its tag (under the robot's key, derived from the recording's `run.key`):
 //! a message that does not verify was altered after the run and is refused (its step is
@@ -8,13 +9,11 @@
 
 use std::collections::BTreeMap;
 
-use serde_json::Value;
-
 use common::security::auth::ControlKey;
-use common::security::sample::{NeighbourSample, Origin};
-use common::{RobotId, State, Step};
-use wire::Telemetry;
+use common::security::sample::NeighbourSample;
+use common::{RobotId, State};
 
+use crate::view::{SampleView, TelemetryView};
 use crate::RecordError;
 
 /// One robot's row of one step, as its telemetry recorded it.
@@ -66,73 +65,6 @@ pub struct TagCheck {
     pub refused: Vec<u64>,
 }
 
-/// A recorded telemetry message back as the wire's struct, and whether any of its numbers
-/// was written as `null` (taken as NaN); `None` if a field is missing.
-fn telemetry(v: &Value) -> Option<(Telemetry, bool)> {
-    let nulls = std::cell::Cell::new(false);
-    let num = |x: &Value| {
-        nulls.set(nulls.get() || x.is_null());
-        f(x)
-    };
-    let floats = |k: &str, out: &mut [f64]| -> Option<()> {
-        let a = v[k].as_array().filter(|a| a.len() == out.len())?;
-        for (o, x) in out.iter_mut().zip(a) {
-            *o = num(x);
-        }
-        Some(())
-    };
-    let small = |k: &str| -> Option<u32> { int(&v[k]).and_then(|n| u32::try_from(n).ok()) };
-    let byte = |k: &str| -> Option<u8> { int(&v[k]).and_then(|n| u8::try_from(n).ok()) };
-    let mut t = Telemetry::ack(
-        int(&v["step"])?,
-        RobotId(u16::try_from(int(&v["robot"])?).ok()?),
-    );
-    t.mpc = byte("mpc")?;
-    t.solve_attempted = byte("solve_attempted")?;
-    t.solve_ok = byte("solve_ok")?;
-    t.flags = small("flags")?;
-    t.solve_us = small("solve_us")?;
-    t.solve_iterations = small("solve_iterations")?;
-    floats("state", &mut t.state)?;
-    floats("measured", &mut t.measured)?;
-    floats("sensed", &mut t.sensed)?;
-    floats("input", &mut t.input)?;
-    floats("d", &mut t.d)?;
-    floats("model", &mut t.model)?;
-    let refused = v["refused"]
-        .as_array()
-        .filter(|a| a.len() == t.refused.len())?;
-    for (o, x) in t.refused.iter_mut().zip(refused) {
-        *o = u32::try_from(int(x)?).ok()?;
-    }
-    let c = &v["commands"];
-    let count = |k: &str| int(&c[k]).and_then(|n| u32::try_from(n).ok());
-    t.commands = wire::CommandCounts {
-        applied: count("applied")?,
-        not_applied: count("not_applied")?,
-        forged: count("forged")?,
-        replayed: count("replayed")?,
-        malformed: count("malformed")?,
-    };
-    let tag = v["tag"].as_array().filter(|a| a.len() == t.tag.len())?;
-    for (o, x) in t.tag.iter_mut().zip(tag) {
-        *o = u8::try_from(int(x)?).ok()?;
-    }
-    Some((t, nulls.get()))
-}
-
-fn f(v: &Value) -> f64 {
-    v.as_f64().unwrap_or(f64::NAN)
-}
-
-fn pair(v: &Value) -> [f64; 2] {
-    [f(&v[0]), f(&v[1])]
-}
-
-fn int(v: &Value) -> Option<u64> {
-    v.as_u64()
-}
-
 /// Robot `l`'s rows and received samples in an MCAP recording, its telemetry checked under
 /// `key` (robot `l`'s control key); messages of other robots and of other kinds are skipped,
 /// malformed ones are an error.
@@ -143,66 +75,48 @@ pub fn robot_recording(
 ) -> Result<RobotRecording, RecordError> {
     let mut out = RobotRecording::default();
     let malformed = |topic: &str| RecordError::Malformed(topic.to_string());
+    let telemetry_topic = format!("/robot/{}/telemetry", l.number());
     let to_suffix = format!("/{}", l.number());
     for m in mcap::MessageStream::new(bytes)? {
         let m = m?;
         let topic = m.channel.topic.as_str();
-        let v: Value = serde_json::from_slice(&m.data).map_err(|_| malformed(topic))?;
-        if topic == "/telemetry" {
-            if int(&v["robot"]) != Some(u64::from(l.0)) {
+        if topic == telemetry_topic {
+            let v: TelemetryView = serde_json::from_slice(&m.data).map_err(|_| malformed(topic))?;
+            let t = v.to_wire().ok_or_else(|| malformed(topic))?;
+            if t.robot != l.0 {
+                return Err(malformed(topic));
+            }
+            if wire::verify(&t, key) {
+                out.tags.verified += 1;
+            } else if v.has_null() {
+                out.tags.unverifiable.push(t.step);
+            } else {
+                out.tags.refused.push(t.step);
                 continue;
             }
-            let (t, nulls) = telemetry(&v).ok_or_else(|| malformed(topic))?;
-            if !wire::verify(&t, key) {
-                match nulls {
-                    true => out.tags.unverifiable.push(t.step),
-                    false => {
-                        out.tags.refused.push(t.step);
-                        continue;
-                    }
-                }
-            } else {
-                out.tags.verified += 1;
-            }
-            let sensed = pair(&v["sensed"]);
             let row = RecordedRow {
-                sensed: sensed
+                sensed: t
+                    .sensed
                     .iter()
                     .all(|x| !x.is_nan())
-                    .then(|| State::new(sensed[0], sensed[1])),
-                input: [f(&v["input"][0]), f(&v["input"][1]), f(&v["input"][2])],
-                d: pair(&v["d"]),
-                flags: int(&v["flags"]).ok_or_else(|| malformed(topic))? as u32,
-                mpc: int(&v["mpc"]).ok_or_else(|| malformed(topic))? as u8,
+                    .then(|| State::new(t.sensed[0], t.sensed[1])),
+                input: t.input,
+                d: t.d,
+                flags: t.flags,
+                mpc: t.mpc,
             };
-            let step = int(&v["step"]).ok_or_else(|| malformed(topic))?;
-            out.rows.insert(step, row);
+            out.rows.insert(t.step, row);
         } else if let Some(edge) = topic.strip_prefix("/edge/") {
             let Some(from) = edge.strip_suffix(&to_suffix) else {
                 continue;
             };
             let from: u16 = from.parse().map_err(|_| malformed(topic))?;
-            let tag: Vec<u8> = v["tag"]
-                .as_array()
-                .ok_or_else(|| malformed(topic))?
-                .iter()
-                .map(|b| b.as_u64().unwrap_or(0) as u8)
-                .collect();
-            let sample = NeighbourSample {
-                from: RobotId(int(&v["from"]).ok_or_else(|| malformed(topic))? as u16),
-                step: Step(int(&v["step"]).ok_or_else(|| malformed(topic))?),
-                state: {
-                    let s = pair(&v["state"]);
-                    State::new(s[0], s[1])
-                },
-                seq: int(&v["seq"]).ok_or_else(|| malformed(topic))?,
-                tag: tag.try_into().map_err(|_| malformed(topic))?,
-                origin: Origin::from_u8(int(&v["origin"]).unwrap_or(0) as u8),
-            };
+            let v: SampleView = serde_json::from_slice(&m.data).map_err(|_| malformed(topic))?;
+            let w = v.to_wire().ok_or_else(|| malformed(topic))?;
             out.samples.push(RecordedSample {
                 edge_from: RobotId(from.checked_sub(1).ok_or_else(|| malformed(topic))?),
-                sample,
-                to: int(&v["to"]).ok_or_else(|| malformed(topic))? as u16,
+                sample: w.to_sample(),
+                to: w.to,
             });
         }
     }

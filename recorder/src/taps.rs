@@ -1,22 +1,24 @@
 //! The recorder's ears: a subscriber on every service of a run, drained into a
-//! [`MessageLog`]. They only read: a run's processes cannot tell whether they are there, beyond
-//! one more subscriber on each service (the services leave room for it).
+//! [`MessageLog`], each message in its recorded form ([`crate::view`]) on its sender's channel.
+//! They only read: a run's processes cannot tell whether they are there, beyond one more
+//! subscriber on each service (the services leave room for it).
 
 use std::io::{Seek, Write};
 
 use common::math::graph::Graph;
 use common::Step;
 use wire::{
-    AttackCommand, Header, Hello, IpcNode, Limits, ProtocolError, SubscriberOf, Telemetry, Tick,
-    WireSample,
+    AttackCommand, Hello, IpcNode, Limits, ProtocolError, SubscriberOf, Telemetry, Tick,
+    WireSample, ATTACKER, RECORDER,
 };
 
+use crate::view::{AckView, AttackView, HelloView, SampleView, TelemetryView, TickView};
 use crate::{topic, MessageLog, RecordError};
 
-/// A subscriber on every service of a run but the reports: header, hello, tick, telemetry,
-/// every edge of the graph and every robot's attack port.
+/// A subscriber on every service of a run but the header (the recorder records the one it
+/// verified) and the reports: hello, tick, telemetry, every edge of the graph and every
+/// robot's attack port.
 pub struct Taps {
-    header: SubscriberOf<Header>,
     hello: SubscriberOf<Hello>,
     tick: SubscriberOf<Tick>,
     telemetry: SubscriberOf<Telemetry>,
@@ -24,6 +26,8 @@ pub struct Taps {
     edges: Vec<(String, SubscriberOf<WireSample>)>,
     /// `(topic, subscriber)` per robot.
     attacks: Vec<(String, SubscriberOf<AttackCommand>)>,
+    /// Each robot's telemetry topic, `/robot/L/telemetry`.
+    telemetry_topics: Vec<String>,
 }
 
 impl std::fmt::Debug for Taps {
@@ -37,8 +41,9 @@ impl std::fmt::Debug for Taps {
 
 impl Taps {
     /// Opens the services of a run of `graph` (with the run's `limits`) and subscribes to
-    /// each; the header's history (1) is asked for, so a recorder that starts after the
-    /// coordinator still records it.
+    /// each; the hellos' history (1 per participant) is asked for, so that the hellos sent
+    /// before the recorder joined reach it when their senders offer them again at the first
+    /// tick ([`wire::Announced::offer_again`]).
     pub fn open(node: &IpcNode, limits: &Limits, graph: &Graph) -> Result<Self, ProtocolError> {
         let mut edges = Vec::new();
         for (from, to) in graph.edges() {
@@ -54,18 +59,19 @@ impl Taps {
             attacks.push((topic(&name), wire::subscriber(&f, &name, 0)?));
         }
         Ok(Self {
-            header: wire::subscriber(&wire::header_channel(node, limits)?, "header", 1)?,
-            hello: wire::subscriber(&wire::hello_channel(node, limits)?, "hello", 0)?,
+            hello: wire::subscriber(&wire::hello_channel(node, limits)?, "hello", 1)?,
             tick: wire::subscriber(&wire::tick_channel(node, limits)?, "tick", 0)?,
             telemetry: wire::subscriber(&wire::telemetry_channel(node, limits)?, "telemetry", 0)?,
             edges,
             attacks,
+            telemetry_topics: (1..=graph.robots())
+                .map(|l| format!("/robot/{l}/telemetry"))
+                .collect(),
         })
     }
 
     /// Connects every subscriber to the publishers that appeared since it last looked.
     pub fn connect(&self) -> Result<(), ProtocolError> {
-        wire::update_connections(&self.header)?;
         wire::update_connections(&self.hello)?;
         wire::update_connections(&self.tick)?;
         wire::update_connections(&self.telemetry)?;
@@ -78,45 +84,81 @@ impl Taps {
         Ok(())
     }
 
-    /// Writes every message waiting on every service into `log`, each at its own step (a
-    /// tick's, a sample's measurement step, a telemetry row's, the step an attack command
-    /// applies from); the header, hellos and commands that apply at once at `u`. Returns how
-    /// many.
+    /// Writes every message waiting on every service at tick `u` into `log`, each at its own
+    /// step (a tick's, a sample's measurement step, a telemetry row's) unless that is past `u`
+    /// (a forged claim of a later step: logged at `u`, when it came); hellos at step 0, attack
+    /// commands at `u` (the step they apply from is in the payload). They go in in the order of
+    /// those steps (stable), so that a file's log times grow from one drain to the next as well
+    /// as on each channel. Returns how many.
     pub fn drain_into<W: Write + Seek>(
         &self,
         log: &mut MessageLog<W>,
         u: Step,
     ) -> Result<u64, RecordError> {
-        let mut n = 0;
-        for m in wire::drain(&self.header)? {
-            log.record("/header", "Header", &m, u)?;
-            n += 1;
-        }
+        let mut drained: Vec<(Step, Drained<'_>)> = Vec::new();
         for m in wire::drain(&self.hello)? {
-            log.record("/hello", "Hello", &m, u)?;
-            n += 1;
+            drained.push((Step(0), Drained::Hello(m)));
         }
         for m in wire::drain(&self.tick)? {
-            log.record("/tick", "Tick", &m, Step(m.step))?;
-            n += 1;
+            drained.push((Step(m.step.min(u.0)), Drained::Tick(m)));
         }
         for (topic, s) in &self.edges {
             for m in wire::drain(s)? {
-                log.record(topic, "WireSample", &m, Step(m.step))?;
-                n += 1;
+                drained.push((Step(m.step.min(u.0)), Drained::Sample(topic, m)));
             }
         }
         for (topic, s) in &self.attacks {
             for m in wire::drain(s)? {
-                let at = if m.step == 0 { u } else { Step(m.step) };
-                log.record(topic, "AttackCommand", &m, at)?;
-                n += 1;
+                drained.push((u, Drained::Attack(topic, m)));
             }
         }
         for m in wire::drain(&self.telemetry)? {
-            log.record("/telemetry", "Telemetry", &m, Step(m.step))?;
-            n += 1;
+            drained.push((Step(m.step.min(u.0)), Drained::Telemetry(m)));
         }
-        Ok(n)
+        drained.sort_by_key(|(at, _)| *at);
+        let ts = log.ts_s();
+        for (at, m) in &drained {
+            match m {
+                Drained::Hello(m) => log.record("/hello", &HelloView::of(m), *at)?,
+                Drained::Tick(m) => log.record("/tick", &TickView::of(m, ts), *at)?,
+                Drained::Sample(topic, m) => log.record(topic, &SampleView::of(m, ts), *at)?,
+                Drained::Attack(topic, m) => log.record(topic, &AttackView::of(m), *at)?,
+                Drained::Telemetry(m) => self.record_telemetry(log, m, *at)?,
+            }
+        }
+        Ok(drained.len() as u64)
     }
+
+    /// A telemetry message on its sender's channel: a robot's row on `/robot/L/telemetry`, an
+    /// acknowledgement on `/attacker/ack` or `/recorder/ack`, anything else (an id that is
+    /// none of these) on `/telemetry/other`.
+    fn record_telemetry<W: Write + Seek>(
+        &self,
+        log: &mut MessageLog<W>,
+        m: &Telemetry,
+        at: Step,
+    ) -> Result<(), RecordError> {
+        let ts = log.ts_s();
+        match m.robot {
+            r if r == ATTACKER.0 => log.record("/attacker/ack", &AckView::of(m, ts), at),
+            r if r == RECORDER.0 => log.record("/recorder/ack", &AckView::of(m, ts), at),
+            r => {
+                let topic = self
+                    .telemetry_topics
+                    .get(usize::from(r))
+                    .map_or("/telemetry/other", String::as_str);
+                log.record(topic, &TelemetryView::of(m, ts), at)
+            }
+        }
+    }
+}
+
+/// A message drained from one of the taps, with its channel's topic where the service has one
+/// per edge or robot.
+enum Drained<'a> {
+    Hello(Hello),
+    Tick(Tick),
+    Sample(&'a str, WireSample),
+    Attack(&'a str, AttackCommand),
+    Telemetry(Telemetry),
 }

@@ -83,19 +83,27 @@ fn the_taps_record_every_message_of_every_service_beside_the_runs_own_subscriber
             let mut t = Telemetry::ack(u, RobotId::from_index(l));
             t.d = [l as f64, -(u as f64)];
             wire::send(&telemetry, None, t).unwrap();
-            *sent.entry("/telemetry".into()).or_default() += 1;
+            *sent
+                .entry(format!("/robot/{}/telemetry", l + 1))
+                .or_default() += 1;
         }
+        // The recorder's own acknowledgement goes on a channel of its own.
+        wire::send(&telemetry, None, Telemetry::ack(u, wire::RECORDER)).unwrap();
+        *sent.entry("/recorder/ack".into()).or_default() += 1;
         let n = taps.drain_into(&mut log, Step(u)).unwrap();
         assert_eq!(
             n,
-            1 + edges.len() as u64 + graph.robots() as u64,
+            2 + edges.len() as u64 + graph.robots() as u64,
             "step {u}"
         );
     }
     let (counts, _) = log.finish().unwrap();
     assert_eq!(counts, sent);
     // The run's own subscribers got everything too.
-    assert_eq!(wire::drain(&coordinator).unwrap().len(), 3 * graph.robots());
+    assert_eq!(
+        wire::drain(&coordinator).unwrap().len(),
+        3 * (graph.robots() + 1)
+    );
     assert_eq!(wire::drain(&receiver).unwrap().len(), 3);
     assert_eq!(wire::drain(&overhear).unwrap().len(), 3);
 
@@ -108,10 +116,20 @@ fn the_taps_record_every_message_of_every_service_beside_the_runs_own_subscriber
         let step = v["step"].as_u64().unwrap();
         assert_eq!(m.log_time, (step as f64 * 0.05 * 1e9).round() as u64);
         if m.channel.topic == format!("/edge/{}/{}", from0.number(), to0.number()) {
-            assert_eq!(v["from"], from0.0);
-            assert_eq!(v["state"][0], from0.0 as f64 + 0.5);
+            // Robots by number, states by name.
+            assert_eq!(v["from"], from0.number());
+            assert_eq!(v["state"]["position"], from0.0 as f64 + 0.5);
+        }
+        if let Some(l) = m
+            .channel
+            .topic
+            .strip_prefix("/robot/")
+            .and_then(|t| t.strip_suffix("/telemetry"))
+        {
+            assert_eq!(v["robot"].to_string(), l);
+            assert_eq!(v["d"]["position"], l.parse::<f64>().unwrap() - 1.0);
         }
     }
     assert_eq!(read, sent);
-    assert_eq!(read.len(), 2 + edges.len());
+    assert_eq!(read.len(), 2 + edges.len() + graph.robots());
 }

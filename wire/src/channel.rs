@@ -65,11 +65,13 @@ pub fn header_channel(node: &Node<Ipc>, l: &Limits) -> Result<PubSub<Header>, Pr
         .map_err(|e| ipc_err("opening header")(e))
 }
 
-/// The hello channel.
+/// The hello channel. Each participant's publisher keeps its hello as history (1), handed to a
+/// subscriber that joins later (the recorder) when the publisher next updates its connections:
+/// [`crate::Announced::offer_again`], at the first tick.
 pub fn hello_channel(node: &Node<Ipc>, l: &Limits) -> Result<PubSub<Hello>, ProtocolError> {
     node.service_builder(&service_name("hello")?)
         .publish_subscribe::<Hello>()
-        .history_size(0)
+        .history_size(1)
         .subscriber_max_buffer_size(l.nodes() * 2)
         .enable_safe_overflow(true)
         .max_publishers(l.nodes())

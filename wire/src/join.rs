@@ -75,8 +75,16 @@ pub fn await_header(
 /// The ports a participant announced itself with; keep it alive for the run (a publisher's
 /// samples can go with it).
 pub struct Announced {
-    _publisher: PublisherOf<Hello>,
+    publisher: PublisherOf<Hello>,
     _notifier: NotifierPort,
+}
+
+impl Announced {
+    /// Hands the hello, as history, to the subscribers that joined since it was sent (the
+    /// recorder, whose hello comes before the first tick: this at the first tick reaches it).
+    pub fn offer_again(&self) -> Result<(), ProtocolError> {
+        crate::update_connections(&self.publisher)
+    }
 }
 
 impl std::fmt::Debug for Announced {
@@ -106,7 +114,7 @@ pub fn announce(
     };
     send(&publisher, Some(&notifier), sign(hello, key))?;
     Ok(Announced {
-        _publisher: publisher,
+        publisher,
         _notifier: notifier,
     })
 }

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use common::security::auth::{ControlKey, ControlRefusals};
 use common::Step;
 
-use crate::{ListenerPort, SubscriberOf, Tick, TickCommand};
+use crate::{Announced, ListenerPort, SubscriberOf, Tick, TickCommand};
 
 /// What a participant does when the coordinator asks.
 pub trait Participant {
@@ -43,6 +43,8 @@ pub struct TickPorts<'a> {
     /// The coordinator's key, if the participant holds it: ticks that do not verify are
     /// refused and counted in `refused`. Without it, ticks are taken as they come.
     pub coordinator: Option<&'a ControlKey>,
+    /// The participant's hello, offered again at the first tick ([`Announced::offer_again`]).
+    pub announced: &'a Announced,
 }
 
 /// Follows the coordinator's ticks until it says stop or `stop` is raised: every step up to
@@ -85,6 +87,9 @@ pub fn follow_ticks(
                 Ok(TickCommand::Stop) => return Ok(Followed::Stopped),
                 Ok(TickCommand::Report) => p.report(refused)?,
                 Ok(TickCommand::Step) => {
+                    if next == 0 {
+                        ports.announced.offer_again()?;
+                    }
                     while next <= t.step {
                         p.step(Step(next))?;
                         next += 1;

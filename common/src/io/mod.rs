@@ -7,6 +7,7 @@ pub mod fields;
 pub mod hosts;
 pub mod keys;
 pub mod offline_cache;
+pub mod provenance;
 pub mod record;
 pub mod scenario;
 pub mod script;

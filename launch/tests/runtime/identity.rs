@@ -171,10 +171,12 @@ fn realtime_mode_ticks_on_the_wall_clock_and_records() {
 }
 
 /// Every message of `dir/messages.mcap`, decoded: `(topic, JSON)`, after checking that each
-/// has its channel's JSON Schema's fields, no more and no fewer.
+/// field is one its channel's JSON Schema describes, that every field the schema requires is
+/// there, and that log and publish time agree and never go back on a channel.
 fn recorded_messages(dir: &Path) -> Vec<(String, serde_json::Value)> {
     let bytes = std::fs::read(dir.join("messages.mcap")).unwrap();
     let mut out = Vec::new();
+    let mut latest = std::collections::BTreeMap::new();
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
         assert_eq!(m.channel.message_encoding, "json");
@@ -182,17 +184,40 @@ fn recorded_messages(dir: &Path) -> Vec<(String, serde_json::Value)> {
         assert_eq!(schema.encoding, "jsonschema");
         let schema: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
         let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-        let keys: Vec<&str> = v.as_object().unwrap().keys().map(|k| k.as_str()).collect();
-        let required: Vec<&str> = schema["required"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|k| k.as_str().unwrap())
-            .collect();
-        assert_eq!(keys, required, "{}", m.channel.topic);
-        out.push((m.channel.topic.clone(), v));
+        let topic = &m.channel.topic;
+        for k in v.as_object().unwrap().keys() {
+            let p = &schema["properties"][k];
+            assert!(p["description"].is_string(), "{topic}: {k} undescribed");
+        }
+        for k in schema["required"].as_array().unwrap() {
+            assert!(v.get(k.as_str().unwrap()).is_some(), "{topic}: {k} missing");
+        }
+        assert_eq!(m.publish_time, m.log_time, "{topic}");
+        let before = latest.insert(topic.clone(), m.log_time).unwrap_or(0);
+        assert!(m.log_time >= before, "{topic}: log time goes back");
+        out.push((topic.clone(), v));
     }
     out
+}
+
+/// The `run` metadata record of `dir/messages.mcap`.
+fn recorded_metadata(dir: &Path) -> std::collections::BTreeMap<String, String> {
+    let bytes = std::fs::read(dir.join("messages.mcap")).unwrap();
+    let mut found = Vec::new();
+    let mut chunks = 0;
+    for r in mcap::read::LinearReader::new(&bytes).unwrap() {
+        match r.unwrap() {
+            mcap::records::Record::Metadata(m) if m.name == "run" => found.push(m.metadata),
+            mcap::records::Record::Chunk { header, .. } => {
+                assert_eq!(header.compression, "zstd");
+                chunks += 1;
+            }
+            _ => {}
+        }
+    }
+    assert!(chunks > 0);
+    assert_eq!(found.len(), 1, "one run metadata record");
+    found.pop().unwrap()
 }
 
 #[test]
@@ -224,30 +249,74 @@ fn a_recorded_attacked_run_holds_every_message_and_runs_the_same_bits() {
     let count = |f: &dyn Fn(&str, &serde_json::Value) -> bool| {
         messages.iter().filter(|(t, v)| f(t, v)).count() as u64
     };
-    // The clock: one step tick per step, and every participant's acknowledgement of each.
-    assert_eq!(count(&|t, v| t == "/tick" && v["command"] == 0), steps);
+    let telemetry = |l: usize| format!("/robot/{l}/telemetry");
+    // The clock: one step tick per step, and every participant's acknowledgement of each, on
+    // its own channel; the header and every participant's hello.
+    assert_eq!(count(&|t, v| t == "/tick" && v["command"] == "step"), steps);
     assert_eq!(count(&|t, _| t == "/header"), 1);
-    for (who, n) in [(wire::RECORDER.0, steps), (wire::ATTACKER.0, steps)]
-        .into_iter()
-        .chain((0..robots as u16).map(|l| (l, steps)))
-    {
-        assert_eq!(
-            count(&|t, v| t == "/telemetry" && v["robot"] == who),
-            n,
-            "acks of {who}"
-        );
+    assert_eq!(count(&|t, _| t == "/hello"), robots as u64 + 2);
+    for l in 1..=robots {
+        let hello = |t: &str, v: &serde_json::Value| t == "/hello" && v["robot"] == l;
+        assert_eq!(count(&hello), 1, "robot {l}'s hello");
     }
+    for topic in ["/recorder/ack", "/attacker/ack"]
+        .into_iter()
+        .map(String::from)
+        .chain((1..=robots).map(telemetry))
+    {
+        assert_eq!(count(&|t, _| t == topic), steps, "{topic}");
+    }
+    assert_eq!(count(&|t, _| t == "/telemetry/other"), 0);
+    // The Foxglove layout under docs/ plots what is there: each of its message paths names a
+    // recorded topic and a field that every message of it holds (a number for plots, a name
+    // for the state transitions).
+    let layout: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/foxglove/paper-layout.json"),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let mut paths = 0;
+    for (panel, config) in layout["configById"].as_object().unwrap() {
+        for p in config["paths"].as_array().unwrap() {
+            let path = p["value"].as_str().unwrap();
+            let (topic, field) = path.split_once('.').unwrap();
+            let on_topic: Vec<&serde_json::Value> = messages
+                .iter()
+                .filter(|(t, _)| t == topic)
+                .map(|(_, v)| v)
+                .collect();
+            assert!(!on_topic.is_empty(), "{panel}: {path}: no such topic");
+            for v in on_topic {
+                let x = field.split('.').fold(v, |v, k| &v[k]);
+                let fits = match panel.starts_with("Plot") {
+                    true => x.is_number(),
+                    false => x.is_string(),
+                };
+                assert!(fits, "{panel}: {path} is {x}");
+            }
+            paths += 1;
+        }
+    }
+    assert_eq!(paths, 6 * robots);
+    let meta = recorded_metadata(&dir);
+    assert_eq!(meta["scenario_hash"].len(), 16);
+    assert!(meta["scenario"].contains("[run]"), "{meta:?}");
+    assert!(meta["command_line"].contains("--record"), "{meta:?}");
+    assert_eq!(meta["version"], env!("CARGO_PKG_VERSION"));
+    assert!(meta.contains_key("commit") && meta.contains_key("dirty"));
     // The robots' rows are the trajectory's: robot, step and state as written.
-    let row = |l: u16, u: u64| {
+    let row = |l: usize, u: u64| {
         messages
             .iter()
-            .find(|(t, v)| t == "/telemetry" && v["robot"] == l && v["step"] == u)
+            .find(|(t, v)| *t == telemetry(l) && v["robot"] == l && v["step"] == u)
             .map(|(_, v)| v["state"].clone())
             .unwrap()
     };
     let line = got.lines().nth(1 + 4 * 30 + 2).unwrap();
     let x1: f64 = line.split(',').nth(3).unwrap().parse().unwrap();
-    assert_eq!(row(2, 30)[0].as_f64().unwrap(), x1, "{line}");
+    assert_eq!(row(3, 30)["position"].as_f64().unwrap(), x1, "{line}");
     // What the sensor read, before any screening: robot 2's carries the script's bias of 1.0
     // on the position in steps 10-30, and nothing after.
     let bias = |steps: std::ops::Range<u64>| {
@@ -256,9 +325,9 @@ fn a_recorded_attacked_run_holds_every_message_and_runs_the_same_bits() {
             .map(|u| {
                 let (_, v) = messages
                     .iter()
-                    .find(|(t, v)| t == "/telemetry" && v["robot"] == 1 && v["step"] == u)
+                    .find(|(t, v)| *t == telemetry(2) && v["step"] == u)
                     .unwrap();
-                v["sensed"][0].as_f64().unwrap() - v["state"][0].as_f64().unwrap()
+                v["sensed"]["position"].as_f64().unwrap() - v["state"]["position"].as_f64().unwrap()
             })
             .sum::<f64>()
             / n as f64
@@ -291,16 +360,15 @@ fn a_recorded_attacked_run_holds_every_message_and_runs_the_same_bits() {
         // reason (what `launch top` shows while the run goes on).
         let (_, last) = messages
             .iter()
-            .rfind(|(t, v)| t == "/telemetry" && v["robot"] == l as u16)
+            .rfind(|(t, _)| *t == telemetry(l + 1))
             .unwrap();
         let mut reported = counters["samples_rejected"].as_array().unwrap().clone();
         reported.push(counters["samples_early"].clone());
-        assert_eq!(
-            last["refused"].as_array().unwrap(),
-            &reported,
-            "robot {}",
-            l + 1
-        );
+        let recorded: Vec<serde_json::Value> = wire::refusal_names()
+            .iter()
+            .map(|name| last["refused"][name].clone())
+            .collect();
+        assert_eq!(recorded, reported, "robot {}", l + 1);
     }
     let refused = |l: usize| s["agents"][l]["counters"]["samples_rejected"].to_string();
     assert_ne!(
@@ -425,4 +493,39 @@ fn a_scripted_attack_over_processes_equals_the_in_process_run_bit_for_bit() {
             "shared memory left behind"
         );
     }
+}
+
+#[test]
+fn every_recorded_run_holds_the_header_and_every_hello() {
+    // The recorder starts beside the agents and may join after they announced themselves and
+    // after the coordinator sent its header: the header it records is the one it verified, and
+    // the hellos come again at the first tick as their publishers' history.
+    let mut g = Guard::new("hellos");
+    let runs = 20;
+    let mut held = 0;
+    for k in 0..runs {
+        let name = format!("rec{k}");
+        let i = g.launch(
+            &name,
+            &["--set", "run.duration_s=0.25", "--set", SLOW_OK, "--record"],
+        );
+        let (status, err) = g.wait(i);
+        assert!(status.success(), "run {k}: {err}");
+        let messages = recorded_messages(&g.out(&name));
+        let on = |topic: &str| messages.iter().filter(|(t, _)| t == topic).count();
+        let roles: Vec<&str> = messages
+            .iter()
+            .filter(|(t, _)| t == "/hello")
+            .map(|(_, v)| v["role"].as_str().unwrap())
+            .collect();
+        if on("/header") == 1 && roles.len() == 5 {
+            assert_eq!(roles.iter().filter(|r| **r == "agent").count(), 4);
+            assert!(roles.contains(&"recorder"));
+            held += 1;
+        }
+    }
+    assert_eq!(
+        held, runs,
+        "the header and 5 hellos in {held} of {runs} recordings"
+    );
 }

@@ -95,7 +95,8 @@ impl CommandCounts {
     }
 }
 
-pub(crate) fn status_from_u8(v: u8) -> MpcStatus {
+/// The [`MpcStatus`] a telemetry byte names (a byte that names none reads as `NotMpc`).
+pub fn status_from_u8(v: u8) -> MpcStatus {
     match v {
         0 => MpcStatus::Solved,
         1 => MpcStatus::Reused,
