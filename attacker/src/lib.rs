@@ -8,12 +8,14 @@
 //! attacker --run runs/paper-1765600000 clear --robot 2
 //! ```
 //!
-//! A one-shot command follows the coordinator's ticks to know the step, so `--from`/`--to` land
-//! on the first step the robot processes after the attacker sees that tick: within a tick, not
-//! step-exact. It then says what the robot did with it, from the robot's injection-port counts
-//! in the coordinator's live snapshots ([`answers`]): applied (exit 0), refused as forged (the
-//! key given is not the run's attacker key: exit 2), refused otherwise or not seen (exit 1). A
-//! script's run ends with each robot's counts.
+//! A one-shot command follows the coordinator's ticks to know the step, then sends the command
+//! and, with `--to`, the clearing command at once, each carrying the step it applies from: the
+//! robot's injection port holds them until then, so a `--from` and a `--to` still ahead land on
+//! their exact steps (one already past applies at once). It says what the robot did, from the
+//! robot's injection-port counts in the coordinator's live snapshots ([`answers`]): applied or
+//! queued (exit 0), refused as forged (the key given is not the run's attacker key: exit 2),
+//! refused otherwise or not seen (exit 1); it returns as soon as that is known, or with
+//! `--wait` after each command came due. A script's run ends with each robot's counts.
 //!
 //! With a script (`attacker --run DIR --script attacks/combined.toml`, or `launch run --attack`)
 //! it joins before the run starts as a registered participant: it sends every robot's attack
@@ -76,6 +78,11 @@ pub struct Args {
     /// removes it when the run ends).
     #[arg(long)]
     pub key_file: Option<PathBuf>,
+    /// For a one-shot command: wait for its `--from` and `--to` and say whether each took
+    /// (default: send both at once, each holding its step, and return once the robot has not
+    /// refused them).
+    #[arg(long)]
+    pub wait: bool,
     /// A one-shot command against the live run.
     #[command(subcommand)]
     pub command: Option<OneShot>,
@@ -137,6 +144,7 @@ impl Args {
             script: Some(script),
             join_timeout_s: 30.0,
             key_file: None,
+            wait: false,
             command: None,
         }
     }
@@ -150,6 +158,7 @@ impl Args {
             .path_option("--script", self.script.as_deref())
             .value("--join-timeout-s", self.join_timeout_s)
             .path_option("--key-file", self.key_file.as_deref())
+            .switch("--wait", self.wait)
             .into_vec();
         args.extend(self.command.iter().flat_map(OneShot::to_args));
         args
@@ -223,7 +232,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
                 .map_or_else(|| format!("--prefix {prefix}"), |d| d.display().to_string())
         )));
     }
-    inject(&prefix, &s, &shot, &signing()?, &stop)
+    inject(&prefix, &s, &shot, &signing()?, args.wait, &stop)
 }
 
 /// The run to attack: its prefix and scenario, from `--run DIR` or `--prefix` and `--scenario`.
@@ -335,13 +344,17 @@ impl Shot {
     }
 }
 
-/// Sends a one-shot command at its `from` step (or at once) and the clearing command at its
-/// `to` step, following the run's ticks; exit 1 if the run ended before it could start.
+/// Sends a one-shot command and, with `--to`, the clearing command, both as soon as the run's
+/// step is known: each carries the step it applies from, and the robot's injection port holds it
+/// until then, so both land on their exact steps. Returns once the robot has shown it did not
+/// refuse them on arrival (applied if due at once), or, with `wait`, once each has come due and
+/// the robot has said whether it took. Exit 1 if the run ended before the attack could start.
 fn inject(
     prefix: &str,
     s: &Scenario,
     shot: &Shot,
     signing: &Signing,
+    wait: bool,
     stop: &AtomicBool,
 ) -> Result<ExitCode> {
     let Shot {
@@ -384,18 +397,35 @@ fn inject(
         }
         Ok(true)
     };
-    // Learn the current step first (at least one tick), then wait for `--from`.
-    if !wait_for(from.unwrap_or(0).max(1))? {
+    // Learn the current step first (at least one tick).
+    if !wait_for(1)? {
         tracing::error!("the run ended before the attack could start");
         return Ok(ExitCode::FAILURE);
     }
+    let now = step.get();
+    // A start or an end already past applies at once (step 0 in a command).
+    let due = |at: Option<u64>| at.filter(|&u| u > now);
+    let (start, end) = (due(from), to.map(|t| t.max(now + 1)));
     // The robot's counts before, from the coordinator's live snapshots (which it publishes
     // while someone listens: this attacker now).
     let mut answers = Answers::default();
     let before = answers.wait_for(&node, target, None, Duration::from_secs(1))?;
-    wire::send(&publisher, None, signing.sign(cmd))?;
-    // A publisher's samples go with it: stay until the agent has surely drained the command.
+    let mut effect = cmd;
+    effect.step = start.unwrap_or(0);
+    wire::send(&publisher, None, signing.sign(effect))?;
+    if let Some(t) = end {
+        let mut clearing = command(robot, [0.0, 0.0], 1.0, 0.0);
+        clearing.step = t;
+        wire::send(&publisher, None, signing.sign(clearing))?;
+    }
+    // A publisher's samples go with it: stay until the agent has surely drained the commands.
     wait_for(step.get() + 2)?;
+    if start.is_some() && !wait {
+        return queued(&mut answers, &node, target, before, start, end);
+    }
+    if let Some(f) = start {
+        wait_for(f)?;
+    }
     let verdict = answer(
         &mut answers,
         &node,
@@ -404,29 +434,68 @@ fn inject(
         step.get(),
         "the command",
     )?;
-    if verdict != ExitCode::SUCCESS {
-        return Ok(verdict);
-    }
-    if let Some(t) = to {
-        if wait_for(t)? {
+    match end {
+        Some(t) if verdict == ExitCode::SUCCESS && wait => {
             let before = answers.of(target);
-            wire::send(
-                &publisher,
-                None,
-                signing.sign(command(robot, [0.0, 0.0], 1.0, 0.0)),
-            )?;
-            wait_for(step.get() + 2)?;
-            return answer(
+            if !wait_for(t + 2)? {
+                return Ok(verdict);
+            }
+            answer(
                 &mut answers,
                 &node,
                 target,
                 before,
                 step.get(),
                 "the clearing",
+            )
+        }
+        Some(t) if verdict == ExitCode::SUCCESS => {
+            tracing::info!("{target} holds the clearing for step {t} (not waited for)");
+            Ok(verdict)
+        }
+        _ => Ok(verdict),
+    }
+}
+
+/// Says, for commands that apply later (from step `start`, cleared at `end`), whether robot
+/// `target` refused them on arrival; if its counts did not change within a second, they are
+/// queued (exit 0).
+fn queued(
+    answers: &mut Answers,
+    node: &wire::IpcNode,
+    target: RobotId,
+    before: Option<wire::CommandCounts>,
+    start: Option<u64>,
+    end: Option<u64>,
+) -> Result<ExitCode> {
+    let after = answers.wait_for(node, target, before, Duration::from_secs(1))?;
+    let refused = match (before, after) {
+        (Some(b), Some(a)) => Answer::between(&b, &a),
+        (None, Some(a)) => Answer::between(&wire::CommandCounts::default(), &a),
+        _ => None,
+    };
+    match refused {
+        Some(Answer::Forged) => {
+            tracing::error!(
+                "{target} refused the command: its tag does not verify, so the key given is not \
+                 this run's attacker key"
             );
+            Ok(ExitCode::from(common::io::exit::BAD_INPUT))
+        }
+        Some(Answer::Replayed | Answer::NotApplied) => {
+            tracing::error!("{target} refused the command on arrival");
+            Ok(ExitCode::FAILURE)
+        }
+        Some(Answer::Applied) | None => {
+            let cleared = end.map_or(String::new(), |t| format!(", cleared at step {t}"));
+            tracing::info!(
+                "{target} queued the command: it applies from step {}{cleared} (not waited \
+                 for: --wait waits and says whether each took)",
+                start.unwrap_or(0)
+            );
+            Ok(ExitCode::SUCCESS)
         }
     }
-    Ok(ExitCode::SUCCESS)
 }
 
 /// Says what robot `target` did with the command just sent (`what`), from its counts
@@ -875,7 +944,7 @@ mod tests {
             },
             OneShot::Clear { robot: 1 },
         ];
-        for c in commands {
+        for (c, wait) in commands.into_iter().zip([true, false, false]) {
             let a = Args {
                 run: None,
                 prefix: Some("sc_run_7".into()),
@@ -883,6 +952,7 @@ mod tests {
                 script: None,
                 join_timeout_s: 5.0,
                 key_file: Some("k.key".into()),
+                wait,
                 command: Some(c),
             };
             assert_eq!(back(&a), a);

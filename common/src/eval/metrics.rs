@@ -38,8 +38,14 @@ pub fn root_mean_square(sum_sq: f64, n: usize) -> Option<f64> {
     (n > 0).then(|| (sum_sq / n as f64).sqrt())
 }
 
-/// Length of the tail window for convergence metrics (the "last 5 s").
+/// The longest tail window for convergence metrics: the last 5 s.
 pub const TAIL_S: f64 = 5.0;
+
+/// The tail window of a run of `duration_s` seconds: the last 5 s, or the last quarter of a run
+/// shorter than 20 s (so that a short run's tail is not its start).
+pub fn tail_s(duration_s: f64) -> f64 {
+    TAIL_S.min(duration_s / 4.0)
+}
 
 /// Solver statistics over all robots.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -315,6 +321,17 @@ impl MetricsStream {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_tail_is_five_seconds_or_the_last_quarter() {
+        assert_eq!(tail_s(20.0), 5.0);
+        assert_eq!(tail_s(60.0), 5.0);
+        assert_eq!(tail_s(5.0), 1.25);
+        assert_eq!(tail_s(1.0), 0.25);
+        // A 5 s run's tail no longer holds its start: 25 of its 100 steps at Ts = 0.05.
+        let m = MetricsStream::new(1, 0.05, tail_s(5.0));
+        assert_eq!(m.tail_steps, 25);
+    }
 
     #[test]
     fn median_and_rms_by_hand() {

@@ -494,7 +494,7 @@ impl SummaryStream {
             metrics: crate::eval::metrics::MetricsStream::new(
                 s.robots(),
                 s.run.ts_s,
-                crate::eval::metrics::TAIL_S,
+                crate::eval::metrics::tail_s(s.run.duration_s),
             ),
             attacks: script
                 .zip(s.graph().ok())

@@ -14,7 +14,7 @@
 use std::ops::ControlFlow;
 use thiserror::Error;
 
-use crate::eval::metrics::{Metrics, TAIL_S};
+use crate::eval::metrics::{tail_s, Metrics};
 use crate::math::control::Feedback;
 use crate::math::graph::{Graph, GraphError};
 use crate::math::mpc::MpcStats;
@@ -185,7 +185,7 @@ pub fn run_in_process(
         .iter()
         .map(|r| node_report(&r.node, Injections::default()))
         .collect();
-    let metrics = Metrics::compute(&records, w, p.ts_s, TAIL_S);
+    let metrics = Metrics::compute(&records, w, p.ts_s, tail_s(steps as f64 * p.ts_s));
     Ok(RunOutput {
         records,
         interrupted,

@@ -184,7 +184,7 @@ pub(super) fn certificate(ctx: &Ctx<'_>) -> Result<bool> {
         "\nThe bounded-disturbance certificate (`common/src/math/rpi.rs`): an ellipsoid robust positively invariant for `d(u+1) = (alpha + g gamma F*) d(u) + w(u)`, `g` in [0.8, 1.2], `w` in the box `mpc.disturbance` = ({}, {}) (calibrated on a run that is not evaluated: docs/CERTIFICATE.md), `F*` the offline design's innermost gain. Premise: `g` in the range and `w` in the box at the step. Escapes: steps inside the ellipsoid, with the premise, whose successor is outside (a wrong certificate if any). Tail: the last {} s. {}\n\n",
         base.mpc.disturbance[0],
         base.mpc.disturbance[1],
-        common::eval::metrics::TAIL_S,
+        common::eval::metrics::tail_s(base.run.duration_s),
         ctx.provenance()
     ));
     let (header, rows) = rpi_rows(&done);

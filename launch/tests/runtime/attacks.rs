@@ -142,6 +142,51 @@ fn a_one_shot_attacker_command_takes_effect_on_a_live_run() {
     assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("--robot 0"));
 }
 
+#[test]
+fn a_one_shot_window_ahead_lands_on_its_exact_steps_without_waiting_for_it() {
+    // Real time (20 steps a second) so that the window, 6 s to 7 s, is still ahead when the
+    // attacker has learnt the step (it starts at step 10 or later).
+    let mut g = Guard::new("window");
+    let i = g.launch(
+        "run",
+        &["--set", "run.duration_s=9", "--set", SLOW_OK, "--realtime"],
+    );
+    let dir = g.out("run");
+    wait_rows(&dir, 4 * 10);
+    let out = Command::new(bin("attacker"))
+        .arg("--run")
+        .arg(&dir)
+        .args([
+            "sensor", "--robot", "2", "--bias", "0,1.5", "--from", "6s", "--to", "7s",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    // It returned with both commands queued, not after the window.
+    assert!(
+        err.contains("queued the command: it applies from step 120, cleared at step 140"),
+        "{err}"
+    );
+    let (status, err) = g.wait(i);
+    assert!(status.success(), "{err}");
+    // Robot 2's velocity reads 1.5 high in steps 120-139 exactly (columns: step, t_s, robot,
+    // x1, x2, y1, y2).
+    let csv = std::fs::read_to_string(dir.join("trajectory.csv")).unwrap();
+    let biased: Vec<u64> = csv
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .map(|f| f.parse().unwrap_or(f64::NAN))
+                .collect::<Vec<f64>>()
+        })
+        .filter(|r| r[2] == 2.0 && (r[6] - r[4] - 1.5).abs() < 1e-9)
+        .map(|r| r[0] as u64)
+        .collect();
+    assert_eq!(biased, (120..140).collect::<Vec<u64>>());
+}
+
 /// Forges robot 4's sample to robot 3 for a step ahead of the run, as an outsider without the key.
 fn forge_sample_4_to_3(prefix: &str, dir: &Path, step: u64) {
     let node = wire::create_node(prefix, "test-forger").unwrap();
