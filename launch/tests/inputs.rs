@@ -72,7 +72,15 @@ fn bad_scenarios_and_overrides_exit_2_naming_the_field() {
                 "typo.toml",
                 &PAPER.replacen("[fuzzy]", "[fuzzy]\nwidht = 1", 1),
             )],
-            "widht",
+            "unknown field `widht`",
+        ),
+        (
+            vec!["--set".into(), "run.duraton_s=1".into()],
+            "(did you mean `duration_s`?)",
+        ),
+        (
+            vec!["--set".into(), "mpc.resolve=ofline".into()],
+            "(did you mean `offline`?)",
         ),
         (vec!["missing.toml".into()], "missing.toml"),
         (vec!["--set".into(), "name=../../escape".into()], "name"),
@@ -119,6 +127,19 @@ fn bad_attack_scripts_exit_2_naming_event_and_field() {
         (
             "[[event]]\nkind = \"spoof\"\nrobot = 4\nstate = [1.0, 0.0, 2.0]\n",
             "event[0].state",
+        ),
+        // Mistyped names: the closest known one is suggested.
+        (
+            "[[event]]\nkind = \"sensor_bais\"\nrobot = 2\n",
+            "unknown kind `sensor_bais` (did you mean `sensor_bias`?)",
+        ),
+        (
+            "[[event]]\nkind = \"link_dos\"\nrobot = 4\nprobability = 0.5\nrecevier = 2\n",
+            "`link_dos` does not use `recevier` (did you mean `receiver`?)",
+        ),
+        (
+            "[[event]]\nkind = \"sensor_bias\"\nrobot = 2\nbais = [1.0, 0.0]\n",
+            "`sensor_bias` needs `bias` (`bais` given: a typo?)",
         ),
     ] {
         let script = d.file("a.toml", text);

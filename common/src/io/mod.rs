@@ -12,6 +12,7 @@ pub mod record;
 pub mod scenario;
 pub mod script;
 pub mod source;
+pub mod suggest;
 pub mod swarm;
 pub mod tomlspan;
 

@@ -185,8 +185,12 @@ impl<'a> Fields<'a> {
 
     fn required(&mut self, name: &'static str) -> Result<&'a toml::Value, FieldError> {
         let kind = self.kind;
+        let given = self.table.keys().map(String::as_str);
+        let typo = crate::io::suggest::closest(name, given)
+            .filter(|k| !self.used.contains(k))
+            .map_or(String::new(), |k| format!(" (`{k}` given: a typo?)"));
         self.optional(name)
-            .ok_or_else(|| (name.into(), format!("`{kind}` needs `{name}`")))
+            .ok_or_else(|| (name.into(), format!("`{kind}` needs `{name}`{typo}")))
     }
 
     /// A finite number (an integer is taken as a number).
@@ -259,7 +263,14 @@ impl<'a> Fields<'a> {
     /// The first field present that nothing asked for: almost certainly a mistake.
     fn unused(&self) -> Result<(), FieldError> {
         match self.table.keys().find(|k| !self.used.contains(&k.as_str())) {
-            Some(k) => Err((k.clone(), format!("`{}` does not use `{k}`", self.kind))),
+            Some(k) => Err((
+                k.clone(),
+                format!(
+                    "`{}` does not use `{k}`{}",
+                    self.kind,
+                    crate::io::suggest::did_you_mean(k, self.used.iter().copied())
+                ),
+            )),
             None => Ok(()),
         }
     }
@@ -405,7 +416,11 @@ fn event(e: &toml::Table, graph: &Graph, ts_s: f64, steps: u64) -> Result<Attack
     let Some((_, build)) = CATALOGUE.iter().find(|(name, _)| *name == kind) else {
         return Err((
             "kind".into(),
-            format!("unknown kind `{kind}`; one of {}", KINDS.join(", ")),
+            format!(
+                "unknown kind `{kind}`{}; one of {}",
+                crate::io::suggest::did_you_mean(kind, KINDS.iter().copied()),
+                KINDS.join(", ")
+            ),
         ));
     };
     let mut fields = Fields::new(kind, e);

@@ -78,7 +78,7 @@ pub fn from_table<T: DeserializeOwned>(table: toml::Table, origin: &str) -> Resu
 fn parse_error(origin: &str, e: &toml::de::Error) -> SourceError {
     SourceError::Parse {
         origin: origin.to_string(),
-        message: e.to_string().trim_end().to_string(),
+        message: crate::io::suggest::amend_serde_message(e.to_string().trim_end()),
     }
 }
 
