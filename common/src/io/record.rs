@@ -359,6 +359,10 @@ pub struct Summary {
     /// reports); the agents' own are in `agents[].control`. Absent in-process.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub control: Option<crate::security::auth::ControlRefusals>,
+    /// Where the run came from: the run directory's `provenance.json` (commit and dirty flag,
+    /// version, command line, host, start), when it has one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<crate::io::provenance::Provenance>,
 }
 
 impl Summary {
@@ -392,6 +396,7 @@ impl Summary {
             numerics: Some(crate::math::numerics::describe()),
             certificate: None,
             control: None,
+            provenance: None,
         }
     }
 
@@ -668,6 +673,7 @@ impl RunLog {
         let mut summary = self.summary.finish(s, reports, info, wall_s);
         summary.control = control;
         if let Some(dir) = &self.dir {
+            summary.provenance = crate::io::provenance::Provenance::read(dir);
             write_summary(dir, &summary)?;
         }
         Ok(summary)

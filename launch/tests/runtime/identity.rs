@@ -336,6 +336,11 @@ fn a_recorded_attacked_run_holds_every_message_and_runs_the_same_bits() {
     assert!(bias(40..60).abs() < 0.1, "{}", bias(40..60));
     // The edges: every edge of the graph, and what each robot took in is what reached it.
     let s = summary(&dir);
+    // The summary's provenance is the recording's.
+    let p = &s["provenance"];
+    assert_eq!(p["version"], meta["version"].as_str());
+    assert_eq!(p["commit"], meta["commit"].as_str());
+    assert_eq!(p["command_line"].to_string(), meta["command_line"]);
     let graph = Scenario::paper().graph().unwrap();
     for (from, to) in graph.edges() {
         let topic = format!("/edge/{}/{}", from.number(), to.number());
