@@ -299,14 +299,9 @@ fn ask(
 
 /// 64 hex digits as 32 bytes.
 pub fn parse_nonce(hex: &str) -> Result<[u8; 32]> {
-    let bad = || BadInput(format!("--nonce `{hex}`: 64 hex digits expected"));
-    if hex.len() != 64 || !hex.is_ascii() {
-        bail!(bad());
-    }
     let mut out = [0u8; 32];
-    for (i, b) in out.iter_mut().enumerate() {
-        *b = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).map_err(|_| bad())?;
-    }
+    hex::decode_to_slice(hex, &mut out)
+        .map_err(|_| BadInput(format!("--nonce `{hex}`: 64 hex digits expected")))?;
     Ok(out)
 }
 
@@ -317,9 +312,8 @@ mod tests {
     #[test]
     fn nonces_go_to_hex_and_back() {
         let n: [u8; 32] = std::array::from_fn(|i| (i * 37) as u8);
-        let hex: String = n.iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(parse_nonce(&hex).unwrap(), n);
-        assert_eq!(&hex[..6], "00254a");
+        let text = "00254a".to_string() + &hex::encode(&n[3..]);
+        assert_eq!(parse_nonce(&text).unwrap(), n);
         for bad in ["", "00", &"g".repeat(64), &"0".repeat(63)] {
             assert!(parse_nonce(bad).is_err(), "{bad}");
         }

@@ -74,7 +74,7 @@ impl Remote {
                         .map(|h| h.name.clone().unwrap_or_default())
                         .collect(),
                     hosts_secret: Some(self.file.secret.clone()),
-                    nonce: Some(hex(&self.nonce)),
+                    nonce: Some(hex::encode(self.nonce)),
                 },
             }),
         }
@@ -95,11 +95,6 @@ fn read_secret(path: &Path) -> Result<ControlKey> {
         other => BadInput(format!("{other} (the hosts' secret)")),
     })?;
     Ok(ControlKey::from_bytes(bytes))
-}
-
-/// 32 bytes as 64 hex digits.
-pub fn hex(bytes: &[u8; 32]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// `launch host` arguments.
@@ -299,17 +294,4 @@ fn spawn_reading(program: &Path, args: &[String]) -> Result<(Proc, mpsc::Receive
         }
     });
     Ok((p, rx))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_nonce_in_hex() {
-        let n: [u8; 32] = std::array::from_fn(|i| i as u8);
-        let h = hex(&n);
-        assert_eq!(h.len(), 64);
-        assert!(h.starts_with("000102") && h.ends_with("1d1e1f"), "{h}");
-    }
 }
