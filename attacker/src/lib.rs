@@ -469,12 +469,7 @@ fn queued(
     end: Option<u64>,
 ) -> Result<ExitCode> {
     let after = answers.wait_for(node, target, before, Duration::from_secs(1))?;
-    let refused = match (before, after) {
-        (Some(b), Some(a)) => Answer::between(&b, &a),
-        (None, Some(a)) => Answer::between(&wire::CommandCounts::default(), &a),
-        _ => None,
-    };
-    match refused {
+    match after.and_then(|a| Answer::between(&before.unwrap_or_default(), &a)) {
         Some(Answer::Forged) => {
             tracing::error!(
                 "{target} refused the command: its tag does not verify, so the key given is not \

@@ -128,8 +128,10 @@ impl<W: Write + Seek> MessageLog<W> {
             schema: V::schema_name().into_owned(),
             source,
         })?;
-        let channel = self.channel::<V>(topic)?;
-        let time = self.log_time(topic, step);
+        let own = (step.0 as f64 * self.ts_s * 1e9).round() as u64;
+        let (channel, latest) = self.channel::<V>(topic)?;
+        *latest = (*latest).max(own);
+        let time = *latest;
         let count = self.counts.entry(topic.to_string()).or_insert(0);
         *count += 1;
         let header = mcap::records::MessageHeader {
@@ -142,18 +144,12 @@ impl<W: Write + Seek> MessageLog<W> {
         Ok(())
     }
 
-    /// Step `step`'s time in ns, or `topic`'s latest log time if that is later (kept).
-    fn log_time(&mut self, topic: &str, step: Step) -> u64 {
-        let own = (step.0 as f64 * self.ts_s * 1e9).round() as u64;
-        let latest = &mut self.channels.get_mut(topic).expect("opened before").1;
-        *latest = (*latest).max(own);
-        *latest
-    }
-
-    /// The channel of `topic`, opened (with `V`'s schema) if new.
-    fn channel<V: JsonSchema>(&mut self, topic: &str) -> Result<u16, RecordError> {
-        if let Some(&(id, _)) = self.channels.get(topic) {
-            return Ok(id);
+    /// The channel of `topic`, opened (with `V`'s schema) if new, and the latest log time on
+    /// it (kept: a message is logged at its own step's time or this, whichever is later).
+    fn channel<V: JsonSchema>(&mut self, topic: &str) -> Result<(u16, &mut u64), RecordError> {
+        if self.channels.contains_key(topic) {
+            let (id, latest) = self.channels.get_mut(topic).expect("just looked");
+            return Ok((*id, latest));
         }
         let name = V::schema_name().into_owned();
         let schema_id = match self.schemas.get(&name) {
@@ -168,8 +164,8 @@ impl<W: Write + Seek> MessageLog<W> {
         let id = self
             .writer
             .add_channel(schema_id, topic, "json", &BTreeMap::new())?;
-        self.channels.insert(topic.to_string(), (id, 0));
-        Ok(id)
+        let (_, latest) = self.channels.entry(topic.to_string()).or_insert((id, 0));
+        Ok((id, latest))
     }
 
     /// Writes a metadata record `name` (strings by key).

@@ -416,20 +416,14 @@ impl TelemetryView {
     }
 
     /// Whether any of its numbers was written as `null` (so that the wire's bits of it are
-    /// lost unless it was the plain NaN).
+    /// lost unless it was the plain NaN): a NaN among them, as a JSON number is never NaN.
     pub fn has_null(&self) -> bool {
-        self.to_wire().is_some_and(|t| {
-            [
-                &t.state[..],
-                &t.measured,
-                &t.sensed,
-                &t.input,
-                &t.d,
-                &t.model,
-            ]
+        let (i, m) = (&self.input, &self.model);
+        [self.state, self.measured, self.sensed, self.d]
             .iter()
-            .any(|xs| xs.iter().any(|x| x.is_nan()))
-        })
+            .flat_map(|s| [s.position, s.velocity])
+            .chain([i.v1, i.v2, i.v, m.h_hat, m.k_hat, m.xi, m.gain_ratio])
+            .any(|r| r.0.is_nan())
     }
 }
 
