@@ -16,7 +16,7 @@ use common::security::attack::InForce;
 use common::security::auth::{ControlKey, RunKey, Signer};
 use common::security::sample::Rejection;
 use common::sim::robot::Robot;
-use common::trace::Injections;
+use common::trace::{Injections, StepSpan};
 use common::{RobotId, Step};
 use wire::{
     self, AttackCommand, ControlRefusals, Followed, Joined, Limits, Participant, Refusals, Role,
@@ -335,7 +335,7 @@ pub struct InjectionPort {
     /// Commands applied and refused at application (malformed, or not for this robot).
     pub injections: Injections,
     /// First and last step a command was applied at.
-    pub steps: Option<[u64; 2]>,
+    pub steps: Option<StepSpan>,
     /// Commands refused on arrival: forged, replayed, over the queue's limit (malformed).
     pub refused: Refusals,
 }
@@ -404,8 +404,7 @@ impl InjectionPort {
     fn applied(&mut self, u: Step, ok: bool) {
         self.injections.count(ok);
         if ok {
-            let [first, _] = self.steps.unwrap_or([u.0, u.0]);
-            self.steps = Some([first, u.0]);
+            self.steps = Some(self.steps.map_or(StepSpan::at(u.0), |s| s.through(u.0)));
         }
     }
 }

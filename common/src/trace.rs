@@ -146,7 +146,9 @@ pub struct NodeCounters {
 /// wire's `report` channel; built directly in-process).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AgentReport {
-    /// Robot index.
+    /// Robot index, 0-based (written 1-based in `summary.json`, as robots are numbered
+    /// everywhere a user reads them; 0-based on the wire).
+    #[serde(with = "one_based")]
     pub robot: u16,
     /// Controller-side counters (samples accepted, rejected by reason, missing, measurements).
     pub counters: NodeCounters,
@@ -158,16 +160,15 @@ pub struct AgentReport {
     pub injections: Injections,
     /// First and last step at which an attack command was applied (whoever sent it: the
     /// registered attacker, or an operator's `attacker --run DIR`).
-    pub injection_steps: Option<[u64; 2]>,
+    pub injection_steps: Option<StepSpan>,
     /// Control messages this agent refused: forged headers, ticks and attack commands,
     /// replayed attack commands.
     pub control: crate::security::auth::ControlRefusals,
 }
 
-/// What a robot's attack-injection port did with the commands that came due (serialized as
-/// `[applied, refused]`, as reports and `summary.json` carry it).
+/// What a robot's attack-injection port did with the commands that came due
+/// (`{"applied": n, "refused": m}` in `summary.json`; an older summary's `[n, m]` still reads).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(from = "[u64; 2]", into = "[u64; 2]")]
 pub struct Injections {
     /// Applied.
     pub applied: u64,
@@ -186,15 +187,54 @@ impl Injections {
     }
 }
 
-impl From<[u64; 2]> for Injections {
-    fn from([applied, refused]: [u64; 2]) -> Self {
-        Self { applied, refused }
+/// The first and the last step of something that happened (`{"first": u, "last": v}`; an
+/// older summary's `[u, v]` still reads).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StepSpan {
+    /// The first step.
+    pub first: u64,
+    /// The last step.
+    pub last: u64,
+}
+
+impl StepSpan {
+    /// The span of one step.
+    pub fn at(u: u64) -> Self {
+        Self { first: u, last: u }
+    }
+
+    /// The span grown to reach step `u`.
+    pub fn through(self, u: u64) -> Self {
+        Self {
+            first: self.first.min(u),
+            last: self.last.max(u),
+        }
     }
 }
 
-impl From<Injections> for [u64; 2] {
-    fn from(i: Injections) -> Self {
-        [i.applied, i.refused]
+/// A robot index read and written 1-based where people read it (JSON) and as the index on the
+/// wire (postcard).
+mod one_based {
+    use serde::de::Error as _;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(index: &u16, s: S) -> Result<S::Ok, S::Error> {
+        if s.is_human_readable() {
+            (u32::from(*index) + 1).serialize(s)
+        } else {
+            index.serialize(s)
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u16, D::Error> {
+        if !d.is_human_readable() {
+            return u16::deserialize(d);
+        }
+        let number = u32::deserialize(d)?;
+        number
+            .checked_sub(1)
+            .and_then(|i| u16::try_from(i).ok())
+            .ok_or_else(|| D::Error::custom(format!("robot {number}: robots are numbered from 1")))
     }
 }
 

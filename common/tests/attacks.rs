@@ -236,10 +236,7 @@ fn attacks_with_and_without_defences() {
     // Authentication is what stops the outsiders: without it they get through.
     for name in ["spoof", "replay"] {
         assert!(without[name].report.outsider_accepted > 0, "{name}");
-        assert!(
-            with[name].report.rejected.0[Rejection::BadTag] > 0,
-            "{name}"
-        );
+        assert!(with[name].report.rejected[Rejection::BadTag] > 0, "{name}");
     }
 }
 

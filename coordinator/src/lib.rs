@@ -464,11 +464,13 @@ fn collect_reports(
 /// operator holding the run's attacker key).
 fn warn_operator_injections(reports: &[common::trace::AgentReport], scripted: bool) {
     for r in reports {
-        if let (Some([first, last]), false) = (r.injection_steps, scripted) {
+        if let (Some(span), false) = (r.injection_steps, scripted) {
             tracing::warn!(
-                "robot {} applied {} attack command(s) at steps {first}-{last} from an operator holding the run's attacker key (summary.json agents[].injections)",
+                "robot {} applied {} attack command(s) at steps {}-{} from an operator holding the run's attacker key (summary.json agents[].injections)",
                 r.robot as usize + 1,
-                r.injections.applied
+                r.injections.applied,
+                span.first,
+                span.last
             );
         }
     }

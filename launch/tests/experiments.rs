@@ -278,7 +278,7 @@ fn clean_alarms_are_the_agents_counts(md: &str, dir: &Path) {
                 .iter()
                 .map(|a| {
                     let c = &a["counters"][key];
-                    c[0].as_u64().unwrap() + c[1].as_u64().unwrap()
+                    c["implausible"].as_u64().unwrap() + c["inconsistent"].as_u64().unwrap()
                 })
                 .sum()
         };

@@ -7,7 +7,7 @@ use common::math::mpc::{MpcStatus, SolveRecord};
 use common::security::attack::{PlantEffect, Tamper, MAX_LAG};
 use common::security::auth::{ControlRefusals, Refusals, RunKey, Signer, TAG_LEN};
 use common::security::sample::{NeighbourSample, Origin};
-use common::trace::{AgentReport, NodeCounters, StepRecord};
+use common::trace::{AgentReport, Injections, NodeCounters, StepRecord, StepSpan};
 use common::{RobotId, State, Step};
 use proptest::prelude::*;
 use wire::{
@@ -188,8 +188,8 @@ proptest! {
             counters: NodeCounters { samples_accepted: counts[0], samples_missing: counts[1], ..Default::default() },
             failed_by_status: failed.iter().zip(statuses).map(|(&n, s)| (s, n)).collect(),
             dense_fallbacks: counts[1] / 2,
-            injections: injections.into(),
-            injection_steps: steps,
+            injections: Injections { applied: injections[0], refused: injections[1] },
+            injection_steps: steps.map(|[first, last]| StepSpan { first, last }),
             control: ControlRefusals {
                 tick: Refusals { forged: counts[2], ..Default::default() },
                 attack: Refusals { forged: counts[3], replayed: counts[2], malformed: counts[1] },

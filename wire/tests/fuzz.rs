@@ -219,8 +219,14 @@ fn reports_refuse_random_and_altered_bytes() {
         counters: Default::default(),
         failed_by_status: vec![],
         dense_fallbacks: 0,
-        injections: [3, 1].into(),
-        injection_steps: Some([10, 40]),
+        injections: common::trace::Injections {
+            applied: 3,
+            refused: 1,
+        },
+        injection_steps: Some(common::trace::StepSpan {
+            first: 10,
+            last: 40,
+        }),
         control: Default::default(),
     };
     let mut good = wire::encode_report(&report);

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::eval::metrics::root_mean_square;
 use crate::math::graph::Graph;
 use crate::security::attack::{Attack, AttackScript};
-use crate::security::sample::{RejectionCounts, RejectionsByName};
+use crate::security::sample::RejectionCounts;
 use crate::trace::flags;
 use crate::trace::AgentReport;
 use crate::trace::StepRecord;
@@ -78,17 +78,28 @@ pub struct AttackReport {
     /// Authentication (steps at which a sample failed its tag or sequence check).
     pub authentication: DetectorReport,
     /// Samples refused, summed over robots, by reason.
-    pub rejected: RejectionsByName,
+    pub rejected: RejectionCounts,
     /// Spoofed or replayed samples accepted (made by an outsider): authentication's misses.
     pub outsider_accepted: u64,
     /// Samples corrupted by a compromised sender and accepted.
     pub insider_accepted: u64,
-    /// Steps that used a prediction instead of the measurement, and of a neighbour sample.
-    pub predicted: [u64; 2],
-    /// Re-synchronisations: measurement, samples.
-    pub resyncs: [u64; 2],
+    /// Steps that used a prediction instead of the measurement, and neighbour terms that used
+    /// one instead of a sample.
+    pub predicted: GuardCounts,
+    /// Re-synchronisations of the measurement guard and of the sample guards.
+    pub resyncs: GuardCounts,
     /// Neighbour values removed by W-MSR.
     pub trimmed: u64,
+}
+
+/// A count for the measurement guard and one for the sample guards (`{"measurement": n,
+/// "samples": m}`; an older summary's `[n, m]` still reads).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct GuardCounts {
+    /// The measurement guard's.
+    pub measurement: u64,
+    /// The sample guards', summed over the robot's streams.
+    pub samples: u64,
 }
 
 /// Assesses a run: `records` step-major, `reports` the agents' end-of-run reports.
@@ -263,17 +274,17 @@ impl AssessStream {
             measurement,
             samples,
             authentication,
-            rejected: RejectionsByName(rejected),
+            rejected,
             outsider_accepted: sum(&|a| a.counters.outsider_accepted),
             insider_accepted: sum(&|a| a.counters.insider_accepted),
-            predicted: [
-                sum(&|a| a.counters.measurements_predicted),
-                sum(&|a| a.counters.samples_predicted),
-            ],
-            resyncs: [
-                sum(&|a| a.counters.measurement_resyncs),
-                sum(&|a| a.counters.sample_resyncs),
-            ],
+            predicted: GuardCounts {
+                measurement: sum(&|a| a.counters.measurements_predicted),
+                samples: sum(&|a| a.counters.samples_predicted),
+            },
+            resyncs: GuardCounts {
+                measurement: sum(&|a| a.counters.measurement_resyncs),
+                samples: sum(&|a| a.counters.sample_resyncs),
+            },
             trimmed: sum(&|a| a.counters.samples_trimmed),
         }
     }

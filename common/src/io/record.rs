@@ -2,7 +2,8 @@
 //! step in progress), `summary.json` (written atomically: temporary file, then rename) and a
 //! copy of the scenario. The in-process runner and the coordinator write the same files.
 //!
-//! `trajectory.csv` columns, one row per step and robot:
+//! `trajectory.csv` columns, one row per step and robot (docs/data-dictionary.md has them with
+//! their units, and a test keeps the two in step):
 //!
 //! | column | meaning |
 //! |---|---|

@@ -394,30 +394,14 @@ pub fn wmsr(own: &State, values: &mut [State], f: usize) -> Vec<bool> {
     trimmed
 }
 
-/// A guard's alarms, by test (serialized as `[implausible, inconsistent]`, as reports and
-/// `summary.json` carry them).
+/// A guard's alarms, by test (`{"implausible": n, "inconsistent": m}` in `summary.json`; an
+/// older summary's `[n, m]` still reads).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(from = "[u64; 2]", into = "[u64; 2]")]
 pub struct GuardAlarms {
     /// Values outside the plausible box (non-finite ones among them).
     pub implausible: u64,
     /// Values too far from the guard's prediction.
     pub inconsistent: u64,
-}
-
-impl From<[u64; 2]> for GuardAlarms {
-    fn from([implausible, inconsistent]: [u64; 2]) -> Self {
-        Self {
-            implausible,
-            inconsistent,
-        }
-    }
-}
-
-impl From<GuardAlarms> for [u64; 2] {
-    fn from(a: GuardAlarms) -> Self {
-        [a.implausible, a.inconsistent]
-    }
 }
 
 #[cfg(test)]

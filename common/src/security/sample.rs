@@ -2,7 +2,7 @@
 //! who really made it (ground truth, for the counters only), why one is refused, and the
 //! refusals counted by reason. The robots, the traces, the evaluation and the wire all speak it.
 
-use serde::de::{Deserializer, Error as _, MapAccess, Visitor};
+use serde::de::{Deserializer, Error as _, MapAccess, SeqAccess, Visitor};
 use serde::ser::{SerializeMap, Serializer};
 use serde::{Deserialize, Serialize};
 use std::ops::{AddAssign, Index, IndexMut};
@@ -121,10 +121,11 @@ impl Rejection {
     }
 }
 
-/// Samples refused, one count per [`Rejection`]. Serialized as the array of the counts in
-/// [`Rejection::ALL`]'s order (what reports and `summary.json` carry).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(from = "[u64; Rejection::COUNT]", into = "[u64; Rejection::COUNT]")]
+/// Samples refused, one count per [`Rejection`]. Written by name where people read it
+/// (`{"not_a_neighbour": 0, ..., "replayed": 2}` in JSON, in [`Rejection::ALL`]'s order; a name
+/// that is not a reason is refused, a reason left out is 0; the array of an older summary
+/// still reads) and as the array of the counts on the wire (postcard).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct RejectionCounts([u64; Rejection::COUNT]);
 
 impl RejectionCounts {
@@ -167,33 +168,24 @@ impl From<[u64; Rejection::COUNT]> for RejectionCounts {
     }
 }
 
-impl From<RejectionCounts> for [u64; Rejection::COUNT] {
-    fn from(c: RejectionCounts) -> Self {
-        c.0
-    }
-}
-
-/// [`RejectionCounts`] by name (`{"not_a_neighbour": 0, ..., "replayed": 2}`, in
-/// [`Rejection::ALL`]'s order), as an attack report shows them; a name that is not a reason is
-/// refused, a reason left out is 0.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct RejectionsByName(pub RejectionCounts);
-
-impl Serialize for RejectionsByName {
+impl Serialize for RejectionCounts {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        if !s.is_human_readable() {
+            return self.0.serialize(s);
+        }
         let mut map = s.serialize_map(Some(Rejection::COUNT))?;
-        for (r, n) in self.0.iter() {
+        for (r, n) in self.iter() {
             map.serialize_entry(r.name(), &n)?;
         }
         map.end()
     }
 }
 
-impl<'de> Deserialize<'de> for RejectionsByName {
+impl<'de> Deserialize<'de> for RejectionCounts {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        struct ByName;
-        impl<'de> Visitor<'de> for ByName {
-            type Value = RejectionsByName;
+        struct Counts;
+        impl<'de> Visitor<'de> for Counts {
+            type Value = RejectionCounts;
 
             fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
                 f.write_str("counts of refused samples by reason")
@@ -208,10 +200,27 @@ impl<'de> Deserialize<'de> for RejectionsByName {
                         .ok_or_else(|| A::Error::custom(format!("no refusal reason {name:?}")))?;
                     counts[r] = n;
                 }
-                Ok(RejectionsByName(counts))
+                Ok(counts)
+            }
+
+            fn visit_seq<A: SeqAccess<'de>>(self, mut q: A) -> Result<Self::Value, A::Error> {
+                let mut counts = RejectionCounts::default();
+                for (i, r) in Rejection::ALL.into_iter().enumerate() {
+                    counts[r] = q
+                        .next_element()?
+                        .ok_or_else(|| A::Error::invalid_length(i, &self))?;
+                }
+                if q.next_element::<u64>()?.is_some() {
+                    return Err(A::Error::invalid_length(Rejection::COUNT + 1, &self));
+                }
+                Ok(counts)
             }
         }
-        d.deserialize_map(ByName)
+        if d.is_human_readable() {
+            d.deserialize_any(Counts)
+        } else {
+            <[u64; Rejection::COUNT]>::deserialize(d).map(RejectionCounts)
+        }
     }
 }
 
@@ -227,19 +236,27 @@ mod tests {
     }
 
     #[test]
-    fn counts_serialize_as_the_array_and_by_name_as_the_report_did() {
+    fn counts_are_written_by_name_for_people_and_as_the_array_on_the_wire() {
         let mut c = RejectionCounts::default();
         c[Rejection::NonFinite] = 2;
         c[Rejection::Replayed] = 5;
-        assert_eq!(serde_json::to_string(&c).unwrap(), "[0,2,0,0,0,0,5]");
-        let named = serde_json::to_string(&RejectionsByName(c)).unwrap();
+        let named = serde_json::to_string(&c).unwrap();
         assert_eq!(
             named,
             r#"{"not_a_neighbour":0,"non_finite":2,"duplicate":0,"stale":0,"misrouted":0,"bad_tag":0,"replayed":5}"#
         );
-        let back: RejectionsByName = serde_json::from_str(&named).unwrap();
-        assert_eq!((back.0, c.total()), (c, 7));
-        assert!(serde_json::from_str::<RejectionsByName>(r#"{"forged":1}"#).is_err());
+        let back: RejectionCounts = serde_json::from_str(&named).unwrap();
+        assert_eq!((back, c.total()), (c, 7));
+        assert!(serde_json::from_str::<RejectionCounts>(r#"{"forged":1}"#).is_err());
+        // An older summary's array reads, of exactly seven counts.
+        let old: RejectionCounts = serde_json::from_str("[0,2,0,0,0,0,5]").unwrap();
+        assert_eq!(old, c);
+        assert!(serde_json::from_str::<RejectionCounts>("[0,2,0,0,0,0]").is_err());
+        assert!(serde_json::from_str::<RejectionCounts>("[0,2,0,0,0,0,5,1]").is_err());
+        // On the wire: seven varints, no names.
+        let wire = postcard::to_allocvec(&c).unwrap();
+        assert_eq!(wire, [0, 2, 0, 0, 0, 0, 5]);
+        assert_eq!(postcard::from_bytes::<RejectionCounts>(&wire).unwrap(), c);
         let mut sum = c;
         sum += c;
         assert_eq!(sum[Rejection::Replayed], 10);

@@ -86,7 +86,7 @@ fn the_injection_port_reaches_the_plant_side_of_a_live_agent() {
     );
     assert_eq!(
         summary(&dir)["agents"][1]["injections"],
-        serde_json::json!([1, 2])
+        serde_json::json!({"applied": 1, "refused": 2})
     );
 }
 
@@ -245,7 +245,7 @@ fn forged_samples_are_refused_with_authentication_and_accepted_without() {
         let robot3 = &summary(&dir)["agents"][2]["counters"];
         if authenticate {
             assert_eq!(
-                robot3["samples_rejected"][5], 1,
+                robot3["samples_rejected"]["bad_tag"], 1,
                 "the forgery was not refused as a bad tag: {robot3}"
             );
             // Nothing changed but the alarm: one row flagged (bit 15: failed authentication).
@@ -263,7 +263,7 @@ fn forged_samples_are_refused_with_authentication_and_accepted_without() {
             assert_eq!(flagged, 1);
         } else {
             // Accepted in place of the genuine sample (which then arrives as a duplicate).
-            assert_eq!(robot3["samples_rejected"][2], 1, "{robot3}");
+            assert_eq!(robot3["samples_rejected"]["duplicate"], 1, "{robot3}");
             assert!(
                 got != oracle,
                 "without authentication the forgery should have changed the run"
@@ -352,7 +352,7 @@ fn forged_control_messages_are_refused_and_the_run_is_unchanged() {
         assert_eq!(a["control"]["attack"]["forged"], 2, "robot {}: {a}", l + 1);
         assert_eq!(
             a["injections"],
-            serde_json::json!([0, 0]),
+            serde_json::json!({"applied": 0, "refused": 0}),
             "robot {}",
             l + 1
         );

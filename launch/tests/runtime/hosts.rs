@@ -152,16 +152,16 @@ fn samples_altered_on_the_network_are_refused_end_to_end() {
     // The gone notice forged for robot 3 is refused by host 0's bridge: no robot was lost.
     assert_eq!(bridge_counts(&dir, 1)["sent"]["forged_gone"], 1);
     assert_eq!(bridge_counts(&dir, 0)["forged"], 1);
-    let bad_tag = common::security::sample::Rejection::ALL
-        .iter()
-        .position(|r| r.name() == "bad_tag")
-        .unwrap();
     let s = summary(&dir);
     let refused: Vec<u64> = s["agents"]
         .as_array()
         .unwrap()
         .iter()
-        .map(|a| a["counters"]["samples_rejected"][bad_tag].as_u64().unwrap())
+        .map(|a| {
+            a["counters"]["samples_rejected"]["bad_tag"]
+                .as_u64()
+                .unwrap()
+        })
         .collect();
     // Robots 1 and 2 hear robots 3 and 4 across the link; the altered copies of the last
     // step's samples are never taken (the run ends first).

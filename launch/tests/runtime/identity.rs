@@ -100,11 +100,16 @@ fn lockstep_over_processes_is_bit_identical_to_in_process() {
     let agents = s["agents"].as_array().unwrap();
     assert_eq!(agents.len(), 4);
     for (l, a) in agents.iter().enumerate() {
-        assert_eq!(a["robot"], l as u64);
+        assert_eq!(a["robot"], l as u64 + 1, "robots are numbered from 1");
+        let rejected = a["counters"]["samples_rejected"].as_object().unwrap();
         assert_eq!(
-            a["counters"]["samples_rejected"],
-            serde_json::json!([0, 0, 0, 0, 0, 0, 0])
+            rejected.keys().collect::<Vec<_>>(),
+            common::security::sample::Rejection::ALL
+                .map(|r| r.name())
+                .iter()
+                .collect::<Vec<_>>()
         );
+        assert!(rejected.values().all(|n| n == 0), "{rejected:?}");
         assert_eq!(a["counters"]["samples_missing"], 0);
         assert_eq!(a["counters"]["measurements_rejected"], 0);
     }
@@ -154,7 +159,10 @@ fn realtime_mode_ticks_on_the_wall_clock_and_records() {
     assert!(status.success(), "{err}");
     let s = summary(&g.out("run"));
     // The attacker's one command reached robot 2's plant side (on whichever step it arrived).
-    assert_eq!(s["agents"][1]["injections"], serde_json::json!([1, 0]));
+    assert_eq!(
+        s["agents"][1]["injections"],
+        serde_json::json!({"applied": 1, "refused": 0})
+    );
     assert_eq!(s["attacks"]["windows"][0]["kind"], "sensor_bias");
     assert_eq!(s["run"]["mode"], "realtime");
     assert_eq!(s["run"]["interrupted"], false);
@@ -349,9 +357,9 @@ fn a_recorded_attacked_run_holds_every_message_and_runs_the_same_bits() {
     for l in 0..robots {
         let counters = &s["agents"][l]["counters"];
         let rejected: u64 = counters["samples_rejected"]
-            .as_array()
+            .as_object()
             .unwrap()
-            .iter()
+            .values()
             .map(|x| x.as_u64().unwrap())
             .sum();
         let taken = counters["samples_accepted"].as_u64().unwrap() + rejected;
@@ -367,7 +375,10 @@ fn a_recorded_attacked_run_holds_every_message_and_runs_the_same_bits() {
             .iter()
             .rfind(|(t, _)| *t == telemetry(l + 1))
             .unwrap();
-        let mut reported = counters["samples_rejected"].as_array().unwrap().clone();
+        let mut reported: Vec<serde_json::Value> = common::security::sample::Rejection::ALL
+            .iter()
+            .map(|r| counters["samples_rejected"][r.name()].clone())
+            .collect();
         reported.push(counters["samples_early"].clone());
         let recorded: Vec<serde_json::Value> = wire::refusal_names()
             .iter()
@@ -375,17 +386,18 @@ fn a_recorded_attacked_run_holds_every_message_and_runs_the_same_bits() {
             .collect();
         assert_eq!(recorded, reported, "robot {}", l + 1);
     }
-    let refused = |l: usize| s["agents"][l]["counters"]["samples_rejected"].to_string();
-    assert_ne!(
-        refused(2),
-        "[0,0,0,0,0,0,0]",
-        "robot 3 refused the outsider's samples"
-    );
+    let refused = |l: usize| -> u64 {
+        let counts = s["agents"][l]["counters"]["samples_rejected"]
+            .as_object()
+            .unwrap();
+        counts.values().map(|n| n.as_u64().unwrap()).sum()
+    };
+    assert_ne!(refused(2), 0, "robot 3 refused the outsider's samples");
     // The attack commands: what the robots applied or refused.
     let injections: u64 = (0..robots)
         .map(|l| {
             let i = &s["agents"][l]["injections"];
-            i[0].as_u64().unwrap() + i[1].as_u64().unwrap()
+            i["applied"].as_u64().unwrap() + i["refused"].as_u64().unwrap()
         })
         .sum();
     assert!(injections > 0);
@@ -431,11 +443,7 @@ fn a_recorded_attacked_run_holds_every_message_and_runs_the_same_bits() {
     let r3 = &replayed["robots"][2];
     assert_eq!(r3["robot"], 3);
     assert_eq!(r3["first_departure"], departs(3).unwrap());
-    let bad_tag = |c: &serde_json::Value| {
-        c["samples_rejected"][common::security::sample::Rejection::BadTag as usize]
-            .as_u64()
-            .unwrap()
-    };
+    let bad_tag = |c: &serde_json::Value| c["samples_rejected"]["bad_tag"].as_u64().unwrap();
     assert_eq!(bad_tag(&r3["counters"]), 0);
     assert!(bad_tag(&s["agents"][2]["counters"]) > 0);
     assert!(departs(2).is_some_and(|u| (26..=46).contains(&u)), "{off}");
