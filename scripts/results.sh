@@ -31,7 +31,7 @@ if [[ -n $resolve ]]; then
   extra=(--resolve "$resolve")
 fi
 ./scripts/setup.sh
-cargo build --release --quiet -p launch -p coordinator -p agent -p attacker
+cargo build --release --quiet -p launch -p coordinator -p agent -p attacker -p bridge  # bridge: the network experiment
 n=${ENSEMBLE:-20}
 # docs/RESULTS.md is docs/RESULTS.in.md with each TABLE:<name> line replaced by docs/results/<name>.md.
 render() {

@@ -3,7 +3,7 @@
 //! Every number that becomes a [`Duration`], a count or a probability goes through one function
 //! here, both where a scenario or a flag is validated and where the value is used, so that
 //! nothing the validator accepts can panic later (`Duration::from_secs_f64(1e20)` does, and so
-//! does adding a huge duration to an `Instant`). The limits are documented in the README
+//! does adding a huge duration to an `Instant`). The limits are documented in docs/usage.md
 //! (section Limits) and checked before the input is parsed into memory where they bound its
 //! size.
 

@@ -397,7 +397,7 @@ impl LmiSolution {
     }
 }
 
-/// Solver settings used for every LMI solve (README "Performance" gives the measurements).
+/// Solver settings used for every LMI solve (docs/performance.md gives the measurements).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SolverSettings {
     /// Gap and feasibility tolerances.

@@ -105,7 +105,7 @@ pub(super) fn resolve(ctx: &Ctx<'_>) -> Result<bool> {
         })
         .collect();
     let mut report = Report::new(format!(
-        "The triggered re-solve (`mpc.resolve = \"triggered\"`: keep the last gain while the state stays in its certified set) and the offline sets (`mpc.resolve = \"offline\"`: nested invariant sets computed before the run, the innermost one holding the history applied, the fallback gain outside them) against solving Theorem 5.1 every step. (What they save in time is a benchmark's to say, not a table's: `launch bench`, and the README's performance table.) {}\n\n",
+        "The triggered re-solve (`mpc.resolve = \"triggered\"`: keep the last gain while the state stays in its certified set) and the offline sets (`mpc.resolve = \"offline\"`: nested invariant sets computed before the run, the innermost one holding the history applied, the fallback gain outside them) against solving Theorem 5.1 every step. (What they save in time is a benchmark's to say, not a table's: `launch bench`, and docs/performance.md.) {}\n\n",
         ctx.provenance()
     ));
     report.table(&header, &rows);

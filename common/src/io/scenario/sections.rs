@@ -273,7 +273,7 @@ pub struct MpcSection {
     pub resolve: ResolveMode,
     /// The solver of Theorem 5.1's problems: `clarabel` (default) or `dense`, the small
     /// dense interior-point method of `math::ipm` (no BLAS; what it cannot certify it hands
-    /// to clarabel, README "Solvers").
+    /// to clarabel, docs/usage.md, "Solvers").
     pub solver: Backend,
     /// Triggered policy: re-solve when the LK value falls below this.
     pub shrink: f64,
