@@ -68,8 +68,8 @@ for e in "${experiments[@]}"; do
     out="$work/$e"
     target/release/launch experiment resilience --robots "${e#resilience_}" --ensemble "$n" $mode \
       "${extra[@]}" "${resume[@]}" --out "$out" > /dev/null
-    for f in resilience.csv resilience.verdicts.csv resilience.members.csv resilience.md; do
-      cp "$out/$f" "$work/$e${f#resilience}"
+    for f in "$out"/resilience.*; do
+      cp "$f" "$work/$e${f##*/resilience}"
     done
   else
     target/release/launch experiment "$e" --ensemble "$n" $mode "${extra[@]}" "${resume[@]}" --out "$work" > /dev/null

@@ -110,7 +110,8 @@ pub(super) fn attacks(ctx: &Ctx<'_>) -> Result<bool> {
     report.text(&format!(
         "\nAlarms without attack, defences on: the paper's noiseless sensor (`clean`) and a real one (`clean-sensor`: {REAL_SENSOR}). Robot-steps with an alarm per run (mean and the 95% interval of a seeded bootstrap of the mean: counts are mostly 0), by guard, and when they fall.\n\n"
     ));
-    report.table(
+    report.part(
+        "alarms",
         &ALARM_HEADER,
         &[
             alarm_row("clean", &done[0]),
@@ -120,7 +121,7 @@ pub(super) fn attacks(ctx: &Ctx<'_>) -> Result<bool> {
     report.text("\nThe runs without attack that raise an alarm, one by one.\n\n");
     let mut runs = alarm_runs("clean", &done[0]);
     runs.extend(alarm_runs("clean-sensor", &done[1]));
-    report.table(&ALARM_RUN_HEADER, &runs);
+    report.part("alarm_runs", &ALARM_RUN_HEADER, &runs);
     report.members_of(&done);
     ctx.write("attacks", &report)?;
     Ok(true)

@@ -151,7 +151,11 @@ fn verdict_tables(report: &mut Report, done: &[Vec<Member>]) {
         "learned vs none",
         "nominal vs none",
     ];
-    report.table(&header, &rows(&learning, &header, ff_pairs.len()));
+    report.part(
+        "feedforward",
+        &header,
+        &rows(&learning, &header, ff_pairs.len()),
+    );
     report.text("\n");
     report.family(&learning);
     report.text("\nWhat the feedback buys (mean RMSE d1, the same feed-forward; paired):\n\n");
@@ -163,7 +167,11 @@ fn verdict_tables(report: &mut Report, done: &[Vec<Member>]) {
         "standard_mpc vs lqr",
         "theorem51 vs sliding_mode",
     ];
-    report.table(&header, &rows(&feedback, &header, fb_pairs.len()));
+    report.part(
+        "feedback",
+        &header,
+        &rows(&feedback, &header, fb_pairs.len()),
+    );
     report.text("\n");
     report.family(&feedback);
 }

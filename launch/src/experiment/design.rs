@@ -188,7 +188,7 @@ pub(super) fn certificate(ctx: &Ctx<'_>) -> Result<bool> {
         ctx.provenance()
     ));
     let (header, rows) = rpi_rows(&done);
-    report.table(&header, &rows);
+    report.part("rpi", &header, &rows);
     report.members_of(&done);
     ctx.write("certificate", &report)?;
     Ok(true)

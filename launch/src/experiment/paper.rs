@@ -104,7 +104,7 @@ fn consensus_table(report: &mut Report, what: &str, labels: &[&str], done: &[Vec
             ]
         })
         .collect();
-    report.table(&header, &rows);
+    report.part("consensus", &header, &rows);
 }
 
 /// Every later case against the first (the paper's delay 1), paired, on mean RMSE d1 and d2
@@ -261,7 +261,7 @@ fn condition_tables(report: &mut Report, kinds: &[&str; 3], done: &[Vec<Member>]
             verdicts.push(pair("RMS xi", &|m| m.rms_xi(XI_FROM_S)));
         }
     }
-    report.table(&header, &rows);
+    report.part("conditions", &header, &rows);
     report.text("\n");
     let mut family = Family::new("fuzzy systems: T3 against T2 and T1", DEFAULT_MARGIN);
     for c in verdicts {

@@ -11,7 +11,13 @@ impl Ctx<'_> {
     /// Writes the report's CSV, verdicts and members, then its markdown (last: an experiment
     /// whose `.md` is there is complete), and prints the markdown.
     pub(super) fn write(&self, name: &str, report: &Report) -> Result<()> {
-        std::fs::write(self.out.join(format!("{name}.csv")), &report.csv)?;
+        for (part, csv) in &report.csv {
+            let file = match part {
+                None => format!("{name}.csv"),
+                Some(part) => format!("{name}.{part}.csv"),
+            };
+            std::fs::write(self.out.join(file), csv)?;
+        }
         if !report.verdicts.is_empty() {
             let mut v = String::from(verdicts::VERDICT_HEADER) + "\n";
             for row in &report.verdicts {
@@ -80,7 +86,9 @@ impl Ctx<'_> {
 #[derive(Debug, Default)]
 pub(super) struct Report {
     pub(super) md: String,
-    pub(super) csv: String,
+    /// One CSV file per table, tidy: the experiment's main table (`NAME.csv`, no part name),
+    /// then each further one under its part's name (`NAME.<part>.csv`).
+    pub(super) csv: Vec<(Option<&'static str>, String)>,
     pub(super) verdicts: Vec<String>,
     /// `(case, metric, member) -> (seed, value)`, sorted.
     pub(super) members: std::collections::BTreeMap<(String, String, usize), (Option<u64>, f64)>,
@@ -153,12 +161,20 @@ impl Report {
         self.md += text;
     }
 
-    /// A table into the markdown and the CSV (the CSV's tables apart by a blank line).
+    /// The experiment's main table, into the markdown and `NAME.csv`.
     pub(super) fn table(&mut self, header: &[&str], rows: &[Vec<String>]) {
-        if !self.csv.is_empty() {
-            self.csv.push('\n');
-        }
-        self.csv += &csv(header, rows);
+        debug_assert!(self.csv.is_empty(), "the main table comes first, once");
+        self.csv.push((None, csv(header, rows)));
+        self.md_table(header, rows);
+    }
+
+    /// A further table, into the markdown and a CSV file of its own, `NAME.<part>.csv`.
+    pub(super) fn part(&mut self, part: &'static str, header: &[&str], rows: &[Vec<String>]) {
+        debug_assert!(
+            self.csv.iter().all(|(p, _)| *p != Some(part)),
+            "{part} written twice"
+        );
+        self.csv.push((Some(part), csv(header, rows)));
         self.md_table(header, rows);
     }
 
@@ -239,10 +255,39 @@ pub(super) fn table(header: &[&str], rows: &[Vec<String>]) -> String {
 
 /// The same rows as CSV (cells with `±` split into mean and half-width columns by the reader).
 pub(super) fn csv(header: &[&str], rows: &[Vec<String>]) -> String {
-    let mut out = header.join(",") + "\n";
+    let line = |cells: Vec<String>| cells.join(",") + "\n";
+    let mut out = line(header.iter().map(|h| verdicts::quoted(h)).collect());
     for r in rows {
-        out += &r.join(",").replace(" ± ", " +- ");
-        out.push('\n');
+        out += &line(
+            r.iter()
+                .map(|c| verdicts::quoted(&c.replace(" ± ", " +- ")))
+                .collect(),
+        );
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_table_csv_quotes_what_holds_a_comma_or_a_quote_and_spells_the_interval() {
+        let rows = [vec!["0.10 ± 0.02".to_string(), "say \"x\"".to_string()]];
+        assert_eq!(
+            csv(&["first alarm (s, median)", "plain"], &rows),
+            "\"first alarm (s, median)\",plain\n0.10 +- 0.02,\"say \"\"x\"\"\"\n"
+        );
+    }
+
+    #[test]
+    fn each_table_goes_to_a_file_of_its_own() {
+        let mut r = Report::new("intro\n");
+        r.table(&["a"], &[vec!["1".into()]]);
+        r.part("more", &["b", "c"], &[vec!["2".into(), "3".into()]]);
+        let files: Vec<(Option<&str>, &str)> =
+            r.csv.iter().map(|(p, c)| (*p, c.as_str())).collect();
+        assert_eq!(files, [(None, "a\n1\n"), (Some("more"), "b,c\n2,3\n")]);
+        assert!(r.md.contains("| a |") && r.md.contains("| b | c |"));
+    }
 }
