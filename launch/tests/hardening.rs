@@ -702,6 +702,14 @@ fn a_full_disk_leaves_nothing_half_written() {
                 png.len()
             );
         }
+        for n in names.iter().filter(|n| n.ends_with(".svg")) {
+            let svg = std::fs::read_to_string(out.join(n)).unwrap();
+            assert!(
+                svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"),
+                "{room_kb} kB: {n} is not a whole SVG ({} bytes)",
+                svg.len()
+            );
+        }
         if let Ok(text) = std::fs::read(out.join("summary.json")) {
             serde_json::from_slice::<serde_json::Value>(&text)
                 .unwrap_or_else(|e| panic!("{room_kb} kB: summary.json half written: {e}"));

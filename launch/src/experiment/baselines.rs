@@ -203,14 +203,17 @@ fn figures(ctx: &Ctx<'_>, done: &[Vec<Member>]) {
         ("lqr", 1, 2),
         ("sliding_mode", 1, 3),
     ];
-    let runs: Vec<(String, PathBuf)> = presets
+    let runs: Vec<(String, Vec<PathBuf>)> = presets
         .iter()
-        .map(|(name, ff, fb)| (name.to_string(), at(done, 0, *ff, *fb)[0].dir.clone()))
+        .map(|(name, ff, fb)| {
+            let members = at(done, 0, *ff, *fb).iter().map(|m| m.dir.clone());
+            (name.to_string(), members.collect())
+        })
         .collect();
     let proposed = &done[0][0].dir;
     let figures = crate::plots::compare_runs(
         &ctx.out.join("baselines.png"),
-        "Consensus error d_l1 by preset (forcing on, first run)",
+        "Consensus error d_l1 by preset (forcing on)",
         "d1",
         "d_l1 (m)",
         &runs,
@@ -266,6 +269,7 @@ fn lyapunov_figure(dir: &Path, out: &Path) -> Result<()> {
         out,
         "Lyapunov-Krasovskii functional of Theorem 5.1 along the run",
         "log10 V",
+        "log10 V(u) of the first run of the proposed controller, per robot, with the first Theorem 5.1 solution found along its recorded consensus error (the step it was solved at in the legend); inside the certified set V <= 1 (log10 V <= 0), and a decrease shows the certificate at work (the paper's Figures 17-18).",
         &series,
     )
 }

@@ -130,7 +130,11 @@ pub(super) fn slim(dir: &Path, rows: &[Row]) -> Result<()> {
     for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
         let name = entry.file_name();
         let name = name.to_string_lossy();
-        if name == "trajectory.csv" || name.ends_with(".png") {
+        if name == "trajectory.csv"
+            || [".png", ".svg", ".caption.md"]
+                .iter()
+                .any(|e| name.ends_with(e))
+        {
             let _ = std::fs::remove_file(entry.path());
         }
     }

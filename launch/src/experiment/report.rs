@@ -45,18 +45,21 @@ impl Ctx<'_> {
         Ok(())
     }
 
-    /// `OUT/<name>.png`: every robot's `d1` in the first run of each case, overlaid (a figure
-    /// that cannot be drawn is a warning, not a failed experiment).
+    /// `OUT/<name>.png` (and `.svg`, with its caption): every robot's `d1`, each case's mean
+    /// over its members with the 95% band, overlaid (a figure that cannot be drawn is a
+    /// warning, not a failed experiment).
     pub(super) fn d1_figure<'m>(
         &self,
         name: &str,
         what: &str,
         cases: impl Iterator<Item = (String, &'m Vec<Member>)>,
     ) {
-        let runs: Vec<(String, PathBuf)> = cases.map(|(l, m)| (l, m[0].dir.clone())).collect();
+        let runs: Vec<(String, Vec<PathBuf>)> = cases
+            .map(|(l, m)| (l, m.iter().map(|m| m.dir.clone()).collect()))
+            .collect();
         if let Err(e) = crate::plots::compare_runs(
             &self.out.join(format!("{name}.png")),
-            &format!("Consensus error d_l1 {what} (first run of each case)"),
+            &format!("Consensus error d_l1 {what}"),
             "d1",
             "d_l1 (m)",
             &runs,

@@ -128,6 +128,14 @@ fn lockstep_over_processes_is_bit_identical_to_in_process() {
             let bytes =
                 std::fs::read(g.out("run").join(f)).unwrap_or_else(|_| panic!("{f} missing"));
             assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{f} is not a PNG");
+            // The same figure as SVG, and its caption naming the run.
+            let svg =
+                std::fs::read_to_string(g.out("run").join(f.replace(".png", ".svg"))).unwrap();
+            assert!(svg.starts_with("<svg"), "{f}: no SVG");
+            let caption =
+                std::fs::read_to_string(g.out("run").join(f.replace(".png", ".caption.md")))
+                    .unwrap();
+            assert!(caption.contains("run `run`: 4 robots"), "{caption}");
         }
     }
 }
