@@ -102,12 +102,12 @@ fn lockstep_over_processes_is_bit_identical_to_in_process() {
     for (l, a) in agents.iter().enumerate() {
         assert_eq!(a["robot"], l as u64 + 1, "robots are numbered from 1");
         let rejected = a["counters"]["samples_rejected"].as_object().unwrap();
+        // Every reason by name (serde_json's map lists them sorted).
+        let mut reasons = common::security::sample::Rejection::ALL.map(|r| r.name());
+        reasons.sort_unstable();
         assert_eq!(
             rejected.keys().collect::<Vec<_>>(),
-            common::security::sample::Rejection::ALL
-                .map(|r| r.name())
-                .iter()
-                .collect::<Vec<_>>()
+            reasons.iter().collect::<Vec<_>>()
         );
         assert!(rejected.values().all(|n| n == 0), "{rejected:?}");
         assert_eq!(a["counters"]["samples_missing"], 0);
