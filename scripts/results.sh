@@ -53,7 +53,8 @@ else
   trap 'rm -rf "$work"' EXIT
 fi
 # Resilience runs once per swarm size (its own tables: resilience_16, resilience_64), so that
-# each fits in a sitting: 16 robots take about 25 minutes on 2 cores, 64 robots about 100.
+# each fits in a sitting: 16 robots take about 25 minutes on 2 cores, 64 robots about 140
+# (1440 member runs at 10.5 a minute on 2 idle cores).
 experiments=(lmi delays fls baselines attacks resolve certificate resilience_16 resilience_64)
 for e in "${experiments[@]}"; do
   # An experiment writes its table last: one that is there is complete.
